@@ -63,10 +63,11 @@ def main(argv: list[str] | None = None) -> int:
     train_feats = data["train_features"]  # (S, P, 64, 64) float16
     val_feats = data["val_features"]
     S, P = train_feats.shape[:2]
+    channels = 1 if train_feats.ndim == 4 else train_feats.shape[2]
     rng = np.random.default_rng(0)
-    bank = train_feats.reshape(S * P, 64, 64)
+    bank = train_feats.reshape(S * P, *train_feats.shape[2:])
     index = across_triplets(S, P, args.triplets, rng)
-    val_bank = val_feats.reshape(-1, 64, 64)
+    val_bank = val_feats.reshape(-1, *val_feats.shape[2:])
     val_index = across_triplets(val_feats.shape[0], val_feats.shape[1], 20_000, rng)
     report: dict = {"device": torch.cuda.get_device_name(0), "torch": torch.__version__,
                     "bank": list(bank.shape), "triplets": int(index.shape[0])}
@@ -82,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
                                     ("fp32+compile", False, False, True),
                                     ("bf16+channels_last+compile", True, True, True)]:
             torch.manual_seed(0)
-            net = TripletNetwork().to(device)
+            net = TripletNetwork(in_channels=channels).to(device)
             if cl:
                 net = net.to(memory_format=torch.channels_last)
             fn = torch.compile(net.cnn) if comp else net.cnn
@@ -91,7 +92,8 @@ def main(argv: list[str] | None = None) -> int:
 
             def step(i, fn=fn, opt=opt, idx_all=idx_all, batch=batch, amp=amp, cl=cl):
                 idx = idx_all[i * batch:(i + 1) * batch]
-                x = bank_gpu[idx.T.reshape(-1)].float()[:, None]
+                x = bank_gpu[idx.T.reshape(-1)].float()
+                x = x[:, None] if x.ndim == 3 else x
                 if cl:
                     x = x.contiguous(memory_format=torch.channels_last)
                 with torch.autocast("cuda", dtype=torch.bfloat16, enabled=amp):
@@ -136,12 +138,13 @@ def main(argv: list[str] | None = None) -> int:
     config = TrainConfig(epochs=args.epochs, max_minutes=5.0, device="cuda",
                          select_by="val_accuracy", progress=False)
     torch.manual_seed(0)
-    result = train(TripletNetwork(), bank, index, val_bank, val_index, config, callback)
+    result = train(TripletNetwork(in_channels=channels), bank, index, val_bank, val_index, config,
+                   callback)
     report["train"] = {"timings": result.timings, "history": result.history, "best": result.best}
     print("train", json.dumps(result.timings), flush=True)
 
     # 3. inference for 5,000 feature images (one mesh), fp32, CUDA events
-    net = TripletNetwork().cnn.to(device).eval()
+    net = TripletNetwork(in_channels=channels).cnn.to(device).eval()
     images = np.concatenate([val_bank] * int(np.ceil(5000 / val_bank.shape[0])))[:5000]
     embed(net, images, device=device)  # warm-up
     start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)

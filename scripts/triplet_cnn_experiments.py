@@ -157,8 +157,8 @@ def cmd_ablate(args) -> None:
     features_s = (time.perf_counter() - t) / len(names)
     variants = {
         "raw_image": lambda p: p["image"],
-        **{f"ball{i + 1}_only": (lambda p, i=i: p["image"].reshape(-1, 64, 64)[
-            :, 32 * (i // 2):32 * (i // 2) + 32, 32 * (i % 2):32 * (i % 2) + 32].reshape(
+        **{f"ball{i + 1}_only": (lambda p, i=i: p["image"].reshape(p["image"].shape[0], -1, 64, 64)[
+            :, :, 32 * (i // 2):32 * (i // 2) + 32, 32 * (i % 2):32 * (i % 2) + 32].reshape(
             p["image"].shape[0], -1)) for i in range(4)},
         "his_only": lambda p: p["his"].reshape(p["his"].shape[0], -1),
         "cov_only": lambda p: p["cov"].reshape(p["cov"].shape[0], -1),
@@ -202,7 +202,8 @@ def cmd_train(args) -> None:
                   epochs=args.epochs, max_minutes=args.minutes, amp=args.amp,
                   select_by=args.select_by, eval_every=args.eval_every, seed=args.seed,
                   num_threads=args.threads, across_fraction=args.across_fraction,
-                  lr=args.lr, dropout=args.dropout, across_negatives=args.across_negatives)
+                  lr=args.lr, dropout=args.dropout, across_negatives=args.across_negatives,
+                  l2_normalize=args.l2_normalize)
     desc = TripletCNNDescriptor(**params)
     train, val = ds.split("train"), ds.split("val")
     if args.train_shapes:
@@ -411,6 +412,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--n-val-triplets", type=int, default=3000)
     p.add_argument("--across-fraction", type=float, default=0.5)
     p.add_argument("--across-negatives", default=None, help="default: the recipe's")
+    p.add_argument("--l2-normalize", type=lambda v: v.lower() in ("1", "true", "yes"),
+                   default=None, help="default: the recipe's")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--minutes", type=float, default=15.0)
     p.add_argument("--amp", default="off")

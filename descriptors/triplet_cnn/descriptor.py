@@ -47,8 +47,8 @@ CHECKPOINT_FORMAT = 1
 
 #: Training settings that belong to a named recipe (used where the parameter is None).
 TRAINING_DEFAULTS: dict[str, dict[str, Any]] = {
-    "paper": {"across_negatives": "random"},
-    "improved": {"across_negatives": "mixed"},
+    "paper": {"across_negatives": "random", "l2_normalize": False},
+    "improved": {"across_negatives": "mixed", "l2_normalize": False},
 }
 
 
@@ -84,6 +84,8 @@ class TripletCNNDescriptor(Descriptor):
         SGD and loss settings (0.01, 0.9, 5e-4, 64, 0.5).
     dropout : float
         After the second and fourth convolutions (0 disables).
+    l2_normalize : bool or None
+        Unit-length descriptors (not in the paper); ``None``: the recipe's choice.
     loss_reduction : {"mean", "sum"}
         Optimise eq. 10's batch mean (default) or its sum.
     select_by : {"val_accuracy", "val_loss", "val_top50"}
@@ -125,6 +127,7 @@ class TripletCNNDescriptor(Descriptor):
                  val_fraction: float = 0.15, epochs: int = 10, max_minutes: float = 30.0,
                  lr: float = 0.01, momentum: float = 0.9, weight_decay: float = 5e-4,
                  batch_size: int = 64, alpha: float = 0.5, dropout: float = 0.0,
+                 l2_normalize: bool | None = None,
                  loss_reduction: str = "mean", select_by: str = "val_accuracy",
                  eval_every: int = 0, amp: str = "auto", channels_last: bool = True,
                  compile: bool = False, device: str = "auto", seed: int = 0,
@@ -146,6 +149,7 @@ class TripletCNNDescriptor(Descriptor):
         self.batch_size = batch_size
         self.alpha = alpha
         self.dropout = dropout
+        self.l2_normalize = l2_normalize
         self.loss_reduction = loss_reduction
         self.select_by = select_by
         self.eval_every = eval_every
@@ -279,7 +283,8 @@ class TripletCNNDescriptor(Descriptor):
             callback = self._val_hit_rate_callback(val_shapes, val_correspondences, recipe, norm,
                                                    cache)
         torch.manual_seed(int(self.seed))
-        model = TripletNetwork(in_channels=1, dropout=float(self.dropout))
+        model = TripletNetwork(in_channels=recipe.n_channels, dropout=float(self.dropout),
+                               l2_normalize=bool(self._training_setting("l2_normalize")))
         result = train(model, bank, index, val_bank, val_index, self.train_config(), callback)
         timings.update({f"train_{k}" if not k.startswith("train") else k: v
                         for k, v in result.timings.items()})
@@ -413,7 +418,8 @@ class TripletCNNDescriptor(Descriptor):
         meta = {"format": CHECKPOINT_FORMAT, "class": "TripletCNNDescriptor",
                 "recipe": self.recipe_, "params": params, "history": self.history_,
                 "train_info": _plain(self.train_info_),
-                "hks_times": paper_hks_times().tolist()}
+                "hks_times": paper_hks_times().tolist(),
+                "l2_normalize": bool(self.model_.l2_normalize)}
         return save_checkpoint(path, self.model_.state_dict(), self._state_arrays(), meta)
 
     def load(self, path: str | Path) -> TripletCNNDescriptor:
@@ -432,7 +438,8 @@ class TripletCNNDescriptor(Descriptor):
             params.pop(key, None)  # runtime settings stay this instance's
         self.set_params(**{k: v for k, v in params.items() if k in self._param_names()})
         in_channels = int(state["conv1.weight"].shape[1])
-        model = DescriptorCNN(in_channels=in_channels, dropout=float(params.get("dropout", 0.0)))
+        model = DescriptorCNN(in_channels=in_channels, dropout=float(params.get("dropout", 0.0)),
+                              l2_normalize=bool(meta.get("l2_normalize", False)))
         model.load_state_dict(state)
         self.model_ = model.eval()
         self.norm_ = FeatureNormalisation.from_arrays(arrays)

@@ -72,6 +72,7 @@ FEATURES_VERSION = 1
 SIGNATURE_KINDS = ("hks_paper", "hks_range", "wks")
 RADIUS_MODES = ("max_biharmonic", "area")
 COV_CENTERS = ("region", "zero")
+LAYOUTS = ("sum", "channels")
 BIN_EDGE_MODES = ("uniform", "quantile")
 INPUT_NORMS = ("global", "pixel")
 IMAGE_SIZE = 64
@@ -114,7 +115,11 @@ class FeatureRecipe:
         ``mean mean^T``: it keeps the region's mean signature, which for a small region
         is the point's own.
     his_weight : float
-        ``lambda`` of eq. 2.
+        ``lambda`` of eq. 2 (``layout="sum"``).
+    layout : {"sum", "channels"}
+        ``"sum"``: eq. 2, one 64 x 64 image. ``"channels"``: no sum; a 2 x 64 x 64
+        image whose channel 0 tiles the four ``M_his`` and channel 1 the four
+        ``c M_cov`` (the CNN's first layer then has two input channels).
     input_norm : {"global", "pixel"}
         Divide the image by one training RMS, or z-score every pixel.
     k_eigs : int
@@ -133,6 +138,7 @@ class FeatureRecipe:
     soft_bins: bool = False
     cov_center: str = "region"
     his_weight: float = 0.5
+    layout: str = "sum"
     input_norm: str = "global"
     k_eigs: int = 200
     laplacian: str = "cotan"
@@ -152,9 +158,19 @@ class FeatureRecipe:
         for value, allowed, what in ((self.radius_mode, RADIUS_MODES, "radius_mode"),
                                      (self.bin_edges, BIN_EDGE_MODES, "bin_edges"),
                                      (self.input_norm, INPUT_NORMS, "input_norm"),
-                                     (self.cov_center, COV_CENTERS, "cov_center")):
+                                     (self.cov_center, COV_CENTERS, "cov_center"),
+                                     (self.layout, LAYOUTS, "layout")):
             if value not in allowed:
                 raise ValueError(f"{what} must be one of {allowed}, got {value!r}")
+
+    @property
+    def n_channels(self) -> int:
+        """Input channels of the CNN: 1 (eq. 2) or 2 (``layout="channels"``)."""
+        return 2 if self.layout == "channels" else 1
+
+    @property
+    def image_shape(self) -> tuple[int, ...]:
+        return (IMAGE_SIZE, IMAGE_SIZE) if self.n_channels == 1 else (2, IMAGE_SIZE, IMAGE_SIZE)
 
     @property
     def n_signature(self) -> int:
@@ -215,7 +231,7 @@ class FeatureNormalisation:
         Histogram edges per sample (of the standardised signature).
     cov_scale : float
         ``c`` of the scale matching of eq. 2.
-    pixel_mean, pixel_std : (64, 64) float32
+    pixel_mean, pixel_std : (64, 64) or (2, 64, 64) float32
         Image normalisation ``(M - mean) / std``.
     """
 
@@ -497,17 +513,27 @@ def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: Feature
     return {"his": his, "cov": cov, "count": count}
 
 
-def assemble_images(his: np.ndarray, cov: np.ndarray, cov_scale: float, his_weight: float = 0.5
-                    ) -> np.ndarray:
-    """Eq. 2 per region and the 2 x 2 tiling: ``(m, 64, 64) float32``.
-
-    Tile order: ``[[r_1, r_2], [r_3, r_4]]``.
-    """
-    loc = his_weight * his + (1.0 - his_weight) * cov_scale * cov  # (m, 4, 32, 32)
-    m, _, h, w = loc.shape
+def _tile(loc: np.ndarray) -> np.ndarray:
+    """``(m, 4, 32, 32) -> (m, 64, 64)`` in the order ``[[r_1, r_2], [r_3, r_4]]``."""
     top = np.concatenate([loc[:, 0], loc[:, 1]], axis=2)
     bottom = np.concatenate([loc[:, 2], loc[:, 3]], axis=2)
-    return np.concatenate([top, bottom], axis=1).astype(np.float32)
+    return np.concatenate([top, bottom], axis=1)
+
+
+def assemble_images(his: np.ndarray, cov: np.ndarray, cov_scale: float, his_weight: float = 0.5,
+                    layout: str = "sum") -> np.ndarray:
+    """Eq. 2 per region and the 2 x 2 tiling.
+
+    Returns
+    -------
+    (m, 64, 64) float32 for ``layout="sum"``; (m, 2, 64, 64) float32 for ``"channels"``
+    (channel 0 the histograms, channel 1 the scaled covariances). Tile order:
+    ``[[r_1, r_2], [r_3, r_4]]``.
+    """
+    if layout == "channels":
+        return np.stack([_tile(his), _tile(cov_scale * cov)], axis=1).astype(np.float32)
+    loc = his_weight * his + (1.0 - his_weight) * cov_scale * cov  # (m, 4, 32, 32)
+    return _tile(loc).astype(np.float32)
 
 
 # -- fitting -------------------------------------------------------------------------------
@@ -563,11 +589,12 @@ def fit_normalisation(spectra: list[Spectrum], recipe: FeatureRecipe, n_points: 
     rms_his = float(np.sqrt(np.mean(np.square(his, dtype=np.float64))))
     rms_cov = float(np.sqrt(np.mean(np.square(cov, dtype=np.float64))))
     norm.cov_scale = rms_his / rms_cov if rms_cov > 0 else 1.0
-    images = assemble_images(his, cov, norm.cov_scale, recipe.his_weight).astype(np.float64)
+    images = assemble_images(his, cov, norm.cov_scale, recipe.his_weight,
+                             recipe.layout).astype(np.float64)
     if recipe.input_norm == "global":
         rms = float(np.sqrt(np.mean(np.square(images))))
-        norm.pixel_mean = np.zeros((IMAGE_SIZE, IMAGE_SIZE), np.float32)
-        norm.pixel_std = np.full((IMAGE_SIZE, IMAGE_SIZE), max(rms, 1e-12), np.float32)
+        norm.pixel_mean = np.zeros(recipe.image_shape, np.float32)
+        norm.pixel_std = np.full(recipe.image_shape, max(rms, 1e-12), np.float32)
     else:
         std = images.std(axis=0)
         norm.pixel_mean = images.mean(axis=0).astype(np.float32)
@@ -602,11 +629,13 @@ def features_from_spectrum(spectrum: Spectrum, recipe: FeatureRecipe, norm: Feat
 
     Returns
     -------
-    (m, 64, 64) float32, or a dict with ``image`` and the region statistics.
+    (m, 64, 64) float32 (``(m, 2, 64, 64)`` for ``layout="channels"``), or a dict with
+    ``image`` and the region statistics.
     """
     sig = standardized_signature(spectrum, recipe, norm)
     stats = region_statistics(sig, spectrum, recipe, norm.bin_edges, rows, block_size)
-    image = assemble_images(stats["his"], stats["cov"], norm.cov_scale, recipe.his_weight)
+    image = assemble_images(stats["his"], stats["cov"], norm.cov_scale, recipe.his_weight,
+                            recipe.layout)
     image = (image - norm.pixel_mean) / norm.pixel_std
     if parts:
         return {"image": image.astype(np.float32), **stats}

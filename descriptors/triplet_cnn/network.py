@@ -38,10 +38,16 @@ class DescriptorCNN(nn.Module):
     dropout : float
         Dropout probability after the second and fourth convolutions (0 disables it;
         the authors' released code uses dropout there).
+    l2_normalize : bool
+        Divide ``Z`` by its Euclidean norm (not in the paper; no parameters). With it
+        the margin ``alpha`` of eq. 10 is measured on the unit sphere, so the network
+        cannot satisfy the margin by merely growing its outputs.
     """
 
-    def __init__(self, in_channels: int = 1, dropout: float = 0.0) -> None:
+    def __init__(self, in_channels: int = 1, dropout: float = 0.0,
+                 l2_normalize: bool = False) -> None:
         super().__init__()
+        self.l2_normalize = bool(l2_normalize)
         self.conv1 = nn.Conv2d(in_channels, 20, 3)
         self.conv2 = nn.Conv2d(20, 20, 3)
         self.conv3 = nn.Conv2d(20, 40, 3)
@@ -59,7 +65,10 @@ class DescriptorCNN(nn.Module):
         x = F.relu(F.max_pool2d(self.conv4(x), 2))
         if self.dropout > 0:
             x = F.dropout(x, self.dropout, self.training)
-        return torch.flatten(x, 1)
+        z = torch.flatten(x, 1)
+        if self.l2_normalize:
+            z = F.normalize(z.float(), dim=1, eps=1e-12)
+        return z
 
 
 class TripletNetwork(nn.Module):
@@ -69,9 +78,10 @@ class TripletNetwork(nn.Module):
     :attr:`cnn` in one call (concatenated) and returns the three descriptor batches.
     """
 
-    def __init__(self, in_channels: int = 1, dropout: float = 0.0) -> None:
+    def __init__(self, in_channels: int = 1, dropout: float = 0.0,
+                 l2_normalize: bool = False) -> None:
         super().__init__()
-        self.cnn = DescriptorCNN(in_channels, dropout)
+        self.cnn = DescriptorCNN(in_channels, dropout, l2_normalize)
 
     def forward(self, anchor: torch.Tensor, positive: torch.Tensor, negative: torch.Tensor
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

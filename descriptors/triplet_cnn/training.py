@@ -113,7 +113,7 @@ def build_bank(shapes: Sequence[Shape], triplets: TripletSet, recipe: FeatureRec
 
     Returns
     -------
-    bank : (U, 64, 64) float16
+    bank : (U, 64, 64) float16, or (U, 2, 64, 64) for a two-channel recipe
     index : (T, 3) int64
         ``bank[index[t, j]]`` is the feature of member ``j`` of triplet ``t``.
     """
@@ -121,7 +121,7 @@ def build_bank(shapes: Sequence[Shape], triplets: TripletSet, recipe: FeatureRec
     unique, inverse = np.unique(keys.reshape(-1), return_inverse=True)
     shape_of = unique >> 32
     vertex_of = unique & ((1 << 32) - 1)
-    bank = np.empty((unique.size, 64, 64), dtype=np.float16)
+    bank = np.empty((unique.size, *recipe.image_shape), dtype=np.float16)
     used = np.unique(shape_of)
     for s in tqdm(used, desc="features", disable=not progress, leave=False):
         sel = np.flatnonzero(shape_of == s)  # sorted by vertex within the shape
@@ -132,6 +132,11 @@ def build_bank(shapes: Sequence[Shape], triplets: TripletSet, recipe: FeatureRec
 
 
 # -- embedding and evaluation --------------------------------------------------------------
+def _with_channels(x: torch.Tensor) -> torch.Tensor:
+    """``(b, 64, 64) -> (b, 1, 64, 64)``; ``(b, c, 64, 64)`` unchanged."""
+    return x[:, None] if x.ndim == 3 else x
+
+
 def _autocast(device: torch.device, amp: str):
     enabled = amp == "bf16"
     return torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=enabled)
@@ -209,7 +214,7 @@ def evaluate_triplets(cnn: torch.nn.Module, bank: torch.Tensor, index: np.ndarra
     losses, correct = [], []
     for start in range(0, index.shape[0], batch_size):
         idx = torch.as_tensor(index[start:start + batch_size])
-        x = bank[idx.reshape(-1)].to(device=device, dtype=torch.float32)[:, None]
+        x = _with_channels(bank[idx.reshape(-1)].to(device=device, dtype=torch.float32))
         if config.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         with _autocast(device, config.amp):
@@ -353,7 +358,7 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
             ev_start.record()
         for b in range(steps_per_epoch):
             idx = torch.as_tensor(index[order[b * config.batch_size:(b + 1) * config.batch_size]])
-            x = bank_t[idx.T.reshape(-1)].to(device=device, dtype=torch.float32)[:, None]
+            x = _with_channels(bank_t[idx.T.reshape(-1)].to(device=device, dtype=torch.float32))
             if config.channels_last:
                 x = x.contiguous(memory_format=torch.channels_last)
             with _autocast(device, config.amp):

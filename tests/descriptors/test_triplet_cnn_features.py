@@ -219,3 +219,22 @@ def test_stored_features_come_back_from_the_cache(fitted, humans, tmp_path):
     assert len(entries) == 1 and np.array_equal(first, second)
     direct = F.multiscale_features(pose1.shape, recipe, norm, rows=rows, cache=cache)
     assert np.abs(direct - first).max() < 1e-2 * max(np.abs(direct).max(), 1)  # float16 store
+
+
+def test_two_channel_layout_keeps_histograms_and_covariances_apart(humans):
+    recipe = F.with_overrides("improved", layout="channels")
+    assert recipe.n_channels == 2 and recipe.image_shape == (2, 64, 64)
+    train, pose1, _ = humans
+    spectra = [compute_spectrum(r.shape, k=recipe.k_eigs) for r in train]
+    norm = F.fit_normalisation(spectra, recipe, n_points=60, seed=0)
+    spectrum = compute_spectrum(pose1.shape, k=recipe.k_eigs)
+    rows = np.arange(0, pose1.shape.n_vertices, 11)
+    out = F.features_from_spectrum(spectrum, recipe, norm, rows=rows, parts=True)
+    assert out["image"].shape == (rows.size, 2, 64, 64)
+    raw = out["image"] * norm.pixel_std + norm.pixel_mean
+    for r, (i, j) in enumerate([(0, 0), (0, 32), (32, 0), (32, 32)]):
+        assert np.allclose(raw[:, 0, i:i + 32, j:j + 32], out["his"][:, r], atol=1e-4)
+        assert np.allclose(raw[:, 1, i:i + 32, j:j + 32], norm.cov_scale * out["cov"][:, r],
+                           atol=1e-4)
+    with pytest.raises(ValueError, match="layout"):
+        F.FeatureRecipe(layout="stacked")

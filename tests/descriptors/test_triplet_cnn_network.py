@@ -90,3 +90,11 @@ def test_dropout_is_optional_and_inactive_in_eval():
     torch.manual_seed(1)
     b = cnn(x)
     assert not torch.equal(a, b)
+
+
+def test_optional_unit_length_output_adds_no_parameters():
+    cnn = DescriptorCNN(l2_normalize=True).eval()
+    assert count_parameters(cnn) == 25_500
+    z = cnn(torch.randn(6, 1, 64, 64))
+    assert z.shape == (6, 160)
+    assert torch.allclose(z.norm(dim=1), torch.ones(6), atol=1e-5)
