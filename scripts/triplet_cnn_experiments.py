@@ -202,7 +202,8 @@ def cmd_train(args) -> None:
                   epochs=args.epochs, max_minutes=args.minutes, amp=args.amp,
                   select_by=args.select_by, eval_every=args.eval_every, seed=args.seed,
                   num_threads=args.threads, across_fraction=args.across_fraction,
-                  lr=args.lr, dropout=args.dropout, across_negatives=args.across_negatives,
+                  lr=args.lr, lr_schedule=args.lr_schedule, dropout=args.dropout,
+                  across_negatives=args.across_negatives,
                   l2_normalize=args.l2_normalize)
     desc = TripletCNNDescriptor(**params)
     train, val = ds.split("train"), ds.split("val")
@@ -418,6 +419,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--minutes", type=float, default=15.0)
     p.add_argument("--amp", default="off")
     p.add_argument("--lr", type=float, default=0.01)
+    p.add_argument("--lr-schedule", default=None, help="constant or cosine; default: the recipe's")
     p.add_argument("--dropout", type=float, default=0.0)
     p.add_argument("--select-by", default="val_top50")
     p.add_argument("--eval-every", type=int, default=200)

@@ -47,8 +47,8 @@ CHECKPOINT_FORMAT = 1
 
 #: Training settings that belong to a named recipe (used where the parameter is None).
 TRAINING_DEFAULTS: dict[str, dict[str, Any]] = {
-    "paper": {"across_negatives": "random", "l2_normalize": False},
-    "improved": {"across_negatives": "mixed", "l2_normalize": False},
+    "paper": {"across_negatives": "random", "l2_normalize": False, "lr_schedule": "constant"},
+    "improved": {"across_negatives": "mixed", "l2_normalize": False, "lr_schedule": "constant"},
 }
 
 
@@ -82,6 +82,10 @@ class TripletCNNDescriptor(Descriptor):
         Training limits (whichever comes first).
     lr, momentum, weight_decay, batch_size, alpha : float, float, float, int, float
         SGD and loss settings (0.01, 0.9, 5e-4, 64, 0.5).
+    lr_schedule : {"constant", "cosine"} or None
+        The paper's constant rate, or a cosine decay to zero over the epoch or
+        wall-clock budget (:func:`~shapebench.descriptors.triplet_cnn.training.scheduled_lr`);
+        ``None``: the recipe's choice.
     dropout : float
         After the second and fourth convolutions (0 disables).
     l2_normalize : bool or None
@@ -125,8 +129,8 @@ class TripletCNNDescriptor(Descriptor):
                  r_pos: float = 0.02, r_neg: float = 0.04, across_negatives: str | None = None,
                  n_val_triplets: int = 20_000,
                  val_fraction: float = 0.15, epochs: int = 10, max_minutes: float = 30.0,
-                 lr: float = 0.01, momentum: float = 0.9, weight_decay: float = 5e-4,
-                 batch_size: int = 64, alpha: float = 0.5, dropout: float = 0.0,
+                 lr: float = 0.01, lr_schedule: str | None = None, momentum: float = 0.9,
+                 weight_decay: float = 5e-4, batch_size: int = 64, alpha: float = 0.5, dropout: float = 0.0,
                  l2_normalize: bool | None = None,
                  loss_reduction: str = "mean", select_by: str = "val_accuracy",
                  eval_every: int = 0, amp: str = "auto", channels_last: bool = True,
@@ -144,6 +148,7 @@ class TripletCNNDescriptor(Descriptor):
         self.epochs = epochs
         self.max_minutes = max_minutes
         self.lr = lr
+        self.lr_schedule = lr_schedule
         self.momentum = momentum
         self.weight_decay = weight_decay
         self.batch_size = batch_size
@@ -185,13 +190,16 @@ class TripletCNNDescriptor(Descriptor):
         value = getattr(self, name)
         if value is not None:
             return value
-        recipe = self.recipe if isinstance(self.recipe, str) else "paper"
+        # a custom recipe (a dict) named "improved+..." takes the improved defaults
+        recipe = self.recipe if isinstance(self.recipe, str) else str(self.recipe.get("name", "paper"))
+        recipe = recipe.split("+")[0]
         return TRAINING_DEFAULTS.get(recipe, TRAINING_DEFAULTS["paper"])[name]
 
     def train_config(self):
         from shapebench.descriptors.triplet_cnn.training import TrainConfig
 
-        return TrainConfig(lr=self.lr, momentum=self.momentum, weight_decay=self.weight_decay,
+        return TrainConfig(lr=self.lr, lr_schedule=self._training_setting("lr_schedule"),
+                           momentum=self.momentum, weight_decay=self.weight_decay,
                            batch_size=int(self.batch_size), alpha=self.alpha,
                            loss_reduction=self.loss_reduction, dropout=self.dropout,
                            epochs=int(self.epochs), max_minutes=float(self.max_minutes),

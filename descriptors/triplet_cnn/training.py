@@ -46,6 +46,7 @@ from shapebench.geometry.shape import Shape
 logger = logging.getLogger(__name__)
 
 SELECT_BY = ("val_accuracy", "val_loss", "val_top50")
+LR_SCHEDULES = ("constant", "cosine")
 
 
 def select_device(device: str = "auto") -> torch.device:
@@ -83,6 +84,7 @@ class TrainConfig:
     """
 
     lr: float = 0.01
+    lr_schedule: str = "constant"  # or "cosine" (see scheduled_lr; not in the paper)
     momentum: float = 0.9
     weight_decay: float = 5e-4
     batch_size: int = 64
@@ -103,6 +105,23 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+def scheduled_lr(config: TrainConfig, step: int, total_steps: int, elapsed_s: float) -> float:
+    """The learning rate of the next step.
+
+    ``"constant"`` (the paper): ``config.lr`` throughout. ``"cosine"``: ``config.lr *
+    0.5 * (1 + cos(pi * p))`` where the progress ``p`` is the larger of the fraction of
+    steps done and the fraction of the wall-clock budget used, so the rate reaches zero
+    whichever limit ends the run.
+    """
+    if config.lr_schedule == "constant":
+        return float(config.lr)
+    p = step / max(total_steps, 1)
+    if config.max_minutes and config.max_minutes > 0:
+        p = max(p, elapsed_s / (60.0 * config.max_minutes))
+    p = min(max(p, 0.0), 1.0)
+    return float(config.lr) * 0.5 * (1.0 + math.cos(math.pi * p))
 
 
 # -- the feature bank ----------------------------------------------------------------------
@@ -289,6 +308,8 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
     """
     if config.select_by not in SELECT_BY:
         raise ValueError(f"select_by must be one of {SELECT_BY}, got {config.select_by!r}")
+    if config.lr_schedule not in LR_SCHEDULES:
+        raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {config.lr_schedule!r}")
     if config.num_threads:
         torch.set_num_threads(int(config.num_threads))
     device = select_device(config.device)
@@ -326,6 +347,7 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
         nonlocal best_score, best_state, best_row, running, running_n
         row: dict[str, Any] = {"step": step, "epoch": epoch, "triplets_seen": seen,
                                "train_loss": running / running_n if running_n else None,
+                               "lr": optimizer.param_groups[0]["lr"],
                                "elapsed_s": time.perf_counter() - t0}
         running, running_n = 0.0, 0
         if val_bank_t is not None and val_index is not None and len(val_index):
@@ -365,6 +387,9 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
                 z = step_fn_model(x)
             za, zp, zn = torch.chunk(z.float(), 3, dim=0)
             loss = triplet_loss(za, zp, zn, config.alpha, config.loss_reduction)
+            lr = scheduled_lr(config, step, total_steps, time.perf_counter() - t0)
+            for group in optimizer.param_groups:
+                group["lr"] = lr
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
