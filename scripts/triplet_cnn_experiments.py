@@ -418,7 +418,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--minutes", type=float, default=15.0)
     p.add_argument("--amp", default="off")
-    p.add_argument("--lr", type=float, default=0.01)
+    p.add_argument("--lr", type=float, default=None, help="default: the recipe's")
     p.add_argument("--lr-schedule", default=None, help="constant or cosine; default: the recipe's")
     p.add_argument("--dropout", type=float, default=0.0)
     p.add_argument("--select-by", default="val_top50")

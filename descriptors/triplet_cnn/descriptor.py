@@ -47,8 +47,10 @@ CHECKPOINT_FORMAT = 1
 
 #: Training settings that belong to a named recipe (used where the parameter is None).
 TRAINING_DEFAULTS: dict[str, dict[str, Any]] = {
-    "paper": {"across_negatives": "random", "l2_normalize": False, "lr_schedule": "constant"},
-    "improved": {"across_negatives": "mixed", "l2_normalize": False, "lr_schedule": "constant"},
+    "paper": {"across_negatives": "random", "l2_normalize": False, "lr_schedule": "constant",
+              "lr": 0.01},
+    "improved": {"across_negatives": "ring", "l2_normalize": False, "lr_schedule": "cosine",
+                 "lr": 0.02},
 }
 
 
@@ -71,7 +73,7 @@ class TripletCNNDescriptor(Descriptor):
         Negatives of the across-shape strategy: the paper's random vertex, or one in the
         ring ``(R, 4R]`` around the positive (hard negatives), or half each
         (:mod:`shapebench.descriptors.triplet_cnn.triplets`). ``None``: the recipe's
-        choice (:data:`TRAINING_DEFAULTS`: ``"random"`` for ``paper``, ``"mixed"`` for
+        choice (:data:`TRAINING_DEFAULTS`: ``"random"`` for ``paper``, ``"ring"`` for
         ``improved``).
     n_val_triplets : int
         Validation triplets (same strategies, on the validation shapes).
@@ -80,8 +82,11 @@ class TripletCNNDescriptor(Descriptor):
         ``val_shapes`` (at least one shape, if there are four or more).
     epochs, max_minutes : int, float
         Training limits (whichever comes first).
-    lr, momentum, weight_decay, batch_size, alpha : float, float, float, int, float
-        SGD and loss settings (0.01, 0.9, 5e-4, 64, 0.5).
+    lr : float or None
+        SGD learning rate; ``None``: the recipe's (0.01, the paper's, for ``paper``;
+        0.02 for ``improved``).
+    momentum, weight_decay, batch_size, alpha : float, float, int, float
+        SGD and loss settings (0.9, 5e-4, 64, 0.5).
     lr_schedule : {"constant", "cosine"} or None
         The paper's constant rate, or a cosine decay to zero over the epoch or
         wall-clock budget (:func:`~shapebench.descriptors.triplet_cnn.training.scheduled_lr`);
@@ -129,7 +134,7 @@ class TripletCNNDescriptor(Descriptor):
                  r_pos: float = 0.02, r_neg: float = 0.04, across_negatives: str | None = None,
                  n_val_triplets: int = 20_000,
                  val_fraction: float = 0.15, epochs: int = 10, max_minutes: float = 30.0,
-                 lr: float = 0.01, lr_schedule: str | None = None, momentum: float = 0.9,
+                 lr: float | None = None, lr_schedule: str | None = None, momentum: float = 0.9,
                  weight_decay: float = 5e-4, batch_size: int = 64, alpha: float = 0.5, dropout: float = 0.0,
                  l2_normalize: bool | None = None,
                  loss_reduction: str = "mean", select_by: str = "val_accuracy",
@@ -198,7 +203,8 @@ class TripletCNNDescriptor(Descriptor):
     def train_config(self):
         from shapebench.descriptors.triplet_cnn.training import TrainConfig
 
-        return TrainConfig(lr=self.lr, lr_schedule=self._training_setting("lr_schedule"),
+        return TrainConfig(lr=float(self._training_setting("lr")),
+                           lr_schedule=self._training_setting("lr_schedule"),
                            momentum=self.momentum, weight_decay=self.weight_decay,
                            batch_size=int(self.batch_size), alpha=self.alpha,
                            loss_reduction=self.loss_reduction, dropout=self.dropout,

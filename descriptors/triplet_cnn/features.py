@@ -47,8 +47,12 @@ Recipes (:data:`RECIPES`)
 ``improved``
     Same construction, chosen on the FAUST_r validation split (see docs/triplet_cnn.md):
     16 heat-trace-scaled HKS samples and 16 WKS samples (log, z-scored with training
-    statistics), quantile bin edges, radii adapted to the surface (balls holding
-    fixed fractions of the area), per-pixel z-scored input.
+    statistics), quantile bin edges with soft (linear) binning, radii adapted to the
+    surface (balls holding 0, 0.4%, 1.6% and 6.4% of the area: the first is the point
+    itself), the covariance taken about zero (it keeps the region's mean signature),
+    histograms and covariances as two channels of a 2 x 64 x 64 image instead of their
+    sum, per-pixel z-scored input. Trained with ring negatives across shapes and a
+    cosine learning-rate decay from 0.02 (``TRAINING_DEFAULTS`` of the descriptor).
 """
 
 from __future__ import annotations
@@ -197,11 +201,12 @@ RECIPES: dict[str, FeatureRecipe] = {
         signature=(("hks_range", 16), ("wks", 16)),
         log_signature=True,
         standardize=True,
-        radii=(0.001, 0.005, 0.02, 0.08),
+        radii=(0.0, 0.004, 0.016, 0.064),
         radius_mode="area",
         bin_edges="quantile",
         soft_bins=True,
         cov_center="zero",
+        layout="channels",
         input_norm="pixel",
     ),
 }

@@ -59,7 +59,8 @@ def test_shape_and_histogram_columns(fitted, humans):
     spectrum = compute_spectrum(pose1.shape, k=recipe.k_eigs)
     rows = np.arange(0, pose1.shape.n_vertices, 7)
     out = F.features_from_spectrum(spectrum, recipe, norm, rows=rows, parts=True)
-    assert out["image"].shape == (rows.size, 64, 64) and out["image"].dtype == np.float32
+    assert out["image"].shape == (rows.size, *recipe.image_shape)
+    assert out["image"].dtype == np.float32
     assert np.isfinite(out["image"]).all()
     # M_his[b, q]: column q is the histogram of sample q, a probability distribution
     assert out["his"].shape == (rows.size, 4, 32, 32)
@@ -69,6 +70,12 @@ def test_shape_and_histogram_columns(fitted, humans):
     count = out["count"]
     assert (count[:, 0] >= 1).all() and (np.diff(count, axis=1) >= 0).all()
     # the tiles are eq. 2 of regions 1..4 in the order [[1, 2], [3, 4]]
+    # (the two-channel layout is tested in test_two_channel_layout_...)
+    if recipe.layout != "sum":
+        recipe = F.with_overrides(recipe, layout="sum")
+        norm = F.fit_normalisation([spectrum], recipe, n_points=50, seed=0)
+        out = F.features_from_spectrum(spectrum, recipe, norm, rows=rows, parts=True)
+        assert out["image"].shape == (rows.size, 64, 64)
     loc = (recipe.his_weight * out["his"]
            + (1 - recipe.his_weight) * norm.cov_scale * out["cov"])
     raw = out["image"] * norm.pixel_std + norm.pixel_mean
@@ -222,7 +229,8 @@ def test_stored_features_come_back_from_the_cache(fitted, humans, tmp_path):
 
 
 def test_two_channel_layout_keeps_histograms_and_covariances_apart(humans):
-    recipe = F.with_overrides("improved", layout="channels")
+    recipe = F.get_recipe("improved")
+    assert recipe.layout == "channels"
     assert recipe.n_channels == 2 and recipe.image_shape == (2, 64, 64)
     train, pose1, _ = humans
     spectra = [compute_spectrum(r.shape, k=recipe.k_eigs) for r in train]

@@ -98,3 +98,9 @@ def test_optional_unit_length_output_adds_no_parameters():
     z = cnn(torch.randn(6, 1, 64, 64))
     assert z.shape == (6, 160)
     assert torch.allclose(z.norm(dim=1), torch.ones(6), atol=1e-5)
+
+
+def test_two_channel_input_only_widens_the_first_layer():
+    cnn = DescriptorCNN(in_channels=2).eval()
+    assert count_parameters(cnn) == 25_500 + 20 * 9  # conv1 gains one 3 x 3 filter per output
+    assert cnn(torch.randn(3, 2, 64, 64)).shape == (3, 160)
