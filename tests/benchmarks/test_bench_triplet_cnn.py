@@ -55,7 +55,7 @@ def mesh(data_root):
 def _descriptor(recipe: str, mesh) -> TripletCNNDescriptor:
     desc = TripletCNNDescriptor(recipe=recipe, device="cpu", num_threads=1)
     r = F.get_recipe(recipe)
-    desc.model_ = DescriptorCNN().eval()
+    desc.model_ = DescriptorCNN(in_channels=r.n_channels).eval()
     desc.norm_ = F.fit_normalisation([F.shape_spectrum(mesh, r)], r, n_points=50)
     desc.recipe_ = r.to_dict()
     desc.history_, desc.train_info_ = [], {}
@@ -95,13 +95,17 @@ def test_features_of_all_vertices(benchmark, mesh):
     assert cpu < FEATURES_SECONDS_GOAL
 
 
+@pytest.mark.parametrize("channels", [1, 2])
 @pytest.mark.parametrize("amp", ["off", "bf16"])
-def test_training_throughput(benchmark, amp):
-    """One SGD step on 64 triplets (192 images), channels-last; prints triplets/s."""
+def test_training_throughput(benchmark, amp, channels):
+    """One SGD step on 64 triplets (192 images), channels-last; prints triplets/s.
+
+    ``channels=1``: the paper's input; ``2``: the ``improved`` recipe's.
+    """
     torch.set_num_threads(1)
-    x = torch.rand(192, 1, 64, 64, generator=torch.Generator().manual_seed(0))
+    x = torch.rand(192, channels, 64, 64, generator=torch.Generator().manual_seed(0))
     torch.manual_seed(0)
-    net = TripletNetwork().to(memory_format=torch.channels_last)
+    net = TripletNetwork(in_channels=channels).to(memory_format=torch.channels_last)
     opt = torch.optim.SGD(net.parameters(), lr=0.01, momentum=0.9, weight_decay=5e-4)
     xc = x.contiguous(memory_format=torch.channels_last)
     losses = []
@@ -119,6 +123,7 @@ def test_training_throughput(benchmark, amp):
     cpu = time.process_time()
     benchmark.pedantic(step, rounds=10, iterations=1)
     cpu = (time.process_time() - cpu) / 10
-    print(f"\ntraining step, amp={amp}: {64 / cpu:.0f} triplets/s (CPU time, 1 thread), "
+    print(f"\ntraining step, {channels} channel(s), amp={amp}: {64 / cpu:.0f} triplets/s "
+          "(CPU time, 1 thread), "
           f"{64 / benchmark.stats.stats.mean:.0f} triplets/s (wall)")
     assert np.isfinite(losses).all()
