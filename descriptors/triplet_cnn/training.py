@@ -178,9 +178,7 @@ def embed(cnn: torch.nn.Module, images: np.ndarray | torch.Tensor, batch_size: i
     cnn.eval()
     if channels_last:
         cnn.to(memory_format=torch.channels_last)
-    x_all = torch.as_tensor(images)
-    if x_all.ndim == 3:
-        x_all = x_all[:, None]
+    x_all = _with_channels(torch.as_tensor(images))
     outs = []
     for start in range(0, x_all.shape[0], batch_size):
         x = x_all[start:start + batch_size].to(device=device, dtype=torch.float32)

@@ -108,13 +108,16 @@ def test_ring_negatives_of_the_across_strategy_obey_the_radius_rule(sphere_pair)
                                 max_distance=lambda i: D, r_neg=0.04)
     assert len(out) == 300
     R = 0.04 * D
-    for b in (0, 1):
+    checked = 0
+    for b in np.unique(out.shape[:, 1]):  # every triplet, whichever shape it targets
         rows = out.vertex[out.shape[:, 1] == b]
+        checked += len(rows)
         V = shapes[b].vertices
         d3 = np.linalg.norm(V[rows[:, 2]] - V[rows[:, 1]], axis=1)
         assert ((d3 > R) & (d3 <= 4 * R)).all()
         geo = GeodesicSolver(shapes[b], "fmm").distances(rows[:20, 1]).distances
         assert (geo[np.arange(20), rows[:20, 2]] > R).all()  # geodesic >= straight line
+    assert checked == 300
     with pytest.raises(ValueError, match="needs the shapes"):
         across_shape_triplets(fps, corr, [s.n_vertices for s in shapes], 10,
                               np.random.default_rng(0), negatives="ring")
