@@ -1,16 +1,24 @@
 """``shapebench descriptors new``: the written plugin package works once pip-installed.
 
-The install test builds a throw-away virtual environment (``--system-site-packages``,
-so it sees numpy, shapebench ... without downloading anything) and installs the
-scaffolded packages there with ``pip install --no-deps --no-build-isolation -e``; the
-shared environment is never modified.
+The install test builds a throw-away virtual environment that sees the running
+interpreter's own site-packages (numpy, shapebench ... without downloading anything) and
+installs the scaffolded packages there with ``pip install --no-deps --no-build-isolation
+-e``; the shared environment is never modified.
+
+``venv --system-site-packages`` is not enough for that: when the tests run in a virtual
+environment (README's install), the nested one would see the *base* interpreter's
+site-packages, not the environment the tests run in. So the nested environment gets a
+``.pth`` file that adds every site-packages directory of the running interpreter with
+``site.addsitedir`` (which also processes their ``.pth`` files: editable installs).
 """
 
 from __future__ import annotations
 
 import os
+import site
 import subprocess
 import sys
+import sysconfig
 
 import numpy as np
 import pytest
@@ -85,13 +93,35 @@ def _run(args, **kwargs) -> subprocess.CompletedProcess:
     return proc
 
 
+def _nested_venv(venv) -> str:
+    """A venv at ``venv`` that sees this interpreter's packages; returns its python."""
+    _run([sys.executable, "-m", "venv", "--without-pip", str(venv)])
+    python = str(venv / "bin" / "python")
+    nested_site = _run([python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"])
+    outer = [sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"], *site.getsitepackages()]
+    if site.ENABLE_USER_SITE:
+        outer.append(site.getusersitepackages())
+    dirs = list(dict.fromkeys(d for d in outer if os.path.isdir(d)))
+    line = "import site; " + "; ".join(f"site.addsitedir({d!r})" for d in dirs) + "\n"
+    with open(os.path.join(nested_site.stdout.strip(), "_outer_env.pth"), "w") as f:
+        f.write(line)
+    return python
+
+
+def test_nested_venv_sees_this_environment(tmp_path):
+    """The helper works from a venv too (the README's install), not only a base python."""
+    python = _nested_venv(tmp_path / "venv")
+    proc = _run([python, "-c", "import shapebench, setuptools, pip; print(shapebench.__file__)"])
+    import shapebench
+
+    assert proc.stdout.strip() == shapebench.__file__
+
+
 @pytest.mark.slow
 def test_scaffold_install_list_check_compute(tmp_path):
     plain = scaffold_plugin("sbtoy_plain", tmp_path / "src")
     learned = scaffold_plugin("sbtoy_learned", tmp_path / "src", learned=True)
-    venv = tmp_path / "venv"
-    _run([sys.executable, "-m", "venv", "--system-site-packages", "--without-pip", str(venv)])
-    python = str(venv / "bin" / "python")
+    python = _nested_venv(tmp_path / "venv")
     _run([python, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
           "-e", str(plain), "-e", str(learned)])
 
