@@ -6,15 +6,23 @@ and unreferenced vertices. Nothing is merged, cleaned or reordered.
 
 Backends
 --------
-* Plain ASCII OFF is parsed with numpy (``np.loadtxt`` on the vertex and face blocks).
+Every file is first parsed by the project's own reader, which checks counts against the
+file size and every face index against the vertices *before* allocating anything or
+calling native code (a malformed OBJ once segfaulted pymeshlab; a 188-byte PLY header
+once asked for 8 GB):
+
+* ASCII OFF is parsed with numpy (``np.loadtxt`` on the vertex and face blocks).
   On a 4,999-vertex FAUST_r mesh (``tr_reg_000.off``) it took 7.6 ms against 16.9 ms for
-  pymeshlab (and 20.6 ms against 43.2 ms on a busy machine), so it is the default for
-  ``.off`` (``backend="auto"``); ``backend="pymeshlab"`` is kept for comparison.
-* PLY (ASCII or binary) and OBJ go through pymeshlab. Its vertex count is checked against
-  the count the file declares (PLY header / OBJ ``v`` lines); a mismatch is an error
-  rather than a silently renumbered mesh. pymeshlab silently drops OBJ faces that refer
-  to missing vertices, so its face count is checked against the file's too.
+  pymeshlab (and 20.6 ms against 43.2 ms on a busy machine).
+* PLY (ASCII and binary): :mod:`shapebench.geometry.ply`.
+* OBJ (``v``/``f``, relative indices per the OBJ spec): :mod:`shapebench.geometry.obj`.
+* ``backend="pymeshlab"`` re-reads a file the project's reader accepted with pymeshlab
+  (kept for comparison); its vertex and face counts are checked against the file's, so a
+  silently renumbered mesh or dropped face is an error.
 * ``.vert``/``.tri`` (TOSCA): whitespace-separated coordinates, and 1-based triangles.
+
+One policy for every format: a face that repeats a vertex index is kept, and
+:func:`~shapebench.geometry.validate.validate_mesh` reports it as degenerate.
 
 Polygons (faces with more than three vertices) are split into a fan of triangles
 ``(v0, v_i, v_{i+1})`` with a logged warning naming the file when ``triangulate=True``,
@@ -80,8 +88,8 @@ def read_mesh(
         Fan-triangulate polygonal faces (with a logged warning); if False, a file with
         polygons raises :class:`MeshFormatError`.
     backend : {"auto", "numpy", "pymeshlab"}
-        How to parse ``.off`` files: ``"auto"`` and ``"numpy"`` use the fast numpy parser,
-        ``"pymeshlab"`` uses pymeshlab. PLY and OBJ always use pymeshlab.
+        ``"auto"`` and ``"numpy"`` use the project's readers; ``"pymeshlab"`` re-reads the
+        file with pymeshlab after the project's reader has checked it.
 
     Returns
     -------
@@ -108,9 +116,8 @@ def read_mesh(
     if not path.is_file():
         raise _fail(path, "file not found")
 
-    if suffix == ".off" and backend != "pymeshlab":
-        vertices, faces = _read_off_numpy(path, triangulate)
-    else:
+    vertices, faces = _read_checked(path, suffix, triangulate)
+    if backend == "pymeshlab":  # only ever handed a file the project's reader accepted
         vertices, faces = _read_pymeshlab(path, triangulate)
     _check_indices(path, faces, vertices.shape[0])
     return _finish(path, vertices, faces, validate)
@@ -183,6 +190,19 @@ def write_mesh(path: str | Path, shape: Shape) -> None:
 # -- helpers shared by the readers -------------------------------------------------------
 
 
+def _read_checked(path: Path, suffix: str, triangulate: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The project's own parser for ``suffix``: checks every count and index first."""
+    if suffix == ".off":
+        return _read_off_numpy(path, triangulate)
+    if suffix == ".ply":
+        from shapebench.geometry.ply import read_ply
+
+        return read_ply(path, triangulate)
+    from shapebench.geometry.obj import read_obj
+
+    return read_obj(path, triangulate)
+
+
 def _finish(path: Path, vertices: np.ndarray, faces: np.ndarray, validate: bool) -> Shape:
     shape = Shape(vertices, faces, name=path.stem, source=str(path))
     if validate:
@@ -233,6 +253,16 @@ def _content_lines(text: str) -> tuple[list[str], Sequence[int]]:
             lines.append(line)
             numbers.append(number)
     return lines, numbers
+
+
+def _face_array(path: Path, triangles: list[tuple[int, int, int]]) -> np.ndarray:
+    """``(m, 3) int64`` triangles; an index beyond 64 bits is an error naming the face."""
+    try:
+        return np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    except OverflowError:
+        row = next(i for i, t in enumerate(triangles) if any(abs(v) >= 2**63 for v in t))
+        raise _fail(path, f"face {row} has a vertex index that does not fit in 64 bits "
+                          f"({max(triangles[row], key=abs)})") from None
 
 
 def _fan(polygon: list[int] | np.ndarray) -> list[tuple[int, int, int]]:
@@ -362,7 +392,7 @@ def _off_faces_by_line(path: Path, lines: list[str], numbers: Sequence[int],
         triangles.extend(_fan(polygon))
     if n_polygons:
         _polygon_message(path, n_polygons, len(lines), triangulate)
-    return np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    return _face_array(path, triangles)
 
 
 def _is_int(token: str) -> bool:

@@ -292,15 +292,16 @@ def test_format_error_is_value_error():
                       "property float y\nproperty float z\nelement face 1\n"
                       "property list uchar int vertex_indices\nend_header\n"
                       "0 0 0\n1 0 0\n0 1 0\n3 0 1 5\n",
-         r"pymeshlab could not read the file.*Bad vertex index"),
-        # pymeshlab silently drops this face; the face count check catches it
+         r"face 0 \[0, 1, 5\] refers to a vertex outside 0..2"),
+        # pymeshlab used to drop this face silently
         ("index.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\nf 1 2 7\n",
-         r"wrong counts: the file has 2 faces but pymeshlab kept 1"),
+         r"line 5: face 1 refers to vertex 7 but the file defines only 3 vertices"),
         ("short.ply", "ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\n"
                       "property float y\nproperty float z\nelement face 1\n"
                       "property list uchar int vertex_indices\nend_header\n"
                       "0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n",
-         r"pymeshlab could not read the file.*Unexpected EOF"),
+         r"wrong counts: the header declares 4 vertex, 1 face elements, which need at "
+         r"least 5 lines after the header, but the file has 4"),
     ],
 )
 def test_bad_ply_obj_files(tmp_path, name, text, problem):
