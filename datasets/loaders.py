@@ -187,7 +187,9 @@ def read_shape(path: Path, validate: bool = True, cache: Any = None) -> Shape:
 
     arrays = store.get_or_compute("datasets/mesh", digest,
                                   {"suffix": path.suffix.lower(), "validate": validate},
-                                  READ_CACHE_VERSION, compute, required=("vertices", "faces"),
+                                  READ_CACHE_VERSION, compute,
+                                  required={"vertices": ((None, 3), np.float64),
+                                            "faces": ((None, 3), np.int64)},
                                   meta={"path": str(path)})
     return Shape(arrays["vertices"], arrays["faces"], name=path.stem, source=str(path))
 

@@ -160,5 +160,6 @@ class Descriptor:
         store = resolve_cache(cache)
         arrays = store.get_or_compute(
             f"descriptor/{self.info.name}", shape.hash, self.cache_params(), self.info.version,
-            lambda: {"descriptor": self.compute(shape)}, required=("descriptor",))
+            lambda: {"descriptor": self.compute(shape)},
+            required={"descriptor": ((shape.n_vertices, None), "f")})
         return np.asarray(arrays["descriptor"], dtype=np.float32)

@@ -4,7 +4,9 @@ Entries are ``.npz`` archives of named arrays (plus a small JSON blob of metadat
 Writes are atomic (write to a temporary file in the same folder, then ``os.replace``),
 so a killed process never leaves a half-written entry under the final name. An entry
 that cannot be read (truncated, corrupt, missing arrays) is logged, deleted and
-recomputed.
+recomputed. An entry whose arrays do not have the shape and dtype the caller asked for
+(``required`` given as a mapping of :data:`ArraySpec`) is a miss, recomputed and
+overwritten: a planted or stale entry never reaches the caller.
 
 Location: ``$SHAPEBENCH_CACHE`` if set, else the user cache directory from
 platformdirs (``~/.cache/shapebench`` on Linux). ``SHAPEBENCH_CACHE=off`` disables it.
@@ -34,6 +36,41 @@ import numpy as np
 logger = logging.getLogger(__name__)
 
 _META_KEY = "__meta_json__"
+
+#: What an array must look like: ``(shape, dtype)``. ``shape`` is a tuple of ints, with
+#: ``None`` for any length (its length fixes ``ndim``), or ``None`` for any shape; ``dtype``
+#: is a numpy dtype, a one-letter kind (``"f"``, ``"i"``, ``"u"``), or ``None`` for any.
+ArraySpec = tuple[tuple[int | None, ...] | None, Any]
+
+
+def check_arrays(arrays: Mapping[str, np.ndarray],
+                 required: tuple[str, ...] | Mapping[str, ArraySpec]) -> list[str]:
+    """Problems of ``arrays`` against ``required`` (names, or names -> :data:`ArraySpec`).
+
+    Returns
+    -------
+    list of str
+        One line per missing array or wrong shape/dtype; empty when everything matches.
+    """
+    specs = required if isinstance(required, Mapping) else dict.fromkeys(required, (None, None))
+    problems = []
+    for name, (shape, dtype) in specs.items():
+        if name not in arrays:
+            problems.append(f"{name} is missing")
+            continue
+        array = arrays[name]
+        if shape is not None and (array.ndim != len(shape) or any(
+                want is not None and got != want for got, want in zip(array.shape, shape,
+                                                                      strict=True))):
+            wanted = ", ".join("*" if s is None else str(s) for s in shape)
+            problems.append(f"{name} has shape {array.shape}, expected ({wanted}"
+                            f"{',' if len(shape) == 1 else ''})")
+        if dtype is not None:
+            ok = (array.dtype.kind == dtype if isinstance(dtype, str) and len(dtype) == 1
+                  else array.dtype == np.dtype(dtype))
+            if not ok:
+                problems.append(f"{name} has dtype {array.dtype}, expected {dtype}")
+    return problems
 
 
 def default_cache_dir() -> Path | None:
@@ -158,7 +195,7 @@ class Cache:
         params: Mapping[str, Any] | None,
         version: int | str,
         compute: Callable[[], Mapping[str, np.ndarray]],
-        required: tuple[str, ...] = (),
+        required: tuple[str, ...] | Mapping[str, ArraySpec] = (),
         meta: Mapping | None = None,
     ) -> dict[str, np.ndarray]:
         """Return the cached arrays for this key, computing and storing them if needed.
@@ -175,8 +212,10 @@ class Cache:
             Bump when the computation changes.
         compute : callable
             Returns a mapping of name -> array.
-        required : tuple of str
-            Array names an entry must have to count as valid.
+        required : tuple of str, or mapping of str to ArraySpec
+            Array names an entry must have to count as valid, or names mapped to the
+            ``(shape, dtype)`` each must have (see :func:`check_arrays`); an entry that
+            does not match is a miss.
         meta : mapping, optional
             Stored next to the arrays (for provenance).
         """
@@ -184,11 +223,12 @@ class Cache:
         hit = self.load(key)
         if hit is not None:
             arrays, _ = hit
-            missing = [name for name in required if name not in arrays]
-            if not missing:
+            problems = check_arrays(arrays, required)
+            if not problems:
                 logger.debug("cache hit %s", key)
                 return arrays
-            logger.warning("cache entry %s lacks %s: recomputing", key, missing)
+            logger.warning("cache entry %s does not match the request (%s): recomputing",
+                           key, "; ".join(problems))
         arrays = {name: np.asarray(value) for name, value in compute().items()}
         self.store(key, arrays, {"kind": kind, "hash": content_hash, "params": params,
                                  "version": version, **dict(meta or {})})

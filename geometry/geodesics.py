@@ -322,12 +322,8 @@ def all_pairs(shape: Shape, method: str = "fmm", block_size: int = 256,
               **solver.params}
     arrays = resolve_cache(cache).get_or_compute(
         "geodesics/all_pairs", shape.hash, params, GEODESICS_VERSION, compute,
-        required=("distances",))
-    D = arrays["distances"]
-    if D.shape != (n, n) or D.dtype != np.float32:
-        raise ValueError(f"cached geodesic matrix for {shape.name!r} has shape {D.shape} "
-                         f"and dtype {D.dtype}; expected ({n}, {n}) float32")
-    return D
+        required={"distances": ((n, n), np.float32)})
+    return arrays["distances"]
 
 
 def geodesic_diameter(shape: Shape, method: str = "fmm", exact: bool = False,

@@ -176,7 +176,9 @@ def compute_spectrum(shape: Shape, k: int = 200, laplacian_kind: str = "cotan",
 
     arrays = store.get_or_compute(
         "spectrum", shape.hash, {"k": k, "laplacian": laplacian_kind, "sigma": sigma},
-        SPECTRUM_VERSION, compute, required=("evals", "evecs", "mass", "solver"))
+        SPECTRUM_VERSION, compute,
+        required={"evals": ((None,), "f"), "evecs": ((shape.n_vertices, None), "f"),
+                  "mass": ((shape.n_vertices,), "f"), "solver": ((None,), np.uint8)})
     solver = bytes(arrays["solver"]).decode()
     return Spectrum(arrays["evals"], arrays["evecs"], arrays["mass"], laplacian_kind, solver,
                     shape.hash)

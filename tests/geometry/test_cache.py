@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from shapebench.geometry import geodesics, spectrum
-from shapebench.geometry.cache import Cache, make_key, resolve_cache
+from shapebench.geometry.cache import Cache, check_arrays, make_key, resolve_cache
 from shapebench.geometry.geodesics import all_pairs
 from shapebench.geometry.primitives import icosphere
 from shapebench.geometry.spectrum import compute_spectrum
@@ -119,7 +119,39 @@ def test_entry_missing_arrays_is_recomputed(tmp_path, caplog):
     with caplog.at_level(logging.WARNING):
         out = cache.get_or_compute("thing", "abc", {"p": 1}, 1, compute, required=("x", "y"))
     assert calls == [1] and set(out) == {"x", "y"}
-    assert "lacks" in caplog.text
+    assert "y is missing" in caplog.text
+
+
+def test_planted_descriptor_entry_of_wrong_shape_is_a_miss(tmp_path, caplog):
+    """Probe 7: a (3, 7) all-NaN entry under the right key was returned for a 12-vertex mesh."""
+    from shapebench.descriptors.registry import make_descriptor
+    from shapebench.geometry.primitives import icosphere
+
+    mesh = icosphere(0)
+    descriptor = make_descriptor("hks")
+    cache = Cache(tmp_path)
+    key = make_key(f"descriptor/{descriptor.info.name}", mesh.hash, descriptor.cache_params(),
+                   descriptor.info.version)
+    cache.store(key, {"descriptor": np.full((3, 7), np.nan, dtype=np.float32)})
+    with caplog.at_level(logging.WARNING):
+        out = descriptor.compute_cached(mesh, cache=cache)
+    assert out.shape[0] == mesh.n_vertices and np.isfinite(out).all()
+    assert "descriptor has shape (3, 7), expected (12, *)" in caplog.text
+    # the bad entry was overwritten: the next call is a clean hit
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        np.testing.assert_array_equal(descriptor.compute_cached(mesh, cache=cache), out)
+    assert "does not match" not in caplog.text
+
+
+def test_check_arrays_shapes_and_dtypes():
+    arrays = {"a": np.zeros((4, 3)), "b": np.zeros(5, dtype=np.int32)}
+    assert check_arrays(arrays, {"a": ((4, None), "f"), "b": ((None,), np.int32)}) == []
+    assert check_arrays(arrays, {"a": ((4, 3, 1), None)}) == [
+        "a has shape (4, 3), expected (4, 3, 1)"]
+    assert check_arrays(arrays, {"b": (None, np.int64), "c": (None, None)}) == [
+        "b has dtype int32, expected <class 'numpy.int64'>", "c is missing"]
+    assert check_arrays(arrays, {"b": ((5,), "f")}) == ["b has dtype int32, expected f"]
 
 
 def test_keys_and_disabled_cache(tmp_path):
