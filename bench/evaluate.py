@@ -67,6 +67,26 @@ def _load_fitted(cls, params: dict, path: Path):
     return result if result is not None else instance
 
 
+def load_fitted_model(cls, params: dict, folder: Path, info: dict):
+    """The model a ``fit.json`` names, confined to its folder and checked against its hash.
+
+    ``info["model_file"]`` must be a relative name inside ``folder`` (the fit's folder in
+    the run directory); the loaded model's ``weights_hash()`` must equal the recorded
+    ``info["weights_hash"]``, so a swapped or edited model file is refused.
+    """
+    from shapebench.paths import confined_path
+
+    where = f"{folder / 'fit.json'}: model_file"
+    path = confined_path(folder, info.get("model_file", "model"), where)
+    model = _load_fitted(cls, params, path)
+    recorded = info.get("weights_hash")
+    if recorded is not None and model.weights_hash() != recorded:
+        raise ValueError(f"{path}: the model's weights hash {model.weights_hash()} differs from "
+                         f"the {recorded} recorded in {folder / 'fit.json'}; the model file was "
+                         "replaced or edited (delete the folder to refit)")
+    return model
+
+
 def execute_fit(config_dict: dict, fit: dict, run_dir: str, overwrite: bool = False) -> dict:
     """Fit one learned descriptor on its training split and save it under ``models/``."""
     from shapebench.descriptors.registry import make_descriptor
@@ -120,7 +140,7 @@ def build_descriptor(config: BenchmarkConfig, dataset_spec: DatasetSpec, desc_sp
                 execute_fit(config.to_dict(), {"dataset": fit.dataset, "descriptor": fit.descriptor,
                                                "fit_id": fit.fit_id}, str(run_dir))
             info = json.loads((folder / "fit.json").read_text())
-            return _load_fitted(cls, desc_spec.params, folder / info.get("model_file", "model")), info
+            return load_fitted_model(cls, desc_spec.params, folder, info), info
     raise RuntimeError(f"no fit planned for {desc_spec.label} on {source.label}")
 
 

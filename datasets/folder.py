@@ -195,7 +195,10 @@ def load_folder(root: str | os.PathLike | None = None, *, name: str | None = Non
     if pairs_name is None and (folder / "test_pairs.txt").is_file():
         pairs_name = "test_pairs.txt"
     if pairs_name:
-        pairs = published_pairs(folder / pairs_name, names)
+        from shapebench.paths import confined_path
+
+        pairs_path = confined_path(folder, pairs_name, f"{folder}: pairs_file", DatasetError)
+        pairs = published_pairs(pairs_path, names)
 
     info = {"loader": "folder", "ground_truth": mode,
             **{k: options[k] for k in ("index_base", "vts_semantics", "template_size",

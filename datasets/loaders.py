@@ -340,8 +340,9 @@ def published_pairs(path: Path, known: Iterable[str]) -> tuple[tuple[str, str], 
     for number, (a, b) in enumerate(pairs, start=1):
         for name in (a, b):
             if name not in names:
-                raise DatasetError(f"{path}: pair {number} ({a}, {b}) names shape {name!r}, "
-                                   "which the dataset does not have")
+                shown = repr(name) if re.fullmatch(r"[\w.+-]{1,64}", name) else "a name"
+                raise DatasetError(f"{path}: pair {number} names shape {shown}, which the "
+                                   "dataset does not have")
     return tuple(pairs)
 
 

@@ -143,6 +143,8 @@ def read_pairs(path: str | Path) -> list[tuple[str, str]]:
         text = path.read_text()
     except FileNotFoundError:
         raise DatasetError(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DatasetError(f"{path}: cannot read the pair list ({type(exc).__name__})") from None
     pairs: list[tuple[str, str]] = []
     for number, line in enumerate(text.splitlines(), start=1):
         stripped = line.strip()
@@ -151,6 +153,6 @@ def read_pairs(path: str | Path) -> list[tuple[str, str]]:
         fields = stripped.split()
         if len(fields) != 2:
             raise DatasetError(f"{path}, line {number}: expected two shape names, "
-                               f"got {stripped!r}")
+                               f"got {len(fields)} fields")
         pairs.append((fields[0], fields[1]))
     return pairs

@@ -240,7 +240,7 @@ def test_faust_r_vts_of_wrong_length(faust_r_root):
 def test_faust_r_missing_mesh_and_unknown_pair(faust_r_root):
     data, folder, _ = faust_r_root
     (folder / "test_pairs.txt").write_text("tr_reg_000\ttr_reg_099\n")
-    with pytest.raises(DatasetError, match=r"test_pairs\.txt: pair 1 .* names shape "
+    with pytest.raises(DatasetError, match=r"test_pairs\.txt: pair 1 names shape "
                                            r"'tr_reg_099'"):
         load_dataset("faust_r", root=folder, progress=False)
     with pytest.raises(DatasetError, match=r"faust_r: no folder with vtx_5k/corres/sampleID"):
