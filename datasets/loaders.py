@@ -31,7 +31,13 @@ from tqdm.auto import tqdm
 
 from shapebench.datasets.base import Dataset, DatasetError, MeshRecord
 from shapebench.datasets.registry import DATA_ENV, data_root
-from shapebench.datasets.vts import check_index_base, check_semantics, read_pairs, read_vts
+from shapebench.datasets.vts import (
+    check_index_base,
+    check_index_base_evidence,
+    check_semantics,
+    read_pairs,
+    read_vts,
+)
 from shapebench.geometry.cache import resolve_cache
 from shapebench.geometry.shape import Shape
 
@@ -271,6 +277,11 @@ def vts_records(
         if sym_path is not None:
             sym = read_vts(sym_path, index_base, shape.n_vertices, expected_length=t2v.size)
         records.append(MeshRecord(shape.name, shape, t2v, sym, group, dict(metadata[i])))
+    read = [(a, r.shape.n_vertices) for r in records for a in (r.template_to_vertex,
+                                                                 r.symmetric_to_vertex)
+            if a is not None]
+    where = str(Path(vts_paths[0]).parent) if vts_paths else "dataset"
+    check_index_base_evidence([a for a, _ in read], [n for _, n in read], index_base, where)
     return records
 
 

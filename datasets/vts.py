@@ -46,37 +46,104 @@ def check_semantics(semantics: str) -> str:
 
 
 def _parse_int_lines(path: Path) -> np.ndarray:
-    """One integer per line (blank lines at the end are ignored)."""
+    """Strictly one integer per line: blank lines, extra fields and overflow are errors.
+
+    Only the final newline may follow the last integer.
+    """
     try:
         text = path.read_text()
     except FileNotFoundError:
         raise DatasetError(f"{path}: file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise DatasetError(f"{path}: cannot read ({exc})") from exc
-    lines = text.splitlines()
-    while lines and not lines[-1].strip():
-        lines.pop()
-    if not lines:
+        raise DatasetError(f"{path}: cannot read ({type(exc).__name__})") from None
+    lines = text.split("\n")
+    if lines and lines[-1] == "":
+        lines.pop()  # the final newline
+    if not text.strip():
         raise DatasetError(f"{path}: empty file")
+    values = None
     with warnings.catch_warnings():  # fast path; any oddity falls through to the slow one
         warnings.simplefilter("error")
         try:
             values = np.fromstring(text, dtype=np.int64, sep=" ")
         except (ValueError, DeprecationWarning):
             values = None
-    if values is not None and values.size == len(lines):
+    if (values is not None and values.size == len(lines) and all(map(str.strip, lines))
+            and not np.isin(values, (_INT64.min, _INT64.max)).any()):
         return values
     for number, line in enumerate(lines, start=1):
         fields = line.split()
+        if not fields:
+            raise DatasetError(f"{path}, line {number}: expected one integer, got a blank "
+                               f"line")
         if len(fields) != 1:
-            raise DatasetError(f"{path}, line {number}: expected one integer, "
-                               f"got {line.strip()!r}")
+            raise DatasetError(f"{path}, line {number}: expected one integer, got "
+                               f"{len(fields)} values")
         try:
-            int(fields[0])
+            value = int(fields[0])
         except ValueError:
-            raise DatasetError(f"{path}, line {number}: expected one integer, "
-                               f"got {line.strip()!r}") from None
+            raise DatasetError(f"{path}, line {number}: expected one integer, got "
+                               f"{fields[0][:20]!r}") from None
+        if not _INT64.min < value < _INT64.max:
+            raise DatasetError(f"{path}, line {number}: index of {len(fields[0])} digits "
+                               f"does not fit in 64 bits")
     return np.array([int(line) for line in lines], dtype=np.int64)
+
+
+_INT64 = np.iinfo(np.int64)
+
+#: With at least this many ``.vts`` files in a dataset and none confirming the declared
+#: index base, :func:`check_index_base_evidence` raises instead of warning. A correct
+#: 1-based file contains its last vertex ``n`` with probability ~0.44 on FAUST_r and
+#: TOSCA_r (44 of 100, 33 of 76 files), so 16 files all without it happen by chance with
+#: probability ~1e-4.
+BASE_EVIDENCE_FILES = 16
+
+
+def check_index_base_evidence(indices: list[np.ndarray], n_vertices: list[int],
+                              index_base: int, where: str) -> bool:
+    """Check that the data confirm the declared base, not merely fail to contradict it.
+
+    A file read with the wrong base and no index ``0`` (or ``n``) loads shifted by one
+    vertex without any out-of-range error. So some file must show the declared base: a
+    1-based file uses the last vertex (raw index ``n``), a 0-based one the first (raw 0).
+
+    Parameters
+    ----------
+    indices : list of (n_rows,) int64
+        The files' 0-based indices, as returned by :func:`read_vts`.
+    n_vertices : list of int
+        The vertex count of each file's shape.
+    index_base : {0, 1}
+    where : str
+        The dataset, for messages.
+
+    Returns
+    -------
+    bool
+        True when some file confirms the base. With fewer than
+        :data:`BASE_EVIDENCE_FILES` files an unconfirmed base is logged as a warning.
+
+    Raises
+    ------
+    DatasetError
+        When at least :data:`BASE_EVIDENCE_FILES` files and none confirms the base.
+    """
+    if not indices:
+        return True
+    target = [n - 1 if index_base == 1 else 0 for n in n_vertices]
+    if any((t2v == t).any() for t2v, t in zip(indices, target, strict=True)):
+        return True
+    raw = "n (the last vertex)" if index_base == 1 else "0 (the first vertex)"
+    other = 1 - index_base
+    message = (f"{where}: index_base={index_base} is not confirmed by the data: none of its "
+               f"{len(indices)} .vts files uses index {raw}, which a {index_base}-based file "
+               f"may contain; if the files are {other}-based, every correspondence is "
+               f"shifted by one vertex (pass index_base={other})")
+    if len(indices) >= BASE_EVIDENCE_FILES:
+        raise DatasetError(message)
+    logger.warning(message)
+    return False
 
 
 def read_vts(path: str | Path, index_base: int = 1, n_vertices: int | None = None,
