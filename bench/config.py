@@ -2,7 +2,11 @@
 
 A configuration names the matrix ``datasets x descriptors x matchers`` plus end-to-end
 ``methods`` (correspondence baselines that need no descriptor), the metrics, and how
-pairs are chosen. Unknown keys are errors, reported with the file and the key path.
+pairs are chosen. Every key is checked when the file is loaded, against one declarative
+table per section (:data:`TOP_KEYS`, :data:`DATASET_KEYS`, :data:`SECTION_KEYS`,
+:data:`METRIC_PARAM_KEYS`): its type (booleans are not numbers), range and choices;
+unknown keys are errors. Each message names the file and the key path. Adding a key is
+one line in its table (and a field of the dataclass).
 
 Example (``configs/quick.toml`` is the built-in quick matrix)::
 
@@ -30,11 +34,14 @@ Example (``configs/quick.toml`` is the built-in quick matrix)::
 from __future__ import annotations
 
 import copy
+import re
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
+
+from shapebench.geometry.geodesics import GEODESIC_METHODS
 
 
 class ConfigError(ValueError):
@@ -53,6 +60,7 @@ class DatasetSpec:
     pairs: str = "published"
     n_pairs: int | None = None
     fit_on: str | None = None  # label of another dataset to fit learned parts on (transfer)
+    geodesic_method: str | None = None  # overrides the configuration's for this dataset
 
     def __post_init__(self) -> None:
         self.label = self.label or self.name
@@ -65,6 +73,7 @@ class ComponentSpec:
     name: str
     label: str = ""
     params: dict[str, Any] = field(default_factory=dict)
+    weights: str | None = None  # descriptors only: a weights file for a learned descriptor
 
     def __post_init__(self) -> None:
         self.label = self.label or self.name
@@ -80,59 +89,162 @@ class BenchmarkConfig:
     metric_params: dict[str, Any] = field(default_factory=dict)
     plugins: list[str] = field(default_factory=list)
     seed: int = 0
+    seeds: list[int] | None = None
     jobs: int = 1
     scheduler: str | None = None
     geodesic_method: str = "fmm"
     max_queries: int = 1000
     report: bool = True
     name: str = "benchmark"
+    cell_timeout: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 
 METRICS = ("cmc", "roc", "geodesic_error")
-MATCHERS = ("nn", "spectral", "zoomout")
 METHODS = ("rf", "cn")
-PAIR_MODES = ("published", "all", "sampled")
-
-_TOP_KEYS = {f for f in BenchmarkConfig.__dataclass_fields__}
-_DATASET_KEYS = {f for f in DatasetSpec.__dataclass_fields__}
-_COMPONENT_KEYS = {f for f in ComponentSpec.__dataclass_fields__}
+PAIR_MODES = ("published", "all", "sampled", "unordered")
 
 
-def _check_keys(where: str, mapping: Mapping, allowed: set[str], source: str) -> None:
-    unknown = sorted(set(mapping) - allowed)
+# -- the schema: one table per section, one line per key --------------------------------
+@dataclass(frozen=True)
+class Key:
+    """What one configuration value must be.
+
+    ``kind`` is ``"int"``, ``"float"`` (an int is accepted), ``"bool"``, ``"str"`` (non-empty),
+    ``"table"``, ``"list[str]"`` or ``"list[int]"``; booleans are never numbers. ``low``
+    (inclusive) and ``above`` (exclusive) bound numbers; ``choices`` enumerates strings
+    (each item, for lists); ``none`` lets the value be absent/``None``.
+    """
+
+    kind: str
+    low: float | None = None
+    above: float | None = None
+    choices: tuple[str, ...] | None = None
+    none: bool = False
+
+
+TOP_KEYS: dict[str, Key] = {
+    "datasets": Key("list[table]"), "descriptors": Key("list[table]"),
+    "matchers": Key("list[table]"), "methods": Key("list[table]"),
+    "metrics": Key("list[str]", choices=METRICS),
+    "metric_params": Key("table"),
+    "plugins": Key("list[str]"),
+    "seed": Key("int", low=0),
+    "seeds": Key("list[int]", low=0, none=True),
+    "jobs": Key("int", low=1),
+    "scheduler": Key("str", none=True),
+    "geodesic_method": Key("str", choices=GEODESIC_METHODS),
+    "max_queries": Key("int", low=1),
+    "report": Key("bool"),
+    "name": Key("str"),
+    "cell_timeout": Key("float", above=0, none=True),
+}
+DATASET_KEYS: dict[str, Key] = {
+    "name": Key("str"), "label": Key("str"), "root": Key("str", none=True),
+    "options": Key("table"),
+    "split": Key("str"), "train_split": Key("str"), "val_split": Key("str"),
+    "pairs": Key("str", choices=PAIR_MODES),
+    "n_pairs": Key("int", low=1, none=True),
+    "fit_on": Key("str", none=True),
+    "geodesic_method": Key("str", choices=GEODESIC_METHODS, none=True),
+}
+COMPONENT_KEYS: dict[str, Key] = {"name": Key("str"), "label": Key("str"),
+                                  "params": Key("table")}
+SECTION_KEYS: dict[str, dict[str, Key]] = {
+    "descriptors": {**COMPONENT_KEYS, "weights": Key("str", none=True)},
+    "matchers": COMPONENT_KEYS,  # names resolved later by the matcher registry ("a+b" chains)
+    "methods": {**COMPONENT_KEYS, "name": Key("str", choices=METHODS)},
+}
+METRIC_PARAM_KEYS: dict[str, Key] = {
+    "cmc_max_rank": Key("int", low=1),
+    "roc_positive_radius": Key("float", above=0, none=True),
+    "roc_negative_radius": Key("float", above=0),
+    "roc_negatives": Key("int", low=1),
+}
+
+_KIND_NAMES = {"int": "an integer", "float": "a number", "bool": "true or false",
+               "str": "a non-empty string", "table": "a table", "list[str]": "a list of strings",
+               "list[int]": "a list of integers", "list[table]": "a list of tables"}
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def check_value(value: Any, key: Key, where: str, source: str) -> Any:
+    """Check one value against its :class:`Key`; raise :class:`ConfigError` naming it."""
+    def fail(rule: str) -> ConfigError:
+        shown = repr(value) if len(repr(value)) <= 40 else f"a {type(value).__name__}"
+        return ConfigError(f"{source}: {where} must be {rule}, got {shown}")
+
+    if value is None:
+        if key.none:
+            return None
+        raise fail(_KIND_NAMES[key.kind])
+    kind = key.kind
+    ok = {"int": _is_int(value),
+          "float": _is_int(value) or isinstance(value, float),
+          "bool": isinstance(value, bool),
+          "str": isinstance(value, str) and bool(value.strip()),
+          "table": isinstance(value, Mapping),
+          "list[str]": isinstance(value, list) and all(
+              isinstance(v, str) and v.strip() for v in value),
+          "list[int]": isinstance(value, list) and all(map(_is_int, value)),
+          "list[table]": isinstance(value, list) and all(
+              isinstance(v, (Mapping, str)) for v in value)}[kind]
+    if not ok:
+        raise fail(_KIND_NAMES[kind])
+    items = value if kind.startswith("list[") and kind != "list[table]" else [value]
+    for item in items:
+        if kind in ("int", "float", "list[int]"):
+            if key.low is not None and item < key.low:
+                raise fail(f"{_KIND_NAMES[kind]} >= {key.low:g}")
+            if key.above is not None and item <= key.above:
+                raise fail(f"{_KIND_NAMES[kind]} > {key.above:g}")
+            if kind == "float" and item != item:
+                raise fail("a number (not nan)")
+        if key.choices is not None and item not in key.choices:
+            raise ConfigError(f"{source}: {where} must be one of {list(key.choices)}, "
+                              f"got {item!r}")
+    return float(value) if kind == "float" else value
+
+
+def check_table(mapping: Any, schema: Mapping[str, Key], where: str, source: str,
+                required: tuple[str, ...] = ()) -> dict[str, Any]:
+    """Check every key of a section against its schema; unknown keys are errors."""
+    if not isinstance(mapping, Mapping):
+        raise ConfigError(f"{source}: {where} must be a table, got {type(mapping).__name__}")
+    unknown = sorted(set(mapping) - set(schema))
     if unknown:
         raise ConfigError(f"{source}: unknown key(s) {unknown} in {where}; "
-                          f"allowed: {sorted(allowed)}")
-
-
-def _expect(value: Any, kind: type | tuple, where: str, source: str) -> Any:
-    if not isinstance(value, kind):
-        name = kind.__name__ if isinstance(kind, type) else "/".join(k.__name__ for k in kind)
-        raise ConfigError(f"{source}: {where} must be {name}, got {type(value).__name__}")
-    return value
+                          f"allowed: {sorted(schema)}")
+    for name in required:
+        if name not in mapping:
+            raise ConfigError(f"{source}: {where} needs a {name}")
+    prefix = "" if where == "the top level" else f"{where}."
+    return {name: check_value(value, schema[name], f"{prefix}{name}", source)
+            for name, value in mapping.items()}
 
 
 def config_from_dict(data: Mapping[str, Any], source: str = "<config>") -> BenchmarkConfig:
-    """Validate a plain mapping (as read from TOML) and build a :class:`BenchmarkConfig`."""
-    data = copy.deepcopy(dict(data))
-    _check_keys("the top level", data, _TOP_KEYS, source)
-    if "datasets" not in data or not data["datasets"]:
+    """Validate a plain mapping (as read from TOML) and build a :class:`BenchmarkConfig`.
+
+    Every key is checked against :data:`TOP_KEYS`, :data:`DATASET_KEYS`,
+    :data:`SECTION_KEYS` and :data:`METRIC_PARAM_KEYS` (type, range, choices; unknown keys
+    refused); each message names ``source`` and the key path.
+    """
+    data = check_table(copy.deepcopy(dict(data)), TOP_KEYS, "the top level", source)
+    if not data.get("datasets"):
         raise ConfigError(f"{source}: at least one [[datasets]] entry is required")
 
     datasets = []
-    for i, entry in enumerate(_expect(data.pop("datasets"), list, "datasets", source)):
+    for i, entry in enumerate(data.pop("datasets")):
         where = f"datasets[{i}]"
-        _expect(entry, dict, where, source)
-        _check_keys(where, entry, _DATASET_KEYS, source)
-        if "name" not in entry:
-            raise ConfigError(f"{source}: {where} needs a name")
-        spec = DatasetSpec(**entry)
-        if spec.pairs not in PAIR_MODES:
-            raise ConfigError(f"{source}: {where}.pairs must be one of {PAIR_MODES}, "
-                              f"got {spec.pairs!r}")
+        spec = DatasetSpec(**check_table(entry, DATASET_KEYS, where, source, ("name",)))
+        if spec.pairs == "sampled" and spec.n_pairs is None:
+            raise ConfigError(f"{source}: {where}.pairs = 'sampled' needs n_pairs")
         datasets.append(spec)
     labels = [d.label for d in datasets]
     if len(set(labels)) != len(labels):
@@ -142,43 +254,67 @@ def config_from_dict(data: Mapping[str, Any], source: str = "<config>") -> Bench
             raise ConfigError(f"{source}: dataset {spec.label!r} fit_on={spec.fit_on!r} "
                               f"names no dataset label ({labels})")
 
-    def components(key: str, allowed_names: tuple[str, ...] | None) -> list[ComponentSpec]:
+    def components(key: str) -> list[ComponentSpec]:
         out = []
-        for i, entry in enumerate(_expect(data.pop(key, []), list, key, source)):
-            where = f"{key}[{i}]"
-            if isinstance(entry, str):
-                entry = {"name": entry}
-            _expect(entry, dict, where, source)
-            _check_keys(where, entry, _COMPONENT_KEYS, source)
-            if "name" not in entry:
-                raise ConfigError(f"{source}: {where} needs a name")
-            _expect(entry.get("params", {}), dict, f"{where}.params", source)
-            if allowed_names is not None and entry["name"] not in allowed_names:
-                raise ConfigError(f"{source}: {where}.name {entry['name']!r} is not one of "
-                                  f"{allowed_names}")
-            out.append(ComponentSpec(**entry))
+        for i, entry in enumerate(data.pop(key, [])):
+            entry = {"name": entry} if isinstance(entry, str) else entry
+            if isinstance(entry, Mapping):  # to_dict() writes weights=None for every section
+                entry = {k: v for k, v in entry.items()
+                         if v is not None or k in SECTION_KEYS[key]}
+            out.append(ComponentSpec(**check_table(entry, SECTION_KEYS[key], f"{key}[{i}]",
+                                                   source, ("name",))))
         found = [c.label for c in out]
         if len(set(found)) != len(found):
             raise ConfigError(f"{source}: {key} labels must be unique, got {found}; give "
                               "several configurations of one component distinct labels")
         return out
 
-    descriptors = components("descriptors", None)
-    matchers = components("matchers", MATCHERS) if "matchers" in data else [ComponentSpec("nn")]
-    methods = components("methods", METHODS)
-    metrics = data.pop("metrics", list(METRICS))
-    for metric in _expect(metrics, list, "metrics", source):
-        if metric not in METRICS:
-            raise ConfigError(f"{source}: unknown metric {metric!r}; choose from {METRICS}")
+    descriptors = components("descriptors")
+    matchers = components("matchers") if "matchers" in data else [ComponentSpec("nn")]
+    methods = components("methods")
     if not descriptors and not methods:
         raise ConfigError(f"{source}: the matrix is empty: give [[descriptors]] or [[methods]]")
-    config = BenchmarkConfig(datasets=datasets, descriptors=descriptors, matchers=matchers,
-                             methods=methods, metrics=list(metrics), **data)
-    if not isinstance(config.seed, int):
-        raise ConfigError(f"{source}: seed must be an integer")
-    if not isinstance(config.jobs, int) or config.jobs < 1:
-        raise ConfigError(f"{source}: jobs must be a positive integer")
-    return config
+    data["metric_params"] = check_table(data.get("metric_params", {}), METRIC_PARAM_KEYS,
+                                        "metric_params", source)
+    return BenchmarkConfig(datasets=datasets, descriptors=descriptors, matchers=matchers,
+                           methods=methods, **data)
+
+
+# -- one --param grammar for every command ----------------------------------------------
+_BARE_WORD = re.compile(r"[A-Za-z_][\w.\-/:]*")
+_LOOKALIKES = {"true", "false", "none", "null", "nan", "inf"}
+
+
+def parse_param_value(text: str, what: str = "--param") -> Any:
+    """A ``--param`` value as a TOML value: ``100``, ``0.5``, ``true``, ``[1, 2]``, ``"x"``.
+
+    A bare word (``paper``, ``sun2009``) is taken as a string for convenience, except
+    words that look like another language's literal (``False``, ``None``, ``NaN``), which
+    are refused so that ``x=False`` never becomes the truthy string ``'False'``.
+    """
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        pass
+    word = text.strip()
+    if _BARE_WORD.fullmatch(word) and word.lower() not in _LOOKALIKES:
+        return word
+    raise ConfigError(f"{what}: {text!r} is not a TOML value (write true/false in lower "
+                      "case, lists as [1, 2], strings with spaces in quotes)")
+
+
+def parse_params(items: Sequence[str] | None) -> dict[str, Any]:
+    """``["k=100", "recipe=sun2009", "flag=true"]`` -> ``{"k": 100, "recipe": "sun2009", ...}``.
+
+    The one ``--param NAME=VALUE`` grammar of every command (values: :func:`parse_param_value`).
+    """
+    params: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--param expects NAME=VALUE, got {item!r}")
+        params[key.strip()] = parse_param_value(text, f"--param {key.strip()}")
+    return params
 
 
 def load_config(path: str | Path) -> BenchmarkConfig:

@@ -14,6 +14,7 @@ from shapebench.config import (
     DatasetSpec,
     builtin_config_path,
     load_config,
+    parse_params,
 )
 
 logger = logging.getLogger(__name__)
@@ -31,21 +32,6 @@ def resolve_config(arg: str | None) -> tuple[BenchmarkConfig, str]:
     return load_config(builtin_config_path(arg)), arg
 
 
-def _parse_params(items: list[str] | None) -> dict:
-    import tomllib
-
-    params = {}
-    for item in items or []:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise ConfigError(f"--param expects KEY=VALUE, got {item!r}")
-        try:
-            params[key] = tomllib.loads(f"v = {value}")["v"]
-        except tomllib.TOMLDecodeError:
-            params[key] = value
-    return params
-
-
 def apply_overrides(config: BenchmarkConfig, args: argparse.Namespace) -> BenchmarkConfig:
     """Command-line flags replace the corresponding parts of the configuration."""
     if args.dataset:
@@ -55,7 +41,7 @@ def apply_overrides(config: BenchmarkConfig, args: argparse.Namespace) -> Benchm
             if spec.name != "synthetic" and spec.root is None:
                 spec.root = args.data_root
     if args.descriptor:
-        params = _parse_params(args.param)
+        params = parse_params(args.param)
         config.descriptors = [ComponentSpec(name=name, params=dict(params)) for name in args.descriptor]
     if args.matcher:
         config.matchers = [ComponentSpec(name=name) for name in args.matcher]
@@ -119,7 +105,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--dataset", action="append", help="replace the config's datasets")
     parser.add_argument("--data-root", help="root folder of real datasets")
     parser.add_argument("--descriptor", action="append", help="replace the config's descriptors")
-    parser.add_argument("--param", action="append", help="KEY=VALUE for --descriptor")
+    parser.add_argument("--param", action="append",
+                        help="NAME=VALUE for --descriptor (a TOML value; a bare word is a string)")
     parser.add_argument("--matcher", action="append", help="replace the config's matchers")
     parser.add_argument("--method", action="append", help="replace the config's methods (rf, cn)")
     parser.add_argument("--plugin", action="append", help="module:Class descriptor plugin")

@@ -236,6 +236,9 @@ class Dataset:
         -------
         list of (str, str)
         """
+        if split not in self.splits:  # a typo is an error in every mode, "published" too
+            raise KeyError(f"dataset {self.name} has no split {split!r}; "
+                           f"available: {sorted(self.splits)}")
         if mode == "published":
             pairs = list(self.test_pairs) if self.test_pairs else self.all_pairs(split)
             if self.test_pairs:

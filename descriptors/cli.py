@@ -9,6 +9,9 @@
     shapebench descriptors new my_desc [--learned]   # write a plugin package
     shapebench descriptors compute hks mesh.off --out hks.npy --param k=100
 
+``--param NAME=VALUE`` values are TOML (``100``, ``0.5``, ``true``, ``[1, 2]``, ``"a b"``;
+a bare word is a string), the same grammar as ``shapebench run --param``.
+
 Every subcommand takes ``--plugin module:Class`` (repeatable) to register a class ad hoc
 for that run. Exit codes: 0 success, 1 a conformance check failed, 2 bad input (unknown
 descriptor, missing package, unreadable mesh).
@@ -17,36 +20,16 @@ descriptor, missing package, unreadable mesh).
 from __future__ import annotations
 
 import argparse
-import ast
 import inspect
 import json
 import logging
 import sys
 from pathlib import Path
-from typing import Any
 
+from shapebench.config import parse_params  # the one --param grammar (TOML values)
 from shapebench.descriptors import registry
 
 logger = logging.getLogger(__name__)
-
-
-def parse_params(items: list[str] | None) -> dict[str, Any]:
-    """``["k=100", "recipe=sun2009"]`` -> ``{"k": 100, "recipe": "sun2009"}``.
-
-    Values are read as Python literals (numbers, tuples, ``None``, quoted strings) where
-    possible, else kept as strings.
-    """
-    params: dict[str, Any] = {}
-    for item in items or []:
-        key, sep, text = item.partition("=")
-        if not sep or not key.strip():
-            raise ValueError(f"bad --param {item!r}: expected NAME=VALUE")
-        try:
-            value = ast.literal_eval(text)
-        except (ValueError, SyntaxError):
-            value = text
-        params[key.strip()] = value
-    return params
 
 
 def _out(text: str) -> None:

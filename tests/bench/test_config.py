@@ -26,8 +26,8 @@ def test_minimal_config_defaults():
     ({"datasets": [{"name": "synthetic", "splitt": "test"}], "descriptors": ["hks"]},
      "unknown key(s) ['splitt'] in datasets[0]"),
     (minimal(descriptors=[{"name": "hks", "parms": {}}]), "unknown key(s) ['parms'] in descriptors[0]"),
-    (minimal(matchers=[{"name": "hungarian"}]), "matchers[0].name 'hungarian' is not one of"),
-    (minimal(metrics=["f1"]), "unknown metric 'f1'"),
+    (minimal(matchers=[{"name": ""}]), "matchers[0].name must be a non-empty string"),
+    (minimal(metrics=["f1"]), "metrics must be one of ['cmc', 'roc', 'geodesic_error'], got 'f1'"),
     ({"descriptors": ["hks"]}, "at least one [[datasets]] entry is required"),
     ({"datasets": [{"name": "synthetic"}]}, "the matrix is empty"),
     (minimal(descriptors=["hks", "hks"]), "labels must be unique"),
@@ -35,7 +35,7 @@ def test_minimal_config_defaults():
      "pairs must be one of"),
     ({"datasets": [{"name": "tosca", "fit_on": "faust"}], "descriptors": ["hks"]},
      "fit_on='faust' names no dataset label"),
-    (minimal(jobs=0), "jobs must be a positive integer"),
+    (minimal(jobs=0), "jobs must be an integer >= 1, got 0"),
 ])
 def test_invalid_configs_are_reported(data, message):
     with pytest.raises(ConfigError) as info:
@@ -69,3 +69,81 @@ def test_shipped_configs_validate(name):
 def test_unknown_builtin_config_lists_available():
     with pytest.raises(ConfigError, match="available: .*quick"):
         builtin_config_path("nope")
+
+
+# -- issue 13, probe 4: every value checked at load time ------------------------------
+def dataset(**extra):
+    return minimal(datasets=[{"name": "synthetic", **extra}])
+
+
+@pytest.mark.parametrize(("data", "message"), [
+    (minimal(max_queries="many"), "max_queries must be an integer, got 'many'"),
+    (dataset(n_pairs=-3), "datasets[0].n_pairs must be an integer >= 1, got -3"),
+    (dataset(options=7), "datasets[0].options must be a table, got 7"),
+    (minimal(metric_params=5), "metric_params must be a table, got 5"),
+    (minimal(metric_params={"cmc_max_rnak": 5}), "unknown key(s) ['cmc_max_rnak'] in "
+                                                 "metric_params"),
+    (minimal(metric_params={"roc_negatives": 0.5}), "metric_params.roc_negatives must be an "
+                                                    "integer, got 0.5"),
+    (minimal(geodesic_method="teleport"), "geodesic_method must be one of ['fmm', 'heat', "
+                                          "'dijkstra', 'exact'], got 'teleport'"),
+    (minimal(seed=True), "seed must be an integer, got True"),
+    (minimal(jobs=True), "jobs must be an integer, got True"),
+    (minimal(report="no"), "report must be true or false, got 'no'"),
+    (minimal(descriptors=[{"name": "hks", "label": 5}]), "descriptors[0].label must be a "
+                                                         "non-empty string, got 5"),
+    (minimal(plugins="x"), "plugins must be a list of strings, got 'x'"),
+    (minimal(descriptors=[{"name": "hks", "params": []}]), "descriptors[0].params must be a "
+                                                           "table"),
+    (dataset(pairs="sampled"), "datasets[0].pairs = 'sampled' needs n_pairs"),
+    (dataset(split=""), "datasets[0].split must be a non-empty string"),
+    (minimal(cell_timeout=0), "cell_timeout must be a number > 0, got 0"),
+    (minimal(cell_timeout=True), "cell_timeout must be a number, got True"),
+    (minimal(seeds=[0, "1"]), "seeds must be a list of integers"),
+    (minimal(seeds=[0, -1]), "seeds must be a list of integers >= 0"),
+    (dataset(geodesic_method="teleport"), "datasets[0].geodesic_method must be one of"),
+    (minimal(descriptors=[{"name": "hks", "weights": 3}]), "descriptors[0].weights must be a "
+                                                           "non-empty string"),
+    (minimal(matchers=[{"name": "nn", "weights": "w"}]), "unknown key(s) ['weights'] in "
+                                                         "matchers[0]"),
+    (minimal(methods=[{"name": "svm"}]), "methods[0].name must be one of ['rf', 'cn']"),
+    (minimal(datasets=["synthetic"]), "datasets[0] must be a table"),
+])
+def test_values_are_checked_at_load_time(data, message):
+    """Probe 4: these loaded fine (or gave raw tracebacks) and failed only when a cell ran."""
+    with pytest.raises(ConfigError) as info:
+        config_from_dict(data, source="my.toml")
+    assert str(info.value).startswith("my.toml: ")
+    assert message in str(info.value)
+
+
+def test_keys_other_issues_use_are_accepted():
+    config = config_from_dict(minimal(
+        cell_timeout=30, seeds=[0, 1, 2], datasets=[
+            {"name": "synthetic", "geodesic_method": "heat", "pairs": "unordered"}],
+        descriptors=[{"name": "hks", "weights": "w.npz"}],
+        matchers=["nn", "spectral+zoomout", "my_plugin_matcher"],
+        metric_params={"cmc_max_rank": 50, "roc_positive_radius": 0.05}))
+    assert config.cell_timeout == 30.0 and isinstance(config.cell_timeout, float)
+    assert config.seeds == [0, 1, 2]
+    assert config.datasets[0].geodesic_method == "heat"
+    assert config.descriptors[0].weights == "w.npz"
+    assert [m.name for m in config.matchers] == ["nn", "spectral+zoomout", "my_plugin_matcher"]
+    # a configuration survives its own round trip (execute_fit rebuilds it from to_dict)
+    again = config_from_dict(config.to_dict())
+    assert again == config
+
+
+def test_one_param_grammar_for_every_command():
+    """Probe 4: run --param x=False gave the truthy string 'False'; compute gave False."""
+    from shapebench.config import parse_params
+    from shapebench.descriptors import cli as descriptors_cli
+    from shapebench import runner_cli
+
+    assert descriptors_cli.parse_params is parse_params
+    assert runner_cli.parse_params is parse_params
+    assert parse_params(["a=false", "b=3", "c=0.5", "d=[1, 2]", "e=paper", 'f="x y"']) == {
+        "a": False, "b": 3, "c": 0.5, "d": [1, 2], "e": "paper", "f": "x y"}
+    for bad in ("x=False", "x=None", "x=NaN", "x=(1, 2)", "x=a b"):
+        with pytest.raises(ConfigError, match=r"--param x: .* is not a TOML value"):
+            parse_params([bad])

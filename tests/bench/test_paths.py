@@ -112,3 +112,13 @@ def test_model_file_confined_to_its_folder_and_checked_against_its_hash(tmp_path
     np.save(folder / saved.name, np.full(3, 9.0))  # swapped weights, same name
     with pytest.raises(ValueError, match=r"weights hash .* differs from the .* recorded"):
         load_fitted_model(Learned, {}, folder, info)
+
+
+def test_split_typo_is_an_error_with_published_pairs(tmp_path):
+    """Probe 4: a typo in split was ignored when pairs = "published"."""
+    folder_dataset(tmp_path)
+    (tmp_path / "test_pairs.txt").write_text("a b\n")
+    dataset = load_dataset("folder", root=tmp_path, ground_truth="identity", progress=False)
+    assert dataset.pairs(split="test", mode="published") == [("a", "b")]
+    with pytest.raises(KeyError, match=r"no split 'tset'; available: .*'test'"):
+        dataset.pairs(split="tset", mode="published")

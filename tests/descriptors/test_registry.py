@@ -308,7 +308,7 @@ def test_cli_compute(tmp_path, capsys):
 def test_parse_params():
     from shapebench.descriptors.cli import parse_params
 
-    assert parse_params(["k=100", "recipe=sun2009", "times=(1, 2)", "x=None", "s='3'"]) == {
-        "k": 100, "recipe": "sun2009", "times": (1, 2), "x": None, "s": "3"}
+    assert parse_params(["k=100", "recipe=sun2009", "times=[1, 2]", "x=false", "s='3'"]) == {
+        "k": 100, "recipe": "sun2009", "times": [1, 2], "x": False, "s": "3"}
     with pytest.raises(ValueError, match="NAME=VALUE"):
         parse_params(["k"])
