@@ -136,9 +136,9 @@ def test_keys_other_issues_use_are_accepted():
 
 def test_one_param_grammar_for_every_command():
     """Probe 4: run --param x=False gave the truthy string 'False'; compute gave False."""
+    from shapebench import runner_cli
     from shapebench.config import parse_params
     from shapebench.descriptors import cli as descriptors_cli
-    from shapebench import runner_cli
 
     assert descriptors_cli.parse_params is parse_params
     assert runner_cli.parse_params is parse_params
