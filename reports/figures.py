@@ -16,8 +16,13 @@ from pathlib import Path
 from typing import Any
 
 import matplotlib
+import matplotlib.text
 
 matplotlib.use("Agg")
+# Labels come from users (descriptor, dataset, shape names): render them as plain text,
+# never as mathtext, in every figure (tight_layout draws before saving, so a per-save
+# switch is too late). See plain_text().
+matplotlib.rcParams["text.parse_math"] = False
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
@@ -99,11 +104,25 @@ class Palette:
         return style
 
 
+def plain_text(fig: plt.Figure) -> None:
+    """Render every text of ``fig`` as plain text: labels come from users, never mathtext.
+
+    A label such as ``$\\notacommand{x}$`` would otherwise crash matplotlib's mathtext
+    parser (or render as math). This module sets ``rcParams["text.parse_math"] = False``
+    when imported, so every text its figures create is plain; :func:`_save` also applies
+    this to any text that asked for mathtext explicitly.
+    """
+    for text in fig.findobj(matplotlib.text.Text):
+        text.set_parse_math(False)
+
+
 def _save(fig: plt.Figure, out_dir: Path, stem: str) -> Path:
     out_dir.mkdir(parents=True, exist_ok=True)
     png = out_dir / f"{stem}.png"
-    fig.savefig(png, dpi=DPI, bbox_inches="tight")
-    fig.savefig(out_dir / f"{stem}.svg", dpi=DPI, bbox_inches="tight")
+    with matplotlib.rc_context({"text.parse_math": False}):
+        plain_text(fig)
+        fig.savefig(png, dpi=DPI, bbox_inches="tight")
+        fig.savefig(out_dir / f"{stem}.svg", dpi=DPI, bbox_inches="tight")
     plt.close(fig)
     return png
 

@@ -118,3 +118,38 @@ def test_timings_figure_cpu_and_gpu(tmp_path):
     path = timings_figure(timings, tmp_path, Palette(["hks", "triplet_cnn"]))
     with Image.open(path) as image:
         assert image.format == "PNG" and min(image.size) > 100
+
+
+HOSTILE_LABEL = r"$\notacommand{x}$"
+
+
+def test_user_labels_are_plain_text_in_every_figure(tmp_path):
+    """Probe 8: a descriptor label such as $\\notacommand{x}$ crashed the report (mathtext)."""
+    from shapebench.reports.figures import timings_figure
+
+    rows = [{"dataset": "d$1$", "descriptor": HOSTILE_LABEL, "matcher": "-", "curve": "cmc",
+             "x": x, "y": x / 10, "normalization": "", "run": ""} for x in range(1, 11)]
+    curves = pd.DataFrame(rows)
+    palette = Palette([HOSTILE_LABEL])
+    assert curve_figure(curves, "cmc", tmp_path, palette, normalization=None).is_file()
+    timings = pd.DataFrame([{"dataset": "d", "descriptor": HOSTILE_LABEL, "matcher": "-",
+                             "stage": "descriptor_compute", "seconds": 0.5,
+                             "device": "cpu-wall", "run": ""}])
+    assert timings_figure(timings, tmp_path, palette).is_file()  # the label is a tick label
+    fits = [(HOSTILE_LABEL, {"history": {"loss": [1.0, 0.6, 0.4], "val_loss": [1.1, 0.8, 0.7]}})]
+    assert convergence_figure(fits, tmp_path).is_file()
+
+
+def test_plain_text_turns_mathtext_off():
+    import matplotlib.pyplot as plt
+
+    from shapebench.reports.figures import plain_text
+
+    fig, ax = plt.subplots()
+    ax.set_title(HOSTILE_LABEL)
+    ax.plot([0, 1], label="$x^2$")
+    ax.legend()
+    plain_text(fig)
+    texts = fig.findobj(lambda a: hasattr(a, "get_parse_math"))
+    assert texts and not any(t.get_parse_math() for t in texts)
+    plt.close(fig)
