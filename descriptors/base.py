@@ -56,6 +56,24 @@ class NotFittedError(RuntimeError):
     """``compute`` was called on a learned descriptor before ``fit`` or ``load``."""
 
 
+def check_magnitude(x: np.ndarray, name: str) -> None:
+    """Refuse values so large that squared distances between descriptors overflow float32.
+
+    Squared Euclidean distances of ``(n, d)`` rows reach ``4 d max|x|^2``; above
+    ``float32`` max (3.4e38) they become ``inf`` and every match ties, silently. The bound
+    is therefore ``sqrt(3.4e38 / (4 d))`` (about 9e18 for ``d = 1``).
+    """
+    if x.size == 0:
+        return
+    finite = np.isfinite(x)
+    peak = float(np.abs(x[finite]).max()) if finite.any() else 0.0
+    bound = float(np.sqrt(np.finfo(np.float32).max / (4.0 * x.shape[1])))
+    if peak > bound:
+        raise ValueError(f"{name} returned values up to {peak:.3g}: squared distances between "
+                         f"such {x.shape[1]}-dimensional descriptors overflow float32 (values "
+                         f"must stay below {bound:.3g}); rescale the descriptor")
+
+
 class Descriptor:
     """Base class: subclass it, set :attr:`info`, implement :meth:`_compute`.
 
@@ -141,6 +159,7 @@ class Descriptor:
         if out.ndim != 2 or out.shape[0] != shape.n_vertices:
             raise ValueError(f"{type(self).__name__} returned shape {out.shape}, expected "
                              f"({shape.n_vertices}, d)")
+        check_magnitude(out, type(self).__name__)
         return out
 
     def _compute(self, shape: Shape) -> np.ndarray:

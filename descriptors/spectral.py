@@ -457,8 +457,22 @@ class WKS(_RecipeDescriptor):
         return _check_k(self.n_eigenpairs(), spectrum, "WKS")
 
     def _energies(self, spectrum: Spectrum | Shape) -> tuple[np.ndarray, float]:
-        evals, _ = rescaled_spectrum(self._as_spectrum(spectrum), self.resolved_scale())
-        return self._recipe().energies(evals)
+        spectrum = self._as_spectrum(spectrum)
+        evals, _ = rescaled_spectrum(spectrum, self.resolved_scale())
+        return self._checked_energies(evals, spectrum.evecs.shape[0])
+
+    def _checked_energies(self, evals: np.ndarray, n_vertices: int) -> tuple[np.ndarray, float]:
+        """The recipe's energies, or a clear refusal when the mesh is too small for a WKS."""
+        n_modes = int(nonzero_modes(evals).sum())
+        energies, sigma = (self._recipe().energies(evals) if n_modes else (None, 0.0))
+        if n_modes < 2 or not sigma > 0:
+            raise ValueError(
+                f"WKS needs non-zero Laplace-Beltrami eigenvalues spanning a range to set its "
+                f"energy scale, but this mesh ({n_vertices} vertices) gives {n_modes} non-zero "
+                f"eigenvalue(s) and a {self.recipe} energy width of {sigma:.3g}; a single "
+                f"triangle or a mesh this small cannot carry a WKS (use a mesh with more "
+                f"vertices)")
+        return energies, sigma
 
     def samples(self, spectrum: Spectrum | Shape) -> np.ndarray:
         """The log-energies ``e``, ``(n_energies,) float64``, at the rescaled shape's scale."""
@@ -472,7 +486,7 @@ class WKS(_RecipeDescriptor):
         """The descriptor from given eigenpairs, ``(n_vertices, n_energies) float64``."""
         spectrum = self._as_spectrum(spectrum)
         evals, evecs_sq = rescaled_spectrum(spectrum, self.resolved_scale())
-        energies, sigma = self._recipe().energies(evals)
+        energies, sigma = self._checked_energies(evals, evecs_sq.shape[0])
         return wave_kernel_signature(evals, evecs_sq, energies, sigma)
 
     def _compute(self, shape: Shape) -> np.ndarray:

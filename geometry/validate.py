@@ -21,6 +21,8 @@ per-face cotangent Laplacian copes with them and real benchmark meshes have them
 * duplicate vertices (identical coordinates);
 * degenerate faces (zero area, including faces that repeat a vertex index);
 * non-manifold edges (an edge shared by more than two faces; a few FAUST_r meshes have some);
+* non-manifold vertices (a "bowtie": the faces around a vertex form more than one fan,
+  i.e. they are not all connected through edges at that vertex);
 * several connected components;
 * boundary loops (open surfaces, e.g. the original TOSCA meshes have holes).
 
@@ -70,6 +72,8 @@ class MeshReport:
         Independent cycles of boundary edges; 0 for a closed surface.
     n_nonmanifold_edges : int
         Edges shared by more than two faces.
+    n_nonmanifold_vertices : int
+        Vertices whose incident faces form more than one fan (bowties).
     n_degenerate_faces : int
         Faces of (numerically) zero area.
     n_duplicate_vertices : int
@@ -85,6 +89,7 @@ class MeshReport:
     n_components: int = 0
     n_boundary_loops: int = 0
     n_nonmanifold_edges: int = 0
+    n_nonmanifold_vertices: int = 0
     n_degenerate_faces: int = 0
     n_duplicate_vertices: int = 0
     n_unreferenced_vertices: int = 0
@@ -175,6 +180,7 @@ def validate_mesh(shape: Shape, *, source: str | None = None, strict: bool = Tru
     keys, counts = np.unique(edges[:, 0] * n + edges[:, 1], return_counts=True)
     unique_edges = np.column_stack([keys // n, keys % n])
     report.n_nonmanifold_edges = int((counts > 2).sum())
+    report.n_nonmanifold_vertices = _count_nonmanifold_vertices(proper, n)
     report.n_components = _count_components(unique_edges, used)
     report.n_boundary_loops = _count_cycles(unique_edges[counts == 1])
 
@@ -190,6 +196,9 @@ def validate_mesh(shape: Shape, *, source: str | None = None, strict: bool = Tru
     if report.n_nonmanifold_edges:
         notes.append(f"{report.n_nonmanifold_edges} non-manifold edges (in more than two "
                      f"faces)")
+    if report.n_nonmanifold_vertices:
+        notes.append(f"{report.n_nonmanifold_vertices} non-manifold vertices (faces around "
+                     f"them form several fans, e.g. a bowtie)")
     if report.n_components > 1:
         notes.append(f"{report.n_components} connected components")
     if report.n_boundary_loops:
@@ -205,6 +214,36 @@ def _count_duplicate_rows(vertices: np.ndarray) -> int:
     order = np.lexsort(vertices.T[::-1])
     ordered = vertices[order]
     return int((ordered[1:] == ordered[:-1]).all(axis=1).sum())
+
+
+def _count_nonmanifold_vertices(faces: np.ndarray, n: int) -> int:
+    """Vertices whose incident faces split into several fans.
+
+    Each (face, corner) is a node; two corners of one vertex are joined when their faces
+    share an edge through that vertex. A vertex is manifold when its corners form one
+    connected group.
+    """
+    m = len(faces)
+    if m == 0:
+        return 0
+    corner = np.arange(3 * m).reshape(m, 3)  # node id of (face, corner)
+    uses = []
+    for i, j in ((0, 1), (1, 2), (2, 0)):
+        a, b = faces[:, i], faces[:, j]
+        key = np.minimum(a, b) * n + np.maximum(a, b)
+        low_is_a = a < b
+        uses.append(np.column_stack([key, np.where(low_is_a, corner[:, i], corner[:, j]),
+                                      np.where(low_is_a, corner[:, j], corner[:, i])]))
+    table = np.concatenate(uses)  # per edge use: key, node of its lower vertex, of its upper
+    table = table[np.argsort(table[:, 0], kind="stable")]
+    same = table[1:, 0] == table[:-1, 0]  # consecutive uses of one edge: join their corners
+    rows = np.concatenate([table[:-1][same, 1], table[:-1][same, 2]])
+    cols = np.concatenate([table[1:][same, 1], table[1:][same, 2]])
+    graph = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(3 * m, 3 * m))
+    _, labels = connected_components(graph, directed=False)
+    vertex = faces.ravel()  # vertex of each node (node id = 3 * face + corner)
+    fans = np.unique(vertex.astype(np.int64) * (3 * m) + labels) // (3 * m)
+    return int((np.bincount(fans, minlength=n) > 1).sum())
 
 
 def _count_components(edges: np.ndarray, used: np.ndarray) -> int:

@@ -451,13 +451,24 @@ class TripletCNNDescriptor(Descriptor):
         for key in ("device", "num_threads", "progress", "block_size"):
             params.pop(key, None)  # runtime settings stay this instance's
         self.set_params(**{k: v for k, v in params.items() if k in self._param_names()})
-        in_channels = int(state["conv1.weight"].shape[1])
-        model = DescriptorCNN(in_channels=in_channels, dropout=float(params.get("dropout", 0.0)),
-                              l2_normalize=bool(meta.get("l2_normalize", False)))
-        model.load_state_dict(state)
+        try:
+            in_channels = int(state["conv1.weight"].shape[1])
+            model = DescriptorCNN(in_channels=in_channels,
+                                  dropout=float(params.get("dropout", 0.0)),
+                                  l2_normalize=bool(meta.get("l2_normalize", False)))
+            model.load_state_dict(state)
+            norm = FeatureNormalisation.from_arrays(arrays)
+            recipe = meta["recipe"]
+        except KeyError as exc:
+            raise ValueError(f"{path}: incomplete triplet_cnn checkpoint, {exc} is missing "
+                             f"(the file was not written by save(), or was edited)") from None
+        except (RuntimeError, TypeError, ValueError) as exc:
+            detail = " ".join(str(exc).split())[:300]
+            raise ValueError(f"{path}: the checkpoint's weights do not fit the network "
+                             f"({detail})") from None
         self.model_ = model.eval()
-        self.norm_ = FeatureNormalisation.from_arrays(arrays)
-        self.recipe_ = meta["recipe"]
+        self.norm_ = norm
+        self.recipe_ = recipe
         self.history_ = meta.get("history", [])
         self.train_info_ = meta.get("train_info", {})
         return self

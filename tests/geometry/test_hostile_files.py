@@ -161,3 +161,20 @@ def test_repeated_vertex_face_same_policy_every_format(tmp_path, suffix):
     report = validate_mesh(shape)
     assert report.n_degenerate_faces == 1
     assert any("1 degenerate" in w for w in report.warnings)
+
+
+def test_bowtie_vertex_is_reported():
+    """Probe 9: a non-manifold (bowtie) vertex was not reported."""
+    from shapebench.geometry.primitives import icosphere
+    from shapebench.geometry.shape import Shape
+
+    bowtie = Shape(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0.0]]),
+                   np.array([[0, 1, 2], [0, 3, 4]]), name="bowtie")
+    report = validate_mesh(bowtie)
+    assert report.n_nonmanifold_vertices == 1
+    assert "bowtie: 1 non-manifold vertices" in report.warnings[0]
+    # a closed manifold, and an open fan (a boundary vertex), have none
+    assert validate_mesh(icosphere(2)).n_nonmanifold_vertices == 0
+    fan = Shape(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0.0]]),
+                np.array([[0, 1, 2], [0, 2, 3]]))
+    assert validate_mesh(fan).n_nonmanifold_vertices == 0
