@@ -14,8 +14,10 @@ Each check is a small function ``check_xxx(ctx) -> message`` over a :class:`_Con
 that holds the descriptor and the test meshes; it raises ``AssertionError`` to fail. A
 check that does not apply (a rigid-motion test for a descriptor that claims no rigid
 invariance) is *skipped* with the reason, which counts as passing. Any other exception
-inside a check is a failure whose message names the exception; when ``fit`` fails, the
-checks that need a fitted descriptor fail with a pointer to it.
+inside a check is a failure whose message names the exception and its last frame (file,
+line, code; ``-vv`` logs the whole traceback), with a hint for the common ``array is not
+writeable`` (Shape arrays are read-only); when ``fit`` fails, the checks that need a
+fitted descriptor fail with a pointer to it.
 
 The checks, in order:
 
@@ -70,6 +72,7 @@ import logging
 import pickle
 import tempfile
 import time
+import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -700,12 +703,32 @@ def check_descriptor(descriptor: Descriptor | type[Descriptor] | str, *,
             result = CheckResult(name, False, str(exc))
         except Exception as exc:  # a crash inside the descriptor is a failure, not a crash here
             logger.debug("check %s of %s raised", name, label, exc_info=True)
-            result = CheckResult(name, False, f"raised {type(exc).__name__}: {exc}")
+            result = CheckResult(name, False, crash_message(exc))
         result = CheckResult(result.name, result.passed, result.message, result.skipped,
                              time.perf_counter() - t0)
         logger.info("%s %s: %s %s", label, name, result.status, result.message)
         report.results.append(result)
     return report
+
+
+def crash_message(exc: BaseException) -> str:
+    """What a check that raised reports: the exception, its last frame, and hints.
+
+    The last frame (file, line, function, source line) says where in the plugin it broke;
+    ``shapebench -vv descriptors check`` logs the whole traceback. An ``array is not
+    writeable`` error gets the reason: :class:`Shape` arrays are read-only.
+    """
+    message = f"raised {type(exc).__name__}: {exc}"
+    frames = traceback.extract_tb(exc.__traceback__)
+    if frames:
+        last = frames[-1]
+        code = f": {last.line.strip()}" if last.line else ""
+        message += f" [at {last.filename}:{last.lineno} in {last.name}{code}]"
+    text = str(exc).lower()
+    if "not writeable" in text or "read-only" in text or "readonly" in text:
+        message += (" (Shape.vertices and Shape.faces are read-only: pass np.array(...) "
+                    "copies to native code that writes or wants writeable buffers)")
+    return message + " (-vv shows the whole traceback)"
 
 
 def assert_conforms(descriptor: Descriptor | type[Descriptor] | str, **kwargs: Any
