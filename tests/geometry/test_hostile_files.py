@@ -8,6 +8,7 @@ killing pytest.
 from __future__ import annotations
 
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -45,7 +46,7 @@ def read_in_subprocess(path: Path, timeout: float = 60) -> dict:
     """)
     done = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True,
                           text=True, timeout=timeout, preexec_fn=_limit_memory,
-                          env={"OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"})
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert done.returncode == 0, f"reader died (rc {done.returncode}): {done.stderr[-500:]}"
     return json.loads(done.stdout.splitlines()[-1])
 
@@ -120,7 +121,7 @@ def test_fuzzed_files_never_crash_or_exhaust(tmp_path):
     done = subprocess.run(
         [sys.executable, str(WORKER), "13", "750", str(tmp_path)], capture_output=True,
         text=True, timeout=120, preexec_fn=_limit_memory,
-        env={"OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"})
+        env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert done.returncode >= 0, f"fuzz worker killed by signal {-done.returncode}"
     assert done.returncode == 0, done.stderr[-2000:]
     summary = json.loads(done.stdout.splitlines()[-1])
