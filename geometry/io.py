@@ -225,13 +225,19 @@ def _check_indices(path: Path, faces: np.ndarray, n_vertices: int, one_based: bo
                           f"the file has {n_vertices} vertices)")
 
 
-def _read_text(path: Path) -> str:
+def _read_bytes(path: Path) -> bytes:
+    """The file's bytes; a missing, unreadable or blank file is a :class:`MeshFormatError`."""
     try:
         data = path.read_bytes()
     except OSError as exc:
         raise _fail(path, f"cannot read file ({exc.strerror})") from exc
     if not data.strip():
         raise _fail(path, "file is empty")
+    return data
+
+
+def _read_text(path: Path) -> str:
+    data = _read_bytes(path)
     try:
         return data.decode("ascii")
     except UnicodeDecodeError as exc:

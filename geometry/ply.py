@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shapebench.geometry.io import _face_array, _fail, _fan, _polygon_message
+from shapebench.geometry.io import _face_array, _fail, _fan, _polygon_message, _read_bytes
 
 #: PLY scalar types and their numpy codes.
 TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2",
@@ -57,12 +57,7 @@ class _Element:
 
 def read_ply(path: Path, triangulate: bool) -> tuple[np.ndarray, np.ndarray]:
     """Vertices ``(n, 3) float64`` and triangles ``(m, 3) int64`` of a PLY file."""
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise _fail(path, f"cannot read file ({exc.strerror})") from exc
-    if not data.strip():
-        raise _fail(path, "file is empty")
+    data = _read_bytes(path)
     fmt, elements, body = _parse_header(path, data)
     vertex = next((e for e in elements if e.name == "vertex"), None)
     if vertex is None:
