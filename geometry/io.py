@@ -311,7 +311,7 @@ def _locate_bad_row(path: Path, lines: list[str], numbers: Sequence[int], dtype:
                 int(token) if dtype is np.int64 else float(token)
             except ValueError:
                 raise _fail(path, f"line {number}: {what} {row} has non-{kind} value "
-                                  f"{token!r}") from None
+                                  f"{token[:20]!r}") from None
     raise _fail(path, f"{what} rows do not all have {width} values")
 
 
@@ -326,7 +326,7 @@ def _read_off_numpy(path: Path, triangulate: bool) -> tuple[np.ndarray, np.ndarr
     if "BINARY" in (t.upper() for t in head):
         raise _fail(path, "binary OFF is not supported")
     if not _OFF_KEYWORD.match(head[0]):
-        raise _fail(path, f"bad header: first line must be 'OFF', got {lines[0].strip()!r}")
+        raise _fail(path, f"bad header: first line must be 'OFF', got {lines[0].strip()[:20]!r}")
     counts = head[1:]
     start = 1
     if not counts:
@@ -338,7 +338,7 @@ def _read_off_numpy(path: Path, triangulate: bool) -> tuple[np.ndarray, np.ndarr
         n_vertices, n_faces = int(counts[0]), int(counts[1])
     except (ValueError, IndexError):
         raise _fail(path, f"bad header: expected 'n_vertices n_faces n_edges', got "
-                          f"{' '.join(counts)!r}") from None
+                          f"{' '.join(counts)[:40]!r}") from None
     if n_vertices < 0 or n_faces < 0:
         raise _fail(path, f"bad header: negative counts {n_vertices} {n_faces}")
 
@@ -384,7 +384,7 @@ def _off_faces_by_line(path: Path, lines: list[str], numbers: Sequence[int],
         except ValueError:
             bad = next(t for t in tokens if not _is_int(t))
             raise _fail(path, f"line {number}: face {row} has non-integer value "
-                              f"{bad!r}") from None
+                              f"{bad[:20]!r}") from None
         size = values[0]
         if size < 3:
             raise _fail(path, f"line {number}: face {row} has {size} vertices (at least 3 "

@@ -59,7 +59,7 @@ def read_obj(path: Path, triangulate: bool) -> tuple[np.ndarray, np.ndarray]:
                     index = int(head)
                 except ValueError:
                     raise _fail(path, f"line {number}: face {face} has non-integer vertex "
-                                      f"index {token!r}") from None
+                                      f"index {token[:20]!r}") from None
                 if index == 0:
                     raise _fail(path, f"line {number}: face {face} has vertex index 0 (OBJ "
                                       f"indices start at 1; negative ones count back)")
@@ -101,5 +101,5 @@ def _parse_coordinates(path: Path, coordinates: list[str], numbers: list[int]) -
                     float(token)
                 except ValueError:
                     raise _fail(path, f"line {number}: vertex {row} has non-numeric value "
-                                      f"{token!r}") from None
+                                      f"{token[:20]!r}") from None
         raise _fail(path, "vertex coordinates could not be parsed") from None

@@ -179,3 +179,19 @@ def test_bowtie_vertex_is_reported():
     fan = Shape(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0.0]]),
                 np.array([[0, 1, 2], [0, 2, 3]]))
     assert validate_mesh(fan).n_nonmanifold_vertices == 0
+
+
+@pytest.mark.parametrize(("name", "text"), [
+    ("x.off", "root:x:0:0:secret-token-that-is-long\n"),
+    ("x.off", "OFF\n3 1 0\n0 0 0\n1 0 secret-token-that-is-long\n0 1 0\n3 0 1 2\n"),
+    ("x.obj", "v 0 0 0\nv 0 1 0\nv 1 0 0\nf 1 2 secret-token-that-is-long\n"),
+    ("x.ply", "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
+              "property float z\nend_header\n0 0 secret-token-that-is-long\n"),
+])
+def test_mesh_errors_quote_at_most_a_short_token(tmp_path, name, text):
+    """Error messages name the line and the rule, never a whole line of the file."""
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(MeshFormatError) as info:
+        read_mesh(path, validate=False)
+    assert "that-is-long" not in str(info.value)
