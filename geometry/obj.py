@@ -27,66 +27,83 @@ def read_obj(path: Path, triangulate: bool) -> tuple[np.ndarray, np.ndarray]:
     text = _read_text(path)
     coordinates: list[str] = []
     vertex_lines: list[int] = []
-    triangles: list[tuple[int, int, int]] = []
-    n_faces = n_polygons = 0
-    pending: list[tuple[int, int, list[int]]] = []  # (line, face, corners) with forward refs
-
-    lines = text.replace("\\\n", " ").splitlines()
-    for number, line in enumerate(lines, start=1):
+    faces: list[tuple[int, int, list[str]]] = []  # (line, vertices defined before, corners)
+    for number, line in enumerate(text.replace("\\\n", " ").splitlines(), start=1):
         if "#" in line:
             line = line.split("#", 1)[0]
         tokens = line.split()
         if not tokens:
             continue
-        keyword = tokens[0]
-        if keyword == "v":
+        if tokens[0] == "v":
             if len(tokens) < 4:
                 raise _fail(path, f"line {number}: vertex {len(coordinates)} has "
                                   f"{len(tokens) - 1} values, expected 3 (x y z)")
             coordinates.append(" ".join(tokens[1:4]))
             vertex_lines.append(number)
-        elif keyword == "f":
-            face = n_faces
-            n_faces += 1
+        elif tokens[0] == "f":
             if len(tokens) < 4:
-                raise _fail(path, f"line {number}: face {face} has {len(tokens) - 1} corners "
-                                  f"(at least 3 needed)")
-            defined = len(coordinates)
-            corners = []
-            for token in tokens[1:]:
-                head = token.split("/", 1)[0]
-                try:
-                    index = int(head)
-                except ValueError:
-                    raise _fail(path, f"line {number}: face {face} has non-integer vertex "
-                                      f"index {token[:20]!r}") from None
-                if index == 0:
-                    raise _fail(path, f"line {number}: face {face} has vertex index 0 (OBJ "
-                                      f"indices start at 1; negative ones count back)")
-                if index < 0:
-                    if -index > defined:
-                        raise _fail(path, f"line {number}: face {face} has relative index "
-                                          f"{index} but only {defined} vertices are defined "
-                                          f"before it")
-                    index = defined + index
-                else:
-                    index -= 1
-                corners.append(index)
-            if max(corners) >= defined:
-                pending.append((number, face, corners))
-            if len(corners) > 3:
-                n_polygons += 1
-            triangles.extend(_fan(corners))
-
+                raise _fail(path, f"line {number}: face {len(faces)} has {len(tokens) - 1} "
+                                  f"corners (at least 3 needed)")
+            faces.append((number, len(coordinates), tokens[1:]))
     n_vertices = len(coordinates)
-    for number, face, corners in pending:
-        if max(corners) >= n_vertices:
-            raise _fail(path, f"line {number}: face {face} refers to vertex {max(corners) + 1} "
-                              f"but the file defines only {n_vertices} vertices (1-based)")
+    triangles = _fast_triangles(faces, n_vertices)
+    if triangles is None:  # polygons, or a problem to locate and name
+        triangles = _triangles_by_face(path, faces, n_vertices, triangulate)
+    return _parse_coordinates(path, coordinates, vertex_lines), triangles
+
+
+def _fast_triangles(faces: list[tuple[int, int, list[str]]], n_vertices: int
+                    ) -> np.ndarray | None:
+    """All faces triangles with valid indices: ``(m, 3) int64``, vectorised; else None."""
+    if not faces or any(len(corners) != 3 for _, _, corners in faces):
+        return None
+    try:
+        heads = np.array([t.partition("/")[0] for _, _, c in faces for t in c])
+        index = heads.astype(np.int64).reshape(-1, 3)
+    except (ValueError, OverflowError):
+        return None
+    defined = np.array([d for _, d, _ in faces], dtype=np.int64)[:, None]
+    if (index == 0).any() or (index < -defined).any():
+        return None
+    index = np.where(index < 0, defined + index, index - 1)
+    if (index >= n_vertices).any():
+        return None
+    return index
+
+
+def _triangles_by_face(path: Path, faces: list[tuple[int, int, list[str]]], n_vertices: int,
+                       triangulate: bool) -> np.ndarray:
+    """Face by face: polygons are fanned, and the first bad index is named precisely."""
+    triangles: list[tuple[int, int, int]] = []
+    n_polygons = 0
+    for face, (number, defined, tokens) in enumerate(faces):
+        corners = []
+        for token in tokens:
+            try:
+                index = int(token.partition("/")[0])
+            except ValueError:
+                raise _fail(path, f"line {number}: face {face} has non-integer vertex "
+                                  f"index {token[:20]!r}") from None
+            if index == 0:
+                raise _fail(path, f"line {number}: face {face} has vertex index 0 (OBJ "
+                                  f"indices start at 1; negative ones count back)")
+            if index < 0:
+                if -index > defined:
+                    raise _fail(path, f"line {number}: face {face} has relative index "
+                                      f"{index} but only {defined} vertices are defined "
+                                      f"before it")
+                index = defined + index
+            elif index > n_vertices:
+                raise _fail(path, f"line {number}: face {face} refers to vertex {index} "
+                                  f"but the file defines only {n_vertices} vertices (1-based)")
+            else:
+                index -= 1
+            corners.append(index)
+        n_polygons += len(corners) > 3
+        triangles.extend(_fan(corners))
     if n_polygons:
-        _polygon_message(path, n_polygons, n_faces, triangulate)
-    vertices = _parse_coordinates(path, coordinates, vertex_lines)
-    return vertices, _face_array(path, triangles)
+        _polygon_message(path, n_polygons, len(faces), triangulate)
+    return _face_array(path, triangles)
 
 
 def _parse_coordinates(path: Path, coordinates: list[str], numbers: list[int]) -> np.ndarray:
