@@ -102,8 +102,9 @@ class TripletCNNDescriptor(Descriptor):
     eval_every : int
         Steps between validations (0: once per epoch).
     amp : {"auto", "off", "bf16"}
-        bf16 autocast for *training*; ``"auto"``: bf16 on CUDA with bf16 support and on
-        CPUs with AMX (where it is ~2x faster with the same curves), else float32.
+        bf16 autocast for *training*; ``"auto"``: bf16 only where a one-time probe of a
+        training step on this machine (cached, recorded in ``train_info_`` and
+        ``fit_metadata_``) finds it faster and within 3% of float32, else float32.
         Descriptors are always computed in float32 (exact, and stable under tiny input
         changes such as a vertex permutation).
     channels_last, compile : bool
@@ -318,6 +319,16 @@ class TripletCNNDescriptor(Descriptor):
         }
         if val_shapes:
             self.train_info_["inference"] = self.time_compute(val_shapes[0], cache)
+        from shapebench.descriptors.kernels import int8_counts_probe
+
+        self.fit_metadata_ = {  # what the runner writes to fit.json
+            "timings": timings, "n_train_shapes": len(train_shapes),
+            "n_val_shapes": len(val_shapes or []), "triplets": _plain(train_triplets.info),
+            "steps": result.timings.get("steps"), "best": _plain(result.best),
+            "kernels": {"amp": result.timings.get("amp"),
+                        "amp_probe": result.timings.get("amp_probe"),
+                        "int8_counts_probe": int8_counts_probe()},
+            "seed": int(self.seed)}
         return self
 
     def _val_hit_rate_callback(self, val_shapes, val_corr, recipe, norm, cache):

@@ -403,15 +403,17 @@ def _ball_masks(D: np.ndarray, recipe: FeatureRecipe, dmax: float, mass: np.ndar
 def _count_matmul(mask: np.ndarray, onehot_t) -> np.ndarray:
     """``mask (b, n) bool @ onehot (n, c) 0/1`` as exact integer counts, ``(b, c) int64``.
 
-    Uses torch's int8 x int8 -> int32 matrix product (``torch._int_mm``, AMX/VNNI on
-    recent CPUs: ~15x faster than float32 here) when torch has it, float32 otherwise;
-    both are exact for counts below 2**24.
+    float32 (exact for counts below 2**24) unless the one-time probe of this machine
+    (:func:`shapebench.descriptors.kernels.int8_counts_probe`) found torch's int8 x int8 ->
+    int32 product (``torch._int_mm``) faster: it is with AMX/VNNI, and 50-300x slower
+    without (measured on AVX-512 and AVX2 CPUs, docs/triplet_cnn.md).
+    ``onehot_t`` is ``(int8 tensor padded for _int_mm or None, float32 array)``.
     """
+    if onehot_t[0] is None:
+        return np.rint(mask.astype(np.float32) @ onehot_t[1]).astype(np.int64)
     import torch
 
     b, n = mask.shape
-    if onehot_t is None or not hasattr(torch, "_int_mm"):
-        return np.rint(mask.astype(np.float32) @ onehot_t[1]).astype(np.int64)
     pad_rows = max(0, 17 - b)  # the int8 kernel wants more than 16 rows
     m = torch.from_numpy(np.ascontiguousarray(mask)).to(torch.int8)
     k_pad = onehot_t[0].shape[0] - n
@@ -422,6 +424,13 @@ def _count_matmul(mask: np.ndarray, onehot_t) -> np.ndarray:
     except RuntimeError:  # no int8 kernel for this build or shape
         return np.rint(mask.astype(np.float32) @ onehot_t[1]).astype(np.int64)
     return out[:b].numpy().astype(np.int64)
+
+
+def use_int8_counts() -> bool:
+    """Whether the histogram counts use ``torch._int_mm`` here (the cached probe's verdict)."""
+    from shapebench.descriptors.kernels import int8_counts_probe
+
+    return bool(int8_counts_probe()["use"])
 
 
 def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: FeatureRecipe,
@@ -483,7 +492,7 @@ def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: Feature
     else:
         unit = 1
         onehot8[rows_idx, torch.from_numpy(column0 + bin_indices(signature, bin_edges))] = 1
-    onehot_t = (onehot8, onehot8[:n].numpy().astype(np.float32))
+    onehot_t = (onehot8 if use_int8_counts() else None, onehot8[:n].numpy().astype(np.float32))
     mu = signature.mean(axis=0)
     sd = np.maximum(signature.std(axis=0), 1e-300)
     z = (signature - mu) / sd

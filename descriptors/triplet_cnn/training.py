@@ -59,20 +59,35 @@ def select_device(device: str = "auto") -> torch.device:
     return dev
 
 
-def resolve_amp(amp: str, device: torch.device) -> str:
-    """``"auto"`` -> ``"bf16"`` where bf16 is fast (CUDA with bf16, CPUs with AMX), else ``"off"``.
+def resolve_amp(amp: str, device: torch.device, probe: dict | None = None) -> str:
+    """The autocast mode to use: ``"off"`` (float32) or ``"bf16"``.
 
-    On these CPUs (AMX) bf16 autocast trains ~2x faster than float32 with the same
-    validation curves (docs/triplet_cnn.md); without AMX it would be slower.
+    ``"auto"`` means bf16 only where ``probe`` (a verdict of
+    :func:`shapebench.descriptors.kernels.autocast_probe` for this workload on this machine)
+    found it faster and close enough to float32; without a probe, float32. bf16 autocast
+    trains ~2x faster on CPUs with AMX and on recent GPUs, and can be slower elsewhere.
     """
     if amp not in ("auto", "off", "bf16"):
         raise ValueError(f"amp must be 'auto', 'off' or 'bf16', got {amp!r}")
     if amp != "auto":
         return amp
-    if device.type == "cuda":
-        return "bf16" if torch.cuda.is_bf16_supported() else "off"
-    amx = getattr(torch.cpu, "_is_amx_tile_supported", None)
-    return "bf16" if device.type == "cpu" and amx is not None and amx() else "off"
+    return "bf16" if probe is not None and probe.get("use") else "off"
+
+
+def amp_probe(in_channels: int, batch_size: int, device: torch.device,
+              channels_last: bool = True) -> dict:
+    """One-time (cached) probe: is a bf16 training step of the descriptor CNN faster here?"""
+    from shapebench.descriptors.kernels import autocast_probe
+    from shapebench.descriptors.triplet_cnn.network import DescriptorCNN
+
+    gen = torch.Generator().manual_seed(0)
+    cnn = DescriptorCNN(in_channels=in_channels)
+    x = torch.randn(3 * batch_size, in_channels, 64, 64, generator=gen)
+    if channels_last:
+        cnn = cnn.to(memory_format=torch.channels_last)
+        x = x.contiguous(memory_format=torch.channels_last)
+    name = f"triplet_cnn_c{in_channels}_b{3 * batch_size}{'_cl' if channels_last else ''}"
+    return autocast_probe(name, cnn, (x,), device=str(device))
 
 
 @dataclass(frozen=True)
@@ -97,7 +112,7 @@ class TrainConfig:
     select_by: str = "val_accuracy"
     seed: int = 0
     device: str = "auto"
-    amp: str = "auto"  # "off", "bf16" (autocast) or "auto" (see resolve_amp)
+    amp: str = "auto"  # "off", "bf16" (autocast) or "auto": bf16 where a probe shows it pays
     channels_last: bool = True  # exact, and ~2-4x faster on CPU (the first stage is memory-bound)
     compile: bool = False
     num_threads: int = 0  # torch CPU threads; 0 leaves torch's setting
@@ -311,7 +326,11 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
     if config.num_threads:
         torch.set_num_threads(int(config.num_threads))
     device = select_device(config.device)
-    config = replace(config, amp=resolve_amp(config.amp, device))
+    probe = None
+    if config.amp == "auto":
+        in_channels = 1 if bank.ndim == 3 else int(bank.shape[1])
+        probe = amp_probe(in_channels, config.batch_size, device, config.channels_last)
+    config = replace(config, amp=resolve_amp(config.amp, device, probe))
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     model.to(device)
@@ -433,7 +452,8 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
                "stopped_by": "wall-clock" if stop and wall / 60 > config.max_minutes else
                              ("nan-loss" if stop else "epochs"),
                "amp": config.amp, "channels_last": config.channels_last,
-               "compile": config.compile, "torch_threads": torch.get_num_threads()}
+               "compile": config.compile, "torch_threads": torch.get_num_threads(),
+               "amp_probe": probe}
     if device.type == "cuda":
         timings["train_step_cuda_ms"] = cuda_ms
         timings["triplets_per_s_cuda"] = seen / (cuda_ms / 1000.0) if cuda_ms > 0 else float("nan")

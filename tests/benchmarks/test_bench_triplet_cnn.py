@@ -127,3 +127,41 @@ def test_training_throughput(benchmark, amp, channels):
           "(CPU time, 1 thread), "
           f"{64 / benchmark.stats.stats.mean:.0f} triplets/s (wall)")
     assert np.isfinite(losses).all()
+
+
+def test_count_kernels_int8_vs_float32(benchmark):
+    """Both paths of the histogram counts on one full-size block; prints the ratio.
+
+    One block of ``features.region_statistics`` on a 5,000-vertex mesh: a (512, 5000) ball
+    mask times the (5000, 1024) soft one-hot matrix. float32 is the default; int8
+    (``torch._int_mm``) is used only where ``kernels.int8_counts_probe`` finds it faster.
+    A regression of either path on either kind of CPU shows in the printed ratio.
+    """
+    from shapebench.descriptors.kernels import count_workload, int8_counts_probe
+
+    torch.set_num_threads(1)
+    mask, onehot = count_workload(b=512, n=5000, c=1024)
+    mask_f, onehot_f = mask.float(), onehot.float()
+    with threadpool_limits(1):
+        f32, f32_cpu, f32_wall = _cpu_and_wall(lambda: benchmark.pedantic(
+            lambda: mask_f @ onehot_f, rounds=3, iterations=1))
+        i8, i8_cpu, i8_wall = _cpu_and_wall(lambda: torch._int_mm(mask, onehot))
+    probe = int8_counts_probe(use_cache=False)
+    print(f"\ncounts 512x5000x1024: float32 {f32_cpu / 3:.3f} s CPU, int8 _int_mm {i8_cpu:.3f} s "
+          f"CPU: int8 / float32 = {i8_cpu / (f32_cpu / 3):.1f}x; probe verdict: "
+          f"{'int8' if probe['use'] else 'float32'} (speedup {probe.get('speedup', 0):.3f})")
+    assert torch.equal(f32, i8.float())
+
+
+@pytest.mark.parametrize("channels", [1, 2])
+def test_amp_probe_bf16_vs_float32(channels):
+    """The probe behind ``amp="auto"``: one training step both ways; prints the ratio."""
+    from shapebench.descriptors.triplet_cnn.training import amp_probe
+
+    torch.set_num_threads(1)
+    with threadpool_limits(1):
+        v = amp_probe(channels, 64, torch.device("cpu"))
+    print(f"\ntraining step, {channels} channel(s): float32 {v['float32_s']:.3f} s, bf16 "
+          f"{v['fast_s']:.3f} s: float32 / bf16 = {v['speedup']:.2f}x, rel. error "
+          f"{v['rel_error']:.1e} -> amp='auto' uses {'bf16' if v['use'] else 'float32'}")
+    assert v["rel_error"] < 0.1
