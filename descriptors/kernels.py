@@ -27,9 +27,10 @@ import logging
 import os
 import platform
 import time
-from functools import lru_cache
+from collections.abc import Callable
+from functools import cache
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -167,7 +168,7 @@ def count_workload(b: int = 64, n: int = 1024, c: int = 512, density: float = 0.
     return mask, torch.from_numpy(onehot)
 
 
-@lru_cache(maxsize=None)
+@cache
 def int8_counts_probe(use_cache: bool = True) -> dict[str, Any]:
     """Is ``torch._int_mm`` faster than float32 for exact region counts on this CPU?
 

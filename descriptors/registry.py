@@ -51,11 +51,13 @@ BUILTINS: dict[str, str] = {
     "xyz": "shapebench.descriptors.baselines:XYZ",
     "random": "shapebench.descriptors.baselines:RandomDescriptor",
     "triplet_cnn": "shapebench.descriptors.triplet_cnn:TripletCNNDescriptor",
+    "diffusionnet": "shapebench.descriptors.diffusionnet:DiffusionNetDescriptor",
 }
 
 #: Third-party modules a built-in needs, known without importing it (for ``list``).
 BUILTIN_REQUIRES: dict[str, tuple[str, ...]] = {
     "triplet_cnn": ("torch",),
+    "diffusionnet": ("torch", "safetensors"),
 }
 
 #: Import name -> what to ``pip install`` where the two differ.

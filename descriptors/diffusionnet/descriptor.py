@@ -1,0 +1,426 @@
+"""The registered ``diffusionnet`` descriptor: DiffusionNet trained for correspondence.
+
+Pipeline for one shape: eigenpairs (the project's cached :func:`compute_spectrum`, rescaled
+to unit area), tangent frames and the gradient operator (:mod:`.operators`), input features
+(WKS of the same eigenpairs by default, z-scored with training statistics; or unit-area xyz,
+randomly rotated during training), then the network (:mod:`.network`). Output ``(n, d)``
+float32. Training: :mod:`.training` (triplet loss of Chen et al. 2018, eq. 10, on both of
+their triplet strategies, or a dense contrastive loss over all ground-truth vertices).
+
+Checkpoints: one ``.safetensors`` file (weights, input standardisation, JSON metadata with
+the parameters, ``history_`` and ``train_info_``); no pickle.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from shapebench.descriptors.base import Descriptor, DescriptorInfo
+from shapebench.geometry.cache import Cache
+from shapebench.geometry.shape import Shape
+
+logger = logging.getLogger(__name__)
+
+CHECKPOINT_FORMAT = 1
+INPUTS = ("wks", "xyz")
+
+
+class DiffusionNetDescriptor(Descriptor):
+    """DiffusionNet per-vertex descriptor (``out_dim`` per vertex).
+
+    Parameters
+    ----------
+    input_features : {"wks", "xyz"}
+        ``"wks"``: the ``aubry2011`` WKS (``n_wks`` energies) of the shape's eigenpairs,
+        z-scored with training statistics (intrinsic: the descriptor is then invariant to
+        rigid motions). ``"xyz"``: centred unit-area coordinates, with a random rotation
+        of each shape at every training step when ``random_rotations``.
+    n_wks : int
+        WKS energies (input channels for ``"wks"``).
+    k_eig : int
+        Eigenpairs for the spectral diffusion (and the WKS).
+    width, n_blocks, out_dim, dropout : network size (128, 4, 128 in Sharp et al.).
+    loss : {"contrastive", "triplet"}
+        Training objective (see :mod:`shapebench.descriptors.diffusionnet.training`).
+    n_triplets, across_fraction, n_feature_points, across_negatives :
+        Triplet sampling for ``loss="triplet"`` (the paper's two strategies,
+        :class:`~shapebench.descriptors.triplet_cnn.triplets.TripletConfig`).
+    batch_triplets : int
+        Triplets per step (all from one shape pair).
+    n_contrastive : int or None
+        Ground-truth vertices per contrastive step (``None``: all of them).
+    tau : float
+        Contrastive temperature.
+    lr, weight_decay : Adam settings (cosine decay over the budget).
+    max_steps, max_minutes : training budget (whichever ends first).
+    eval_every : int
+        Steps between validations; the best checkpoint by validation top-50 is kept.
+    n_val_shapes : int
+        Validation shapes used for the hit rates (all ordered pairs among them).
+    val_fraction : float
+        Held out of ``shapes`` when ``fit`` gets no ``val_shapes``.
+    random_rotations : bool
+        Rotate the xyz input at random during training.
+    seed : int
+    device : str
+        ``"auto"`` (CUDA when available), ``"cpu"``, ``"cuda"``.
+    amp : {"auto", "off", "bf16"}
+        bf16 autocast for training; ``"auto"``: only where a one-time probe on this
+        machine finds it faster and within 3% (recorded in ``fit_metadata_``).
+        Descriptors are computed in float32.
+    num_threads : int or None
+        torch threads (``None``: torch's default).
+    progress : bool
+        tqdm bars for each phase of ``fit``.
+    """
+
+    info = DescriptorInfo(
+        name="diffusionnet", version="1", learned=True, kind="learned",
+        invariances=("rigid",), requires=("torch", "safetensors"),
+        citation="N. Sharp, S. Attaiki, K. Crane, M. Ovsjanikov. DiffusionNet: "
+                 "discretization agnostic learning on surfaces. ACM TOG 41(3), 2022. Triplet "
+                 "loss: D. Chen, Y. Wang, H. Qin. Jointly learning shape descriptors and their "
+                 "correspondence via deep triplet CNNs. CAGD 2018.",
+        summary="DiffusionNet (learned diffusion + gradient features) trained for "
+                "correspondence (contrastive or the triplet loss of Chen et al.)",
+    )
+
+    def __init__(self, input_features: str = "wks", n_wks: int = 100, k_eig: int = 128,
+                 width: int = 128, n_blocks: int = 4, out_dim: int = 128, dropout: float = 0.0,
+                 loss: str = "contrastive", n_triplets: int = 60_000,
+                 across_fraction: float = 0.5, n_feature_points: int = 2000,
+                 across_negatives: str = "ring", batch_triplets: int = 4096,
+                 n_contrastive: int | None = 2048, tau: float = 0.07, lr: float = 1e-3,
+                 weight_decay: float = 0.0, max_steps: int = 4000, max_minutes: float = 25.0,
+                 eval_every: int = 200, n_val_shapes: int = 4, val_fraction: float = 0.15,
+                 random_rotations: bool = True, seed: int = 0, device: str = "auto",
+                 amp: str = "auto", num_threads: int | None = None, progress: bool = True
+                 ) -> None:
+        self.input_features = input_features
+        self.n_wks = n_wks
+        self.k_eig = k_eig
+        self.width = width
+        self.n_blocks = n_blocks
+        self.out_dim = out_dim
+        self.dropout = dropout
+        self.loss = loss
+        self.n_triplets = n_triplets
+        self.across_fraction = across_fraction
+        self.n_feature_points = n_feature_points
+        self.across_negatives = across_negatives
+        self.batch_triplets = batch_triplets
+        self.n_contrastive = n_contrastive
+        self.tau = tau
+        self.lr = lr
+        self.weight_decay = weight_decay
+        self.max_steps = max_steps
+        self.max_minutes = max_minutes
+        self.eval_every = eval_every
+        self.n_val_shapes = n_val_shapes
+        self.val_fraction = val_fraction
+        self.random_rotations = random_rotations
+        self.seed = seed
+        self.device = device
+        self.amp = amp
+        self.num_threads = num_threads
+        self.progress = progress
+
+    @classmethod
+    def conformance_params(cls) -> dict[str, Any]:
+        """A small network and a short training (seconds) for the conformance suite."""
+        return {"width": 32, "n_blocks": 2, "out_dim": 16, "k_eig": 48, "n_wks": 32,
+                "max_steps": 30, "eval_every": 15, "n_contrastive": 256, "progress": False,
+                "device": "cpu", "amp": "off"}
+
+    # -- per-shape inputs ------------------------------------------------------------------
+    def _operators(self, shape: Shape, cache: Cache | str | None | bool = None):
+        from shapebench.descriptors.diffusionnet.operators import shape_operators
+
+        return shape_operators(shape, k=int(self.k_eig), cache=cache)
+
+    def _raw_features(self, ops) -> np.ndarray:
+        """Input features before standardisation, ``(n, in_dim) float64``."""
+        if self.input_features == "xyz":
+            return ops.vertices
+        if self.input_features != "wks":
+            raise ValueError(f"input_features must be one of {INPUTS}, got "
+                             f"{self.input_features!r}")
+        from shapebench.descriptors.spectral import _aubry_energies, wave_kernel_signature
+
+        energies, sigma = _aubry_energies(ops.evals, int(self.n_wks))  # unit area already
+        return np.asarray(wave_kernel_signature(ops.evals, ops.evecs ** 2, energies, sigma),
+                          dtype=np.float64)
+
+    def _features(self, ops) -> np.ndarray:
+        raw = self._raw_features(ops)
+        if self.input_features == "xyz":
+            return raw.astype(np.float32)
+        return ((raw - self.input_shift_) / self.input_scale_).astype(np.float32)
+
+    # -- fitting ---------------------------------------------------------------------------
+    def fit(self, shapes: Sequence[Shape], correspondences: Sequence[np.ndarray] | None = None,
+            val_shapes: Sequence[Shape] | None = None,
+            val_correspondences: Sequence[np.ndarray] | None = None,
+            cache: Cache | str | None | bool = None, **fit_params: Any
+            ) -> DiffusionNetDescriptor:
+        """Train on ``shapes`` with ground truth ``correspondences`` (``template_to_vertex``).
+
+        Phases (each with a progress bar): operators (eigenpairs, gradients) and input
+        features of every shape; triplets (``loss="triplet"``); training with periodic
+        validation. Without ``val_shapes``, ``val_fraction`` of the shapes is held out.
+        """
+        import torch
+        from tqdm.auto import tqdm
+
+        from shapebench.descriptors.diffusionnet.network import DiffusionNet
+        from shapebench.descriptors.diffusionnet.training import FitConfig, train_diffusionnet
+        from shapebench.descriptors.kernels import autocast_probe
+        from shapebench.descriptors.triplet_cnn.training import resolve_amp, select_device
+
+        if fit_params:
+            raise TypeError(f"unexpected fit parameters {sorted(fit_params)}")
+        if self.input_features not in INPUTS:
+            raise ValueError(f"input_features must be one of {INPUTS}, got "
+                             f"{self.input_features!r}")
+        if correspondences is None:
+            raise ValueError("diffusionnet.fit needs ground-truth correspondences "
+                             "(template_to_vertex per shape)")
+        if self.num_threads:
+            torch.set_num_threads(int(self.num_threads))
+        t_start = time.perf_counter()
+        shapes, correspondences = list(shapes), list(correspondences)
+        if val_shapes is None:
+            rng = np.random.default_rng(self.seed)
+            n_val = max(2, int(round(self.val_fraction * len(shapes)))) if len(shapes) >= 4 else 0
+            order = rng.permutation(len(shapes))
+            val_ids, train_ids = sorted(order[:n_val]), sorted(order[n_val:])
+            val_shapes = [shapes[i] for i in val_ids]
+            val_correspondences = [correspondences[i] for i in val_ids]
+            shapes = [shapes[i] for i in train_ids]
+            correspondences = [correspondences[i] for i in train_ids]
+        val_shapes = list(val_shapes)[: int(self.n_val_shapes)]
+        val_correspondences = (None if val_correspondences is None
+                               else list(val_correspondences)[: len(val_shapes)])
+        if len(shapes) < 2:
+            raise ValueError("diffusionnet.fit needs at least two training shapes")
+        device = select_device(self.device)
+        timings: dict[str, float] = {}
+
+        t = time.perf_counter()
+        ops = [self._operators(s, cache) for s in tqdm(shapes, desc="diffusionnet operators",
+                                                       disable=not self.progress, leave=False)]
+        val_ops = [self._operators(s, cache) for s in val_shapes]
+        if self.input_features == "wks":
+            raw = np.concatenate([self._raw_features(o) for o in ops])
+            self.input_shift_ = raw.mean(axis=0)
+            self.input_scale_ = np.maximum(raw.std(axis=0), 1e-12)
+        else:
+            self.input_shift_ = np.zeros(3)
+            self.input_scale_ = np.ones(3)
+        train_items = [self._prepared_from(o, c, device)
+                       for o, c in zip(ops, correspondences, strict=True)]
+        val_corr = val_correspondences or [None] * len(val_ops)
+        val_items = [self._prepared_from(o, c, device)
+                     for o, c in zip(val_ops, val_corr, strict=True)]
+        timings["operators_s"] = time.perf_counter() - t
+
+        groups = vertices = None
+        triplet_info = None
+        t = time.perf_counter()
+        if self.loss == "triplet":
+            groups, vertices, triplet_info = self._triplets(shapes, correspondences)
+        timings["triplets_s"] = time.perf_counter() - t
+
+        in_dim = int(train_items[0].features.shape[1])
+        torch.manual_seed(int(self.seed))
+        model = DiffusionNet(in_dim, int(self.out_dim), int(self.width), int(self.n_blocks),
+                             float(self.dropout), l2_normalize=self.loss == "contrastive")
+        probe = None
+        if self.amp == "auto":
+            probe = autocast_probe(
+                f"diffusionnet_{self.input_features}_w{self.width}_b{self.n_blocks}"
+                f"_n{train_items[0].tensors.n_vertices}", _ProbeModule(model, train_items[0]),
+                (train_items[0].features,), device=str(device))
+            model.zero_grad(set_to_none=True)
+        amp = resolve_amp(self.amp, device, probe)
+        config = FitConfig(loss=self.loss, lr=float(self.lr), weight_decay=float(self.weight_decay),
+                           max_steps=int(self.max_steps), max_minutes=float(self.max_minutes),
+                           batch_triplets=int(self.batch_triplets), alpha=0.5,
+                           n_contrastive=None if self.n_contrastive is None
+                           else int(self.n_contrastive), tau=float(self.tau),
+                           eval_every=int(self.eval_every), seed=int(self.seed), amp=amp,
+                           random_rotations=bool(self.random_rotations
+                                                 and self.input_features == "xyz"),
+                           progress=bool(self.progress))
+        t = time.perf_counter()
+        result = train_diffusionnet(model, train_items, val_items, config, groups, vertices,
+                                    device)
+        timings["train_s"] = time.perf_counter() - t
+        timings["fit_total_s"] = time.perf_counter() - t_start
+
+        self.model_ = model.eval()
+        self.history_ = result["history"]
+        self.train_info_ = {
+            "best": result["best"], "steps": result["steps"], "stopped_by": result["stopped_by"],
+            "timings": timings, "n_train_shapes": len(shapes), "n_val_shapes": len(val_shapes),
+            "train_config": config.to_dict(), "triplets": triplet_info,
+            "device": str(device), "torch_threads": torch.get_num_threads(),
+            "kernels": {"amp": amp, "amp_probe": probe},
+            "eigensolver": ops[0].solver,
+        }
+        self.fit_metadata_ = dict(self.train_info_, seed=int(self.seed))
+        return self
+
+    def _prepared_from(self, ops, corr, device):
+        import torch
+
+        from shapebench.descriptors.diffusionnet.network import ShapeTensors
+        from shapebench.descriptors.diffusionnet.training import Prepared
+
+        return Prepared(tensors=ShapeTensors.from_operators(ops, device),
+                        features=torch.from_numpy(self._features(ops)).to(device),
+                        template_to_vertex=None if corr is None else np.asarray(corr))
+
+    def _triplets(self, shapes, correspondences):
+        """Both strategies of the paper, grouped by (anchor shape, positive shape)."""
+        from shapebench.descriptors.triplet_cnn.triplets import TripletConfig, sample_triplets
+
+        config = TripletConfig(n_triplets=int(self.n_triplets),
+                               across_fraction=float(self.across_fraction),
+                               n_feature_points=int(self.n_feature_points),
+                               across_negatives=self.across_negatives)
+        triplets = sample_triplets(shapes, correspondences, config, seed=int(self.seed),
+                                   progress=bool(self.progress))
+        if len(triplets) == 0:
+            raise ValueError("no triplets could be sampled from the training shapes")
+        if np.any(triplets.shape[:, 1] != triplets.shape[:, 2]):
+            raise ValueError("triplets with positive and negative on different shapes")
+        keys = triplets.shape[:, 0].astype(np.int64) * len(shapes) + triplets.shape[:, 1]
+        groups = {}
+        for key in np.unique(keys):
+            groups[(int(key // len(shapes)), int(key % len(shapes)))] = np.flatnonzero(keys == key)
+        return groups, triplets.vertex.astype(np.int64), triplets.info
+
+    # -- computing -------------------------------------------------------------------------
+    def _compute(self, shape: Shape) -> np.ndarray:
+        return self._compute_timed(shape)[0]
+
+    def _compute_timed(self, shape: Shape, cache: Cache | str | None | bool = None
+                       ) -> tuple[np.ndarray, dict[str, float]]:
+        import torch
+
+        from shapebench.descriptors.diffusionnet.training import forward
+        from shapebench.descriptors.triplet_cnn.training import select_device
+
+        device = select_device(self.device)
+        t0 = time.perf_counter()
+        ops = self._operators(shape, cache)
+        t1 = time.perf_counter()
+        item = self._prepared_from(ops, None, device)
+        t2 = time.perf_counter()
+        self.model_.to(device).eval()
+        with torch.no_grad():
+            out = forward(self.model_, item).cpu().numpy().astype(np.float32)
+        self.model_.to("cpu")
+        t3 = time.perf_counter()
+        return out, {"operators_s": t1 - t0, "features_s": t2 - t1, "network_s": t3 - t2,
+                     "total_s": t3 - t0, "n_vertices": shape.n_vertices, "device": str(device)}
+
+    def time_compute(self, shape: Shape, cache: Cache | str | None | bool = None
+                     ) -> dict[str, float]:
+        """Wall timings of one :meth:`compute`, by stage (operators include the spectrum)."""
+        return self._compute_timed(shape, cache)[1]
+
+    # -- state -----------------------------------------------------------------------------
+    def _state_arrays(self) -> dict[str, np.ndarray]:
+        return {"input_shift": np.asarray(self.input_shift_, dtype=np.float64),
+                "input_scale": np.asarray(self.input_scale_, dtype=np.float64)}
+
+    def _architecture(self) -> dict[str, Any]:
+        return {"in_dim": int(self.model_.first.in_features),
+                "out_dim": int(self.model_.last.out_features),
+                "width": int(self.model_.first.out_features),
+                "n_blocks": len(self.model_.blocks),
+                "l2_normalize": bool(self.model_.l2_normalize)}
+
+    def weights_hash(self) -> str | None:
+        if not hasattr(self, "model_"):
+            return None
+        digest = hashlib.sha1()
+        for name, tensor in sorted(self.model_.state_dict().items()):
+            digest.update(name.encode())
+            digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+        for name, value in sorted(self._state_arrays().items()):
+            digest.update(name.encode())
+            digest.update(np.ascontiguousarray(value).tobytes())
+        digest.update(json.dumps(self._architecture(), sort_keys=True).encode())
+        return digest.hexdigest()
+
+    def cache_params(self) -> dict[str, Any]:
+        """The output depends on the inputs, the eigenpairs and the weights only."""
+        return {"input_features": self.input_features, "n_wks": int(self.n_wks),
+                "k_eig": int(self.k_eig), "version": self.info.version,
+                "class": f"{type(self).__module__}:{type(self).__qualname__}",
+                "weights": self.weights_hash()}
+
+    def save(self, path: str | Path) -> Path:
+        """Write the fitted model to ``path`` (one ``.safetensors`` file, no pickle)."""
+        from shapebench.descriptors.triplet_cnn.descriptor import _plain
+        from shapebench.descriptors.triplet_cnn.training import save_checkpoint
+
+        if not self.is_fitted:
+            raise RuntimeError("diffusionnet: nothing to save, call fit() or load() first")
+        meta = {"format": CHECKPOINT_FORMAT, "class": "DiffusionNetDescriptor",
+                "params": self.get_params(), "architecture": self._architecture(),
+                "history": _plain(self.history_), "train_info": _plain(self.train_info_)}
+        return save_checkpoint(path, self.model_.state_dict(), self._state_arrays(), meta)
+
+    def load(self, path: str | Path) -> DiffusionNetDescriptor:
+        """Read a checkpoint written by :meth:`save` into this instance; returns ``self``."""
+        from shapebench.descriptors.diffusionnet.network import DiffusionNet
+        from shapebench.descriptors.triplet_cnn.training import load_checkpoint
+
+        state, arrays, meta = load_checkpoint(path)
+        if meta.get("class") != "DiffusionNetDescriptor":
+            raise ValueError(f"{path} is not a diffusionnet checkpoint")
+        if meta.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"{path}: checkpoint format {meta.get('format')} is not "
+                             f"{CHECKPOINT_FORMAT}")
+        params = dict(meta.get("params", {}))
+        for key in ("device", "num_threads", "progress", "amp"):
+            params.pop(key, None)  # runtime settings stay this instance's
+        self.set_params(**{k: v for k, v in params.items() if k in self._param_names()})
+        arch = meta["architecture"]
+        model = DiffusionNet(arch["in_dim"], arch["out_dim"], arch["width"], arch["n_blocks"],
+                             float(params.get("dropout", 0.0)), arch["l2_normalize"])
+        model.load_state_dict(state)
+        self.model_ = model.eval()
+        self.input_shift_ = np.asarray(arrays["input_shift"], dtype=np.float64)
+        self.input_scale_ = np.asarray(arrays["input_scale"], dtype=np.float64)
+        self.history_ = meta.get("history", [])
+        self.train_info_ = meta.get("train_info", {})
+        return self
+
+
+class _ProbeModule:
+    """``module(features)`` -> descriptors of one fixed shape (for the bf16 probe)."""
+
+    def __init__(self, model, item) -> None:
+        self.model, self.item = model, item
+
+    def to(self, device):
+        return self
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        self.model.zero_grad(set_to_none=set_to_none)
+
+    def __call__(self, features):
+        return self.model(features, self.item.tensors)

@@ -1,0 +1,228 @@
+"""The ``diffusionnet`` descriptor: operators against analytic cases, layers, contract, training."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from shapebench.descriptors.diffusionnet import operators as O
+from shapebench.geometry.primitives import grid_strip, icosphere
+from shapebench.geometry.shape import Shape
+
+torch = pytest.importorskip("torch")
+
+from shapebench.descriptors.diffusionnet import DiffusionNetDescriptor  # noqa: E402
+from shapebench.descriptors.diffusionnet.network import (  # noqa: E402
+    LearnedTimeDiffusion,
+    ShapeTensors,
+    SpatialGradientFeatures,
+)
+from shapebench.descriptors.diffusionnet.training import gt_pairs  # noqa: E402
+
+SMALL = dict(width=32, n_blocks=2, out_dim=32, k_eig=64, n_wks=32, eval_every=20,
+             n_contrastive=512, progress=False, device="cpu", amp="off", num_threads=1)
+
+
+def test_import_loads_no_torch_and_is_registered():
+    code = ("import sys, shapebench, shapebench.descriptors.diffusionnet as m; "
+            "from shapebench.descriptors.registry import list_descriptors; "
+            "assert 'diffusionnet' in [e.name for e in list_descriptors()]; "
+            "assert 'torch' not in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True)
+    from shapebench.descriptors.registry import get_descriptor_class
+
+    assert get_descriptor_class("diffusionnet") is DiffusionNetDescriptor
+
+
+# -- operators ---------------------------------------------------------------------------
+def _tilted_plane(rng) -> Shape:
+    strip = grid_strip(nx=12, ny=9)
+    v = strip.vertices.copy()
+    v[:, :2] += rng.normal(scale=0.02, size=(v.shape[0], 2))  # irregular triangles
+    v[:, 2] = 0.0
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    return Shape(v @ q.T, strip.faces)
+
+
+def test_frames_are_orthonormal_with_the_normal_last(rng):
+    sphere = icosphere(2)
+    normals = O.vertex_normals(sphere.vertices, sphere.faces)
+    frames = O.tangent_frames(normals)
+    eye = np.einsum("nij,nkj->nik", frames, frames)
+    np.testing.assert_allclose(eye, np.broadcast_to(np.eye(3), eye.shape), atol=1e-12)
+    np.testing.assert_allclose(frames[:, 2], normals)
+    radial = sphere.vertices / np.linalg.norm(sphere.vertices, axis=1, keepdims=True)
+    assert np.min(np.sum(normals * radial, axis=1)) > 0.99  # outward, as on a sphere
+
+
+def test_gradient_of_a_linear_function_on_a_flat_mesh_is_exact(rng):
+    plane = _tilted_plane(rng)
+    a = rng.normal(size=3)
+    f = plane.vertices @ a
+    frames = O.tangent_frames(O.vertex_normals(plane.vertices, plane.faces))
+    G = O.gradient_operator(plane.vertices, plane.faces, frames)
+    n = plane.n_vertices
+    g = G @ f
+    expected_x = frames[:, 0] @ a
+    expected_y = frames[:, 1] @ a
+    np.testing.assert_allclose(g[:n], expected_x, atol=1e-10)
+    np.testing.assert_allclose(g[n:], expected_y, atol=1e-10)
+    np.testing.assert_allclose(G @ np.ones(n), 0.0, atol=1e-10)  # constants have no gradient
+
+
+def test_gradient_on_a_sphere_converges_to_the_tangent_projection():
+    errors = []
+    for level in (2, 3, 4):
+        sphere = icosphere(level)
+        frames = O.tangent_frames(O.vertex_normals(sphere.vertices, sphere.faces))
+        G = O.gradient_operator(sphere.vertices, sphere.faces, frames)
+        n = sphere.n_vertices
+        g = G @ sphere.vertices[:, 2]  # f = z: grad = e_z - n_z n on the unit sphere
+        normal = sphere.vertices / np.linalg.norm(sphere.vertices, axis=1, keepdims=True)
+        exact = np.array([0.0, 0.0, 1.0]) - normal[:, 2:3] * normal
+        got = g[:n, None] * frames[:, 0] + g[n:, None] * frames[:, 1]
+        errors.append(np.max(np.linalg.norm(got - exact, axis=1)))
+    assert errors[0] > errors[1] > errors[2]
+    assert errors[2] < 0.02
+
+
+def test_shape_operators_are_unit_area_and_scale_free():
+    sphere = icosphere(3)
+    ops = O.shape_operators(sphere, k=16)
+    big = O.shape_operators(sphere.scaled(3.0), k=16)
+    assert ops.mass.sum() == pytest.approx(1.0)
+    np.testing.assert_allclose(big.evals, ops.evals, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(np.abs(big.vertices), np.abs(ops.vertices), atol=1e-10)
+    np.testing.assert_allclose((big.gradient - ops.gradient).toarray(), 0.0, atol=1e-8)
+    gram = ops.evecs.T @ (ops.mass[:, None] * ops.evecs)
+    np.testing.assert_allclose(gram, np.eye(16), atol=1e-6)
+
+
+# -- layers ------------------------------------------------------------------------------
+def test_learned_diffusion_of_an_eigenfunction_is_analytic():
+    ops = O.shape_operators(icosphere(3), k=16)
+    tensors = ShapeTensors.from_operators(ops)
+    layer = LearnedTimeDiffusion(3)
+    times = torch.tensor([0.0, 0.001, 0.01])
+    with torch.no_grad():
+        layer.time.copy_(times)
+    j = 5
+    x = tensors.evecs[:, j:j + 1].repeat(1, 3)
+    out = layer(x, tensors)
+    expected = x * torch.exp(-tensors.evals[j] * torch.clamp(times, min=1e-8))[None, :]
+    np.testing.assert_allclose(out.detach().numpy(), expected.numpy(), atol=1e-4)
+
+
+def test_gradient_features_do_not_depend_on_the_tangent_frame(rng):
+    layer = SpatialGradientFeatures(8)
+    gx, gy = torch.randn(50, 8), torch.randn(50, 8)
+    theta = torch.from_numpy(rng.uniform(0, 2 * np.pi, size=(50, 1)).astype(np.float32))
+    rx = torch.cos(theta) * gx - torch.sin(theta) * gy  # every vertex frame rotated
+    ry = torch.sin(theta) * gx + torch.cos(theta) * gy
+    np.testing.assert_allclose(layer(gx, gy).detach().numpy(), layer(rx, ry).detach().numpy(),
+                               atol=1e-5)
+
+
+# -- the descriptor ----------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def humans():
+    from shapebench.datasets.synthetic import load_synthetic
+
+    data = load_synthetic(preset="tiny")
+    train = [r for r in data.split("train") if r.group == "human"]
+    test = [r for r in data.split("test") if r.group == "human"]
+    return train, test
+
+
+def _mean_top(desc, records, k="top10") -> float:
+    from shapebench.descriptors.triplet_cnn.training import hit_rates
+
+    X = [desc.compute(r.shape) for r in records]
+    rates = []
+    for a in range(len(records)):
+        for b in range(len(records)):
+            pairs = gt_pairs(records[a].template_to_vertex, records[b].template_to_vertex)
+            if a != b and pairs.shape[0]:
+                rates.append(hit_rates(X[a], X[b], pairs)[k])
+    return float(np.mean(rates))
+
+
+@pytest.fixture(scope="module")
+def fitted(humans):
+    train, _ = humans
+    desc = DiffusionNetDescriptor(max_steps=60, **SMALL)
+    return desc.fit([r.shape for r in train], [r.template_to_vertex for r in train])
+
+
+def test_short_fit_beats_hks_on_held_out_poses(fitted, humans):
+    from shapebench.descriptors.spectral import HKS
+
+    _, test = humans
+    learned, hks = _mean_top(fitted, test), _mean_top(HKS(), test)
+    assert learned > hks + 0.05, (learned, hks)
+    assert fitted.history_[0]["step"] == 0 and fitted.history_[-1]["step"] == 60
+    info = fitted.fit_metadata_
+    assert info["steps"] == 60 and info["kernels"]["amp"] == "off"
+    assert set(info["timings"]) >= {"operators_s", "triplets_s", "train_s", "fit_total_s"}
+
+
+def test_save_load_identity(fitted, humans, tmp_path):
+    shape = humans[1][0].shape
+    path = fitted.save(tmp_path / "dn.safetensors")
+    assert b"pickle" not in path.read_bytes()[:64]
+    loaded = DiffusionNetDescriptor(device="cpu").load(path)
+    assert loaded.weights_hash() == fitted.weights_hash()
+    assert loaded.get_params()["width"] == SMALL["width"]
+    np.testing.assert_array_equal(loaded.compute(shape), fitted.compute(shape))
+    assert [r["step"] for r in loaded.history_] == [r["step"] for r in fitted.history_]
+    np.testing.assert_array_equal([r["train_loss"] for r in loaded.history_],
+                                  [r["train_loss"] for r in fitted.history_])  # NaN at step 0
+    with pytest.raises(ValueError, match="not a diffusionnet checkpoint"):
+        from shapebench.descriptors.triplet_cnn.training import save_checkpoint
+
+        save_checkpoint(tmp_path / "other.safetensors", {}, {}, {"class": "Other"})
+        DiffusionNetDescriptor().load(tmp_path / "other.safetensors")
+
+
+def test_output_is_float32_per_vertex_and_unit_length(fitted, humans):
+    shape = humans[1][0].shape
+    X = fitted.compute(shape)
+    assert X.shape == (shape.n_vertices, SMALL["out_dim"]) and X.dtype == np.float32
+    np.testing.assert_allclose(np.linalg.norm(X, axis=1), 1.0, atol=1e-5)  # contrastive
+
+
+def test_triplet_recipe_uses_both_strategies(humans):
+    train, test = humans
+    desc = DiffusionNetDescriptor(loss="triplet", max_steps=25, n_triplets=3000,
+                                  n_feature_points=200, batch_triplets=512, **SMALL)
+    desc.fit([r.shape for r in train], [r.template_to_vertex for r in train])
+    info = desc.train_info_["triplets"]
+    assert info["across_triplets"] > 0 and info["within_triplets"] > 0
+    rows = desc.history_
+    assert all(np.isfinite(r["train_loss"]) for r in rows[1:])
+    assert not desc.model_.l2_normalize  # eq. 10 on raw Euclidean distances
+
+
+def test_xyz_input_with_random_rotations(humans):
+    train, _ = humans
+    desc = DiffusionNetDescriptor(input_features="xyz", max_steps=5, **SMALL)
+    desc.fit([r.shape for r in train], [r.template_to_vertex for r in train])
+    assert desc.model_.first.in_features == 3
+    assert desc.train_info_["train_config"]["random_rotations"] is True
+
+
+def test_bad_input_is_named():
+    shapes = [icosphere(1), icosphere(1)]
+    with pytest.raises(ValueError, match="ground-truth correspondences"):
+        DiffusionNetDescriptor(**SMALL).fit(shapes)
+    with pytest.raises(ValueError, match="input_features"):
+        DiffusionNetDescriptor(input_features="hks", **SMALL).fit(shapes, [np.arange(42)] * 2)
+
+
+def test_conformance():
+    from shapebench.testing import assert_conforms
+
+    assert_conforms("diffusionnet", quick=True)
