@@ -426,6 +426,41 @@ def _count_matmul(mask: np.ndarray, onehot_t) -> np.ndarray:
     return out[:b].numpy().astype(np.int64)
 
 
+#: Largest fraction of the vertices in the outermost ball for which the sparse shell sums
+#: (:func:`_sparse_ball_sums`) beat dense float32 products (measured: docs/triplet_cnn.md).
+SPARSE_BALL_DENSITY = 0.15
+
+
+def _sparse_ball_sums(masks: list[np.ndarray], onehot_t, moments: np.ndarray
+                      ) -> list[tuple[np.ndarray, np.ndarray]] | None:
+    """Counts and moment sums of nested balls through sparse products over their shells.
+
+    Ball ``r`` is the union of the disjoint shells ``ball_r minus ball_(r-1)``, so each
+    vertex of the outermost ball enters one sparse product, and the ball sums are running
+    sums of the shell sums (float64). Counts stay exact (float32 sums of small integers
+    below 2**24). Returns ``None`` (use the dense path) when the balls are not nested, the
+    outermost ball holds more than ``SPARSE_BALL_DENSITY`` of the vertices (dense BLAS is
+    faster then), or the int8 kernel was chosen.
+    """
+    import scipy.sparse as sp
+
+    if onehot_t[0] is not None or masks[-1].mean() > SPARSE_BALL_DENSITY:
+        return None
+    if any(np.any(inner & ~outer) for inner, outer in zip(masks[:-1], masks[1:], strict=True)):
+        return None
+    c = onehot_t[1].shape[1]
+    rhs = onehot_t[2] if len(onehot_t) > 2 else np.concatenate([onehot_t[1], moments], axis=1)
+    previous = np.zeros_like(masks[0])
+    total = np.zeros((masks[0].shape[0], rhs.shape[1]))
+    out = []
+    for mask in masks:
+        shell = sp.csr_matrix(mask & ~previous, dtype=np.float32)
+        total = total + np.asarray(shell @ rhs, dtype=np.float64)
+        out.append((np.rint(total[:, :c]).astype(np.int64), total[:, c:].copy()))
+        previous = mask
+    return out
+
+
 def use_int8_counts() -> bool:
     """Whether the histogram counts use ``torch._int_mm`` here (the cached probe's verdict)."""
     from shapebench.descriptors.kernels import int8_counts_probe
@@ -498,6 +533,7 @@ def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: Feature
     z = (signature - mu) / sd
     iu0, iu1 = np.triu_indices(Q)
     moments = np.concatenate([z, z[:, iu0] * z[:, iu1]], axis=1).astype(np.float32)
+    onehot_t = (*onehot_t, np.concatenate([onehot_t[1], moments], axis=1))  # sparse path
     unscale = sd[iu0] * sd[iu1]
     m = rows.size
     his = np.empty((m, 4, B, Q), dtype=np.float32)
@@ -507,11 +543,16 @@ def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: Feature
         block = rows[start:start + block_size]
         sl = slice(start, start + block.size)
         D = biharmonic_distances(spectrum, block, block_size=block.size)
-        for r, mask in enumerate(_ball_masks(D, recipe, float(dmax or 0.0), mass)):
-            counts = _count_matmul(mask, onehot_t)  # (b, Q * B), in units of 1 / unit
+        masks = _ball_masks(D, recipe, float(dmax or 0.0), mass)
+        ball_sums = _sparse_ball_sums(masks, onehot_t, moments)
+        for r, mask in enumerate(masks):
+            if ball_sums is not None:
+                counts, sums = ball_sums[r]
+            else:
+                counts = _count_matmul(mask, onehot_t)  # (b, Q * B), in units of 1 / unit
+                sums = (mask.astype(np.float32) @ moments).astype(np.float64)
             t = mask.sum(axis=1).astype(np.float64)  # >= 1: the point itself
             his[sl, r] = (counts.reshape(-1, Q, B) / (unit * t[:, None, None])).transpose(0, 2, 1)
-            sums = (mask.astype(np.float32) @ moments).astype(np.float64)
             mean = sums[:, :Q] / t[:, None]
             second = sums[:, Q:] - t[:, None] * mean[:, iu0] * mean[:, iu1]
             if recipe.cov_center == "region":

@@ -9,7 +9,10 @@ Goals checked here (on one thread, in CPU seconds of this process, because the m
 is shared and wall time varies by 2x or more; wall time is printed too):
 
 * all descriptors of a 5,000-vertex FAUST_r mesh, cold (no cached spectrum: eigenpairs,
-  HKS/WKS, multi-scale features, CNN) under 10 s, for both recipes;
+  HKS/WKS, multi-scale features, CNN) under 6 s, for both recipes, with the kernels the
+  probe picks on this machine (float32 counts unless int8 is faster here);
+* one 512-row block of the region statistics with the int8 and the float32 counts
+  (the int8 path was the only one before the probe): both timed, the ratio printed;
 * the features of all 5,000 vertices (warm spectrum) under 5 s;
 * training throughput (triplets/s, batch 64, fp32 and bf16 autocast, channels-last) is
   measured and printed.
@@ -38,7 +41,7 @@ from shapebench.descriptors.triplet_cnn.network import (  # noqa: E402
 )
 from shapebench.geometry.cache import Cache  # noqa: E402
 
-COLD_SECONDS_GOAL = 10.0
+COLD_SECONDS_GOAL = 6.0  # issue 12, on CPUs with and without AMX/VNNI
 FEATURES_SECONDS_GOAL = 5.0
 
 
@@ -165,3 +168,28 @@ def test_amp_probe_bf16_vs_float32(channels):
           f"{v['fast_s']:.3f} s: float32 / bf16 = {v['speedup']:.2f}x, rel. error "
           f"{v['rel_error']:.1e} -> amp='auto' uses {'bf16' if v['use'] else 'float32'}")
     assert v["rel_error"] < 0.1
+
+
+def test_region_block_int8_vs_float32(mesh, monkeypatch):
+    """One 512-row block of ``region_statistics`` (all four balls) with each count kernel.
+
+    Before the kernel probe the int8 path was always taken; this prints what it costs on
+    this CPU against the float32 path, and the difference over the 10 blocks of a 5K mesh.
+    """
+    torch.set_num_threads(1)
+    recipe = F.get_recipe("improved")
+    spectrum = F.shape_spectrum(mesh, recipe)
+    norm = F.fit_normalisation([spectrum], recipe, n_points=50)
+    sig = F.standardized_signature(spectrum, recipe, norm)
+    rows = np.arange(512)
+    out, cpu = {}, {}
+    with threadpool_limits(1):
+        for use in (False, True):
+            monkeypatch.setattr(F, "use_int8_counts", lambda use=use: use)
+            out[use], cpu[use], _ = _cpu_and_wall(lambda: F.region_statistics(
+                sig, spectrum, recipe, norm.bin_edges, rows=rows))
+    blocks = -(-mesh.n_vertices // 512)
+    print(f"\nregion statistics, 512 rows: float32 {cpu[False]:.2f} s CPU, int8 {cpu[True]:.2f} s "
+          f"CPU: int8 / float32 = {cpu[True] / cpu[False]:.1f}x; over {blocks} blocks the int8 "
+          f"path costs {blocks * (cpu[True] - cpu[False]):+.1f} s")
+    np.testing.assert_array_equal(out[False]["his"], out[True]["his"])

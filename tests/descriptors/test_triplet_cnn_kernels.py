@@ -99,9 +99,30 @@ def test_region_statistics_follow_the_probe(monkeypatch):
     for use in (False, True):
         monkeypatch.setattr(F, "use_int8_counts", lambda use=use: use)
         out[use] = F.region_statistics(sig, spectrum, recipe, norm.bin_edges, rows=np.arange(40))
-        assert set(seen) == {use}
+        if use:
+            assert seen and all(seen)  # every count through the int8 kernel
+        else:
+            assert not any(seen)  # float32: dense products or the sparse shell sums
         seen.clear()
     np.testing.assert_array_equal(out[False]["his"], out[True]["his"])
+    np.testing.assert_allclose(out[False]["cov"], out[True]["cov"], rtol=1e-4, atol=1e-6)
+
+
+def test_sparse_shell_sums_equal_dense_products(rng):
+    n, b, c, m = 300, 25, 12, 5
+    d = rng.random((b, n))
+    masks = [d <= r for r in (0.01, 0.03, 0.08)]  # nested, sparse
+    onehot = rng.integers(0, 4, size=(n, c)).astype(np.float32)
+    moments = rng.normal(size=(n, m)).astype(np.float32)
+    out = F._sparse_ball_sums(masks, (None, onehot), moments)
+    assert out is not None
+    for mask, (counts, sums) in zip(masks, out, strict=True):
+        np.testing.assert_array_equal(counts, mask.astype(np.int64) @ onehot.astype(np.int64))
+        np.testing.assert_allclose(sums, mask.astype(np.float64) @ moments, rtol=1e-5, atol=1e-5)
+    not_nested = [masks[1], masks[0]]
+    assert F._sparse_ball_sums(not_nested, (None, onehot), moments) is None
+    dense = [d <= 0.5]
+    assert F._sparse_ball_sums(dense, (None, onehot), moments) is None  # dense BLAS wins
 
 
 def test_auto_amp_is_float32_unless_the_probe_says_faster():
