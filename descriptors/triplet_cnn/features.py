@@ -403,15 +403,17 @@ def _ball_masks(D: np.ndarray, recipe: FeatureRecipe, dmax: float, mass: np.ndar
 def _count_matmul(mask: np.ndarray, onehot_t) -> np.ndarray:
     """``mask (b, n) bool @ onehot (n, c) 0/1`` as exact integer counts, ``(b, c) int64``.
 
-    Uses torch's int8 x int8 -> int32 matrix product (``torch._int_mm``, AMX/VNNI on
-    recent CPUs: ~15x faster than float32 here) when torch has it, float32 otherwise;
-    both are exact for counts below 2**24.
+    float32 (exact for counts below 2**24) unless the one-time probe of this machine
+    (:func:`shapebench.descriptors.kernels.int8_counts_probe`) found torch's int8 x int8 ->
+    int32 product (``torch._int_mm``) faster: it is with AMX/VNNI, and 50-300x slower
+    without (measured on AVX-512 and AVX2 CPUs, docs/triplet_cnn.md).
+    ``onehot_t`` is ``(int8 tensor padded for _int_mm or None, float32 array)``.
     """
+    if onehot_t[0] is None:
+        return np.rint(mask.astype(np.float32) @ onehot_t[1]).astype(np.int64)
     import torch
 
     b, n = mask.shape
-    if onehot_t is None or not hasattr(torch, "_int_mm"):
-        return np.rint(mask.astype(np.float32) @ onehot_t[1]).astype(np.int64)
     pad_rows = max(0, 17 - b)  # the int8 kernel wants more than 16 rows
     m = torch.from_numpy(np.ascontiguousarray(mask)).to(torch.int8)
     k_pad = onehot_t[0].shape[0] - n
@@ -422,6 +424,48 @@ def _count_matmul(mask: np.ndarray, onehot_t) -> np.ndarray:
     except RuntimeError:  # no int8 kernel for this build or shape
         return np.rint(mask.astype(np.float32) @ onehot_t[1]).astype(np.int64)
     return out[:b].numpy().astype(np.int64)
+
+
+#: Largest fraction of the vertices in the outermost ball for which the sparse shell sums
+#: (:func:`_sparse_ball_sums`) beat dense float32 products (measured: docs/triplet_cnn.md).
+SPARSE_BALL_DENSITY = 0.15
+
+
+def _sparse_ball_sums(masks: list[np.ndarray], onehot_t, moments: np.ndarray
+                      ) -> list[tuple[np.ndarray, np.ndarray]] | None:
+    """Counts and moment sums of nested balls through sparse products over their shells.
+
+    Ball ``r`` is the union of the disjoint shells ``ball_r minus ball_(r-1)``, so each
+    vertex of the outermost ball enters one sparse product, and the ball sums are running
+    sums of the shell sums (float64). Counts stay exact (float32 sums of small integers
+    below 2**24). Returns ``None`` (use the dense path) when the balls are not nested, the
+    outermost ball holds more than ``SPARSE_BALL_DENSITY`` of the vertices (dense BLAS is
+    faster then), or the int8 kernel was chosen.
+    """
+    import scipy.sparse as sp
+
+    if onehot_t[0] is not None or masks[-1].mean() > SPARSE_BALL_DENSITY:
+        return None
+    if any(np.any(inner & ~outer) for inner, outer in zip(masks[:-1], masks[1:], strict=True)):
+        return None
+    c = onehot_t[1].shape[1]
+    rhs = onehot_t[2] if len(onehot_t) > 2 else np.concatenate([onehot_t[1], moments], axis=1)
+    previous = np.zeros_like(masks[0])
+    total = np.zeros((masks[0].shape[0], rhs.shape[1]))
+    out = []
+    for mask in masks:
+        shell = sp.csr_matrix(mask & ~previous, dtype=np.float32)
+        total = total + np.asarray(shell @ rhs, dtype=np.float64)
+        out.append((np.rint(total[:, :c]).astype(np.int64), total[:, c:].copy()))
+        previous = mask
+    return out
+
+
+def use_int8_counts() -> bool:
+    """Whether the histogram counts use ``torch._int_mm`` here (the cached probe's verdict)."""
+    from shapebench.descriptors.kernels import int8_counts_probe
+
+    return bool(int8_counts_probe()["use"])
 
 
 def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: FeatureRecipe,
@@ -483,12 +527,13 @@ def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: Feature
     else:
         unit = 1
         onehot8[rows_idx, torch.from_numpy(column0 + bin_indices(signature, bin_edges))] = 1
-    onehot_t = (onehot8, onehot8[:n].numpy().astype(np.float32))
+    onehot_t = (onehot8 if use_int8_counts() else None, onehot8[:n].numpy().astype(np.float32))
     mu = signature.mean(axis=0)
     sd = np.maximum(signature.std(axis=0), 1e-300)
     z = (signature - mu) / sd
     iu0, iu1 = np.triu_indices(Q)
     moments = np.concatenate([z, z[:, iu0] * z[:, iu1]], axis=1).astype(np.float32)
+    onehot_t = (*onehot_t, np.concatenate([onehot_t[1], moments], axis=1))  # sparse path
     unscale = sd[iu0] * sd[iu1]
     m = rows.size
     his = np.empty((m, 4, B, Q), dtype=np.float32)
@@ -498,11 +543,16 @@ def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: Feature
         block = rows[start:start + block_size]
         sl = slice(start, start + block.size)
         D = biharmonic_distances(spectrum, block, block_size=block.size)
-        for r, mask in enumerate(_ball_masks(D, recipe, float(dmax or 0.0), mass)):
-            counts = _count_matmul(mask, onehot_t)  # (b, Q * B), in units of 1 / unit
+        masks = _ball_masks(D, recipe, float(dmax or 0.0), mass)
+        ball_sums = _sparse_ball_sums(masks, onehot_t, moments)
+        for r, mask in enumerate(masks):
+            if ball_sums is not None:
+                counts, sums = ball_sums[r]
+            else:
+                counts = _count_matmul(mask, onehot_t)  # (b, Q * B), in units of 1 / unit
+                sums = (mask.astype(np.float32) @ moments).astype(np.float64)
             t = mask.sum(axis=1).astype(np.float64)  # >= 1: the point itself
             his[sl, r] = (counts.reshape(-1, Q, B) / (unit * t[:, None, None])).transpose(0, 2, 1)
-            sums = (mask.astype(np.float32) @ moments).astype(np.float64)
             mean = sums[:, :Q] / t[:, None]
             second = sums[:, Q:] - t[:, None] * mean[:, iu0] * mean[:, iu1]
             if recipe.cov_center == "region":

@@ -9,7 +9,10 @@ Goals checked here (on one thread, in CPU seconds of this process, because the m
 is shared and wall time varies by 2x or more; wall time is printed too):
 
 * all descriptors of a 5,000-vertex FAUST_r mesh, cold (no cached spectrum: eigenpairs,
-  HKS/WKS, multi-scale features, CNN) under 10 s, for both recipes;
+  HKS/WKS, multi-scale features, CNN) under 6 s, for both recipes, with the kernels the
+  probe picks on this machine (float32 counts unless int8 is faster here);
+* one 512-row block of the region statistics with the int8 and the float32 counts
+  (the int8 path was the only one before the probe): both timed, the ratio printed;
 * the features of all 5,000 vertices (warm spectrum) under 5 s;
 * training throughput (triplets/s, batch 64, fp32 and bf16 autocast, channels-last) is
   measured and printed.
@@ -38,7 +41,7 @@ from shapebench.descriptors.triplet_cnn.network import (  # noqa: E402
 )
 from shapebench.geometry.cache import Cache  # noqa: E402
 
-COLD_SECONDS_GOAL = 10.0
+COLD_SECONDS_GOAL = 6.0  # issue 12, on CPUs with and without AMX/VNNI
 FEATURES_SECONDS_GOAL = 5.0
 
 
@@ -127,3 +130,66 @@ def test_training_throughput(benchmark, amp, channels):
           "(CPU time, 1 thread), "
           f"{64 / benchmark.stats.stats.mean:.0f} triplets/s (wall)")
     assert np.isfinite(losses).all()
+
+
+def test_count_kernels_int8_vs_float32(benchmark):
+    """Both paths of the histogram counts on one full-size block; prints the ratio.
+
+    One block of ``features.region_statistics`` on a 5,000-vertex mesh: a (512, 5000) ball
+    mask times the (5000, 1024) soft one-hot matrix. float32 is the default; int8
+    (``torch._int_mm``) is used only where ``kernels.int8_counts_probe`` finds it faster.
+    A regression of either path on either kind of CPU shows in the printed ratio.
+    """
+    from shapebench.descriptors.kernels import count_workload, int8_counts_probe
+
+    torch.set_num_threads(1)
+    mask, onehot = count_workload(b=512, n=5000, c=1024)
+    mask_f, onehot_f = mask.float(), onehot.float()
+    with threadpool_limits(1):
+        f32, f32_cpu, f32_wall = _cpu_and_wall(lambda: benchmark.pedantic(
+            lambda: mask_f @ onehot_f, rounds=3, iterations=1))
+        i8, i8_cpu, i8_wall = _cpu_and_wall(lambda: torch._int_mm(mask, onehot))
+    probe = int8_counts_probe(use_cache=False)
+    print(f"\ncounts 512x5000x1024: float32 {f32_cpu / 3:.3f} s CPU, int8 _int_mm {i8_cpu:.3f} s "
+          f"CPU: int8 / float32 = {i8_cpu / (f32_cpu / 3):.1f}x; probe verdict: "
+          f"{'int8' if probe['use'] else 'float32'} (speedup {probe.get('speedup', 0):.3f})")
+    assert torch.equal(f32, i8.float())
+
+
+@pytest.mark.parametrize("channels", [1, 2])
+def test_amp_probe_bf16_vs_float32(channels):
+    """The probe behind ``amp="auto"``: one training step both ways; prints the ratio."""
+    from shapebench.descriptors.triplet_cnn.training import amp_probe
+
+    torch.set_num_threads(1)
+    with threadpool_limits(1):
+        v = amp_probe(channels, 64, torch.device("cpu"))
+    print(f"\ntraining step, {channels} channel(s): float32 {v['float32_s']:.3f} s, bf16 "
+          f"{v['fast_s']:.3f} s: float32 / bf16 = {v['speedup']:.2f}x, rel. error "
+          f"{v['rel_error']:.1e} -> amp='auto' uses {'bf16' if v['use'] else 'float32'}")
+    assert v["rel_error"] < 0.1
+
+
+def test_region_block_int8_vs_float32(mesh, monkeypatch):
+    """One 512-row block of ``region_statistics`` (all four balls) with each count kernel.
+
+    Before the kernel probe the int8 path was always taken; this prints what it costs on
+    this CPU against the float32 path, and the difference over the 10 blocks of a 5K mesh.
+    """
+    torch.set_num_threads(1)
+    recipe = F.get_recipe("improved")
+    spectrum = F.shape_spectrum(mesh, recipe)
+    norm = F.fit_normalisation([spectrum], recipe, n_points=50)
+    sig = F.standardized_signature(spectrum, recipe, norm)
+    rows = np.arange(512)
+    out, cpu = {}, {}
+    with threadpool_limits(1):
+        for use in (False, True):
+            monkeypatch.setattr(F, "use_int8_counts", lambda use=use: use)
+            out[use], cpu[use], _ = _cpu_and_wall(lambda: F.region_statistics(
+                sig, spectrum, recipe, norm.bin_edges, rows=rows))
+    blocks = -(-mesh.n_vertices // 512)
+    print(f"\nregion statistics, 512 rows: float32 {cpu[False]:.2f} s CPU, int8 {cpu[True]:.2f} s "
+          f"CPU: int8 / float32 = {cpu[True] / cpu[False]:.1f}x; over {blocks} blocks the int8 "
+          f"path costs {blocks * (cpu[True] - cpu[False]):+.1f} s")
+    np.testing.assert_array_equal(out[False]["his"], out[True]["his"])
