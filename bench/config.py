@@ -53,9 +53,26 @@ class DatasetSpec:
     pairs: str = "published"
     n_pairs: int | None = None
     fit_on: str | None = None  # label of another dataset to fit learned parts on (transfer)
+    geodesic_method: str | None = None  # None: the configuration's geodesic_method
 
     def __post_init__(self) -> None:
         self.label = self.label or self.name
+
+    #: What choosing and scoring evaluation pairs reads; a fit never does.
+    EVALUATION_KEYS = ("label", "split", "pairs", "n_pairs", "geodesic_method", "fit_on")
+
+    def training_data(self) -> dict[str, Any]:
+        """What a fit on this dataset reads: the loader (name, root, options) and splits.
+
+        Evaluation options (:attr:`EVALUATION_KEYS`: pairs, ``n_pairs``, the evaluated
+        split, the geodesic solver) are left out, so changing them leaves fits valid.
+        """
+        return {"name": self.name, "root": self.root, "options": dict(self.options),
+                "train_split": self.train_split, "val_split": self.val_split}
+
+    def evaluation(self) -> dict[str, Any]:
+        """The evaluation options (:attr:`EVALUATION_KEYS`)."""
+        return {key: getattr(self, key) for key in self.EVALUATION_KEYS}
 
 
 @dataclass

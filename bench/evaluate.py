@@ -165,22 +165,29 @@ def _uses_cuda(descriptor) -> bool:
 
 
 # -- geodesics ------------------------------------------------------------------------
+#: What replaces fast marching on a mesh it cannot handle (the pair's rows name it).
+GEODESIC_FALLBACK = "heat"
+
+
 def geodesic_rows(shape, sources: np.ndarray, method: str) -> tuple[np.ndarray, str]:
-    """Geodesic distances ``(len(sources), n_vertices) float32`` from ``sources``, cached."""
+    """Geodesic distances ``(len(sources), n_vertices) float32`` from ``sources``, cached.
+
+    Returns the distances and the solver that produced them: with ``method="fmm"`` on a
+    mesh fast marching cannot handle, the :data:`GEODESIC_FALLBACK` method (with a
+    warning), named ``"heat:... [fallback from fmm]"``.
+    """
     from shapebench.geometry.cache import Cache
     from shapebench.geometry.geodesics import GeodesicSolver
 
     sources = np.asarray(sources, dtype=np.int64)
-    solver_name: dict[str, str] = {}
 
     def compute():
-        result = GeodesicSolver(shape, method=method).distances(sources)
-        solver_name["solver"] = result.solver
+        result = GeodesicSolver(shape, method=method, fallback=GEODESIC_FALLBACK).distances(sources)
         return {"distances": result.distances.astype(np.float32),
                 "solver": np.frombuffer(result.solver.encode(), dtype=np.uint8)}
 
-    arrays = Cache.default().get_or_compute("geodesic_rows", shape.hash,
-                                            {"method": method, "sources": sources}, 1, compute,
+    params = {"method": method, "sources": sources, "fallback": GEODESIC_FALLBACK}
+    arrays = Cache.default().get_or_compute("geodesic_rows", shape.hash, params, 1, compute,
                                             required=("distances", "solver"))
     return arrays["distances"], bytes(arrays["solver"]).decode()
 
@@ -189,7 +196,7 @@ def geodesic_rows(shape, sources: np.ndarray, method: str) -> tuple[np.ndarray, 
 def _diameter(shape_hash: str, method: str, shape_ref: Any) -> float:
     from shapebench.geometry.geodesics import geodesic_diameter
 
-    return float(geodesic_diameter(shape_ref.shape, method=method))
+    return float(geodesic_diameter(shape_ref.shape, method=method, fallback=GEODESIC_FALLBACK))
 
 
 class _ShapeRef:
@@ -276,6 +283,8 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
             glue.evaluate_pair(context, dataset[source_name], dataset[target_name])
         stage = "aggregate"
         glue.aggregate(context)
+        if context.metric_failures:
+            status = "partial"  # the failed metrics are rows of errors; the rest is kept
     except Exception as exc:  # noqa: BLE001 - every failure becomes an error row
         status = "error"
         rows["errors"].append({"stage": stage, "error_type": type(exc).__name__,

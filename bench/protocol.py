@@ -14,13 +14,23 @@ For a pair ``(A, B)`` with ground truth (template points present in both):
   ``sqrt(area(B))`` and by B's geodesic diameter, give the correspondence curves
   ``t in [0, 0.3]``; where the dataset has a symmetric map, the symmetry-aware variant
   (the better of the map against the ground truth and against its left-right flip, chosen
-  per pair) is reported separately. The geodesic solver is recorded with every row.
+  per pair) is reported separately. The geodesic solver is recorded with every row,
+  per pair included (a mesh fast marching cannot handle is solved by the heat method,
+  and its rows say so). The solver is the dataset's ``geodesic_method``, else the
+  configuration's.
+
+A metric that fails on a pair (a geodesic solver error, say) becomes a row of the
+``errors`` table naming the pair and the metric; the pair's other metrics, and the other
+pairs, are still computed.
 - *method* cells: the same, with an end-to-end baseline (``rf``, ``cn``) as the matcher.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import traceback
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -62,6 +72,12 @@ class CellContext:
     errors: dict[str, list[np.ndarray]] = field(default_factory=dict)
     sym_errors: dict[str, list[np.ndarray]] = field(default_factory=dict)
     solvers: set[str] = field(default_factory=set)
+    metric_failures: int = 0
+
+    @property
+    def geodesic_method(self) -> str:
+        """The dataset's ``geodesic_method`` when it sets one, else the configuration's."""
+        return getattr(self.dataset_spec, "geodesic_method", None) or self.config.geodesic_method
 
     @property
     def params(self) -> dict[str, Any]:
@@ -100,9 +116,23 @@ def _descriptors(ctx: CellContext, a, b) -> tuple[np.ndarray, np.ndarray]:
     return da, db
 
 
-def _pair_row(ctx: CellContext, a, b, metric: str, value: float) -> None:
+def _pair_row(ctx: CellContext, a, b, metric: str, value: float, solver: str = "") -> None:
     ctx.rows["pairs"].append({"source": a.name, "target": b.name, "metric": metric,
-                              "value": float(value)})
+                              "value": float(value), "geodesic_solver": solver})
+
+
+@contextlib.contextmanager
+def _isolated(ctx: CellContext, a, b, metric: str) -> Iterator[None]:
+    """Run one metric of a pair; a failure becomes an ``errors`` row, not a lost cell."""
+    try:
+        yield
+    except Exception as exc:  # noqa: BLE001 - recorded, the other metrics go on
+        ctx.metric_failures += 1
+        ctx.rows["errors"].append({"stage": f"pair {a.name}->{b.name}: {metric}",
+                                   "error_type": type(exc).__name__, "message": str(exc),
+                                   "traceback": traceback.format_exc()})
+        logger.warning("%s on %s->%s failed (%s: %s); the other metrics are kept", metric,
+                       a.name, b.name, type(exc).__name__, exc)
 
 
 # -- one pair -----------------------------------------------------------------------
@@ -118,36 +148,22 @@ def evaluate_pair(ctx: CellContext, a, b) -> None:
 
 
 def _descriptor_metrics(ctx: CellContext, a, b, gt: np.ndarray) -> None:
-    from shapebench.evaluate import geodesic_rows, normalisers, query_points
+    from shapebench.evaluate import query_points
     from shapebench.matching.cmc import cmc_exact
-    from shapebench.matching.nn import paired_distances
-    from shapebench.matching.roc import roc_pairs
 
     da, db = _descriptors(ctx, a, b)
     metrics = ctx.config.metrics
     seed = ctx.config.seed
     q = query_points(gt[:, 0], a.shape, ctx.config.max_queries, seed)
-    with ctx.timings.stage("metrics"):
-        if "cmc" in metrics:
+    if "cmc" in metrics:
+        with _isolated(ctx, a, b, "cmc"), ctx.timings.stage("metrics"):
             result = cmc_exact(da, db, gt, max_rank=int(ctx.param("cmc_max_rank", 100)))
             ctx.ranks.append(result.ranks)
             for k in CMC_KS:
                 _pair_row(ctx, a, b, f"cmc@{k}", result.at(k))
     if "roc" in metrics:
-        with ctx.timings.stage("geodesics"):
-            rows, solver = geodesic_rows(b.shape, gt[q, 1], ctx.config.geodesic_method)
-            diameter = normalisers(b.shape, ctx.config.geodesic_method)["geodesic_diameter"]
-        ctx.solvers.add(solver)
-        with ctx.timings.stage("metrics"):
-            r = ctx.param("roc_positive_radius", None)
-            R = ctx.param("roc_negative_radius", 0.1)
-            pairs, labels = roc_pairs(gt[q], b.shape.n_vertices, rows,
-                                      positive_radius=None if r is None else r * diameter,
-                                      negative_radius=None if R is None else R * diameter,
-                                      negatives_per_query=int(ctx.param("roc_negatives", 10)),
-                                      seed=seed + len(ctx.roc_labels))
-            ctx.roc_distances.append(paired_distances(da, db, pairs))
-            ctx.roc_labels.append(labels)
+        with _isolated(ctx, a, b, "roc"):
+            _roc_metrics(ctx, a, b, gt, q, da, db)
     if "similarity" not in ctx.artifacts:
         ref, target_ref = int(gt[q[0], 0]), int(gt[q[0], 1])
         template_index = np.flatnonzero(a.template_to_vertex == ref)
@@ -163,6 +179,32 @@ def _descriptor_metrics(ctx: CellContext, a, b, gt: np.ndarray) -> None:
             "source_name": np.array(a.name), "target_name": np.array(b.name)}
     else:
         _more_similarity_targets(ctx.artifacts["similarity"], ((a, da), (b, db)))
+
+
+def _roc_metrics(ctx: CellContext, a, b, gt: np.ndarray, q: np.ndarray, da: np.ndarray,
+                 db: np.ndarray) -> None:
+    """One pair's ROC samples (accumulated) and its own AUC (a ``pairs`` row)."""
+    from shapebench.evaluate import geodesic_rows, normalisers
+    from shapebench.matching.nn import paired_distances
+    from shapebench.matching.roc import roc, roc_pairs
+
+    with ctx.timings.stage("geodesics"):
+        rows, solver = geodesic_rows(b.shape, gt[q, 1], ctx.geodesic_method)
+        diameter = normalisers(b.shape, ctx.geodesic_method)["geodesic_diameter"]
+    with ctx.timings.stage("metrics"):
+        r = ctx.param("roc_positive_radius", None)
+        R = ctx.param("roc_negative_radius", 0.1)
+        pairs, labels = roc_pairs(gt[q], b.shape.n_vertices, rows,
+                                  positive_radius=None if r is None else r * diameter,
+                                  negative_radius=None if R is None else R * diameter,
+                                  negatives_per_query=int(ctx.param("roc_negatives", 10)),
+                                  seed=ctx.config.seed + len(ctx.roc_labels))
+        distances = paired_distances(da, db, pairs)
+    ctx.solvers.add(solver)
+    ctx.roc_distances.append(distances)
+    ctx.roc_labels.append(labels)
+    if labels.any() and not labels.all():
+        _pair_row(ctx, a, b, "roc_auc", roc(distances, labels).auc, solver)
 
 
 def _more_similarity_targets(art: dict[str, np.ndarray], records) -> None:
@@ -201,7 +243,7 @@ def _predict(ctx: CellContext, a, b, gt: np.ndarray) -> tuple[np.ndarray, np.nda
     from shapebench.evaluate import geodesic_rows, query_points
 
     seed = ctx.config.seed
-    method = ctx.config.geodesic_method
+    method = ctx.geodesic_method
     if ctx.cell["kind"] == "method":
         q = query_points(gt[:, 0], a.shape, ctx.config.max_queries, seed)
         if a.group not in ctx.method:
@@ -251,11 +293,18 @@ def _predict(ctx: CellContext, a, b, gt: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def _match_metrics(ctx: CellContext, a, b, gt: np.ndarray, gt_sym: np.ndarray | None) -> None:
+    q, predicted = _predict(ctx, a, b, gt)
+    with _isolated(ctx, a, b, "geodesic_error"):
+        _geodesic_errors(ctx, a, b, gt, gt_sym, q, predicted)
+
+
+def _geodesic_errors(ctx: CellContext, a, b, gt: np.ndarray, gt_sym: np.ndarray | None,
+                     q: np.ndarray, predicted: np.ndarray) -> None:
+    """Geodesic errors of one pair's predicted matches (accumulated, and ``pairs`` rows)."""
     from shapebench.evaluate import geodesic_rows, normalisers
     from shapebench.matching.geodesic_error import geodesic_error, symmetric_aware_geodesic_error
 
-    q, predicted = _predict(ctx, a, b, gt)
-    method = ctx.config.geodesic_method
+    method = ctx.geodesic_method
     gt_targets = gt[q, 1]
     with ctx.timings.stage("geodesics"):
         rows, solver = geodesic_rows(b.shape, gt_targets, method)
@@ -267,8 +316,9 @@ def _match_metrics(ctx: CellContext, a, b, gt: np.ndarray, gt_sym: np.ndarray | 
             res = geodesic_error(predicted, gt_targets, rows, norms[normalization],
                                  normalization=normalization, geodesic_solver=solver)
             ctx.errors.setdefault(normalization, []).append(res.errors)
-            _pair_row(ctx, a, b, f"mean_error/{normalization}", res.mean_error)
-            _pair_row(ctx, a, b, f"correct@0.25/{normalization}", float(np.mean(res.errors <= 0.25)))
+            _pair_row(ctx, a, b, f"mean_error/{normalization}", res.mean_error, solver)
+            _pair_row(ctx, a, b, f"correct@0.25/{normalization}",
+                      float(np.mean(res.errors <= 0.25)), solver)
             if gt_sym is not None:
                 sym = symmetric_aware_geodesic_error(predicted, gt_targets, gt_sym[q], rows, rows_sym,
                                                      norms[normalization], normalization=normalization,

@@ -17,7 +17,8 @@ All tables are tidy (long) pandas DataFrames:
 - ``scores``: dataset, descriptor, descriptor_params, matcher, metric, value, n,
   normalization, geodesic_solver
 - ``curves``: dataset, descriptor, matcher, curve, x, y, normalization, geodesic_solver
-- ``pairs``: dataset, descriptor, matcher, source, target, metric, value
+- ``pairs``: dataset, descriptor, matcher, source, target, metric, value, geodesic_solver
+  (empty for metrics that use no geodesics)
 - ``timings``: dataset, descriptor, matcher, stage, seconds, device
 - ``errors``: dataset, descriptor, matcher, stage, error_type, message, traceback
 
@@ -48,7 +49,7 @@ COLUMNS: dict[str, tuple[str, ...]] = {
     "curves": ("cell_id", "seed", "dataset", "descriptor", "matcher", "curve", "x", "y",
                "normalization", "geodesic_solver"),
     "pairs": ("cell_id", "seed", "dataset", "descriptor", "matcher", "source", "target",
-              "metric", "value"),
+              "metric", "value", "geodesic_solver"),
     "timings": ("cell_id", "seed", "dataset", "descriptor", "matcher", "stage", "seconds",
                 "device"),
     "errors": ("cell_id", "seed", "dataset", "descriptor", "matcher", "stage", "error_type",

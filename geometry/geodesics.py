@@ -4,8 +4,12 @@ Methods (``method=``):
 
 ``"fmm"`` (default)
     Fast marching, via potpourri3d's compiled ``MeshFastMarchingDistanceSolver``
-    (geometry-central's fast marching method). Needs a manifold mesh; a non-manifold
-    mesh gets a clear error suggesting ``"heat"`` or ``"dijkstra"``.
+    (geometry-central's fast marching method). Needs a manifold mesh. On a mesh it
+    cannot handle (edges shared by more than two faces, a non-manifold vertex) the
+    solver falls back to ``fallback`` (default ``"heat"``, whose robust intrinsic
+    Laplacian handles non-manifold meshes) with a warning, and says so in
+    ``solver_name`` (``"... [fallback from fmm]"``); with ``fallback=None`` it raises
+    a clear error instead.
 ``"heat"``
     The heat method (Crane et al. 2013), via potpourri3d's
     ``MeshHeatMethodDistanceSolver``; its linear systems are factored once, when the
@@ -49,6 +53,7 @@ from shapebench.geometry.shape import Shape
 logger = logging.getLogger(__name__)
 
 GEODESIC_METHODS = ("fmm", "heat", "dijkstra", "exact")
+GEODESIC_FALLBACKS = ("heat", "dijkstra")
 GEODESICS_VERSION = 1
 
 
@@ -94,6 +99,10 @@ def edge_graph(shape: Shape) -> sp.csr_matrix:
     return (graph + graph.T).tocsr()
 
 
+class _FastMarchingFailed(RuntimeError):
+    """Fast marching failed on a source (caught by :meth:`GeodesicSolver.distances`)."""
+
+
 def _count_nonmanifold_edges(faces: np.ndarray) -> int:
     """Number of undirected edges used by more than two faces."""
     e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
@@ -112,23 +121,39 @@ class GeodesicSolver:
         Heat method only: time step as a multiple of the squared mean edge length.
     heat_robust : bool
         Heat method only: use the intrinsic-Delaunay (robust) Laplacian.
+    fallback : {"heat", "dijkstra"} or None
+        What to use, with a warning, on a mesh fast marching cannot handle; ``None``
+        raises a ``ValueError`` naming the shape and the problem instead.
 
     Attributes
     ----------
+    method : str
+        The method in use (``fallback`` after a fallback).
+    requested_method : str
+        The method asked for.
+    fallback_reason : str or None
+        Why fast marching was replaced, ``None`` when it was not.
     solver_name : str
-        ``"<method>:<implementation>"``, also returned in every :class:`GeodesicResult`.
+        ``"<method>:<implementation>"`` (with ``" [fallback from fmm]"`` after a
+        fallback), also returned in every :class:`GeodesicResult`.
     params : dict
         The method's parameters (what a cache key needs besides the shape and method).
     """
 
     def __init__(self, shape: Shape, method: str = "fmm", *, heat_t_coef: float = 1.0,
-                 heat_robust: bool = True) -> None:
+                 heat_robust: bool = True, fallback: str | None = "heat") -> None:
         if method not in GEODESIC_METHODS:
             raise ValueError(f"unknown geodesic method {method!r}; "
                              f"choose one of {GEODESIC_METHODS}")
+        if fallback is not None and fallback not in GEODESIC_FALLBACKS:
+            raise ValueError(f"unknown geodesic fallback {fallback!r}; "
+                             f"choose one of {GEODESIC_FALLBACKS} or None")
         self.shape = shape
         self.method = method
-        self.params: dict[str, Any] = {}
+        self.requested_method = method
+        self.fallback = fallback
+        self.fallback_reason: str | None = None
+        self._heat = (float(heat_t_coef), bool(heat_robust))
         n_components, self._component = csgraph.connected_components(edge_graph(shape),
                                                                      directed=False)
         self._single_component = n_components == 1
@@ -137,30 +162,41 @@ class GeodesicSolver:
         used = np.unique(shape.faces)
         self._used = None if used.size == shape.n_vertices else used
         V, F = shape.vertices, shape.faces
-        if self._used is not None and method != "dijkstra":
+        if self._used is not None:
             V = V[used]
             F = np.searchsorted(used, F)
+        self._VF = (V, F)
+        problem = self._build(method)
+        if problem is not None:
+            self._fall_back(problem)
+
+    def _build(self, method: str) -> str | None:
+        """Set up ``method``'s backend; fast marching returns what it cannot handle."""
+        V, F = self._VF
+        self.method = method
+        self.params: dict[str, Any] = {}
         if method == "fmm":
             import potpourri3d as pp3d
 
             n_bad = _count_nonmanifold_edges(F)
             if n_bad:
-                raise self._fmm_error(f"{n_bad} edges are shared by more than two faces")
+                return f"{n_bad} edges are shared by more than two faces"
             try:
                 self._impl = pp3d.MeshFastMarchingDistanceSolver(V, F)
             except (RuntimeError, ValueError) as exc:
-                raise self._fmm_error(str(exc)) from exc
+                return str(exc)
             self.solver_name = f"fmm:potpourri3d-{_package_version('potpourri3d')}"
         elif method == "heat":
             import potpourri3d as pp3d
 
-            self.params = {"t_coef": float(heat_t_coef), "robust": bool(heat_robust)}
-            self._impl = pp3d.MeshHeatMethodDistanceSolver(V, F, t_coef=float(heat_t_coef),
-                                                           use_robust=bool(heat_robust))
+            t_coef, robust = self._heat
+            self.params = {"t_coef": t_coef, "robust": robust}
+            self._impl = pp3d.MeshHeatMethodDistanceSolver(V, F, t_coef=t_coef,
+                                                           use_robust=robust)
             self.solver_name = (f"heat:potpourri3d-{_package_version('potpourri3d')}"
-                                f"(t_coef={heat_t_coef:g},robust={bool(heat_robust)})")
+                                f"(t_coef={t_coef:g},robust={robust})")
         elif method == "dijkstra":
-            self._impl = edge_graph(shape)
+            self._impl = edge_graph(self.shape)
             self.solver_name = f"dijkstra:scipy-{_package_version('scipy')}-csgraph"
         else:
             try:
@@ -170,13 +206,26 @@ class GeodesicSolver:
             self._impl = pygeodesic.PyGeodesicAlgorithmExact(V, F)
             self._all_targets = np.arange(V.shape[0], dtype=np.int32)
             self.solver_name = f"exact:pygeodesic-{_package_version('pygeodesic')}"
+        return None
+
+    def _fall_back(self, problem: str) -> None:
+        """Fast marching cannot handle the mesh: use ``fallback`` (or raise without one)."""
+        if self.fallback is None:
+            raise self._fmm_error(problem)
+        name = self.shape.name or self.shape.hash[:10]
+        logger.warning("fast marching cannot handle shape %r (%s); using the %s method for "
+                       "this shape", name, problem, self.fallback)
+        self._build(self.fallback)
+        self.fallback_reason = problem
+        self.params = {**self.params, "fallback_from": "fmm"}
+        self.solver_name = f"{self.solver_name} [fallback from fmm]"
 
     # ------------------------------------------------------------------------------
     def _fmm_error(self, problem: str) -> ValueError:
         name = self.shape.name or self.shape.hash[:10]
         return ValueError(f"fast marching cannot handle shape {name!r}: {problem}. "
                           "potpourri3d's fast marching needs a manifold mesh; "
-                          "use method='heat' or method='dijkstra'")
+                          "use method='heat' or method='dijkstra' (or fallback='heat')")
 
     def _check_sources(self, sources: Any) -> np.ndarray:
         src = np.atleast_1d(np.asarray(sources))
@@ -204,7 +253,7 @@ class GeodesicSolver:
             try:
                 return self._impl.compute_distance([[(source, [])]])
             except RuntimeError as exc:  # e.g. a non-manifold vertex
-                raise self._fmm_error(str(exc)) from exc
+                raise _FastMarchingFailed(str(exc)) from exc
         if self.method == "heat":
             return self._impl.compute_distance(source)
         # explicit targets: pygeodesic's targets=None path reads an uninitialised size
@@ -226,6 +275,14 @@ class GeodesicSolver:
             ``distances`` is ``(n_sources, n_vertices) float32``.
         """
         src = self._check_sources(sources)
+        try:
+            out = self._distances(src)
+        except _FastMarchingFailed as exc:
+            self._fall_back(str(exc))  # raises without a fallback
+            out = self._distances(src)
+        return GeodesicResult(out, src, self.solver_name)
+
+    def _distances(self, src: np.ndarray) -> np.ndarray:
         n = self.shape.n_vertices
         if self.method == "dijkstra":
             out = csgraph.dijkstra(self._impl, directed=False, indices=src).astype(np.float32)
@@ -236,7 +293,7 @@ class GeodesicSolver:
         out[np.arange(src.size), src] = 0.0
         if not self._single_component:
             out[self._component[None, :] != self._component[src][:, None]] = np.inf
-        return GeodesicResult(out, src, self.solver_name)
+        return out
 
 
 # ----------------------------------------------------------------------------------

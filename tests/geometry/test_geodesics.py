@@ -159,7 +159,7 @@ def test_fmm_rejects_non_manifold_mesh_clearly():
     F = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4]])  # edge 0-1 in three faces
     mesh = Shape(V, F, name="fin")
     with pytest.raises(ValueError, match="'fin'.*manifold.*heat"):
-        GeodesicSolver(mesh, "fmm")
+        GeodesicSolver(mesh, "fmm", fallback=None)
     d = GeodesicSolver(mesh, "dijkstra").distances([0]).distances
     np.testing.assert_allclose(d[0], [0, 1, 1, 1, 1])
 
@@ -208,3 +208,37 @@ def test_geodesic_diameter_estimate_vs_exact():
         assert estimate <= exact + 1e-6
         assert estimate >= 0.99 * exact
         assert exact == pytest.approx(truth, rel=0.02)
+
+
+def _fin_mesh() -> Shape:
+    """Two triangle strips plus a fin: edge 1-2 is shared by three faces."""
+    V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 0, 0], [2, 1, 0],
+                  [1, 0.5, 1.0]])
+    F = np.array([[0, 1, 2], [0, 2, 3], [1, 4, 5], [1, 5, 2], [1, 2, 6]])
+    return Shape(V, F, name="finned")
+
+
+def test_fmm_falls_back_to_heat_on_a_non_manifold_mesh(caplog):
+    mesh = _fin_mesh()
+    with caplog.at_level("WARNING", logger="shapebench.geometry.geodesics"):
+        solver = GeodesicSolver(mesh, "fmm")
+    assert solver.requested_method == "fmm" and solver.method == "heat"
+    assert "more than two faces" in solver.fallback_reason
+    assert solver.solver_name.startswith("heat:") and "fallback from fmm" in solver.solver_name
+    assert any("finned" in r.getMessage() and "heat" in r.getMessage() for r in caplog.records)
+    result = solver.distances([0])
+    assert result.solver == solver.solver_name
+    heat = GeodesicSolver(mesh, "heat").distances([0]).distances
+    np.testing.assert_allclose(result.distances, heat)
+    # the geodesic along the plane from vertex 0 to vertex 4 is 2 (heat: within a few %)
+    assert result.distances[0, 4] == pytest.approx(2.0, rel=0.1)
+
+
+def test_fmm_fallback_to_dijkstra_and_manifold_meshes_keep_fmm():
+    solver = GeodesicSolver(_fin_mesh(), "fmm", fallback="dijkstra")
+    assert solver.method == "dijkstra"
+    np.testing.assert_allclose(solver.distances([0]).distances[0, [1, 4]], [1.0, 2.0])
+    sphere = GeodesicSolver(icosphere(1), "fmm")
+    assert sphere.method == "fmm" and sphere.fallback_reason is None
+    with pytest.raises(ValueError, match="fallback"):
+        GeodesicSolver(icosphere(1), "fmm", fallback="exact")
