@@ -72,7 +72,7 @@ _REGISTRY: dict[str, DatasetEntry] = {}
 _PKG = "shapebench.datasets"
 
 
-def register_dataset(name: str, loader: str, summary: str = "", locate: str | None = None,
+def register_dataset(name: str, loader: str, /, summary: str = "", locate: str | None = None,
                      *, replace: bool = False, **defaults: Any) -> DatasetEntry:
     """Register a dataset under ``name``.
 
@@ -132,13 +132,14 @@ def data_root(root: str | os.PathLike | None = None) -> Path | None:
     return Path(env).expanduser() if env else None
 
 
-def load_dataset(name: str, root: str | os.PathLike | None = None, **options: Any) -> Dataset:
+def load_dataset(name: str, /, root: str | os.PathLike | None = None, **options: Any) -> Dataset:
     """Load a registered dataset.
 
     Parameters
     ----------
     name : str
-        A registered name (:func:`list_datasets`).
+        A registered name (:func:`list_datasets`); positional, so that a loader option
+        called ``name`` (the ``folder`` loader's dataset name) passes through.
     root : str or Path, optional
         Where the files are; default: the entry's bound root, else ``$SHAPEBENCH_DATA``.
     **options
