@@ -246,10 +246,11 @@ def _predict(ctx: CellContext, a, b, gt: np.ndarray) -> tuple[np.ndarray, np.nda
     method = ctx.geodesic_method
     if ctx.cell["kind"] == "method":
         q = query_points(gt[:, 0], a.shape, ctx.config.max_queries, seed)
-        if a.group not in ctx.method:
-            raise ValueError(f"{ctx.cell['matcher']}: no training shapes of class {a.group!r}")
+        if a.template not in ctx.method:
+            raise ValueError(f"{ctx.cell['matcher']}: no training shapes of template "
+                             f"{a.template!r}")
         with ctx.timings.stage("matching"):
-            return q, ctx.method[a.group].match(a.shape, b.shape, gt[q, 0])
+            return q, ctx.method[a.template].match(a.shape, b.shape, gt[q, 0])
     da, db = _descriptors(ctx, a, b)
     name = ctx.matcher.name
     params = dict(ctx.matcher.params)
@@ -393,8 +394,8 @@ def aggregate(ctx: CellContext) -> None:
 def fit_method(ctx: CellContext, spec: ComponentSpec) -> dict[str, Any]:
     """Fit an end-to-end baseline (``rf``, ``cn``) on the training split, one per group.
 
-    The baselines classify vertices into template points, so each group (class) with its
-    own template gets its own classifier. Returns ``group -> fitted method``.
+    The baselines classify vertices into template points, so each template (one per
+    TOSCA class) gets its own classifier. Returns ``template -> fitted method``.
     """
     from shapebench.evaluate import load_dataset_spec
     from shapebench.matching.template_classifiers import make_method
@@ -407,8 +408,8 @@ def fit_method(ctx: CellContext, spec: ComponentSpec) -> dict[str, Any]:
     params = {"seed": ctx.config.seed, **spec.params}
     fitted = {}
     with ctx.timings.stage("descriptor_fit"):
-        for group in sorted({r.group for r in train}):
-            members = [r for r in train if r.group == group]
-            fitted[group] = make_method(spec.name, **params).fit(
+        for template in sorted({r.template for r in train}):
+            members = [r for r in train if r.template == template]
+            fitted[template] = make_method(spec.name, **params).fit(
                 [r.shape for r in members], [r.template_to_vertex for r in members])
     return fitted

@@ -9,6 +9,12 @@ B.template_to_vertex[k]`` for every ``k`` present in both (:func:`ground_truth_p
 ``symmetric_to_vertex`` (optional) is the same array for the left-right mirrored
 template: ``A[k] <-> B_sym[k]`` is the symmetric-flipped ground truth, used by
 symmetry-aware evaluation.
+
+Which template a shape's rows index is its ``template``: shapes with the same template
+have ground truth between them, whatever their ``group`` (class). By default the
+template is the group (TOSCA classes each have their own); a release whose ``.vts``
+rows index one template shared by several classes (TOSCA non-isometric: gorilla, man,
+woman) gives all its shapes one template, so cross-class pairs have ground truth.
 """
 
 from __future__ import annotations
@@ -43,10 +49,13 @@ class MeshRecord:
     symmetric_to_vertex : (n_template,) int64 or None
         Same for the left-right flipped template.
     group : str
-        Which shapes share ground truth: pairs across groups have none (TOSCA classes;
-        a single group for FAUST).
+        The shape's class (TOSCA classes; a single group for FAUST): splits and
+        per-class figures use it.
     metadata : dict
         ``subject``, ``pose``, ``class`` and anything else the loader knows.
+    template : str
+        Which template ``template_to_vertex`` indexes (default: ``group``). Shapes share
+        ground truth exactly when they share a template.
     """
 
     name: str
@@ -55,8 +64,11 @@ class MeshRecord:
     symmetric_to_vertex: np.ndarray | None = None
     group: str = "all"
     metadata: Mapping[str, Any] = field(default_factory=dict)
+    template: str | None = None
 
     def __post_init__(self) -> None:
+        if self.template is None:
+            object.__setattr__(self, "template", self.group)
         n = self.shape.n_vertices
         for attr in ("template_to_vertex", "symmetric_to_vertex"):
             value = getattr(self, attr)
@@ -100,11 +112,13 @@ def ground_truth_pairs(a: MeshRecord, b: MeshRecord, symmetric: bool = False) ->
     Raises
     ------
     DatasetError
-        When the two shapes share no ground truth (different groups or templates).
+        When the two shapes share no ground truth (different templates).
     """
-    if a.group != b.group:
-        raise DatasetError(f"{a.name} ({a.group}) and {b.name} ({b.group}) belong to different "
-                           "classes and share no ground truth")
+    if a.template != b.template:
+        what = (f"{a.name} ({a.group}) and {b.name} ({b.group}) belong to different classes"
+                if a.group != b.group else f"{a.name} and {b.name}")
+        raise DatasetError(f"{what} and share no ground truth: their .vts rows index different "
+                           f"templates ({a.template!r} vs {b.template!r})")
     tb = b.symmetric_to_vertex if symmetric else b.template_to_vertex
     if tb is None:
         raise DatasetError(f"{b.name} has no symmetric ground truth")
@@ -129,7 +143,7 @@ class Dataset:
     test_pairs : tuple of (str, str)
         The published evaluation pairs, where the dataset has them (else empty:
         :meth:`pairs` then pairs the shapes of a split). Every pair must name known
-        shapes of one group.
+        shapes of one template.
     root : str
         Where the files came from (``"synthetic"`` for generated data).
     info : dict
@@ -167,9 +181,13 @@ class Dataset:
                     raise DatasetError(f"dataset {self.name}: test pair ({a}, {b}) names "
                                        f"unknown shape {name!r}")
             ra, rb = records[index[a]], records[index[b]]
-            if ra.group != rb.group:
-                raise DatasetError(f"dataset {self.name}: test pair ({a}, {b}) crosses classes "
-                                   f"({ra.group} vs {rb.group}) that share no ground truth")
+            if ra.template != rb.template:
+                crosses = (f"crosses classes ({ra.group} vs {rb.group})" if ra.group != rb.group
+                           else "crosses templates")
+                raise DatasetError(f"dataset {self.name}: test pair ({a}, {b}) {crosses} that "
+                                   f"share no ground truth: their .vts rows index different "
+                                   f"templates ({ra.template!r} vs {rb.template!r}); a "
+                                   "cross-class pair needs rows indexing one shared template")
         object.__setattr__(self, "test_pairs", pairs)
         object.__setattr__(self, "info", dict(self.info))
 
@@ -193,6 +211,14 @@ class Dataset:
         return [r.name for r in self.records]
 
     @property
+    def templates(self) -> dict[str, list[str]]:
+        """Template -> names of the shapes indexing it, in record order."""
+        templates: dict[str, list[str]] = {}
+        for record in self.records:
+            templates.setdefault(record.template, []).append(record.name)
+        return templates
+
+    @property
     def groups(self) -> dict[str, list[str]]:
         """Group (class) -> names of its shapes, in record order."""
         groups: dict[str, list[str]] = {}
@@ -200,18 +226,45 @@ class Dataset:
             groups.setdefault(record.group, []).append(record.name)
         return groups
 
-    def split(self, name: str) -> list[MeshRecord]:
-        """Records of a named split, in order."""
+    def split(self, name: str, allow_empty: bool = False) -> list[MeshRecord]:
+        """Records of a named split, in order.
+
+        Raises
+        ------
+        KeyError
+            No such split.
+        DatasetError
+            The split is empty (unless ``allow_empty``): the message names the split,
+            the split scheme that made it and the shapes the dataset has.
+        """
         if name not in self.splits:
             raise KeyError(f"dataset {self.name} has no split {name!r}; "
                            f"available: {sorted(self.splits)}")
+        if not self.splits[name] and not allow_empty:
+            raise self.empty_split_error(name)
         return [self[n] for n in self.splits[name]]
 
+    def empty_splits(self) -> list[str]:
+        """Names of the splits that hold no shape."""
+        return [name for name, members in self.splits.items() if not members]
+
+    def empty_split_error(self, name: str) -> DatasetError:
+        from shapebench.datasets.loaders import describe_names
+
+        scheme = self.info.get("split")
+        made_by = f" (made by split={scheme!r})" if isinstance(scheme, str) else ""
+        filled = [f"{s} {len(m)}" for s, m in self.splits.items() if m]
+        return DatasetError(f"dataset {self.name}: split {name!r}{made_by} is empty; the "
+                            f"dataset has {describe_names(self.names)} (splits: "
+                            f"{', '.join(filled) or 'all empty'}). Choose another split "
+                            "scheme, or name the splits (a mesh_dirs mapping or splits lists)")
+
     def all_pairs(self, split: str = "test") -> list[tuple[str, str]]:
-        """Every ordered same-group pair ``(a, b)``, ``a != b``, of a split."""
+        """Every ordered pair ``(a, b)``, ``a != b``, of a split whose shapes share a
+        template (so have ground truth)."""
         members = self.split(split)
         return [(a.name, b.name) for a in members for b in members
-                if a.name != b.name and a.group == b.group]
+                if a.name != b.name and a.template == b.template]
 
     def pairs(self, split: str = "test", mode: str = "published", n: int | None = None,
               seed: int = 0) -> list[tuple[str, str]]:
@@ -286,6 +339,7 @@ class Dataset:
             "template_points": sorted({r.n_template for r in self.records}),
             "symmetric": sum(r.symmetric_to_vertex is not None for r in self.records),
             "groups": {g: len(m) for g, m in self.groups.items()},
+            "templates": {t: len(m) for t, m in self.templates.items()},
             "splits": {s: len(m) for s, m in self.splits.items()},
             "test_pairs": len(self.test_pairs),
             "info": dict(self.info),
@@ -295,11 +349,11 @@ class Dataset:
 def global_template_correspondences(records: Sequence[MeshRecord]) -> list[np.ndarray]:
     """``template_to_vertex`` of each record in one template space shared by all groups.
 
-    Groups (classes) have templates of their own, possibly of different sizes. Learned
-    descriptors are fitted on shapes of several groups at once, so the templates are
-    concatenated: group ``g`` occupies its own block of indices and every shape holds
-    ``-1`` outside its group's block. Then "``A[k] <-> B[k]`` for the ``k`` present in
-    both" still holds, and shapes of different groups share no ``k``.
+    Templates (one per class in TOSCA) may differ in size. Learned descriptors are
+    fitted on shapes of several templates at once, so the templates are concatenated:
+    template ``t`` occupies its own block of indices and every shape holds ``-1``
+    outside its template's block. Then "``A[k] <-> B[k]`` for the ``k`` present in
+    both" still holds, and shapes of different templates share no ``k``.
 
     Returns
     -------
@@ -308,9 +362,9 @@ def global_template_correspondences(records: Sequence[MeshRecord]) -> list[np.nd
     sizes: dict[str, int] = {}
     for record in records:
         size = record.template_to_vertex.size
-        if sizes.setdefault(record.group, size) != size:
-            raise DatasetError(f"group {record.group!r} has templates of different sizes "
-                               f"({sizes[record.group]} and {size}, at {record.name})")
+        if sizes.setdefault(record.template, size) != size:
+            raise DatasetError(f"template {record.template!r} is indexed by files of different "
+                               f"sizes ({sizes[record.template]} and {size}, at {record.name})")
     offsets, total = {}, 0
     for group in sorted(sizes):
         offsets[group] = total
@@ -318,7 +372,7 @@ def global_template_correspondences(records: Sequence[MeshRecord]) -> list[np.nd
     out = []
     for record in records:
         full = np.full(total, -1, dtype=np.int64)
-        start = offsets[record.group]
+        start = offsets[record.template]
         full[start:start + record.template_to_vertex.size] = record.template_to_vertex
         out.append(full)
     return out

@@ -1,12 +1,15 @@
 """MPI-FAUST registrations (``faust``) and the FAUST splits shared with ``faust_r``.
 
 Layout: ``tr_reg_000.ply`` ... ``tr_reg_099.ply``, the 100 training registrations
-(6,890 vertices each, one vertex order: the ground truth is the identity map).
+(6,890 vertices each, one vertex order: the ground truth is the identity map). The same
+registrations as ``.off`` or ``.obj`` load too (``extensions``; where a name exists in
+several formats, ``.ply`` wins, then ``.off``, then ``.obj``).
 
 Where the files are: ``root`` (else ``$SHAPEBENCH_DATA``), then below it
 ``MPI-FAUST/training/registrations``, ``training/registrations``,
 ``FAUST/training/registrations``, ``registrations``; the first folder holding
-``tr_reg_*.ply`` files is used.
+``tr_reg_*`` meshes is used. ``mesh_dirs`` names the folder(s) instead
+(:mod:`~shapebench.datasets.layout`).
 
 Splits (shape index = the number in the name; subject = index // 10, pose = index % 10):
 
@@ -28,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from shapebench.datasets.base import Dataset, MeshRecord
+from shapebench.datasets.layout import normalize_extensions, resolve_layout
 from shapebench.datasets.loaders import (
     by_index,
     find_dataset_dir,
@@ -42,6 +46,8 @@ from shapebench.datasets.loaders import (
 
 FAUST_SUBDIRS = ("", "MPI-FAUST/training/registrations", "training/registrations",
                  "FAUST/training/registrations", "registrations")
+
+FAUST_SUFFIXES = (".ply", ".off", ".obj")
 
 FAUST_SPLIT_SCHEMES = {
     "paper": ("paper_train", "paper_val", "paper_test"),
@@ -69,16 +75,17 @@ def faust_splits(records: list[MeshRecord], split: str, dataset: str) -> dict:
     return select_split(named, split, FAUST_SPLIT_SCHEMES, dataset)
 
 
-def _is_faust(folder: Path) -> bool:
-    return any(folder.glob("tr_reg_*.ply"))
+def _is_faust(folder: Path, extensions=FAUST_SUFFIXES) -> bool:
+    return bool(list_meshes(folder, extensions, pattern="tr_reg_*"))
 
 
 def locate_faust(root: str | os.PathLike | None = None) -> Path | None:
-    """The folder holding ``tr_reg_*.ply`` under ``root`` (or ``$SHAPEBENCH_DATA``)."""
+    """The folder holding ``tr_reg_*`` meshes under ``root`` (or ``$SHAPEBENCH_DATA``)."""
     return find_dataset_dir(root, FAUST_SUBDIRS, _is_faust)
 
 
 def load_faust(root: str | os.PathLike | None = None, *, split: str = "paper",
+               mesh_dirs: Any = None, extensions: str | list[str] | None = None,
                validate: bool = True, max_vertices: int | None = None,
                normalize: str | None = None, cache: Any = None,
                progress: bool = True) -> Dataset:
@@ -89,6 +96,10 @@ def load_faust(root: str | os.PathLike | None = None, *, split: str = "paper",
     root : str or Path, optional
         See the module docstring for the folders searched.
     split : {"paper", "ren", "all"}
+    mesh_dirs : str or list of str, optional
+        The folder(s) of ``tr_reg_*`` meshes, relative to ``root`` (default: searched).
+    extensions : str or list of str, optional
+        Mesh formats, in order of preference (default ``.ply``, ``.off``, ``.obj``).
     validate : bool
         Validate every mesh on reading.
     max_vertices, normalize, cache, progress
@@ -99,12 +110,20 @@ def load_faust(root: str | os.PathLike | None = None, *, split: str = "paper",
     Dataset
         One group (``"all"``); identity ground truth; no published pairs.
     """
-    folder = require_dataset_dir(root, FAUST_SUBDIRS, _is_faust, "faust", "tr_reg_*.ply files")
-    paths = list_meshes(folder, (".ply",), pattern="tr_reg_*")
+    exts = normalize_extensions(extensions, FAUST_SUFFIXES)
+    if mesh_dirs is None:
+        folder = require_dataset_dir(root, FAUST_SUBDIRS, lambda f: _is_faust(f, exts), "faust",
+                                     f"tr_reg_* {'/'.join(exts)} files")
+    else:
+        folder = require_dataset_dir(root, ("",), lambda f: True, "faust", "the mesh_dirs")
+    layout = resolve_layout(folder, mesh_dirs="" if mesh_dirs is None else mesh_dirs,
+                            extensions=exts, pattern="tr_reg_*", dataset="faust")
+    paths = list(layout.paths)
     shapes = read_shapes(paths, validate=validate, progress=progress, cache=cache, desc="faust")
     metadata = [faust_metadata(p.stem, p) for p in paths]
     records = identity_records(shapes, ["all"] * len(shapes), metadata, folder)
     splits = faust_splits(records, split, "faust")
-    info = {"loader": "faust", "split": split, "ground_truth": "identity"}
+    info = {"loader": "faust", "split": split, "ground_truth": "identity",
+            "formats": sorted({p.suffix.lower() for p in paths})}
     return finish_dataset("faust", records, splits, (), folder, info, max_vertices=max_vertices,
                           normalize=normalize, cache=cache, progress=progress)

@@ -90,17 +90,25 @@ def find_dataset_dir(root: str | os.PathLike | None, subdirs: Sequence[str],
     return None
 
 
+def missing_root_error(dataset: str, expects: str) -> DatasetError:
+    """No data folder given anywhere: say how to give one, by the name each interface uses."""
+    return DatasetError(f"{dataset}: no data folder given and ${DATA_ENV} is not set; pass "
+                        f"--data-root on the command line (root= in Python, root in a "
+                        f"config's [[datasets]] entry): the folder with {expects}")
+
+
 def require_dataset_dir(root: str | os.PathLike | None, subdirs: Sequence[str],
-                        accept: Callable[[Path], bool], dataset: str, expects: str) -> Path:
+                        accept: Callable[[Path], bool], dataset: str, expects: str,
+                        hint: str = "") -> Path:
     """Like :func:`find_dataset_dir`, but a clear :class:`DatasetError` when not found."""
     base = data_root(root)
     if base is None:
-        raise DatasetError(f"{dataset}: no root given and ${DATA_ENV} is not set; pass root= "
-                           f"(the folder with {expects})")
+        raise missing_root_error(dataset, expects)
     found = find_dataset_dir(base, subdirs, accept)
     if found is None:
         tried = ", ".join(str(base / s) if s else str(base) for s in subdirs)
-        raise DatasetError(f"{dataset}: no folder with {expects} found; tried {tried}")
+        more = f"; {hint}" if hint else ""
+        raise DatasetError(f"{dataset}: no folder with {expects} found; tried {tried}{more}")
     return found
 
 
@@ -219,6 +227,7 @@ def vts_records(
     semantics: str = "samples",
     template_size: int | Mapping[str, int] | None = None,
     symmetric_paths: Sequence[Path | None] | None = None,
+    templates: Sequence[str] | None = None,
 ) -> list[MeshRecord]:
     """Records whose ground truth comes from one ``.vts`` file each.
 
@@ -229,12 +238,15 @@ def vts_records(
     semantics : {"samples", "dense"}
         See :mod:`shapebench.datasets.vts`. ``"dense"`` needs ``template_size`` (the
         template mesh's vertex count).
-    template_size : int, or mapping group -> int, optional
+    template_size : int, or mapping template -> int, optional
         Required file length. ``None`` (``"samples"`` only): the first file of each
-        group sets the length, and every other file of the group must match it.
+        template sets the length, and every other file of the template must match it.
     symmetric_paths : sequence of Path or None, optional
         ``.sym.vts`` file per shape (``None`` entries: no symmetric ground truth).
         Read with the same base and length rules.
+    templates : sequence of str, optional
+        The template each file indexes (default: the shape's group). Files of one
+        template must be equally long.
 
     Raises
     ------
@@ -247,28 +259,30 @@ def vts_records(
     if semantics == "dense" and template_size is None:
         raise DatasetError("vts_semantics='dense' (one row per template vertex) needs "
                            "template_size, the template mesh's vertex count")
-    sizes: dict[str, tuple[int, str]] = {}  # group -> (length, what set it)
+    sizes: dict[str, tuple[int, str]] = {}  # template -> (length, what set it)
     records: list[MeshRecord] = []
+    keys = list(templates) if templates is not None else list(groups)
     for i, (shape, path, group) in enumerate(zip(shapes, vts_paths, groups, strict=True)):
+        key = keys[i]
         expected: tuple[int, str] | None = None
         if isinstance(template_size, Mapping):
-            if group in template_size:
-                expected = (int(template_size[group]), f"the template of group {group!r}")
+            if key in template_size:
+                expected = (int(template_size[key]), f"the template {key!r}")
         elif template_size is not None:
             expected = (int(template_size), "template_size")
         if expected is None:
-            expected = sizes.get(group)
+            expected = sizes.get(key)
         t2v = read_vts(path, index_base, shape.n_vertices)
         if expected is not None and t2v.size != expected[0]:
             raise DatasetError(f"{path}: {t2v.size} rows, expected {expected[0]} (one per "
                                f"template point, as set by {expected[1]}; semantics "
                                f"{semantics!r})")
-        sizes.setdefault(group, (t2v.size, str(path)))
+        sizes.setdefault(key, (t2v.size, str(path)))
         sym = None
         sym_path = symmetric_paths[i] if symmetric_paths is not None else None
         if sym_path is not None:
             sym = read_vts(sym_path, index_base, shape.n_vertices, expected_length=t2v.size)
-        records.append(MeshRecord(shape.name, shape, t2v, sym, group, dict(metadata[i])))
+        records.append(MeshRecord(shape.name, shape, t2v, sym, group, dict(metadata[i]), key))
     return records
 
 
@@ -329,6 +343,18 @@ def select_split(named: Mapping[str, tuple[str, ...]], scheme: str,
     for role, source in zip(("train", "val", "test"), schemes[scheme], strict=True):
         splits[role] = named[source] if source else ()
     return splits
+
+
+def describe_names(names: Sequence[str], limit: int = 6) -> str:
+    """``"20 shapes: mesh052, mesh053, ... mesh071"`` (or ``"no shapes"``)."""
+    names = list(names)
+    if not names:
+        return "no shapes"
+    if len(names) <= limit:
+        return f"{len(names)} shapes: {', '.join(names)}"
+    return f"{len(names)} shapes: {', '.join(names[:limit - 1])}, ... {names[-1]}"
+
+
 
 
 def published_pairs(path: Path, known: Iterable[str]) -> tuple[tuple[str, str], ...]:

@@ -175,7 +175,7 @@ def preprocess_record(record: MeshRecord, max_vertices: int | None = None,
     return MeshRecord(record.name, new_shape,
                       carry_ground_truth(record.template_to_vertex, vertex_map),
                       carry_ground_truth(record.symmetric_to_vertex, vertex_map),
-                      record.group, metadata)
+                      record.group, metadata, record.template)
 
 
 def preprocess_dataset(dataset: Dataset, max_vertices: int | None = None,

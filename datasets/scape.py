@@ -13,9 +13,13 @@ Two layouts, told apart by whether ``.vts`` files exist (``mode="auto"``):
 
 Where the files are: ``root`` (else ``$SHAPEBENCH_DATA``), then below it ``SCAPE``,
 ``SCAPE_r``, ``scape``; the first folder with meshes (directly or in ``shapes/``,
-``off/``, ``meshes/``, ``vtx_5k/``; see :func:`~shapebench.datasets.loaders.find_layout`).
-``.vts`` files are looked for in ``MESHES/corres``, ``corres``, ``vts`` and beside the
-meshes.
+``off/``, ``meshes/``, ``vtx_5k/``). ``.vts`` files are looked for in ``MESHES/corres``,
+``corres``, ``vts`` and beside the meshes. The options ``mesh_dirs``, ``gt_dir`` and
+``extensions`` name them instead (:mod:`~shapebench.datasets.layout`), e.g. a release
+with ``shapes_train/``, ``shapes_test/`` and ``corres/``::
+
+    load_dataset("scape", root=..., mesh_dirs={"train": "shapes_train",
+                 "test": "shapes_test"}, gt_dir="corres", split="folders")
 
 Splits (shape index = the number in the name):
 
@@ -24,6 +28,12 @@ Splits (shape index = the number in the name):
     the remaining ones test.
 ``split="all"``
     every shape in ``test``.
+``split="folders"``
+    the splits a ``mesh_dirs`` mapping names (split -> folder).
+
+A split of the chosen scheme that comes out empty (``split="paper"`` on a release
+holding only shapes 52-71 has no test shape) is an error when it is used, naming the
+split and the shapes found.
 
 Named splits: ``paper_train``, ``paper_val``, ``paper_test``, ``all``.
 """
@@ -35,13 +45,12 @@ from pathlib import Path
 from typing import Any
 
 from shapebench.datasets.base import Dataset, DatasetError
+from shapebench.datasets.layout import guessable, resolve_layout
 from shapebench.datasets.loaders import (
     by_index,
     find_dataset_dir,
-    find_layout,
     finish_dataset,
     identity_records,
-    list_meshes,
     name_index,
     read_shapes,
     require_dataset_dir,
@@ -63,8 +72,7 @@ SCAPE_SPLIT_SCHEMES = {
 
 
 def _is_scape(folder: Path) -> bool:
-    mesh_dir, _ = find_layout(folder, SCAPE_SUFFIXES)
-    return mesh_dir is not None
+    return guessable(folder, SCAPE_SUFFIXES)
 
 
 def locate_scape(root: str | os.PathLike | None = None) -> Path | None:
@@ -72,7 +80,8 @@ def locate_scape(root: str | os.PathLike | None = None) -> Path | None:
     return find_dataset_dir(root, SCAPE_SUBDIRS, _is_scape)
 
 
-def scape_splits(records, split: str, seed: int) -> dict:
+def scape_splits(records, split: str, seed: int,
+                 folder_splits: dict[str, tuple[str, ...]] | None = None) -> dict:
     """Named SCAPE splits plus ``train``/``val``/``test`` for the chosen scheme."""
     train_indices = set(range(20, 40)) | set(range(50, 71))
     train = by_index(records, train_indices)
@@ -84,14 +93,23 @@ def scape_splits(records, split: str, seed: int) -> dict:
         "paper_val": val,
         "paper_test": tuple(n for n in rest if n not in set(val)),
     }
-    return select_split(named, split, SCAPE_SPLIT_SCHEMES, "scape")
+    schemes = dict(SCAPE_SPLIT_SCHEMES)
+    if folder_splits:
+        for name, members in folder_splits.items():
+            named[f"folder_{name}"] = members
+        schemes["folders"] = tuple(f"folder_{role}" if role in folder_splits else ""
+                                   for role in ("train", "val", "test"))
+    elif split == "folders":
+        raise ValueError("scape: split='folders' needs mesh_dirs as a mapping split -> folder")
+    return select_split(named, split, schemes, "scape")
 
 
 def load_scape(root: str | os.PathLike | None = None, *, mode: str = "auto",
                split: str = "paper", seed: int = 0, index_base: int = 1,
                template_size: int = SCAPE_TEMPLATE_VERTICES, symmetric: bool = True,
-               validate: bool = True, max_vertices: int | None = None,
-               normalize: str | None = None, cache: Any = None,
+               mesh_dirs: Any = None, gt_dir: str | None = None,
+               extensions: str | list[str] | None = None, validate: bool = True,
+               max_vertices: int | None = None, normalize: str | None = None, cache: Any = None,
                progress: bool = True) -> Dataset:
     """Load SCAPE, original or remeshed.
 
@@ -101,7 +119,7 @@ def load_scape(root: str | os.PathLike | None = None, *, mode: str = "auto",
         See the module docstring for the folders searched.
     mode : {"auto", "original", "remeshed"}
         ``"auto"``: remeshed when ``.vts`` files are found, else original.
-    split : {"paper", "all"}
+    split : {"paper", "all", "folders"}
     seed : int
         Chooses the five validation shapes of the paper split.
     index_base : {0, 1}
@@ -110,26 +128,33 @@ def load_scape(root: str | os.PathLike | None = None, *, mode: str = "auto",
         Remeshed only: rows every ``.vts`` must have (the template's vertex count).
     symmetric : bool
         Remeshed only: read ``NAME.sym.vts`` where present.
+    mesh_dirs, gt_dir, extensions
+        Where the files are (:mod:`~shapebench.datasets.layout`); default: guessed.
     validate, max_vertices, normalize, cache, progress
         As for the other loaders.
     """
     if mode not in SCAPE_MODES:
         raise ValueError(f"scape: mode must be one of {SCAPE_MODES}, got {mode!r}")
-    folder = require_dataset_dir(root, SCAPE_SUBDIRS, _is_scape, "scape", "SCAPE meshes")
-    mesh_dir, corres = find_layout(folder, SCAPE_SUFFIXES)
-    assert mesh_dir is not None  # _is_scape accepted the folder
-    paths = list_meshes(mesh_dir, SCAPE_SUFFIXES)
-    names = [p.stem for p in paths]
+    accept = _is_scape if mesh_dirs is None else (lambda f: True)
+    folder = require_dataset_dir(root, SCAPE_SUBDIRS if mesh_dirs is None else ("",), accept,
+                                 "scape", "SCAPE meshes",
+                                 "meshes in other sub-folders (shapes_train/, shapes_test/ ...) "
+                                 "are named with the mesh_dirs option, .vts files with gt_dir")
+    layout = resolve_layout(folder, mesh_dirs=mesh_dirs, gt_dir=gt_dir, extensions=extensions,
+                            default_extensions=SCAPE_SUFFIXES, dataset="scape")
+    paths, names, corres = list(layout.paths), layout.names, layout.gt_dir
     if mode == "auto":
         mode = "remeshed" if corres is not None else "original"
     if mode == "remeshed" and corres is None:
+        where = ", ".join(str(d / "corres") for d in layout.mesh_dirs)
         raise DatasetError(f"{folder}: mode='remeshed' but no .vts files were found "
-                           f"(looked in {mesh_dir / 'corres'}, {folder / 'corres'}, "
-                           f"{folder / 'vts'}, {mesh_dir})")
+                           f"(looked in {where}, {folder / 'corres'}, {folder / 'vts'} and the "
+                           "mesh folders; name the folder with gt_dir)")
     metadata = [{"index": name_index(p.stem, p), "subject": 0, "pose": name_index(p.stem, p)}
                 for p in paths]
     groups = ["all"] * len(paths)
-    info: dict[str, Any] = {"loader": "scape", "mode": mode, "split": split, "seed": seed}
+    info: dict[str, Any] = {"loader": "scape", "mode": mode, "split": split, "seed": seed,
+                            "mesh_dirs": layout.per_folder()}
     if mode == "remeshed":
         vts_paths = [corres / f"{n}.vts" for n in names]
         require_files(vts_paths, "ground-truth .vts file")
@@ -144,8 +169,8 @@ def load_scape(root: str | os.PathLike | None = None, *, mode: str = "auto",
         info.update(index_base=index_base, vts_semantics="dense", template_points=template_size)
     else:
         shapes = read_shapes(paths, validate=validate, progress=progress, cache=cache, desc="scape")
-        records = identity_records(shapes, groups, metadata, mesh_dir)
+        records = identity_records(shapes, groups, metadata, layout.mesh_dirs[0])
         info["ground_truth"] = "identity"
-    splits = scape_splits(records, split, seed)
+    splits = scape_splits(records, split, seed, layout.folder_splits)
     return finish_dataset("scape", records, splits, (), folder, info, max_vertices=max_vertices,
                           normalize=normalize, cache=cache, progress=progress)

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shapebench.datasets import load_dataset, register_dataset
+from shapebench.datasets import DatasetError, load_dataset, register_dataset
 from shapebench.datasets.registry import _REGISTRY
 from shapebench.geometry.io import write_mesh
 from shapebench.geometry.primitives import icosphere
@@ -73,3 +73,137 @@ def test_folder_name_option_passes_through(tmp_path, rng):
         assert load_dataset("issue16_scans").name == "bound_name"
     finally:
         _REGISTRY.pop("issue16_scans", None)
+
+
+# -- reproductions 3 and 4: SCAPE as released, mesh folders named by options ------------
+SCAPE_TEST = [f"mesh{i:03d}" for i in range(52, 58)]
+SCAPE_TRAIN = [f"mesh{i:03d}" for i in range(60, 64)]
+
+
+def write_scape_release(folder: Path, rng, base: int = 1) -> dict[str, np.ndarray]:
+    """``shapes_train/``, ``shapes_test/`` and ``corres/`` side by side; dense ``.vts``
+    (one row per vertex of the 162-vertex template)."""
+    template = icosphere(2)
+    perms = {}
+    for sub, names in (("shapes_train", SCAPE_TRAIN), ("shapes_test", SCAPE_TEST)):
+        for i, name in enumerate(names):
+            perms[name] = write_shuffled(folder / sub / f"{name}.off",
+                                         folder / "corres" / f"{name}.vts", template, i, rng,
+                                         base=base)
+    return perms
+
+
+def test_scape_release_with_split_folders_loads_by_options(tmp_path, rng):
+    perms = write_scape_release(tmp_path, rng)
+    # guessing finds nothing: the meshes are in shapes_train/ and shapes_test/
+    with pytest.raises(DatasetError, match="mesh_dirs"):
+        load_dataset("scape", root=tmp_path, progress=False)
+    dataset = load_dataset("scape", root=tmp_path, template_size=162, split="folders",
+                           mesh_dirs={"train": "shapes_train", "test": "shapes_test"},
+                           gt_dir="corres", progress=False)
+    assert dataset.splits["train"] == tuple(SCAPE_TRAIN)
+    assert dataset.splits["test"] == tuple(SCAPE_TEST)
+    assert dataset.info["mode"] == "remeshed"
+    assert dataset.info["mesh_dirs"] == {"shapes_train": 4, "shapes_test": 6}
+    assert_ground_truth(dataset, perms, "mesh052", "mesh061")
+    # the generic folder loader reads the same release by the same options
+    folder = load_dataset("folder", root=tmp_path, vts_semantics="dense", template_size=162,
+                          mesh_dirs={"train": "shapes_train", "test": "shapes_test"},
+                          gt_dir="corres", progress=False)
+    assert folder.splits["train"] == tuple(SCAPE_TRAIN)
+    assert folder.splits["test"] == tuple(SCAPE_TEST)
+    assert_ground_truth(folder, perms, "mesh057", "mesh060")
+
+
+def test_named_folders_that_are_wrong_are_clear_errors(tmp_path, rng):
+    write_scape_release(tmp_path, rng)
+    with pytest.raises(DatasetError, match=r"shapes_tset: mesh folder not found"):
+        load_dataset("folder", root=tmp_path, mesh_dirs=["shapes_tset"], progress=False)
+    with pytest.raises(DatasetError, match=r"no \.ply meshes in this folder"):
+        load_dataset("folder", root=tmp_path, mesh_dirs="shapes_test", extensions="ply",
+                     progress=False)
+    with pytest.raises(DatasetError, match=r"corr: ground-truth folder not found"):
+        load_dataset("folder", root=tmp_path, mesh_dirs="shapes_test", gt_dir="corr",
+                     progress=False)
+    (tmp_path / "shapes_train" / "mesh052.off").write_bytes(
+        (tmp_path / "shapes_test" / "mesh052.off").read_bytes())
+    with pytest.raises(DatasetError, match=r"'mesh052' is in two mesh folders"):
+        load_dataset("folder", root=tmp_path, mesh_dirs=["shapes_test", "shapes_train"],
+                     progress=False)
+
+
+def test_scape_paper_split_on_a_partial_release_is_an_error_naming_it(tmp_path, rng):
+    write_scape_release(tmp_path, rng)
+    dataset = load_dataset("scape", root=tmp_path, template_size=162,
+                           mesh_dirs=["shapes_test", "shapes_train"], progress=False)
+    # the paper trains on 20-39 and 50-70: nothing of 52-63 is left to test on
+    assert dataset.splits["test"] == ()
+    with pytest.raises(DatasetError, match=r"split 'test' \(made by split='paper'\) is empty; "
+                                           r"the dataset has 10 shapes: mesh052, .*mesh063"):
+        dataset.pairs("test", mode="all")
+    with pytest.raises(DatasetError, match=r"split 'test'"):
+        dataset.pairs("test")  # "published" falls back to the split's pairs
+    every = load_dataset("scape", root=tmp_path, template_size=162, split="all",
+                         mesh_dirs=["shapes_test", "shapes_train"], progress=False)
+    assert len(every.pairs("test", mode="all")) == 90
+
+
+def test_folder_splits_from_lists_files_and_folder_names(tmp_path, rng):
+    perms = write_scape_release(tmp_path, rng, base=0)
+    write_lines(tmp_path / "lists" / "train.txt", ["# training shapes", *SCAPE_TRAIN[:2]])
+    dataset = load_dataset("folder", root=tmp_path, mesh_dirs=["shapes_train", "shapes_test"],
+                           gt_dir="corres", index_base=0, vts_semantics="dense",
+                           template_size=162,
+                           splits={"train": "lists/train.txt", "val": SCAPE_TRAIN[2:]},
+                           progress=False)
+    assert dataset.splits["train"] == tuple(SCAPE_TRAIN[:2])
+    assert dataset.splits["val"] == tuple(SCAPE_TRAIN[2:])
+    assert dataset.splits["test"] == tuple(SCAPE_TEST)
+    assert_ground_truth(dataset, perms, "mesh060", "mesh055")
+    by_name = load_dataset("folder", root=tmp_path, mesh_dirs=["shapes_train", "shapes_test"],
+                           gt_dir="corres", index_base=0, splits="folders", progress=False)
+    assert by_name.splits["train"] == tuple(SCAPE_TRAIN)
+    assert by_name.splits["test"] == tuple(SCAPE_TEST)
+    # the files are 0-based: reading them as 1-based fails on the first 0, naming the file
+    with pytest.raises(DatasetError, match=r"index 0 in a file read as 1-based"):
+        load_dataset("folder", root=tmp_path, mesh_dirs="shapes_test", gt_dir="corres",
+                     progress=False)
+
+
+def test_empty_requested_split_is_an_error_naming_split_and_shapes(tmp_path, rng):
+    write_scape_release(tmp_path, rng)
+    dataset = load_dataset("folder", root=tmp_path, mesh_dirs="shapes_test", gt_dir="corres",
+                           splits={"train": SCAPE_TEST}, progress=False)
+    with pytest.raises(DatasetError, match=r"split 'test' is empty; the dataset has 6 shapes"):
+        dataset.split("test")
+    assert dataset.split("val", allow_empty=True) == []
+
+
+# -- reproduction 5: faust reads .ply, .off and .obj ------------------------------------
+@pytest.mark.parametrize("suffix", [".ply", ".off", ".obj"])
+def test_faust_registrations_in_any_format(tmp_path, suffix):
+    template = icosphere(1)
+    folder = tmp_path / "MPI-FAUST" / "training" / "registrations"
+    folder.mkdir(parents=True)
+    for i in (0, 1, 85):
+        write_mesh(folder / f"tr_reg_{i:03d}{suffix}", posed(template, i))
+    dataset = load_dataset("faust", root=tmp_path, split="all", progress=False)
+    assert dataset.names == ["tr_reg_000", "tr_reg_001", "tr_reg_085"]
+    assert dataset.info["formats"] == [suffix]
+    np.testing.assert_array_equal(dataset.ground_truth("tr_reg_000", "tr_reg_085")[:, 0],
+                                  np.arange(template.n_vertices))
+    assert dataset["tr_reg_085"].metadata == {"index": 85, "subject": 8, "pose": 5}
+
+
+def test_faust_prefers_ply_and_takes_a_named_folder(tmp_path):
+    template = icosphere(1)
+    (tmp_path / "regs").mkdir()
+    write_mesh(tmp_path / "regs" / "tr_reg_000.off", posed(template, 0))
+    write_mesh(tmp_path / "regs" / "tr_reg_000.ply", posed(template, 0))
+    write_mesh(tmp_path / "regs" / "tr_reg_001.obj", posed(template, 1))
+    dataset = load_dataset("faust", root=tmp_path, mesh_dirs="regs", split="all",
+                           progress=False)
+    assert [Path(r.shape.source).suffix for r in dataset] == [".ply", ".obj"]
+    only_off = load_dataset("faust", root=tmp_path, mesh_dirs="regs", extensions=["off"],
+                            split="all", progress=False)
+    assert only_off.names == ["tr_reg_000"]
