@@ -20,10 +20,21 @@ Where the files are: ``root`` (else ``$SHAPEBENCH_DATA``), then below it
 * ``tosca_r``: ``TOSCA_Isometric``, ``SGA18/TOSCA_Isometric``, ``TOSCA_r`` (a folder whose
   ``vtx_5k/corres`` holds ``CLASS_sampleID.vts`` files);
 * ``tosca_r_noniso``: ``TOSCA_nonIsometric``, ``SGA18/TOSCA_nonIsometric``,
-  ``TOSCA_NonIsometric``, ``SGA18/TOSCA_NonIsometric`` (same test as ``tosca_r``).
+  ``TOSCA_NonIsometric``, ``SGA18/TOSCA_NonIsometric`` (a folder whose ``vtx_5k/corres``
+  holds ``.vts`` files).
 
-Groups: one (``"all"``) for FAUST_r; the class (name prefix) for TOSCA. Splits: see
-:mod:`shapebench.datasets.faust` (FAUST) and :mod:`shapebench.datasets.tosca` (TOSCA).
+Groups: one (``"all"``) for FAUST_r; the class (name prefix) for TOSCA. Templates (which
+shapes have ground truth between them): FAUST_r one; TOSCA_r one per class (its
+``CLASS_sampleID.vts``). The SGA18 TOSCA_nonIsometric release has no ``sampleID`` file:
+its ``NAME.vts`` rows all index one template shared across classes, and every published
+pair is cross-class (gorilla-man, gorilla-woman ...). ``tosca_r_noniso`` therefore takes
+``template``: ``"auto"`` (default) is per class when every class has a
+``CLASS_sampleID.vts``, else one shared template when every ``.vts`` file has the same
+number of rows (or a ``sampleID.vts`` fixes it), else a clear error; ``"shared"`` and
+``"class"`` force either.
+
+Splits: see :mod:`shapebench.datasets.faust` (FAUST) and :mod:`shapebench.datasets.tosca`
+(TOSCA).
 """
 
 from __future__ import annotations
@@ -78,14 +89,55 @@ def locate_tosca_r(root: str | os.PathLike | None = None) -> Path | None:
     return find_dataset_dir(root, TOSCA_R_SUBDIRS, _is_tosca_r)
 
 
+def _is_ren_layout(folder: Path) -> bool:
+    corres = _corres(folder)
+    return corres.is_dir() and any(corres.glob("*.vts")) and any((folder / "vtx_5k").glob("*.off"))
+
+
 def locate_tosca_r_noniso(root: str | os.PathLike | None = None) -> Path | None:
-    return find_dataset_dir(root, TOSCA_R_NONISO_SUBDIRS, _is_tosca_r)
+    return find_dataset_dir(root, TOSCA_R_NONISO_SUBDIRS, _is_ren_layout)
+
+
+TEMPLATE_MODES = ("auto", "shared", "class")
+
+
+def _noniso_template(corres: Path, names: list[str], classes: list[str], mode: str,
+                     index_base: int) -> str:
+    """``"shared"`` or ``"class"`` for a TOSCA_r-style folder (see the module docstring)."""
+    if mode not in TEMPLATE_MODES:
+        raise ValueError(f"tosca_r_noniso: template must be one of {TEMPLATE_MODES}, "
+                         f"got {mode!r}")
+    if mode != "auto":
+        return mode
+    if all((corres / f"{c}_sampleID.vts").is_file() for c in set(classes)):
+        return "class"
+    if (corres / "sampleID.vts").is_file():
+        return "shared"
+    lengths: dict[int, list[str]] = {}
+    for name in names:
+        path = corres / f"{name}.vts"
+        if path.is_file():
+            lengths.setdefault(read_vts(path, index_base).size, []).append(name)
+    if len(lengths) <= 1:
+        return "shared"
+    found = "; ".join(f"{n} rows: {', '.join(members[:3])}{' ...' if len(members) > 3 else ''}"
+                      for n, members in sorted(lengths.items()))
+    raise DatasetError(f"{corres}: the .vts files do not index one shared template (they have "
+                       f"different lengths: {found}) and there are no CLASS_sampleID.vts files "
+                       "for per-class templates, so cross-class pairs have no ground truth. "
+                       "Pass template='class' to give each class its own template (then "
+                       "only same-class pairs are evaluated)")
 
 
 def _load_ren(folder: Path, name: str, metadata_of: Callable[[str, Path], dict],
               group_key: str | None, sample_file: Callable[[str], str], index_base: int,
-              symmetric: bool, validate: bool, progress: bool, cache: Any):
-    """Records and published pairs of one Ren-layout folder."""
+              symmetric: bool, validate: bool, progress: bool, cache: Any,
+              template: str = "group"):
+    """Records and published pairs of one Ren-layout folder.
+
+    ``template``: ``"group"`` (one template per group, sized by ``sample_file(group)``)
+    or ``"shared"`` (one for all, sized by ``sampleID.vts`` when present).
+    """
     mesh_dir, corres = folder / "vtx_5k", _corres(folder)
     paths = list_meshes(mesh_dir, (".off",))
     if not paths:
@@ -103,18 +155,19 @@ def _load_ren(folder: Path, name: str, metadata_of: Callable[[str, Path], dict],
             sym_paths = [p if p.is_file() else None for p in sym_paths]
     metadata = [metadata_of(n, p) for n, p in zip(names, paths, strict=True)]
     groups = [m[group_key] if group_key else "all" for m in metadata]
+    templates = ["shared"] * len(groups) if template == "shared" else list(groups)
     template_size: dict[str, int] = {}
-    for group in dict.fromkeys(groups):
-        sample_path = corres / sample_file(group)
+    for key in dict.fromkeys(templates):
+        sample_path = corres / ("sampleID.vts" if template == "shared" else sample_file(key))
         if sample_path.is_file():
-            template_size[group] = read_vts(sample_path, index_base).size
+            template_size[key] = read_vts(sample_path, index_base).size
         else:
-            logger.info("%s: no %s; the first .vts of group %s sets the template size",
-                        name, sample_path.name, group)
+            logger.info("%s: no %s; the first .vts of template %s sets the template size",
+                        name, sample_path.name, key)
     shapes = read_shapes(paths, validate=validate, progress=progress, cache=cache, desc=name)
     records = vts_records(shapes, vts_paths, groups, metadata, index_base=index_base,
                           semantics="samples", template_size=template_size,
-                          symmetric_paths=sym_paths)
+                          symmetric_paths=sym_paths, templates=templates)
     pairs_path = folder / "test_pairs.txt"
     pairs = published_pairs(pairs_path, names) if pairs_path.is_file() else ()
     return records, pairs, template_size
@@ -162,15 +215,25 @@ def load_faust_r(root: str | os.PathLike | None = None, *, split: str = "paper",
 
 def _load_tosca_r(name: str, subdirs: tuple[str, ...], root, split, seed, train_fraction,
                   index_base, symmetric, validate, max_vertices, normalize, cache,
-                  progress) -> Dataset:
-    folder = require_dataset_dir(root, subdirs, _is_tosca_r, name,
-                                 "vtx_5k/corres/CLASS_sampleID.vts")
+                  progress, template: str | None = None) -> Dataset:
+    if template is None:
+        folder = require_dataset_dir(root, subdirs, _is_tosca_r, name,
+                                     "vtx_5k/corres/CLASS_sampleID.vts")
+        mode = "group"
+    else:
+        folder = require_dataset_dir(root, subdirs, _is_ren_layout, name,
+                                     "vtx_5k/*.off and vtx_5k/corres/*.vts")
+        names = [p.stem for p in list_meshes(folder / "vtx_5k", (".off",))]
+        mode = _noniso_template(_corres(folder), names, [tosca_metadata(n)["class"]
+                                                         for n in names], template, index_base)
+        mode = "group" if mode == "class" else "shared"
     records, pairs, sizes = _load_ren(folder, name, lambda n, p: tosca_metadata(n), "class",
                                       lambda group: f"{group}_sampleID.vts", index_base,
-                                      symmetric, validate, progress, cache)
+                                      symmetric, validate, progress, cache, template=mode)
     splits = tosca_splits(records, split, seed, train_fraction, name)
     info = {"loader": name, "split": split, "seed": seed, "train_fraction": train_fraction,
             "index_base": index_base, "vts_semantics": "samples", "template_points": sizes,
+            "template": "class" if mode == "group" else "shared",
             "published_pairs": len(pairs)}
     return finish_dataset(name, records, splits, pairs, folder, info, max_vertices=max_vertices,
                           normalize=normalize, cache=cache, progress=progress)
@@ -194,10 +257,18 @@ def load_tosca_r(root: str | os.PathLike | None = None, *, split: str = "all", s
 
 def load_tosca_r_noniso(root: str | os.PathLike | None = None, *, split: str = "all",
                         seed: int = 0, train_fraction: float = 0.5, index_base: int = 1,
-                        symmetric: bool = True, validate: bool = True,
-                        max_vertices: int | None = None, normalize: str | None = None,
-                        cache: Any = None, progress: bool = True) -> Dataset:
-    """Load the non-isometric TOSCA remeshing (same layout as :func:`load_tosca_r`)."""
+                        symmetric: bool = True, template: str = "auto",
+                        validate: bool = True, max_vertices: int | None = None,
+                        normalize: str | None = None, cache: Any = None,
+                        progress: bool = True) -> Dataset:
+    """Load the SGA18 TOSCA_nonIsometric release as published.
+
+    Layout: ``test_pairs.txt``, ``vtx_5k/NAME.off``, ``vtx_5k/corres/NAME.vts`` (and
+    ``NAME.sym.vts``); no ``sampleID`` file. Parameters are those of
+    :func:`load_tosca_r`, plus ``template`` (``"auto"``, ``"shared"``, ``"class"``: see
+    the module docstring). With a shared template, the published cross-class pairs have
+    ground truth and ``pairs(mode="all")`` pairs shapes across classes too.
+    """
     return _load_tosca_r("tosca_r_noniso", TOSCA_R_NONISO_SUBDIRS, root, split, seed,
                          train_fraction, index_base, symmetric, validate, max_vertices,
-                         normalize, cache, progress)
+                         normalize, cache, progress, template=template)

@@ -207,3 +207,73 @@ def test_faust_prefers_ply_and_takes_a_named_folder(tmp_path):
     only_off = load_dataset("faust", root=tmp_path, mesh_dirs="regs", extensions=["off"],
                             split="all", progress=False)
     assert only_off.names == ["tr_reg_000"]
+
+
+# -- reproduction 2: TOSCA non-isometric as released in SGA18 -------------------------------
+NONISO = ["david0", "gorilla1", "gorilla5", "michael3", "victoria2"]
+NONISO_PAIRS = [("gorilla1", "david0"), ("gorilla1", "victoria2"), ("gorilla5", "michael3")]
+
+
+def write_noniso_release(folder: Path, rng, n_samples: int = 40,
+                         lengths: dict[str, int] | None = None) -> dict[str, np.ndarray]:
+    """``test_pairs.txt``, ``vtx_5k/NAME.off``, ``vtx_5k/corres/NAME.vts`` +
+    ``NAME.sym.vts``, plus the release's ``maps/`` and ``segmentation/`` folders; no
+    ``sampleID`` file. Every ``.vts`` indexes the same ``n_samples`` template samples."""
+    template = icosphere(2)
+    samples = np.sort(rng.choice(template.n_vertices, n_samples, replace=False))
+    mesh_dir = folder / "vtx_5k"
+    perms = {}
+    for i, name in enumerate(NONISO):
+        rows = samples[:lengths[name]] if lengths and name in lengths else samples
+        perms[name] = write_shuffled(mesh_dir / f"{name}.off", mesh_dir / "corres" / f"{name}.vts",
+                                     template, i, rng, rows=rows)
+        write_lines(mesh_dir / "corres" / f"{name}.sym.vts", np.arange(1, rows.size + 1))
+    write_lines(mesh_dir / "maps" / "BIM" / "gorilla1_david0.map", range(template.n_vertices))
+    write_lines(mesh_dir / "segmentation" / "gorilla1_david0.gorilla1.seg.sym", [1, 2])
+    (folder / "test_pairs.txt").write_text("".join(f"{a}\t{b}\n" for a, b in NONISO_PAIRS))
+    return perms
+
+
+def test_tosca_r_noniso_loads_the_sga18_layout_with_cross_class_pairs(tmp_path, rng):
+    perms = write_noniso_release(tmp_path / "SGA18" / "TOSCA_nonIsometric", rng)
+    dataset = load_dataset("tosca_r_noniso", root=tmp_path, progress=False)
+    assert dataset.names == NONISO
+    assert {g: len(m) for g, m in dataset.groups.items()} == {
+        "david": 1, "gorilla": 2, "michael": 1, "victoria": 1}
+    assert dataset.templates == {"shared": NONISO}
+    assert dataset.info["template"] == "shared"
+    assert list(dataset.test_pairs) == NONISO_PAIRS
+    for a, b in NONISO_PAIRS:
+        assert_ground_truth(dataset, perms, a, b)
+        assert len(dataset.ground_truth(a, b)) == 40
+    # "all" pairs cross classes too: every ordered pair of the five shapes
+    assert len(dataset.pairs("test", mode="all")) == 20
+
+
+def test_tosca_r_noniso_refuses_files_that_index_no_shared_template(tmp_path, rng):
+    folder = tmp_path / "TOSCA_nonIsometric"
+    write_noniso_release(folder, rng, lengths={"david0": 30, "michael3": 30})
+    with pytest.raises(DatasetError, match=r"do not index one shared template .*30 rows: "
+                                           r"david0, michael3; 40 rows: gorilla1"):
+        load_dataset("tosca_r_noniso", root=folder, progress=False)
+    with pytest.raises(DatasetError, match=r"test pair \(gorilla1, david0\) crosses classes "
+                                           r"\(gorilla vs david\) that share no ground truth"):
+        load_dataset("tosca_r_noniso", root=folder, template="class", progress=False)
+    (folder / "test_pairs.txt").write_text("gorilla1\tgorilla5\n")
+    per_class = load_dataset("tosca_r_noniso", root=folder, template="class", progress=False)
+    assert per_class.templates["gorilla"] == ["gorilla1", "gorilla5"]
+    with pytest.raises(DatasetError, match="different classes and share no ground truth"):
+        per_class.ground_truth("gorilla1", "david0")
+
+
+def test_folder_template_shared_gives_cross_class_ground_truth(tmp_path, rng):
+    folder = tmp_path / "TOSCA_nonIsometric"
+    perms = write_noniso_release(folder, rng)
+    dataset = load_dataset("folder", root=folder, group_by="prefix", template="shared",
+                           progress=False)
+    assert set(dataset.groups) == {"david", "gorilla", "michael", "victoria"}
+    assert_ground_truth(dataset, perms, "gorilla1", "victoria2")
+    per_class = load_dataset("folder", root=folder, group_by="prefix", pairs_file="",
+                             progress=False)
+    with pytest.raises(DatasetError, match="share no ground truth"):
+        per_class.ground_truth("gorilla1", "victoria2")
