@@ -118,6 +118,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--overwrite", action="store_true", help="recompute finished cells")
     parser.add_argument("--dataset", action="append", help="replace the config's datasets")
     parser.add_argument("--data-root", help="root folder of real datasets")
+    parser.add_argument("--root", dest="data_root", help=argparse.SUPPRESS)  # alias
     parser.add_argument("--descriptor", action="append", help="replace the config's descriptors")
     parser.add_argument("--param", action="append", help="KEY=VALUE for --descriptor")
     parser.add_argument("--matcher", action="append", help="replace the config's matchers")

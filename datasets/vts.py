@@ -45,8 +45,8 @@ def check_semantics(semantics: str) -> str:
     return semantics
 
 
-def _parse_int_lines(path: Path) -> np.ndarray:
-    """One integer per line (blank lines at the end are ignored)."""
+def read_int_lines(path: Path) -> np.ndarray:
+    """One integer per line, as written (no base applied; blank lines at the end ignored)."""
     try:
         text = path.read_text()
     except FileNotFoundError:
@@ -107,7 +107,7 @@ def read_vts(path: str | Path, index_base: int = 1, n_vertices: int | None = Non
     """
     path = Path(path)
     base = check_index_base(index_base)
-    raw = _parse_int_lines(path)
+    raw = read_int_lines(path)
     if expected_length is not None and raw.size != expected_length:
         raise DatasetError(f"{path}: {raw.size} rows, expected {expected_length} "
                            "(one per template point)")

@@ -19,7 +19,7 @@ from shapebench.runner import run_benchmark
 
 def _write_dataset(folder):
     """Three ellipsoids sharing a vertex order (``.vts`` rows 0..161, 0-based); the
-    third, ``mesh052``, has a fin on one edge (2 of its edges are shared by 3 faces)."""
+    third, ``mesh052``, has a fin on one edge (that edge is shared by 3 faces)."""
     sphere = icosphere(2)
     corres = folder / "corres"
     corres.mkdir(parents=True)

@@ -277,3 +277,115 @@ def test_folder_template_shared_gives_cross_class_ground_truth(tmp_path, rng):
                              progress=False)
     with pytest.raises(DatasetError, match="share no ground truth"):
         per_class.ground_truth("gorilla1", "victoria2")
+
+
+# -- reproduction 8: one flag, --data-root, and errors that name it --------------------------
+def test_every_datasets_command_takes_data_root_and_keeps_root(tmp_path, rng, capsys,
+                                                               monkeypatch):
+    from shapebench.cli import build_parser, main
+
+    write_noniso_release(tmp_path / "TOSCA_nonIsometric", rng)
+    for flag in ("--data-root", "--root"):
+        assert main(["datasets", "list", flag, str(tmp_path)]) == 0
+        listing = capsys.readouterr().out
+        assert "tosca_r_noniso  found" in listing
+        assert main(["datasets", "info", "tosca_r_noniso", flag, str(tmp_path),
+                     "-o", "progress=false"]) == 0
+        assert "shapes           5" in capsys.readouterr().out
+    run = build_parser().parse_args(["run", "--root", str(tmp_path)])
+    assert run.data_root == str(tmp_path)
+    # --root is an alias, not advertised
+    monkeypatch.setattr("sys.argv", ["shapebench"])
+    for command in (["datasets", "list"], ["datasets", "info"], ["run"]):
+        with pytest.raises(SystemExit):
+            main([*command, "--help"])
+        text = capsys.readouterr().out
+        assert "--data-root" in text and "--root" not in text.replace("--data-root", "")
+    monkeypatch.delenv("SHAPEBENCH_DATA", raising=False)
+    assert main(["datasets", "info", "scape"]) == 2
+    err = capsys.readouterr().err
+    assert "--data-root" in err and "SHAPEBENCH_DATA" in err
+
+
+# -- datasets inspect: what a loader would load, for each layout of the issue -------------
+def write_faust_off(folder: Path) -> None:
+    template = icosphere(1)
+    folder.mkdir(parents=True)
+    for i in (0, 1, 80, 81):
+        write_mesh(folder / f"tr_reg_{i:03d}.off", posed(template, i))
+
+
+def write_nonmanifold_folder(folder: Path) -> None:
+    """Three spheres sharing a vertex order: one with a fin (an edge in 3 faces), one
+    with a second, separate component."""
+    sphere = icosphere(1)
+    V, F = sphere.vertices, sphere.faces
+    a, b = F[0, 0], F[0, 1]
+    fin = Shape(np.vstack([V, 1.5 * 0.5 * (V[a] + V[b])]), np.vstack([F, [[a, b, len(V)]]]))
+    apart = Shape(np.vstack([V, V + 5.0]), np.vstack([F, F + len(V)]))
+    folder.mkdir(parents=True)
+    for name, shape in (("mesh052", fin), ("mesh053", apart), ("mesh054", sphere)):
+        write_mesh(folder / f"{name}.off", shape)
+        write_lines(folder / "corres" / f"{name}.vts", range(sphere.n_vertices))
+
+
+def _inspect(capsys, root, *args):
+    from shapebench.cli import main
+
+    code = main(["datasets", "inspect", str(root), *args])
+    return code, capsys.readouterr().out
+
+
+def test_inspect_scape_release_with_split_folders(tmp_path, rng, capsys):
+    write_scape_release(tmp_path, rng)
+    code, out = _inspect(capsys, tmp_path, "--loader", "scape", "-o", "template_size=162",
+                         "-o", 'mesh_dirs={"train": "shapes_train", "test": "shapes_test"}',
+                         "-o", "gt_dir=corres", "-o", "split=folders", "-o", "progress=false")
+    assert code == 0, out
+    assert "mesh folders     shapes_train 4, shapes_test 6 (.off; from mesh_dirs)" in out
+    assert "folder splits    train 4, test 6" in out
+    assert "10 in " in out and "162 rows x 10" in out
+    assert "index base found 1 (no 0 in any file); raw indices 1..162" in out
+    assert "ground truth     vts, semantics dense, index_base 1" in out
+    assert "splits           all 10, paper_train 10" in out and "train 4, val 0, test 6" in out
+    assert "note" not in out
+    # without the options: where it looked, and that it does not load
+    code, out = _inspect(capsys, tmp_path, "--loader", "scape")
+    assert code == 1 and "loads            NO: DatasetError" in out and "mesh_dirs" in out
+
+
+def test_inspect_tosca_noniso_release(tmp_path, rng, capsys):
+    write_noniso_release(tmp_path / "TOSCA_nonIsometric", rng)
+    code, out = _inspect(capsys, tmp_path, "--loader", "tosca_r_noniso", "-o", "progress=false")
+    assert code == 0, out
+    assert "mesh folders     vtx_5k 5 (.off; guessed)" in out
+    assert "no sampleID file" in out and "40 rows x 5" in out
+    assert "templates        shared (5 shapes, 40 points)" in out
+    assert "published 3 (3 cross-class)" in out and "test split 20" in out
+    assert "symmetric map    5 of 5 shapes" in out
+
+
+def test_inspect_faust_off_and_zero_based_folder(tmp_path, rng, capsys):
+    write_faust_off(tmp_path / "faust")
+    code, out = _inspect(capsys, tmp_path / "faust", "--loader", "faust", "-o", "split=ren",
+                         "-o", "progress=false")
+    assert code == 0, out
+    assert "(.off; guessed)" in out and ".vts files       none found" in out
+    assert "ground truth     identity" in out and "train 2, val 0, test 2" in out
+    write_scape_release(tmp_path / "zero", rng, base=0)
+    code, out = _inspect(capsys, tmp_path / "zero", "-o", "mesh_dirs=shapes_test",
+                         "-o", "gt_dir=corres")
+    assert code == 1
+    assert "index base found 0 (a 0 appears); raw indices 0..161" in out
+    assert "index 0 in a file read as 1-based" in out
+
+
+def test_inspect_names_non_manifold_and_disconnected_meshes(tmp_path, capsys):
+    write_nonmanifold_folder(tmp_path / "remeshed")
+    code, out = _inspect(capsys, tmp_path / "remeshed", "-o", "index_base=0",
+                         "-o", "progress=false")
+    assert code == 0, out
+    assert "non-manifold     mesh052 (1 edge in 3+ faces)" in out
+    assert "note             split 'train' is empty: fitting is an error" in out
+    assert "disconnected     mesh053 (2 components)" in out
+    assert "fast marching falls back to the heat method" in out
