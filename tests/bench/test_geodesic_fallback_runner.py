@@ -110,3 +110,18 @@ def test_a_failing_metric_keeps_the_other_metrics(tmp_path, monkeypatch):
     assert errors["message"].str.contains("solver exploded").all()
     assert errors["stage"].str.contains(r"pair mesh05\d->mesh05\d: (?:roc|geodesic_error)").all()
     assert set(errors["stage"].str.extract(r": (\w+)$")[0]) == {"roc", "geodesic_error"}
+
+
+def test_dataset_spec_separates_training_data_from_evaluation_options():
+    from shapebench.config import DatasetSpec
+
+    base = DatasetSpec("faust_r", root="/data", options={"split": "ren"})
+    evaluated = DatasetSpec("faust_r", label="fr", root="/data", options={"split": "ren"},
+                            split="val", pairs="sampled", n_pairs=3, geodesic_method="heat")
+    assert evaluated.training_data() == base.training_data()
+    assert evaluated.evaluation() != base.evaluation()
+    assert evaluated.evaluation()["n_pairs"] == 3
+    other_split = DatasetSpec("faust_r", root="/data", options={"split": "paper"})
+    assert other_split.training_data() != base.training_data()
+    assert DatasetSpec("faust_r", root="/data", options={"split": "ren"},
+                       train_split="ren_train").training_data() != base.training_data()

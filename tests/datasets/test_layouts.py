@@ -389,3 +389,111 @@ def test_inspect_names_non_manifold_and_disconnected_meshes(tmp_path, capsys):
     assert "note             split 'train' is empty: fitting is an error" in out
     assert "disconnected     mesh053 (2 components)" in out
     assert "fast marching falls back to the heat method" in out
+
+
+# -- every layout of the issue, loaded by a configuration alone, through the runner --------
+SMAL = ["cougar_01", "cougar_02", "dog_01", "hippo_01", "horse_01", "horse_02"]
+
+
+def write_smal_subset(folder: Path, rng) -> dict[str, np.ndarray]:
+    """``off/NAME.off``, ``corres/NAME.vts`` (0-based, every species' rows index the one
+    SMAL template), ``train.txt``/``test.txt`` name lists."""
+    template = icosphere(2)
+    samples = np.sort(rng.choice(template.n_vertices, 50, replace=False))
+    perms = {name: write_shuffled(folder / "off" / f"{name}.off",
+                                  folder / "corres" / f"{name}.vts", template, i, rng, base=0,
+                                  rows=samples)
+             for i, name in enumerate(SMAL)}
+    write_lines(folder / "train.txt", SMAL[:3])
+    write_lines(folder / "test.txt", SMAL[3:])
+    return perms
+
+
+LAYOUTS_CONFIG = """
+seed = 0
+metrics = ["cmc", "roc", "geodesic_error"]
+geodesic_method = "fmm"
+max_queries = 60
+
+[[datasets]]                      # SCAPE subset: shapes_train/, shapes_test/, corres/
+name = "scape"
+label = "scape_aniso"
+root = "{scape}"
+n_pairs = 2
+[datasets.options]
+gt_dir = "corres"
+split = "folders"
+template_size = 162               # the real SCAPE template: 12500 (the default)
+mesh_dirs = {{ train = "shapes_train", test = "shapes_test" }}
+
+[[datasets]]                      # SGA18 TOSCA_nonIsometric as released
+name = "tosca_r_noniso"
+root = "{data}"
+n_pairs = 2
+
+[[datasets]]                      # SMAL subset: off/, corres/ (0-based), name lists
+name = "folder"
+label = "smal"
+root = "{smal}"
+pairs = "all"
+n_pairs = 3
+geodesic_method = "heat"
+[datasets.options]
+name = "smal"
+mesh_dirs = "off"
+gt_dir = "corres"
+index_base = 0
+group_by = "prefix"
+template = "shared"
+splits = {{ train = "train.txt", test = "test.txt" }}
+
+[[datasets]]                      # original FAUST registrations, as .off
+name = "faust"
+label = "faust_off"
+root = "{faust}"
+options = {{ split = "ren" }}
+pairs = "all"
+n_pairs = 2
+
+[[descriptors]]
+name = "hks"
+
+[[matchers]]
+name = "nn"
+"""
+
+
+def test_every_layout_loads_by_configuration_alone_and_runs(tmp_path, rng):
+    from shapebench.config import load_config
+    from shapebench.evaluate import load_dataset_spec
+    from shapebench.runner import run_benchmark
+
+    write_scape_release(tmp_path / "scape", rng)
+    write_noniso_release(tmp_path / "data" / "TOSCA_nonIsometric", rng)
+    smal = write_smal_subset(tmp_path / "smal", rng)
+    write_faust_off(tmp_path / "faust")
+    for folder in ("scape", "data", "smal", "faust"):  # read-only, as a shared data folder
+        for path in (tmp_path / folder).rglob("*"):
+            path.chmod(0o555 if path.is_dir() else 0o444)
+    path = tmp_path / "layouts.toml"
+    path.write_text(LAYOUTS_CONFIG.format(**{k: tmp_path / k for k in
+                                             ("scape", "data", "smal", "faust")}))
+    config = load_config(path)
+    loaded = {spec.label: load_dataset_spec(spec) for spec in config.datasets}
+    assert {k: len(v) for k, v in loaded.items()} == {"scape_aniso": 10, "tosca_r_noniso": 5,
+                                                      "smal": 6, "faust_off": 4}
+    assert loaded["smal"].splits["train"] == tuple(SMAL[:3])
+    assert_ground_truth(loaded["smal"], smal, "hippo_01", "horse_02")  # cross-species
+    results = run_benchmark(config, tmp_path / "run", progress=False)
+    assert results.errors.empty, results.errors[["stage", "message"]].to_string()
+    scored = results.scores[results.scores["metric"] == "mean_error"]
+    assert set(scored["dataset"]) == {"scape_aniso", "tosca_r_noniso", "smal", "faust_off"}
+    assert np.isfinite(scored["value"]).all()
+    pairs = results.pairs[results.pairs["metric"] == "mean_error/geodesic_diameter"]
+    noniso = pairs[pairs["dataset"] == "tosca_r_noniso"]
+    assert len(noniso) and all(a.rstrip("0123456789") != b.rstrip("0123456789")
+                               for a, b in zip(noniso["source"], noniso["target"], strict=True))
+    smal_solvers = results.pairs.loc[results.pairs["dataset"] == "smal", "geodesic_solver"]
+    assert smal_solvers[smal_solvers != ""].str.startswith("heat:").all()
+    for path in tmp_path.rglob("*"):
+        path.chmod(0o755 if path.is_dir() else 0o644)
