@@ -104,6 +104,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--overwrite", action="store_true", help="recompute finished cells")
     parser.add_argument("--dataset", action="append", help="replace the config's datasets")
     parser.add_argument("--data-root", help="root folder of real datasets")
+    parser.add_argument("--root", dest="data_root", help=argparse.SUPPRESS)  # alias
     parser.add_argument("--descriptor", action="append", help="replace the config's descriptors")
     parser.add_argument("--param", action="append",
                         help="NAME=VALUE for --descriptor (a TOML value; a bare word is a string)")

@@ -45,7 +45,7 @@ def check_semantics(semantics: str) -> str:
     return semantics
 
 
-def _parse_int_lines(path: Path) -> np.ndarray:
+def read_int_lines(path: Path) -> np.ndarray:
     """Strictly one integer per line: blank lines, extra fields and overflow are errors.
 
     Only the final newline may follow the last integer.
@@ -174,7 +174,7 @@ def read_vts(path: str | Path, index_base: int = 1, n_vertices: int | None = Non
     """
     path = Path(path)
     base = check_index_base(index_base)
-    raw = _parse_int_lines(path)
+    raw = read_int_lines(path)
     if expected_length is not None and raw.size != expected_length:
         raise DatasetError(f"{path}: {raw.size} rows, expected {expected_length} "
                            "(one per template point)")
