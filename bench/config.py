@@ -92,7 +92,6 @@ class BenchmarkConfig:
 
 
 METRICS = ("cmc", "roc", "geodesic_error")
-MATCHERS = ("nn", "spectral", "zoomout")
 METHODS = ("rf", "cn")
 PAIR_MODES = ("published", "all", "sampled")
 
@@ -150,7 +149,7 @@ def config_from_dict(data: Mapping[str, Any], source: str = "<config>") -> Bench
                 entry = {"name": entry}
             _expect(entry, dict, where, source)
             _check_keys(where, entry, _COMPONENT_KEYS, source)
-            if "name" not in entry:
+            if "name" not in entry or not str(entry["name"]).strip():
                 raise ConfigError(f"{source}: {where} needs a name")
             _expect(entry.get("params", {}), dict, f"{where}.params", source)
             if allowed_names is not None and entry["name"] not in allowed_names:
@@ -164,7 +163,7 @@ def config_from_dict(data: Mapping[str, Any], source: str = "<config>") -> Bench
         return out
 
     descriptors = components("descriptors", None)
-    matchers = components("matchers", MATCHERS) if "matchers" in data else [ComponentSpec("nn")]
+    matchers = components("matchers", None) if "matchers" in data else [ComponentSpec("nn")]
     methods = components("methods", METHODS)
     metrics = data.pop("metrics", list(METRICS))
     for metric in _expect(metrics, list, "metrics", source):

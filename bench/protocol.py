@@ -8,9 +8,11 @@ For a pair ``(A, B)`` with ground truth (template points present in both):
   ``roc_negative_radius``, both in units of the target's geodesic diameter), on the
   descriptor distances; the first pair's similarity maps are kept for the report, with
   up to two more shapes of the reference's class met in later pairs (``target2_*``...).
-- *match* cells: the matcher maps query points of A to B: ``nn`` and ``zoomout`` at up to
-  ``max_queries`` farthest-point-sampled ground-truth points, ``spectral`` at 100 of them
-  (the paper's protocol). Geodesic errors to the ground truth on B, normalised by
+- *match* cells: the matcher (any registered one, see :mod:`shapebench.matching.registry`)
+  maps A to B and is scored at up to ``max_queries`` farthest-point-sampled ground-truth
+  points; a sparse matcher scores only the points it matched (``spectral``: 100 of them,
+  the paper's protocol), and the pair row ``coverage`` says what fraction that was.
+  Geodesic errors to the ground truth on B, normalised by
   ``sqrt(area(B))`` and by B's geodesic diameter, give the correspondence curves
   ``t in [0, 0.3]``; where the dataset has a symmetric map, the symmetry-aware variant
   (the better of the map against the ground truth and against its left-right flip, chosen
@@ -208,46 +210,31 @@ def _predict(ctx: CellContext, a, b, gt: np.ndarray) -> tuple[np.ndarray, np.nda
             raise ValueError(f"{ctx.cell['matcher']}: no training shapes of class {a.group!r}")
         with ctx.timings.stage("matching"):
             return q, ctx.method[a.group].match(a.shape, b.shape, gt[q, 0])
-    da, db = _descriptors(ctx, a, b)
-    name = ctx.matcher.name
-    params = dict(ctx.matcher.params)
-    if name == "nn":
-        from shapebench.matching.nn import nearest_neighbor_match
+    from shapebench.matching.base import MatchInput
+    from shapebench.matching.registry import make_matcher
 
-        q = query_points(gt[:, 0], a.shape, ctx.config.max_queries, seed)
-        with ctx.timings.stage("matching"):
-            corr = nearest_neighbor_match(da[gt[q, 0]], db, **params)
-        return q, corr.target
-    if name == "zoomout":
+    matcher = make_matcher(ctx.matcher.name, **ctx.matcher.params)
+    needs = matcher.info.needs
+    da, db = _descriptors(ctx, a, b) if "descriptors" in needs else (None, None)
+    if "spectra" in needs:
         from shapebench.geometry.spectrum import compute_spectrum
-        from shapebench.matching.zoomout import zoomout_match
 
-        q = query_points(gt[:, 0], a.shape, ctx.config.max_queries, seed)
         with ctx.timings.stage("spectrum"):
             sa, sb = compute_spectrum(a.shape), compute_spectrum(b.shape)
-        with ctx.timings.stage("matching"):
-            corr = zoomout_match(sa, sb, da, db, seed=seed, progress=False, **params)
-        full = np.full(a.shape.n_vertices, -1, dtype=np.int64)
-        full[corr.source] = corr.target
-        return q, full[gt[q, 0]]
-    if name == "spectral":
-        from shapebench.matching.spectral import spectral_match
+    else:
+        sa = sb = None
 
-        n_points = int(params.pop("n_points", 100))
-        q = query_points(gt[:, 0], a.shape, n_points, seed)
-        # a vertex may stand for several template points: keep one query per vertex
-        _, first = np.unique(gt[q, 0], return_index=True)
-        q = q[np.sort(first)]
-        src = gt[q, 0]
-        with ctx.timings.stage("geodesics"):
-            src_geo = geodesic_rows(a.shape, src, method)[0][:, src]
-        with ctx.timings.stage("matching"):
-            corr = spectral_match(da, db, src, src_geo,
-                                  lambda s: geodesic_rows(b.shape, s, method)[0], **params)
-        position = {int(v): i for i, v in enumerate(src)}
-        matched_q = np.array([q[position[int(v)]] for v in corr.source], dtype=np.int64)
-        return matched_q, np.asarray(corr.target, dtype=np.int64)
-    raise ValueError(f"unknown matcher {name!r}")
+    def side(record, desc, spec) -> MatchInput:
+        return MatchInput(record.shape, desc, None if spec is None else (lambda: spec),
+                          lambda s: geodesic_rows(record.shape, s, method)[0])
+
+    q = query_points(gt[:, 0], a.shape, ctx.config.max_queries, seed)
+    with ctx.timings.stage("matching"):
+        corr = matcher.match(side(a, da, sa), side(b, db, sb), queries=gt[q, 0], seed=seed)
+    predicted = corr.as_point_map(a.shape.n_vertices)[gt[q, 0]]
+    keep = predicted >= 0  # sparse matchers (spectral, mutual nn) leave points unmatched
+    _pair_row(ctx, a, b, "coverage", float(keep.mean()))
+    return q[keep], predicted[keep]
 
 
 def _match_metrics(ctx: CellContext, a, b, gt: np.ndarray, gt_sym: np.ndarray | None) -> None:

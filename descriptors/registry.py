@@ -26,17 +26,22 @@ Example
 
 from __future__ import annotations
 
-import difflib
-import importlib
-import importlib.metadata
-import importlib.util
 import logging
-import sys
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from shapebench.descriptors.base import Descriptor, DescriptorInfo
+from shapebench.plugins import (  # noqa: F401  (PIP_NAMES, pip_name, is_target: public here too)
+    PIP_NAMES,
+    did_you_mean,
+    entry_points,
+    import_module,
+    is_target,
+    missing_requirements,
+    module_exists,
+    pip_name,
+    split_target,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -56,16 +61,6 @@ BUILTINS: dict[str, str] = {
 #: Third-party modules a built-in needs, known without importing it (for ``list``).
 BUILTIN_REQUIRES: dict[str, tuple[str, ...]] = {
     "triplet_cnn": ("torch",),
-}
-
-#: Import name -> what to ``pip install`` where the two differ.
-PIP_NAMES: dict[str, str] = {
-    "sklearn": "scikit-learn",
-    "robust_laplacian": "robust-laplacian",
-    "yaml": "pyyaml",
-    "cv2": "opencv-python",
-    "PIL": "pillow",
-    "torch_geometric": "torch-geometric",
 }
 
 _AD_HOC: dict[str, str | type[Descriptor]] = {}
@@ -124,73 +119,22 @@ class RegistryEntry:
     info: DescriptorInfo | None = None
 
 
-# -- helpers ---------------------------------------------------------------------------
-def pip_name(module: str) -> str:
-    """The distribution to ``pip install`` for an import name."""
-    top = module.split(".")[0]
-    return PIP_NAMES.get(top, top)
-
-
+# -- helpers (the generic machinery is in shapebench.plugins) -------------------------
 def _module_exists(module: str, namespace_ok: bool = True) -> bool:
-    """Whether ``module`` can be found, without importing it (its parents may be imported)."""
-    if module.endswith(".py") or "/" in module or "\\" in module:
-        return Path(module).is_file()
-    try:
-        spec = importlib.util.find_spec(module)
-    except (ImportError, ValueError):  # a parent package is missing, or a bad name
-        return False
-    if spec is None:
-        return False
-    # An empty folder is a namespace package: it imports, but can define no class.
-    return namespace_ok or spec.origin is not None
-
-
-def missing_requirements(requires: tuple[str, ...] | list[str]) -> tuple[str, ...]:
-    """The import names among ``requires`` that cannot be found (nothing is imported)."""
-    return tuple(name for name in requires if not _module_exists(name))
+    return module_exists(module, namespace_ok)
 
 
 def _split_target(target: str) -> tuple[str, str]:
-    module, sep, qualname = target.rpartition(":")
-    if not sep or not module or not qualname:
-        raise DescriptorLoadError(f"bad descriptor target {target!r}: expected 'module:Class' "
-                                  "or 'path/to/file.py:Class'")
-    return module, qualname
-
-
-def is_target(text: str) -> bool:
-    """True for ``"module:Class"`` strings (as opposed to registry names)."""
-    return ":" in text
+    return split_target(target, "descriptor", DescriptorLoadError)
 
 
 def _import_module(module: str, label: str):
-    if module.endswith(".py") or "/" in module or "\\" in module:
-        path = Path(module).expanduser().resolve()
-        if not path.is_file():
-            raise DescriptorLoadError(f"descriptor {label!r}: no such file {path}")
-        mod_name = f"_shapebench_plugin_{path.stem}_{abs(hash(str(path))):x}"
-        if mod_name in sys.modules:
-            return sys.modules[mod_name]
-        spec = importlib.util.spec_from_file_location(mod_name, path)
-        if spec is None or spec.loader is None:
-            raise DescriptorLoadError(f"descriptor {label!r}: cannot import {path}")
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[mod_name] = mod  # so that pickle finds classes defined there
-        try:
-            spec.loader.exec_module(mod)
-        except BaseException:
-            del sys.modules[mod_name]
-            raise
-        return mod
-    try:
-        return importlib.import_module(module)
-    except ModuleNotFoundError as exc:
-        missing = exc.name or ""
-        # The target module itself (or its package) is absent: not a requirement problem.
-        if missing and (module == missing or module.startswith(missing + ".")):
-            raise DescriptorLoadError(f"descriptor {label!r}: module {module!r} not found "
-                                      f"({exc})") from exc
-        raise MissingRequirementError(label, (missing or str(exc),)) from exc
+    return import_module(module, label, "descriptor", DescriptorLoadError, MissingRequirementError)
+
+
+def _entry_points() -> list[tuple[str, str, str]]:
+    """``(name, target, origin)`` of each installed plugin entry point."""
+    return entry_points(ENTRY_POINT_GROUP)
 
 
 def load_target(target: str, label: str | None = None) -> type[Descriptor]:
@@ -208,16 +152,6 @@ def load_target(target: str, label: str | None = None) -> type[Descriptor]:
         raise DescriptorLoadError(f"descriptor {label!r}: {target} is {obj!r}, not a subclass "
                                   "of shapebench.descriptors.base.Descriptor")
     return obj
-
-
-def _entry_points() -> list[tuple[str, str, str]]:
-    """``(name, target, origin)`` of each installed plugin entry point."""
-    found = []
-    for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
-        dist = getattr(ep, "dist", None)
-        dist_name = dist.metadata["Name"] if dist is not None else "unknown"
-        found.append((ep.name, ep.value.strip(), f"entry-point:{dist_name}"))
-    return found
 
 
 def _sources() -> dict[str, tuple[str | type[Descriptor], str]]:
@@ -293,8 +227,7 @@ def registered_names() -> list[str]:
 
 def _unknown(name: str) -> UnknownDescriptorError:
     names = registered_names()
-    close = difflib.get_close_matches(name.lower(), names, n=3, cutoff=0.5)
-    hint = f" Did you mean {' or '.join(repr(c) for c in close)}?" if close else ""
+    hint = did_you_mean(name, names)
     return UnknownDescriptorError(
         f"unknown descriptor {name!r}.{hint} Registered: {', '.join(names)}. A plugin class "
         "can also be given as 'module:Class'.")

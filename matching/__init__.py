@@ -11,7 +11,10 @@ Metrics
     :mod:`~shapebench.matching.geodesic_error` (correspondence curves, mean error),
     :mod:`~shapebench.matching.similarity` (similarity maps).
 Matchers (each returns a :class:`~shapebench.matching.nn.Correspondence`)
-    :func:`nearest_neighbor_match`, :func:`spectral_match`, :func:`zoomout_match`.
+    :func:`nearest_neighbor_match`, :func:`spectral_match`, :func:`zoomout_match`;
+    :mod:`~shapebench.matching.fmap` (functional maps from descriptors).
+    As classes with one contract (:class:`~shapebench.matching.base.Matcher`), by name:
+    :func:`~shapebench.matching.registry.make_matcher` (``"nn"``, ``"fmap+zoomout"``, ...).
 """
 
 from shapebench.matching.cmc import CMCResult, cmc_exact, cmc_from_ranks, cmc_osd
@@ -50,9 +53,9 @@ from shapebench.matching.similarity import (
     similarity_maps_from_vertex,
 )
 from shapebench.matching.spectral import spectral_match
+from shapebench.matching.fmap import fmap_from_descriptors
 from shapebench.matching.zoomout import (
     ZoomOutResult,
-    fmap_from_descriptors,
     fmap_from_pointmap,
     pointmap_from_fmap,
     zoomout,

@@ -11,12 +11,9 @@ functions on ``Y`` back to ``X``; in the eigenbases that pull-back is the functi
 
 - :func:`fmap_from_pointmap`: ``C = argmin sum_i m_i ||Phi_X[i] C - Phi_Y[T(i)]||^2``
   (mass-weighted least squares; ``= Phi_X^T M_X Phi_Y[T]`` for the full orthonormal basis).
-- :func:`pointmap_from_fmap`: ``T(i)`` = nearest row of ``Phi_Y`` to ``Phi_X[i] C``.
-- :func:`fmap_from_descriptors`: ``C = argmin ||C B - A||^2 + w ||C L_Y - L_X C||^2``,
-  ``A``/``B`` the descriptors' spectral coefficients (columns scaled to unit M-norm on
-  each shape) and ``L`` the diagonal eigenvalue matrices (eigenvalues times the shape's
-  area, so the term does not depend on scale, then divided by the largest of them).
-  The problem separates into one small linear system per row of ``C``.
+- :func:`pointmap_from_fmap`: ``T(i)`` = the target vertex ``y`` whose pulled-back delta
+  ``Phi_Y[y] C^T`` is nearest to ``Phi_X[i]`` (the standard step).
+- The descriptor functional map that starts ZoomOut is in :mod:`shapebench.matching.fmap`.
 - :func:`zoomout`: alternate point map and functional map while growing the basis from
   ``k_start`` to ``k_end`` by ``step``.
 """
@@ -29,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm.auto import tqdm
 
-from shapebench.matching.nn import DEFAULT_CHUNK, Correspondence, as_descriptors, nearest_target
+from shapebench.matching.nn import DEFAULT_CHUNK, Correspondence, nearest_target
 
 logger = logging.getLogger(__name__)
 
@@ -65,6 +62,10 @@ def fmap_from_pointmap(point_map: np.ndarray, evecs_source: np.ndarray,
     rows = np.arange(evecs_source.shape[0]) if rows is None else np.asarray(rows, np.int64)
     if point_map.shape != rows.shape:
         raise ValueError(f"point map has {point_map.size} entries for {rows.size} rows")
+    if mass_source is not None and rows.size == evecs_source.shape[0]:
+        # all rows, M-orthonormal basis: the weighted least squares is a projection
+        mass = np.asarray(mass_source)[rows]
+        return (evecs_source[rows, :k_source] * mass[:, None]).T @ evecs_target[point_map, :k_target]
     w = np.ones(rows.size) if mass_source is None else np.asarray(mass_source)[rows]
     sw = np.sqrt(w)[:, None]
     lhs = sw * evecs_source[rows, :k_source]
@@ -74,73 +75,28 @@ def fmap_from_pointmap(point_map: np.ndarray, evecs_source: np.ndarray,
 
 
 def pointmap_from_fmap(fmap: np.ndarray, evecs_source: np.ndarray, evecs_target: np.ndarray,
-                       rows: np.ndarray | None = None, chunk_size: int | None = DEFAULT_CHUNK
-                       ) -> np.ndarray:
+                       rows: np.ndarray | None = None, chunk_size: int | None = DEFAULT_CHUNK,
+                       adjoint: bool = False) -> np.ndarray:
     """Point map ``(n_rows,) int64`` of a functional map ``(k_source, k_target)``.
 
-    Nearest neighbour of ``Phi_X[i, :k_source] @ fmap`` among the rows of
-    ``Phi_Y[:, :k_target]`` (float32 arithmetic: the embedding is well scaled).
+    The standard step (Ovsjanikov et al. 2012, ZoomOut, pyFM's default): the delta function
+    of target vertex ``y`` pulled back by ``C`` has coefficients ``C Phi_Y[y]^T``, so source
+    vertex ``i`` goes to the ``y`` whose ``Phi_Y[y, :k_target] @ C^T`` is nearest to
+    ``Phi_X[i, :k_source]``. With ``adjoint`` it compares ``Phi_X[i] @ C`` with the rows of
+    ``Phi_Y`` instead (the transported source deltas; exact only for an orthogonal ``C``).
+    Float32 arithmetic: the embeddings are well scaled.
     """
     k_source, k_target = fmap.shape
     _check_k(evecs_source, k_source, "source")
     _check_k(evecs_target, k_target, "target")
     emb = evecs_source[:, :k_source] if rows is None else evecs_source[np.asarray(rows), :k_source]
-    idx, _ = nearest_target(emb @ fmap, evecs_target[:, :k_target], "euclidean", chunk_size,
-                            dtype=np.float32)
+    targets = evecs_target[:, :k_target]
+    if adjoint:
+        emb = emb @ fmap
+    else:
+        targets = targets @ fmap.T
+    idx, _ = nearest_target(emb, targets, "euclidean", chunk_size, dtype=np.float32)
     return idx
-
-
-def _unit_columns(desc: np.ndarray, mass: np.ndarray) -> np.ndarray:
-    norm = np.sqrt(mass @ desc ** 2)
-    return np.divide(desc, norm, out=np.zeros_like(desc), where=norm > 0)
-
-
-def fmap_from_descriptors(evecs_source: np.ndarray, evals_source: np.ndarray,
-                          mass_source: np.ndarray, evecs_target: np.ndarray,
-                          evals_target: np.ndarray, mass_target: np.ndarray,
-                          descriptors_source: np.ndarray, descriptors_target: np.ndarray,
-                          k_source: int, k_target: int | None = None,
-                          commutativity_weight: float = 1e-1) -> np.ndarray:
-    """Least-squares functional map ``(k_source, k_target)`` from descriptors.
-
-    Minimises ``||C B - A||^2 + w ||C L_Y - L_X C||^2`` (module notes), one linear system
-    of size ``k_target`` per row of ``C``.
-
-    Parameters
-    ----------
-    evecs_source : (n_source, >= k_source) float
-    evals_source : (>= k_source,) float
-    mass_source : (n_source,) float
-    evecs_target, evals_target, mass_target
-        The same for the target.
-    descriptors_source : (n_source, d) float
-    descriptors_target : (n_target, d) float
-    k_source, k_target : int
-    commutativity_weight : float
-        ``w``; eigenvalues are scaled into ``[0, 1]`` first.
-    """
-    k_target = k_source if k_target is None else k_target
-    _check_k(evecs_source, k_source, "source")
-    _check_k(evecs_target, k_target, "target")
-    fx = as_descriptors(descriptors_source, "source descriptors")
-    fy = as_descriptors(descriptors_target, "target descriptors")
-    if fx.shape[1] != fy.shape[1]:
-        raise ValueError(f"descriptor dimensions differ: {fx.shape[1]} vs {fy.shape[1]}")
-    mx = np.asarray(mass_source, dtype=np.float64)
-    my = np.asarray(mass_target, dtype=np.float64)
-    A = evecs_source[:, :k_source].T @ (mx[:, None] * _unit_columns(fx, mx))  # (k_source, d)
-    B = evecs_target[:, :k_target].T @ (my[:, None] * _unit_columns(fy, my))  # (k_target, d)
-    lx = np.asarray(evals_source[:k_source], dtype=np.float64) * mx.sum()
-    ly = np.asarray(evals_target[:k_target], dtype=np.float64) * my.sum()
-    scale = max(float(np.abs(lx).max()), float(np.abs(ly).max()), 1e-300)
-    lx, ly = lx / scale, ly / scale
-    gram = B @ B.T
-    rhs = A @ B.T  # (k_source, k_target): row r is B a_r
-    C = np.empty((k_source, k_target))
-    for r in range(k_source):
-        system = gram + commutativity_weight * np.diag((ly - lx[r]) ** 2)
-        C[r] = np.linalg.lstsq(system, rhs[r], rcond=None)[0]
-    return C
 
 
 @dataclass(frozen=True)
@@ -220,12 +176,28 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
     return ZoomOutResult(final, C, (k_start, *sizes))
 
 
+def correspondence_from_fmap(fmap: np.ndarray, evecs_source: np.ndarray, evecs_target: np.ndarray,
+                             matcher: str, params: dict, point_map: np.ndarray | None = None
+                             ) -> Correspondence:
+    """A dense :class:`Correspondence` of a functional map (its point map unless given).
+
+    ``confidence`` is ``-`` the distance between the source vertex's and its target's
+    spectral embeddings (the quantity the point-map step minimises).
+    """
+    if point_map is None:
+        point_map = pointmap_from_fmap(fmap, evecs_source, evecs_target)
+    kx, ky = fmap.shape
+    diff = evecs_source[:, :kx] - evecs_target[point_map, :ky] @ fmap.T
+    dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+    return Correspondence(np.arange(evecs_source.shape[0], dtype=np.int64),
+                          np.asarray(point_map, dtype=np.int64), -dist, matcher, dict(params))
+
+
 def zoomout_match(spectrum_source, spectrum_target, descriptors_source: np.ndarray,
-                  descriptors_target: np.ndarray, k_start: int = 20, k_end: int = 100,
-                  step: int = 5, init: str = "fmap", commutativity_weight: float = 1e-1,
-                  n_samples: int | None = None, seed: int = 0,
-                  progress: bool = True) -> Correspondence:
-    """Descriptor matching refined by ZoomOut, on two spectra (thin wrapper).
+                  descriptors_target: np.ndarray, k_start: int = 30, k_end: int = 100,
+                  step: int = 5, n_samples: int | None = None, seed: int = 0,
+                  shape_source=None, shape_target=None, **fmap_params) -> Correspondence:
+    """Descriptor functional map at ``k_start`` refined by ZoomOut (thin wrapper).
 
     Parameters
     ----------
@@ -233,41 +205,22 @@ def zoomout_match(spectrum_source, spectrum_target, descriptors_source: np.ndarr
         Need at least ``k_end`` eigenpairs.
     descriptors_source : (n_source, d) float
     descriptors_target : (n_target, d) float
-    k_start, k_end, step : int
-        ZoomOut schedule (default 20 -> 100 by 5).
-    init : {"fmap", "nn"}
-        Start from the descriptor functional map (:func:`fmap_from_descriptors` at size
-        ``k_start``) or from the descriptor nearest-neighbour point map.
-    commutativity_weight, n_samples, seed, progress
-        See :func:`fmap_from_descriptors` and :func:`zoomout`.
-
-    Returns
-    -------
-    Correspondence
-        Every source vertex; ``confidence`` is ``-`` the spectral-embedding distance of
-        the final nearest-neighbour step.
+    k_start, k_end, step, n_samples, seed
+        See :func:`zoomout`.
+    shape_source, shape_target : Shape, optional
+        For the orientation term of the functional map (skipped without them).
+    **fmap_params
+        Weights etc. of :func:`shapebench.matching.fmap.fmap_from_descriptors`.
     """
-    ex, ey = spectrum_source.evecs, spectrum_target.evecs
-    if init == "fmap":
-        C0 = fmap_from_descriptors(ex, spectrum_source.evals, spectrum_source.mass, ey,
-                                   spectrum_target.evals, spectrum_target.mass,
-                                   descriptors_source, descriptors_target, k_start, k_start,
-                                   commutativity_weight)
-        result = zoomout(ex, ey, k_start, k_end, step, fmap=C0, mass_source=spectrum_source.mass,
-                         n_samples=n_samples, seed=seed, progress=progress)
-    elif init == "nn":
-        pm0, _ = nearest_target(descriptors_source, descriptors_target)
-        result = zoomout(ex, ey, k_start, k_end, step, point_map=pm0,
-                         mass_source=spectrum_source.mass, n_samples=n_samples, seed=seed,
-                         progress=progress)
-    else:
-        raise ValueError(f"init must be 'fmap' or 'nn', got {init!r}")
-    C = result.fmap
-    emb = ex[:, :C.shape[0]] @ C
-    diff = emb - ey[result.point_map, :C.shape[1]]
-    dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-    params = {"k_start": k_start, "k_end": k_end, "step": step, "init": init,
-              "commutativity_weight": commutativity_weight, "n_samples": n_samples,
-              "laplacian": spectrum_source.laplacian}
-    return Correspondence(np.arange(ex.shape[0], dtype=np.int64), result.point_map, -dist,
-                          "zoomout", params)
+    from shapebench.matching.fmap import fmap_from_descriptors
+
+    C0 = fmap_from_descriptors(spectrum_source, spectrum_target, descriptors_source,
+                               descriptors_target, k_start, shape_source=shape_source,
+                               shape_target=shape_target, **fmap_params)
+    result = zoomout(spectrum_source.evecs, spectrum_target.evecs, k_start, k_end, step, fmap=C0,
+                     mass_source=spectrum_source.mass, n_samples=n_samples, seed=seed,
+                     progress=False)
+    params = {"k_start": k_start, "k_end": k_end, "step": step, "n_samples": n_samples,
+              **fmap_params}
+    return correspondence_from_fmap(result.fmap, spectrum_source.evecs, spectrum_target.evecs,
+                                    "zoomout", params, point_map=result.point_map)

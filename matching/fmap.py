@@ -1,0 +1,293 @@
+"""Functional maps from descriptors, as the literature computes them.
+
+Notation: source ``X`` (``n_x`` vertices), target ``Y``; ``Phi_X`` ``(n_x, k_x)`` and
+``Phi_Y`` are Laplace-Beltrami eigenvectors, M-orthonormal (``Phi^T M Phi = I``). The
+functional map ``C`` ``(k_x, k_y)`` is the pull-back of the point map ``T: X -> Y`` in the
+eigenbases: a function ``g = Phi_Y b`` on ``Y`` goes to ``g o T ~= Phi_X C b`` on ``X``.
+
+:func:`fmap_from_descriptors` minimises, over ``C``, the weighted sum of
+
+``descriptors``  ``||C B - A||^2`` (Ovsjanikov et al. 2012): ``A = Phi_X^T M_X F_X``,
+    ``B = Phi_Y^T M_Y F_Y``, the descriptors' spectral coefficients, each descriptor
+    column scaled to unit ``L2(M)`` norm first;
+``laplacian``  ``sum_ij mask_ij C_ij^2``, Laplacian commutativity. ``mask = (mu_j -
+    lambda_i)^2`` is ``||C L_Y - L_X C||^2`` itself (``"squared"``); the default
+    ``"resolvent"`` mask of Ren et al. 2019 (``|r(lambda_i) - r(mu_j)|^2`` with
+    ``r(t) = 1 / (t^gamma - i)``) is bounded and has the same zeros. Eigenvalues are
+    multiplied by their shape's area (scale-free) and then divided by the largest of
+    both spectra;
+``commutativity``  ``sum_d ||C D_Y^d - D_X^d C||^2`` (Nogneng & Ovsjanikov 2017):
+    ``D^d = Phi^T M diag(f_d) Phi`` is multiplication by descriptor ``d`` in the reduced
+    basis; a map that preserves ``f_d`` commutes with it;
+``orientation``  ``sum_d ||C G_Y^d - G_X^d C||^2`` (Ren et al. 2018): ``G^d g = <n x grad
+    f_d, grad g>``, the operator that changes sign under a reflection, so the term
+    separates a map from its left-right mirror image.
+
+Each term is divided by the mean eigenvalue of its Hessian (``trace / (k_x k_y)``), so that
+its weight is dimensionless and only the ratios of the weights matter. All four terms are
+quadratic in ``C``: the minimiser solves one ``(k_x k_y)``-square symmetric positive
+definite linear system (Cholesky; a least-squares solve if it is singular). That is the
+exact global optimum, not an iterate, so "did the solver converge" has a definite answer.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+
+import numpy as np
+import scipy.linalg
+
+from shapebench.matching.nn import as_descriptors
+
+logger = logging.getLogger(__name__)
+
+LAPLACIAN_MASKS = ("resolvent", "squared")
+
+
+# -- reduced-basis quantities ------------------------------------------------------------
+def unit_columns(values: np.ndarray, mass: np.ndarray) -> np.ndarray:
+    """Columns of ``values`` ``(n, p)`` scaled to unit ``L2(M)`` norm (zero columns stay 0)."""
+    norm = np.sqrt(np.asarray(mass) @ values ** 2)
+    return np.divide(values, norm, out=np.zeros_like(values), where=norm > 0)
+
+
+def prepare_descriptors(descriptors: np.ndarray, mass: np.ndarray, step: int = 1) -> np.ndarray:
+    """The descriptor columns the functional map uses: every ``step``-th, unit ``L2(M)`` norm.
+
+    Returns ``(n_vertices, ceil(d / step)) float64``.
+    """
+    if step < 1:
+        raise ValueError(f"descriptor step must be >= 1, got {step}")
+    values = as_descriptors(descriptors, "descriptors")[:, ::step]
+    return unit_columns(values, np.asarray(mass, dtype=np.float64))
+
+
+def spectral_coefficients(evecs: np.ndarray, mass: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``Phi^T M values``: ``(k, p)`` coefficients of ``p`` functions ``(n, p)``."""
+    return evecs.T @ (np.asarray(mass)[:, None] * values)
+
+
+def multiplication_operators(evecs: np.ndarray, mass: np.ndarray, values: np.ndarray
+                             ) -> np.ndarray:
+    """``D^d = Phi^T M diag(f_d) Phi`` for each column ``f_d`` of ``values``: ``(p, k, k)``."""
+    n, k = evecs.shape
+    weighted = np.asarray(mass)[:, None] * evecs  # (n, k)
+    products = (weighted[:, :, None] * evecs[:, None, :]).reshape(n, k * k)
+    return (products.T @ values).T.reshape(values.shape[1], k, k)
+
+
+def face_gradients(vertices: np.ndarray, faces: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Gradients of piecewise-linear functions, constant per face: ``(n_faces, 3, m)``.
+
+    ``values`` is ``(n_vertices, m)``. On a triangle with unit normal ``n``, area ``a``
+    and edges ``e_i`` opposite vertex ``i`` (counter-clockwise),
+    ``grad g = sum_i g_i (n x e_i) / (2 a)``.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    cross = np.cross(p1 - p0, p2 - p0)
+    twice_area = np.linalg.norm(cross, axis=1)
+    normal = np.divide(cross, twice_area[:, None], out=np.zeros_like(cross),
+                       where=twice_area[:, None] > 0)
+    inv = np.divide(1.0, twice_area, out=np.zeros_like(twice_area), where=twice_area > 0)
+    out = np.zeros((f.shape[0], 3, values.shape[1]))
+    for i, edge in enumerate((p2 - p1, p0 - p2, p1 - p0)):
+        rot = np.cross(normal, edge) * inv[:, None]  # (F, 3)
+        out += rot[:, :, None] * values[f[:, i]][:, None, :]
+    return out
+
+
+def orientation_operators(vertices: np.ndarray, faces: np.ndarray, evecs: np.ndarray,
+                          mass: np.ndarray, values: np.ndarray, reversing: bool = False
+                          ) -> np.ndarray:
+    """``G^d = Phi^T M O_d Phi``, ``O_d g = <n x grad f_d, grad g>``, per column: ``(p, k, k)``.
+
+    ``O_d g`` is computed per face and carried to the vertices by the lumped mass (each
+    face gives a third of its area to each of its vertices), so ``(Phi^T M O_d Phi)_ij =
+    sum_faces (a / 3) (sum of Phi_i over the face's vertices) <n x grad f_d, grad Phi_j>``.
+    ``reversing`` flips the sign (for maps that reverse orientation).
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    twice_area = np.linalg.norm(cross, axis=1)
+    normal = np.divide(cross, twice_area[:, None], out=np.zeros_like(cross),
+                       where=twice_area[:, None] > 0)
+    grad_basis = face_gradients(v, f, evecs)  # (F, 3, k)
+    grad_f = face_gradients(v, f, values)  # (F, 3, p)
+    rotated = np.cross(normal[:, :, None], grad_f, axis=1)  # n x grad f_d, (F, 3, p)
+    spread = (twice_area / 6.0)[:, None] * evecs[f].sum(axis=1)  # (F, k): (a/3) sum_v Phi_i
+    # ops[d, i, j] = sum_F spread[F, i] * <rotated[F, :, d], grad_basis[F, :, j]>: one
+    # (k k, F) x (F, p) product per coordinate
+    n_faces, p, k = f.shape[0], values.shape[1], evecs.shape[1]
+    flat = np.zeros((k * k, p))
+    for c in range(3):
+        outer = (spread[:, :, None] * grad_basis[:, c, None, :]).reshape(n_faces, k * k)
+        flat += outer.T @ rotated[:, c, :]
+    ops = flat.T.reshape(p, k, k)
+    return -ops if reversing else ops
+
+
+def laplacian_mask(evals_source: np.ndarray, evals_target: np.ndarray, kind: str = "resolvent",
+                   gamma: float = 0.5) -> np.ndarray:
+    """Penalty ``(k_x, k_y)`` on each entry of ``C`` for Laplacian commutativity (module notes).
+
+    Both spectra are divided by the largest absolute eigenvalue among them first.
+    """
+    if kind not in LAPLACIAN_MASKS:
+        raise ValueError(f"laplacian mask must be one of {LAPLACIAN_MASKS}, got {kind!r}")
+    lx = np.abs(np.asarray(evals_source, dtype=np.float64))
+    ly = np.abs(np.asarray(evals_target, dtype=np.float64))
+    scale = max(float(lx.max()), float(ly.max()), 1e-300)
+    lx, ly = lx / scale, ly / scale
+    if kind == "squared":
+        return (ly[None, :] - lx[:, None]) ** 2
+    rx, ry = 1.0 / (lx ** gamma - 1j), 1.0 / (ly ** gamma - 1j)
+    return np.abs(rx[:, None] - ry[None, :]) ** 2
+
+
+# -- the solver -------------------------------------------------------------------------
+def _commutator_hessian(ops_source: np.ndarray, ops_target: np.ndarray) -> np.ndarray:
+    """Hessian ``(k_x k_y)^2`` of ``sum_d ||C Gy_d - Gx_d C||^2`` in row-major ``vec(C)``.
+
+    With ``K_d = I (x) Gy_d^T - Gx_d (x) I``: ``sum_d K_d^T K_d = I (x) sum Gy Gy^T +
+    sum Gx^T Gx (x) I - sum (Gx (x) Gy + Gx^T (x) Gy^T)``.
+    """
+    p, kx, _ = ops_source.shape
+    ky = ops_target.shape[1]
+    gy = np.einsum("dij,dlj->il", ops_target, ops_target)  # sum Gy Gy^T
+    gx = np.einsum("dji,djl->il", ops_source, ops_source)  # sum Gx^T Gx
+    cross = np.tensordot(ops_source, ops_target, axes=(0, 0))  # [i, k, j, l] = sum Gx_ik Gy_jl
+    cross = cross.transpose(0, 2, 1, 3).reshape(kx * ky, kx * ky)
+    hess = np.kron(np.eye(kx), gy) + np.kron(gx, np.eye(ky)) - cross - cross.T
+    return hess
+
+
+def solve_fmap(coeffs_source: np.ndarray, coeffs_target: np.ndarray, mask: np.ndarray,
+               operators: Sequence[tuple[np.ndarray, np.ndarray]] = (),
+               weights: Sequence[float] = (1.0,), laplacian_weight: float = 1e-1
+               ) -> np.ndarray:
+    """Exact minimiser ``C`` ``(k_x, k_y)`` of the functional-map energy (module notes).
+
+    Parameters
+    ----------
+    coeffs_source : (k_x, p) float
+        ``A``, the source descriptors' coefficients.
+    coeffs_target : (k_y, p) float
+        ``B``.
+    mask : (k_x, k_y) float
+        Laplacian-commutativity penalty (:func:`laplacian_mask`).
+    operators : sequence of ((p_t, k_x, k_x), (p_t, k_y, k_y)) pairs
+        Operators ``C`` must commute with, one family per term (multiplication,
+        orientation), each with its weight in ``weights``.
+    weights : sequence of float
+        ``weights[0]`` for the descriptor term, then one per family of ``operators``.
+    laplacian_weight : float
+
+    Returns
+    -------
+    (k_x, k_y) float64
+    """
+    A = np.asarray(coeffs_source, dtype=np.float64)
+    B = np.asarray(coeffs_target, dtype=np.float64)
+    kx, ky = A.shape[0], B.shape[0]
+    if mask.shape != (kx, ky):
+        raise ValueError(f"mask is {mask.shape}, expected {(kx, ky)}")
+    if len(weights) != 1 + len(operators):
+        raise ValueError(f"{len(weights)} weights for {1 + len(operators)} terms")
+    n = kx * ky
+
+    def normalised(hess: np.ndarray) -> np.ndarray:
+        tau = float(np.trace(hess)) / n
+        return hess / tau if tau > 0 else hess
+
+    descr = np.kron(np.eye(kx), B @ B.T)
+    tau_descr = float(np.trace(descr)) / n or 1.0
+    hess = weights[0] * descr / tau_descr
+    rhs = weights[0] * (A @ B.T).ravel() / tau_descr
+    lap = np.diag(mask.ravel())
+    hess += laplacian_weight * normalised(lap)
+    for w, (ops_x, ops_y) in zip(weights[1:], operators, strict=True):
+        if w:
+            hess += w * normalised(_commutator_hessian(ops_x, ops_y))
+    try:
+        c = scipy.linalg.solve(hess, rhs, assume_a="pos")
+    except (np.linalg.LinAlgError, scipy.linalg.LinAlgError):
+        logger.warning("functional-map system is singular; using a least-squares solve")
+        c = scipy.linalg.lstsq(hess, rhs)[0]
+    return c.reshape(kx, ky)
+
+
+def fmap_energy(C: np.ndarray, coeffs_source: np.ndarray, coeffs_target: np.ndarray,
+                mask: np.ndarray, operators: Sequence[tuple[np.ndarray, np.ndarray]] = ()
+                ) -> dict[str, float]:
+    """The unweighted terms of the energy at ``C`` (for tests and diagnostics)."""
+    out = {"descriptors": float(np.sum((C @ coeffs_target - coeffs_source) ** 2)),
+           "laplacian": float(np.sum(mask * C ** 2))}
+    for t, (ops_x, ops_y) in enumerate(operators):
+        out[f"operators{t}"] = float(sum(np.sum((C @ gy - gx @ C) ** 2)
+                                         for gx, gy in zip(ops_x, ops_y, strict=True)))
+    return out
+
+
+def fmap_from_descriptors(spectrum_source, spectrum_target, descriptors_source: np.ndarray,
+                          descriptors_target: np.ndarray, k: int = 30,
+                          k_target: int | None = None, descriptor_weight: float = 1.0,
+                          laplacian_weight: float = 1e-1, commutativity_weight: float = 1.0,
+                          orientation_weight: float = 1.0, laplacian: str = "resolvent",
+                          descriptor_step: int = 1, shape_source=None, shape_target=None,
+                          orientation_reversing: bool = False) -> np.ndarray:
+    """Functional map ``(k, k_target)`` from descriptors (module notes for the energy).
+
+    Parameters
+    ----------
+    spectrum_source, spectrum_target : shapebench.geometry.spectrum.Spectrum
+        At least ``k`` (``k_target``) eigenpairs each.
+    descriptors_source : (n_source, d) float
+    descriptors_target : (n_target, d) float
+    k, k_target : int
+        Basis sizes (``k_target`` defaults to ``k``).
+    descriptor_weight, laplacian_weight, commutativity_weight, orientation_weight : float
+        Term weights (only their ratios matter). The defaults are those of pyFM's
+        standard pipeline (``w_descr=1, w_lap=0.1, w_dcomm=1, w_orient=1``).
+    laplacian : {"resolvent", "squared"}
+        Laplacian-commutativity mask.
+    descriptor_step : int
+        Use every ``descriptor_step``-th descriptor column.
+    shape_source, shape_target : Shape, optional
+        Needed for the orientation term (its operators use face normals and gradients);
+        the term is skipped without them or with ``orientation_weight = 0``.
+    orientation_reversing : bool
+        Look for an orientation-reversing map instead.
+    """
+    k_target = k if k_target is None else int(k_target)
+    for spec, kk, name in ((spectrum_source, k, "source"), (spectrum_target, k_target, "target")):
+        if not 1 <= kk <= spec.evecs.shape[1]:
+            raise ValueError(f"{name}: asked for {kk} eigenvectors, {spec.evecs.shape[1]} available")
+    ex, ey = spectrum_source.evecs[:, :k], spectrum_target.evecs[:, :k_target]
+    mx, my = np.asarray(spectrum_source.mass), np.asarray(spectrum_target.mass)
+    fx = prepare_descriptors(descriptors_source, mx, descriptor_step)
+    fy = prepare_descriptors(descriptors_target, my, descriptor_step)
+    if fx.shape[1] != fy.shape[1]:
+        raise ValueError(f"descriptor dimensions differ: {fx.shape[1]} vs {fy.shape[1]}")
+    if fx.shape[0] != ex.shape[0] or fy.shape[0] != ey.shape[0]:
+        raise ValueError("descriptors and eigenvectors have different numbers of vertices")
+    A = spectral_coefficients(ex, mx, fx)
+    B = spectral_coefficients(ey, my, fy)
+    mask = laplacian_mask(spectrum_source.evals[:k] * mx.sum(),
+                          spectrum_target.evals[:k_target] * my.sum(), laplacian)
+    operators, weights = [], [descriptor_weight]
+    if commutativity_weight:
+        operators.append((multiplication_operators(ex, mx, fx), multiplication_operators(ey, my, fy)))
+        weights.append(commutativity_weight)
+    if orientation_weight and shape_source is not None and shape_target is not None:
+        ox = orientation_operators(shape_source.vertices, shape_source.faces, ex, mx, fx,
+                                   orientation_reversing)
+        oy = orientation_operators(shape_target.vertices, shape_target.faces, ey, my, fy)
+        operators.append((ox, oy))
+        weights.append(orientation_weight)
+    elif orientation_weight:
+        logger.debug("orientation term skipped: no shapes given")
+    return solve_fmap(A, B, mask, operators, weights, laplacian_weight)

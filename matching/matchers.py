@@ -1,0 +1,233 @@
+"""The built-in matchers, registered by name in :mod:`shapebench.matching.registry`.
+
+``nn``, ``mutual_nn``
+    Nearest neighbours in descriptor space (:func:`~shapebench.matching.nn.nearest_neighbor_match`).
+``spectral``
+    Spectral matching of descriptor candidates (Leordeanu & Hebert 2005; the paper's
+    sparse matcher, :func:`~shapebench.matching.spectral.spectral_match`).
+``fmap``
+    Functional map from descriptors (:mod:`shapebench.matching.fmap`) turned into a
+    point map at its basis size.
+``zoomout``
+    ZoomOut (Melzi et al. 2019). Alone it starts from ``fmap`` at ``k_start``; as a
+    refiner (``"nn+zoomout"``) it starts from the previous matcher's point map, dense or
+    sparse (a sparse map is first upsampled by a least-squares functional map on the
+    matched points, with a basis small enough for them).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from shapebench.matching.base import Matcher, MatcherInfo, MatchInput
+from shapebench.matching.nn import Correspondence, farthest_point_sampling, nearest_neighbor_match
+
+FMAP_CITATION = ("M. Ovsjanikov et al. Functional maps: a flexible representation of maps between "
+                 "shapes. SIGGRAPH 2012; D. Nogneng, M. Ovsjanikov. Informative descriptor "
+                 "preservation via commutativity for shape matching. Eurographics 2017; J. Ren, "
+                 "A. Poulenard, P. Wonka, M. Ovsjanikov. Continuous and orientation-preserving "
+                 "correspondences via functional maps. SIGGRAPH Asia 2018")
+
+
+def _all_vertices(corr_target: np.ndarray) -> np.ndarray:
+    return np.arange(corr_target.size, dtype=np.int64)
+
+
+class NearestNeighbor(Matcher):
+    """Each source vertex (each query) to its nearest target vertex in descriptor space.
+
+    Parameters
+    ----------
+    metric : {"euclidean", "sqeuclidean", "cosine"}
+    mutual : bool
+        Keep only mutual nearest neighbours (the others get target ``-1``).
+    """
+
+    info = MatcherInfo(name="nn", summary="nearest neighbour in descriptor space",
+                       needs=("descriptors",))
+
+    def __init__(self, metric: str = "euclidean", mutual: bool = False) -> None:
+        self.metric = metric
+        self.mutual = mutual
+
+    def match(self, source: MatchInput, target: MatchInput, queries: np.ndarray | None = None,
+              seed: int = 0) -> Correspondence:
+        dx = source.require_descriptors(self.name)
+        dy = target.require_descriptors(self.name)
+        if self.mutual or queries is None:
+            corr = nearest_neighbor_match(dx, dy, self.metric, self.mutual)
+        else:
+            q = np.asarray(queries, dtype=np.int64)
+            corr = nearest_neighbor_match(dx[q], dy, self.metric)
+            corr = Correspondence(q, corr.target, corr.confidence, corr.matcher, corr.params)
+        return Correspondence(corr.source, corr.target, corr.confidence, self.name, self.get_params())
+
+
+class MutualNearestNeighbor(NearestNeighbor):
+    """Mutual nearest neighbours only (``i -> j`` and ``j -> i``); others get ``-1``."""
+
+    info = MatcherInfo(name="mutual_nn", summary="mutual nearest neighbours in descriptor space",
+                       needs=("descriptors",))
+
+    def __init__(self, metric: str = "euclidean", mutual: bool = True) -> None:
+        super().__init__(metric, mutual)
+
+
+class Spectral(Matcher):
+    """Spectral matching of ``n_points`` source points (Euclidean FPS among the queries).
+
+    Parameters are those of :func:`~shapebench.matching.spectral.spectral_match` plus
+    ``n_points`` (the paper: 100).
+    """
+
+    info = MatcherInfo(
+        name="spectral", needs=("descriptors", "geodesics"),
+        citation="M. Leordeanu, M. Hebert. A spectral technique for correspondence problems "
+                 "using pairwise constraints. ICCV 2005",
+        summary="sparse: leading eigenvector of the pairwise geodesic-consistency matrix")
+
+    def __init__(self, n_points: int = 100, k: int = 10, sigma: float | None = None,
+                 relative_sigma: float = 0.05, diagonal: str = "zero",
+                 metric: str = "euclidean") -> None:
+        self.n_points = n_points
+        self.k = k
+        self.sigma = sigma
+        self.relative_sigma = relative_sigma
+        self.diagonal = diagonal
+        self.metric = metric
+
+    def source_points(self, source: MatchInput, queries: np.ndarray | None, seed: int) -> np.ndarray:
+        pool = np.arange(source.n_vertices) if queries is None else np.unique(queries)
+        if pool.size <= self.n_points:
+            return pool
+        first = int(np.random.default_rng(seed).integers(pool.size))
+        picked = farthest_point_sampling(source.shape.vertices[pool], int(self.n_points), first=first)
+        return np.sort(pool[picked])
+
+    def match(self, source: MatchInput, target: MatchInput, queries: np.ndarray | None = None,
+              seed: int = 0) -> Correspondence:
+        from shapebench.matching.spectral import spectral_match
+
+        points = self.source_points(source, queries, seed)
+        src_geo = source.geodesics(points)[:, points]
+        corr = spectral_match(source.require_descriptors(self.name),
+                              target.require_descriptors(self.name), points, src_geo,
+                              target.geodesics, k=self.k, sigma=self.sigma,
+                              relative_sigma=self.relative_sigma, diagonal=self.diagonal,
+                              metric=self.metric)
+        return Correspondence(corr.source, corr.target, corr.confidence, self.name,
+                              {**self.get_params(), **corr.params})
+
+
+class FunctionalMap(Matcher):
+    """Functional map from descriptors (:func:`shapebench.matching.fmap.fmap_from_descriptors`).
+
+    The point map is the standard conversion at basis size ``k``. Defaults are pyFM's
+    standard pipeline: ``k = 30``, weights ``descriptors 1, laplacian 0.1, commutativity 1,
+    orientation 1``, resolvent Laplacian mask.
+    """
+
+    info = MatcherInfo(name="fmap", needs=("descriptors", "spectra"), dense=True,
+                       citation=FMAP_CITATION,
+                       summary="functional map: descriptor preservation + Laplacian, descriptor "
+                               "and orientation commutativity, exact quadratic solve")
+
+    def __init__(self, k: int = 30, descriptor_weight: float = 1.0, laplacian_weight: float = 0.1,
+                 commutativity_weight: float = 1.0, orientation_weight: float = 1.0,
+                 laplacian: str = "resolvent", descriptor_step: int = 1) -> None:
+        self.k = k
+        self.descriptor_weight = descriptor_weight
+        self.laplacian_weight = laplacian_weight
+        self.commutativity_weight = commutativity_weight
+        self.orientation_weight = orientation_weight
+        self.laplacian = laplacian
+        self.descriptor_step = descriptor_step
+
+    def fmap(self, source: MatchInput, target: MatchInput) -> np.ndarray:
+        """The functional map ``(k, k)`` (pull-back from target to source coefficients)."""
+        from shapebench.matching.fmap import fmap_from_descriptors
+
+        k = int(self.k)
+        return fmap_from_descriptors(
+            source.spectrum(k), target.spectrum(k), source.require_descriptors(self.name),
+            target.require_descriptors(self.name), k,
+            descriptor_weight=self.descriptor_weight, laplacian_weight=self.laplacian_weight,
+            commutativity_weight=self.commutativity_weight,
+            orientation_weight=self.orientation_weight, laplacian=self.laplacian,
+            descriptor_step=int(self.descriptor_step), shape_source=source.shape,
+            shape_target=target.shape)
+
+    def match(self, source: MatchInput, target: MatchInput, queries: np.ndarray | None = None,
+              seed: int = 0) -> Correspondence:
+        from shapebench.matching.zoomout import correspondence_from_fmap
+
+        C = self.fmap(source, target)
+        return correspondence_from_fmap(C, source.spectrum(C.shape[0]).evecs,
+                                        target.spectrum(C.shape[1]).evecs, self.name,
+                                        self.get_params())
+
+
+class ZoomOut(Matcher):
+    """ZoomOut refinement (Melzi et al. 2019): ``k_start -> k_end`` by ``step``.
+
+    Parameters
+    ----------
+    k_start, k_end, step : int
+        Basis schedule (default 30 -> 100 by 5, pyFM's ``zoomout_refine(nit=14, step=5)``
+        after ``fit(K=30)``).
+    n_samples : int or None
+        Run the iterations on this many uniformly sampled source vertices (seeded).
+    fmap_params : dict or None
+        Parameters of the initial ``fmap`` when ZoomOut is used alone.
+    """
+
+    info = MatcherInfo(
+        name="zoomout", needs=("spectra",), refiner=True, dense=True,
+        citation="S. Melzi, J. Ren, E. Rodola, A. Sharma, P. Wonka, M. Ovsjanikov. ZoomOut: "
+                 "spectral upsampling for efficient shape correspondence. SIGGRAPH Asia 2019",
+        summary="alternate point map and functional map while growing the basis; alone, "
+                "starts from fmap")
+
+    def __init__(self, k_start: int = 30, k_end: int = 100, step: int = 5,
+                 n_samples: int | None = None, fmap_params: dict | None = None) -> None:
+        self.k_start = k_start
+        self.k_end = k_end
+        self.step = step
+        self.n_samples = n_samples
+        self.fmap_params = fmap_params
+
+    def _run(self, source: MatchInput, target: MatchInput, seed: int, **start) -> Correspondence:
+        from shapebench.matching.zoomout import correspondence_from_fmap, zoomout
+
+        sx, sy = source.spectrum(int(self.k_end)), target.spectrum(int(self.k_end))
+        k0 = start.pop("k_start", int(self.k_start))
+        result = zoomout(sx.evecs, sy.evecs, k0, int(self.k_end), int(self.step),
+                         mass_source=sx.mass, n_samples=self.n_samples, seed=seed,
+                         progress=False, **start)
+        return correspondence_from_fmap(result.fmap, sx.evecs, sy.evecs, self.name,
+                                        self.get_params(), point_map=result.point_map)
+
+    def match(self, source: MatchInput, target: MatchInput, queries: np.ndarray | None = None,
+              seed: int = 0) -> Correspondence:
+        params = {"k": int(self.k_start), **(self.fmap_params or {})}
+        C = FunctionalMap(**params).fmap(source, target)
+        return self._run(source, target, seed, fmap=C, k_start=C.shape[0])
+
+    def refine(self, source: MatchInput, target: MatchInput, initial: Correspondence,
+               seed: int = 0) -> Correspondence:
+        from shapebench.matching.zoomout import fmap_from_pointmap
+
+        ok = initial.target >= 0
+        rows, targets = initial.source[ok], initial.target[ok]
+        if rows.size == 0:
+            raise ValueError(f"{initial.matcher}: no matched points to refine")
+        sx, sy = source.spectrum(int(self.k_end)), target.spectrum(int(self.k_end))
+        if rows.size == source.n_vertices and np.array_equal(np.sort(rows), _all_vertices(rows)):
+            order = np.argsort(rows)
+            C0 = fmap_from_pointmap(targets[order], sx.evecs, sy.evecs, int(self.k_start),
+                                    mass_source=sx.mass)
+        else:
+            # a sparse map: fit a basis small enough for the points (4 per coefficient)
+            k0 = int(max(2, min(self.k_start, rows.size // 4)))
+            C0 = fmap_from_pointmap(targets, sx.evecs, sy.evecs, k0, mass_source=sx.mass, rows=rows)
+        return self._run(source, target, seed, fmap=C0, k_start=C0.shape[0])
