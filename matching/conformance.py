@@ -80,8 +80,8 @@ def _inputs(shape) -> MatchInput:
     from shapebench.descriptors.spectral import WKS
     from shapebench.geometry.spectrum import compute_spectrum
 
-    spec = compute_spectrum(shape, k=120, cache=False)
-    desc = WKS(k=120).compute_from_spectrum(spec).astype(np.float32)
+    spec = compute_spectrum(shape, k=160, cache=False)
+    desc = WKS(k=160).compute_from_spectrum(spec).astype(np.float32)
     return MatchInput(shape, desc, lambda: spec)
 
 

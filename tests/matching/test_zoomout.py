@@ -8,8 +8,9 @@ import pytest
 from shapebench.geometry.primitives import bend_strip_onto_cylinder, grid_strip, icosphere
 from shapebench.geometry.spectrum import compute_spectrum
 from shapebench.matching.nn import nearest_neighbor_match
+from shapebench.matching.base import MatchInput
+from shapebench.matching.registry import make_matcher
 from shapebench.matching.zoomout import (
-    fmap_from_descriptors,
     fmap_from_pointmap,
     pointmap_from_fmap,
     zoomout,
@@ -35,31 +36,6 @@ def test_identity_map_gives_identity_fmap():
     rect = fmap_from_pointmap(np.arange(shape.n_vertices), spec.evecs, spec.evecs, 10, 20,
                               mass_source=spec.mass)
     np.testing.assert_allclose(rect, np.eye(10, 20), atol=1e-8)
-
-
-def test_fmap_from_descriptors_solves_the_stated_least_squares(rng):
-    """Against a direct solve of the vectorised problem ||C B - A||^2 + w ||C Ly - Lx C||^2."""
-    shape = _bumpy_sphere()
-    spec = compute_spectrum(shape, k=12, cache=False)
-    n, k, d, w = shape.n_vertices, 8, 15, 0.3
-    fx = rng.standard_normal((n, d))
-    fy = fx + 0.1 * rng.standard_normal((n, d))
-    C = fmap_from_descriptors(spec.evecs, spec.evals, spec.mass, spec.evecs, spec.evals,
-                              spec.mass, fx, fy, k, k, commutativity_weight=w)
-    m = spec.mass
-    unit_x = fx / np.sqrt(m @ fx ** 2)
-    unit_y = fy / np.sqrt(m @ fy ** 2)
-    A = spec.evecs[:, :k].T @ (m[:, None] * unit_x)
-    B = spec.evecs[:, :k].T @ (m[:, None] * unit_y)
-    lam = spec.evals[:k] * m.sum()
-    lam = lam / lam.max()
-    # row-major vec(C): vec(C B) = kron(I, B^T) vec(C); commutativity entry (r, c) is
-    # (lam_c - lam_r) C[r, c]
-    lhs = np.vstack([np.kron(np.eye(k), B.T),
-                     np.sqrt(w) * np.diag((lam[None, :] - lam[:, None]).ravel())])
-    rhs = np.concatenate([A.ravel(), np.zeros(k * k)])
-    ref = np.linalg.lstsq(lhs, rhs, rcond=None)[0].reshape(k, k)
-    np.testing.assert_allclose(C, ref, atol=1e-8)
 
 
 def test_zoomout_recovers_a_vertex_permutation_from_noisy_nn(rng):
@@ -109,15 +85,30 @@ def test_zoomout_on_a_bent_strip_improves_over_nn(rng):
         return float(np.linalg.norm(xy[perm[pm]] - xy, axis=1).mean())
 
     nn = nearest_neighbor_match(fx, fy)
-    refined = zoomout_match(sx, sy, fx, fy, k_start=10, k_end=60, step=5, init="fmap",
-                            progress=False)
-    from_nn = zoomout_match(sx, sy, fx, fy, k_start=10, k_end=60, step=5, init="nn",
-                            progress=False)
+    refined = zoomout_match(sx, sy, fx, fy, k_start=10, k_end=60, step=5, shape_source=strip,
+                            shape_target=target)
+    src, tgt = MatchInput(strip, fx, lambda: sx), MatchInput(target, fy, lambda: sy)
+    chained = make_matcher("fmap+zoomout", k=10, k_start=10, k_end=60).match(src, tgt)
+    from_nn = make_matcher("nn+zoomout", k_start=10, k_end=60).match(src, tgt)
     assert np.mean(nn.target == truth) < 0.2
     assert np.mean(refined.target == truth) > 0.99
+    np.testing.assert_array_equal(chained.target, refined.target)  # one implementation
     assert mean_error(from_nn.target) < 0.5 * mean_error(nn.target)
-    assert refined.matcher == "zoomout" and refined.params["init"] == "fmap"
+    assert refined.matcher == "zoomout" and refined.params["k_start"] == 10
+    assert chained.matcher == "fmap+zoomout" and chained.params["zoomout.k_end"] == 60
     assert refined.source.size == strip.n_vertices
+
+
+def test_pointmap_step_is_the_standard_one_not_the_adjoint(rng):
+    """pyFM's FM_to_p2p default: compare Phi_X[i] with Phi_Y[y] C^T (pulled-back deltas)."""
+    ex = rng.standard_normal((40, 6))
+    ey = rng.standard_normal((50, 6))
+    C = rng.standard_normal((6, 6))
+    d_std = ((ex[:, None, :] - (ey @ C.T)[None]) ** 2).sum(-1)
+    d_adj = (((ex @ C)[:, None, :] - ey[None]) ** 2).sum(-1)
+    np.testing.assert_array_equal(pointmap_from_fmap(C, ex, ey), d_std.argmin(1))
+    np.testing.assert_array_equal(pointmap_from_fmap(C, ex, ey, adjoint=True), d_adj.argmin(1))
+    assert np.any(d_std.argmin(1) != d_adj.argmin(1))  # the two really differ here
 
 
 def test_bad_input():

@@ -1,0 +1,118 @@
+"""Functional maps from descriptors: the solver against a brute-force least squares, the
+operators against loops and an analytic reflection case."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from shapebench.geometry.primitives import icosphere
+from shapebench.geometry.spectrum import compute_spectrum
+from shapebench.matching.fmap import (
+    face_gradients,
+    fmap_energy,
+    fmap_from_descriptors,
+    laplacian_mask,
+    multiplication_operators,
+    orientation_operators,
+    solve_fmap,
+)
+
+
+def _surface(subdivisions: int = 2):
+    s = icosphere(subdivisions)
+    v = s.vertices
+    v = v * (1 + 0.15 * np.sin(3 * v[:, [0]] + 2 * v[:, [1]] ** 2 + v[:, [2]])
+             + 0.1 * np.sin(4 * v[:, [1]] + 1))
+    return s.with_vertices(v * np.array([1.0, 0.8, 0.6]))
+
+
+def _sym(rng, p, k):
+    m = rng.standard_normal((p, k, k))
+    return m + m.transpose(0, 2, 1)
+
+
+def test_solve_fmap_is_the_brute_force_weighted_least_squares(rng):
+    kx, ky, p = 5, 6, 7
+    A, B = rng.standard_normal((kx, p)), rng.standard_normal((ky, p))
+    mask = rng.random((kx, ky))
+    mult = (_sym(rng, p, kx), _sym(rng, p, ky))
+    orient = (rng.standard_normal((p, kx, kx)), rng.standard_normal((p, ky, ky)))
+    w, w_lap = (1.0, 0.7, 0.3), 0.2
+    C = solve_fmap(A, B, mask, [mult, orient], w, w_lap)
+    # row-major vec(C): vec(C M) = kron(I, M^T) vec(C), vec(M C) = kron(M, I) vec(C)
+    n = kx * ky
+    terms = [np.kron(np.eye(kx), B.T), np.diag(np.sqrt(mask.ravel()))]
+    for ops_x, ops_y in (mult, orient):
+        terms.append(np.vstack([np.kron(np.eye(kx), gy.T) - np.kron(gx, np.eye(ky))
+                                for gx, gy in zip(ops_x, ops_y, strict=True)]))
+    weights = [w[0], w_lap, w[1], w[2]]
+    scale = [np.sqrt(wt / (np.sum(L ** 2) / n)) for wt, L in zip(weights, terms, strict=True)]
+    lhs = np.vstack([s * L for s, L in zip(scale, terms, strict=True)])
+    rhs = np.concatenate([scale[0] * A.ravel(), np.zeros(lhs.shape[0] - A.size)])
+    ref = np.linalg.lstsq(lhs, rhs, rcond=None)[0].reshape(kx, ky)
+    np.testing.assert_allclose(C, ref, atol=1e-9)
+    # and fmap_energy evaluates the same terms directly
+    e = fmap_energy(C, A, B, mask, [mult, orient])
+    np.testing.assert_allclose(e["operators1"], np.sum((terms[3] @ C.ravel()) ** 2), rtol=1e-10)
+
+
+def test_operators_against_loops(rng):
+    shape = _surface(1)
+    spec = compute_spectrum(shape, k=8, cache=False)
+    f = rng.standard_normal((shape.n_vertices, 3))
+    ev, m = spec.evecs, spec.mass
+    mult = multiplication_operators(ev, m, f)
+    for d in range(3):
+        np.testing.assert_allclose(mult[d], ev.T @ np.diag(m * f[:, d]) @ ev, atol=1e-12)
+    # gradients: the per-face solution of g.(p1-p0) = f1-f0, g.(p2-p0) = f2-f0, g.n = 0
+    V, F = shape.vertices, shape.faces
+    grads = face_gradients(V, F, f)
+    ops = orientation_operators(V, F, ev, m, f)
+    ref = np.zeros_like(ops)
+    for t, (i, j, k) in enumerate(F):
+        e1, e2 = V[j] - V[i], V[k] - V[i]
+        normal = np.cross(e1, e2)
+        area = 0.5 * np.linalg.norm(normal)
+        normal /= 2 * area
+        system = np.vstack([e1, e2, normal])
+        g_f = np.linalg.solve(system, np.vstack([f[j] - f[i], f[k] - f[i], np.zeros(3)]))
+        g_b = np.linalg.solve(system, np.vstack([ev[j] - ev[i], ev[k] - ev[i], np.zeros(ev.shape[1])]))
+        np.testing.assert_allclose(grads[t], g_f, atol=1e-9)
+        rotated = np.cross(normal, g_f.T)  # (p, 3): n x grad f_d
+        per_face = rotated @ g_b  # (p, k): <n x grad f_d, grad phi_j>
+        spread = area / 3 * (ev[i] + ev[j] + ev[k])  # mass share of each vertex
+        ref += spread[None, :, None] * per_face[:, None, :]
+    np.testing.assert_allclose(ops, ref, atol=1e-9)
+
+
+def test_orientation_operator_changes_sign_under_a_reflection(rng):
+    shape = _surface(2)
+    mirrored = type(shape)(shape.vertices * np.array([-1.0, 1.0, 1.0]), shape.faces[:, ::-1])
+    spec = compute_spectrum(shape, k=10, cache=False)
+    f = rng.standard_normal((shape.n_vertices, 2))
+    ops = orientation_operators(shape.vertices, shape.faces, spec.evecs, spec.mass, f)
+    ops_m = orientation_operators(mirrored.vertices, mirrored.faces, spec.evecs, spec.mass, f)
+    assert np.abs(ops).max() > 1e-3
+    np.testing.assert_allclose(ops_m, -ops, atol=1e-10)
+    rev = orientation_operators(shape.vertices, shape.faces, spec.evecs, spec.mass, f, reversing=True)
+    np.testing.assert_allclose(rev, -ops)
+
+
+def test_laplacian_masks():
+    lx, ly = np.array([0.0, 1.0, 2.0]), np.array([0.0, 1.0, 4.0])
+    sq = laplacian_mask(lx, ly, "squared")
+    np.testing.assert_allclose(sq, (ly[None] / 4 - lx[:, None] / 4) ** 2)
+    res = laplacian_mask(lx, ly, "resolvent", gamma=0.5)
+    assert res.shape == (3, 3) and res[0, 0] == 0 and res[1, 1] == 0
+    assert np.all(res[np.triu_indices(3, 1)] > 0) and res.max() <= 2.0  # bounded
+
+
+def test_identical_shapes_give_the_identity_map():
+    """Every term vanishes at C = I and the system is definite: the minimiser is I."""
+    shape = _surface(3)
+    spec = compute_spectrum(shape, k=40, cache=False)
+    from shapebench.descriptors.spectral import WKS
+
+    d = WKS(k=40).compute_from_spectrum(spec)
+    C = fmap_from_descriptors(spec, spec, d, d, 20, shape_source=shape, shape_target=shape)
+    np.testing.assert_allclose(C, np.eye(20), atol=1e-6)
