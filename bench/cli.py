@@ -21,6 +21,7 @@ SUBCOMMAND_MODULES = (
     "shapebench.info",
     "shapebench.datasets.cli",
     "shapebench.descriptors.cli",
+    "shapebench.matching.cli",
     "shapebench.runner_cli",
     "shapebench.reports.cli",
 )

@@ -18,6 +18,7 @@ Matchers (each returns a :class:`~shapebench.matching.nn.Correspondence`)
 """
 
 from shapebench.matching.cmc import CMCResult, cmc_exact, cmc_from_ranks, cmc_osd
+from shapebench.matching.fmap import fmap_from_descriptors
 from shapebench.matching.geodesic_error import (
     DEFAULT_THRESHOLDS,
     GeodesicErrorResult,
@@ -53,7 +54,6 @@ from shapebench.matching.similarity import (
     similarity_maps_from_vertex,
 )
 from shapebench.matching.spectral import spectral_match
-from shapebench.matching.fmap import fmap_from_descriptors
 from shapebench.matching.zoomout import (
     ZoomOutResult,
     fmap_from_pointmap,

@@ -7,8 +7,8 @@ import pytest
 
 from shapebench.geometry.primitives import bend_strip_onto_cylinder, grid_strip, icosphere
 from shapebench.geometry.spectrum import compute_spectrum
-from shapebench.matching.nn import nearest_neighbor_match
 from shapebench.matching.base import MatchInput
+from shapebench.matching.nn import nearest_neighbor_match
 from shapebench.matching.registry import make_matcher
 from shapebench.matching.zoomout import (
     fmap_from_pointmap,
