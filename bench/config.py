@@ -84,6 +84,7 @@ class BenchmarkConfig:
     scheduler: str | None = None
     geodesic_method: str = "fmm"
     max_queries: int = 1000
+    cell_timeout: float | None = None  # seconds a cell may run (issue 14; validated by issue 13)
     report: bool = True
     name: str = "benchmark"
 

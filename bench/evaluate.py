@@ -16,6 +16,8 @@ import functools
 import inspect
 import json
 import logging
+import shutil
+import tempfile
 import time
 import traceback
 from collections.abc import Iterator
@@ -28,7 +30,13 @@ import pandas as pd
 
 from shapebench.config import BenchmarkConfig, ComponentSpec, DatasetSpec, config_from_dict
 from shapebench.datasets.base import global_template_correspondences
-from shapebench.results import write_cell, write_json_atomic
+from shapebench.results import (
+    checksum_problem,
+    folder_checksums,
+    replace_dir,
+    write_cell,
+    write_json_atomic,
+)
 from shapebench.runner import find_by_label
 
 logger = logging.getLogger(__name__)
@@ -46,6 +54,11 @@ def load_dataset_spec(spec: DatasetSpec):
     """The :class:`~shapebench.datasets.base.Dataset` a spec names (cached per process)."""
     return _load_dataset_cached(json.dumps({"name": spec.name, "root": spec.root,
                                             "options": spec.options}, sort_keys=True))
+
+
+def clear_dataset_cache() -> None:
+    """Forget the datasets loaded by this process (their files may have changed)."""
+    _load_dataset_cached.cache_clear()
 
 
 def _model_dir(run_dir: Path, fit_id: str) -> Path:
@@ -67,61 +80,160 @@ def _load_fitted(cls, params: dict, path: Path):
     return result if result is not None else instance
 
 
+def install_registrations(registrations: dict | None) -> None:
+    """Register, in this (worker) process, the plugins a planned cell or fit needs.
+
+    ``registrations`` is what the plan recorded: ``{"datasets": {name: entry},
+    "descriptors": {name: "module:Class"}}``. Names already known here are left alone,
+    so built-ins and entry points are unaffected; names registered at run time in the
+    planning process (``--plugin``, ``register_dataset``) become known.
+    """
+    from shapebench.datasets.registry import dataset_names, register_dataset
+    from shapebench.descriptors.registry import (
+        UnknownDescriptorError,
+        register_descriptor,
+        resolve,
+    )
+
+    registrations = registrations or {}
+    known = set(dataset_names())
+    for name, entry in registrations.get("datasets", {}).items():
+        if name not in known:
+            register_dataset(name, entry["loader"], entry.get("summary", ""), entry.get("locate"),
+                             **entry.get("defaults", {}))
+    for name, target in registrations.get("descriptors", {}).items():
+        try:
+            resolve(name)
+        except UnknownDescriptorError:
+            register_descriptor(name, target)
+
+
+def shared_fit_dir(fit_id: str) -> Path | None:
+    """Where the cache keeps a fit for other run directories (``None``: cache disabled)."""
+    from shapebench.geometry.cache import default_cache_dir
+
+    root = default_cache_dir()
+    return None if root is None else root / "fits" / fit_id
+
+
+def fit_problem(folder: Path, fit_id: str) -> str | None:
+    """Why ``folder`` does not hold a verified fit ``fit_id``, or ``None`` when it does."""
+    path = folder / "fit.json"
+    if not path.is_file():
+        return f"{path}: missing"
+    try:
+        info = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        return f"{path}: unreadable ({exc})"
+    if info.get("fit_id") != fit_id:
+        return f"{path}: records fit {info.get('fit_id')!r}, not {fit_id!r}"
+    if not info.get("files"):
+        return f"{path}: no checksums (written by an older shapebench)"
+    return checksum_problem(folder, info["files"])
+
+
+def _copy_fit(source: Path, destination: Path) -> None:
+    """Copy a fit folder atomically (a temp copy beside ``destination``, then a rename)."""
+    destination.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{destination.name}-", dir=destination.parent))
+    try:
+        shutil.copytree(source, tmp, dirs_exist_ok=True)
+        replace_dir(tmp, destination)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
 def execute_fit(config_dict: dict, fit: dict, run_dir: str, overwrite: bool = False) -> dict:
-    """Fit one learned descriptor on its training split and save it under ``models/``."""
+    """Fit one learned descriptor on its training split and save it under ``models/``.
+
+    An existing ``models/<fit_id>`` is returned only when its ``fit.json`` names this
+    fit and its files match their checksums; otherwise (logged) the fit is copied from
+    the cache (``<cache>/fits/<fit_id>``, shared by all run directories) when a verified
+    copy is there, else computed and stored in both places. A file lock per fit id makes
+    concurrent runs wait for one fit instead of fitting twice.
+    """
+    from filelock import FileLock
+
     from shapebench.descriptors.registry import make_descriptor
 
+    install_registrations(fit.get("registrations"))
     config = config_from_dict(config_dict)
     run_dir = Path(run_dir)
-    folder = _model_dir(run_dir, fit["fit_id"])
-    if (folder / "fit.json").is_file() and not overwrite:
-        return json.loads((folder / "fit.json").read_text())
-    dataset_spec = find_by_label(config.datasets, fit["dataset"])
-    desc_spec = find_by_label(config.descriptors, fit["descriptor"])
-    dataset = load_dataset_spec(dataset_spec)
-    descriptor = make_descriptor(desc_spec.name, **desc_spec.params)
-    train = dataset.split(dataset_spec.train_split)
-    val = dataset.split(dataset_spec.val_split) if dataset.splits.get(dataset_spec.val_split) else []
-    # one template space over all groups (classes), so mixed-class training is well defined
-    corr = global_template_correspondences(train + val)
-    kwargs: dict[str, Any] = {}
-    if val and _accepts(descriptor.fit, "val_shapes"):
-        kwargs["val_shapes"] = [r.shape for r in val]
-        kwargs["val_correspondences"] = corr[len(train):]
-    t0 = time.perf_counter()
-    descriptor.fit([r.shape for r in train], corr[:len(train)], **kwargs)
-    seconds = time.perf_counter() - t0
-    folder.mkdir(parents=True, exist_ok=True)
-    saved = descriptor.save(folder / "model")  # may add a suffix; returns what it wrote
-    model_file = Path(saved).name if saved is not None else "model"
-    info = {"fit_id": fit["fit_id"], "model_file": model_file, "dataset": fit["dataset"],
-            "descriptor": fit["descriptor"],
-            "seconds": seconds, "n_train": len(train), "weights_hash": descriptor.weights_hash(),
-            "history": getattr(descriptor, "history_", None),
-            "metadata": getattr(descriptor, "fit_metadata_", None)}
-    write_json_atomic(folder / "fit.json", info)
+    fit_id = fit["fit_id"]
+    folder = _model_dir(run_dir, fit_id)
+    if not overwrite:
+        problem = fit_problem(folder, fit_id)
+        if problem is None:
+            return json.loads((folder / "fit.json").read_text())
+        if folder.exists():
+            logger.warning("fit %s in %s is not usable (%s): refitting", fit_id, run_dir, problem)
+    shared = shared_fit_dir(fit_id)
+    lock_dir = (shared.parent if shared is not None else folder.parent) / ".locks"
+    lock_dir.mkdir(parents=True, exist_ok=True)
+    with FileLock(str(lock_dir / f"{fit_id}.lock")):
+        if not overwrite:
+            if fit_problem(folder, fit_id) is None:  # another process of this run made it
+                return json.loads((folder / "fit.json").read_text())
+            if shared is not None and fit_problem(shared, fit_id) is None:
+                _copy_fit(shared, folder)
+                logger.info("fit %s reused from %s", fit_id, shared)
+                return json.loads((folder / "fit.json").read_text())
+        dataset_spec = find_by_label(config.datasets, fit["dataset"])
+        desc_spec = find_by_label(config.descriptors, fit["descriptor"])
+        dataset = load_dataset_spec(dataset_spec)
+        descriptor = make_descriptor(desc_spec.name, **desc_spec.params)
+        train = dataset.split(dataset_spec.train_split)
+        val = dataset.split(dataset_spec.val_split) if dataset.splits.get(dataset_spec.val_split) else []
+        # one template space over all groups (classes), so mixed-class training is well defined
+        corr = global_template_correspondences(train + val)
+        kwargs: dict[str, Any] = {}
+        if val and _accepts(descriptor.fit, "val_shapes"):
+            kwargs["val_shapes"] = [r.shape for r in val]
+            kwargs["val_correspondences"] = corr[len(train):]
+        t0 = time.perf_counter()
+        descriptor.fit([r.shape for r in train], corr[:len(train)], **kwargs)
+        seconds = time.perf_counter() - t0
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{fit_id}-", dir=folder.parent))
+        try:
+            saved = descriptor.save(tmp / "model")  # may add a suffix; returns what it wrote
+            model_file = Path(saved).name if saved is not None else "model"
+            info = {"fit_id": fit_id, "model_file": model_file, "dataset": fit["dataset"],
+                    "descriptor": fit["descriptor"], "provenance": fit.get("provenance", {}),
+                    "seconds": seconds, "n_train": len(train),
+                    "weights_hash": descriptor.weights_hash(),
+                    "history": getattr(descriptor, "history_", None),
+                    "metadata": getattr(descriptor, "fit_metadata_", None),
+                    "files": folder_checksums(tmp)}
+            write_json_atomic(tmp / "fit.json", info)
+            replace_dir(tmp, folder)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        if shared is not None:
+            try:
+                _copy_fit(folder, shared)
+            except OSError as exc:  # the run's own copy is enough to go on
+                logger.warning("could not store fit %s in the cache (%s)", fit_id, exc)
     return info
 
 
 def build_descriptor(config: BenchmarkConfig, dataset_spec: DatasetSpec, desc_spec: ComponentSpec,
-                     run_dir: Path):
-    """A ready-to-compute descriptor: built-in/hand-crafted, or loaded from ``models/``."""
+                     run_dir: Path, fit: dict | None = None):
+    """A ready-to-compute descriptor: built-in/hand-crafted, or a learned one loaded from
+    ``models/`` (fitted first, through :func:`execute_fit`, if the planned ``fit`` is not
+    there yet)."""
     from shapebench.descriptors.registry import get_descriptor_class
-    from shapebench.runner import plan_fits
 
     cls = get_descriptor_class(desc_spec.name)
     if not cls.info.learned:
         return cls(**desc_spec.params), None
-    source = find_by_label(config.datasets, dataset_spec.fit_on) if dataset_spec.fit_on else dataset_spec
-    for fit in plan_fits(config):
-        if fit.dataset == source.label and fit.descriptor == desc_spec.label:
-            folder = _model_dir(run_dir, fit.fit_id)
-            if not (folder / "fit.json").is_file():
-                execute_fit(config.to_dict(), {"dataset": fit.dataset, "descriptor": fit.descriptor,
-                                               "fit_id": fit.fit_id}, str(run_dir))
-            info = json.loads((folder / "fit.json").read_text())
-            return _load_fitted(cls, desc_spec.params, folder / info.get("model_file", "model")), info
-    raise RuntimeError(f"no fit planned for {desc_spec.label} on {source.label}")
+    if fit is None:
+        raise RuntimeError(f"no fit planned for {desc_spec.label} on {dataset_spec.label}")
+    info = execute_fit(config.to_dict(), fit, str(run_dir))
+    folder = _model_dir(run_dir, fit["fit_id"])
+    return _load_fitted(cls, desc_spec.params, folder / info.get("model_file", "model")), info
 
 
 # -- timing -------------------------------------------------------------------------
@@ -231,6 +343,7 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
     """Run one cell and write it to ``RUN_DIR/cells/<cell_id>``; never raises."""
     from shapebench import protocol as glue
 
+    install_registrations(cell.get("registrations"))
     config = config_from_dict(config_dict)
     run_dir = Path(run_dir)
     dataset_spec = find_by_label(config.datasets, cell["dataset"])
@@ -262,7 +375,8 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
         else:
             stage = "descriptor_fit"
             desc_spec = find_by_label(config.descriptors, cell["descriptor"])
-            context.descriptor, fit_info = build_descriptor(config, dataset_spec, desc_spec, run_dir)
+            context.descriptor, fit_info = build_descriptor(config, dataset_spec, desc_spec, run_dir,
+                                                                cell.get("fit"))
             context.descriptor_params = json.dumps(desc_spec.params, sort_keys=True, default=str)
             context.cuda = _uses_cuda(context.descriptor)
             if fit_info:
@@ -284,16 +398,39 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
     timings.rows.append({"stage": "cell_total", "seconds": time.perf_counter() - t_cell,
                          "device": "cpu-wall"})
     rows["timings"] = timings.rows
+    artifacts = context.artifacts if context is not None else {}
+    return _write_cell_tables(run_dir, cell, config.seed, rows, status, extra, artifacts)
+
+
+def _write_cell_tables(run_dir: Path, cell: dict, seed: int, rows: dict[str, list[dict]],
+                       status: str, extra: dict[str, Any],
+                       artifacts: dict[str, dict[str, np.ndarray]]) -> dict:
+    labels = {"dataset": cell["dataset"], "descriptor": cell["descriptor"], "matcher": cell["matcher"]}
     tables = {}
     for name, items in rows.items():
         frame = pd.DataFrame(items)
         if len(frame):
             for key, value in labels.items():
                 frame.insert(0, key, value)
-            frame.insert(0, "seed", config.seed)
+            frame.insert(0, "seed", seed)
             frame.insert(0, "cell_id", cell["cell_id"])
         tables[name] = frame
-    info = {**cell, "status": status, "seed": config.seed, **extra}
-    artifacts = context.artifacts if context is not None else {}
+    info = {**{k: v for k, v in cell.items() if k not in ("fit", "registrations")},
+            "status": status, "seed": seed, **extra}
     write_cell(run_dir, cell["cell_id"], info, tables, artifacts)
     return info
+
+
+def write_failed_cell(config_dict: dict, cell: dict, run_dir: str, exc: BaseException) -> dict:
+    """Record a cell that could not run to its end (its worker died or timed out).
+
+    The cell is written with status ``"error"`` and one ``errors`` row whose stage is
+    ``"worker"`` and whose message is the cause, so a resumed run computes it again.
+    """
+    message = str(exc) or type(exc).__name__
+    rows: dict[str, list[dict]] = {"errors": [{
+        "stage": "worker", "error_type": type(exc).__name__, "message": message,
+        "traceback": "".join(traceback.format_exception(exc))}]}
+    logger.error("cell %s failed: %s", cell["cell_id"], message)
+    seed = int(config_dict.get("seed", 0))
+    return _write_cell_tables(Path(run_dir), cell, seed, rows, "error", {}, {})

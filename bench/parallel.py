@@ -1,5 +1,11 @@
 """Where cells run: in this process, in local worker processes, or on a Dask cluster.
 
+Local workers are long-lived spawned processes, each running one task at a time, so
+the runner always knows which task a worker holds: a worker that dies (``os._exit``, a
+signal, the kernel's out-of-memory killer) or runs past ``timeout`` costs only that
+task, which is reported as :class:`WorkerDied` or :class:`TaskTimeout`; the worker is
+replaced and the other tasks go on.
+
 The first performance bug on a small machine is thread oversubscription: ``jobs``
 processes each running a BLAS/OpenMP/torch pool as wide as the machine. Every worker
 therefore caps its thread pools (threadpoolctl, ``torch.set_num_threads`` and the
@@ -11,8 +17,11 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
+import time
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
 from typing import Any
 
 logger = logging.getLogger(__name__)
@@ -55,46 +64,168 @@ def limit_threads(n_threads: int) -> None:
 _LIMITER: Any = None
 
 
-def _init_worker(n_threads: int) -> None:
+class WorkerDied(RuntimeError):
+    """The worker process running a task died (the message gives the exit status)."""
+
+
+class TaskTimeout(TimeoutError):
+    """A task ran longer than the allowed time; its worker was killed."""
+
+
+def describe_exit(exitcode: int | None) -> str:
+    """A readable cause for a worker's exit status."""
+    if exitcode is None:
+        return "the worker vanished"
+    if exitcode < 0:
+        try:
+            name = signal.Signals(-exitcode).name
+        except ValueError:
+            name = f"signal {-exitcode}"
+        hint = " (out of memory? the kernel's OOM killer sends SIGKILL)" if name == "SIGKILL" else ""
+        return f"the worker process was killed by {name}{hint}"
+    return f"the worker process exited with status {exitcode} (os._exit or sys.exit in a plugin?)"
+
+
+def _worker_main(conn, n_threads: int) -> None:
+    """A worker: receive ``(fn, task)``, send back ``(ok, result or exception)``; ``None`` stops."""
     limit_threads(n_threads)
+    while True:
+        try:
+            message = conn.recv()
+        except (EOFError, OSError):
+            return
+        if message is None:
+            return
+        fn, task = message
+        try:
+            reply = (True, fn(*task))
+        except BaseException as exc:  # noqa: BLE001 - reported to the parent as the task's error
+            reply = (False, exc)
+        try:
+            conn.send(reply)
+        except Exception as exc:  # noqa: BLE001 - an unpicklable result or exception
+            conn.send((False, RuntimeError(f"{type(reply[1]).__name__} could not be sent back "
+                                           f"from the worker: {exc}; it was: {reply[1]!r}"[:2000])))
+
+
+@dataclass
+class _Worker:
+    process: Any
+    conn: Any
+    task: tuple | None = None
+    started: float = 0.0
 
 
 def run_tasks(fn: Callable[..., Any], tasks: Iterable[tuple], *, jobs: int = 1,
-              scheduler: str | None = None) -> Iterator[tuple[tuple, Any, BaseException | None]]:
+              scheduler: str | None = None, timeout: float | None = None
+              ) -> Iterator[tuple[tuple, Any, BaseException | None]]:
     """Run ``fn(*task)`` for each task; yield ``(task, result, exception)`` as they finish.
 
     Parameters
     ----------
     jobs : int
-        1 runs in this process, in order; more uses a process pool of that size.
+        1 runs in this process, in order (unless ``timeout`` is given); more uses that
+        many worker processes.
     scheduler : str, optional
         A Dask distributed scheduler address (``tcp://host:8786``), or ``"local"`` for a
-        local in-process Dask cluster. Overrides ``jobs``.
+        local in-process Dask cluster. Overrides ``jobs``; a Dask worker that dies is
+        reported by Dask (``KilledWorker``) as the task's exception.
+    timeout : float, optional
+        Seconds a task may run in a local worker; past it the worker is killed and the
+        task yields :class:`TaskTimeout`. With ``jobs=1`` a timeout runs the tasks in
+        one worker process (a task in this process cannot be stopped).
     """
     tasks = list(tasks)
     if scheduler:
         yield from _run_dask(fn, tasks, scheduler, jobs)
         return
-    if jobs <= 1:
+    if jobs <= 1 and timeout is None:
         for task in tasks:
             try:
                 yield task, fn(*task), None
             except Exception as exc:  # the caller records it; the run goes on
                 yield task, None, exc
         return
+    yield from _run_workers(fn, tasks, max(1, jobs), timeout)
+
+
+def _run_workers(fn: Callable[..., Any], tasks: list[tuple], jobs: int, timeout: float | None
+                 ) -> Iterator[tuple[tuple, Any, BaseException | None]]:
+    import multiprocessing as mp
+    from multiprocessing.connection import wait
+
+    context = mp.get_context("spawn")
     n_threads = threads_per_job(jobs)
     logger.info("running %d tasks on %d processes x %d threads", len(tasks), jobs, n_threads)
-    import multiprocessing as mp
 
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
-                             initializer=_init_worker, initargs=(n_threads,)) as pool:
-        futures = {pool.submit(fn, *task): task for task in tasks}
-        for future in as_completed(futures):
-            task = futures[future]
+    def start() -> _Worker:
+        parent, child = context.Pipe()
+        process = context.Process(target=_worker_main, args=(child, n_threads), daemon=True)
+        process.start()
+        child.close()
+        return _Worker(process, parent)
+
+    def retire(worker: _Worker, kill: bool) -> None:
+        if kill and worker.process.is_alive():
+            worker.process.kill()
+        worker.process.join(timeout=10)
+        worker.conn.close()
+
+    pending = deque(tasks)
+    idle = [start() for _ in range(min(jobs, len(tasks)))]
+    busy: list[_Worker] = []
+    try:
+        while pending or busy:
+            while pending and idle:
+                worker = idle.pop()
+                worker.task, worker.started = pending.popleft(), time.monotonic()
+                worker.conn.send((fn, worker.task))
+                busy.append(worker)
+            wait_for = None
+            if timeout is not None:
+                now = time.monotonic()
+                wait_for = max(0.0, min(w.started + timeout - now for w in busy))
+            wait([w.conn for w in busy] + [w.process.sentinel for w in busy], timeout=wait_for)
+            for worker in list(busy):
+                task = worker.task
+                outcome: tuple[Any, BaseException | None] | None = None
+                replace = False
+                if worker.conn.poll():
+                    try:
+                        ok, payload = worker.conn.recv()
+                        outcome = (payload, None) if ok else (None, payload)
+                    except (EOFError, OSError):
+                        worker.process.join(timeout=10)
+                        outcome = (None, WorkerDied(describe_exit(worker.process.exitcode)))
+                        replace = True
+                elif not worker.process.is_alive():
+                    worker.process.join(timeout=10)
+                    outcome = (None, WorkerDied(describe_exit(worker.process.exitcode)))
+                    replace = True
+                elif timeout is not None and time.monotonic() - worker.started > timeout:
+                    outcome = (None, TaskTimeout(f"the task ran longer than {timeout:g} s; "
+                                                 "its worker was killed"))
+                    replace = True
+                if outcome is None:
+                    continue
+                busy.remove(worker)
+                worker.task = None
+                if replace:
+                    retire(worker, kill=True)
+                    logger.warning("worker lost: %s", outcome[1])
+                    if pending:
+                        idle.append(start())
+                else:
+                    idle.append(worker)
+                yield task, outcome[0], outcome[1]
+    finally:
+        for worker in idle:
             try:
-                yield task, future.result(), None
-            except Exception as exc:
-                yield task, None, exc
+                worker.conn.send(None)
+            except OSError:
+                pass
+        for worker in idle + busy:
+            retire(worker, kill=worker in busy)
 
 
 def _run_dask(fn: Callable[..., Any], tasks: list[tuple], scheduler: str, jobs: int

@@ -59,8 +59,8 @@ def apply_overrides(config: BenchmarkConfig, args: argparse.Namespace) -> Benchm
         config.descriptors = [ComponentSpec(name=name, params=dict(params)) for name in args.descriptor]
     if args.matcher:
         config.matchers = [ComponentSpec(name=name) for name in args.matcher]
-    if args.method is not None:
-        config.methods = [ComponentSpec(name=name) for name in args.method]
+    if args.method is not None:  # "--method none" runs no end-to-end method
+        config.methods = [ComponentSpec(name=name) for name in args.method if name != "none"]
     if args.seed is not None:
         config.seed = args.seed
     if args.plugin:
@@ -73,7 +73,7 @@ def apply_overrides(config: BenchmarkConfig, args: argparse.Namespace) -> Benchm
 
 def _run(args: argparse.Namespace) -> int:
     from shapebench.descriptors.registry import register_plugin
-    from shapebench.runner import run_benchmark
+    from shapebench.runner import RunDirLocked, run_benchmark
 
     try:
         config, name = resolve_config(args.config)
@@ -85,17 +85,29 @@ def _run(args: argparse.Namespace) -> int:
         import os
 
         os.environ["TQDM_DISABLE"] = "1"  # silences the descriptors' progress bars too
-    for target in config.plugins:
-        register_plugin(target)
+    try:
+        for target in config.plugins:
+            register_plugin(target)
+    except (ImportError, ValueError, TypeError) as exc:  # DescriptorLoadError is an ImportError
+        sys.stderr.write(f"shapebench run: plugin: {exc}\n")
+        return 2
     out = Path(args.out) if args.out else Path("runs") / name
-    results = run_benchmark(config, out, overwrite=args.overwrite, jobs=args.jobs,
-                            scheduler=args.scheduler, progress=not args.quiet)
+    try:
+        results = run_benchmark(config, out, overwrite=args.overwrite, jobs=args.jobs,
+                                scheduler=args.scheduler, progress=not args.quiet,
+                                cell_timeout=args.cell_timeout,
+                                lock_timeout=None if args.wait else 0)
+    except (RunDirLocked, ConfigError) as exc:  # PlanError: unknown name, found before any work
+        sys.stderr.write(f"shapebench run: {exc}\n")
+        return 2
     table = results.score_table(["cmc@1", "cmc@50", "roc_auc", "correct@0.25"])
     sys.stdout.write(f"results in {out}\n")
     if len(table):
         sys.stdout.write(table.round(3).to_string() + "\n")
-    if len(results.errors):
-        sys.stdout.write(f"{len(results.errors)} cell(s) failed; see {out / 'errors.parquet'}\n")
+    failed = results.meta.get("failed_cells", [])
+    n_cells = len(results.meta.get("cells", []))
+    if failed:
+        sys.stdout.write(f"{len(failed)} of {n_cells} cells failed; see {out / 'errors.parquet'}\n")
     if config.report and not args.no_report:
         try:
             from shapebench.reports.report import write_report
@@ -104,25 +116,47 @@ def _run(args: argparse.Namespace) -> int:
         else:
             path = write_report([out], out / "report")
             sys.stdout.write(f"report: {path}\n")
-    return 0
+    return 1 if failed else 0
+
+
+EXIT_STATUS = """exit status:
+  0  every cell finished
+  1  the run finished but some cells failed (error rows in errors.parquet; a re-run
+     retries them)
+  2  nothing was run: invalid configuration, unknown name or parameter, or the run
+     directory is in use by another run
+"""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "run", help="run the benchmark matrix (default: the quick synthetic matrix)",
-        description="Run or resume a benchmark matrix. Finished cells in --out are skipped.")
+        description="Run or resume a benchmark matrix. Finished cells in --out are skipped "
+                    "(when their data, versions and files still match).",
+        epilog=EXIT_STATUS, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", help="TOML file, or a built-in name (quick, paper, ...)")
     parser.add_argument("--out", help="run directory (default: runs/<config name>)")
     parser.add_argument("--jobs", type=int, help="local worker processes")
     parser.add_argument("--scheduler", help="Dask scheduler address, or 'local'")
     parser.add_argument("--overwrite", action="store_true", help="recompute finished cells")
+    parser.add_argument("--wait", action="store_true",
+                        help="if another run is using --out, wait for it (default: exit 2)")
+    parser.add_argument("--cell-timeout", type=float, metavar="SECONDS",
+                        help="a cell running longer becomes an error row (default: the "
+                             "config's cell_timeout, else none)")
     parser.add_argument("--dataset", action="append", help="replace the config's datasets")
     parser.add_argument("--data-root", help="root folder of real datasets")
-    parser.add_argument("--descriptor", action="append", help="replace the config's descriptors")
+    parser.add_argument("--descriptor", action="append",
+                        help="replace the config's descriptors (repeatable); the config's "
+                             "end-to-end methods (rf, cn) still run: add --method none to drop them")
     parser.add_argument("--param", action="append", help="KEY=VALUE for --descriptor")
     parser.add_argument("--matcher", action="append", help="replace the config's matchers")
-    parser.add_argument("--method", action="append", help="replace the config's methods (rf, cn)")
-    parser.add_argument("--plugin", action="append", help="module:Class descriptor plugin")
+    parser.add_argument("--method", action="append",
+                        help="replace the config's end-to-end methods (rf, cn; repeatable); "
+                             "'none' for no method")
+    parser.add_argument("--plugin", action="append",
+                        help="module:Class or path/to/file.py:Class descriptor plugin, registered "
+                             "under its info.name (also in the worker processes)")
     parser.add_argument("--n-pairs", type=int, help="evaluate at most this many pairs")
     parser.add_argument("--seed", type=int)
     parser.add_argument("--no-report", action="store_true")
