@@ -30,6 +30,7 @@ import pandas as pd
 
 from shapebench.config import BenchmarkConfig, ComponentSpec, DatasetSpec, config_from_dict
 from shapebench.datasets.base import global_template_correspondences
+from shapebench.geometry.cache import computed_log
 from shapebench.results import (
     checksum_problem,
     folder_checksums,
@@ -239,12 +240,29 @@ def build_descriptor(config: BenchmarkConfig, dataset_spec: DatasetSpec, desc_sp
 # -- timing -------------------------------------------------------------------------
 @dataclass
 class Timings:
-    """Accumulates (stage, seconds, device) rows; CUDA events when a GPU is in use."""
+    """Accumulates (stage, seconds, device) rows; CUDA events when a GPU is in use.
+
+    Work shared between cells (cache misses: spectra, geodesic rows, descriptor
+    outputs of a shape) is not charged to the stage that happened to trigger it: its
+    time is subtracted from that stage's CPU wall time and reported by :meth:`shared_rows`
+    as a ``shared:<kind>`` stage of its own, one row per shape (column ``shape``).
+    """
 
     rows: list[dict] = field(default_factory=list)
+    _log_start: int = field(default_factory=lambda: len(computed_log()))
+
+    def shared_rows(self) -> list[dict]:
+        """Per-shape rows of the shared work this cell computed (and forget it)."""
+        log = computed_log()
+        rows = [{"stage": "shared:" + entry["kind"].split("/")[0], "seconds": entry["seconds"],
+                 "device": "cpu-wall", "shape": entry["hash"]} for entry in log[self._log_start:]]
+        del log[self._log_start:]
+        return rows
 
     @contextlib.contextmanager
     def stage(self, name: str, cuda: bool = False) -> Iterator[None]:
+        log = computed_log()
+        n_before = len(log)
         events = None
         if cuda:
             import torch
@@ -262,7 +280,9 @@ class Timings:
                 torch.cuda.synchronize()
                 self.rows.append({"stage": name, "seconds": events[0].elapsed_time(events[1]) / 1e3,
                                   "device": f"cuda:{torch.cuda.get_device_name(0)}"})
-            self.rows.append({"stage": name, "seconds": time.perf_counter() - t0, "device": "cpu-wall"})
+            shared = sum(entry["seconds"] for entry in log[n_before:])
+            self.rows.append({"stage": name, "seconds": max(0.0, time.perf_counter() - t0 - shared),
+                              "device": "cpu-wall"})
 
 
 def _uses_cuda(descriptor) -> bool:
@@ -395,6 +415,7 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
         rows["errors"].append({"stage": stage, "error_type": type(exc).__name__,
                                "message": str(exc), "traceback": traceback.format_exc()})
         logger.error("cell %s failed at %s: %s", cell["cell_id"], stage, exc)
+    timings.rows.extend(timings.shared_rows())
     timings.rows.append({"stage": "cell_total", "seconds": time.perf_counter() - t_cell,
                          "device": "cpu-wall"})
     rows["timings"] = timings.rows

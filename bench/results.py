@@ -20,7 +20,10 @@ All tables are tidy (long) pandas DataFrames:
   normalization, geodesic_solver
 - ``curves``: dataset, descriptor, matcher, curve, x, y, normalization, geodesic_solver
 - ``pairs``: dataset, descriptor, matcher, source, target, metric, value
-- ``timings``: dataset, descriptor, matcher, stage, seconds, device
+- ``timings``: dataset, descriptor, matcher, stage, seconds, device, shape; stages
+  ``shared:<kind>`` (``spectrum``, ``geodesic_rows``, ``descriptor`` ...) are per-shape
+  work shared by all cells (``shape`` is its content hash), reported by the cell that
+  computed it and not included in that cell's other stages (``cell_total`` is wall time)
 - ``errors``: dataset, descriptor, matcher, stage, error_type, message, traceback
 
 Every table also carries ``cell_id`` and ``seed``. A cell folder is moved into place
@@ -60,7 +63,7 @@ COLUMNS: dict[str, tuple[str, ...]] = {
     "pairs": ("cell_id", "seed", "dataset", "descriptor", "matcher", "source", "target",
               "metric", "value"),
     "timings": ("cell_id", "seed", "dataset", "descriptor", "matcher", "stage", "seconds",
-                "device"),
+                "device", "shape"),
     "errors": ("cell_id", "seed", "dataset", "descriptor", "matcher", "stage", "error_type",
                "message", "traceback"),
 }
@@ -288,9 +291,11 @@ class RunResults:
 def load_run(run_dir: str | os.PathLike) -> RunResults:
     """Load a run directory into :class:`RunResults`.
 
-    Collects the tables of the finished cells (so a run that was killed can still be
-    inspected), verifying each against its checksums: a broken cell is skipped with a
-    warning and listed in :attr:`RunResults.skipped`, never an exception. When
+    Reads the consolidated tables of a finished run, else collects the tables of the
+    finished cells (so a run that was killed can still be inspected). Every cell is
+    verified against its checksums: a broken cell is skipped with a warning and listed
+    in :attr:`RunResults.skipped` (the tables are then rebuilt from the good cells),
+    never an exception. When
     ``run.json`` lists the planned ``cells``, only those are read: cells left by an
     earlier plan (other data or versions) stay on disk but are not mixed in.
     """
@@ -303,8 +308,24 @@ def load_run(run_dir: str | os.PathLike) -> RunResults:
     except json.JSONDecodeError as exc:
         raise RunDirError(f"{meta_path}: corrupt run.json ({exc})") from exc
     skipped: dict[str, str] = {}
-    planned = meta.get("cells")
-    tables = collect_tables(run_dir, skipped, None if planned is None else set(planned))
+    planned = None if meta.get("cells") is None else set(meta["cells"])
+    tables = None
+    if meta.get("finished") and all((run_dir / f"{name}.parquet").is_file() for name in TABLES):
+        # the consolidated tables of a finished run, unless one of its cells broke since
+        for cell_id, info in finished_cells(run_dir).items():
+            if planned is None or cell_id in planned:
+                problem = cell_problem(run_dir / "cells" / cell_id, info)
+                if problem is not None:
+                    skipped[cell_id] = problem
+        if not skipped:
+            try:
+                tables = {name: pd.read_parquet(run_dir / f"{name}.parquet") for name in TABLES}
+            except Exception as exc:  # noqa: BLE001 - unreadable: rebuild from the cells
+                logger.warning("%s: consolidated tables unreadable (%s); reading the cells",
+                               run_dir, exc)
+    if tables is None:
+        skipped = {}
+        tables = collect_tables(run_dir, skipped, planned)
     if skipped:
         logger.warning("%s: %d broken cell(s) skipped (%s); re-run to recompute them", run_dir,
                        len(skipped), ", ".join(sorted(skipped)))

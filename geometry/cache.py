@@ -24,6 +24,8 @@ import json
 import logging
 import os
 import tempfile
+import threading
+import time
 import zipfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -189,10 +191,59 @@ class Cache:
                 logger.debug("cache hit %s", key)
                 return arrays
             logger.warning("cache entry %s lacks %s: recomputing", key, missing)
-        arrays = {name: np.asarray(value) for name, value in compute().items()}
-        self.store(key, arrays, {"kind": kind, "hash": content_hash, "params": params,
-                                 "version": version, **dict(meta or {})})
+        if self.root is None:
+            return {name: np.asarray(value) for name, value in _timed(kind, content_hash, compute).items()}
+        # One process computes a key; others wanting it at the same time wait, then read it.
+        with _key_lock(self.path_for(key)):
+            hit = self.load(key)
+            if hit is not None and all(name in hit[0] for name in required):
+                return hit[0]
+            arrays = {name: np.asarray(value)
+                      for name, value in _timed(kind, content_hash, compute).items()}
+            self.store(key, arrays, {"kind": kind, "hash": content_hash, "params": params,
+                                     "version": version, **dict(meta or {})})
         return arrays
+
+
+# -- shared work: per-key locks and who paid for what (issue 14) ------------------------
+_COMPUTED = threading.local()
+
+
+def _key_lock(path: Path):
+    """A file lock beside an entry (``<entry>.npz.lock``) so a key is computed once."""
+    from filelock import FileLock
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return FileLock(str(path) + ".lock")
+
+
+def computed_log() -> list[dict]:
+    """What this thread computed through a cache miss: ``kind``, ``hash``, ``seconds``.
+
+    ``seconds`` excludes nested cache computations (a descriptor's spectrum is its own
+    entry), so the entries add up to the wall time spent computing. The runner turns
+    them into per-shape ``shared:<kind>`` timing rows.
+    """
+    if not hasattr(_COMPUTED, "log"):
+        _COMPUTED.log, _COMPUTED.stack = [], []
+    return _COMPUTED.log
+
+
+def _timed(kind: str, content_hash: str, compute: Callable[[], Mapping[str, np.ndarray]]
+           ) -> Mapping[str, np.ndarray]:
+    log = computed_log()
+    stack = _COMPUTED.stack
+    stack.append(0.0)
+    t0 = time.perf_counter()
+    try:
+        arrays = compute()
+    finally:
+        seconds = time.perf_counter() - t0
+        inner = stack.pop()
+        if stack:
+            stack[-1] += seconds
+    log.append({"kind": kind, "hash": content_hash, "seconds": seconds - inner})
+    return arrays
 
 
 def resolve_cache(cache: Cache | str | os.PathLike | None | bool) -> Cache:

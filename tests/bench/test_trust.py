@@ -444,3 +444,49 @@ def test_cli_help_states_descriptor_and_method_semantics(capsys):
     text = " ".join(capsys.readouterr().out.split())
     assert "the config's end-to-end methods (rf, cn) still run: add --method none" in text
     assert "1 the run finished but some cells failed" in text
+
+
+# -- reproduction 7 (first half): shared per-shape work done once, charged to no cell ----
+def _compute_once(args):
+    import time as _time
+
+    from shapebench.geometry.cache import Cache
+
+    root, marker = args
+
+    def compute():
+        with open(marker, "a") as handle:
+            handle.write("computed\n")
+        _time.sleep(1.0)
+        return {"x": np.arange(5)}
+
+    return Cache(root).get_or_compute("spectrum", "abc", {"k": 3}, 1, compute)["x"].tolist()
+
+
+def test_parallel_cache_misses_compute_a_key_once(tmp_path):
+    import multiprocessing as mp
+
+    marker = tmp_path / "marker.txt"
+    with mp.get_context("spawn").Pool(3) as pool:
+        results = pool.map(_compute_once, [(tmp_path / "cache", marker)] * 3)
+    assert results == [list(range(5))] * 3
+    assert marker.read_text().splitlines() == ["computed"]  # the others waited, then read it
+
+
+def test_shared_work_reported_per_shape_once(tmp_path):
+    config = config_from_dict({"datasets": [{**TINY, "n_pairs": 2}],
+                               "descriptors": [{"name": "hks"}, {"name": "wks"}],
+                               "matchers": [], "metrics": ["cmc"], "max_queries": 100})
+    results = run_benchmark(config, tmp_path / "run", progress=False)
+    assert results.errors.empty
+    timings = results.timings
+    shared = timings[timings["stage"].str.startswith("shared:")]
+    spectra = shared[shared["stage"] == "shared:spectrum"]
+    assert len(spectra) >= 2 and spectra["shape"].is_unique  # each shape's spectrum once
+    assert set(spectra["cell_id"]) <= set(results.meta["cells"])
+    # the spectrum stage of the cells now holds only cache reads: far below the compute
+    cell_spectrum = timings[timings["stage"] == "spectrum"].groupby("descriptor")["seconds"].sum()
+    assert cell_spectrum.max() < spectra["seconds"].sum()
+    # descriptor outputs are shared work of their own, once per (shape, descriptor)
+    desc = shared[shared["stage"] == "shared:descriptor"]
+    assert not desc.duplicated(["descriptor", "shape"]).any() and len(desc) >= 4
