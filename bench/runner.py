@@ -566,6 +566,7 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
         write_failed_cell,
     )
 
+    t0 = time.perf_counter()
     clear_dataset_cache()  # plan from the data as it is now, not as an earlier run saw it
     jobs = jobs or config.jobs
     scheduler = scheduler or config.scheduler
@@ -598,7 +599,6 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
     wanted = {c.fit_id for c in todo if c.fit_id}
     fit_tasks = [(config_dict, asdict(f), str(run_dir), overwrite) for f in plan.fits
                  if f.fit_id in wanted]
-    t0 = time.perf_counter()
     if fit_tasks:
         bar = tqdm(total=len(fit_tasks), desc="fit", disable=not progress)
         for task, _, exc in run_tasks(execute_fit, fit_tasks, jobs=jobs, scheduler=scheduler):
@@ -610,7 +610,8 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
     bar = tqdm(total=len(todo), desc="cells", disable=not progress)
     cell_tasks = [(config_dict, {**asdict(c), "fit": asdict(fits_by_id[c.fit_id]) if c.fit_id else None},
                    str(run_dir)) for c in todo]
-    status = {c.cell_id: "ok" for c in cells if c not in todo}
+    to_run = {c.cell_id for c in todo}
+    status = {c.cell_id: "ok" for c in cells if c.cell_id not in to_run}
     for task, result, exc in run_tasks(execute_cell, cell_tasks, jobs=jobs, scheduler=scheduler,
                                        timeout=cell_timeout):
         cell_id = task[1]["cell_id"]

@@ -166,6 +166,8 @@ def _osd_config():
 def test_identical_fit_reused_across_run_dirs(tmp_path, monkeypatch):
     from shapebench.descriptors.osd import OSD
 
+    monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path / "cache"))
+
     config = _osd_config()
     first = run_benchmark(config, tmp_path / "a", progress=False)
     assert first.errors.empty
@@ -473,7 +475,8 @@ def test_parallel_cache_misses_compute_a_key_once(tmp_path):
     assert marker.read_text().splitlines() == ["computed"]  # the others waited, then read it
 
 
-def test_shared_work_reported_per_shape_once(tmp_path):
+def test_shared_work_reported_per_shape_once(tmp_path, monkeypatch):
+    monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path / "cache"))  # a cold cache
     config = config_from_dict({"datasets": [{**TINY, "n_pairs": 2}],
                                "descriptors": [{"name": "hks"}, {"name": "wks"}],
                                "matchers": [], "metrics": ["cmc"], "max_queries": 100})
