@@ -207,6 +207,8 @@ def train_diffusionnet(model: DiffusionNet, train: Sequence[Prepared], val: Sequ
         if best_row is None or score > best_score:
             best_row = dict(row)
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        logger.info("diffusionnet validation: %s", {k: round(v, 4) if isinstance(v, float) else v
+                                                     for k, v in row.items()})
         bar.set_postfix({k: round(v, 4) for k, v in row.items() if k.startswith("val_top50")
                          or k == "train_loss"})
         if on_validation is not None:

@@ -157,20 +157,21 @@ def test_count_kernels_int8_vs_float32(benchmark):
 
 
 @pytest.mark.parametrize("channels", [1, 2])
-def test_amp_probe_bf16_vs_float32(channels):
+def test_amp_probe_bf16_vs_float32(benchmark, channels):
     """The probe behind ``amp="auto"``: one training step both ways; prints the ratio."""
     from shapebench.descriptors.triplet_cnn.training import amp_probe
 
     torch.set_num_threads(1)
     with threadpool_limits(1):
-        v = amp_probe(channels, 64, torch.device("cpu"))
+        v = benchmark.pedantic(amp_probe, args=(channels, 64, torch.device("cpu")), rounds=1,
+                               iterations=1)
     print(f"\ntraining step, {channels} channel(s): float32 {v['float32_s']:.3f} s, bf16 "
           f"{v['fast_s']:.3f} s: float32 / bf16 = {v['speedup']:.2f}x, rel. error "
           f"{v['rel_error']:.1e} -> amp='auto' uses {'bf16' if v['use'] else 'float32'}")
     assert v["rel_error"] < 0.1
 
 
-def test_region_block_int8_vs_float32(mesh, monkeypatch):
+def test_region_block_int8_vs_float32(benchmark, mesh, monkeypatch):
     """One 512-row block of ``region_statistics`` (all four balls) with each count kernel.
 
     Before the kernel probe the int8 path was always taken; this prints what it costs on
@@ -188,6 +189,8 @@ def test_region_block_int8_vs_float32(mesh, monkeypatch):
             monkeypatch.setattr(F, "use_int8_counts", lambda use=use: use)
             out[use], cpu[use], _ = _cpu_and_wall(lambda: F.region_statistics(
                 sig, spectrum, recipe, norm.bin_edges, rows=rows))
+    benchmark.extra_info.update({"float32_cpu_s": cpu[False], "int8_cpu_s": cpu[True]})
+    benchmark.pedantic(lambda: None, rounds=1, iterations=1)
     blocks = -(-mesh.n_vertices // 512)
     print(f"\nregion statistics, 512 rows: float32 {cpu[False]:.2f} s CPU, int8 {cpu[True]:.2f} s "
           f"CPU: int8 / float32 = {cpu[True] / cpu[False]:.1f}x; over {blocks} blocks the int8 "
