@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -31,6 +32,7 @@ logger = logging.getLogger(__name__)
 BASELINE_NAMES = frozenset({"xyz", "random", "rf", "cn"})
 CURVE_TITLES = {"cmc": "CMC", "roc": "ROC", "geodesic_error": "Correspondence",
                 "geodesic_error_sym": "Correspondence (symmetry-aware)"}
+_NORM_TEXT = {"geodesic_diameter": "geodesic diameter", "sqrt_area": "√area"}
 MATCHER_MARKERS = {"nn": None, "spectral": "o", "zoomout": "s"}
 SIMILARITY_CMAP = "RdBu_r"
 DPI = 110
@@ -120,11 +122,46 @@ def _shared_legend(fig: plt.Figure, axes: Sequence[plt.Axes]) -> None:
 
 
 # -- curves (Figs. 6-8) -------------------------------------------------------------------
+_PAIR_POINT = re.compile(r"^(cmc|correct)@([0-9.]+)(?:/(.+))?$")
+
+
+def curve_intervals(pairs: pd.DataFrame, curve: str, normalization: str | None
+                    ) -> pd.DataFrame:
+    """Bootstrap CIs over pairs at the curve's points that have per-pair values.
+
+    ``cmc@k`` gives the CMC curve at ``x = k``; ``correct@r/<normalization>`` the
+    correspondence curve at ``x = r``. Returns columns dataset, series, x, low, high
+    and mean, low, high (fractions, like the curves' ``y``); empty for other curves.
+    """
+    from shapebench.reports.stats import bootstrap_ci
+
+    kind = {"cmc": "cmc", "geodesic_error": "correct"}.get(curve)
+    rows = []
+    if kind is None or pairs is None or pairs.empty:
+        return pd.DataFrame(columns=["dataset", "series", "x", "mean", "low", "high"])
+    for metric, group in pairs.groupby("metric"):
+        m = _PAIR_POINT.match(str(metric))
+        if not m or m.group(1) != kind or (kind == "correct" and m.group(3) != normalization):
+            continue
+        group = group.assign(series=group.apply(series_name, axis=1))
+        for (dataset, series), g in group.groupby(["dataset", "series"]):
+            low, high = bootstrap_ci(g["value"].to_numpy(float))
+            if np.isfinite(low):
+                rows.append({"dataset": dataset, "series": series, "x": float(m.group(2)),
+                             "mean": float(g["value"].mean()), "low": low, "high": high})
+    return pd.DataFrame(rows, columns=["dataset", "series", "x", "mean", "low", "high"])
+
+
 def curve_figure(curves: pd.DataFrame, curve: str, out_dir: Path, palette: Palette,
-                 normalization: str | None = "geodesic_diameter") -> Path | None:
+                 normalization: str | None = "geodesic_diameter", pairs: pd.DataFrame | None = None
+                 ) -> Path | None:
     """One panel per dataset of ``curve`` ("cmc", "roc", "geodesic_error", ...).
 
     A series' curve is the mean of its rows at each ``x`` (one row per x per cell).
+    With ``pairs``, an error bar (in the series' colour, centred on the mean of the pair
+    values) shows the 95 % bootstrap CI over pairs at each point where the run stored
+    per-pair values (see :func:`curve_intervals`); between those points nothing is drawn
+    rather than an interpolated band.
     """
     frame = curves[curves["curve"] == curve]
     if normalization is not None and "normalization" in frame:
@@ -132,6 +169,7 @@ def curve_figure(curves: pd.DataFrame, curve: str, out_dir: Path, palette: Palet
     if frame.empty:
         return None
     frame = frame.assign(series=frame.apply(series_name, axis=1))
+    bands = curve_intervals(pairs, curve, normalization) if pairs is not None else None
     datasets = sorted(frame["dataset"].unique())
     fig, axes = plt.subplots(1, len(datasets), figsize=(4.6 * len(datasets), 3.8), squeeze=False)
     for ax, dataset in zip(axes[0], datasets, strict=True):
@@ -142,8 +180,20 @@ def curve_figure(curves: pd.DataFrame, curve: str, out_dir: Path, palette: Palet
             if curve == "roc":  # fpr = 0 cannot be drawn on a log axis
                 keep = x > 0
                 x, y = x[keep], y[keep]
-            ax.plot(x, y, label=name, **palette.style(name))
-        ax.set_title(f"{CURVE_TITLES.get(curve, curve)}: {dataset}", fontsize=10)
+            style = palette.style(name)
+            ax.plot(x, y, label=name, **style)
+            if bands is not None and len(bands):
+                b = bands[(bands["dataset"] == dataset) & (bands["series"] == name)].sort_values("x")
+                if len(b):
+                    mid = 100 * b["mean"].to_numpy()
+                    ax.errorbar(b["x"], mid, yerr=[mid - 100 * b["low"].to_numpy(),
+                                                   100 * b["high"].to_numpy() - mid],
+                                fmt="none", ecolor=style["color"], elinewidth=1.2, capsize=3,
+                                alpha=0.8, zorder=4)
+        title = CURVE_TITLES.get(curve, curve)
+        if curve.startswith("geodesic") and normalization:
+            title += f" (÷ {_NORM_TEXT.get(normalization, normalization)})"
+        ax.set_title(f"{title}: {dataset}", fontsize=10)
         ax.grid(alpha=0.3)
         ax.set_ylim(0, 101)
         if curve == "cmc":

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from shapebench.reports.stats import CI_NOTE
 from shapebench.results import RunResults, load_artifact, load_run
 
 logger = logging.getLogger(__name__)
@@ -175,20 +176,67 @@ def summary_table(scores: pd.DataFrame, dataset: str, columns: tuple, kind: str)
     normalization (the mean if a series somehow has several).
     """
     from shapebench.reports.figures import series_name
+    from shapebench.reports.stats import seed_spread
 
     frame = scores[scores["dataset"] == dataset]
     frame = frame[frame["matcher"] == "-"] if kind == "descriptor" else frame[frame["matcher"] != "-"]
-    cells: dict[str, dict[str, list[float]]] = {}
+    cells: dict[str, dict[str, dict[Any, list[float]]]] = {}
     for metric, label, _, normalization, _ in columns:
         sub = frame[frame["metric"] == metric]
         if normalization is not None and "normalization" in sub:
             sub = sub[sub["normalization"].fillna("") == normalization]
         for _, row in sub.iterrows():
-            cells.setdefault(series_name(row), {}).setdefault(label, []).append(float(row["value"]))
-    table = pd.DataFrame.from_dict({s: {k: float(np.mean(v)) for k, v in d.items()}
-                                    for s, d in cells.items()}, orient="index")
+            seed = row.get("seed") if "seed" in row and not pd.isna(row.get("seed")) else None
+            (cells.setdefault(series_name(row), {}).setdefault(label, {})
+             .setdefault(seed, []).append(float(row["value"])))
+    spread = {(s, k): seed_spread(v) for s, d in cells.items() for k, v in d.items()}
+    table = pd.DataFrame.from_dict({s: {k: spread[(s, k)][0] for k in d} for s, d in cells.items()},
+                                   orient="index")
     ordered = [label for _, label, *_ in columns if label in table.columns]
-    return table[ordered].sort_index() if len(table) else table
+    table = table[ordered].sort_index() if len(table) else table
+    # mean +- std over seeds, where a series has several (learned descriptors)
+    table.attrs["seeds"] = {key: (std, n) for key, (_, std, n) in spread.items() if n > 1}
+    return table
+
+
+def attach_cis(table: pd.DataFrame, pairs: pd.DataFrame, dataset: str, columns: tuple, kind: str
+               ) -> pd.DataFrame:
+    """Store the bootstrap CIs over pairs of ``table``'s cells in ``table.attrs["ci"]``."""
+    from shapebench.reports.figures import series_name
+    from shapebench.reports.stats import pair_cis, pair_metric
+
+    frame = pairs[pairs["dataset"] == dataset]
+    frame = frame[frame["matcher"] == "-"] if kind == "descriptor" else frame[frame["matcher"] != "-"]
+    metrics = {label: pair_metric(metric, normalization) for metric, label, _, normalization, _ in columns}
+    table.attrs["ci"] = pair_cis(frame, metrics, series_name)
+    return table
+
+
+def pairs_table(pairs: pd.DataFrame, dataset: str, kind: str) -> pd.DataFrame:
+    """Per-pair values of one dataset, one row per series and pair, worst pair first.
+
+    Matching rows are sorted by mean geodesic error (descending), descriptor rows by
+    CMC (ascending); the columns are the stored per-pair metrics.
+    """
+    from shapebench.reports.figures import series_name
+
+    frame = pairs[pairs["dataset"] == dataset]
+    frame = frame[frame["matcher"] == "-"] if kind == "descriptor" else frame[frame["matcher"] != "-"]
+    if frame.empty:
+        return pd.DataFrame()
+    frame = frame.assign(series=frame.apply(series_name, axis=1))
+    wide = frame.pivot_table(index=["series", "source", "target"], columns="metric", values="value",
+                             aggfunc="mean").reset_index()
+    wide.columns.name = None
+    metrics = [c for c in wide.columns if c not in ("series", "source", "target")]
+    errors = sorted(c for c in metrics if c.startswith("mean_error"))
+    hits = sorted((c for c in metrics if c.startswith(("cmc@", "correct@"))),
+                  key=lambda c: (not c.startswith("cmc@10"), c))
+    if errors:
+        wide = wide.sort_values(errors[0], ascending=False, kind="stable")
+    elif hits:
+        wide = wide.sort_values(hits[0], ascending=True, kind="stable")
+    return wide.reset_index(drop=True)
 
 
 def _best(table: pd.DataFrame, columns: tuple) -> dict[str, float]:
@@ -216,16 +264,30 @@ def _header(label: str, columns: tuple) -> str:
     return label
 
 
+def _spread_text(value: float, unit: str) -> str:
+    return f"{100 * value:.1f}" if unit == "%" else f"{value:.3f}"
+
+
 def _table_cells(table: pd.DataFrame, columns: tuple, bold: Callable[[str], str],
                  is_baseline: Callable[[str], bool]) -> list[tuple[str, list[str]]]:
+    """Cell texts: ``value [± std over seeds] [low, high]`` (bootstrap CI over pairs),
+    the best value of a column in bold."""
     best, units = _best(table, columns), _units(columns)
+    cis, seeds = table.attrs.get("ci", {}), table.attrs.get("seeds", {})
     rows = []
     for name, row in table.iterrows():
         cells = []
         for col in table.columns:
-            text = _fmt(row[col], units.get(col, ""))
+            unit = units.get(col, "")
+            text = _fmt(row[col], unit)
             if col in best and not pd.isna(row[col]) and np.isclose(row[col], best[col]):
                 text = bold(text)
+            if (name, col) in seeds and not pd.isna(row[col]):
+                std, n = seeds[(name, col)]
+                text += f" ± {_spread_text(std, unit)} ({n} seeds)"
+            low, high, _ = cis.get((name, col), (np.nan, np.nan, 0))
+            if not pd.isna(row[col]) and not pd.isna(low):
+                text += f" [{_spread_text(low, unit)}, {_spread_text(high, unit)}]"
             cells.append(text)
         rows.append((f"{name} †" if is_baseline(str(name)) else str(name), cells))
     return rows
@@ -452,6 +514,13 @@ class _Doc:
         self.html.append(f"<p{attr}>{html.escape(text)}</p>")
         self.md.append(f"{text}\n\n")
 
+    def details(self, summary: str, frame: pd.DataFrame) -> None:
+        """A table folded away (``<details>``) in both documents."""
+        self.html.append(f'<details class="pairs"><summary>{html.escape(summary)}</summary>'
+                         f"{frame_html(frame)}</details>")
+        self.md.append(f"<details><summary>{summary}</summary>\n\n{frame_markdown(frame)}\n"
+                       "</details>\n\n")
+
     def frame(self, frame: pd.DataFrame, text: bool = False) -> None:
         self.html.append(frame_html(frame, text))
         self.md.append(frame_markdown(frame) + "\n")
@@ -509,8 +578,12 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
             ("geodesic_error", "sqrt_area", "Correspondence quality with errors ÷ √area of the target."),
             ("geodesic_error_sym", _GD, "Symmetry-aware correspondence quality (the better of the map "
                                         "and its left-right flip per pair), ÷ geodesic diameter.")):
-        path = curve_figure(curves, curve, fig_dir, palette, normalization=normalization)
+        path = curve_figure(curves, curve, fig_dir, palette, normalization=normalization,
+                            pairs=pairs)
         if path:
+            if curve in ("cmc", "geodesic_error"):
+                caption += (" Error bars: 95% bootstrap CI over pairs where per-pair values are "
+                            "stored (CMC@1/10/50, ≤0.25).")
             curve_figs.append(Figure(path, caption + " One panel per dataset; baselines dashed; "
                                      "markers: matcher (none: nn, ●: spectral, ■: zoomout)."
                                      if curve.startswith("geodesic") else
@@ -555,7 +628,8 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
              "EER and mean error as fractions. Best per column in bold; ↑ higher is better, ↓ lower "
              "is better; † marks baselines. Correspondence columns: % of matches within that "
              "geodesic error, errors divided by the target's geodesic diameter; 'sym' is "
-             "symmetry-aware.", "note")
+             "symmetry-aware. " + CI_NOTE.replace("'–' where", "No bracket where")
+             + " Where a series has several seeds, ± is the standard deviation over seeds.", "note")
     for dataset in datasets:
         sub = scores[scores["dataset"] == dataset]
         solvers = sorted({s for v in sub.get("geodesic_solver", pd.Series(dtype=str)).dropna()
@@ -564,14 +638,19 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
         doc.heading(3, dataset, f"summary-{_slug(dataset)}")
         doc.para(f"{len(n_pairs)} evaluated pair(s); geodesic solver: {', '.join(solvers) or 'n/a'}.",
                  "note")
-        dtab = summary_table(scores, dataset, DESCRIPTOR_COLUMNS, "descriptor")
-        mtab = summary_table(scores, dataset, MATCH_COLUMNS, "match")
-        doc.heading(4, "Descriptors")
-        doc.html.append(table_html(dtab, DESCRIPTOR_COLUMNS, baseline))
-        doc.md.append(table_markdown(dtab, DESCRIPTOR_COLUMNS, baseline) + "\n")
-        doc.heading(4, "Correspondence")
-        doc.html.append(table_html(mtab, MATCH_COLUMNS, baseline))
-        doc.md.append(table_markdown(mtab, MATCH_COLUMNS, baseline) + "\n")
+        dtab = attach_cis(summary_table(scores, dataset, DESCRIPTOR_COLUMNS, "descriptor"), pairs,
+                          dataset, DESCRIPTOR_COLUMNS, "descriptor")
+        mtab = attach_cis(summary_table(scores, dataset, MATCH_COLUMNS, "match"), pairs, dataset,
+                          MATCH_COLUMNS, "match")
+        for heading, tab, columns, kind in (("Descriptors", dtab, DESCRIPTOR_COLUMNS, "descriptor"),
+                                            ("Correspondence", mtab, MATCH_COLUMNS, "match")):
+            doc.heading(4, heading)
+            doc.html.append(table_html(tab, columns, baseline))
+            doc.md.append(table_markdown(tab, columns, baseline) + "\n")
+            per_pair = pairs_table(pairs, dataset, kind)
+            if len(per_pair):
+                doc.details(f"per-pair values ({heading.lower()}, {dataset}): {len(per_pair)} rows, "
+                            "worst pair first", per_pair.round(4))
         paper = paper_comparison(dataset, dtab, mtab, learned, inputs.descriptor_names, inputs.matchers)
         if paper is not None:
             doc.heading(4, f"Beside the paper ({paper_key(dataset)})", f"paper-{_slug(dataset)}")

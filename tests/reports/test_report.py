@@ -85,6 +85,16 @@ def _check_png(path: Path) -> None:
     assert pixels.std() > 5, f"{path.name} looks blank"
 
 
+def _point(cell: str) -> str:
+    """The point estimate of a summary cell ``**82.3** ± 1.0 (2 seeds) [78.1, 86.0]``."""
+    return cell.split(" [")[0].split(" ±")[0].strip("*")
+
+
+def _interval(cell: str) -> tuple[float, float] | None:
+    m = re.search(r"\[([-0-9.]+), ([-0-9.]+)\]$", cell)
+    return (float(m.group(1)), float(m.group(2))) if m else None
+
+
 def _md_table(md: str, heading: str, after: str) -> pd.DataFrame:
     """The pipe table under ``heading`` that follows ``after`` in the Markdown report."""
     start = md.index(after)
@@ -157,7 +167,7 @@ def test_summary_tables_equal_the_parquet_scores(run_dir, report_dir):
                 values[series] = row["value"]
                 name = next(i for i in table.index if i.rstrip(" †") == series)
                 expected = f"{100 * row['value']:.1f}" if unit == "%" else f"{row['value']:.3f}"
-                assert table.loc[name, header].strip("*") == expected, (metric, series)
+                assert _point(table.loc[name, header]) == expected, (metric, series)
                 n_checked += 1
             best = max(values.values()) if higher else min(values.values())
             for series, value in values.items():
@@ -302,3 +312,117 @@ def test_html_renders_in_headless_chromium(report_dir, tmp_path):
     assert pixels.std() > 10, "the screenshot is blank"
     # some of the page is dark text on the light background, not just an empty page
     assert (pixels.mean(axis=2) < 100).mean() > 0.002
+
+
+# -- uncertainty ------------------------------------------------------------------------------
+def test_headline_numbers_carry_bootstrap_cis_containing_the_point(run_dir, report_dir):
+    """Every cell with per-pair values has a CI, the CI contains the shown mean, and it is
+    the seeded percentile bootstrap of exactly those pair values."""
+    from shapebench.reports.stats import bootstrap_ci, pair_metric
+
+    md = (report_dir / "report.md").read_text()
+    pairs = pd.read_parquet(run_dir / "pairs.parquet")
+    n_ci = 0
+    for heading, columns, kind in (("#### Descriptors", DESCRIPTOR_COLUMNS, "descriptor"),
+                                   ("#### Correspondence", MATCH_COLUMNS, "match")):
+        table = _md_table(md, heading, "### synthetic")
+        for metric, label, _, normalization, unit in columns:
+            header = next(c for c in table.columns if c.startswith(label + " ") or c == label)
+            for name, cell in table[header].items():
+                series = name.rstrip(" †")
+                desc, _, matcher = series.partition(" + ")
+                if kind == "descriptor":
+                    rows = pairs[(pairs["descriptor"] == desc) & (pairs["matcher"] == "-")]
+                elif matcher:
+                    rows = pairs[(pairs["descriptor"] == desc) & (pairs["matcher"] == matcher)]
+                else:
+                    rows = pairs[(pairs["descriptor"] == "-") & (pairs["matcher"] == series)]
+                values = rows[rows["metric"] == pair_metric(metric, normalization)]["value"]
+                interval = _interval(cell)
+                if len(values) < 2:
+                    assert interval is None, (series, label)
+                    continue
+                assert interval is not None, (series, label, cell)
+                scale = 100 if unit == "%" else 1
+                point = float(_point(cell))
+                assert interval[0] <= point <= interval[1], (series, label, cell)
+                low, high = bootstrap_ci(values.to_numpy())
+                fmt = "{:.1f}" if unit == "%" else "{:.3f}"
+                assert interval == (float(fmt.format(scale * low)), float(fmt.format(scale * high)))
+                n_ci += 1
+    assert n_ci >= 15
+    assert "bootstrap over the evaluated pairs" in md and "seed 0" in md
+
+
+def test_per_pair_tables_equal_pairs_parquet_worst_first(run_dir, report_dir):
+    pairs = pd.read_parquet(run_dir / "pairs.parquet")
+    html = (report_dir / "report.html").read_text()
+    assert html.count('<details class="pairs">') == 2
+    md = (report_dir / "report.md").read_text()
+    for kind, after in (("descriptors", "per-pair values (descriptors"),
+                        ("correspondence", "per-pair values (correspondence")):
+        lines = []
+        for line in md[md.index(after):].splitlines()[1:]:
+            if line.startswith("|"):
+                lines.append(line)
+            elif lines:
+                break
+        cells = [[c.strip() for c in line.strip("|").split("|")] for line in lines]
+        table = pd.DataFrame(cells[2:], columns=cells[0])
+        sub = pairs[(pairs["matcher"] == "-") == (kind == "descriptors")]
+        assert len(table) == len(sub.drop_duplicates(["descriptor", "matcher", "source", "target"]))
+        for _, row in sub.iterrows():
+            series = figures_mod.series_name(row)
+            hit = table[(table["series"] == series) & (table["source"] == row["source"])
+                        & (table["target"] == row["target"])]
+            assert len(hit) == 1
+            assert float(hit[row["metric"]].item()) == pytest.approx(row["value"], abs=5e-5)
+        key = "mean_error/geodesic_diameter" if kind == "correspondence" else "cmc@10"
+        values = table[key].astype(float).to_numpy()
+        assert (np.diff(values) <= 0).all() if kind == "correspondence" else (np.diff(values) >= 0).all()
+
+
+def test_bootstrap_ci_is_seeded_and_matches_the_normal_approximation():
+    from shapebench.reports.stats import bootstrap_ci
+
+    rng = np.random.default_rng(1)
+    values = rng.normal(3.0, 2.0, size=400)
+    low, high = bootstrap_ci(values)
+    half = 1.96 * values.std(ddof=1) / np.sqrt(len(values))
+    assert low < values.mean() < high
+    assert low == pytest.approx(values.mean() - half, abs=0.25 * half)
+    assert high == pytest.approx(values.mean() + half, abs=0.25 * half)
+    assert bootstrap_ci(values) == (low, high)  # seeded
+    assert bootstrap_ci(values, seed=5) != (low, high)
+    assert all(np.isnan(bootstrap_ci(np.array([1.0]))))
+    assert bootstrap_ci(np.array([0.5, 0.5, 0.5])) == (0.5, 0.5)
+
+
+def test_mean_and_std_over_seeds_when_a_series_has_several():
+    rows = [{"dataset": "d", "descriptor": "triplet_cnn", "matcher": "-", "metric": "cmc@1",
+             "value": v, "seed": seed, "normalization": None} for seed, v in ((0, 0.2), (1, 0.4), (2, 0.6))]
+    rows.append({"dataset": "d", "descriptor": "hks", "matcher": "-", "metric": "cmc@1", "value": 0.3,
+                 "seed": 0, "normalization": None})
+    table = summary_table(pd.DataFrame(rows), "d", DESCRIPTOR_COLUMNS, "descriptor")
+    assert table.loc["triplet_cnn", "CMC@1"] == pytest.approx(0.4)
+    assert table.attrs["seeds"] == {("triplet_cnn", "CMC@1"): (pytest.approx(0.2), 3)}
+    from shapebench.reports.report import table_markdown
+
+    md = table_markdown(table, DESCRIPTOR_COLUMNS)
+    assert "| triplet_cnn | **40.0** ± 20.0 (3 seeds) |" in md and "| hks | 30.0 |" in md
+
+
+def test_curve_intervals_are_the_pair_bootstrap_at_stored_points(run_dir):
+    from shapebench.reports.stats import bootstrap_ci
+
+    pairs = pd.read_parquet(run_dir / "pairs.parquet").assign(run="")
+    bands = figures_mod.curve_intervals(pairs, "cmc", None)
+    assert set(bands["x"]) == {1.0, 10.0, 50.0}
+    row = bands[(bands["series"] == "hks") & (bands["x"] == 10.0)].iloc[0]
+    values = pairs[(pairs["descriptor"] == "hks") & (pairs["matcher"] == "-")
+                   & (pairs["metric"] == "cmc@10")]["value"].to_numpy()
+    assert (row["low"], row["high"]) == bootstrap_ci(values)
+    assert row["low"] <= row["mean"] <= row["high"]
+    err = figures_mod.curve_intervals(pairs, "geodesic_error", "sqrt_area")
+    assert set(err["x"]) == {0.25} and len(err) == 5  # 2 descriptors x 2 matchers + rf
+    assert figures_mod.curve_intervals(pairs, "roc", None).empty
