@@ -29,11 +29,15 @@ from shapebench.reports.meshplot import choose_view, draw_mesh, project, visible
 
 logger = logging.getLogger(__name__)
 
-BASELINE_NAMES = frozenset({"xyz", "random", "rf", "cn"})
 CURVE_TITLES = {"cmc": "CMC", "roc": "ROC", "geodesic_error": "Correspondence",
                 "geodesic_error_sym": "Correspondence (symmetry-aware)"}
 _NORM_TEXT = {"geodesic_diameter": "geodesic diameter", "sqrt_area": "√area"}
-MATCHER_MARKERS = {"nn": None, "spectral": "o", "zoomout": "s"}
+# Markers by matcher and line styles by run, assigned in sorted order of the names present
+# (no name is special): the first matcher draws no marker.
+MARKERS = (None, "o", "s", "^", "D", "v", "P", "X", "*")
+MARKER_TEXT = {None: "none", "o": "●", "s": "■", "^": "▲", "D": "◆", "v": "▼", "P": "+", "X": "×",
+               "*": "★"}
+RUN_STYLES = ("-", "--", ":", "-.", (0, (5, 1, 1, 1)), (0, (1, 3)))
 SIMILARITY_CMAP = "RdBu_r"
 DPI = 110
 
@@ -54,58 +58,94 @@ def series_name(row: pd.Series | Mapping) -> str:
 
 
 def _base(name: str) -> str:
-    """The descriptor (or method) part of a series name, without run and matcher."""
-    return name.split(": ", 1)[-1].split(" + ")[0]
+    """The descriptor (or method) of a series name, without run, parameters and matcher:
+    ``"b: wks[k=60] + nn"`` -> ``"wks"``."""
+    return re.sub(r"\[[^\]]*\]$", "", name.split(": ", 1)[-1].split(" + ")[0])
 
 
-def is_baseline(name: str, baselines: Iterable[str] = BASELINE_NAMES) -> bool:
+def run_of(name: str) -> str:
+    """The run prefix of a series name (``""`` for a single run)."""
+    return name.split(": ", 1)[0] if ": " in name else ""
+
+
+def matcher_of(name: str) -> str:
+    """The matcher of a ``descriptor + matcher`` series name (``""`` otherwise)."""
+    return name.split(" + ", 1)[1] if " + " in name else ""
+
+
+def is_baseline(name: str, baselines: Iterable[str] = ()) -> bool:
     return _base(name) in set(baselines)
 
 
 class Palette:
-    """A fixed colour per descriptor (or method), consistent across figures.
+    """A fixed colour per descriptor (or method), consistent across figures and runs.
 
     Parameters
     ----------
     names : series names (see :func:`series_name`) that will be drawn
-    baselines : labels of baseline descriptors/methods (drawn dashed)
-    matchers : matcher label -> matcher name (for the marker), default the label itself
+    baselines : labels of baseline descriptors/methods (drawn dashed in a single run,
+        thinner when several runs are compared: there the line style is the run's)
+    matchers : matcher label -> matcher name (markers follow the name), default the label
+    runs : run names in order: one line style per run (:data:`RUN_STYLES`)
+
+    The colour follows the descriptor alone (:func:`_base`: no run, no parameters), so
+    the same descriptor of two runs has one colour and two line styles.
     """
 
-    def __init__(self, names: Iterable[str], baselines: Iterable[str] = BASELINE_NAMES,
-                 matchers: Mapping[str, str] | None = None) -> None:
+    def __init__(self, names: Iterable[str], baselines: Iterable[str] = (),
+                 matchers: Mapping[str, str] | None = None, runs: Sequence[str] = ()) -> None:
+        names = list(names)
         keys = sorted({self.key(n) for n in names})
         colours = list(plt.get_cmap("tab10").colors)
         colours += [c for i, c in enumerate(plt.get_cmap("tab20").colors) if i % 2]
         self.colours = {k: colours[i % len(colours)] for i, k in enumerate(keys)}
         self.baselines = frozenset(baselines)
         self.matchers = dict(matchers or {})
+        kinds = sorted({self.matchers.get(m, m) for m in (matcher_of(n) for n in names) if m})
+        self.markers = {k: MARKERS[i % len(MARKERS)] for i, k in enumerate(kinds)}
+        self.runs = {r: RUN_STYLES[i % len(RUN_STYLES)] for i, r in enumerate(runs) if r}
 
     @staticmethod
     def key(name: str) -> str:
-        """Colour follows the (run and) descriptor or method; the matcher changes the marker."""
-        return name.split(" + ")[0]
+        """Colour follows the descriptor or method; matcher and run change marker and style."""
+        return _base(name)
 
     def colour(self, name: str) -> tuple:
         return self.colours.get(self.key(name), (0.2, 0.2, 0.2))
 
+    def marker(self, name: str) -> str | None:
+        matcher = matcher_of(name)
+        return self.markers.get(self.matchers.get(matcher, matcher)) if matcher else None
+
+    def marker_legend(self) -> str:
+        """``"none: nn, ●: spectral"``: the markers in use (for captions)."""
+        return ", ".join(f"{MARKER_TEXT[m]}: {k}" for k, m in self.markers.items())
+
     def style(self, name: str) -> dict[str, Any]:
         """Keyword arguments of ``Axes.plot`` for a series."""
-        style: dict[str, Any] = {"color": self.colour(name), "linewidth": 1.8,
-                                 "linestyle": "--" if is_baseline(name, self.baselines) else "-"}
-        if " + " in name:
-            matcher = name.split(" + ", 1)[1]
-            marker = MATCHER_MARKERS.get(self.matchers.get(matcher, matcher), "^")
-            if marker:
-                style.update(marker=marker, markevery=0.1, markersize=4)
+        baseline = is_baseline(name, self.baselines)
+        style: dict[str, Any] = {"color": self.colour(name), "linewidth": 1.8, "linestyle": "-"}
+        if self.runs:
+            style["linestyle"] = self.runs.get(run_of(name), "-")
+            if baseline:
+                style["linewidth"] = 1.1
+        elif baseline:
+            style["linestyle"] = "--"
+        marker = self.marker(name)
+        if marker:
+            style.update(marker=marker, markevery=0.1, markersize=4)
         return style
 
 
-def _save(fig: plt.Figure, out_dir: Path, stem: str) -> Path:
+def _save(fig: plt.Figure, out_dir: Path, stem: str, svg: bool = True) -> Path:
+    """Write ``stem.png`` (and ``stem.svg``); mesh figures skip the SVG: their meshes are
+    rasterized in it anyway, and drawing thousands of faces twice more is most of a
+    report's time."""
     out_dir.mkdir(parents=True, exist_ok=True)
     png = out_dir / f"{stem}.png"
     fig.savefig(png, dpi=DPI, bbox_inches="tight")
-    fig.savefig(out_dir / f"{stem}.svg", dpi=DPI, bbox_inches="tight")
+    if svg:
+        fig.savefig(out_dir / f"{stem}.svg", dpi=DPI, bbox_inches="tight")
     plt.close(fig)
     return png
 
@@ -243,18 +283,41 @@ def similarity_targets(art: Mapping[str, np.ndarray]) -> list[dict[str, Any]]:
     return items
 
 
+SIMILARITY_PERCENTILE = 20.0
+
+
+def similarity_scale(items: Sequence[Mapping[str, Any]], percentile: float = SIMILARITY_PERCENTILE
+                     ) -> float:
+    """The top of a row's colour scale: ``percentile`` of the distances over all its shapes.
+
+    A robust scale: the few vertices far from the reference in descriptor space do not
+    flatten the map (values above are drawn saturated).
+    """
+    pooled = np.concatenate([np.asarray(i["distances"], dtype=np.float64).ravel() for i in items])
+    pooled = pooled[np.isfinite(pooled)]
+    top = float(np.percentile(pooled, percentile)) if len(pooled) else 1.0
+    return top if top > 0 else (float(pooled.max()) if len(pooled) and pooled.max() > 0 else 1.0)
+
+
+def _short(text: str, n: int) -> str:
+    return text if len(text) <= n else text[: max(n - 1, 1)] + "…"
+
+
 def similarity_figure(artifacts: Sequence[tuple[str, Mapping[str, np.ndarray]]], dataset: str,
                       out_dir: Path, stem: str | None = None, palette: Palette | None = None,
-                      view_hint: str | None = None) -> Path | None:
+                      view_hint: str | None = None,
+                      percentile: float = SIMILARITY_PERCENTILE) -> Path | None:
     """Similarity maps on the mesh (the paper's Fig. 5): one row per descriptor.
 
     Columns: the reference shape with the reference point, then the other poses with
     the ground-truth match of that point, each in two views (front and back). Colour:
     distance in descriptor space to the reference point's descriptor, from 0 (blue) to
-    the median distance on the reference shape (red; farther is saturated red), one
-    scale per row. A point is marked only in the views where it is visible. ``view_hint``
-    (default ``dataset``) is the name :func:`~shapebench.reports.meshplot.choose_view`
-    keys the up axis on.
+    the ``percentile`` of the row's distances (red; farther is saturated red), one
+    scale per row, stated on its colourbar. The point is a small marker at the vertex's
+    projected position, drawn only in the views where that vertex is visible. One title
+    per shape, centred over its two views and shortened to the width it has.
+    ``view_hint`` (default ``dataset``) is the name
+    :func:`~shapebench.reports.meshplot.choose_view` keys the up axis on.
     """
     if not artifacts:
         return None
@@ -265,41 +328,52 @@ def similarity_figure(artifacts: Sequence[tuple[str, Mapping[str, np.ndarray]]],
     aspect = float(np.clip(np.ptp(p[:, 0]) / max(np.ptp(p[:, 1]), 1e-12), 0.35, 2.5))
     panel_h = 2.3
     widths = [aspect] * (2 * n_shapes) + [0.08]
-    fig = plt.figure(figsize=(panel_h * aspect * 2 * n_shapes + 1.0, panel_h * len(rows) + 0.9))
+    fig_w = panel_h * aspect * 2 * n_shapes + 1.6
+    fig = plt.figure(figsize=(fig_w, panel_h * len(rows) + 1.1))
     grid = fig.add_gridspec(len(rows), 2 * n_shapes + 1, width_ratios=widths, wspace=0.04,
-                            hspace=0.18)
+                            hspace=0.22, top=1 - 0.75 / (panel_h * len(rows) + 1.1))
     cmap = matplotlib.colormaps[SIMILARITY_CMAP]
+    # characters that fit over a shape's two views at fontsize 8 (~0.075 in per character)
+    chars = max(int(2 * panel_h * aspect / 0.075), 8)
     for r, (name, items) in enumerate(rows):
-        median = float(np.median(items[0]["distances"]))
-        norm = Normalize(0.0, median if median > 0 else 1.0)
+        norm = Normalize(0.0, similarity_scale(items, percentile))
         for s, item in enumerate(items):
             # each shape seen along its own thinnest axis (TOSCA poses are not aligned)
             item_azimuth = choose_view(item["vertices"], view_hint or dataset)[1]
+            pair_axes = []
             for c, view in enumerate((item_azimuth, item_azimuth + 180.0)):
                 ax = fig.add_subplot(grid[r, 2 * s + c])
+                pair_axes.append(ax)
                 proj = draw_mesh(ax, item["vertices"], item["faces"], item["distances"], cmap=cmap,
                                  norm=norm, azimuth=view, up=up)
                 seen = visible_vertices(item["vertices"], item["faces"], [item["point"]],
                                         azimuth=view, up=up)[0]
                 if seen:
-                    ax.plot(*proj[item["point"]], marker="o", markersize=8, markerfacecolor="yellow",
-                            markeredgecolor="black", markeredgewidth=1.2, zorder=5)
-                if r == 0:
-                    role = "reference" if s == 0 else "other shape"
-                    side = "view 1" if c == 0 else "view 2 (opposite side)"
-                    ax.set_title(f"{role}: {item['name']}\n{side}", fontsize=8)
+                    ax.plot(*proj[item["point"]], linestyle="none", marker="o", markersize=4.5,
+                            markerfacecolor="yellow", markeredgecolor="black",
+                            markeredgewidth=0.8, zorder=5)
+                if r == len(rows) - 1:
+                    ax.text(0.5, -0.02, "front" if c == 0 else "back", transform=ax.transAxes,
+                            ha="center", va="top", fontsize=7, color="0.35")
                 if s == 0 and c == 0:
                     colour = palette.colour(name) if palette else "black"
-                    ax.text(-0.08, 0.5, name, transform=ax.transAxes, rotation=90, ha="right",
-                            va="center", fontsize=10, color=colour, fontweight="bold")
+                    ax.text(-0.08, 0.5, _short(name, 40), transform=ax.transAxes, rotation=90,
+                            ha="right", va="center", fontsize=9, color=colour, fontweight="bold")
+            if r == 0:
+                left, right = pair_axes[0].get_position(), pair_axes[1].get_position()
+                role = "reference" if s == 0 else "ground truth on"
+                fig.text((left.x0 + right.x1) / 2, grid.top + 0.01,
+                         _short(f"{role}: {item['name']}", chars), ha="center", va="bottom",
+                         fontsize=8, gid=f"shape-title-{s}")
         cax = fig.add_subplot(grid[r, -1])
         bar = fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), cax=cax)
         bar.set_ticks([0.0, norm.vmax])
-        bar.set_ticklabels(["0", "median"])
+        bar.set_ticklabels(["0", f"{norm.vmax:.3g}"])
+        bar.set_label(f"distance (0 to {percentile:g}th pct.)", fontsize=7)
         bar.ax.tick_params(labelsize=7)
     fig.suptitle(f"Similarity maps on {dataset}: descriptor distance to the reference point "
-                 "(yellow); blue = similar", fontsize=10)
-    return _save(fig, out_dir, stem or f"similarity_{dataset}")
+                 "(yellow dot); blue = similar", fontsize=10)
+    return _save(fig, out_dir, stem or f"similarity_{dataset}", svg=False)
 
 
 # -- matches (Fig. 9) -------------------------------------------------------------------------
@@ -307,23 +381,25 @@ def matches_figure(art: Mapping[str, np.ndarray], title: str, out_dir: Path, ste
                    threshold: float = 0.15, dataset: str | None = None) -> Path:
     """Correspondences drawn between two shapes (the paper's Fig. 9).
 
-    A line joins each query point on the source (left) to its predicted match on the
-    target (right): green when the geodesic error (÷ the target's geodesic diameter) is
-    below ``threshold``, red otherwise. Lines to points hidden in this view are faint.
+    Source (left) and target (right) are drawn side by side in the same canonical view
+    (the source's, :func:`~shapebench.reports.meshplot.choose_view`). A line joins each
+    query point to its predicted match: green when the geodesic error (÷ the target's
+    geodesic diameter) is below ``threshold``, red otherwise. Endpoints seen in this
+    view are filled dots and their lines solid; an endpoint hidden behind the surface is
+    a hollow circle and its line thin and dashed.
     """
     src_v, tgt_v = art["source_vertices"], art["target_vertices"]
     up, azimuth = choose_view(src_v, dataset)
-    azimuth_t = choose_view(tgt_v, dataset)[1]
     ps = project(src_v, azimuth, 0.0, up)
-    pt = project(tgt_v, azimuth_t, 0.0, up)
+    pt = project(tgt_v, azimuth, 0.0, up)
     width = max(float(np.ptp(ps[:, 0])), float(np.ptp(pt[:, 0])))
     height = max(float(np.ptp(ps[:, 1])), float(np.ptp(pt[:, 1])))
-    gap = 0.5 * width
+    gap = 0.35 * width
     offset = float(ps[:, 0].max() - pt[:, 0].min()) + gap
     fig_w = float(np.clip(4.2 * (2 * width + gap) / max(height, 1e-12), 4.0, 12.0))
     fig, ax = plt.subplots(figsize=(fig_w, 4.6))
     src = draw_mesh(ax, src_v, art["source_faces"], up=up, azimuth=azimuth, autoscale=False)
-    tgt = draw_mesh(ax, tgt_v, art["target_faces"], up=up, azimuth=azimuth_t, autoscale=False,
+    tgt = draw_mesh(ax, tgt_v, art["target_faces"], up=up, azimuth=azimuth, autoscale=False,
                     base_color=(0.72, 0.76, 0.86), offset=(offset, 0.0))
     source_idx = np.asarray(art["source_idx"], dtype=np.int64)
     target_idx = np.asarray(art["target_idx"], dtype=np.int64)
@@ -332,14 +408,19 @@ def matches_figure(art: Mapping[str, np.ndarray], title: str, out_dir: Path, ste
     good = valid & (errors < threshold)
     seen = visible_vertices(src_v, art["source_faces"], source_idx, azimuth=azimuth, up=up)
     seen_t = np.zeros_like(seen)
-    seen_t[valid] = visible_vertices(tgt_v, art["target_faces"], target_idx[valid], azimuth=azimuth_t,
+    seen_t[valid] = visible_vertices(tgt_v, art["target_faces"], target_idx[valid], azimuth=azimuth,
                                      up=up)
     for i in np.flatnonzero(valid):
         a, b = src[source_idx[i]], tgt[target_idx[i]]
         front = seen[i] and seen_t[i]
         ax.plot([a[0], b[0]], [a[1], b[1]], color="tab:green" if good[i] else "tab:red",
-                linewidth=0.9 if front else 0.6, alpha=0.9 if front else 0.3, zorder=3)
-    ax.plot(*src[source_idx[seen]].T, linestyle="none", marker=".", markersize=3, color="k", zorder=4)
+                linewidth=0.9 if front else 0.5, alpha=0.85 if front else 0.45,
+                linestyle="-" if front else (0, (3, 2)), zorder=3)
+    ends = [(src[source_idx], seen), (tgt[target_idx[valid]], seen_t[valid])]
+    for points, visible in ends:
+        ax.plot(*points[visible].T, linestyle="none", marker="o", markersize=2.5, color="k", zorder=4)
+        ax.plot(*points[~visible].T, linestyle="none", marker="o", markersize=3.5,
+                markerfacecolor="none", markeredgecolor="0.25", markeredgewidth=0.6, zorder=4)
     pts = np.vstack([src, tgt])
     pad = 0.04 * max(width, height)
     ax.set_xlim(pts[:, 0].min() - pad, pts[:, 0].max() + pad)
@@ -348,8 +429,9 @@ def matches_figure(art: Mapping[str, np.ndarray], title: str, out_dir: Path, ste
     if "source_name" in art and "target_name" in art:
         names = f"{art['source_name']} → {art['target_name']}\n"
     ax.set_title(f"{title}\n{names}{int(good.sum())} of {len(errors)} correspondences good "
-                 f"(geodesic error < {threshold:g}, green)", fontsize=9)
-    return _save(fig, out_dir, stem)
+                 f"(geodesic error < {threshold:g}, green); hollow: endpoint hidden in this view",
+                 fontsize=9)
+    return _save(fig, out_dir, stem, svg=False)
 
 
 # -- training convergence (Fig. 4) -----------------------------------------------------------
@@ -553,6 +635,6 @@ def load_fits(run_dir: Path) -> list[tuple[str, dict]]:
     return out
 
 
-__all__ = ["BASELINE_NAMES", "Palette", "convergence_figure", "curve_figure",
+__all__ = ["Palette", "similarity_scale", "convergence_figure", "curve_figure",
            "history_curves", "is_baseline", "load_fits", "matches_figure", "series_name",
            "similarity_figure", "similarity_targets", "timing_table", "timings_figure"]

@@ -83,6 +83,8 @@ DATASET_NOTES = {
               "The paper's Table 1 TOSCA accuracy is for the human classes (david, michael, "
               "victoria); ours is over every class of the evaluated pairs."),
 }
+RUN_STYLE_TEXT = {"-": "solid", "--": "dashed", ":": "dotted", "-.": "dash-dot",
+                  "(0, (5, 1, 1, 1))": "long dash-dot", "(0, (1, 3))": "sparse dots"}
 SECTIONS = (("runs", "Runs: configuration and machine"), ("summary", "Summary"),
             ("figures", "Figures"), ("timings", "Timings"), ("errors", "Errors"))
 
@@ -109,15 +111,57 @@ def run_names(paths: Sequence[Path]) -> list[str]:
     return out
 
 
+def _is_baseline_descriptor(name: str) -> bool:
+    """Whether a registered descriptor declares ``info.kind == "baseline"`` (an unknown or
+    unloadable one is not a baseline)."""
+    try:
+        from shapebench.descriptors.registry import get_descriptor_class
+
+        return get_descriptor_class(name, check_requirements=False).info.kind == "baseline"
+    except Exception:  # noqa: BLE001 - a plugin missing here only loses its dashes
+        return False
+
+
+def _param_text(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, default=str) if isinstance(value, (list, dict)) else str(value)
+
+
+def differing_params(specs: Mapping[str, Mapping[str, Any]]) -> dict[str, str]:
+    """``run -> "[k=60]"``: the parameters of one label that differ between runs.
+
+    ``specs`` maps a run to the label's spec in that run's configuration (``name`` and
+    ``params``). A run whose spec agrees with every other gets ``""``.
+    """
+    if len(specs) < 2:
+        return {run: "" for run in specs}
+    flat = {run: {"name": spec.get("name"), **{str(k): _param_text(v) for k, v in
+                                               (spec.get("params") or {}).items()}}
+            for run, spec in specs.items()}
+    keys = sorted(set().union(*flat.values()))
+    differ = [k for k in keys if len({f.get(k, "default") for f in flat.values()}) > 1]
+    out = {}
+    for run, f in flat.items():
+        parts = [f"{k}={f.get(k, 'default')}" for k in differ]
+        out[run] = f"[{','.join(parts)}]" if parts else ""
+    return out
+
+
 @dataclass
 class ReportInputs:
-    """The runs of a report, and what their configurations say about the series."""
+    """The runs of a report, and what their configurations say about the series.
+
+    With several runs, a descriptor, method or matcher label whose parameters differ
+    between the runs is shown with them (``wks[k=60]``; see :meth:`relabel`). Baselines
+    are the configurations' ``methods`` (correspondence baselines) and descriptors whose
+    class declares ``kind = "baseline"``.
+    """
 
     runs: list[tuple[str, RunResults]]
     baselines: set[str] = field(default_factory=set)
     matchers: dict[str, str] = field(default_factory=dict)
     descriptor_names: dict[str, str] = field(default_factory=dict)  # label -> registry name
     dataset_names: dict[str, str] = field(default_factory=dict)  # label -> loader name
+    labels: dict[tuple[str, str, str], str] = field(default_factory=dict)  # (run, column, label)
 
     @classmethod
     def load(cls, run_dirs: Sequence[str | Path]) -> ReportInputs:
@@ -126,25 +170,45 @@ class ReportInputs:
             raise ValueError("write_report: no run directory given")
         runs = list(zip(run_names(paths), (load_run(p) for p in paths), strict=True))
         out = cls(runs)
-        from shapebench.reports.figures import BASELINE_NAMES
-
-        out.baselines = set(BASELINE_NAMES)
-        for _, res in runs:
+        specs: dict[tuple[str, str], dict[str, Mapping]] = {}  # (column, label) -> run -> spec
+        kinds: dict[str, bool] = {}
+        for run_name, res in runs:
             cfg = res.meta.get("config") or {}
-            for spec in cfg.get("descriptors") or []:
-                label = spec.get("label") or spec.get("name")
-                out.descriptor_names[label] = spec.get("name", label)
-                if spec.get("name") in BASELINE_NAMES:
-                    out.baselines.add(label)
-            for spec in cfg.get("methods") or []:
-                label = spec.get("label") or spec.get("name")
-                if spec.get("name") in BASELINE_NAMES:
-                    out.baselines.add(label)
-            for spec in cfg.get("matchers") or []:
-                out.matchers[spec.get("label") or spec.get("name")] = spec.get("name")
+            for section, column in (("descriptors", "descriptor"), ("methods", "matcher"),
+                                    ("matchers", "matcher")):
+                for spec in cfg.get(section) or []:
+                    label = spec.get("label") or spec.get("name")
+                    specs.setdefault((column, label), {})[run_name] = spec
+                    if section == "descriptors":
+                        out.descriptor_names[label] = spec.get("name", label)
+                        name = str(spec.get("name", label))
+                        if name not in kinds:
+                            kinds[name] = _is_baseline_descriptor(name)
+                        if kinds[name]:
+                            out.baselines.add(label)
+                    elif section == "methods":
+                        out.baselines.add(label)
+                    else:
+                        out.matchers[label] = spec.get("name")
             for spec in cfg.get("datasets") or []:
                 out.dataset_names[spec.get("label") or spec.get("name")] = spec.get("name", "")
+        if len(runs) > 1:
+            for (column, label), by_run in specs.items():
+                for run_name, suffix in differing_params(by_run).items():
+                    if suffix:
+                        out.labels[(run_name, column, label)] = f"{label}{suffix}"
         return out
+
+    def relabel(self, frame: pd.DataFrame, run_name: str) -> pd.DataFrame:
+        """``frame`` with its descriptor/matcher labels carrying the differing parameters."""
+        if not self.labels or frame.empty:
+            return frame
+        frame = frame.copy()
+        for column in ("descriptor", "matcher"):
+            if column in frame:
+                frame[column] = frame[column].map(
+                    lambda v, c=column: self.labels.get((run_name, c, v), v))
+        return frame
 
     @property
     def several(self) -> bool:
@@ -156,7 +220,7 @@ class ReportInputs:
         for name in ("scores", "curves", "timings", "errors", "pairs"):
             frames = []
             for run_name, results in self.runs:
-                frame = getattr(results, name).copy()
+                frame = self.relabel(getattr(results, name).copy(), run_name)
                 frame["run"] = run_name if self.several else ""
                 frames.append(frame)
             out[name] = pd.concat(frames, ignore_index=True)
@@ -394,7 +458,8 @@ def _img_tag(fig: Figure) -> str:
 def _md_img(fig: Figure, fig_dir: Path) -> str:
     rel = fig.path.relative_to(fig_dir).as_posix()
     alt = fig.caption.split(":")[0].replace("[", "(").replace("]", ")")
-    return f"\n![{alt}](figures/{rel})\n\n_{fig.caption}_ (SVG: `figures/{rel[:-4]}.svg`)\n"
+    svg = f" (SVG: `figures/{rel[:-4]}.svg`)" if fig.path.with_suffix(".svg").is_file() else ""
+    return f"\n![{alt}](figures/{rel})\n\n_{fig.caption}_{svg}\n"
 
 
 def _slug(text: str) -> str:
@@ -402,18 +467,39 @@ def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9.-]+", "_", text).strip("_") or "x"
 
 
+def pair_rank(pairs: pd.DataFrame, cell_id: str, art: Mapping[str, Any]) -> str:
+    """Where the pair stored in a matches artifact ranks among its cell's pairs, by mean
+    geodesic error (÷ geodesic diameter): "best", "median", "worst" or "rank r of n"."""
+    source, target = str(art.get("source_name", "")), str(art.get("target_name", ""))
+    cell = pairs[(pairs["cell_id"] == cell_id) & (pairs["metric"] == "mean_error/geodesic_diameter")]
+    cell = cell.sort_values("value", kind="stable").reset_index(drop=True)
+    hit = cell.index[(cell["source"] == source) & (cell["target"] == target)]
+    if not len(hit):
+        return "the stored pair"
+    r, n = int(hit[0]) + 1, len(cell)
+    word = ("best" if r == 1 else "worst" if r == n else "median" if r == (n + 1) // 2 else "")
+    label = f"rank {r} of {n} by mean error"
+    return f"the stored pair ({word}, {label})" if word else f"the stored pair ({label})"
+
+
 def _artifact_figures(inputs: ReportInputs, fig_dir: Path, palette: Any,
-                      max_matches: int = 8) -> dict[str, list[Figure]]:
+                      max_matches: int = 40) -> dict[str, list[Figure]]:
     """Similarity-map and matches figures per dataset, from the cells' npz artifacts.
 
-    Matches are drawn for the spectral-matching cells (the paper's 100 correspondences);
-    a dataset without any gets its other matcher and method cells instead.
+    Matches are drawn for every matcher and method cell (up to ``max_matches`` per run
+    and dataset); the caption says where the stored pair ranks among the cell's pairs.
     """
-    from shapebench.reports.figures import matches_figure, series_name, similarity_figure
+    from shapebench.reports.figures import (
+        SIMILARITY_PERCENTILE,
+        matches_figure,
+        series_name,
+        similarity_figure,
+    )
 
     out: dict[str, list[Figure]] = {}
     for run_name, results in inputs.runs:
-        scores = results.scores
+        scores = inputs.relabel(results.scores, run_name)
+        run_pairs = inputs.relabel(results.pairs, run_name)
         if scores.empty:
             continue
         cells = scores.drop_duplicates("cell_id")[["cell_id", "dataset", "descriptor", "matcher"]]
@@ -434,13 +520,13 @@ def _artifact_figures(inputs: ReportInputs, fig_dir: Path, palette: Any,
                 if path is not None:
                     out.setdefault(dataset, []).append(Figure(path, (
                         f"Similarity maps on {dataset}{where}: distance in descriptor space to the "
-                        "reference point (yellow dot; on other shapes its ground-truth match), from 0 "
-                        "(blue) to the median distance on the reference shape (red, saturated "
-                        "beyond); two opposite views of each shape. The paper's Fig. 5.")))
-            matched = group[group["matcher"] != "-"]
-            spectral = matched[matched["matcher"].map(lambda m: inputs.matchers.get(m, m)) == "spectral"]
-            drawn = spectral if len(spectral) else matched
-            for _, row in drawn.sort_values(["descriptor", "matcher"]).head(max_matches).iterrows():
+                        "reference point (yellow dot; on other shapes its ground-truth match, drawn "
+                        "only where that vertex is visible), from 0 (blue) to the "
+                        f"{SIMILARITY_PERCENTILE:g}th percentile of the row's distances (red, "
+                        "saturated beyond; the value is on each row's colourbar); front and back "
+                        "view of each shape. The paper's Fig. 5.")))
+            matched = group[group["matcher"] != "-"]  # every matcher and method
+            for _, row in matched.sort_values(["descriptor", "matcher"]).head(max_matches).iterrows():
                 art = load_artifact(results.path, row["cell_id"], "matches")
                 if art is None:
                     continue
@@ -452,10 +538,12 @@ def _artifact_figures(inputs: ReportInputs, fig_dir: Path, palette: Any,
                                       threshold=threshold, dataset=view)
                 if path is None:
                     continue
+                rank = pair_rank(run_pairs, row["cell_id"], art)
                 out.setdefault(dataset, []).append(Figure(path, (
-                    f"Matches of {name} on {dataset}, first evaluated pair: green when the geodesic "
-                    f"error is below {threshold:g} of the target's geodesic diameter, red otherwise; "
-                    "faint lines end at points hidden in this view. The paper's Fig. 9.")))
+                    f"Matches of {name} on {dataset}, {rank}: source and target in the same "
+                    f"view; green when the geodesic error is below {threshold:g} of the target's "
+                    "geodesic diameter, red otherwise; hollow circles and dashed lines: endpoints "
+                    "hidden in this view. The paper's Fig. 9.")))
     return out
 
 
@@ -466,15 +554,22 @@ def _template(name: str) -> Template:
 
 
 def _flatten(prefix: str, value: Any, out: dict[str, str]) -> None:
+    """Leaves of a configuration by key path: ``descriptors[wks].params.k`` (list items
+    that are tables are keyed by their ``label``, else ``name``, else position)."""
     if isinstance(value, Mapping):
         for k, v in value.items():
             _flatten(f"{prefix}.{k}" if prefix else str(k), v, out)
+    elif isinstance(value, list) and value and all(isinstance(v, Mapping) for v in value):
+        for i, item in enumerate(value):
+            key = item.get("label") or item.get("name") or i
+            _flatten(f"{prefix}[{key}]", item, out)
     else:
         out[prefix] = json.dumps(value, default=str, sort_keys=True)
 
 
 def config_differences(inputs: ReportInputs) -> pd.DataFrame:
-    """Configuration entries that differ between the runs (one column per run)."""
+    """Configuration entries that differ between the runs: one row per key path, one
+    column per run ("–" where a run lacks that entry)."""
     flat = []
     for _, res in inputs.runs:
         out: dict[str, str] = {}
@@ -483,6 +578,38 @@ def config_differences(inputs: ReportInputs) -> pd.DataFrame:
     keys = sorted(set().union(*flat))
     rows = [{"setting": k, **{name: f.get(k, "–") for (name, _), f in zip(inputs.runs, flat, strict=True)}}
             for k in keys if len({f.get(k) for f in flat}) > 1]
+    return pd.DataFrame(rows)
+
+
+def leaderboard(tables: Mapping[str, pd.DataFrame], columns: tuple) -> pd.DataFrame:
+    """The best value of each series over all runs, per metric, with the run that gave it.
+
+    ``tables`` maps a dataset to its summary table (series ``"run: label + matcher"``).
+    Series of different runs that differ only in their parameters (``wks[k=30]``,
+    ``wks[k=60]``) are one row. Columns: dataset, series, then one per metric with text
+    ``"82.3 (b: wks[k=60])"``.
+    """
+    from shapebench.reports.figures import _base, matcher_of
+
+    units = _units(columns)
+    higher = {label: h for _, label, h, *_ in columns}
+    rows = []
+    for dataset, table in tables.items():
+        if table.empty:
+            continue
+        keys = {name: _base(name) + (" + " + _base(matcher_of(name)) if matcher_of(name) else "")
+                for name in table.index}
+        for key in sorted(set(keys.values())):
+            sub = table.loc[[n for n, k in keys.items() if k == key]]
+            row: dict[str, Any] = {"dataset": dataset, "series": key}
+            for col in table.columns:
+                values = sub[col].dropna()
+                if not len(values):
+                    row[col] = "–"
+                    continue
+                best = values.idxmax() if higher.get(col, True) else values.idxmin()
+                row[col] = f"{_fmt(values[best], units.get(col, ''))} ({best.split(' + ')[0]})"
+            rows.append(row)
     return pd.DataFrame(rows)
 
 
@@ -562,7 +689,8 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
                                                               "pairs"))
     names = [series_name(r) for frame in (scores, curves, timings) for _, r in
              frame.drop_duplicates(["descriptor", "matcher", "run"]).iterrows()]
-    palette = Palette(names, baselines=inputs.baselines, matchers=inputs.matchers)
+    palette = Palette(names, baselines=inputs.baselines, matchers=inputs.matchers,
+                      runs=[n for n, _ in inputs.runs] if inputs.several else ())
     baseline = lambda name: is_baseline(name, inputs.baselines)  # noqa: E731
     datasets = sorted(set(scores["dataset"].dropna()) | set(curves["dataset"].dropna()))
 
@@ -584,10 +712,12 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
             if curve in ("cmc", "geodesic_error"):
                 caption += (" Error bars: 95% bootstrap CI over pairs where per-pair values are "
                             "stored (CMC@1/10/50, ≤0.25).")
-            curve_figs.append(Figure(path, caption + " One panel per dataset; baselines dashed; "
-                                     "markers: matcher (none: nn, ●: spectral, ■: zoomout)."
-                                     if curve.startswith("geodesic") else
-                                     caption + " One panel per dataset; baselines dashed."))
+            styles = (" Colour: descriptor; line style: run (" + ", ".join(
+                f"{RUN_STYLE_TEXT.get(str(st), 'custom')}: {r}" for r, st in palette.runs.items())
+                + "); baselines thinner." if palette.runs else " Baselines dashed.")
+            markers = (f" Markers: matcher ({palette.marker_legend()})."
+                       if curve.startswith("geodesic") and palette.markers else "")
+            curve_figs.append(Figure(path, caption + " One panel per dataset." + styles + markers))
     per_dataset = _artifact_figures(inputs, fig_dir, palette)
     fits: list[tuple[str, dict]] = []
     learned: set[str] = set()
@@ -630,6 +760,7 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
              "geodesic error, errors divided by the target's geodesic diameter; 'sym' is "
              "symmetry-aware. " + CI_NOTE.replace("'–' where", "No bracket where")
              + " Where a series has several seeds, ± is the standard deviation over seeds.", "note")
+    all_tables: dict[str, dict[str, pd.DataFrame]] = {"descriptor": {}, "match": {}}
     for dataset in datasets:
         sub = scores[scores["dataset"] == dataset]
         solvers = sorted({s for v in sub.get("geodesic_solver", pd.Series(dtype=str)).dropna()
@@ -651,6 +782,7 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
             if len(per_pair):
                 doc.details(f"per-pair values ({heading.lower()}, {dataset}): {len(per_pair)} rows, "
                             "worst pair first", per_pair.round(4))
+        all_tables["descriptor"][dataset], all_tables["match"][dataset] = dtab, mtab
         paper = paper_comparison(dataset, dtab, mtab, learned, inputs.descriptor_names, inputs.matchers)
         if paper is not None:
             doc.heading(4, f"Beside the paper ({paper_key(dataset)})", f"paper-{_slug(dataset)}")
@@ -662,6 +794,18 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
             doc.para("Protocol differences:")
             doc.html.append("<ul>" + "".join(f"<li>{html.escape(n)}</li>" for n in notes) + "</ul>")
             doc.md.append("".join(f"- {n}\n" for n in notes) + "\n")
+
+    if inputs.several:
+        doc.heading(3, "Leaderboard across the runs", "leaderboard")
+        doc.para("Best value of each descriptor (and matcher) over all runs, per dataset and "
+                 "metric, with the run and parameters that gave it.", "note")
+        for kind, columns, heading in (("descriptor", DESCRIPTOR_COLUMNS, "Descriptors"),
+                                       ("match", MATCH_COLUMNS, "Correspondence")):
+            board = leaderboard(all_tables[kind], columns)
+            if len(board):
+                doc.heading(4, heading)
+                doc.frame(board.rename(columns={c: _header(c, columns) for c in board.columns}),
+                          text=True)
 
     doc.heading(2, SECTIONS[2][1], "figures")
     doc.heading(3, "Curves")

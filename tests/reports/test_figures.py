@@ -118,3 +118,130 @@ def test_timings_figure_cpu_and_gpu(tmp_path):
     path = timings_figure(timings, tmp_path, Palette(["hks", "triplet_cnn"]))
     with Image.open(path) as image:
         assert image.format == "PNG" and min(image.size) > 100
+
+
+# -- mesh figures -------------------------------------------------------------------------------
+def _blob(stretch=(0.4, 1.0, 0.25)):
+    from shapebench.geometry.primitives import icosphere
+
+    mesh = icosphere(3)
+    return np.asarray(mesh.vertices) * np.asarray(stretch) / 2, np.asarray(mesh.faces)
+
+
+def _similarity_art(long_names: bool = False):
+    v, f = _blob()
+    name = "a_rather_long_shape_name_tr_reg_0{}" if long_names else "s{}"
+    ref = int(np.argmax(v[:, 2]))  # on the front (+z), seen from azimuth 0
+    dist = np.linalg.norm(v - v[ref], axis=1).astype(np.float32)
+    art = {"reference": np.int64(ref), "target_reference": np.int64(ref), "source_vertices": v,
+           "source_faces": f, "source_distances": dist, "target_vertices": v * 1.05,
+           "target_faces": f, "target_distances": 2 * dist, "source_name": name.format(1),
+           "target_name": name.format(2)}
+    for k in (2, 3):
+        art.update({f"target{k}_vertices": v, f"target{k}_faces": f, f"target{k}_distances": dist,
+                    f"target{k}_reference": np.int64(ref), f"target{k}_name": name.format(k + 1)})
+    return art
+
+
+def _capture(monkeypatch):
+    """Keep the figure a figure function saves (it is closed otherwise)."""
+    from shapebench.reports import figures as figures_mod
+
+    kept = []
+    real = figures_mod._save
+
+    def save(fig, out_dir, stem, svg=True):
+        fig.canvas.draw()
+        kept.append(fig)
+        return real(fig, out_dir, stem, svg)
+
+    monkeypatch.setattr(figures_mod, "_save", save)
+    return kept
+
+
+def test_similarity_scale_is_a_low_percentile_of_the_row():
+    from shapebench.reports.figures import similarity_scale
+
+    items = [{"distances": np.arange(100.0)}, {"distances": np.arange(100.0, 200.0)}]
+    assert similarity_scale(items, 20.0) == np.percentile(np.arange(200.0), 20.0)
+    assert similarity_scale([{"distances": np.zeros(5)}]) == 1.0
+
+
+def test_similarity_titles_never_overlap_and_the_scale_is_stated(tmp_path, monkeypatch):
+    from shapebench.reports.figures import similarity_figure, similarity_scale
+
+    kept = _capture(monkeypatch)
+    art = _similarity_art(long_names=True)
+    similarity_figure([("hks", art), ("wks", art)], "synthetic", tmp_path)
+    fig = kept[0]
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    renderer = canvas.get_renderer()
+    titles = [t for t in fig.texts if (t.get_gid() or "").startswith("shape-title")]
+    assert len(titles) == 4  # one per shape, not per view
+    boxes = [t.get_window_extent(renderer) for t in titles]
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1:]:
+            assert not a.overlaps(b), (titles[boxes.index(a)].get_text(), titles[boxes.index(b)].get_text())
+    bars = [ax for ax in fig.axes if ax.get_ylabel().startswith("distance (0 to 20th pct.)")]
+    assert len(bars) == 2
+    top = similarity_scale(similarity_targets(art))
+    assert [t.get_text() for t in bars[0].get_yticklabels()] == ["0", f"{top:.3g}"]
+    assert "$" not in "".join(t.get_text() for t in fig.texts)
+
+
+def test_reference_marker_sits_on_the_vertex_and_only_where_visible(tmp_path, monkeypatch):
+    from shapebench.reports.figures import similarity_figure
+    from shapebench.reports.meshplot import choose_view, project
+
+    kept = _capture(monkeypatch)
+    art = _similarity_art()
+    similarity_figure([("hks", art)], "synthetic", tmp_path)
+    fig = kept[0]
+    mesh_axes = [ax for ax in fig.axes if ax.collections and not ax.get_ylabel()]
+    assert len(mesh_axes) == 8  # 4 shapes x 2 views
+    up, azimuth = choose_view(art["source_vertices"], "synthetic")
+    expected = project(art["source_vertices"], azimuth, 0.0, up)[int(art["reference"]), :2]
+    markers = [[ln for ln in ax.lines if ln.get_marker() == "o"] for ax in mesh_axes]
+    front, back = markers[0], markers[1]
+    assert len(front) == 1 and len(back) == 0  # the point is on the front, hidden from behind
+    assert np.allclose(np.ravel(front[0].get_xydata()), expected)
+    assert front[0].get_markersize() <= 5
+
+
+def test_matches_use_one_view_and_draw_hidden_endpoints_hollow(tmp_path, monkeypatch):
+    from shapebench.reports import figures as figures_mod
+    from shapebench.reports.meshplot import choose_view, visible_vertices
+
+    kept = _capture(monkeypatch)
+    views = []
+    real_draw = figures_mod.draw_mesh
+
+    def draw(*args, **kwargs):
+        views.append((kwargs["azimuth"], kwargs["up"]))
+        return real_draw(*args, **kwargs)
+
+    monkeypatch.setattr(figures_mod, "draw_mesh", draw)
+    v, f = _blob()
+    # the target lies rotated by 90 degrees: on its own it would be seen along another axis
+    rot = np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]])
+    tgt = v @ rot.T
+    assert choose_view(v, "synthetic")[1] != choose_view(tgt, "synthetic")[1]
+    idx = np.arange(0, len(v), 7)
+    art = {"source_vertices": v, "source_faces": f, "target_vertices": tgt, "target_faces": f,
+           "source_idx": idx, "target_idx": idx, "errors": np.linspace(0, 0.3, len(idx))}
+    figures_mod.matches_figure(art, "hks + spectral", tmp_path, "m", dataset="synthetic")
+    assert len(views) == 2 and views[0] == views[1]  # same canonical view for both shapes
+    up, azimuth = choose_view(v, "synthetic")
+    hidden = int((~visible_vertices(v, f, idx, azimuth=azimuth, up=up)).sum()
+                 + (~visible_vertices(tgt, f, idx, azimuth=azimuth, up=up)).sum())
+    assert hidden > 0
+    ax = kept[0].axes[0]
+    hollow = [ln for ln in ax.lines if ln.get_marker() == "o" and ln.get_markerfacecolor() == "none"]
+    filled = [ln for ln in ax.lines if ln.get_marker() == "o" and ln.get_markerfacecolor() != "none"]
+    assert sum(len(ln.get_xdata()) for ln in hollow) == hidden
+    assert sum(len(ln.get_xdata()) for ln in filled) == 2 * len(idx) - hidden
+    dashed = [ln for ln in ax.lines if ln.get_marker() in ("None", "", None) and ln.get_linestyle() != "-"]
+    assert 0 < len(dashed) < len(idx)

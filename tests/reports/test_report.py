@@ -8,6 +8,7 @@ never recomputes them; the paper block for FAUST-like datasets; it renders in Ch
 
 from __future__ import annotations
 
+import json
 import re
 import shutil
 import subprocess
@@ -54,8 +55,12 @@ params = { n_classes = 40, n_estimators = 4 }
 """
 
 EXPECTED_FIGURES = ("cmc", "roc", "geodesic_error_geodesic_diameter", "geodesic_error_sqrt_area",
-                    "geodesic_error_sym_geodesic_diameter", "timings", "similarity/similarity_synthetic",
-                    "matches/matches_synthetic_hks_spectral", "matches/matches_synthetic_xyz_spectral")
+                    "geodesic_error_sym_geodesic_diameter", "timings")
+# mesh figures are PNG only (their meshes would be rasterized in an SVG anyway); one matches
+# figure per matcher and method cell
+MESH_FIGURES = ("similarity/similarity_synthetic", "matches/matches_synthetic_hks_spectral",
+                "matches/matches_synthetic_xyz_spectral", "matches/matches_synthetic_hks_nn",
+                "matches/matches_synthetic_xyz_nn", "matches/matches_synthetic_rf")
 
 
 @pytest.fixture(scope="module")
@@ -122,6 +127,8 @@ def test_every_figure_exists_and_is_a_valid_image(report_dir):
         assert png.is_file() and svg.is_file(), stem
         _check_png(png)
         assert ET.parse(svg).getroot().tag.endswith("svg")
+    for stem in MESH_FIGURES:
+        _check_png(fig_dir / f"{stem}.png")
     # every PNG is embedded once in the HTML and linked from the Markdown
     pngs = sorted(fig_dir.rglob("*.png"))
     html = (report_dir / "report.html").read_text()
@@ -185,7 +192,7 @@ def test_summary_tables_equal_the_parquet_scores(run_dir, report_dir):
 
 
 def test_baselines_dashed_and_colours_follow_the_descriptor():
-    palette = figures_mod.Palette(["hks", "hks + nn", "xyz + spectral", "rf"])
+    palette = figures_mod.Palette(["hks", "hks + nn", "xyz + spectral", "rf"], baselines={"xyz", "rf"})
     assert palette.style("hks")["linestyle"] == "-"
     assert palette.style("xyz + spectral")["linestyle"] == "--"
     assert palette.style("rf")["linestyle"] == "--"
@@ -205,6 +212,10 @@ def test_two_runs_side_by_side_read_results_only(run_dir, tmp_path, monkeypatch)
     hit = (scores["descriptor"] == "hks") & (scores["matcher"] == "-") & (scores["metric"] == "cmc@1")
     scores.loc[hit, "value"] = 0.987
     scores.to_parquet(variant / "scores.parquet", index=False)
+    # the variant ran hks with another parameter: its series say so
+    meta = json.loads((variant / "run.json").read_text())
+    next(d for d in meta["config"]["descriptors"] if d["label"] == "hks")["params"] = {"k": 50}
+    (variant / "run.json").write_text(json.dumps(meta))
 
     def forbidden(*args, **kwargs):
         raise AssertionError("the report recomputed something")
@@ -227,15 +238,18 @@ def test_two_runs_side_by_side_read_results_only(run_dir, tmp_path, monkeypatch)
     assert main(["report", str(base), str(variant), "--out", str(out), "--title", "two runs"]) == 0
     md = (out / "report.md").read_text()
     table = _md_table(md, "#### Descriptors", "### synthetic")
-    assert {"base: hks", "variant: hks", "base: xyz †", "variant: xyz †"} <= set(table.index)
-    assert table.loc["variant: hks", "CMC@1 (%) ↑"] == "**98.7**"
-    assert table.loc["base: hks", "CMC@1 (%) ↑"] != table.loc["variant: hks", "CMC@1 (%) ↑"]
+    assert {"base: hks[k=default]", "variant: hks[k=50]", "base: xyz †", "variant: xyz †"} <= set(table.index)
+    assert _point(table.loc["variant: hks[k=50]", "CMC@1 (%) ↑"]) == "98.7"
+    assert table.loc["variant: hks[k=50]", "CMC@1 (%) ↑"].startswith("**98.7**")
+    assert table.loc["base: hks[k=default]", "CMC@1 (%) ↑"] != table.loc["variant: hks[k=50]", "CMC@1 (%) ↑"]
     assert "Configuration differences between the runs" in md
+    assert "| descriptors[hks].params.k | – | 50 |" in md  # one row per differing key path
+    assert "| synthetic | hks | 98.7 (variant: hks[k=50]) |" in md[md.index("Leaderboard across"):]
     for stem in ("similarity/base_similarity_synthetic", "similarity/variant_similarity_synthetic",
-                 "matches/variant_matches_synthetic_hks_spectral"):
+                 "matches/variant_matches_synthetic_hks_k_50_spectral"):
         _check_png(out / "figures" / f"{stem}.png")
     html = (out / "report.html").read_text()
-    assert "<title>two runs</title>" in html and "variant: hks + spectral" in html
+    assert "<title>two runs</title>" in html and "variant: hks[k=50] + spectral" in html
 
 
 def test_report_command_rejects_a_non_run_directory(tmp_path, capsys):
@@ -426,3 +440,49 @@ def test_curve_intervals_are_the_pair_bootstrap_at_stored_points(run_dir):
     err = figures_mod.curve_intervals(pairs, "geodesic_error", "sqrt_area")
     assert set(err["x"]) == {0.25} and len(err) == 5  # 2 descriptors x 2 matchers + rf
     assert figures_mod.curve_intervals(pairs, "roc", None).empty
+
+
+# -- several runs ------------------------------------------------------------------------------
+def test_one_colour_per_descriptor_and_one_line_style_per_run():
+    names = [f"{run}: {d}{p} + {m}" for run, p in (("a", "[k=30]"), ("b", "[k=60]"))
+             for d in ("wks", "hks") for m in ("nn", "spectral")] + ["a: rf", "b: rf"]
+    palette = figures_mod.Palette(names, baselines={"rf"}, runs=["a", "b"])
+    colours = {figures_mod._base(n): set() for n in names}
+    for n in names:
+        colours[figures_mod._base(n)].add(palette.colour(n))
+    assert all(len(c) == 1 for c in colours.values())  # across runs, params and matchers
+    assert len({next(iter(c)) for c in colours.values()}) == 3
+    assert palette.style("a: wks[k=30] + nn")["linestyle"] == "-"
+    assert palette.style("b: wks[k=60] + nn")["linestyle"] == "--"
+    assert palette.style("b: rf")["linestyle"] == "--" and palette.style("b: rf")["linewidth"] < 1.8
+    assert palette.style("a: wks[k=30] + nn").get("marker") is None
+    assert palette.style("b: hks[k=60] + spectral")["marker"] == "o"
+    assert palette.marker_legend() == "none: nn, ●: spectral"
+    # every style a distinct (colour, line style, marker) triple: no series hides another
+    keys = {(palette.colour(n), str(palette.style(n)["linestyle"]), palette.style(n).get("marker"))
+            for n in names}
+    assert len(keys) == len(names)
+
+
+def test_differing_parameters_name_the_series():
+    from shapebench.reports.report import differing_params
+
+    specs = {"a": {"name": "fpfh", "params": {"radius": 0.1, "bins": 11}},
+             "b": {"name": "fpfh", "params": {"radius": 0.2, "bins": 11}}}
+    assert differing_params(specs) == {"a": "[radius=0.1]", "b": "[radius=0.2]"}
+    same = {"a": {"name": "hks", "params": {}}, "b": {"name": "hks", "params": {}}}
+    assert differing_params(same) == {"a": "", "b": ""}
+    missing = {"a": {"name": "hks", "params": {}}, "b": {"name": "hks", "params": {"k": 50}}}
+    assert differing_params(missing) == {"a": "[k=default]", "b": "[k=50]"}
+
+
+def test_leaderboard_takes_the_best_run_per_series_and_metric():
+    from shapebench.reports.report import leaderboard
+
+    table = pd.DataFrame({"CMC@1": [0.2, 0.3, 0.1], "EER": [0.1, 0.3, 0.2]},
+                         index=["a: wks[k=30]", "b: wks[k=60]", "a: hks"])
+    board = leaderboard({"faust": table}, DESCRIPTOR_COLUMNS).set_index("series")
+    assert board.loc["wks", "CMC@1"] == "30.0 (b: wks[k=60])"
+    assert board.loc["wks", "EER"] == "0.100 (a: wks[k=30])"  # lower is better
+    assert board.loc["hks", "CMC@1"] == "10.0 (a: hks)"
+    assert list(board["dataset"]) == ["faust", "faust"]
