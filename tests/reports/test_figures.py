@@ -63,7 +63,7 @@ def test_curve_figure_one_panel_per_dataset(tmp_path):
                 rows.append({"dataset": dataset, "descriptor": descriptor, "matcher": "-", "curve": "cmc",
                              "x": x, "y": x / 10, "normalization": "", "run": ""})
     curves = pd.DataFrame(rows)
-    palette = Palette([series_name(r) for _, r in curves.iterrows()])
+    palette = Palette([series_name(r) for _, r in curves.iterrows()], baselines={"xyz"})
     import matplotlib.pyplot as plt
 
     calls = []
