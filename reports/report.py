@@ -19,7 +19,7 @@ import html
 import json
 import logging
 import re
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from importlib import resources
@@ -47,42 +47,17 @@ MATCH_COLUMNS = (
     ("mean_error", "mean error", False, _GD, ""),
     ("sym_correct@0.25", "sym ≤0.25", True, _GD, "%"))
 
-# What the paper (Chen, Wang & Qin 2018) reports, for the datasets it used:
-# (label, value in %, which of our series it is compared with, our column).
-PaperRow = tuple[str, float, str, str]
-PAPER_FIGURES: dict[str, tuple[PaperRow, ...]] = {
-    "FAUST": (("accuracy at radius 0.3 (Table 1)", 87.2, "spectral", "≤0.3"),
-              ("learned descriptor CMC@50 (text, Fig. 6b)", 88.0, "learned", "CMC@50"),
-              ("HKS CMC@50 (text, Fig. 6b)", 26.0, "hks", "CMC@50")),
-    "SCAPE": (("accuracy at radius 0.3 (Table 1)", 89.6, "spectral", "≤0.3"),
-              ("learned descriptor CMC@50 (text, Fig. 6a: 'over 80%')", 80.0, "learned", "CMC@50"),
-              ("HKS CMC@50 (text, Fig. 6a: 'lower than 58%')", 58.0, "hks", "CMC@50")),
-    "TOSCA": (("accuracy at radius 0.3 (Table 1, human)", 88.25, "spectral", "≤0.3"),
-              ("learned CMC@50 (FAUST→TOSCA, Fig. 6c)", 86.0, "learned", "CMC@50"),
-              ("HKS CMC@50 (FAUST→TOSCA, Fig. 6c)", 58.0, "hks", "CMC@50")),
-}
-PROTOCOL_NOTES = (  # for every dataset the paper used; DATASET_NOTES adds per dataset
-    "The paper's CMC protocol is not fully specified; ours (exact) counts a hit when the "
-    "ground-truth vertex itself is among the k nearest target vertices, ties counted "
-    "pessimistically.",
-    "The paper's accuracy is the fraction of its 100 spectral-matching correspondences with "
-    "geodesic error below 0.3 on shapes scaled to unit geodesic diameter; ours is the same "
-    "fraction with errors divided by the target's geodesic diameter (column ≤0.3).",
-    "The paper's pairs, training split and descriptor settings may differ from this run's "
-    "(see the configuration above); the values are quoted from the text, not recomputed.",
-)
-DATASET_NOTES = {
-    "FAUST": ("FAUST here is usually FAUST_r (Ren et al. 2018, ~5K vertices, independently "
-              "remeshed); the paper used the original 6,890-vertex registrations with identical "
-              "connectivity.",),
-    "SCAPE": ("The paper quotes SCAPE's CMC@50 loosely ('over 80%', HKS 'lower than 58%'); the "
-              "values above are those bounds.",),
-    "TOSCA": ("TOSCA here is usually TOSCA_r (Ren et al. 2018, ~5K vertices, remeshed); the "
-              "paper's TOSCA CMC figures are for a descriptor trained on FAUST (transfer): compare "
-              "with a run whose TOSCA dataset has fit_on set to a FAUST dataset.",
-              "The paper's Table 1 TOSCA accuracy is for the human classes (david, michael, "
-              "victoria); ours is over every class of the evaluated pairs."),
-}
+REFERENCE = "chen2018.toml"  # the paper's published numbers (reports/references/)
+
+
+def load_reference(name: str = REFERENCE) -> dict[str, Any]:
+    """The published numbers and protocol notes of a paper, from ``references/<name>``."""
+    import tomllib
+
+    text = resources.files("shapebench.reports").joinpath("references", name).read_text(encoding="utf-8")
+    return tomllib.loads(text)
+
+
 RUN_STYLE_TEXT = {"-": "solid", "--": "dashed", ":": "dotted", "-.": "dash-dot",
                   "(0, (5, 1, 1, 1))": "long dash-dot", "(0, (1, 3))": "sparse dots"}
 SECTIONS = (("runs", "Runs: configuration and machine"), ("summary", "Summary"),
@@ -162,6 +137,7 @@ class ReportInputs:
     descriptor_names: dict[str, str] = field(default_factory=dict)  # label -> registry name
     dataset_names: dict[str, str] = field(default_factory=dict)  # label -> loader name
     labels: dict[tuple[str, str, str], str] = field(default_factory=dict)  # (run, column, label)
+    method_names: dict[str, str] = field(default_factory=dict)  # method label -> registry name
 
     @classmethod
     def load(cls, run_dirs: Sequence[str | Path]) -> ReportInputs:
@@ -188,6 +164,7 @@ class ReportInputs:
                             out.baselines.add(label)
                     elif section == "methods":
                         out.baselines.add(label)
+                        out.method_names[label] = spec.get("name", label)
                     else:
                         out.matchers[label] = spec.get("name")
             for spec in cfg.get("datasets") or []:
@@ -400,45 +377,67 @@ def frame_markdown(frame: pd.DataFrame) -> str:
 
 
 def paper_comparison(dataset: str, descriptor_table: pd.DataFrame, match_table: pd.DataFrame,
-                     learned: Iterable[str] = (), descriptor_names: Mapping[str, str] | None = None,
-                     matcher_names: Mapping[str, str] | None = None) -> pd.DataFrame | None:
-    """The paper's published figures beside the best comparable series here.
+                     descriptor_names: Mapping[str, str] | None = None,
+                     matcher_names: Mapping[str, str] | None = None,
+                     reference: Mapping[str, Any] | None = None) -> pd.DataFrame | None:
+    """The paper's published figures, each beside the rows of the paper's own method.
 
-    Returns ``None`` when the dataset is not one the paper used. Columns: ``figure``,
-    ``paper (%)``, ``here (%)``, ``series here`` (which of our series gives the value).
+    A figure (see ``references/chen2018.toml``) names a ``method`` (registry name:
+    ``triplet_cnn``, ``hks``, ``rf``) and optionally a ``matcher``; it is set beside every
+    series here whose descriptor (or method) has that registry name and whose matcher
+    matches, one row each (e.g. both triplet_cnn recipes), and nowhere else.
+    ``descriptor_names``/``matcher_names`` map labels to registry names (default: the
+    label itself). Returns ``None`` when the dataset is not one the paper used; columns:
+    ``figure``, ``paper (%)``, ``here (%)``, ``series here``.
     """
+    from shapebench.reports.figures import _base, matcher_of
+
     key = paper_key(dataset)
-    if key is None:
+    reference = reference if reference is not None else load_reference()
+    if key is None or key not in reference.get("datasets", {}):
         return None
-    learned = set(learned)
     names = dict(descriptor_names or {})
     matchers = dict(matcher_names or {})
 
-    def descriptor_of(series: str) -> str:
-        return series.split(": ", 1)[-1].split(" + ")[0]
-
-    def matcher_of(series: str) -> str:
-        part = series.split(": ", 1)[-1]
-        return part.split(" + ", 1)[1] if " + " in part else ""
+    def registry(label: str, mapping: Mapping[str, str]) -> str:
+        return str(mapping.get(label, label))
 
     rows = []
-    for label, paper_value, which, column in PAPER_FIGURES[key]:
-        table = match_table if column == "≤0.3" else descriptor_table
-        if which == "spectral":
-            pick = [s for s in table.index if matchers.get(matcher_of(s), matcher_of(s)) == "spectral"]
-        elif which == "learned":
-            pick = [s for s in table.index if descriptor_of(s) in learned]
-        else:
-            pick = [s for s in table.index if names.get(descriptor_of(s), descriptor_of(s)) == which]
-        values = table.loc[pick, column].dropna() if column in table and pick else pd.Series(dtype=float)
-        if len(values):
-            best = values.idxmax()
-            rows.append({"figure": label, "paper (%)": paper_value, "here (%)": 100 * values[best],
-                         "series here": best})
-        else:
-            rows.append({"figure": label, "paper (%)": paper_value, "here (%)": np.nan,
-                         "series here": f"no {which} series in this run"})
+    for fig in (f for f in reference.get("figures", []) if f["dataset"] == key):
+        column = fig["column"]
+        table = match_table if column in {c[1] for c in MATCH_COLUMNS} else descriptor_table
+        picks = []
+        for series in table.index:
+            matcher = matcher_of(series)
+            if matcher:  # "descriptor + matcher"
+                ok = registry(_base(series), names) == fig["method"] and (
+                    "matcher" not in fig or registry(_base(matcher), matchers) == fig["matcher"])
+            else:  # a descriptor alone, or a method (rf, cn) in the correspondence table
+                own = matchers if table is match_table else names
+                ok = registry(_base(series), own) == fig["method"] and "matcher" not in fig
+            if ok and column in table and not pd.isna(table.loc[series, column]):
+                picks.append(series)
+        for series in picks:
+            rows.append({"figure": fig["label"], "paper (%)": float(fig["value"]),
+                         "here (%)": 100 * float(table.loc[series, column]), "series here": series})
+        if not picks:
+            what = fig["method"] + (f" + {fig['matcher']}" if "matcher" in fig else "")
+            rows.append({"figure": fig["label"], "paper (%)": float(fig["value"]), "here (%)": np.nan,
+                         "series here": f"no {what} series in this run"})
     return pd.DataFrame(rows)
+
+
+def paper_warnings(dataset: str, n_pairs: int, reference: Mapping[str, Any] | None = None) -> list[str]:
+    """Why the run's numbers are not the paper's: fewer pairs, other protocol and data."""
+    reference = reference if reference is not None else load_reference()
+    info = reference.get("datasets", {}).get(paper_key(dataset) or "", {})
+    out = []
+    if info and n_pairs < int(info.get("pairs", 0)):
+        out.append(f"Warning: this run evaluated {n_pairs} pair(s) of {dataset}; the paper's test set "
+                   f"has {info['test_shapes']} shapes, i.e. {info['pairs']} pairs (the paper does "
+                   "not list its pairs). Differences smaller than the confidence intervals in the "
+                   "tables above say nothing.")
+    return out + list(reference.get("protocol_notes", [])) + list(info.get("notes", []))
 
 
 # -- figures -----------------------------------------------------------------------------
@@ -720,11 +719,9 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
             curve_figs.append(Figure(path, caption + " One panel per dataset." + styles + markers))
     per_dataset = _artifact_figures(inputs, fig_dir, palette)
     fits: list[tuple[str, dict]] = []
-    learned: set[str] = set()
     for run_name, res in inputs.runs:
         for label, info in load_fits(res.path):
             fits.append((f"{run_name}: {label}" if inputs.several else label, info))
-            learned.add(str(info.get("descriptor")))
     fit_colours = {name: palette.colour((f"{name.split(': ')[0]}: " if inputs.several else "")
                                         + str(info.get("descriptor"))) for name, info in fits}
     conv = convergence_figure(fits, fig_dir, colours=fit_colours) if fits else None
@@ -783,17 +780,24 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
                 doc.details(f"per-pair values ({heading.lower()}, {dataset}): {len(per_pair)} rows, "
                             "worst pair first", per_pair.round(4))
         all_tables["descriptor"][dataset], all_tables["match"][dataset] = dtab, mtab
-        paper = paper_comparison(dataset, dtab, mtab, learned, inputs.descriptor_names, inputs.matchers)
+        paper = paper_comparison(dataset, dtab, mtab, inputs.descriptor_names,
+                                 {**inputs.matchers, **inputs.method_names})
         if paper is not None:
             doc.heading(4, f"Beside the paper ({paper_key(dataset)})", f"paper-{_slug(dataset)}")
+            doc.para("The paper's numbers (from shapebench/reports/references/chen2018.toml) set "
+                     "only beside the rows of the paper's method (triplet_cnn, each recipe) and its "
+                     "baselines HKS and RF.", "note")
             shown = paper.assign(**{"paper (%)": paper["paper (%)"].map(lambda v: f"{v:g}"),
                                     "here (%)": paper["here (%)"].map(
                                         lambda v: "–" if pd.isna(v) else f"{v:.1f}")})
             doc.frame(shown, text=True)
-            notes = PROTOCOL_NOTES + DATASET_NOTES.get(paper_key(dataset) or "", ())
+            notes = paper_warnings(dataset, len(n_pairs))
             doc.para("Protocol differences:")
-            doc.html.append("<ul>" + "".join(f"<li>{html.escape(n)}</li>" for n in notes) + "</ul>")
-            doc.md.append("".join(f"- {n}\n" for n in notes) + "\n")
+            doc.html.append("<ul>" + "".join(
+                (f'<li class="warning">{html.escape(n)}</li>' if n.startswith("Warning") else
+                 f"<li>{html.escape(n)}</li>") for n in notes) + "</ul>")
+            doc.md.append("".join(f"- {'**' + n + '**' if n.startswith('Warning') else n}\n"
+                                  for n in notes) + "\n")
 
     if inputs.several:
         doc.heading(3, "Leaderboard across the runs", "leaderboard")

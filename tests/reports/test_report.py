@@ -25,7 +25,7 @@ from shapebench.reports import figures as figures_mod
 from shapebench.reports.report import (
     DESCRIPTOR_COLUMNS,
     MATCH_COLUMNS,
-    PAPER_FIGURES,
+    load_reference,
     paper_comparison,
     run_names,
     summary_table,
@@ -264,21 +264,39 @@ def test_run_names_are_unique(tmp_path):
 
 
 # -- the paper block ---------------------------------------------------------------------------
-def test_paper_comparison_picks_comparable_series():
-    dtab = pd.DataFrame({"CMC@50": [0.30, 0.91, 0.99]}, index=["hks", "osd", "xyz"])
-    mtab = pd.DataFrame({"≤0.3": [0.70, 0.85, 0.95]}, index=["hks + spectral", "osd + spectral", "xyz + nn"])
-    table = paper_comparison("FAUST_r", dtab, mtab, learned={"osd"}).set_index("figure")
-    rows = {label: (value, which) for label, value, which, _ in PAPER_FIGURES["FAUST"]}
-    by_kind = {which: label for label, (_, which) in rows.items()}
-    assert np.isclose(table.loc[by_kind["spectral"], "here (%)"], 85.0)  # xyz + nn: not spectral
-    assert table.loc[by_kind["spectral"], "series here"] == "osd + spectral"
-    assert np.isclose(table.loc[by_kind["learned"], "here (%)"], 91.0)
-    assert np.isclose(table.loc[by_kind["hks"], "here (%)"], 30.0)
-    assert (table["paper (%)"].to_numpy() == [rows[k][0] for k in table.index]).all()
+def test_paper_block_only_beside_the_papers_method_and_baselines():
+    reference = load_reference()
+    faust = {f["label"]: f for f in reference["figures"] if f["dataset"] == "FAUST"}
+    dtab = pd.DataFrame({"CMC@50": [0.30, 0.91, 0.93, 0.99, 0.97]},
+                        index=["hks", "tcnn-paper", "tcnn-improved", "my_plugin", "xyz"])
+    mtab = pd.DataFrame({"≤0.3": [0.70, 0.85, 0.87, 0.95, 0.99, 0.6]},
+                        index=["hks + sm", "tcnn-paper + sm", "tcnn-improved + sm", "my_plugin + sm",
+                               "tcnn-paper + nn", "forest"])
+    names = {"tcnn-paper": "triplet_cnn", "tcnn-improved": "triplet_cnn", "my_plugin": "plugin"}
+    table = paper_comparison("FAUST_r", dtab, mtab, names, {"sm": "spectral", "nn": "nn", "forest": "rf"})
+    beside = {(r["figure"], r["series here"]): r["here (%)"] for _, r in table.iterrows()}
+    acc = next(k for k in faust if k.startswith("accuracy"))
+    cmc = next(k for k in faust if k.startswith("learned"))
+    rf = next(k for k in faust if k.startswith("RF"))
+    # both recipes, spectral matching only; never the plugin (learned or not), never xyz
+    assert {s for f, s in beside if f == acc} == {"tcnn-paper + sm", "tcnn-improved + sm"}
+    assert {s for f, s in beside if f == cmc} == {"tcnn-paper", "tcnn-improved"}
+    assert beside[(cmc, "tcnn-improved")] == pytest.approx(93.0)
+    assert beside[(rf, "forest")] == pytest.approx(60.0)
+    assert not any("my_plugin" in s or "xyz" in s for _, s in beside)
+    assert (table.set_index("figure").loc[acc, "paper (%)"] == faust[acc]["value"]).all()
     assert paper_comparison("synthetic", dtab, mtab) is None
-    tosca = paper_comparison("tosca_isometric", dtab, mtab, learned=())
-    assert tosca["here (%)"].isna().sum() == 1  # no learned descriptor here
-    assert "no learned series" in " ".join(tosca["series here"])
+    tosca = paper_comparison("tosca_isometric", dtab.drop(["tcnn-paper", "tcnn-improved"]), mtab)
+    assert "no triplet_cnn series in this run" in " ".join(tosca["series here"])
+
+
+def test_paper_warns_when_pairs_are_fewer_than_the_papers():
+    from shapebench.reports.report import paper_warnings
+
+    notes = paper_warnings("faust_r", 5)
+    assert notes[0].startswith("Warning: this run evaluated 5 pair(s)") and "190 pairs" in notes[0]
+    assert not paper_warnings("faust_r", 400)[0].startswith("Warning")
+    assert any("FAUST_r" in n for n in notes)
 
 
 def test_report_of_a_faust_like_dataset_has_the_paper_block(run_dir, tmp_path, monkeypatch):
@@ -295,13 +313,23 @@ def test_report_of_a_faust_like_dataset_has_the_paper_block(run_dir, tmp_path, m
     html = write_report([fake], tmp_path / "out").read_text()
     md = (tmp_path / "out" / "report.md").read_text()
     assert 'id="paper-faust_r"' in html and "Beside the paper (FAUST)" in md
-    for label, value, _, _ in PAPER_FIGURES["FAUST"]:
-        assert label in md and f"| {value:g} |" in md
-    paper = _md_table(md, "#### Beside the paper", "### faust_r")
+    paper = _md_table(md, "#### Beside the paper", "### faust_r").reset_index()
+    faust = [f for f in load_reference()["figures"] if f["dataset"] == "FAUST"]
+    # hks and rf are in the run: their figures are set beside them; no triplet_cnn here
+    hks = next(f for f in faust if f["method"] == "hks")
+    row = paper[paper["figure"] == hks["label"]].iloc[0]
+    assert row["series here"] == "hks" and row["paper (%)"] == f"{hks['value']:g}"
     scores = load_run(run_dir).scores
+    cmc = scores[(scores["metric"] == "cmc@50") & (scores["descriptor"] == "hks")
+                 & (scores["matcher"] == "-")]["value"].item()
+    assert row["here (%)"] == f"{100 * cmc:.1f}"
+    rf = next(f for f in faust if f["method"] == "rf")
     acc = scores[(scores["metric"] == "correct@0.3") & (scores["normalization"] == "geodesic_diameter")
-                 & (scores["matcher"] == "spectral")]["value"].max()
-    assert paper.iloc[0]["here (%)"] == f"{100 * acc:.1f}"
+                 & (scores["descriptor"] == "-") & (scores["matcher"] == "rf")]["value"].item()
+    assert paper[paper["figure"] == rf["label"]].iloc[0]["here (%)"] == f"{100 * acc:.1f}"
+    assert set(paper["series here"]) <= {"hks", "rf", "no triplet_cnn + spectral series in this run",
+                                         "no triplet_cnn series in this run"}
+    assert "**Warning: this run evaluated 2 pair(s) of faust_r" in md and 'class="warning"' in html
     assert "Protocol differences" in md
 
 
