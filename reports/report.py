@@ -19,7 +19,7 @@ import html
 import json
 import logging
 import re
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from importlib import resources
@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from shapebench.reports.stats import CI_NOTE
 from shapebench.results import RunResults, load_artifact, load_run
 
 logger = logging.getLogger(__name__)
@@ -46,42 +47,19 @@ MATCH_COLUMNS = (
     ("mean_error", "mean error", False, _GD, ""),
     ("sym_correct@0.25", "sym ≤0.25", True, _GD, "%"))
 
-# What the paper (Chen, Wang & Qin 2018) reports, for the datasets it used:
-# (label, value in %, which of our series it is compared with, our column).
-PaperRow = tuple[str, float, str, str]
-PAPER_FIGURES: dict[str, tuple[PaperRow, ...]] = {
-    "FAUST": (("accuracy at radius 0.3 (Table 1)", 87.2, "spectral", "≤0.3"),
-              ("learned descriptor CMC@50 (text, Fig. 6b)", 88.0, "learned", "CMC@50"),
-              ("HKS CMC@50 (text, Fig. 6b)", 26.0, "hks", "CMC@50")),
-    "SCAPE": (("accuracy at radius 0.3 (Table 1)", 89.6, "spectral", "≤0.3"),
-              ("learned descriptor CMC@50 (text, Fig. 6a: 'over 80%')", 80.0, "learned", "CMC@50"),
-              ("HKS CMC@50 (text, Fig. 6a: 'lower than 58%')", 58.0, "hks", "CMC@50")),
-    "TOSCA": (("accuracy at radius 0.3 (Table 1, human)", 88.25, "spectral", "≤0.3"),
-              ("learned CMC@50 (FAUST→TOSCA, Fig. 6c)", 86.0, "learned", "CMC@50"),
-              ("HKS CMC@50 (FAUST→TOSCA, Fig. 6c)", 58.0, "hks", "CMC@50")),
-}
-PROTOCOL_NOTES = (  # for every dataset the paper used; DATASET_NOTES adds per dataset
-    "The paper's CMC protocol is not fully specified; ours (exact) counts a hit when the "
-    "ground-truth vertex itself is among the k nearest target vertices, ties counted "
-    "pessimistically.",
-    "The paper's accuracy is the fraction of its 100 spectral-matching correspondences with "
-    "geodesic error below 0.3 on shapes scaled to unit geodesic diameter; ours is the same "
-    "fraction with errors divided by the target's geodesic diameter (column ≤0.3).",
-    "The paper's pairs, training split and descriptor settings may differ from this run's "
-    "(see the configuration above); the values are quoted from the text, not recomputed.",
-)
-DATASET_NOTES = {
-    "FAUST": ("FAUST here is usually FAUST_r (Ren et al. 2018, ~5K vertices, independently "
-              "remeshed); the paper used the original 6,890-vertex registrations with identical "
-              "connectivity.",),
-    "SCAPE": ("The paper quotes SCAPE's CMC@50 loosely ('over 80%', HKS 'lower than 58%'); the "
-              "values above are those bounds.",),
-    "TOSCA": ("TOSCA here is usually TOSCA_r (Ren et al. 2018, ~5K vertices, remeshed); the "
-              "paper's TOSCA CMC figures are for a descriptor trained on FAUST (transfer): compare "
-              "with a run whose TOSCA dataset has fit_on set to a FAUST dataset.",
-              "The paper's Table 1 TOSCA accuracy is for the human classes (david, michael, "
-              "victoria); ours is over every class of the evaluated pairs."),
-}
+REFERENCE = "chen2018.toml"  # the paper's published numbers (reports/references/)
+
+
+def load_reference(name: str = REFERENCE) -> dict[str, Any]:
+    """The published numbers and protocol notes of a paper, from ``references/<name>``."""
+    import tomllib
+
+    text = resources.files("shapebench.reports").joinpath("references", name).read_text(encoding="utf-8")
+    return tomllib.loads(text)
+
+
+RUN_STYLE_TEXT = {"-": "solid", "--": "dashed", ":": "dotted", "-.": "dash-dot",
+                  "(0, (5, 1, 1, 1))": "long dash-dot", "(0, (1, 3))": "sparse dots"}
 SECTIONS = (("runs", "Runs: configuration and machine"), ("summary", "Summary"),
             ("figures", "Figures"), ("timings", "Timings"), ("errors", "Errors"))
 
@@ -108,15 +86,58 @@ def run_names(paths: Sequence[Path]) -> list[str]:
     return out
 
 
+def _is_baseline_descriptor(name: str) -> bool:
+    """Whether a registered descriptor declares ``info.kind == "baseline"`` (an unknown or
+    unloadable one is not a baseline)."""
+    try:
+        from shapebench.descriptors.registry import get_descriptor_class
+
+        return get_descriptor_class(name, check_requirements=False).info.kind == "baseline"
+    except Exception:  # noqa: BLE001 - a plugin missing here only loses its dashes
+        return False
+
+
+def _param_text(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, default=str) if isinstance(value, (list, dict)) else str(value)
+
+
+def differing_params(specs: Mapping[str, Mapping[str, Any]]) -> dict[str, str]:
+    """``run -> "[k=60]"``: the parameters of one label that differ between runs.
+
+    ``specs`` maps a run to the label's spec in that run's configuration (``name`` and
+    ``params``). A run whose spec agrees with every other gets ``""``.
+    """
+    if len(specs) < 2:
+        return {run: "" for run in specs}
+    flat = {run: {"name": spec.get("name"), **{str(k): _param_text(v) for k, v in
+                                               (spec.get("params") or {}).items()}}
+            for run, spec in specs.items()}
+    keys = sorted(set().union(*flat.values()))
+    differ = [k for k in keys if len({f.get(k, "default") for f in flat.values()}) > 1]
+    out = {}
+    for run, f in flat.items():
+        parts = [f"{k}={f.get(k, 'default')}" for k in differ]
+        out[run] = f"[{','.join(parts)}]" if parts else ""
+    return out
+
+
 @dataclass
 class ReportInputs:
-    """The runs of a report, and what their configurations say about the series."""
+    """The runs of a report, and what their configurations say about the series.
+
+    With several runs, a descriptor, method or matcher label whose parameters differ
+    between the runs is shown with them (``wks[k=60]``; see :meth:`relabel`). Baselines
+    are the configurations' ``methods`` (correspondence baselines) and descriptors whose
+    class declares ``kind = "baseline"``.
+    """
 
     runs: list[tuple[str, RunResults]]
     baselines: set[str] = field(default_factory=set)
     matchers: dict[str, str] = field(default_factory=dict)
     descriptor_names: dict[str, str] = field(default_factory=dict)  # label -> registry name
     dataset_names: dict[str, str] = field(default_factory=dict)  # label -> loader name
+    labels: dict[tuple[str, str, str], str] = field(default_factory=dict)  # (run, column, label)
+    method_names: dict[str, str] = field(default_factory=dict)  # method label -> registry name
 
     @classmethod
     def load(cls, run_dirs: Sequence[str | Path]) -> ReportInputs:
@@ -125,25 +146,46 @@ class ReportInputs:
             raise ValueError("write_report: no run directory given")
         runs = list(zip(run_names(paths), (load_run(p) for p in paths), strict=True))
         out = cls(runs)
-        from shapebench.reports.figures import BASELINE_NAMES
-
-        out.baselines = set(BASELINE_NAMES)
-        for _, res in runs:
+        specs: dict[tuple[str, str], dict[str, Mapping]] = {}  # (column, label) -> run -> spec
+        kinds: dict[str, bool] = {}
+        for run_name, res in runs:
             cfg = res.meta.get("config") or {}
-            for spec in cfg.get("descriptors") or []:
-                label = spec.get("label") or spec.get("name")
-                out.descriptor_names[label] = spec.get("name", label)
-                if spec.get("name") in BASELINE_NAMES:
-                    out.baselines.add(label)
-            for spec in cfg.get("methods") or []:
-                label = spec.get("label") or spec.get("name")
-                if spec.get("name") in BASELINE_NAMES:
-                    out.baselines.add(label)
-            for spec in cfg.get("matchers") or []:
-                out.matchers[spec.get("label") or spec.get("name")] = spec.get("name")
+            for section, column in (("descriptors", "descriptor"), ("methods", "matcher"),
+                                    ("matchers", "matcher")):
+                for spec in cfg.get(section) or []:
+                    label = spec.get("label") or spec.get("name")
+                    specs.setdefault((column, label), {})[run_name] = spec
+                    if section == "descriptors":
+                        out.descriptor_names[label] = spec.get("name", label)
+                        name = str(spec.get("name", label))
+                        if name not in kinds:
+                            kinds[name] = _is_baseline_descriptor(name)
+                        if kinds[name]:
+                            out.baselines.add(label)
+                    elif section == "methods":
+                        out.baselines.add(label)
+                        out.method_names[label] = spec.get("name", label)
+                    else:
+                        out.matchers[label] = spec.get("name")
             for spec in cfg.get("datasets") or []:
                 out.dataset_names[spec.get("label") or spec.get("name")] = spec.get("name", "")
+        if len(runs) > 1:
+            for (column, label), by_run in specs.items():
+                for run_name, suffix in differing_params(by_run).items():
+                    if suffix:
+                        out.labels[(run_name, column, label)] = f"{label}{suffix}"
         return out
+
+    def relabel(self, frame: pd.DataFrame, run_name: str) -> pd.DataFrame:
+        """``frame`` with its descriptor/matcher labels carrying the differing parameters."""
+        if not self.labels or frame.empty:
+            return frame
+        frame = frame.copy()
+        for column in ("descriptor", "matcher"):
+            if column in frame:
+                frame[column] = frame[column].map(
+                    lambda v, c=column: self.labels.get((run_name, c, v), v))
+        return frame
 
     @property
     def several(self) -> bool:
@@ -155,7 +197,7 @@ class ReportInputs:
         for name in ("scores", "curves", "timings", "errors", "pairs"):
             frames = []
             for run_name, results in self.runs:
-                frame = getattr(results, name).copy()
+                frame = self.relabel(getattr(results, name).copy(), run_name)
                 frame["run"] = run_name if self.several else ""
                 frames.append(frame)
             out[name] = pd.concat(frames, ignore_index=True)
@@ -175,20 +217,67 @@ def summary_table(scores: pd.DataFrame, dataset: str, columns: tuple, kind: str)
     normalization (the mean if a series somehow has several).
     """
     from shapebench.reports.figures import series_name
+    from shapebench.reports.stats import seed_spread
 
     frame = scores[scores["dataset"] == dataset]
     frame = frame[frame["matcher"] == "-"] if kind == "descriptor" else frame[frame["matcher"] != "-"]
-    cells: dict[str, dict[str, list[float]]] = {}
+    cells: dict[str, dict[str, dict[Any, list[float]]]] = {}
     for metric, label, _, normalization, _ in columns:
         sub = frame[frame["metric"] == metric]
         if normalization is not None and "normalization" in sub:
             sub = sub[sub["normalization"].fillna("") == normalization]
         for _, row in sub.iterrows():
-            cells.setdefault(series_name(row), {}).setdefault(label, []).append(float(row["value"]))
-    table = pd.DataFrame.from_dict({s: {k: float(np.mean(v)) for k, v in d.items()}
-                                    for s, d in cells.items()}, orient="index")
+            seed = row.get("seed") if "seed" in row and not pd.isna(row.get("seed")) else None
+            (cells.setdefault(series_name(row), {}).setdefault(label, {})
+             .setdefault(seed, []).append(float(row["value"])))
+    spread = {(s, k): seed_spread(v) for s, d in cells.items() for k, v in d.items()}
+    table = pd.DataFrame.from_dict({s: {k: spread[(s, k)][0] for k in d} for s, d in cells.items()},
+                                   orient="index")
     ordered = [label for _, label, *_ in columns if label in table.columns]
-    return table[ordered].sort_index() if len(table) else table
+    table = table[ordered].sort_index() if len(table) else table
+    # mean +- std over seeds, where a series has several (learned descriptors)
+    table.attrs["seeds"] = {key: (std, n) for key, (_, std, n) in spread.items() if n > 1}
+    return table
+
+
+def attach_cis(table: pd.DataFrame, pairs: pd.DataFrame, dataset: str, columns: tuple, kind: str
+               ) -> pd.DataFrame:
+    """Store the bootstrap CIs over pairs of ``table``'s cells in ``table.attrs["ci"]``."""
+    from shapebench.reports.figures import series_name
+    from shapebench.reports.stats import pair_cis, pair_metric
+
+    frame = pairs[pairs["dataset"] == dataset]
+    frame = frame[frame["matcher"] == "-"] if kind == "descriptor" else frame[frame["matcher"] != "-"]
+    metrics = {label: pair_metric(metric, normalization) for metric, label, _, normalization, _ in columns}
+    table.attrs["ci"] = pair_cis(frame, metrics, series_name)
+    return table
+
+
+def pairs_table(pairs: pd.DataFrame, dataset: str, kind: str) -> pd.DataFrame:
+    """Per-pair values of one dataset, one row per series and pair, worst pair first.
+
+    Matching rows are sorted by mean geodesic error (descending), descriptor rows by
+    CMC (ascending); the columns are the stored per-pair metrics.
+    """
+    from shapebench.reports.figures import series_name
+
+    frame = pairs[pairs["dataset"] == dataset]
+    frame = frame[frame["matcher"] == "-"] if kind == "descriptor" else frame[frame["matcher"] != "-"]
+    if frame.empty:
+        return pd.DataFrame()
+    frame = frame.assign(series=frame.apply(series_name, axis=1))
+    wide = frame.pivot_table(index=["series", "source", "target"], columns="metric", values="value",
+                             aggfunc="mean").reset_index()
+    wide.columns.name = None
+    metrics = [c for c in wide.columns if c not in ("series", "source", "target")]
+    errors = sorted(c for c in metrics if c.startswith("mean_error"))
+    hits = sorted((c for c in metrics if c.startswith(("cmc@", "correct@"))),
+                  key=lambda c: (not c.startswith("cmc@10"), c))
+    if errors:
+        wide = wide.sort_values(errors[0], ascending=False, kind="stable")
+    elif hits:
+        wide = wide.sort_values(hits[0], ascending=True, kind="stable")
+    return wide.reset_index(drop=True)
 
 
 def _best(table: pd.DataFrame, columns: tuple) -> dict[str, float]:
@@ -216,16 +305,30 @@ def _header(label: str, columns: tuple) -> str:
     return label
 
 
+def _spread_text(value: float, unit: str) -> str:
+    return f"{100 * value:.1f}" if unit == "%" else f"{value:.3f}"
+
+
 def _table_cells(table: pd.DataFrame, columns: tuple, bold: Callable[[str], str],
                  is_baseline: Callable[[str], bool]) -> list[tuple[str, list[str]]]:
+    """Cell texts: ``value [± std over seeds] [low, high]`` (bootstrap CI over pairs),
+    the best value of a column in bold."""
     best, units = _best(table, columns), _units(columns)
+    cis, seeds = table.attrs.get("ci", {}), table.attrs.get("seeds", {})
     rows = []
     for name, row in table.iterrows():
         cells = []
         for col in table.columns:
-            text = _fmt(row[col], units.get(col, ""))
+            unit = units.get(col, "")
+            text = _fmt(row[col], unit)
             if col in best and not pd.isna(row[col]) and np.isclose(row[col], best[col]):
                 text = bold(text)
+            if (name, col) in seeds and not pd.isna(row[col]):
+                std, n = seeds[(name, col)]
+                text += f" ± {_spread_text(std, unit)} ({n} seeds)"
+            low, high, _ = cis.get((name, col), (np.nan, np.nan, 0))
+            if not pd.isna(row[col]) and not pd.isna(low):
+                text += f" [{_spread_text(low, unit)}, {_spread_text(high, unit)}]"
             cells.append(text)
         rows.append((f"{name} †" if is_baseline(str(name)) else str(name), cells))
     return rows
@@ -274,45 +377,67 @@ def frame_markdown(frame: pd.DataFrame) -> str:
 
 
 def paper_comparison(dataset: str, descriptor_table: pd.DataFrame, match_table: pd.DataFrame,
-                     learned: Iterable[str] = (), descriptor_names: Mapping[str, str] | None = None,
-                     matcher_names: Mapping[str, str] | None = None) -> pd.DataFrame | None:
-    """The paper's published figures beside the best comparable series here.
+                     descriptor_names: Mapping[str, str] | None = None,
+                     matcher_names: Mapping[str, str] | None = None,
+                     reference: Mapping[str, Any] | None = None) -> pd.DataFrame | None:
+    """The paper's published figures, each beside the rows of the paper's own method.
 
-    Returns ``None`` when the dataset is not one the paper used. Columns: ``figure``,
-    ``paper (%)``, ``here (%)``, ``series here`` (which of our series gives the value).
+    A figure (see ``references/chen2018.toml``) names a ``method`` (registry name:
+    ``triplet_cnn``, ``hks``, ``rf``) and optionally a ``matcher``; it is set beside every
+    series here whose descriptor (or method) has that registry name and whose matcher
+    matches, one row each (e.g. both triplet_cnn recipes), and nowhere else.
+    ``descriptor_names``/``matcher_names`` map labels to registry names (default: the
+    label itself). Returns ``None`` when the dataset is not one the paper used; columns:
+    ``figure``, ``paper (%)``, ``here (%)``, ``series here``.
     """
+    from shapebench.reports.figures import _base, matcher_of
+
     key = paper_key(dataset)
-    if key is None:
+    reference = reference if reference is not None else load_reference()
+    if key is None or key not in reference.get("datasets", {}):
         return None
-    learned = set(learned)
     names = dict(descriptor_names or {})
     matchers = dict(matcher_names or {})
 
-    def descriptor_of(series: str) -> str:
-        return series.split(": ", 1)[-1].split(" + ")[0]
-
-    def matcher_of(series: str) -> str:
-        part = series.split(": ", 1)[-1]
-        return part.split(" + ", 1)[1] if " + " in part else ""
+    def registry(label: str, mapping: Mapping[str, str]) -> str:
+        return str(mapping.get(label, label))
 
     rows = []
-    for label, paper_value, which, column in PAPER_FIGURES[key]:
-        table = match_table if column == "≤0.3" else descriptor_table
-        if which == "spectral":
-            pick = [s for s in table.index if matchers.get(matcher_of(s), matcher_of(s)) == "spectral"]
-        elif which == "learned":
-            pick = [s for s in table.index if descriptor_of(s) in learned]
-        else:
-            pick = [s for s in table.index if names.get(descriptor_of(s), descriptor_of(s)) == which]
-        values = table.loc[pick, column].dropna() if column in table and pick else pd.Series(dtype=float)
-        if len(values):
-            best = values.idxmax()
-            rows.append({"figure": label, "paper (%)": paper_value, "here (%)": 100 * values[best],
-                         "series here": best})
-        else:
-            rows.append({"figure": label, "paper (%)": paper_value, "here (%)": np.nan,
-                         "series here": f"no {which} series in this run"})
+    for fig in (f for f in reference.get("figures", []) if f["dataset"] == key):
+        column = fig["column"]
+        table = match_table if column in {c[1] for c in MATCH_COLUMNS} else descriptor_table
+        picks = []
+        for series in table.index:
+            matcher = matcher_of(series)
+            if matcher:  # "descriptor + matcher"
+                ok = registry(_base(series), names) == fig["method"] and (
+                    "matcher" not in fig or registry(_base(matcher), matchers) == fig["matcher"])
+            else:  # a descriptor alone, or a method (rf, cn) in the correspondence table
+                own = matchers if table is match_table else names
+                ok = registry(_base(series), own) == fig["method"] and "matcher" not in fig
+            if ok and column in table and not pd.isna(table.loc[series, column]):
+                picks.append(series)
+        for series in picks:
+            rows.append({"figure": fig["label"], "paper (%)": float(fig["value"]),
+                         "here (%)": 100 * float(table.loc[series, column]), "series here": series})
+        if not picks:
+            what = fig["method"] + (f" + {fig['matcher']}" if "matcher" in fig else "")
+            rows.append({"figure": fig["label"], "paper (%)": float(fig["value"]), "here (%)": np.nan,
+                         "series here": f"no {what} series in this run"})
     return pd.DataFrame(rows)
+
+
+def paper_warnings(dataset: str, n_pairs: int, reference: Mapping[str, Any] | None = None) -> list[str]:
+    """Why the run's numbers are not the paper's: fewer pairs, other protocol and data."""
+    reference = reference if reference is not None else load_reference()
+    info = reference.get("datasets", {}).get(paper_key(dataset) or "", {})
+    out = []
+    if info and n_pairs < int(info.get("pairs", 0)):
+        out.append(f"Warning: this run evaluated {n_pairs} pair(s) of {dataset}; the paper's test set "
+                   f"has {info['test_shapes']} shapes, i.e. {info['pairs']} pairs (the paper does "
+                   "not list its pairs). Differences smaller than the confidence intervals in the "
+                   "tables above say nothing.")
+    return out + list(reference.get("protocol_notes", [])) + list(info.get("notes", []))
 
 
 # -- figures -----------------------------------------------------------------------------
@@ -332,7 +457,8 @@ def _img_tag(fig: Figure) -> str:
 def _md_img(fig: Figure, fig_dir: Path) -> str:
     rel = fig.path.relative_to(fig_dir).as_posix()
     alt = fig.caption.split(":")[0].replace("[", "(").replace("]", ")")
-    return f"\n![{alt}](figures/{rel})\n\n_{fig.caption}_ (SVG: `figures/{rel[:-4]}.svg`)\n"
+    svg = f" (SVG: `figures/{rel[:-4]}.svg`)" if fig.path.with_suffix(".svg").is_file() else ""
+    return f"\n![{alt}](figures/{rel})\n\n_{fig.caption}_{svg}\n"
 
 
 def _slug(text: str) -> str:
@@ -340,18 +466,39 @@ def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9.-]+", "_", text).strip("_") or "x"
 
 
+def pair_rank(pairs: pd.DataFrame, cell_id: str, art: Mapping[str, Any]) -> str:
+    """Where the pair stored in a matches artifact ranks among its cell's pairs, by mean
+    geodesic error (÷ geodesic diameter): "best", "median", "worst" or "rank r of n"."""
+    source, target = str(art.get("source_name", "")), str(art.get("target_name", ""))
+    cell = pairs[(pairs["cell_id"] == cell_id) & (pairs["metric"] == "mean_error/geodesic_diameter")]
+    cell = cell.sort_values("value", kind="stable").reset_index(drop=True)
+    hit = cell.index[(cell["source"] == source) & (cell["target"] == target)]
+    if not len(hit):
+        return "the stored pair"
+    r, n = int(hit[0]) + 1, len(cell)
+    word = ("best" if r == 1 else "worst" if r == n else "median" if r == (n + 1) // 2 else "")
+    label = f"rank {r} of {n} by mean error"
+    return f"the stored pair ({word}, {label})" if word else f"the stored pair ({label})"
+
+
 def _artifact_figures(inputs: ReportInputs, fig_dir: Path, palette: Any,
-                      max_matches: int = 8) -> dict[str, list[Figure]]:
+                      max_matches: int = 40) -> dict[str, list[Figure]]:
     """Similarity-map and matches figures per dataset, from the cells' npz artifacts.
 
-    Matches are drawn for the spectral-matching cells (the paper's 100 correspondences);
-    a dataset without any gets its other matcher and method cells instead.
+    Matches are drawn for every matcher and method cell (up to ``max_matches`` per run
+    and dataset); the caption says where the stored pair ranks among the cell's pairs.
     """
-    from shapebench.reports.figures import matches_figure, series_name, similarity_figure
+    from shapebench.reports.figures import (
+        SIMILARITY_PERCENTILE,
+        matches_figure,
+        series_name,
+        similarity_figure,
+    )
 
     out: dict[str, list[Figure]] = {}
     for run_name, results in inputs.runs:
-        scores = results.scores
+        scores = inputs.relabel(results.scores, run_name)
+        run_pairs = inputs.relabel(results.pairs, run_name)
         if scores.empty:
             continue
         cells = scores.drop_duplicates("cell_id")[["cell_id", "dataset", "descriptor", "matcher"]]
@@ -372,13 +519,13 @@ def _artifact_figures(inputs: ReportInputs, fig_dir: Path, palette: Any,
                 if path is not None:
                     out.setdefault(dataset, []).append(Figure(path, (
                         f"Similarity maps on {dataset}{where}: distance in descriptor space to the "
-                        "reference point (yellow dot; on other shapes its ground-truth match), from 0 "
-                        "(blue) to the median distance on the reference shape (red, saturated "
-                        "beyond); two opposite views of each shape. The paper's Fig. 5.")))
-            matched = group[group["matcher"] != "-"]
-            spectral = matched[matched["matcher"].map(lambda m: inputs.matchers.get(m, m)) == "spectral"]
-            drawn = spectral if len(spectral) else matched
-            for _, row in drawn.sort_values(["descriptor", "matcher"]).head(max_matches).iterrows():
+                        "reference point (yellow dot; on other shapes its ground-truth match, drawn "
+                        "only where that vertex is visible), from 0 (blue) to the "
+                        f"{SIMILARITY_PERCENTILE:g}th percentile of the row's distances (red, "
+                        "saturated beyond; the value is on each row's colourbar); front and back "
+                        "view of each shape. The paper's Fig. 5.")))
+            matched = group[group["matcher"] != "-"]  # every matcher and method
+            for _, row in matched.sort_values(["descriptor", "matcher"]).head(max_matches).iterrows():
                 art = load_artifact(results.path, row["cell_id"], "matches")
                 if art is None:
                     continue
@@ -390,10 +537,12 @@ def _artifact_figures(inputs: ReportInputs, fig_dir: Path, palette: Any,
                                       threshold=threshold, dataset=view)
                 if path is None:
                     continue
+                rank = pair_rank(run_pairs, row["cell_id"], art)
                 out.setdefault(dataset, []).append(Figure(path, (
-                    f"Matches of {name} on {dataset}, first evaluated pair: green when the geodesic "
-                    f"error is below {threshold:g} of the target's geodesic diameter, red otherwise; "
-                    "faint lines end at points hidden in this view. The paper's Fig. 9.")))
+                    f"Matches of {name} on {dataset}, {rank}: source and target in the same "
+                    f"view; green when the geodesic error is below {threshold:g} of the target's "
+                    "geodesic diameter, red otherwise; hollow circles and dashed lines: endpoints "
+                    "hidden in this view. The paper's Fig. 9.")))
     return out
 
 
@@ -404,15 +553,22 @@ def _template(name: str) -> Template:
 
 
 def _flatten(prefix: str, value: Any, out: dict[str, str]) -> None:
+    """Leaves of a configuration by key path: ``descriptors[wks].params.k`` (list items
+    that are tables are keyed by their ``label``, else ``name``, else position)."""
     if isinstance(value, Mapping):
         for k, v in value.items():
             _flatten(f"{prefix}.{k}" if prefix else str(k), v, out)
+    elif isinstance(value, list) and value and all(isinstance(v, Mapping) for v in value):
+        for i, item in enumerate(value):
+            key = item.get("label") or item.get("name") or i
+            _flatten(f"{prefix}[{key}]", item, out)
     else:
         out[prefix] = json.dumps(value, default=str, sort_keys=True)
 
 
 def config_differences(inputs: ReportInputs) -> pd.DataFrame:
-    """Configuration entries that differ between the runs (one column per run)."""
+    """Configuration entries that differ between the runs: one row per key path, one
+    column per run ("–" where a run lacks that entry)."""
     flat = []
     for _, res in inputs.runs:
         out: dict[str, str] = {}
@@ -421,6 +577,38 @@ def config_differences(inputs: ReportInputs) -> pd.DataFrame:
     keys = sorted(set().union(*flat))
     rows = [{"setting": k, **{name: f.get(k, "–") for (name, _), f in zip(inputs.runs, flat, strict=True)}}
             for k in keys if len({f.get(k) for f in flat}) > 1]
+    return pd.DataFrame(rows)
+
+
+def leaderboard(tables: Mapping[str, pd.DataFrame], columns: tuple) -> pd.DataFrame:
+    """The best value of each series over all runs, per metric, with the run that gave it.
+
+    ``tables`` maps a dataset to its summary table (series ``"run: label + matcher"``).
+    Series of different runs that differ only in their parameters (``wks[k=30]``,
+    ``wks[k=60]``) are one row. Columns: dataset, series, then one per metric with text
+    ``"82.3 (b: wks[k=60])"``.
+    """
+    from shapebench.reports.figures import _base, matcher_of
+
+    units = _units(columns)
+    higher = {label: h for _, label, h, *_ in columns}
+    rows = []
+    for dataset, table in tables.items():
+        if table.empty:
+            continue
+        keys = {name: _base(name) + (" + " + _base(matcher_of(name)) if matcher_of(name) else "")
+                for name in table.index}
+        for key in sorted(set(keys.values())):
+            sub = table.loc[[n for n, k in keys.items() if k == key]]
+            row: dict[str, Any] = {"dataset": dataset, "series": key}
+            for col in table.columns:
+                values = sub[col].dropna()
+                if not len(values):
+                    row[col] = "–"
+                    continue
+                best = values.idxmax() if higher.get(col, True) else values.idxmin()
+                row[col] = f"{_fmt(values[best], units.get(col, ''))} ({best.split(' + ')[0]})"
+            rows.append(row)
     return pd.DataFrame(rows)
 
 
@@ -451,6 +639,13 @@ class _Doc:
         attr = f' class="{cls}"' if cls else ""
         self.html.append(f"<p{attr}>{html.escape(text)}</p>")
         self.md.append(f"{text}\n\n")
+
+    def details(self, summary: str, frame: pd.DataFrame) -> None:
+        """A table folded away (``<details>``) in both documents."""
+        self.html.append(f'<details class="pairs"><summary>{html.escape(summary)}</summary>'
+                         f"{frame_html(frame)}</details>")
+        self.md.append(f"<details><summary>{summary}</summary>\n\n{frame_markdown(frame)}\n"
+                       "</details>\n\n")
 
     def frame(self, frame: pd.DataFrame, text: bool = False) -> None:
         self.html.append(frame_html(frame, text))
@@ -493,7 +688,8 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
                                                               "pairs"))
     names = [series_name(r) for frame in (scores, curves, timings) for _, r in
              frame.drop_duplicates(["descriptor", "matcher", "run"]).iterrows()]
-    palette = Palette(names, baselines=inputs.baselines, matchers=inputs.matchers)
+    palette = Palette(names, baselines=inputs.baselines, matchers=inputs.matchers,
+                      runs=[n for n, _ in inputs.runs] if inputs.several else ())
     baseline = lambda name: is_baseline(name, inputs.baselines)  # noqa: E731
     datasets = sorted(set(scores["dataset"].dropna()) | set(curves["dataset"].dropna()))
 
@@ -509,19 +705,23 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
             ("geodesic_error", "sqrt_area", "Correspondence quality with errors ÷ √area of the target."),
             ("geodesic_error_sym", _GD, "Symmetry-aware correspondence quality (the better of the map "
                                         "and its left-right flip per pair), ÷ geodesic diameter.")):
-        path = curve_figure(curves, curve, fig_dir, palette, normalization=normalization)
+        path = curve_figure(curves, curve, fig_dir, palette, normalization=normalization,
+                            pairs=pairs)
         if path:
-            curve_figs.append(Figure(path, caption + " One panel per dataset; baselines dashed; "
-                                     "markers: matcher (none: nn, ●: spectral, ■: zoomout)."
-                                     if curve.startswith("geodesic") else
-                                     caption + " One panel per dataset; baselines dashed."))
+            if curve in ("cmc", "geodesic_error"):
+                caption += (" Error bars: 95% bootstrap CI over pairs where per-pair values are "
+                            "stored (CMC@1/10/50, ≤0.25).")
+            styles = (" Colour: descriptor; line style: run (" + ", ".join(
+                f"{RUN_STYLE_TEXT.get(str(st), 'custom')}: {r}" for r, st in palette.runs.items())
+                + "); baselines thinner." if palette.runs else " Baselines dashed.")
+            markers = (f" Markers: matcher ({palette.marker_legend()})."
+                       if curve.startswith("geodesic") and palette.markers else "")
+            curve_figs.append(Figure(path, caption + " One panel per dataset." + styles + markers))
     per_dataset = _artifact_figures(inputs, fig_dir, palette)
     fits: list[tuple[str, dict]] = []
-    learned: set[str] = set()
     for run_name, res in inputs.runs:
         for label, info in load_fits(res.path):
             fits.append((f"{run_name}: {label}" if inputs.several else label, info))
-            learned.add(str(info.get("descriptor")))
     fit_colours = {name: palette.colour((f"{name.split(': ')[0]}: " if inputs.several else "")
                                         + str(info.get("descriptor"))) for name, info in fits}
     conv = convergence_figure(fits, fig_dir, colours=fit_colours) if fits else None
@@ -555,7 +755,9 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
              "EER and mean error as fractions. Best per column in bold; ↑ higher is better, ↓ lower "
              "is better; † marks baselines. Correspondence columns: % of matches within that "
              "geodesic error, errors divided by the target's geodesic diameter; 'sym' is "
-             "symmetry-aware.", "note")
+             "symmetry-aware. " + CI_NOTE.replace("'–' where", "No bracket where")
+             + " Where a series has several seeds, ± is the standard deviation over seeds.", "note")
+    all_tables: dict[str, dict[str, pd.DataFrame]] = {"descriptor": {}, "match": {}}
     for dataset in datasets:
         sub = scores[scores["dataset"] == dataset]
         solvers = sorted({s for v in sub.get("geodesic_solver", pd.Series(dtype=str)).dropna()
@@ -564,25 +766,50 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
         doc.heading(3, dataset, f"summary-{_slug(dataset)}")
         doc.para(f"{len(n_pairs)} evaluated pair(s); geodesic solver: {', '.join(solvers) or 'n/a'}.",
                  "note")
-        dtab = summary_table(scores, dataset, DESCRIPTOR_COLUMNS, "descriptor")
-        mtab = summary_table(scores, dataset, MATCH_COLUMNS, "match")
-        doc.heading(4, "Descriptors")
-        doc.html.append(table_html(dtab, DESCRIPTOR_COLUMNS, baseline))
-        doc.md.append(table_markdown(dtab, DESCRIPTOR_COLUMNS, baseline) + "\n")
-        doc.heading(4, "Correspondence")
-        doc.html.append(table_html(mtab, MATCH_COLUMNS, baseline))
-        doc.md.append(table_markdown(mtab, MATCH_COLUMNS, baseline) + "\n")
-        paper = paper_comparison(dataset, dtab, mtab, learned, inputs.descriptor_names, inputs.matchers)
+        dtab = attach_cis(summary_table(scores, dataset, DESCRIPTOR_COLUMNS, "descriptor"), pairs,
+                          dataset, DESCRIPTOR_COLUMNS, "descriptor")
+        mtab = attach_cis(summary_table(scores, dataset, MATCH_COLUMNS, "match"), pairs, dataset,
+                          MATCH_COLUMNS, "match")
+        for heading, tab, columns, kind in (("Descriptors", dtab, DESCRIPTOR_COLUMNS, "descriptor"),
+                                            ("Correspondence", mtab, MATCH_COLUMNS, "match")):
+            doc.heading(4, heading)
+            doc.html.append(table_html(tab, columns, baseline))
+            doc.md.append(table_markdown(tab, columns, baseline) + "\n")
+            per_pair = pairs_table(pairs, dataset, kind)
+            if len(per_pair):
+                doc.details(f"per-pair values ({heading.lower()}, {dataset}): {len(per_pair)} rows, "
+                            "worst pair first", per_pair.round(4))
+        all_tables["descriptor"][dataset], all_tables["match"][dataset] = dtab, mtab
+        paper = paper_comparison(dataset, dtab, mtab, inputs.descriptor_names,
+                                 {**inputs.matchers, **inputs.method_names})
         if paper is not None:
             doc.heading(4, f"Beside the paper ({paper_key(dataset)})", f"paper-{_slug(dataset)}")
+            doc.para("The paper's numbers (from shapebench/reports/references/chen2018.toml) set "
+                     "only beside the rows of the paper's method (triplet_cnn, each recipe) and its "
+                     "baselines HKS and RF.", "note")
             shown = paper.assign(**{"paper (%)": paper["paper (%)"].map(lambda v: f"{v:g}"),
                                     "here (%)": paper["here (%)"].map(
                                         lambda v: "–" if pd.isna(v) else f"{v:.1f}")})
             doc.frame(shown, text=True)
-            notes = PROTOCOL_NOTES + DATASET_NOTES.get(paper_key(dataset) or "", ())
+            notes = paper_warnings(dataset, len(n_pairs))
             doc.para("Protocol differences:")
-            doc.html.append("<ul>" + "".join(f"<li>{html.escape(n)}</li>" for n in notes) + "</ul>")
-            doc.md.append("".join(f"- {n}\n" for n in notes) + "\n")
+            doc.html.append("<ul>" + "".join(
+                (f'<li class="warning">{html.escape(n)}</li>' if n.startswith("Warning") else
+                 f"<li>{html.escape(n)}</li>") for n in notes) + "</ul>")
+            doc.md.append("".join(f"- {'**' + n + '**' if n.startswith('Warning') else n}\n"
+                                  for n in notes) + "\n")
+
+    if inputs.several:
+        doc.heading(3, "Leaderboard across the runs", "leaderboard")
+        doc.para("Best value of each descriptor (and matcher) over all runs, per dataset and "
+                 "metric, with the run and parameters that gave it.", "note")
+        for kind, columns, heading in (("descriptor", DESCRIPTOR_COLUMNS, "Descriptors"),
+                                       ("match", MATCH_COLUMNS, "Correspondence")):
+            board = leaderboard(all_tables[kind], columns)
+            if len(board):
+                doc.heading(4, heading)
+                doc.frame(board.rename(columns={c: _header(c, columns) for c in board.columns}),
+                          text=True)
 
     doc.heading(2, SECTIONS[2][1], "figures")
     doc.heading(3, "Curves")

@@ -8,6 +8,7 @@ never recomputes them; the paper block for FAUST-like datasets; it renders in Ch
 
 from __future__ import annotations
 
+import json
 import re
 import shutil
 import subprocess
@@ -24,7 +25,7 @@ from shapebench.reports import figures as figures_mod
 from shapebench.reports.report import (
     DESCRIPTOR_COLUMNS,
     MATCH_COLUMNS,
-    PAPER_FIGURES,
+    load_reference,
     paper_comparison,
     run_names,
     summary_table,
@@ -54,8 +55,12 @@ params = { n_classes = 40, n_estimators = 4 }
 """
 
 EXPECTED_FIGURES = ("cmc", "roc", "geodesic_error_geodesic_diameter", "geodesic_error_sqrt_area",
-                    "geodesic_error_sym_geodesic_diameter", "timings", "similarity/similarity_synthetic",
-                    "matches/matches_synthetic_hks_spectral", "matches/matches_synthetic_xyz_spectral")
+                    "geodesic_error_sym_geodesic_diameter", "timings")
+# mesh figures are PNG only (their meshes would be rasterized in an SVG anyway); one matches
+# figure per matcher and method cell
+MESH_FIGURES = ("similarity/similarity_synthetic", "matches/matches_synthetic_hks_spectral",
+                "matches/matches_synthetic_xyz_spectral", "matches/matches_synthetic_hks_nn",
+                "matches/matches_synthetic_xyz_nn", "matches/matches_synthetic_rf")
 
 
 @pytest.fixture(scope="module")
@@ -85,6 +90,16 @@ def _check_png(path: Path) -> None:
     assert pixels.std() > 5, f"{path.name} looks blank"
 
 
+def _point(cell: str) -> str:
+    """The point estimate of a summary cell ``**82.3** ± 1.0 (2 seeds) [78.1, 86.0]``."""
+    return cell.split(" [")[0].split(" ±")[0].strip("*")
+
+
+def _interval(cell: str) -> tuple[float, float] | None:
+    m = re.search(r"\[([-0-9.]+), ([-0-9.]+)\]$", cell)
+    return (float(m.group(1)), float(m.group(2))) if m else None
+
+
 def _md_table(md: str, heading: str, after: str) -> pd.DataFrame:
     """The pipe table under ``heading`` that follows ``after`` in the Markdown report."""
     start = md.index(after)
@@ -112,6 +127,8 @@ def test_every_figure_exists_and_is_a_valid_image(report_dir):
         assert png.is_file() and svg.is_file(), stem
         _check_png(png)
         assert ET.parse(svg).getroot().tag.endswith("svg")
+    for stem in MESH_FIGURES:
+        _check_png(fig_dir / f"{stem}.png")
     # every PNG is embedded once in the HTML and linked from the Markdown
     pngs = sorted(fig_dir.rglob("*.png"))
     html = (report_dir / "report.html").read_text()
@@ -157,7 +174,7 @@ def test_summary_tables_equal_the_parquet_scores(run_dir, report_dir):
                 values[series] = row["value"]
                 name = next(i for i in table.index if i.rstrip(" †") == series)
                 expected = f"{100 * row['value']:.1f}" if unit == "%" else f"{row['value']:.3f}"
-                assert table.loc[name, header].strip("*") == expected, (metric, series)
+                assert _point(table.loc[name, header]) == expected, (metric, series)
                 n_checked += 1
             best = max(values.values()) if higher else min(values.values())
             for series, value in values.items():
@@ -175,7 +192,7 @@ def test_summary_tables_equal_the_parquet_scores(run_dir, report_dir):
 
 
 def test_baselines_dashed_and_colours_follow_the_descriptor():
-    palette = figures_mod.Palette(["hks", "hks + nn", "xyz + spectral", "rf"])
+    palette = figures_mod.Palette(["hks", "hks + nn", "xyz + spectral", "rf"], baselines={"xyz", "rf"})
     assert palette.style("hks")["linestyle"] == "-"
     assert palette.style("xyz + spectral")["linestyle"] == "--"
     assert palette.style("rf")["linestyle"] == "--"
@@ -195,6 +212,10 @@ def test_two_runs_side_by_side_read_results_only(run_dir, tmp_path, monkeypatch)
     hit = (scores["descriptor"] == "hks") & (scores["matcher"] == "-") & (scores["metric"] == "cmc@1")
     scores.loc[hit, "value"] = 0.987
     scores.to_parquet(variant / "scores.parquet", index=False)
+    # the variant ran hks with another parameter: its series say so
+    meta = json.loads((variant / "run.json").read_text())
+    next(d for d in meta["config"]["descriptors"] if d["label"] == "hks")["params"] = {"k": 50}
+    (variant / "run.json").write_text(json.dumps(meta))
 
     def forbidden(*args, **kwargs):
         raise AssertionError("the report recomputed something")
@@ -217,15 +238,18 @@ def test_two_runs_side_by_side_read_results_only(run_dir, tmp_path, monkeypatch)
     assert main(["report", str(base), str(variant), "--out", str(out), "--title", "two runs"]) == 0
     md = (out / "report.md").read_text()
     table = _md_table(md, "#### Descriptors", "### synthetic")
-    assert {"base: hks", "variant: hks", "base: xyz †", "variant: xyz †"} <= set(table.index)
-    assert table.loc["variant: hks", "CMC@1 (%) ↑"] == "**98.7**"
-    assert table.loc["base: hks", "CMC@1 (%) ↑"] != table.loc["variant: hks", "CMC@1 (%) ↑"]
+    assert {"base: hks[k=default]", "variant: hks[k=50]", "base: xyz †", "variant: xyz †"} <= set(table.index)
+    assert _point(table.loc["variant: hks[k=50]", "CMC@1 (%) ↑"]) == "98.7"
+    assert table.loc["variant: hks[k=50]", "CMC@1 (%) ↑"].startswith("**98.7**")
+    assert table.loc["base: hks[k=default]", "CMC@1 (%) ↑"] != table.loc["variant: hks[k=50]", "CMC@1 (%) ↑"]
     assert "Configuration differences between the runs" in md
+    assert "| descriptors[hks].params.k | – | 50 |" in md  # one row per differing key path
+    assert "| synthetic | hks | 98.7 (variant: hks[k=50]) |" in md[md.index("Leaderboard across"):]
     for stem in ("similarity/base_similarity_synthetic", "similarity/variant_similarity_synthetic",
-                 "matches/variant_matches_synthetic_hks_spectral"):
+                 "matches/variant_matches_synthetic_hks_k_50_spectral"):
         _check_png(out / "figures" / f"{stem}.png")
     html = (out / "report.html").read_text()
-    assert "<title>two runs</title>" in html and "variant: hks + spectral" in html
+    assert "<title>two runs</title>" in html and "variant: hks[k=50] + spectral" in html
 
 
 def test_report_command_rejects_a_non_run_directory(tmp_path, capsys):
@@ -240,21 +264,39 @@ def test_run_names_are_unique(tmp_path):
 
 
 # -- the paper block ---------------------------------------------------------------------------
-def test_paper_comparison_picks_comparable_series():
-    dtab = pd.DataFrame({"CMC@50": [0.30, 0.91, 0.99]}, index=["hks", "osd", "xyz"])
-    mtab = pd.DataFrame({"≤0.3": [0.70, 0.85, 0.95]}, index=["hks + spectral", "osd + spectral", "xyz + nn"])
-    table = paper_comparison("FAUST_r", dtab, mtab, learned={"osd"}).set_index("figure")
-    rows = {label: (value, which) for label, value, which, _ in PAPER_FIGURES["FAUST"]}
-    by_kind = {which: label for label, (_, which) in rows.items()}
-    assert np.isclose(table.loc[by_kind["spectral"], "here (%)"], 85.0)  # xyz + nn: not spectral
-    assert table.loc[by_kind["spectral"], "series here"] == "osd + spectral"
-    assert np.isclose(table.loc[by_kind["learned"], "here (%)"], 91.0)
-    assert np.isclose(table.loc[by_kind["hks"], "here (%)"], 30.0)
-    assert (table["paper (%)"].to_numpy() == [rows[k][0] for k in table.index]).all()
+def test_paper_block_only_beside_the_papers_method_and_baselines():
+    reference = load_reference()
+    faust = {f["label"]: f for f in reference["figures"] if f["dataset"] == "FAUST"}
+    dtab = pd.DataFrame({"CMC@50": [0.30, 0.91, 0.93, 0.99, 0.97]},
+                        index=["hks", "tcnn-paper", "tcnn-improved", "my_plugin", "xyz"])
+    mtab = pd.DataFrame({"≤0.3": [0.70, 0.85, 0.87, 0.95, 0.99, 0.6]},
+                        index=["hks + sm", "tcnn-paper + sm", "tcnn-improved + sm", "my_plugin + sm",
+                               "tcnn-paper + nn", "forest"])
+    names = {"tcnn-paper": "triplet_cnn", "tcnn-improved": "triplet_cnn", "my_plugin": "plugin"}
+    table = paper_comparison("FAUST_r", dtab, mtab, names, {"sm": "spectral", "nn": "nn", "forest": "rf"})
+    beside = {(r["figure"], r["series here"]): r["here (%)"] for _, r in table.iterrows()}
+    acc = next(k for k in faust if k.startswith("accuracy"))
+    cmc = next(k for k in faust if k.startswith("learned"))
+    rf = next(k for k in faust if k.startswith("RF"))
+    # both recipes, spectral matching only; never the plugin (learned or not), never xyz
+    assert {s for f, s in beside if f == acc} == {"tcnn-paper + sm", "tcnn-improved + sm"}
+    assert {s for f, s in beside if f == cmc} == {"tcnn-paper", "tcnn-improved"}
+    assert beside[(cmc, "tcnn-improved")] == pytest.approx(93.0)
+    assert beside[(rf, "forest")] == pytest.approx(60.0)
+    assert not any("my_plugin" in s or "xyz" in s for _, s in beside)
+    assert (table.set_index("figure").loc[acc, "paper (%)"] == faust[acc]["value"]).all()
     assert paper_comparison("synthetic", dtab, mtab) is None
-    tosca = paper_comparison("tosca_isometric", dtab, mtab, learned=())
-    assert tosca["here (%)"].isna().sum() == 1  # no learned descriptor here
-    assert "no learned series" in " ".join(tosca["series here"])
+    tosca = paper_comparison("tosca_isometric", dtab.drop(["tcnn-paper", "tcnn-improved"]), mtab)
+    assert "no triplet_cnn series in this run" in " ".join(tosca["series here"])
+
+
+def test_paper_warns_when_pairs_are_fewer_than_the_papers():
+    from shapebench.reports.report import paper_warnings
+
+    notes = paper_warnings("faust_r", 5)
+    assert notes[0].startswith("Warning: this run evaluated 5 pair(s)") and "190 pairs" in notes[0]
+    assert not paper_warnings("faust_r", 400)[0].startswith("Warning")
+    assert any("FAUST_r" in n for n in notes)
 
 
 def test_report_of_a_faust_like_dataset_has_the_paper_block(run_dir, tmp_path, monkeypatch):
@@ -271,13 +313,23 @@ def test_report_of_a_faust_like_dataset_has_the_paper_block(run_dir, tmp_path, m
     html = write_report([fake], tmp_path / "out").read_text()
     md = (tmp_path / "out" / "report.md").read_text()
     assert 'id="paper-faust_r"' in html and "Beside the paper (FAUST)" in md
-    for label, value, _, _ in PAPER_FIGURES["FAUST"]:
-        assert label in md and f"| {value:g} |" in md
-    paper = _md_table(md, "#### Beside the paper", "### faust_r")
+    paper = _md_table(md, "#### Beside the paper", "### faust_r").reset_index()
+    faust = [f for f in load_reference()["figures"] if f["dataset"] == "FAUST"]
+    # hks and rf are in the run: their figures are set beside them; no triplet_cnn here
+    hks = next(f for f in faust if f["method"] == "hks")
+    row = paper[paper["figure"] == hks["label"]].iloc[0]
+    assert row["series here"] == "hks" and row["paper (%)"] == f"{hks['value']:g}"
     scores = load_run(run_dir).scores
+    cmc = scores[(scores["metric"] == "cmc@50") & (scores["descriptor"] == "hks")
+                 & (scores["matcher"] == "-")]["value"].item()
+    assert row["here (%)"] == f"{100 * cmc:.1f}"
+    rf = next(f for f in faust if f["method"] == "rf")
     acc = scores[(scores["metric"] == "correct@0.3") & (scores["normalization"] == "geodesic_diameter")
-                 & (scores["matcher"] == "spectral")]["value"].max()
-    assert paper.iloc[0]["here (%)"] == f"{100 * acc:.1f}"
+                 & (scores["descriptor"] == "-") & (scores["matcher"] == "rf")]["value"].item()
+    assert paper[paper["figure"] == rf["label"]].iloc[0]["here (%)"] == f"{100 * acc:.1f}"
+    assert set(paper["series here"]) <= {"hks", "rf", "no triplet_cnn + spectral series in this run",
+                                         "no triplet_cnn series in this run"}
+    assert "**Warning: this run evaluated 2 pair(s) of faust_r" in md and 'class="warning"' in html
     assert "Protocol differences" in md
 
 
@@ -302,3 +354,163 @@ def test_html_renders_in_headless_chromium(report_dir, tmp_path):
     assert pixels.std() > 10, "the screenshot is blank"
     # some of the page is dark text on the light background, not just an empty page
     assert (pixels.mean(axis=2) < 100).mean() > 0.002
+
+
+# -- uncertainty ------------------------------------------------------------------------------
+def test_headline_numbers_carry_bootstrap_cis_containing_the_point(run_dir, report_dir):
+    """Every cell with per-pair values has a CI, the CI contains the shown mean, and it is
+    the seeded percentile bootstrap of exactly those pair values."""
+    from shapebench.reports.stats import bootstrap_ci, pair_metric
+
+    md = (report_dir / "report.md").read_text()
+    pairs = pd.read_parquet(run_dir / "pairs.parquet")
+    n_ci = 0
+    for heading, columns, kind in (("#### Descriptors", DESCRIPTOR_COLUMNS, "descriptor"),
+                                   ("#### Correspondence", MATCH_COLUMNS, "match")):
+        table = _md_table(md, heading, "### synthetic")
+        for metric, label, _, normalization, unit in columns:
+            header = next(c for c in table.columns if c.startswith(label + " ") or c == label)
+            for name, cell in table[header].items():
+                series = name.rstrip(" †")
+                desc, _, matcher = series.partition(" + ")
+                if kind == "descriptor":
+                    rows = pairs[(pairs["descriptor"] == desc) & (pairs["matcher"] == "-")]
+                elif matcher:
+                    rows = pairs[(pairs["descriptor"] == desc) & (pairs["matcher"] == matcher)]
+                else:
+                    rows = pairs[(pairs["descriptor"] == "-") & (pairs["matcher"] == series)]
+                values = rows[rows["metric"] == pair_metric(metric, normalization)]["value"]
+                interval = _interval(cell)
+                if len(values) < 2:
+                    assert interval is None, (series, label)
+                    continue
+                assert interval is not None, (series, label, cell)
+                scale = 100 if unit == "%" else 1
+                point = float(_point(cell))
+                assert interval[0] <= point <= interval[1], (series, label, cell)
+                low, high = bootstrap_ci(values.to_numpy())
+                fmt = "{:.1f}" if unit == "%" else "{:.3f}"
+                assert interval == (float(fmt.format(scale * low)), float(fmt.format(scale * high)))
+                n_ci += 1
+    assert n_ci >= 15
+    assert "bootstrap over the evaluated pairs" in md and "seed 0" in md
+
+
+def test_per_pair_tables_equal_pairs_parquet_worst_first(run_dir, report_dir):
+    pairs = pd.read_parquet(run_dir / "pairs.parquet")
+    html = (report_dir / "report.html").read_text()
+    assert html.count('<details class="pairs">') == 2
+    md = (report_dir / "report.md").read_text()
+    for kind, after in (("descriptors", "per-pair values (descriptors"),
+                        ("correspondence", "per-pair values (correspondence")):
+        lines = []
+        for line in md[md.index(after):].splitlines()[1:]:
+            if line.startswith("|"):
+                lines.append(line)
+            elif lines:
+                break
+        cells = [[c.strip() for c in line.strip("|").split("|")] for line in lines]
+        table = pd.DataFrame(cells[2:], columns=cells[0])
+        sub = pairs[(pairs["matcher"] == "-") == (kind == "descriptors")]
+        assert len(table) == len(sub.drop_duplicates(["descriptor", "matcher", "source", "target"]))
+        for _, row in sub.iterrows():
+            series = figures_mod.series_name(row)
+            hit = table[(table["series"] == series) & (table["source"] == row["source"])
+                        & (table["target"] == row["target"])]
+            assert len(hit) == 1
+            assert float(hit[row["metric"]].item()) == pytest.approx(row["value"], abs=5e-5)
+        key = "mean_error/geodesic_diameter" if kind == "correspondence" else "cmc@10"
+        values = table[key].astype(float).to_numpy()
+        assert (np.diff(values) <= 0).all() if kind == "correspondence" else (np.diff(values) >= 0).all()
+
+
+def test_bootstrap_ci_is_seeded_and_matches_the_normal_approximation():
+    from shapebench.reports.stats import bootstrap_ci
+
+    rng = np.random.default_rng(1)
+    values = rng.normal(3.0, 2.0, size=400)
+    low, high = bootstrap_ci(values)
+    half = 1.96 * values.std(ddof=1) / np.sqrt(len(values))
+    assert low < values.mean() < high
+    assert low == pytest.approx(values.mean() - half, abs=0.25 * half)
+    assert high == pytest.approx(values.mean() + half, abs=0.25 * half)
+    assert bootstrap_ci(values) == (low, high)  # seeded
+    assert bootstrap_ci(values, seed=5) != (low, high)
+    assert all(np.isnan(bootstrap_ci(np.array([1.0]))))
+    assert bootstrap_ci(np.array([0.5, 0.5, 0.5])) == (0.5, 0.5)
+
+
+def test_mean_and_std_over_seeds_when_a_series_has_several():
+    rows = [{"dataset": "d", "descriptor": "triplet_cnn", "matcher": "-", "metric": "cmc@1",
+             "value": v, "seed": seed, "normalization": None} for seed, v in ((0, 0.2), (1, 0.4), (2, 0.6))]
+    rows.append({"dataset": "d", "descriptor": "hks", "matcher": "-", "metric": "cmc@1", "value": 0.3,
+                 "seed": 0, "normalization": None})
+    table = summary_table(pd.DataFrame(rows), "d", DESCRIPTOR_COLUMNS, "descriptor")
+    assert table.loc["triplet_cnn", "CMC@1"] == pytest.approx(0.4)
+    assert table.attrs["seeds"] == {("triplet_cnn", "CMC@1"): (pytest.approx(0.2), 3)}
+    from shapebench.reports.report import table_markdown
+
+    md = table_markdown(table, DESCRIPTOR_COLUMNS)
+    assert "| triplet_cnn | **40.0** ± 20.0 (3 seeds) |" in md and "| hks | 30.0 |" in md
+
+
+def test_curve_intervals_are_the_pair_bootstrap_at_stored_points(run_dir):
+    from shapebench.reports.stats import bootstrap_ci
+
+    pairs = pd.read_parquet(run_dir / "pairs.parquet").assign(run="")
+    bands = figures_mod.curve_intervals(pairs, "cmc", None)
+    assert set(bands["x"]) == {1.0, 10.0, 50.0}
+    row = bands[(bands["series"] == "hks") & (bands["x"] == 10.0)].iloc[0]
+    values = pairs[(pairs["descriptor"] == "hks") & (pairs["matcher"] == "-")
+                   & (pairs["metric"] == "cmc@10")]["value"].to_numpy()
+    assert (row["low"], row["high"]) == bootstrap_ci(values)
+    assert row["low"] <= row["mean"] <= row["high"]
+    err = figures_mod.curve_intervals(pairs, "geodesic_error", "sqrt_area")
+    assert set(err["x"]) == {0.25} and len(err) == 5  # 2 descriptors x 2 matchers + rf
+    assert figures_mod.curve_intervals(pairs, "roc", None).empty
+
+
+# -- several runs ------------------------------------------------------------------------------
+def test_one_colour_per_descriptor_and_one_line_style_per_run():
+    names = [f"{run}: {d}{p} + {m}" for run, p in (("a", "[k=30]"), ("b", "[k=60]"))
+             for d in ("wks", "hks") for m in ("nn", "spectral")] + ["a: rf", "b: rf"]
+    palette = figures_mod.Palette(names, baselines={"rf"}, runs=["a", "b"])
+    colours = {figures_mod._base(n): set() for n in names}
+    for n in names:
+        colours[figures_mod._base(n)].add(palette.colour(n))
+    assert all(len(c) == 1 for c in colours.values())  # across runs, params and matchers
+    assert len({next(iter(c)) for c in colours.values()}) == 3
+    assert palette.style("a: wks[k=30] + nn")["linestyle"] == "-"
+    assert palette.style("b: wks[k=60] + nn")["linestyle"] == "--"
+    assert palette.style("b: rf")["linestyle"] == "--" and palette.style("b: rf")["linewidth"] < 1.8
+    assert palette.style("a: wks[k=30] + nn").get("marker") is None
+    assert palette.style("b: hks[k=60] + spectral")["marker"] == "o"
+    assert palette.marker_legend() == "none: nn, ●: spectral"
+    # every style a distinct (colour, line style, marker) triple: no series hides another
+    keys = {(palette.colour(n), str(palette.style(n)["linestyle"]), palette.style(n).get("marker"))
+            for n in names}
+    assert len(keys) == len(names)
+
+
+def test_differing_parameters_name_the_series():
+    from shapebench.reports.report import differing_params
+
+    specs = {"a": {"name": "fpfh", "params": {"radius": 0.1, "bins": 11}},
+             "b": {"name": "fpfh", "params": {"radius": 0.2, "bins": 11}}}
+    assert differing_params(specs) == {"a": "[radius=0.1]", "b": "[radius=0.2]"}
+    same = {"a": {"name": "hks", "params": {}}, "b": {"name": "hks", "params": {}}}
+    assert differing_params(same) == {"a": "", "b": ""}
+    missing = {"a": {"name": "hks", "params": {}}, "b": {"name": "hks", "params": {"k": 50}}}
+    assert differing_params(missing) == {"a": "[k=default]", "b": "[k=50]"}
+
+
+def test_leaderboard_takes_the_best_run_per_series_and_metric():
+    from shapebench.reports.report import leaderboard
+
+    table = pd.DataFrame({"CMC@1": [0.2, 0.3, 0.1], "EER": [0.1, 0.3, 0.2]},
+                         index=["a: wks[k=30]", "b: wks[k=60]", "a: hks"])
+    board = leaderboard({"faust": table}, DESCRIPTOR_COLUMNS).set_index("series")
+    assert board.loc["wks", "CMC@1"] == "30.0 (b: wks[k=60])"
+    assert board.loc["wks", "EER"] == "0.100 (a: wks[k=30])"  # lower is better
+    assert board.loc["hks", "CMC@1"] == "10.0 (a: hks)"
+    assert list(board["dataset"]) == ["faust", "faust"]
