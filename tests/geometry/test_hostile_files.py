@@ -195,3 +195,25 @@ def test_mesh_errors_quote_at_most_a_short_token(tmp_path, name, text):
     with pytest.raises(MeshFormatError) as info:
         read_mesh(path, validate=False)
     assert "that-is-long" not in str(info.value)
+
+
+def test_folder_dataset_with_a_hostile_obj_fails_cleanly(tmp_path):
+    """Probe 2: a folder dataset holding seg.obj killed `shapebench run` (rc 139)."""
+    from shapebench.geometry.io import write_mesh
+    from shapebench.geometry.primitives import icosphere
+
+    write_mesh(tmp_path / "good.obj", icosphere(0))
+    (tmp_path / "seg.obj").write_text(TRIANGLE + "f 1 2 10000\n")
+    code = textwrap.dedent("""
+        import sys
+        from shapebench.datasets.registry import load_dataset
+        try:
+            load_dataset("folder", root=sys.argv[1], ground_truth="identity", progress=False,
+                         cache=False)
+        except ValueError as exc:
+            print(type(exc).__name__, exc)
+    """)
+    done = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True,
+                          text=True, timeout=120, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert done.returncode == 0, f"died (rc {done.returncode}): {done.stderr[-500:]}"
+    assert "seg.obj: line 4: face 0 refers to vertex 10000" in done.stdout
