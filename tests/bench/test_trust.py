@@ -493,3 +493,19 @@ def test_shared_work_reported_per_shape_once(tmp_path, monkeypatch):
     # descriptor outputs are shared work of their own, once per (shape, descriptor)
     desc = shared[shared["stage"] == "shared:descriptor"]
     assert not desc.duplicated(["descriptor", "shape"]).any() and len(desc) >= 4
+
+
+def test_two_workers_compute_each_descriptor_once(tmp_path, monkeypatch):
+    """Under --jobs 2 a descriptor cell and its match cell run at once: one computes each
+    shape's descriptor, the other waits for it (reproduction 7, "computed in two cells")."""
+    monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path / "cache"))
+    config = config_from_dict({"datasets": [{**TINY, "n_pairs": 2}], "descriptors": [{"name": "hks"}],
+                               "matchers": [{"name": "nn"}], "metrics": ["cmc", "geodesic_error"],
+                               "max_queries": 100})
+    results = run_benchmark(config, tmp_path / "run", jobs=2, progress=False)
+    assert results.errors.empty
+    timings = results.timings
+    desc = timings[timings["stage"] == "shared:descriptor"]
+    assert len(desc) >= 2 and desc["shape"].is_unique
+    spectra = timings[timings["stage"] == "shared:spectrum"]
+    assert spectra["shape"].is_unique
