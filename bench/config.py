@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from shapebench.geometry.geodesics import GEODESIC_METHODS
+from shapebench.plugins import did_you_mean
 
 
 class ConfigError(ValueError):
@@ -235,8 +236,9 @@ def check_table(mapping: Any, schema: Mapping[str, Key], where: str, source: str
         raise ConfigError(f"{source}: {where} must be a table, got {type(mapping).__name__}")
     unknown = sorted(set(mapping) - set(schema))
     if unknown:
+        hint = "".join(did_you_mean(str(name), sorted(schema)) for name in unknown)
         raise ConfigError(f"{source}: unknown key(s) {unknown} in {where}; "
-                          f"allowed: {sorted(schema)}")
+                          f"allowed: {sorted(schema)}.{hint}")
     for name in required:
         if name not in mapping:
             raise ConfigError(f"{source}: {where} needs a {name}")

@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from shapebench.config import config_from_dict
+from shapebench.config import ConfigError, config_from_dict
 from shapebench.datasets import registry as dataset_registry
 from shapebench.results import finished_cells, load_run
 from shapebench.runner import plan_cells, plan_fits, run_benchmark
@@ -414,7 +414,6 @@ def test_plugins_and_runtime_datasets_reach_spawned_workers(tmp_path, editable_d
     ({"datasets": [{"name": "synthetc"}]}, "unknown dataset 'synthetc'; did you mean 'synthetic'"),
     ({"datasets": [{"name": "synthetic", "options": {"presett": "tiny"}}]},
      "unknown parameter(s) ['presett']; did you mean 'preset'"),
-    ({"metric_params": {"cmc_max_rnk": 5}}, "did you mean 'cmc_max_rank'"),
 ])
 def test_unknown_names_and_params_stop_the_run(tmp_path, change, message):
     from shapebench.runner import PlanError
@@ -426,6 +425,14 @@ def test_unknown_names_and_params_stop_the_run(tmp_path, change, message):
         run_benchmark(config, tmp_path / "run", progress=False)
     assert message in str(info.value)
     assert not (tmp_path / "run").exists()  # nothing was planned, locked or written
+
+
+def test_unknown_metric_params_stop_at_load_time():
+    """Metric parameters have a schema: a typo is refused when the config loads."""
+    data = {"datasets": [dict(TINY)], "descriptors": [{"name": "hks"}],
+            "metric_params": {"cmc_max_rnk": 5}}
+    with pytest.raises(ConfigError, match="(?i)did you mean 'cmc_max_rank'"):
+        config_from_dict(data)
 
 
 def test_cli_unknown_descriptor_exits_2(tmp_path, capsys):
