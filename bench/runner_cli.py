@@ -90,10 +90,10 @@ def _run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / name
     results = run_benchmark(config, out, overwrite=args.overwrite, jobs=args.jobs,
                             scheduler=args.scheduler, progress=not args.quiet)
-    table = results.score_table(["cmc@1", "cmc@50", "roc_auc", "correct@0.25"])
     sys.stdout.write(f"results in {out}\n")
-    if len(table):
-        sys.stdout.write(table.round(3).to_string() + "\n")
+    from shapebench.reports.report import console_summary
+
+    sys.stdout.write(console_summary(results))
     if len(results.errors):
         sys.stdout.write(f"{len(results.errors)} cell(s) failed; see {out / 'errors.parquet'}\n")
     if config.report and not args.no_report:

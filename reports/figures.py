@@ -143,7 +143,8 @@ def _save(fig: plt.Figure, out_dir: Path, stem: str, svg: bool = True) -> Path:
     report's time."""
     out_dir.mkdir(parents=True, exist_ok=True)
     png = out_dir / f"{stem}.png"
-    fig.savefig(png, dpi=DPI, bbox_inches="tight")
+    # "tight" draws the figure twice; mesh figures (no SVG) lay themselves out instead
+    fig.savefig(png, dpi=DPI, bbox_inches="tight" if svg else None)
     if svg:
         fig.savefig(out_dir / f"{stem}.svg", dpi=DPI, bbox_inches="tight")
     plt.close(fig)
@@ -330,8 +331,10 @@ def similarity_figure(artifacts: Sequence[tuple[str, Mapping[str, np.ndarray]]],
     widths = [aspect] * (2 * n_shapes) + [0.08]
     fig_w = panel_h * aspect * 2 * n_shapes + 1.6
     fig = plt.figure(figsize=(fig_w, panel_h * len(rows) + 1.1))
+    fig_h = panel_h * len(rows) + 1.1
     grid = fig.add_gridspec(len(rows), 2 * n_shapes + 1, width_ratios=widths, wspace=0.04,
-                            hspace=0.22, top=1 - 0.75 / (panel_h * len(rows) + 1.1))
+                            hspace=0.22, top=1 - 0.75 / fig_h, bottom=0.3 / fig_h,
+                            left=0.5 / fig_w, right=1 - 0.7 / fig_w)
     cmap = matplotlib.colormaps[SIMILARITY_CMAP]
     # characters that fit over a shape's two views at fontsize 8 (~0.075 in per character)
     chars = max(int(2 * panel_h * aspect / 0.075), 8)
@@ -398,6 +401,7 @@ def matches_figure(art: Mapping[str, np.ndarray], title: str, out_dir: Path, ste
     offset = float(ps[:, 0].max() - pt[:, 0].min()) + gap
     fig_w = float(np.clip(4.2 * (2 * width + gap) / max(height, 1e-12), 4.0, 12.0))
     fig, ax = plt.subplots(figsize=(fig_w, 4.6))
+    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.01, top=0.86)
     src = draw_mesh(ax, src_v, art["source_faces"], up=up, azimuth=azimuth, autoscale=False)
     tgt = draw_mesh(ax, tgt_v, art["target_faces"], up=up, azimuth=azimuth, autoscale=False,
                     base_color=(0.72, 0.76, 0.86), offset=(offset, 0.0))
@@ -560,17 +564,51 @@ def convergence_figure(fits: Sequence[tuple[str, Mapping]], out_dir: Path,
 
 
 # -- timings --------------------------------------------------------------------------------
-STAGE_TITLES = {"cell_total": "whole cell (wall clock)", "descriptor_fit": "fit (training)",
+STAGE_TITLES = {"cell_total": "whole cell (wall clock)", "geodesic_rows": "geodesic rows",
+                "descriptor_fit": "fit (training)",
                 "descriptor_compute": "descriptor computation", "spectrum": "Laplacian spectrum",
                 "geodesics": "geodesic distances", "matching": "matching", "metrics": "metrics"}
 STAGE_ORDER = ("descriptor_fit", "spectrum", "descriptor_compute", "matching", "geodesics",
                "metrics", "cell_total")
 
 
+SHARED_SERIES = "shared (once per shape)"
+
+
 def timing_table(timings: pd.DataFrame) -> pd.DataFrame:
-    """Seconds per (dataset, series, stage, device), summed over a cell's pairs."""
+    """Seconds per (dataset, series, stage, device).
+
+    A cell's own stages are summed over its pairs. Shared per-shape work (stages
+    ``shared:<kind>`` with a ``shape`` column, e.g. the Laplacian spectrum or geodesic
+    rows) is counted once per shape and run, under the series :data:`SHARED_SERIES`, not
+    charged to whichever cell computed it first. A fit (``descriptor_fit``) is counted
+    once per (run, dataset, descriptor), however many cells reuse it.
+    """
     frame = timings.assign(series=timings.apply(series_name, axis=1))
-    return frame.groupby(["dataset", "series", "stage", "device"], as_index=False)["seconds"].sum()
+    if "run" not in frame:
+        frame["run"] = ""
+    shared = frame["stage"].astype(str).str.startswith("shared:")
+    if "shape" in frame:
+        shared &= frame["shape"].notna()
+        per_shape = frame[shared].drop_duplicates(["run", "dataset", "stage", "shape", "device"])
+        per_shape = per_shape.assign(series=(per_shape["run"].where(per_shape["run"] == "",
+                                                                    per_shape["run"] + ": ")
+                                             + SHARED_SERIES),
+                                     stage=per_shape["stage"].str.slice(len("shared:")))
+    else:
+        shared &= False
+        per_shape = frame.iloc[:0]
+    fit = frame["stage"] == "descriptor_fit"
+    fits = frame[fit & ~shared].groupby(["run", "dataset", "descriptor", "device"], as_index=False
+                                        ).agg(seconds=("seconds", "max"), series=("series", "first"),
+                                              stage=("stage", "first"))
+    fits["series"] = fits["series"].str.split(" + ", regex=False).str[0]  # the fit belongs to the descriptor
+    rest = frame[~fit & ~shared]
+    parts = [p for p in (rest, per_shape, fits) if len(p)]
+    if not parts:
+        return pd.DataFrame(columns=["dataset", "series", "stage", "device", "seconds"])
+    whole = pd.concat(parts, ignore_index=True)
+    return whole.groupby(["dataset", "series", "stage", "device"], as_index=False)["seconds"].sum()
 
 
 def timings_figure(timings: pd.DataFrame, out_dir: Path, palette: Palette | None = None

@@ -482,7 +482,7 @@ def pair_rank(pairs: pd.DataFrame, cell_id: str, art: Mapping[str, Any]) -> str:
 
 
 def _artifact_figures(inputs: ReportInputs, fig_dir: Path, palette: Any,
-                      max_matches: int = 40) -> dict[str, list[Figure]]:
+                      max_matches: int = 40, progress: Any = None) -> dict[str, list[Figure]]:
     """Similarity-map and matches figures per dataset, from the cells' npz artifacts.
 
     Matches are drawn for every matcher and method cell (up to ``max_matches`` per run
@@ -511,6 +511,8 @@ def _artifact_figures(inputs: ReportInputs, fig_dir: Path, palette: Any,
                 art = load_artifact(results.path, row["cell_id"], "similarity")
                 if art is not None:
                     sims.append((series_name(row), art))
+            if progress is not None:
+                progress.update(1)
             if sims:
                 path = similarity_figure(sims, dataset, fig_dir / "similarity",
                                          stem=f"{prefix}similarity_{_slug(dataset)}", palette=palette,
@@ -526,6 +528,8 @@ def _artifact_figures(inputs: ReportInputs, fig_dir: Path, palette: Any,
                         "view of each shape. The paper's Fig. 5.")))
             matched = group[group["matcher"] != "-"]  # every matcher and method
             for _, row in matched.sort_values(["descriptor", "matcher"]).head(max_matches).iterrows():
+                if progress is not None:
+                    progress.update(1)
                 art = load_artifact(results.path, row["cell_id"], "matches")
                 if art is None:
                     continue
@@ -612,6 +616,32 @@ def leaderboard(tables: Mapping[str, pd.DataFrame], columns: tuple) -> pd.DataFr
     return pd.DataFrame(rows)
 
 
+def console_summary(run_dirs: Sequence[str | Path] | RunResults) -> str:
+    """The report's two summary tables per dataset as plain text (for the end of ``run``).
+
+    Descriptors (CMC, ROC) and correspondences (correct-match rates, mean error) are
+    separate tables, so no cell is empty for want of a metric; a value the run lacks is
+    "–". CMC and correct-match columns in %.
+    """
+    if isinstance(run_dirs, RunResults):
+        scores = run_dirs.scores.assign(run="")
+    else:
+        scores = ReportInputs.load(run_dirs).tables()["scores"]
+    blocks = []
+    for dataset in sorted(set(scores["dataset"].dropna())):
+        for title, columns, kind in (("descriptors", DESCRIPTOR_COLUMNS, "descriptor"),
+                                     ("correspondences", MATCH_COLUMNS, "match")):
+            table = summary_table(scores, dataset, columns, kind)
+            if table.empty:
+                continue
+            units = _units(columns)
+            text = pd.DataFrame({_header(c, columns): [_fmt(v, units.get(c, "")) for v in table[c]]
+                                 for c in table.columns}, index=table.index)
+            text.index.name = None
+            blocks.append(f"{dataset}: {title}\n{text.to_string()}")
+    return "\n\n".join(blocks) + ("\n" if blocks else "")
+
+
 def _run_row(name: str, res: RunResults) -> dict[str, Any]:
     meta = res.meta
     machine = meta.get("machine") or {}
@@ -695,6 +725,11 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
 
     # ---- figures ------------------------------------------------------------------------
     curve_figs: list[Figure] = []
+    from tqdm.auto import tqdm
+
+    n_cells = sum(min(40, int((g["matcher"] != "-").sum())) + 1 for _, res in inputs.runs
+                  for _, g in res.scores.drop_duplicates("cell_id").groupby("dataset"))
+    progress = tqdm(total=5 + n_cells + 2, desc="report", unit="figure", leave=False, disable=None)
     for curve, normalization, caption in (
             ("cmc", None, "CMC curves: % of ground-truth points whose true match is among the k "
                           "nearest target vertices in descriptor space (the paper's Fig. 6)."),
@@ -705,6 +740,7 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
             ("geodesic_error", "sqrt_area", "Correspondence quality with errors ÷ √area of the target."),
             ("geodesic_error_sym", _GD, "Symmetry-aware correspondence quality (the better of the map "
                                         "and its left-right flip per pair), ÷ geodesic diameter.")):
+        progress.update(1)
         path = curve_figure(curves, curve, fig_dir, palette, normalization=normalization,
                             pairs=pairs)
         if path:
@@ -717,7 +753,7 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
             markers = (f" Markers: matcher ({palette.marker_legend()})."
                        if curve.startswith("geodesic") and palette.markers else "")
             curve_figs.append(Figure(path, caption + " One panel per dataset." + styles + markers))
-    per_dataset = _artifact_figures(inputs, fig_dir, palette)
+    per_dataset = _artifact_figures(inputs, fig_dir, palette, progress=progress)
     fits: list[tuple[str, dict]] = []
     for run_name, res in inputs.runs:
         for label, info in load_fits(res.path):
@@ -725,7 +761,10 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
     fit_colours = {name: palette.colour((f"{name.split(': ')[0]}: " if inputs.several else "")
                                         + str(info.get("descriptor"))) for name, info in fits}
     conv = convergence_figure(fits, fig_dir, colours=fit_colours) if fits else None
+    progress.update(1)
     tim = timings_figure(timings, fig_dir, palette) if len(timings) else None
+    progress.update(1)
+    progress.close()
 
     # ---- document -----------------------------------------------------------------------
     doc = _Doc()
@@ -836,8 +875,11 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
 
     doc.heading(2, SECTIONS[3][1], "timings")
     if tim:
-        fig = Figure(tim, "Seconds per stage and series, summed over each cell's pairs: CPU wall "
-                          "clock, and GPU time by CUDA events (hatched) where a GPU was used.")
+        fig = Figure(tim, "Seconds per stage and series, summed over each cell's pairs; a fit "
+                          "counted once per fitted descriptor, shared per-shape work (spectrum, "
+                          "geodesics; where the run recorded it per shape) once per shape under "
+                          "'shared'. CPU wall clock, and GPU time by CUDA events (hatched) where a "
+                          "GPU was used.")
         doc.html.append(_img_tag(fig))
         doc.md.append(_md_img(fig, fig_dir))
         table = timing_table(timings)

@@ -245,3 +245,37 @@ def test_matches_use_one_view_and_draw_hidden_endpoints_hollow(tmp_path, monkeyp
     assert sum(len(ln.get_xdata()) for ln in filled) == 2 * len(idx) - hidden
     dashed = [ln for ln in ax.lines if ln.get_marker() in ("None", "", None) and ln.get_linestyle() != "-"]
     assert 0 < len(dashed) < len(idx)
+
+
+def test_timings_count_a_fit_once_and_shared_work_once_per_shape():
+    from shapebench.reports.figures import SHARED_SERIES, timing_table
+
+    rows = []
+    for matcher in ("nn", "spectral"):
+        rows += [{"dataset": "d", "descriptor": "tcnn", "matcher": matcher, "stage": "descriptor_fit",
+                  "seconds": 100.0, "device": "cpu-wall", "shape": None},
+                 {"dataset": "d", "descriptor": "tcnn", "matcher": matcher, "stage": "matching",
+                  "seconds": 2.0, "device": "cpu-wall", "shape": None}]
+    # the first cell computed the spectrum of shapes A and B, a later cell re-reports A
+    rows += [{"dataset": "d", "descriptor": "hks", "matcher": "-", "stage": "shared:spectrum",
+              "seconds": s, "device": "cpu-wall", "shape": h} for h, s in (("A", 3.0), ("B", 4.0))]
+    rows += [{"dataset": "d", "descriptor": "wks", "matcher": "-", "stage": "shared:spectrum",
+              "seconds": 3.0, "device": "cpu-wall", "shape": "A"}]
+    table = timing_table(pd.DataFrame(rows).assign(run="")).set_index(["series", "stage"])["seconds"]
+    assert table[("tcnn", "descriptor_fit")] == 100.0  # not 200: one fit, two cells
+    assert table[("tcnn + nn", "matching")] == 2.0
+    assert table[(SHARED_SERIES, "spectrum")] == 7.0  # A once, B once
+    assert ("hks", "shared:spectrum") not in table and ("hks", "spectrum") not in table
+
+
+def test_the_two_error_curve_panels_have_distinct_titles(tmp_path, monkeypatch):
+    kept = _capture(monkeypatch)
+    rows = [{"dataset": "d", "descriptor": "hks", "matcher": "nn", "curve": "geodesic_error", "x": x,
+             "y": x, "normalization": norm, "run": ""} for norm in ("geodesic_diameter", "sqrt_area")
+            for x in (0.0, 0.1, 0.2)]
+    curves = pd.DataFrame(rows)
+    palette = Palette(["hks + nn"])
+    for norm in ("geodesic_diameter", "sqrt_area"):
+        curve_figure(curves, "geodesic_error", tmp_path, palette, normalization=norm)
+    titles = [fig.axes[0].get_title() for fig in kept]
+    assert len(set(titles)) == 2 and "geodesic diameter" in titles[0] and "√area" in titles[1]

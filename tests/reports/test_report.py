@@ -514,3 +514,30 @@ def test_leaderboard_takes_the_best_run_per_series_and_metric():
     assert board.loc["wks", "EER"] == "0.100 (a: wks[k=30])"  # lower is better
     assert board.loc["hks", "CMC@1"] == "10.0 (a: hks)"
     assert list(board["dataset"]) == ["faust", "faust"]
+
+
+# -- the end of a run, captions, progress ----------------------------------------------------------
+def test_end_of_run_summary_prints_both_tables_without_nan(run_dir, tmp_path, capsys):
+    copy = tmp_path / "again"
+    shutil.copytree(run_dir, copy, ignore=shutil.ignore_patterns("report"))
+    config = tmp_path / "tiny.toml"
+    config.write_text(CONFIG)
+    assert main(["run", "--config", str(config), "--out", str(copy), "--quiet", "--no-report"]) == 0
+    out = capsys.readouterr().out
+    assert "synthetic: descriptors" in out and "synthetic: correspondences" in out
+    assert "NaN" not in out and "nan" not in out
+    descriptors = out[out.index("synthetic: descriptors"):out.index("synthetic: correspondences")]
+    assert "hks" in descriptors and "rf" not in descriptors and "CMC@1 (%) ↑" in descriptors
+    correspondences = out[out.index("synthetic: correspondences"):]
+    assert "hks + spectral" in correspondences and "rf" in correspondences
+    scores = load_run(run_dir).scores
+    cmc = scores[(scores["descriptor"] == "hks") & (scores["matcher"] == "-")
+                 & (scores["metric"] == "cmc@1")]["value"].item()
+    hks_line = next(ln for ln in descriptors.splitlines() if ln.startswith("hks "))
+    assert hks_line.split()[1] == f"{100 * cmc:.1f}"
+
+
+def test_captions_name_only_the_matchers_that_ran(report_dir):
+    html = (report_dir / "report.html").read_text()
+    assert "zoomout" not in html.lower()
+    assert "Markers: matcher (none: nn, ●: spectral)" in html
