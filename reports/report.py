@@ -481,8 +481,66 @@ def pair_rank(pairs: pd.DataFrame, cell_id: str, art: Mapping[str, Any]) -> str:
     return f"the stored pair ({word}, {label})" if word else f"the stored pair ({label})"
 
 
+def _side_by_side(vertices: Sequence[np.ndarray], hint: str) -> tuple[str, float, list[np.ndarray]]:
+    """``(up, azimuth, offsets)`` placing shapes left to right in the first one's view."""
+    from shapebench.reports.meshplot import choose_view, view_rotation
+
+    up, azimuth = choose_view(vertices[0], hint)
+    right = view_rotation(azimuth, 0.0, up)[0]  # world direction of the screen's x
+    width = max(float(np.ptp(np.asarray(v) @ right)) for v in vertices)
+    offsets = [-np.asarray(v).mean(axis=0) + i * 1.3 * width * right for i, v in enumerate(vertices)]
+    return up, azimuth, offsets
+
+
+def _similarity_scene(viewer: Any, dataset: str, name: str, art: Mapping[str, Any], hint: str) -> None:
+    """A similarity map in the 3D view: the reference and the first other shape."""
+    import matplotlib
+    from matplotlib.colors import Normalize
+
+    from shapebench.reports.figures import SIMILARITY_CMAP, similarity_scale, similarity_targets
+
+    items = similarity_targets(art)[:2]
+    norm = Normalize(0.0, similarity_scale(similarity_targets(art)))
+    cmap = matplotlib.colormaps[SIMILARITY_CMAP]
+    up, azimuth, offsets = _side_by_side([i["vertices"] for i in items], hint)
+    meshes = []
+    for item, offset in zip(items, offsets, strict=True):
+        colours = cmap(norm(np.asarray(item["distances"], dtype=np.float64)))[:, :3]
+        point = int(item["point"])  # mark the reference point (and its match) in yellow
+        near = np.linalg.norm(item["vertices"] - item["vertices"][point], axis=1)
+        colours[near <= np.partition(near, min(6, len(near) - 1))[min(6, len(near) - 1)]] = (1.0, 0.85, 0.0)
+        shape = viewer.shape(item["vertices"], item["faces"])
+        meshes.append({"shape": shape, "offset": offset.round(6).tolist(),
+                       "c": viewer.colours(shape, colours)})
+    viewer.add(_slug(dataset), {"title": f"similarity: {name} ({items[0]['name']} → "
+                                          f"{items[-1]['name']})", "up": up,
+                                "yaw": float(np.radians(azimuth)), "meshes": meshes, "lines": None})
+
+
+def _matches_scene(viewer: Any, dataset: str, title: str, art: Mapping[str, Any], threshold: float,
+                   hint: str) -> None:
+    """A matches figure in the 3D view: source and target side by side, lines between."""
+    from shapebench.reports.viewer import lines_payload
+
+    src, tgt = np.asarray(art["source_vertices"]), np.asarray(art["target_vertices"])
+    up, azimuth, (off_s, off_t) = _side_by_side([src, tgt], hint)
+    s_idx = np.asarray(art["source_idx"], dtype=np.int64)
+    t_idx = np.asarray(art["target_idx"], dtype=np.int64)
+    errors = np.asarray(art["errors"], dtype=np.float64)
+    valid = t_idx >= 0
+    colours = np.where((errors[valid] < threshold)[:, None], (0.17, 0.63, 0.17), (0.84, 0.15, 0.16))
+    lines = lines_payload(src[s_idx[valid]] + off_s, tgt[t_idx[valid]] + off_t, colours)
+    meshes = [{"shape": viewer.shape(src, art["source_faces"]), "offset": off_s.round(6).tolist(),
+               "rgb": [204, 204, 209]},
+              {"shape": viewer.shape(tgt, art["target_faces"]), "offset": off_t.round(6).tolist(),
+               "rgb": [184, 194, 219]}]
+    viewer.add(_slug(dataset), {"title": f"matches: {title}", "up": up,
+                                "yaw": float(np.radians(azimuth)), "meshes": meshes, "lines": lines})
+
+
 def _artifact_figures(inputs: ReportInputs, fig_dir: Path, palette: Any,
-                      max_matches: int = 40, progress: Any = None) -> dict[str, list[Figure]]:
+                      max_matches: int = 40, progress: Any = None, viewer: Any = None
+                      ) -> dict[str, list[Figure]]:
     """Similarity-map and matches figures per dataset, from the cells' npz artifacts.
 
     Matches are drawn for every matcher and method cell (up to ``max_matches`` per run
@@ -513,6 +571,9 @@ def _artifact_figures(inputs: ReportInputs, fig_dir: Path, palette: Any,
                     sims.append((series_name(row), art))
             if progress is not None:
                 progress.update(1)
+            if sims and viewer is not None:
+                for name, art in sims:
+                    _similarity_scene(viewer, dataset, name, art, view)
             if sims:
                 path = similarity_figure(sims, dataset, fig_dir / "similarity",
                                          stem=f"{prefix}similarity_{_slug(dataset)}", palette=palette,
@@ -542,6 +603,8 @@ def _artifact_figures(inputs: ReportInputs, fig_dir: Path, palette: Any,
                 if path is None:
                     continue
                 rank = pair_rank(run_pairs, row["cell_id"], art)
+                if viewer is not None:
+                    _matches_scene(viewer, dataset, f"{name}, {rank}", art, threshold, view)
                 out.setdefault(dataset, []).append(Figure(path, (
                     f"Matches of {name} on {dataset}, {rank}: source and target in the same "
                     f"view; green when the geodesic error is below {threshold:g} of the target's "
@@ -753,7 +816,10 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
             markers = (f" Markers: matcher ({palette.marker_legend()})."
                        if curve.startswith("geodesic") and palette.markers else "")
             curve_figs.append(Figure(path, caption + " One panel per dataset." + styles + markers))
-    per_dataset = _artifact_figures(inputs, fig_dir, palette, progress=progress)
+    from shapebench.reports.viewer import VIEWER_CSS, ViewerData, viewer_block, viewer_data_script
+
+    viewer = ViewerData()
+    per_dataset = _artifact_figures(inputs, fig_dir, palette, progress=progress, viewer=viewer)
     fits: list[tuple[str, dict]] = []
     for run_name, res in inputs.runs:
         for label, info in load_fits(res.path):
@@ -863,6 +929,13 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
             doc.html.append('<div class="figure-grid">' + "".join(_img_tag(f) for f in matches)
                             + "</div>")
         doc.md.extend(_md_img(f, fig_dir) for f in sims + matches)
+        if viewer.views.get(_slug(dataset)):
+            doc.html.append(viewer_block(_slug(dataset), (
+                f"Interactive 3D view of {dataset} (this HTML file only): the similarity maps "
+                "(reference and first other shape, same colour scale as above, the point in "
+                "yellow) and the matches (green: good, red: not). Meshes above "
+                f"{viewer.max_faces} faces are decimated for the page.")))
+            doc.md.append("\n_An interactive 3D view of these figures is in report.html._\n\n")
     doc.heading(3, "Training convergence", "training")
     if conv:
         fig = Figure(conv, "Training convergence of the learned descriptors (the paper's Fig. 4): "
@@ -906,9 +979,12 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
               f" from {run_list}. The report reads the runs' results; it recomputes nothing.")
     toc_items = "".join(f'<li><a href="#{a}">{html.escape(t)}</a></li>' for a, t in SECTIONS)
     toc = f'<nav class="toc"><strong>Contents</strong><ul>{toc_items}</ul></nav>'
+    body = "\n".join(doc.html)
+    if viewer.views:  # the scenes and the viewer's code, once, after every viewer block
+        body += f"\n<style>{VIEWER_CSS}</style>\n" + viewer_data_script(viewer.payload())
     page = _template("report.html").substitute(
         title=html.escape(title), subtitle=html.escape(subtitle), version=html.escape(__version__),
-        toc=toc, body="\n".join(doc.html), footer=html.escape(footer))
+        toc=toc, body=body, footer=html.escape(footer))
     markdown = _template("report.md").substitute(title=title, subtitle=subtitle,
                                                  body="".join(doc.md), footer=footer)
     html_path = out_dir / "report.html"

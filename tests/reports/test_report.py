@@ -150,7 +150,13 @@ def test_html_has_every_section_and_is_self_contained(report_dir):
     srcs = re.findall(r'\bsrc="([^"]*)"', html)
     assert srcs and all(s.startswith("data:image/png;base64,") for s in srcs)
     assert all(h.startswith("#") for h in re.findall(r'\bhref="([^"]*)"', html))
-    assert "<link" not in html and "<script" not in html and "url(" not in html
+    assert "<link" not in html and "url(" not in html
+    # scripts: only the 3D viewer, inline, once (its data and its code), nothing fetched
+    scripts = re.findall(r"<script([^>]*)>(.*?)</script>", html, flags=re.S)
+    assert [attrs for attrs, _ in scripts] == [' type="application/json" id="sb-viewer-data"', ""]
+    code = scripts[1][1]
+    for word in ("fetch(", "XMLHttpRequest", "http://", "https://", "import(", "WebSocket"):
+        assert word not in code
 
 
 def test_summary_tables_equal_the_parquet_scores(run_dir, report_dir):
@@ -541,3 +547,76 @@ def test_captions_name_only_the_matchers_that_ran(report_dir):
     html = (report_dir / "report.html").read_text()
     assert "zoomout" not in html.lower()
     assert "Markers: matcher (none: nn, ●: spectral)" in html
+
+
+# -- the interactive 3D view -----------------------------------------------------------------------
+def _chromium(page: Path, tmp_path: Path, *extra: str) -> subprocess.CompletedProcess:
+    chromium = shutil.which("chromium")
+    if chromium is None:
+        pytest.skip("Chromium is not installed (Debian: apt-get install chromium chromium-driver)")
+    return subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                           "--no-first-run", "--disable-background-networking",
+                           "--disable-component-update", "--disable-sync",
+                           f"--user-data-dir={tmp_path / 'profile'}", "--enable-logging=stderr", "--v=0",
+                           "--virtual-time-budget=8000", *extra, page.resolve().as_uri()],
+                          capture_output=True, text=True, timeout=180, check=False)
+
+
+def test_3d_viewer_data_holds_every_mesh_figure(run_dir, report_dir):
+    html = (report_dir / "report.html").read_text()
+    data = json.loads(re.search(r'<script type="application/json" id="sb-viewer-data">(.*?)</script>',
+                                html, flags=re.S).group(1))
+    scenes = data["views"]["synthetic"]
+    n_matches = len(list((report_dir / "figures" / "matches").glob("*.png")))
+    assert sum(s["title"].startswith("matches: ") for s in scenes) == n_matches
+    assert sum(s["title"].startswith("similarity: ") for s in scenes) == 2  # hks, xyz
+    for shape in data["shapes"].values():
+        assert shape["n_faces"] <= 6000
+    assert html.count('class="sb-viewer"') == 1
+
+
+def test_3d_viewer_renders_in_headless_chromium_without_console_errors(report_dir, tmp_path):
+    result = _chromium(report_dir / "report.html", tmp_path, "--dump-dom")
+    assert result.returncode == 0, result.stderr[-2000:]
+    console = [ln for ln in result.stderr.splitlines() if ":CONSOLE" in ln]
+    assert not [ln for ln in console if "Uncaught" in ln or "Error" in ln], console
+    canvas = re.search(r"<canvas[^>]*>", result.stdout).group(0)
+    assert int(re.search(r'data-faces="(\d+)"', canvas).group(1)) > 1000
+    assert int(re.search(r'data-painted="(\d+)"', canvas).group(1)) > 5000
+    # and a screenshot of the viewer alone: the canvas shows shaded, coloured meshes
+    html = (report_dir / "report.html").read_text()
+    block = re.search(r'<figure class="sb-viewer".*?</figure>', html, flags=re.S).group(0)
+    tail = html[html.index("<style>\n.sb-viewer"):html.rindex("</script>") + len("</script>")]
+    page = tmp_path / "viewer.html"
+    page.write_text(f"<!DOCTYPE html><html><body style='margin:0'>{block}{tail}</body></html>")
+    shot = tmp_path / "viewer.png"
+    _chromium(page, tmp_path, f"--screenshot={shot}", "--window-size=900,600")
+    with Image.open(shot) as image:
+        pixels = np.asarray(image.convert("RGB"), dtype=float)
+    canvas_area = pixels[60:480, 20:880]
+    background = np.array([251, 251, 252], dtype=float)
+    painted = np.abs(canvas_area - background).sum(axis=2) > 30
+    assert painted.mean() > 0.03, "the viewer's canvas is blank"
+    assert len(np.unique(canvas_area[painted].astype(int) // 16, axis=0)) > 20  # shaded, not flat
+
+
+def test_a_console_error_would_be_caught(tmp_path):
+    page = tmp_path / "bad.html"
+    page.write_text("<html><body><script>undefinedFunction();</script></body></html>")
+    result = _chromium(page, tmp_path, "--dump-dom")
+    assert any("Uncaught ReferenceError" in ln for ln in result.stderr.splitlines())
+
+
+def test_decimation_keeps_the_shape_and_bounds_the_faces():
+    from shapebench.geometry.primitives import icosphere
+    from shapebench.reports.viewer import decimate
+
+    mesh = icosphere(5)  # 20480 faces
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    dv, df, index = decimate(v, f, 2000)
+    assert 500 < len(df) <= 2000 and len(index) == len(v) and index.max() == len(dv) - 1
+    radius = np.linalg.norm(dv, axis=1)
+    assert np.all(radius > 0.9) and np.all(radius <= 1.0 + 1e-9)  # still the unit sphere
+    assert len(np.unique(np.sort(df, axis=1), axis=0)) == len(df)  # no duplicate faces
+    same = decimate(v[:12], np.asarray(icosphere(0).faces), 2000)
+    assert same[1].shape == (20, 3)
