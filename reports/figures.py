@@ -143,10 +143,16 @@ def _save(fig: plt.Figure, out_dir: Path, stem: str, svg: bool = True) -> Path:
     report's time."""
     out_dir.mkdir(parents=True, exist_ok=True)
     png = out_dir / f"{stem}.png"
-    # "tight" draws the figure twice; mesh figures (no SVG) lay themselves out instead
-    fig.savefig(png, dpi=DPI, bbox_inches="tight" if svg else None)
+    # bbox_inches="tight" would lay out and draw the figure twice per file: compute the
+    # tight box once and give it to both files; mesh figures lay themselves out instead
+    bbox = None
     if svg:
-        fig.savefig(out_dir / f"{stem}.svg", dpi=DPI, bbox_inches="tight")
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+        bbox = fig.get_tightbbox(FigureCanvasAgg(fig).get_renderer()).padded(0.1)
+    fig.savefig(png, dpi=DPI, bbox_inches=bbox)
+    if svg:
+        fig.savefig(out_dir / f"{stem}.svg", dpi=DPI, bbox_inches=bbox)
     plt.close(fig)
     return png
 
@@ -613,46 +619,63 @@ def timing_table(timings: pd.DataFrame) -> pd.DataFrame:
 
 def timings_figure(timings: pd.DataFrame, out_dir: Path, palette: Palette | None = None
                    ) -> Path | None:
-    """Seconds per stage and series (bars), CPU wall clock and GPU (CUDA events) side by side."""
+    """Seconds per series as one horizontal bar per series, stacked by stage.
+
+    One axes for all series (cheap to draw and easy to compare): a bar's segments are
+    its stages (colour by stage, legend below); the whole cell's wall clock
+    (``cell_total``) is a black tick. GPU time (CUDA events) is a second, hatched bar
+    under the series' CPU bar. Series labels are in the descriptor's colour.
+    """
     if timings.empty:
         return None
     table = timing_table(timings)
     several = table["dataset"].nunique() > 1
     table["label"] = table["series"] + (" [" + table["dataset"] + "]" if several else "")
-    stages = sorted(table["stage"].unique(), key=lambda s: (STAGE_ORDER.index(s)
-                                                            if s in STAGE_ORDER else 99, s))
-    ncols = min(3, len(stages))
-    nrows = math.ceil(len(stages) / ncols)
-    n_labels = table.groupby("stage")["label"].nunique().max()
-    fig, axes = plt.subplots(nrows, ncols, figsize=(4.8 * ncols, 0.9 + 0.24 * n_labels * nrows + nrows),
-                             squeeze=False)
-    for ax, stage in zip(axes.flat, stages, strict=False):
-        sub = table[table["stage"] == stage]
-        labels = sorted(sub["label"].unique(), reverse=True)
-        devices = sorted(sub["device"].unique(), key=lambda d: (d != "cpu-wall", d))
-        height = 0.8 / len(devices)
-        for d, device in enumerate(devices):
-            rows = sub[sub["device"] == device].set_index("label")
-            y = np.arange(len(labels)) + (d - (len(devices) - 1) / 2) * height
-            values = [float(rows["seconds"].get(lab, np.nan)) for lab in labels]
-            colours = [palette.colour(s) if palette else "tab:blue"
-                       for s in (lab.split(" [")[0] for lab in labels)]
-            gpu = device.startswith("cuda")
-            ax.barh(y, values, height=height, color=colours, hatch="///" if gpu else None,
-                    edgecolor="white" if gpu else None, alpha=0.75 if gpu else 1.0)
-        ax.set_yticks(np.arange(len(labels)), labels, fontsize=7)
-        ax.set_ylim(-0.6, max(len(labels), 4) - 0.4)  # a lone bar stays a bar
-        ax.set_title(STAGE_TITLES.get(stage, stage.replace("_", " ")), fontsize=9)
-        ax.set_xlabel("seconds per cell (sum over pairs)", fontsize=8)
-        ax.xaxis.set_major_locator(MaxNLocator(4))
-        ax.tick_params(axis="x", labelsize=8)
-        ax.grid(axis="x", alpha=0.3)
-    for ax in list(axes.flat)[len(stages):]:
-        ax.set_visible(False)
-    if any(str(d).startswith("cuda") for d in table["device"]):
-        fig.legend([plt.Rectangle((0, 0), 1, 1, color="0.5"),
-                    plt.Rectangle((0, 0), 1, 1, facecolor="0.5", hatch="///", edgecolor="white")],
-                   ["CPU wall clock", "GPU (CUDA events)"], loc="upper right", fontsize=8)
+    stages = sorted((s for s in table["stage"].unique() if s != "cell_total"),
+                    key=lambda s: (STAGE_ORDER.index(s) if s in STAGE_ORDER else 99, s))
+    stage_colours = dict(zip(stages, plt.get_cmap("tab10").colors * 3, strict=False))
+    labels = sorted(table["label"].unique(), reverse=True)
+    gpu = any(str(d).startswith("cuda") for d in table["device"])
+    fig, ax = plt.subplots(figsize=(8.5, 1.4 + 0.26 * len(labels) * (2 if gpu else 1)))
+    height = 0.4 if gpu else 0.75
+    for y, label in enumerate(labels):
+        sub = table[table["label"] == label]
+        for d, (devices, hatch) in enumerate(((("cpu-wall",), None), (None, "///"))):
+            rows = (sub[sub["device"].isin(devices)] if devices else
+                    sub[sub["device"].astype(str).str.startswith("cuda")])
+            if not len(rows):
+                continue
+            yy = y + (0.22 - 0.44 * d if gpu else 0.0)
+            left = 0.0
+            for stage in stages:
+                sec = float(rows.loc[rows["stage"] == stage, "seconds"].sum())
+                if sec > 0:
+                    ax.barh(yy, sec, left=left, height=height, color=stage_colours[stage], hatch=hatch,
+                            edgecolor="white", linewidth=0.4)
+                    left += sec
+            total = rows.loc[rows["stage"] == "cell_total", "seconds"].sum()
+            if total > 0:
+                ax.plot([total, total], [yy - height / 2, yy + height / 2], color="black", linewidth=1.4)
+    ax.set_yticks(np.arange(len(labels)), labels, fontsize=7)
+    if palette is not None:
+        for tick, label in zip(ax.get_yticklabels(), labels, strict=True):
+            tick.set_color(palette.colour(label.split(" [")[0]))
+    ax.set_ylim(-0.6, max(len(labels), 3) - 0.4)
+    ax.set_xlabel("seconds (a cell's stages summed over its pairs; a fit once; shared work once "
+                  "per shape)", fontsize=8)
+    ax.xaxis.set_major_locator(MaxNLocator(6))
+    ax.tick_params(axis="x", labelsize=8)
+    ax.grid(axis="x", alpha=0.3)
+    handles = [plt.Rectangle((0, 0), 1, 1, color=stage_colours[s]) for s in stages]
+    names = [STAGE_TITLES.get(s, s.replace("_", " ")) for s in stages]
+    handles.append(plt.Line2D([0], [0], color="black", linewidth=1.4))
+    names.append("whole cell (wall clock)")
+    if gpu:
+        handles.append(plt.Rectangle((0, 0), 1, 1, facecolor="0.6", hatch="///", edgecolor="white"))
+        names.append("GPU (CUDA events)")
+    ax.legend(handles, names, loc="upper center", bbox_to_anchor=(0.5, -0.12 - 2.0 / fig.get_figheight()
+                                                                  * 0.1), ncol=4, fontsize=7,
+              frameon=False)
     fig.tight_layout()
     return _save(fig, out_dir, "timings")
 

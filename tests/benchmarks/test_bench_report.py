@@ -10,7 +10,9 @@ BLAS thread), set at about 2-3x the times measured on the development machine (a
 2-core box), to catch regressions (mplot3d, per-face Python loops), not to rank hardware:
 
 * ``draw_mesh`` of a coloured 5K-vertex mesh and rendering it to a PNG: under 1.2 s;
-* visibility of 100 points (the matches figure's occlusion test): under 0.15 s.
+* visibility of 100 points (the matches figure's occlusion test): under 0.15 s;
+* the report of two runs with 20 series (3 descriptors x 2 matchers + RF, each run; the
+  runs differ in a descriptor parameter), every figure and the 3D view: under 30 s.
 """
 
 from __future__ import annotations
@@ -81,3 +83,63 @@ def test_bench_visibility_100_points(benchmark, mesh):
     seen = benchmark.pedantic(visible_vertices, args=(vertices, faces, index), rounds=3, iterations=1)
     assert 0 < seen.sum() < len(index)  # some points are in front, some behind
     _check(benchmark, 0.15)
+
+
+TWO_RUN_CONFIG = """
+name = "bench-report"
+seed = 0
+max_queries = 100
+[[datasets]]
+name = "synthetic"
+options = { preset = "tiny" }
+n_pairs = 3
+[[descriptors]]
+name = "hks"
+[[descriptors]]
+name = "wks"
+params = { k = 30 }
+[[descriptors]]
+name = "xyz"
+[[matchers]]
+name = "nn"
+[[matchers]]
+name = "spectral"
+[[methods]]
+name = "rf"
+params = { n_classes = 40, n_estimators = 4 }
+"""
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory):
+    """A tiny run made by ``shapebench run``, and a copy whose configuration says wks ran
+    with k = 60 (the report reads results; the numbers need not differ for its speed)."""
+    import json
+    import shutil
+
+    from shapebench.cli import main
+
+    root = tmp_path_factory.mktemp("bench-report")
+    config = root / "a.toml"
+    config.write_text(TWO_RUN_CONFIG)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("SHAPEBENCH_CACHE", str(root / "cache"))
+        assert main(["run", "--config", str(config), "--out", str(root / "a"), "--quiet",
+                     "--no-report"]) == 0
+    shutil.copytree(root / "a", root / "b")
+    meta = json.loads((root / "b" / "run.json").read_text())
+    next(d for d in meta["config"]["descriptors"] if d["label"] == "wks")["params"] = {"k": 60}
+    (root / "b" / "run.json").write_text(json.dumps(meta))
+    return root / "a", root / "b"
+
+
+def test_bench_report_of_two_runs(benchmark, two_runs, tmp_path):
+    from shapebench.reports.report import write_report
+
+    counter = iter(range(100))
+    path = benchmark.pedantic(lambda: write_report(list(two_runs), tmp_path / f"r{next(counter)}"),
+                              rounds=1, iterations=1)
+    html = path.read_text()
+    assert "b: wks[k=60] + spectral" in html and 'class="sb-viewer"' in html
+    print(f"report.html: {path.stat().st_size / 1e6:.1f} MB")
+    _check(benchmark, 30.0)
