@@ -86,10 +86,10 @@ def _run(args: argparse.Namespace) -> int:
     except (RunDirLocked, ConfigError) as exc:  # PlanError: unknown name, found before any work
         sys.stderr.write(f"shapebench run: {exc}\n")
         return 2
-    table = results.score_table(["cmc@1", "cmc@50", "roc_auc", "correct@0.25"])
     sys.stdout.write(f"results in {out}\n")
-    if len(table):
-        sys.stdout.write(table.round(3).to_string() + "\n")
+    from shapebench.reports.report import console_summary
+
+    sys.stdout.write(console_summary(results))
     failed = results.meta.get("failed_cells", [])
     n_cells = len(results.meta.get("cells", []))
     if failed:
