@@ -210,21 +210,21 @@ class Dataset:
     def names(self) -> list[str]:
         return [r.name for r in self.records]
 
+    def _names_by(self, attribute: str) -> dict[str, list[str]]:
+        out: dict[str, list[str]] = {}
+        for record in self.records:
+            out.setdefault(getattr(record, attribute), []).append(record.name)
+        return out
+
     @property
     def templates(self) -> dict[str, list[str]]:
         """Template -> names of the shapes indexing it, in record order."""
-        templates: dict[str, list[str]] = {}
-        for record in self.records:
-            templates.setdefault(record.template, []).append(record.name)
-        return templates
+        return self._names_by("template")
 
     @property
     def groups(self) -> dict[str, list[str]]:
         """Group (class) -> names of its shapes, in record order."""
-        groups: dict[str, list[str]] = {}
-        for record in self.records:
-            groups.setdefault(record.group, []).append(record.name)
-        return groups
+        return self._names_by("group")
 
     def split(self, name: str, allow_empty: bool = False) -> list[MeshRecord]:
         """Records of a named split, in order.

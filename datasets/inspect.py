@@ -134,8 +134,9 @@ def inspect_dataset(root: str | Path | None, loader: str = "folder",
     out["meshes"] = _mesh_checks(dataset)
     for split in ("train", "test"):
         if split in dataset.empty_splits():
-            use = "fitting" if split == "train" else "evaluating pairs of it"
-            out["problems"].append(f"split {split!r} is empty: {use} is an error")
+            use = ("learned descriptors cannot be fitted on it" if split == "train"
+                   else "its pairs cannot be evaluated")
+            out["problems"].append(f"split {split!r} is empty: {use}")
     if out["meshes"]["non_manifold"]:
         out["problems"].append(f"{len(out['meshes']['non_manifold'])} non-manifold meshes: "
                                "fast marching falls back to the heat method on them")

@@ -386,7 +386,7 @@ def test_inspect_names_non_manifold_and_disconnected_meshes(tmp_path, capsys):
                          "-o", "progress=false")
     assert code == 0, out
     assert "non-manifold     mesh052 (1 edge in 3+ faces)" in out
-    assert "note             split 'train' is empty: fitting is an error" in out
+    assert "note             split 'train' is empty: learned descriptors cannot be" in out
     assert "disconnected     mesh053 (2 components)" in out
     assert "fast marching falls back to the heat method" in out
 
