@@ -18,7 +18,6 @@ transfer source, descriptor configuration), and saved under ``RUN_DIR/models``.
 from __future__ import annotations
 
 import contextlib
-import difflib
 import functools
 import hashlib
 import importlib.metadata
@@ -48,6 +47,7 @@ from shapebench.config import (
     config_from_dict,
 )
 from shapebench.parallel import available_cores, run_tasks, threads_per_job
+from shapebench.plugins import did_you_mean
 from shapebench.results import (
     RunDirError,
     RunResults,
@@ -225,23 +225,6 @@ class PlanError(ConfigError):
     """A configuration names an unknown component or parameter (found before any work)."""
 
 
-#: Keys of ``metric_params`` the protocol reads (``shapebench.protocol``).
-METRIC_PARAMS = ("cmc_max_rank", "roc_positive_radius", "roc_negative_radius", "roc_negatives")
-
-#: Matchers when issue 11's ``shapebench.matching.registry`` is absent: name ->
-#: (function the protocol calls, parameters the protocol sets itself, extra parameters).
-_FALLBACK_MATCHERS: dict[str, tuple[str, tuple[str, ...], tuple[str, ...]]] = {
-    "nn": ("shapebench.matching.nn:nearest_neighbor_match", (), ()),
-    "zoomout": ("shapebench.matching.zoomout:zoomout_match", ("seed", "progress"), ()),
-    "spectral": ("shapebench.matching.spectral:spectral_match", (), ("n_points",)),
-}
-
-
-def _did_you_mean(name: str, choices) -> str:
-    close = difflib.get_close_matches(str(name), [str(c) for c in choices], n=3, cutoff=0.5)
-    return f"; did you mean {' or '.join(repr(c) for c in close)}?" if close else ""
-
-
 def _keyword_names(obj: Any) -> tuple[list[str], bool]:
     """Keyword parameters of a class's ``__init__`` or a function, and whether it takes **kwargs."""
     fn = obj.__init__ if isinstance(obj, type) else obj
@@ -254,8 +237,8 @@ def _keyword_names(obj: Any) -> tuple[list[str], bool]:
 def _check_params(what: str, params: dict, allowed: list[str], open_ended: bool) -> None:
     unknown = sorted(set(params) - set(allowed))
     if unknown and not open_ended:
-        hint = _did_you_mean(unknown[0], allowed)
-        raise PlanError(f"{what}: unknown parameter(s) {unknown}{hint} (valid: {sorted(allowed)})")
+        hint = did_you_mean(unknown[0], allowed)
+        raise PlanError(f"{what}: unknown parameter(s) {unknown}.{hint} (valid: {sorted(allowed)})")
 
 
 def _load_target(target: str) -> Any:
@@ -267,31 +250,20 @@ def _load_target(target: str) -> Any:
 
 
 def _matcher_params(name: str) -> tuple[list[str], bool]:
-    """Valid parameters of a matcher; raises PlanError for an unknown name."""
-    try:  # temporary bridge until issue 11's matcher registry is merged
-        from shapebench.matching.registry import resolve_matcher
-    except ImportError:
-        resolve_matcher = None
-    if resolve_matcher is not None:
-        try:
-            resolved = resolve_matcher(name)
-        except Exception as exc:  # noqa: BLE001 - unknown name, broken plugin: stop the run
-            raise PlanError(f"matcher {name!r}: {exc}") from exc
-        allowed: list[str] = []
-        open_ended = False
-        for obj in resolved if isinstance(resolved, (list, tuple)) else [resolved]:
-            names, var_kw = _keyword_names(_load_target(obj) if isinstance(obj, str) else obj)
-            allowed += names
-            open_ended = open_ended or var_kw
-        return allowed, open_ended
-    if name not in _FALLBACK_MATCHERS:
-        raise PlanError(f"unknown matcher {name!r}{_did_you_mean(name, _FALLBACK_MATCHERS)} "
-                        f"(known: {sorted(_FALLBACK_MATCHERS)})")
-    target, protocol_set, extra = _FALLBACK_MATCHERS[name]
-    fn = _load_target(target)
-    params = inspect.signature(fn).parameters.values()
-    names = [p.name for p in params if p.default is not p.empty and p.name not in protocol_set]
-    return names + list(extra), any(p.kind == p.VAR_KEYWORD for p in params)
+    """Valid parameters of a matcher or chain (``"nn+zoomout"``); PlanError for unknown names."""
+    from shapebench.matching.registry import resolve_matcher
+
+    try:
+        classes = resolve_matcher(name)
+    except Exception as exc:  # noqa: BLE001 - unknown name, broken plugin: stop the run
+        raise PlanError(f"matcher {name!r}: {exc}") from exc
+    allowed: list[str] = []
+    open_ended = False
+    for cls in classes:
+        names, var_kw = _keyword_names(cls)
+        allowed += names
+        open_ended = open_ended or var_kw
+    return allowed, open_ended
 
 
 def validate_config(config: BenchmarkConfig) -> None:
@@ -306,14 +278,14 @@ def validate_config(config: BenchmarkConfig) -> None:
     PlanError
         Naming the component, the bad name or key, close matches and the valid ones.
     """
-    from shapebench.config import METHODS, METRICS
+    from shapebench.config import METHODS, METRIC_PARAM_KEYS, METRICS
     from shapebench.datasets.registry import dataset_names, get_entry
     from shapebench.descriptors.registry import get_descriptor_class
 
     for spec in config.datasets:
         if spec.name not in dataset_names():
             raise PlanError(f"dataset {spec.label!r}: unknown dataset {spec.name!r}"
-                            f"{_did_you_mean(spec.name, dataset_names())} "
+                            f".{did_you_mean(spec.name, dataset_names())} "
                             f"(known: {', '.join(dataset_names())})")
         loader = _load_target(get_entry(spec.name).loader)
         names, open_ended = _keyword_names(loader)
@@ -332,15 +304,15 @@ def validate_config(config: BenchmarkConfig) -> None:
         from shapebench.matching.template_classifiers import METHODS as METHOD_CLASSES
 
         if spec.name not in METHODS or spec.name not in METHOD_CLASSES:
-            raise PlanError(f"unknown method {spec.name!r}{_did_you_mean(spec.name, METHODS)} "
+            raise PlanError(f"unknown method {spec.name!r}.{did_you_mean(spec.name, list(METHODS))} "
                             f"(known: {sorted(METHODS)})")
         names, open_ended = _keyword_names(METHOD_CLASSES[spec.name])
         _check_params(f"method {spec.label!r} ({spec.name})", spec.params, names, open_ended)
     for metric in config.metrics:
         if metric not in METRICS:
-            raise PlanError(f"unknown metric {metric!r}{_did_you_mean(metric, METRICS)} "
+            raise PlanError(f"unknown metric {metric!r}.{did_you_mean(metric, list(METRICS))} "
                             f"(known: {list(METRICS)})")
-    _check_params("metric_params", config.metric_params, list(METRIC_PARAMS), False)
+    _check_params("metric_params", config.metric_params, list(METRIC_PARAM_KEYS), False)
 
 
 @dataclass

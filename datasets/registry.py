@@ -25,7 +25,6 @@ with its options bound::
 
 from __future__ import annotations
 
-import difflib
 import importlib
 import logging
 import os
@@ -35,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from shapebench.datasets.base import Dataset, DatasetError
+from shapebench.plugins import did_you_mean
 
 logger = logging.getLogger(__name__)
 
@@ -118,9 +118,8 @@ def get_entry(name: str) -> DatasetEntry:
     try:
         return _REGISTRY[name]
     except KeyError:
-        close = difflib.get_close_matches(name, list(_REGISTRY), n=3, cutoff=0.5)
-        hint = f"; did you mean {' or '.join(repr(c) for c in close)}?" if close else ""
-        raise KeyError(f"unknown dataset {name!r}{hint} (known: {', '.join(sorted(_REGISTRY))})"
+        hint = did_you_mean(name, list(_REGISTRY))
+        raise KeyError(f"unknown dataset {name!r}.{hint} (known: {', '.join(sorted(_REGISTRY))})"
                        ) from None
 
 

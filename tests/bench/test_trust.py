@@ -406,14 +406,14 @@ def test_plugins_and_runtime_datasets_reach_spawned_workers(tmp_path, editable_d
 @pytest.mark.parametrize(("change", "message"), [
     ({"descriptors": [{"name": "hsk"}]}, "unknown descriptor 'hsk'. Did you mean 'hks'"),
     ({"descriptors": [{"name": "hks", "params": {"recipee": "paper"}}]},
-     "descriptor 'hks' (hks): unknown parameter(s) ['recipee']; did you mean 'recipe'"),
+     "descriptor 'hks' (hks): unknown parameter(s) ['recipee']. Did you mean 'recipe'"),
     ({"matchers": [{"name": "nn", "params": {"metrik": "cosine"}}]},
-     "matcher 'nn' (nn): unknown parameter(s) ['metrik']; did you mean 'metric'"),
+     "matcher 'nn' (nn): unknown parameter(s) ['metrik']. Did you mean 'metric'"),
     ({"methods": [{"name": "rf", "params": {"n_estimator": 3}}]},
-     "method 'rf' (rf): unknown parameter(s) ['n_estimator']; did you mean 'n_estimators'"),
-    ({"datasets": [{"name": "synthetc"}]}, "unknown dataset 'synthetc'; did you mean 'synthetic'"),
+     "method 'rf' (rf): unknown parameter(s) ['n_estimator']. Did you mean 'n_estimators'"),
+    ({"datasets": [{"name": "synthetc"}]}, "unknown dataset 'synthetc'. Did you mean 'synthetic'"),
     ({"datasets": [{"name": "synthetic", "options": {"presett": "tiny"}}]},
-     "unknown parameter(s) ['presett']; did you mean 'preset'"),
+     "unknown parameter(s) ['presett']. Did you mean 'preset'"),
 ])
 def test_unknown_names_and_params_stop_the_run(tmp_path, change, message):
     from shapebench.runner import PlanError

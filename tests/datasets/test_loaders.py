@@ -531,7 +531,7 @@ def test_registry_names_and_suggestions():
     assert {"faust_r", "tosca_r", "tosca_r_noniso", "tosca", "faust", "scape", "folder",
             "synthetic"} <= set(dataset_names())
     assert get_entry("synthetic").loader == "shapebench.datasets.synthetic:load_synthetic"
-    with pytest.raises(KeyError, match="did you mean 'faust_r'"):
+    with pytest.raises(KeyError, match="Did you mean 'faust_r'"):
         load_dataset("faust_rr")
     with pytest.raises(ValueError, match="already registered"):
         register_dataset("faust_r", "folder")
