@@ -26,7 +26,7 @@ def test_minimal_config_defaults():
     ({"datasets": [{"name": "synthetic", "splitt": "test"}], "descriptors": ["hks"]},
      "unknown key(s) ['splitt'] in datasets[0]"),
     (minimal(descriptors=[{"name": "hks", "parms": {}}]), "unknown key(s) ['parms'] in descriptors[0]"),
-    (minimal(matchers=[{"name": "hungarian"}]), "matchers[0].name 'hungarian' is not one of"),
+    (minimal(matchers=[{"name": " "}]), "matchers[0] needs a name"),
     (minimal(metrics=["f1"]), "unknown metric 'f1'"),
     ({"descriptors": ["hks"]}, "at least one [[datasets]] entry is required"),
     ({"datasets": [{"name": "synthetic"}]}, "the matrix is empty"),
@@ -42,6 +42,17 @@ def test_invalid_configs_are_reported(data, message):
         config_from_dict(data, source="my.toml")
     assert "my.toml" in str(info.value)
     assert message in str(info.value)
+
+
+def test_matcher_names_are_resolved_by_the_registry_not_the_schema():
+    """Any non-empty name passes the schema (plugins, chains); the registry judges it."""
+    from shapebench.matching.registry import resolve_matcher
+    from shapebench.plugins import UnknownPluginError
+
+    config = config_from_dict(minimal(matchers=["spectral+zoomout", "my_pkg.m:MyMatcher"]))
+    assert [m.name for m in config.matchers] == ["spectral+zoomout", "my_pkg.m:MyMatcher"]
+    with pytest.raises(UnknownPluginError, match="Did you mean 'zoomout'"):
+        resolve_matcher("nn+zoomot")
 
 
 def test_several_configurations_of_one_descriptor():
