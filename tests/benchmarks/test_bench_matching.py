@@ -15,12 +15,21 @@ Goals checked here (one BLAS thread; synthetic data so they run anywhere):
   timed: under 2 s;
 * ZoomOut 20 -> 100 by 5 on a 5,000-vertex pair with 1,000 sampled rows: under 5 s.
 
+On FAUST_r (``-k faust``, needs ../shared/data; issue 11): WKS + ``fmap+zoomout`` on 20
+published test pairs of shapes 80-99, mean error / sqrt(area) <= 0.015 and >= 95 % of the
+points within 0.05; ``nn+zoomout`` never worse on average than ``nn`` (HKS, WKS); the
+issue's 5-pair table against pyFM; time per pair against pyFM's ``fit`` +
+``zoomout_refine``, side by side.
+
 The goals are set at about 2-3x the times measured on the development machine (a shared
 2-core box), to catch regressions such as an accidental dense ``(n k)^2`` matrix or an
 unchunked ``n x n`` distance matrix, not to rank hardware.
 """
 
 from __future__ import annotations
+
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -112,3 +121,176 @@ def test_bench_zoomout_5k(benchmark):
                                 rounds=2, iterations=1)
     assert np.mean(result.point_map == truth) > 0.99
     _check(benchmark, 5.0)
+
+
+# -- FAUST_r: accuracy goals and time against pyFM (issue 11) ----------------------------
+# Run:  OMP_NUM_THREADS=1 python -m pytest tests/benchmarks/test_bench_matching.py -k faust -s
+# (needs ../shared/data; pyFM from the dev extra for the side-by-side rows).
+ISSUE_PAIRS = (("tr_reg_086", "tr_reg_089"), ("tr_reg_083", "tr_reg_086"),
+               ("tr_reg_080", "tr_reg_084"), ("tr_reg_088", "tr_reg_089"),
+               ("tr_reg_082", "tr_reg_084"))
+
+
+def _faust_pairs(data_root, n: int, seed: int = 0) -> list[tuple[str, str]]:
+    """``n`` of the published FAUST_r test pairs whose shapes are both in 80-99 (seeded)."""
+    from shapebench.datasets.vts import read_pairs
+
+    pairs = [p for p in read_pairs(data_root / "SGA18" / "FAUST" / "test_pairs.txt")
+             if all(int(s[-3:]) >= 80 for s in p)]
+    pick = np.random.default_rng(seed).choice(len(pairs), n, replace=False)
+    return [pairs[i] for i in sorted(pick)]
+
+
+class _Faust:
+    """FAUST_r shapes, spectra (k = 200), ground truth and heat-method geodesics, memoised."""
+
+    def __init__(self, root):
+        self.folder = root / "SGA18" / "FAUST" / "vtx_5k"
+        self.cache: dict = {}
+
+    def get(self, name):
+        if name not in self.cache:
+            from shapebench.datasets.vts import read_vts
+            from shapebench.geometry.io import read_mesh
+            from shapebench.geometry.spectrum import compute_spectrum
+
+            shape = read_mesh(self.folder / f"{name}.off")
+            gt = read_vts(self.folder / "corres" / f"{name}.vts", n_vertices=shape.n_vertices)
+            self.cache[name] = {"shape": shape, "spectrum": compute_spectrum(shape, k=200), "gt": gt}
+        return self.cache[name]
+
+    def rows(self, name):
+        entry = self.get(name)
+        if "rows" not in entry:
+            from shapebench.geometry.geodesics import GeodesicSolver
+
+            result = GeodesicSolver(entry["shape"], "heat").distances(entry["gt"])
+            entry["rows"], entry["solver"] = result.distances, result.solver
+        return entry["rows"]
+
+    def errors(self, a, b, point_map) -> np.ndarray:
+        """Geodesic error / sqrt(area(B)) at every ground-truth point of the pair."""
+        ea, eb = self.get(a), self.get(b)
+        rows = self.rows(b)
+        return rows[np.arange(len(eb["gt"])), point_map[ea["gt"]]] / np.sqrt(eb["shape"].area)
+
+    def inputs(self, name, descriptor):
+        from shapebench.matching.base import MatchInput
+
+        entry = self.get(name)
+        key = f"desc:{descriptor}"
+        if key not in entry:
+            from shapebench.descriptors.registry import make_descriptor
+
+            entry[key] = make_descriptor(descriptor).compute_from_spectrum(entry["spectrum"])
+        spec = entry["spectrum"]
+        return MatchInput(entry["shape"], entry[key], lambda: spec, None)
+
+
+@pytest.fixture(scope="module")
+def faust(data_root):
+    return _Faust(data_root)
+
+
+def _match(faust, a, b, matcher, descriptor="wks", **params):
+    from shapebench.matching.registry import make_matcher
+
+    corr = make_matcher(matcher, **params).match(faust.inputs(a, descriptor),
+                                                 faust.inputs(b, descriptor))
+    return corr.as_point_map(faust.get(a)["shape"].n_vertices)
+
+
+@pytest.mark.realdata
+def test_bench_faust_fmap_zoomout_goals(faust, data_root):
+    """20 FAUST_r test pairs (80-99): WKS + fmap+zoomout, mean <= 0.015, >= 95 % within 0.05.
+
+    Also nn+zoomout for HKS and WKS: ZoomOut must not make the map worse on average.
+    """
+    pairs = _faust_pairs(data_root, 20)
+    rows = []
+    for a, b in pairs:
+        e = faust.errors(a, b, _match(faust, a, b, "fmap+zoomout"))
+        row = {"pair": f"{a[-3:]}->{b[-3:]}", "fmap+zoomout": e.mean(), "within": np.mean(e <= 0.05)}
+        for desc in ("hks", "wks"):
+            row[f"{desc} nn"] = faust.errors(a, b, _match(faust, a, b, "nn", desc)).mean()
+            row[f"{desc} nn+zoomout"] = faust.errors(a, b, _match(faust, a, b, "nn+zoomout", desc)).mean()
+        rows.append(row)
+        print(" ".join(f"{k}={v:.4f}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
+              flush=True)
+    mean = {k: float(np.mean([r[k] for r in rows])) for k in rows[0] if k != "pair"}
+    print(f"\nFAUST_r, {len(pairs)} pairs, heat geodesics ({faust.cache[pairs[0][1]]['solver']}), "
+          "error / sqrt(area), all ground-truth points:")
+    for k, v in mean.items():
+        print(f"  {k:<18} {v:.4f}")
+    assert mean["fmap+zoomout"] <= 0.015
+    assert mean["within"] >= 0.95
+    for desc in ("hks", "wks"):
+        assert mean[f"{desc} nn+zoomout"] <= mean[f"{desc} nn"]
+
+
+@pytest.mark.realdata
+def test_bench_faust_issue_table(faust):
+    """The issue's table on its 5 pairs: the project's matchers and pyFM, same eigenpairs."""
+    pytest.importorskip("pyFM")
+    sys_path = str(Path(__file__).parents[1] / "matching")
+    if sys_path not in sys.path:
+        sys.path.insert(0, sys_path)
+    from pyfm_reference import pyfm_pipeline
+
+    table: dict[str, list[float]] = {}
+
+    def add(label, a, b, pm):
+        table.setdefault(label, []).append(float(faust.errors(a, b, pm).mean()))
+
+    for a, b in ISSUE_PAIRS:
+        ea, eb = faust.get(a), faust.get(b)
+        initial, final = pyfm_pipeline(ea["shape"], ea["spectrum"], eb["shape"], eb["spectrum"])
+        add("pyFM fit(K=30,...) + zoomout_refine(nit=14, step=5)", a, b, final)
+        add("pyFM initial map (K=30)", a, b, initial)
+        add("shapebench fmap+zoomout (defaults: 30->140)", a, b, _match(faust, a, b, "fmap+zoomout"))
+        add("shapebench fmap+zoomout, k_end=100 (pyFM's schedule)", a, b,
+            _match(faust, a, b, "fmap+zoomout", k_end=100))
+        add("shapebench fmap alone (k=30)", a, b, _match(faust, a, b, "fmap"))
+        add("shapebench nn+zoomout (WKS)", a, b, _match(faust, a, b, "nn+zoomout"))
+    print("\n| pipeline | " + " | ".join(f"{a[-3:]}->{b[-3:]}" for a, b in ISSUE_PAIRS) + " | mean |")
+    print("|---|" + "---|" * (len(ISSUE_PAIRS) + 1))
+    for label, values in table.items():
+        print(f"| {label} | " + " | ".join(f"{v:.4f}" for v in values) + f" | {np.mean(values):.4f} |")
+    ours = np.mean(table["shapebench fmap+zoomout (defaults: 30->140)"])
+    assert ours <= np.mean(table["pyFM fit(K=30,...) + zoomout_refine(nit=14, step=5)"])
+
+
+@pytest.mark.realdata
+def test_bench_faust_time_vs_pyfm(faust):
+    """Time per 5K pair, one thread, cached spectra, k up to 100, descriptors precomputed:
+    shapebench fmap (k=30) + zoomout (30 -> 100 by 5) against pyFM fit(K=30, w_descr=1,
+    w_lap=0.1, w_dcomm=1, w_orient=1) + zoomout_refine(nit=14, step=5), best of 2."""
+    import time
+
+    pytest.importorskip("pyFM")
+    sys_path = str(Path(__file__).parents[1] / "matching")
+    if sys_path not in sys.path:
+        sys.path.insert(0, sys_path)
+    from pyFM.functional import FunctionalMapping
+    from pyfm_reference import PYFM_FIT, PYFM_PREPROCESS, PYFM_ZOOMOUT, _trimesh
+
+    from shapebench.matching.registry import make_matcher
+
+    a, b = ISSUE_PAIRS[0]
+    ea, eb = faust.get(a), faust.get(b)
+    src, tgt = faust.inputs(a, "wks"), faust.inputs(b, "wks")
+    matcher = make_matcher("fmap+zoomout", k_end=100)
+    model = FunctionalMapping(_trimesh(eb["shape"], eb["spectrum"]), _trimesh(ea["shape"], ea["spectrum"]))
+    model.preprocess(k_process=200, verbose=False, **PYFM_PREPROCESS)
+    ours, theirs = [], []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        matcher.match(src, tgt)
+        ours.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        model.fit(**PYFM_FIT)
+        model.zoomout_refine(**PYFM_ZOOMOUT)
+        theirs.append(time.perf_counter() - t0)
+    print(f"\n{a}->{b}: shapebench fmap+zoomout {min(ours):.2f} s, pyFM fit+zoomout_refine "
+          f"{min(theirs):.2f} s, ratio {min(ours) / min(theirs):.2f}")
+    assert min(ours) <= min(theirs)
