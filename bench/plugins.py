@@ -22,6 +22,7 @@ import difflib
 import importlib
 import importlib.metadata
 import importlib.util
+import inspect
 import logging
 import sys
 from collections.abc import Callable
@@ -62,6 +63,34 @@ class PluginMissingRequirementError(PluginLoadError):
         install = " ".join(pip_name(m) for m in self.missing)
         super().__init__(f"{kind} {label!r} needs {', '.join(self.missing)}, which is not "
                          f"installed: pip install {install}")
+
+
+class Parametrized:
+    """scikit-learn's parameter contract, shared by descriptors and matchers.
+
+    Subclasses declare every parameter as a keyword argument of ``__init__`` and store it
+    unchanged under the same attribute name (what :meth:`get_params` reads).
+    """
+
+    @classmethod
+    def _param_names(cls) -> list[str]:
+        sig = inspect.signature(cls.__init__)
+        return [p.name for p in sig.parameters.values()
+                if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
+
+    def get_params(self) -> dict[str, Any]:
+        """The constructor parameters, as passed."""
+        return {name: getattr(self, name) for name in self._param_names()}
+
+    def set_params(self, **params: Any):
+        """Set constructor parameters (unknown names raise ``ValueError``); returns self."""
+        valid = set(self._param_names())
+        for key, value in params.items():
+            if key not in valid:
+                raise ValueError(f"{type(self).__name__} has no parameter {key!r}; "
+                                 f"valid: {sorted(valid)}")
+            setattr(self, key, value)
+        return self
 
 
 # -- helpers ---------------------------------------------------------------------------

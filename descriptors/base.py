@@ -22,7 +22,6 @@ template point has no vertex; for shapes A and B the ground-truth pairs are
 
 from __future__ import annotations
 
-import inspect
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -33,6 +32,7 @@ import numpy as np
 
 from shapebench.geometry.cache import Cache, resolve_cache
 from shapebench.geometry.shape import Shape
+from shapebench.plugins import Parametrized
 
 logger = logging.getLogger(__name__)
 
@@ -56,7 +56,7 @@ class NotFittedError(RuntimeError):
     """``compute`` was called on a learned descriptor before ``fit`` or ``load``."""
 
 
-class Descriptor:
+class Descriptor(Parametrized):
     """Base class: subclass it, set :attr:`info`, implement :meth:`_compute`.
 
     Subclasses declare every parameter as a keyword argument of ``__init__`` and store
@@ -64,26 +64,6 @@ class Descriptor:
     """
 
     info: ClassVar[DescriptorInfo] = DescriptorInfo(name="base")
-
-    # -- parameters ---------------------------------------------------------------
-    @classmethod
-    def _param_names(cls) -> list[str]:
-        sig = inspect.signature(cls.__init__)
-        return [p.name for p in sig.parameters.values()
-                if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
-
-    def get_params(self) -> dict[str, Any]:
-        """The constructor parameters, as passed."""
-        return {name: getattr(self, name) for name in self._param_names()}
-
-    def set_params(self, **params: Any) -> Descriptor:
-        valid = set(self._param_names())
-        for key, value in params.items():
-            if key not in valid:
-                raise ValueError(f"{type(self).__name__} has no parameter {key!r}; "
-                                 f"valid: {sorted(valid)}")
-            setattr(self, key, value)
-        return self
 
     @classmethod
     def conformance_params(cls) -> dict[str, Any]:

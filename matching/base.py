@@ -21,7 +21,6 @@ ones; by default they are computed here).
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -29,6 +28,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from shapebench.matching.nn import Correspondence
+from shapebench.plugins import Parametrized
 
 NEEDS = ("descriptors", "spectra", "geodesics")
 
@@ -114,29 +114,10 @@ class MatchInput:
         return self._solver.distances(np.asarray(sources, dtype=np.int64)).distances
 
 
-class Matcher:
+class Matcher(Parametrized):
     """Base class: subclass it, set :attr:`info`, implement :meth:`match`."""
 
     info: ClassVar[MatcherInfo] = MatcherInfo(name="base")
-
-    @classmethod
-    def _param_names(cls) -> list[str]:
-        sig = inspect.signature(cls.__init__)
-        return [p.name for p in sig.parameters.values()
-                if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
-
-    def get_params(self) -> dict[str, Any]:
-        """The constructor parameters, as passed."""
-        return {name: getattr(self, name) for name in self._param_names()}
-
-    def set_params(self, **params: Any) -> Matcher:
-        valid = set(self._param_names())
-        for key, value in params.items():
-            if key not in valid:
-                raise ValueError(f"{type(self).__name__} has no parameter {key!r}; "
-                                 f"valid: {sorted(valid)}")
-            setattr(self, key, value)
-        return self
 
     @property
     def name(self) -> str:

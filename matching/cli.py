@@ -55,15 +55,6 @@ def _register_plugins(args: argparse.Namespace) -> None:
         logger.info("registered matcher %s as %r", target, name)
 
 
-def _parameters(cls: type) -> list[str]:
-    out = []
-    for p in inspect.signature(cls.__init__).parameters.values():
-        if p.name == "self" or p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
-            continue
-        out.append(f"{p.name}={'(required)' if p.default is p.empty else repr(p.default)}")
-    return out
-
-
 # -- matchers ------------------------------------------------------------------------
 def _list(args: argparse.Namespace) -> int:
     entries = registry.list_matchers(load=True)
@@ -88,6 +79,8 @@ def _list(args: argparse.Namespace) -> int:
 
 
 def _info(args: argparse.Namespace) -> int:
+    from shapebench.descriptors.cli import _parameters as parameters
+
     classes = registry.resolve_matcher(args.name)
     for cls in classes:
         info = cls.info
@@ -97,7 +90,7 @@ def _info(args: argparse.Namespace) -> int:
         chain = f"yes (may follow another matcher: a+{info.name})"
         _out(f"  refiner     {chain if info.refiner else 'no'}")
         _out(f"  dense       {'yes' if info.dense else 'no (matches a subset of points)'}")
-        _out(f"  parameters  {', '.join(_parameters(cls)) or '(none)'}")
+        _out(f"  parameters  {', '.join(parameters(cls)) or '(none)'}")
         if info.summary:
             _out(f"  summary     {info.summary}")
         if info.citation:
