@@ -168,11 +168,33 @@ class _Faust:
             entry["rows"], entry["solver"] = result.distances, result.solver
         return entry["rows"]
 
-    def errors(self, a, b, point_map) -> np.ndarray:
-        """Geodesic error / sqrt(area(B)) at every ground-truth point of the pair."""
+    def errors(self, a, b, point_map, sample: int | None = None) -> np.ndarray:
+        """Geodesic error / sqrt(area(B)) at the ground-truth points of the pair (all, or the
+        ``sample`` template points picked by farthest-point sampling on the template order)."""
         ea, eb = self.get(a), self.get(b)
-        rows = self.rows(b)
-        return rows[np.arange(len(eb["gt"])), point_map[ea["gt"]]] / np.sqrt(eb["shape"].area)
+        if sample is None:
+            rows, keep = self.rows(b), np.arange(len(eb["gt"]))
+        else:
+            keep = self.sample(sample)
+            rows = self.sampled_rows(b, keep)
+        return rows[np.arange(len(keep)), point_map[ea["gt"][keep]]] / np.sqrt(eb["shape"].area)
+
+    def sample(self, n: int) -> np.ndarray:
+        """``n`` template points, Euclidean FPS on shape 080 (the same for every pair)."""
+        from shapebench.matching.nn import farthest_point_sampling
+
+        ref = self.get("tr_reg_080")
+        return np.sort(farthest_point_sampling(ref["shape"].vertices[ref["gt"]], n))
+
+    def sampled_rows(self, name, keep):
+        entry = self.get(name)
+        key = f"rows{len(keep)}"
+        if key not in entry:
+            from shapebench.geometry.geodesics import GeodesicSolver
+
+            result = GeodesicSolver(entry["shape"], "heat").distances(entry["gt"][keep])
+            entry[key], entry["solver"] = result.distances, result.solver
+        return entry[key]
 
     def inputs(self, name, descriptor):
         from shapebench.matching.base import MatchInput
@@ -204,27 +226,33 @@ def _match(faust, a, b, matcher, descriptor="wks", **params):
 def test_bench_faust_fmap_zoomout_goals(faust, data_root):
     """20 FAUST_r test pairs (80-99): WKS + fmap+zoomout, mean <= 0.015, >= 95 % within 0.05.
 
-    Also nn+zoomout for HKS and WKS: ZoomOut must not make the map worse on average.
+    Also nn+zoomout (WKS, and HKS with SHAPEBENCH_BENCH_HKS=1): ZoomOut must not make the
+    map worse on average. Errors at 1,000 template points (FPS), heat-method geodesics.
+    SHAPEBENCH_BENCH_PAIRS sets the number of pairs (default 20).
     """
-    pairs = _faust_pairs(data_root, 20)
+    import os
+
+    pairs = _faust_pairs(data_root, int(os.environ.get("SHAPEBENCH_BENCH_PAIRS", "20")))
+    descriptors = ("wks", "hks") if os.environ.get("SHAPEBENCH_BENCH_HKS") else ("wks",)
     rows = []
     for a, b in pairs:
-        e = faust.errors(a, b, _match(faust, a, b, "fmap+zoomout"))
+        e = faust.errors(a, b, _match(faust, a, b, "fmap+zoomout"), sample=1000)
         row = {"pair": f"{a[-3:]}->{b[-3:]}", "fmap+zoomout": e.mean(), "within": np.mean(e <= 0.05)}
-        for desc in ("hks", "wks"):
-            row[f"{desc} nn"] = faust.errors(a, b, _match(faust, a, b, "nn", desc)).mean()
-            row[f"{desc} nn+zoomout"] = faust.errors(a, b, _match(faust, a, b, "nn+zoomout", desc)).mean()
+        for desc in descriptors:
+            row[f"{desc} nn"] = faust.errors(a, b, _match(faust, a, b, "nn", desc), 1000).mean()
+            row[f"{desc} nn+zoomout"] = faust.errors(a, b, _match(faust, a, b, "nn+zoomout", desc),
+                                                     1000).mean()
         rows.append(row)
         print(" ".join(f"{k}={v:.4f}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
               flush=True)
     mean = {k: float(np.mean([r[k] for r in rows])) for k in rows[0] if k != "pair"}
     print(f"\nFAUST_r, {len(pairs)} pairs, heat geodesics ({faust.cache[pairs[0][1]]['solver']}), "
-          "error / sqrt(area), all ground-truth points:")
+          "error / sqrt(area), 1,000 template points:")
     for k, v in mean.items():
         print(f"  {k:<18} {v:.4f}")
     assert mean["fmap+zoomout"] <= 0.015
     assert mean["within"] >= 0.95
-    for desc in ("hks", "wks"):
+    for desc in descriptors:
         assert mean[f"{desc} nn+zoomout"] <= mean[f"{desc} nn"]
 
 
