@@ -126,7 +126,7 @@ def test_matchers_and_geodesic_error(faust_pair):
     assert by_diameter.mean_error < err_nn.mean_error  # the diameter exceeds sqrt(area)
 
     zo = zoomout_match(a["spectrum"], b["spectrum"], a["wks"], b["wks"], 20, 60, 5,
-                       init="fmap", n_samples=1000, progress=False)
+                       n_samples=1000, shape_source=a["shape"], shape_target=b["shape"])
     err_zo = geodesic_error(zo.target[src], tgt, dist, norm, "sqrt_area", "dijkstra")
     assert err_zo.mean_error < err_nn.mean_error
 
