@@ -44,6 +44,17 @@ def test_invalid_configs_are_reported(data, message):
     assert message in str(info.value)
 
 
+def test_matcher_names_are_resolved_by_the_registry_not_the_schema():
+    """Any non-empty name passes the schema (plugins, chains); the registry judges it."""
+    from shapebench.matching.registry import resolve_matcher
+    from shapebench.plugins import UnknownPluginError
+
+    config = config_from_dict(minimal(matchers=["spectral+zoomout", "my_pkg.m:MyMatcher"]))
+    assert [m.name for m in config.matchers] == ["spectral+zoomout", "my_pkg.m:MyMatcher"]
+    with pytest.raises(UnknownPluginError, match="Did you mean 'zoomout'"):
+        resolve_matcher("nn+zoomot")
+
+
 def test_several_configurations_of_one_descriptor():
     config = config_from_dict(minimal(descriptors=[
         {"name": "hks", "label": "hks-paper", "params": {"recipe": "paper"}},
