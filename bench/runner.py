@@ -185,7 +185,8 @@ def _dataset_facts(config: BenchmarkConfig) -> dict[str, _DatasetFacts]:
         pairs = dataset.pairs(split=spec.split, mode=spec.pairs, n=spec.n_pairs, seed=config.seed)
         names = sorted({name for pair in pairs for name in pair})
         eval_hash = _digest({"pairs": pairs, "records": records_hash([dataset[n] for n in names])}, 16)
-        train = dataset.split(spec.train_split)
+        # an empty split is an error only where a fit uses it (Dataset.split says why)
+        train = dataset.split(spec.train_split) if dataset.splits.get(spec.train_split) else []
         val = dataset.split(spec.val_split) if dataset.splits.get(spec.val_split) else []
         train_hash = _digest({"train": records_hash(train), "val": records_hash(val)}, 16)
         entry = get_entry(spec.name)

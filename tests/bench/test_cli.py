@@ -42,7 +42,9 @@ def test_run_command_on_tiny_config(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["run", "--config", str(config), "--out", str(out), "--quiet", "--no-report"]) == 0
     text = capsys.readouterr().out
-    assert f"results in {out}" in text and "cmc@1" in text
+    assert f"results in {out}" in text
+    # the report's two tables: descriptors, then correspondences, no NaN cells
+    assert "synthetic: descriptors" in text and "CMC@1 (%)" in text and "NaN" not in text
     assert (out / "scores.parquet").is_file() and (out / "run.json").is_file()
 
 
