@@ -13,8 +13,6 @@ the parameters, ``history_`` and ``train_info_``); no pickle.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
 import time
 from collections.abc import Sequence
@@ -354,15 +352,10 @@ class DiffusionNetDescriptor(Descriptor):
     def weights_hash(self) -> str | None:
         if not hasattr(self, "model_"):
             return None
-        digest = hashlib.sha1()
-        for name, tensor in sorted(self.model_.state_dict().items()):
-            digest.update(name.encode())
-            digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
-        for name, value in sorted(self._state_arrays().items()):
-            digest.update(name.encode())
-            digest.update(np.ascontiguousarray(value).tobytes())
-        digest.update(json.dumps(self._architecture(), sort_keys=True).encode())
-        return digest.hexdigest()
+        from shapebench.descriptors.triplet_cnn.training import weights_digest
+
+        return weights_digest(self.model_.state_dict(), self._state_arrays(),
+                              self._architecture())
 
     def cache_params(self) -> dict[str, Any]:
         """The output depends on the inputs, the eigenpairs and the weights only."""
@@ -386,17 +379,11 @@ class DiffusionNetDescriptor(Descriptor):
     def load(self, path: str | Path) -> DiffusionNetDescriptor:
         """Read a checkpoint written by :meth:`save` into this instance; returns ``self``."""
         from shapebench.descriptors.diffusionnet.network import DiffusionNet
-        from shapebench.descriptors.triplet_cnn.training import load_checkpoint
+        from shapebench.descriptors.triplet_cnn.training import read_checkpoint
 
-        state, arrays, meta = load_checkpoint(path)
-        if meta.get("class") != "DiffusionNetDescriptor":
-            raise ValueError(f"{path} is not a diffusionnet checkpoint")
-        if meta.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"{path}: checkpoint format {meta.get('format')} is not "
-                             f"{CHECKPOINT_FORMAT}")
-        params = dict(meta.get("params", {}))
-        for key in ("device", "num_threads", "progress", "amp"):
-            params.pop(key, None)  # runtime settings stay this instance's
+        state, arrays, meta, params = read_checkpoint(
+            path, "DiffusionNetDescriptor", CHECKPOINT_FORMAT, "diffusionnet",
+            ("device", "num_threads", "progress", "amp"))
         self.set_params(**{k: v for k, v in params.items() if k in self._param_names()})
         arch = meta["architecture"]
         model = DiffusionNet(arch["in_dim"], arch["out_dim"], arch["width"], arch["n_blocks"],

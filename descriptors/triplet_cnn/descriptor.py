@@ -17,8 +17,6 @@ and the timings. Loading never unpickles anything.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
 import time
 from collections.abc import Sequence
@@ -417,15 +415,9 @@ class TripletCNNDescriptor(Descriptor):
     def weights_hash(self) -> str | None:
         if not hasattr(self, "model_"):
             return None
-        digest = hashlib.sha1()
-        for name, tensor in sorted(self.model_.state_dict().items()):
-            digest.update(name.encode())
-            digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
-        for name, value in sorted(self._state_arrays().items()):
-            digest.update(name.encode())
-            digest.update(np.ascontiguousarray(value).tobytes())
-        digest.update(json.dumps(self.recipe_, sort_keys=True).encode())
-        return digest.hexdigest()
+        from shapebench.descriptors.triplet_cnn.training import weights_digest
+
+        return weights_digest(self.model_.state_dict(), self._state_arrays(), self.recipe_)
 
     def cache_params(self) -> dict[str, Any]:
         """Output depends on the recipe and the learned state only (not training settings)."""
@@ -450,17 +442,11 @@ class TripletCNNDescriptor(Descriptor):
     def load(self, path: str | Path) -> TripletCNNDescriptor:
         """Read a checkpoint written by :meth:`save` into this instance; returns ``self``."""
         from shapebench.descriptors.triplet_cnn.network import DescriptorCNN
-        from shapebench.descriptors.triplet_cnn.training import load_checkpoint
+        from shapebench.descriptors.triplet_cnn.training import read_checkpoint
 
-        state, arrays, meta = load_checkpoint(path)
-        if meta.get("class") != "TripletCNNDescriptor":
-            raise ValueError(f"{path} is not a triplet_cnn checkpoint")
-        if meta.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"{path}: checkpoint format {meta.get('format')} is not "
-                             f"{CHECKPOINT_FORMAT}")
-        params = dict(meta.get("params", {}))
-        for key in ("device", "num_threads", "progress", "block_size"):
-            params.pop(key, None)  # runtime settings stay this instance's
+        state, arrays, meta, params = read_checkpoint(
+            path, "TripletCNNDescriptor", CHECKPOINT_FORMAT, "triplet_cnn",
+            ("device", "num_threads", "progress", "block_size"))
         self.set_params(**{k: v for k, v in params.items() if k in self._param_names()})
         in_channels = int(state["conv1.weight"].shape[1])
         model = DescriptorCNN(in_channels=in_channels, dropout=float(params.get("dropout", 0.0)),

@@ -479,6 +479,37 @@ def save_checkpoint(path: str | Path, state_dict: dict[str, torch.Tensor],
     return path
 
 
+def weights_digest(state_dict: dict[str, torch.Tensor], arrays: dict[str, np.ndarray],
+                   extra: Any = None) -> str:
+    """SHA-1 of a model's weights, its extra arrays and a JSON-able ``extra`` (the cache key)."""
+    import hashlib
+
+    digest = hashlib.sha1()
+    for name, tensor in sorted(state_dict.items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    for name, value in sorted(arrays.items()):
+        digest.update(name.encode())
+        digest.update(np.ascontiguousarray(value).tobytes())
+    digest.update(json.dumps(extra, sort_keys=True).encode())
+    return digest.hexdigest()
+
+
+def read_checkpoint(path: str | Path, class_name: str, fmt: int, label: str,
+                    runtime_keys: Sequence[str]) -> tuple[dict[str, torch.Tensor],
+                                                          dict[str, np.ndarray], dict[str, Any],
+                                                          dict[str, Any]]:
+    """:func:`load_checkpoint`, checking the class and format; also the stored parameters
+    without the runtime settings (``runtime_keys``), which stay the loading instance's."""
+    state, arrays, meta = load_checkpoint(path)
+    if meta.get("class") != class_name:
+        raise ValueError(f"{path} is not a {label} checkpoint")
+    if meta.get("format") != fmt:
+        raise ValueError(f"{path}: checkpoint format {meta.get('format')} is not {fmt}")
+    params = {k: v for k, v in dict(meta.get("params", {})).items() if k not in runtime_keys}
+    return state, arrays, meta, params
+
+
 def load_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, np.ndarray],
                                                dict[str, Any]]:
     """Read a checkpoint written by :func:`save_checkpoint` (no pickle involved)."""

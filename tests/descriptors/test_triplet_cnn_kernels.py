@@ -133,3 +133,28 @@ def test_auto_amp_is_float32_unless_the_probe_says_faster():
     assert resolve_amp("bf16", cpu, {"use": False}) == "bf16"  # explicit wins
     with pytest.raises(ValueError, match="amp must be"):
         resolve_amp("fp8", cpu)
+
+
+def test_checkpoint_helpers_keep_hash_and_output(tmp_path):
+    """Save/load of an untrained triplet_cnn through the shared checkpoint helpers."""
+    from shapebench.datasets.synthetic import load_synthetic
+    from shapebench.descriptors.triplet_cnn import TripletCNNDescriptor
+    from shapebench.descriptors.triplet_cnn.network import DescriptorCNN
+    from shapebench.descriptors.triplet_cnn.training import save_checkpoint, weights_digest
+
+    shape = load_synthetic(preset="tiny")["human_s0_p1"].shape
+    recipe = F.get_recipe("improved")
+    desc = TripletCNNDescriptor(recipe="improved", device="cpu", num_threads=1)
+    torch.manual_seed(0)
+    desc.model_ = DescriptorCNN(in_channels=recipe.n_channels).eval()
+    desc.norm_ = F.fit_normalisation([F.shape_spectrum(shape, recipe)], recipe, n_points=20)
+    desc.recipe_ = recipe.to_dict()
+    desc.history_, desc.train_info_ = [], {}
+    loaded = TripletCNNDescriptor(device="cpu").load(desc.save(tmp_path / "t.safetensors"))
+    assert loaded.weights_hash() == desc.weights_hash()
+    assert desc.weights_hash() == weights_digest(desc.model_.state_dict(),
+                                                 desc.norm_.to_arrays(), desc.recipe_)
+    np.testing.assert_array_equal(loaded.compute(shape), desc.compute(shape))
+    save_checkpoint(tmp_path / "o.safetensors", {}, {}, {"class": "DiffusionNetDescriptor"})
+    with pytest.raises(ValueError, match="not a triplet_cnn checkpoint"):
+        TripletCNNDescriptor().load(tmp_path / "o.safetensors")
