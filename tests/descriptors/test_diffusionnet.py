@@ -157,6 +157,7 @@ def fitted(humans):
     return desc.fit([r.shape for r in train], [r.template_to_vertex for r in train])
 
 
+@pytest.mark.slow  # ~20-40 s on the shared 2-core machine (a 60-step fit)
 def test_short_fit_beats_hks_on_held_out_poses(fitted, humans):
     from shapebench.descriptors.spectral import HKS
 
@@ -222,6 +223,7 @@ def test_bad_input_is_named():
         DiffusionNetDescriptor(input_features="hks", **SMALL).fit(shapes, [np.arange(42)] * 2)
 
 
+@pytest.mark.slow  # the whole suite with a 30-step fit: ~10-20 s
 def test_conformance():
     from shapebench.testing import assert_conforms
 
