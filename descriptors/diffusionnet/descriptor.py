@@ -274,6 +274,9 @@ class DiffusionNetDescriptor(Descriptor):
             "kernels": {"amp": amp, "amp_probe": probe},
             "eigensolver": ops[0].solver,
         }
+        from shapebench.descriptors.triplet_cnn.descriptor import _plain
+
+        self.train_info_ = _plain(self.train_info_)  # JSON-friendly (numpy scalars in counts)
         self.fit_metadata_ = dict(self.train_info_, seed=int(self.seed))
         return self
 

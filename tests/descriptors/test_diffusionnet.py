@@ -205,6 +205,9 @@ def test_triplet_recipe_uses_both_strategies(humans):
     rows = desc.history_
     assert all(np.isfinite(r["train_loss"]) for r in rows[1:])
     assert not desc.model_.l2_normalize  # eq. 10 on raw Euclidean distances
+    import json
+
+    json.dumps(desc.fit_metadata_)  # what the runner writes to fit.json
 
 
 def test_xyz_input_with_random_rotations(humans):
