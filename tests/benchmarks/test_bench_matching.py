@@ -186,15 +186,40 @@ class _Faust:
         ref = self.get("tr_reg_080")
         return np.sort(farthest_point_sampling(ref["shape"].vertices[ref["gt"]], n))
 
-    def sampled_rows(self, name, keep):
+    def sampled_rows(self, name, keep, symmetric: bool = False):
+        """Heat-method geodesics from the ground-truth (or, ``symmetric``, the left-right
+        mirrored ground-truth) points ``keep`` of ``name``: ``(len(keep), n_vertices)``."""
         entry = self.get(name)
-        key = f"rows{len(keep)}"
+        key = f"{'sym' if symmetric else ''}rows{len(keep)}"
         if key not in entry:
             from shapebench.geometry.geodesics import GeodesicSolver
 
-            result = GeodesicSolver(entry["shape"], "heat").distances(entry["gt"][keep])
+            result = GeodesicSolver(entry["shape"], "heat").distances(
+                self.symmetric_gt(name)[keep] if symmetric else entry["gt"][keep])
             entry[key], entry["solver"] = result.distances, result.solver
         return entry[key]
+
+    def symmetric_gt(self, name) -> np.ndarray:
+        """``NAME.sym.vts``: the ground truth of the left-right mirrored template."""
+        entry = self.get(name)
+        if "sym" not in entry:
+            from shapebench.datasets.vts import read_vts
+
+            entry["sym"] = read_vts(self.folder / "corres" / f"{name}.sym.vts",
+                                    n_vertices=entry["shape"].n_vertices)
+        return entry["sym"]
+
+    def flip_diagnosis(self, a, b, point_map, sample: int = 1000) -> tuple[float, float]:
+        """(mean error / sqrt(area) against the mirrored ground truth, fraction of the
+        ``sample`` template points whose image is nearer the mirrored than the true point).
+        A whole left-right flip has a small first number and a fraction near 1; a partial
+        flip (one limb pair swapped) a large error with a fraction between."""
+        keep = self.sample(sample)
+        idx = point_map[self.get(a)["gt"][keep]]
+        scale = np.sqrt(self.get(b)["shape"].area)
+        true = self.sampled_rows(b, keep)[np.arange(len(keep)), idx] / scale
+        sym = self.sampled_rows(b, keep, symmetric=True)[np.arange(len(keep)), idx] / scale
+        return float(sym.mean()), float(np.mean(sym < true))
 
     def inputs(self, name, descriptor):
         from shapebench.matching.base import MatchInput
@@ -226,18 +251,47 @@ def _match(faust, a, b, matcher, descriptor="wks", **params):
 def test_bench_faust_fmap_zoomout_goals(faust, data_root):
     """20 FAUST_r test pairs (80-99): WKS + fmap+zoomout, mean <= 0.015, >= 95 % within 0.05.
 
-    Also nn+zoomout (WKS, and HKS with SHAPEBENCH_BENCH_HKS=1): ZoomOut must not make the
-    map worse on average. Errors at 1,000 template points (FPS), heat-method geodesics.
-    SHAPEBENCH_BENCH_PAIRS sets the number of pairs (default 20).
+    Side by side on every pair (when pyFM is installed): pyFM's standard pipeline
+    (``tests/matching/pyfm_reference.py``: its WKS, ``fit(K=30, w_descr=1, w_lap=1e-1,
+    w_dcomm=1, w_orient=1)``, ``zoomout_refine(nit=14, step=5)``) on the same eigenpairs,
+    scored by the same geodesics, and the ratio ours / pyFM. Each map also gets a flip
+    diagnosis against the mirrored ground truth (``.sym.vts``): its mean error there and
+    the fraction of points nearer the mirrored point. Also nn+zoomout (WKS, and HKS with
+    SHAPEBENCH_BENCH_HKS=1): ZoomOut must not make the map worse on average. Errors at
+    1,000 template points (FPS), heat-method geodesics. SHAPEBENCH_BENCH_PAIRS sets the
+    number of pairs (default 20); SHAPEBENCH_BENCH_ONLY="093-097,097-098" runs only those
+    of them (for a quick look; the goals are asserted only on the full set).
     """
+    import importlib.util
     import os
 
     pairs = _faust_pairs(data_root, int(os.environ.get("SHAPEBENCH_BENCH_PAIRS", "20")))
+    only = os.environ.get("SHAPEBENCH_BENCH_ONLY")
+    if only:
+        wanted = set(only.split(","))
+        pairs = [p for p in pairs if f"{p[0][-3:]}-{p[1][-3:]}" in wanted]
     descriptors = ("wks", "hks") if os.environ.get("SHAPEBENCH_BENCH_HKS") else ("wks",)
+    with_pyfm = importlib.util.find_spec("pyFM") is not None
+    if with_pyfm:
+        sys_path = str(Path(__file__).parents[1] / "matching")
+        if sys_path not in sys.path:
+            sys.path.insert(0, sys_path)
+        from pyfm_reference import pyfm_pipeline
     rows = []
     for a, b in pairs:
-        e = faust.errors(a, b, _match(faust, a, b, "fmap+zoomout"), sample=1000)
-        row = {"pair": f"{a[-3:]}->{b[-3:]}", "fmap+zoomout": e.mean(), "within": np.mean(e <= 0.05)}
+        pm = _match(faust, a, b, "fmap+zoomout")
+        e = faust.errors(a, b, pm, sample=1000)
+        sym, nearer = faust.flip_diagnosis(a, b, pm)
+        row = {"pair": f"{a[-3:]}->{b[-3:]}", "fmap+zoomout": e.mean(), "within": np.mean(e <= 0.05),
+               "sym err": sym, "nearer sym": nearer}
+        if with_pyfm:
+            ea, eb = faust.get(a), faust.get(b)
+            _, theirs = pyfm_pipeline(ea["shape"], ea["spectrum"], eb["shape"], eb["spectrum"])
+            ep = faust.errors(a, b, theirs, sample=1000)
+            psym, pnearer = faust.flip_diagnosis(a, b, theirs)
+            row.update({"pyFM": ep.mean(), "pyFM within": np.mean(ep <= 0.05),
+                        "pyFM sym err": psym, "pyFM nearer sym": pnearer,
+                        "ratio": e.mean() / ep.mean()})
         for desc in descriptors:
             row[f"{desc} nn"] = faust.errors(a, b, _match(faust, a, b, "nn", desc), 1000).mean()
             row[f"{desc} nn+zoomout"] = faust.errors(a, b, _match(faust, a, b, "nn+zoomout", desc),
@@ -250,6 +304,10 @@ def test_bench_faust_fmap_zoomout_goals(faust, data_root):
           "error / sqrt(area), 1,000 template points:")
     for k, v in mean.items():
         print(f"  {k:<18} {v:.4f}")
+    if with_pyfm:
+        print(f"  ratio of the means (shapebench / pyFM): {mean['fmap+zoomout'] / mean['pyFM']:.3f}")
+    if only:
+        return
     assert mean["fmap+zoomout"] <= 0.015
     assert mean["within"] >= 0.95
     for desc in descriptors:
