@@ -96,3 +96,30 @@ def test_faust_r_no_worse_than_pyfm(data_root):
                 np.mean(theirs_initial))
     assert np.mean(theirs) < 0.02  # pyFM works here (issue 11 measured 0.0126 on 5 pairs)
     assert np.mean(ours) <= np.mean(theirs)
+
+
+@pytest.mark.slow
+def test_zoomout_from_pyfm_initial_map_reproduces_pyfm_zoomout():
+    """Same initial functional map in, same ZoomOut out: the project's :func:`zoomout`
+    (30 -> 100 by 5) started from pyFM's ``FM_12`` after ``fit`` gives pyFM's
+    ``zoomout_refine(nit=14, step=5)`` point map on (almost) every vertex. So any gap
+    between the two pipelines comes from the initial map, not from the refinement."""
+    from pyFM.functional import FunctionalMapping
+    from pyFM.spectral import FM_to_p2p
+    from pyfm_reference import PYFM_FIT, PYFM_PREPROCESS, PYFM_ZOOMOUT, _trimesh
+
+    from shapebench.datasets.synthetic import generate_record
+    from shapebench.matching.zoomout import zoomout
+
+    x = generate_record("human", 0, 0, n_vertices=1000, remesh=True).shape
+    y = generate_record("human", 0, 1, n_vertices=1000, remesh=True).shape
+    sx, sy = compute_spectrum(x, k=130), compute_spectrum(y, k=130)
+    model = FunctionalMapping(_trimesh(y, sy), _trimesh(x, sx))
+    model.preprocess(k_process=130, verbose=False, **PYFM_PREPROCESS)
+    model.fit(**PYFM_FIT)
+    theirs = FM_to_p2p(model.zoomout_refine(**PYFM_ZOOMOUT), model.mesh1.eigenvectors,
+                       model.mesh2.eigenvectors)
+    ours = zoomout(sx.evecs, sy.evecs, 30, 100, 5, fmap=model.FM_12, mass_source=sx.mass,
+                   progress=False).point_map
+    # float32 nearest-neighbour ties may differ on a handful of vertices
+    assert np.mean(ours == np.asarray(theirs)) > 0.99
