@@ -181,6 +181,9 @@ class ZoomOut(Matcher):
         Run the iterations on this many uniformly sampled source vertices (seeded).
     fmap_params : dict or None
         Parameters of the initial ``fmap`` when ZoomOut is used alone.
+    bijective : bool
+        Bidirectional iterations (:func:`shapebench.matching.zoomout.zoomout`); off by
+        default, as in pyFM's standard pipeline.
     """
 
     info = MatcherInfo(
@@ -191,12 +194,14 @@ class ZoomOut(Matcher):
                 "starts from fmap")
 
     def __init__(self, k_start: int = 30, k_end: int = 140, step: int = 5,
-                 n_samples: int | None = None, fmap_params: dict | None = None) -> None:
+                 n_samples: int | None = None, fmap_params: dict | None = None,
+                 bijective: bool = False) -> None:
         self.k_start = k_start
         self.k_end = k_end
         self.step = step
         self.n_samples = n_samples
         self.fmap_params = fmap_params
+        self.bijective = bijective
 
     def _run(self, source: MatchInput, target: MatchInput, seed: int, **start) -> Correspondence:
         from shapebench.matching.zoomout import correspondence_from_fmap, zoomout
@@ -205,7 +210,8 @@ class ZoomOut(Matcher):
         k0 = start.pop("k_start", int(self.k_start))
         result = zoomout(sx.evecs, sy.evecs, k0, int(self.k_end), int(self.step),
                          mass_source=sx.mass, n_samples=self.n_samples, seed=seed,
-                         progress=False, **start)
+                         progress=False, bijective=bool(self.bijective), mass_target=sy.mass,
+                         **start)
         return correspondence_from_fmap(result.fmap, sx.evecs, sy.evecs, self.name,
                                         self.get_params(), point_map=result.point_map)
 

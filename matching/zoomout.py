@@ -121,7 +121,8 @@ class ZoomOutResult:
 def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_end: int,
             step: int = 5, fmap: np.ndarray | None = None, point_map: np.ndarray | None = None,
             mass_source: np.ndarray | None = None, n_samples: int | None = None,
-            seed: int = 0, progress: bool = True) -> ZoomOutResult:
+            seed: int = 0, progress: bool = True, bijective: bool = False,
+            mass_target: np.ndarray | None = None) -> ZoomOutResult:
     """ZoomOut refinement from an initial functional map or point map.
 
     Parameters
@@ -143,7 +144,18 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
         Melzi et al. do for speed; the final map covers all source vertices.
     progress : bool
         Show a tqdm bar over the iterations.
+    bijective : bool
+        Bidirectional step (the bijectivity term of Ren et al. 2021, "Discrete optimization
+        for shape matching", in its simplest form): each iteration also computes the map
+        ``T': Y -> X`` from ``C^T`` (the inverse of an orthogonal ``C``) and averages the
+        pull-back of ``T`` with the adjoint (transpose) of the pull-back of ``T'``, so a map
+        that sends two regions of ``X`` onto one of ``Y`` (a partial left-right flip) is
+        pulled towards a bijection. Needs all vertices (no ``n_samples``).
+    mass_target : (n_target,) float, optional
+        Least-squares weights on the target, used by ``bijective``.
     """
+    if bijective and n_samples is not None:
+        raise ValueError("bijective ZoomOut runs on all vertices: leave n_samples unset")
     if (fmap is None) == (point_map is None):
         raise ValueError("give exactly one of fmap and point_map")
     if not 1 <= k_start <= k_end:
@@ -171,7 +183,12 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
         sizes.append(k_end)
     for k in tqdm(sizes, desc="zoomout", leave=False, disable=not progress):
         pm_rows = pointmap_from_fmap(C, evecs_source, evecs_target, rows)
-        C = fmap_from_pointmap(pm_rows, evecs_source, evecs_target, k, k, mass_source, rows)
+        C_next = fmap_from_pointmap(pm_rows, evecs_source, evecs_target, k, k, mass_source, rows)
+        if bijective:
+            inverse = pointmap_from_fmap(C.T, evecs_target, evecs_source)
+            C_next = 0.5 * (C_next + fmap_from_pointmap(inverse, evecs_target, evecs_source, k, k,
+                                                        mass_target).T)
+        C = C_next
     final = pointmap_from_fmap(C, evecs_source, evecs_target)
     return ZoomOutResult(final, C, (k_start, *sizes))
 

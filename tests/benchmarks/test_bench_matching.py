@@ -260,7 +260,9 @@ def test_bench_faust_fmap_zoomout_goals(faust, data_root):
     SHAPEBENCH_BENCH_HKS=1): ZoomOut must not make the map worse on average. Errors at
     1,000 template points (FPS), heat-method geodesics. SHAPEBENCH_BENCH_PAIRS sets the
     number of pairs (default 20); SHAPEBENCH_BENCH_ONLY="093-097,097-098" runs only those
-    of them (for a quick look; the goals are asserted only on the full set).
+    of them (for a quick look; the goals are asserted only on the full set);
+    SHAPEBENCH_BENCH_BIJECTIVE=1 runs ``fmap+zoomout`` with ``bijective=True``;
+    SHAPEBENCH_BENCH_NO_PYFM=1 leaves pyFM out.
     """
     import importlib.util
     import os
@@ -271,7 +273,9 @@ def test_bench_faust_fmap_zoomout_goals(faust, data_root):
         wanted = set(only.split(","))
         pairs = [p for p in pairs if f"{p[0][-3:]}-{p[1][-3:]}" in wanted]
     descriptors = ("wks", "hks") if os.environ.get("SHAPEBENCH_BENCH_HKS") else ("wks",)
-    with_pyfm = importlib.util.find_spec("pyFM") is not None
+    zoomout_params = {"bijective": True} if os.environ.get("SHAPEBENCH_BENCH_BIJECTIVE") else {}
+    with_pyfm = (importlib.util.find_spec("pyFM") is not None
+                 and not os.environ.get("SHAPEBENCH_BENCH_NO_PYFM"))
     if with_pyfm:
         sys_path = str(Path(__file__).parents[1] / "matching")
         if sys_path not in sys.path:
@@ -279,7 +283,7 @@ def test_bench_faust_fmap_zoomout_goals(faust, data_root):
         from pyfm_reference import pyfm_pipeline
     rows = []
     for a, b in pairs:
-        pm = _match(faust, a, b, "fmap+zoomout")
+        pm = _match(faust, a, b, "fmap+zoomout", **zoomout_params)
         e = faust.errors(a, b, pm, sample=1000)
         sym, nearer = faust.flip_diagnosis(a, b, pm)
         row = {"pair": f"{a[-3:]}->{b[-3:]}", "fmap+zoomout": e.mean(), "within": np.mean(e <= 0.05),

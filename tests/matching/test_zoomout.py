@@ -119,3 +119,28 @@ def test_bad_input():
         zoomout(e, e, 2, 8, point_map=np.zeros(10, int))
     with pytest.raises(ValueError, match="fmap must be"):
         zoomout(e, e, 2, 5, fmap=np.eye(3))
+
+
+def test_bijective_zoomout_recovers_a_permutation_and_needs_all_vertices(rng):
+    """The bidirectional step (``bijective=True``) keeps ZoomOut's fixed point: from noisy
+    descriptor nearest neighbours it recovers a vertex permutation, and its final map is
+    the inverse of the map it finds in the other direction."""
+    shape = _bumpy_sphere()
+    n = shape.n_vertices
+    perm = rng.permutation(n)
+    copy = shape.permuted(perm)
+    truth = np.argsort(perm)
+    sx = compute_spectrum(shape, k=50, cache=False)
+    sy = compute_spectrum(copy, k=50, cache=False)
+    fx = shape.vertices + 0.1 * rng.standard_normal((n, 3))
+    fy = (shape.vertices + 0.1 * rng.standard_normal((n, 3)))[perm]
+    forward = zoomout(sx.evecs, sy.evecs, 5, 50, 5, point_map=nearest_neighbor_match(fx, fy).target,
+                      mass_source=sx.mass, mass_target=sy.mass, bijective=True, progress=False)
+    backward = zoomout(sy.evecs, sx.evecs, 5, 50, 5, point_map=nearest_neighbor_match(fy, fx).target,
+                       mass_source=sy.mass, mass_target=sx.mass, bijective=True, progress=False)
+    assert np.mean(forward.point_map == truth) > 0.99
+    assert np.mean(backward.point_map[forward.point_map] == np.arange(n)) > 0.99
+    with pytest.raises(ValueError, match="n_samples"):
+        zoomout(sx.evecs, sy.evecs, 5, 50, 5, fmap=np.eye(5), bijective=True, n_samples=100)
+    matcher = make_matcher("fmap+zoomout", bijective=True)
+    assert matcher.get_params()["zoomout.bijective"] is True
