@@ -27,6 +27,24 @@ HOSTILE = [b"0", b"-1", b"-5", b"3", b"10000", b"-1000000", b"2147483648", b"429
            b"-0", b"1.5", b"x", b"", b"99999999999999999999999999"]
 
 
+
+def peak_rss_kib() -> int:
+    """Peak resident memory of this process image, in KiB.
+
+    ``/proc/self/status`` ``VmHWM`` is the high-water mark of this address space, which
+    starts afresh at ``exec``. ``getrusage``'s ``ru_maxrss`` does not: Linux carries the
+    pre-``exec`` peak over, so a child forked from a large pytest process would report the
+    parent's size. ``ru_maxrss`` is the fallback where ``/proc`` is missing.
+    """
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+
 def seed_files(workdir: Path) -> dict[str, bytes]:
     shape = icosphere(0)
     files = {}
@@ -107,7 +125,7 @@ def main() -> None:
                 kept = workdir / f"fail{len(failures)}{suffix}"
                 kept.write_bytes(path.read_bytes())
                 failures.append(f"{name}#{i} ({kept}): {type(exc).__name__}: {exc}"[:300])
-    peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    peak_kib = peak_rss_kib()
     print(json.dumps({**counts, "failures": failures, "peak_rss_mib": peak_kib / 1024}))
 
 

@@ -32,7 +32,9 @@ def _limit_memory() -> None:
 def read_in_subprocess(path: Path, timeout: float = 60) -> dict:
     """Read ``path`` in a fresh, memory-capped interpreter; its outcome as a dict."""
     code = textwrap.dedent("""
-        import json, resource, sys
+        import json, sys
+        sys.path.insert(0, sys.argv[2])
+        from fuzz_readers_worker import peak_rss_kib
         from shapebench.geometry.io import MeshFormatError, read_mesh
         try:
             shape = read_mesh(sys.argv[1], validate=False)
@@ -41,10 +43,11 @@ def read_in_subprocess(path: Path, timeout: float = 60) -> dict:
             out = {"ok": False, "error": "MeshFormatError", "message": str(exc)}
         except BaseException as exc:
             out = {"ok": False, "error": type(exc).__name__, "message": str(exc)}
-        out["peak_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        out["peak_mib"] = peak_rss_kib() / 1024  # of this process image (VmHWM)
         print(json.dumps(out))
     """)
-    done = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True,
+    done = subprocess.run([sys.executable, "-c", code, str(path), str(WORKER.parent)],
+                          capture_output=True,
                           text=True, timeout=timeout, preexec_fn=_limit_memory,
                           env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert done.returncode == 0, f"reader died (rc {done.returncode}): {done.stderr[-500:]}"
