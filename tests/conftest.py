@@ -43,6 +43,25 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(0)
 
 
+def pytest_addoption(parser):
+    parser.addoption("--run-slow", action="store_true", default=False,
+                     help="also run the tests marked slow (over ~20 s each; skipped by default)")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Skip the tests marked ``slow`` unless ``--run-slow`` (or a ``-m`` naming slow) is given.
+
+    Skipped, not deselected: a run of only slow tests reports them as skipped (exit 0)
+    rather than "no tests collected" (exit 5).
+    """
+    if config.getoption("--run-slow") or "slow" in (config.getoption("markexpr") or ""):
+        return
+    skip = pytest.mark.skip(reason="slow (over ~20 s): run with --run-slow")
+    for item in items:
+        if item.get_closest_marker("slow") is not None:
+            item.add_marker(skip)
+
+
 def pytest_ignore_collect(collection_path, config):
     """Benchmarks (tests/benchmarks) run only when named explicitly on the command line."""
     if "benchmarks" in collection_path.parts:
