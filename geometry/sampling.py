@@ -1,6 +1,13 @@
-"""Farthest point sampling of mesh vertices, in 3-D or geodesic distance."""
+"""Farthest point sampling of mesh vertices, in 3-D or geodesic distance.
+
+:func:`farthest_points` is the one greedy sampler of the package (query points, template
+classes, feature points all use it); :func:`farthest_point_sampling` applies it to a
+:class:`Shape` with a seeded first vertex.
+"""
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 
@@ -41,24 +48,61 @@ def farthest_point_sampling(shape: Shape, k: int, seed: int = 0, metric: str = "
         raise ValueError(f"k must be in [1, {n}] for shape {shape.name!r}, got {k}")
     if metric not in FPS_METRICS:
         raise ValueError(f"unknown metric {metric!r}; choose one of {FPS_METRICS}")
-    rng = np.random.default_rng(seed)
+    first = int(np.random.default_rng(seed).integers(n))
     if metric == "euclidean":
-        V = shape.vertices
+        return farthest_points(shape.vertices, k, first=first)
+    solver = GeodesicSolver(shape, geodesic_method)
+    return farthest_points(lambda i: solver.distances([i]).distances[0], k, first=first)
 
-        def distances_from(i: int) -> np.ndarray:
-            return np.linalg.norm(V - V[i], axis=1)
+
+def farthest_points(distances_from: Callable[[int], np.ndarray] | np.ndarray, n_samples: int,
+                    first: int = 0, candidates: np.ndarray | None = None) -> np.ndarray:
+    """Greedy farthest point sampling; no point is picked twice.
+
+    Each next sample is the point (or candidate) farthest from all those picked so far,
+    ties going to the lowest index. A picked point is never picked again, even when
+    points coincide (distance 0) or every remaining point is at distance 0.
+
+    Parameters
+    ----------
+    distances_from : callable or (n_points, 3) array
+        ``distances_from(v)`` returns the ``(n_points,)`` distances (geodesic, say) from
+        point ``v`` to every point; or an array of positions, for Euclidean distances.
+    n_samples : int
+        ``1 <= n_samples <=`` the number of points (or of distinct candidates).
+    first : int
+        The first sample: a point index, or with ``candidates`` a position in ``candidates``.
+    candidates : (n_candidates,) int array, optional
+        Pick only among these point indices (e.g. the ground-truth source points; a
+        repeated index is still picked at most once); distances are measured to all points.
+
+    Returns
+    -------
+    (n_samples,) int64
+        Distinct point indices, in the order picked.
+    """
+    if callable(distances_from):
+        dist_fn = distances_from
     else:
-        solver = GeodesicSolver(shape, geodesic_method)
+        points = np.asarray(distances_from, dtype=np.float64)
 
-        def distances_from(i: int) -> np.ndarray:
-            return solver.distances([i]).distances[0].astype(np.float64)
+        def dist_fn(v: int) -> np.ndarray:
+            return np.linalg.norm(points - points[v], axis=1)
 
-    samples = np.empty(k, dtype=np.int64)
-    samples[0] = rng.integers(n)
-    nearest = distances_from(int(samples[0]))
-    nearest[samples[0]] = -1.0  # a chosen vertex is never chosen again (even duplicates)
-    for i in range(1, k):
-        samples[i] = int(np.argmax(nearest))
-        np.minimum(nearest, distances_from(int(samples[i])), out=nearest)
-        nearest[samples[i]] = -1.0
-    return samples
+    pool = None if candidates is None else np.asarray(candidates, dtype=np.int64).ravel()
+    current = int(pool[first]) if pool is not None else int(first)
+    d = np.array(dist_fn(current), dtype=np.float64)
+    size = d.shape[0] if pool is None else np.unique(pool).size
+    if not 1 <= n_samples <= size:
+        raise ValueError(f"cannot pick {n_samples} samples from {size} points")
+    picked = np.empty(n_samples, dtype=np.int64)
+    picked[0] = current
+    d[current] = -1.0  # picked: never the farthest again (distances are >= 0)
+    for i in range(1, n_samples):
+        values = d if pool is None else d[pool]
+        nxt = int(np.argmax(values))
+        current = nxt if pool is None else int(pool[nxt])
+        picked[i] = current
+        np.minimum(d, np.asarray(dist_fn(current), dtype=np.float64), out=d)
+        d[current] = -1.0
+    return picked

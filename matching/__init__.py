@@ -32,7 +32,6 @@ from shapebench.matching.geodesic_error import (
 )
 from shapebench.matching.nn import (
     Correspondence,
-    farthest_point_sampling,
     knn,
     nearest_neighbor_match,
     nearest_target,
@@ -66,7 +65,7 @@ __all__ = [
     "DEFAULT_THRESHOLDS", "CMCResult", "Correspondence", "GeodesicErrorResult", "ROCResult",
     "SimilarityMaps", "ZoomOutResult", "auc_trapezoid", "cmc_exact", "cmc_from_ranks", "cmc_osd",
     "correspondence_curve", "correspondence_error", "descriptor_roc", "distance_rows", "equal_error_rate",
-    "farthest_point_sampling", "fmap_from_descriptors", "fmap_from_pointmap", "geodesic_error",
+    "fmap_from_descriptors", "fmap_from_pointmap", "geodesic_error",
     "geodesic_errors", "knn", "nearest_neighbor_match", "nearest_target", "normalizer_value",
     "paired_distances", "pairwise_distances", "pointmap_from_fmap", "roc", "roc_curve",
     "roc_pairs", "similarity_maps", "similarity_maps_from_vertex", "spectral_match",

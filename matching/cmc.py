@@ -121,7 +121,7 @@ def cmc_osd(source_descriptors: np.ndarray, target_descriptors: np.ndarray,
     target_descriptors : (n_target, d) array
     query_pairs : (n_queries, 2) int
         The query ground-truth pairs (typically an FPS sample of the ground-truth source
-        points, see :func:`shapebench.matching.nn.farthest_point_sampling`).
+        points, see :func:`shapebench.geometry.sampling.farthest_points`).
     distances_from_gt : DistanceInput
         Target geodesic distances from each query's ground-truth target: an
         ``(n_queries, n_target)`` array row-aligned with ``query_pairs`` or a callable.

@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from shapebench.geometry.sampling import farthest_points
 from shapebench.matching.base import Matcher, MatcherInfo, MatchInput
-from shapebench.matching.nn import Correspondence, farthest_point_sampling, nearest_neighbor_match
+from shapebench.matching.nn import Correspondence, nearest_neighbor_match
 
 FMAP_CITATION = ("M. Ovsjanikov et al. Functional maps: a flexible representation of maps between "
                  "shapes. SIGGRAPH 2012; D. Nogneng, M. Ovsjanikov. Informative descriptor "
@@ -101,7 +102,7 @@ class Spectral(Matcher):
         if pool.size <= self.n_points:
             return pool
         first = int(np.random.default_rng(seed).integers(pool.size))
-        picked = farthest_point_sampling(source.shape.vertices[pool], int(self.n_points), first=first)
+        picked = farthest_points(source.shape.vertices[pool], int(self.n_points), first=first)
         return np.sort(pool[picked])
 
     def match(self, source: MatchInput, target: MatchInput, queries: np.ndarray | None = None,

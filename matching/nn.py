@@ -16,17 +16,21 @@ Metrics
 ``"cosine"``
     ``1 - x.y / (|x| |y|)``. A zero descriptor has distance 1 to everything.
 
-Also here: :func:`farthest_point_sampling`, used to pick query points (the OSD CMC
-protocol) and the source points of spectral matching.
+Farthest point sampling (query points, source points of spectral matching) is
+:func:`shapebench.geometry.sampling.farthest_points`; ``farthest_point_sampling`` here is
+that function under its old name, kept only until ``bench/evaluate.py`` imports it from
+geometry.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from shapebench.geometry.sampling import farthest_points as farthest_point_sampling  # noqa: F401
 
 logger = logging.getLogger(__name__)
 
@@ -287,50 +291,3 @@ def nearest_neighbor_match(source: np.ndarray, target: np.ndarray, metric: str =
         logger.debug("mutual nearest neighbours: %d of %d kept", keep.sum(), keep.size)
     return Correspondence(np.arange(fwd.size, dtype=np.int64), fwd, -dist, "nn",
                           {"metric": metric, "mutual": bool(mutual)})
-
-
-# -- sampling -------------------------------------------------------------------------
-def farthest_point_sampling(distances_from: Callable[[int], np.ndarray] | np.ndarray,
-                            n_samples: int, first: int = 0,
-                            candidates: np.ndarray | None = None) -> np.ndarray:
-    """Greedy farthest point sampling.
-
-    Parameters
-    ----------
-    distances_from : callable or (n_points, 3) array
-        ``distances_from(v)`` returns the ``(n_points,)`` distances (geodesic, say) from
-        point ``v`` to every point; or an array of positions, for Euclidean FPS.
-    n_samples : int
-    first : int
-        The first sample (a point index, or with ``candidates`` a candidate position).
-    candidates : (n_candidates,) int array, optional
-        Sample only among these point indices (e.g. the ground-truth source points);
-        distances are still measured over all points but only candidates are picked.
-
-    Returns
-    -------
-    (n_samples,) int64
-        Point indices, in the order picked.
-    """
-    if callable(distances_from):
-        dist_fn = distances_from
-    else:
-        points = np.asarray(distances_from, dtype=np.float64)
-
-        def dist_fn(v: int) -> np.ndarray:
-            return np.linalg.norm(points - points[v], axis=1)
-
-    pool = None if candidates is None else np.asarray(candidates, dtype=np.int64)
-    current = int(pool[first]) if pool is not None else int(first)
-    picked = [current]
-    d = np.array(dist_fn(current), dtype=np.float64)
-    size = d.shape[0] if pool is None else pool.size
-    if n_samples > size:
-        raise ValueError(f"cannot pick {n_samples} samples from {size} points")
-    while len(picked) < n_samples:
-        values = d if pool is None else d[pool]
-        nxt = int(np.argmax(values))
-        current = nxt if pool is None else int(pool[nxt])
-        picked.append(current)
-        np.minimum(d, np.asarray(dist_fn(current), dtype=np.float64), out=d)
-    return np.asarray(picked, dtype=np.int64)

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from shapebench.geometry.sampling import farthest_points
 from shapebench.geometry.shape import Shape
 
 logger = logging.getLogger(__name__)
@@ -78,14 +79,11 @@ def choose_template_classes(template_to_vertex: np.ndarray, shape: Shape, n_clas
     -------
     (C,) int64 template indices.
     """
-    from shapebench.matching.nn import farthest_point_sampling
-
     present = np.flatnonzero(template_to_vertex >= 0)
     if n_classes >= present.size:
         return present
     first = int(np.random.default_rng(seed).integers(present.size))
-    picked = farthest_point_sampling(shape.vertices[template_to_vertex[present]], n_classes,
-                                     first=first)
+    picked = farthest_points(shape.vertices[template_to_vertex[present]], n_classes, first=first)
     return present[np.sort(picked)]
 
 

@@ -181,10 +181,10 @@ class _Faust:
 
     def sample(self, n: int) -> np.ndarray:
         """``n`` template points, Euclidean FPS on shape 080 (the same for every pair)."""
-        from shapebench.matching.nn import farthest_point_sampling
+        from shapebench.geometry.sampling import farthest_points
 
         ref = self.get("tr_reg_080")
-        return np.sort(farthest_point_sampling(ref["shape"].vertices[ref["gt"]], n))
+        return np.sort(farthest_points(ref["shape"].vertices[ref["gt"]], n))
 
     def sampled_rows(self, name, keep, symmetric: bool = False):
         """Heat-method geodesics from the ground-truth (or, ``symmetric``, the left-right

@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
+import scipy.sparse.csgraph as csgraph
+from scipy.spatial.distance import cdist
 
 from shapebench.geometry.geodesics import all_pairs
 from shapebench.geometry.primitives import icosphere
-from shapebench.geometry.sampling import farthest_point_sampling
+from shapebench.geometry.sampling import farthest_point_sampling, farthest_points
+from shapebench.geometry.shape import Shape
 
 
 @pytest.fixture(scope="module")
@@ -64,3 +68,53 @@ def test_all_vertices_and_bad_k(sphere):
         farthest_point_sampling(sphere, sphere.n_vertices + 1)
     with pytest.raises(ValueError, match="metric"):
         farthest_point_sampling(sphere, 3, metric="manhattan")
+
+
+def _fps_reference(dist: np.ndarray, n: int, first: int) -> list[int]:
+    picked = [first]
+    for _ in range(n - 1):
+        min_d = dist[picked].min(axis=0)
+        picked.append(int(np.argmax(min_d)))
+    return picked
+
+
+def test_farthest_points_matches_brute_force_reference(rng):
+    shape = icosphere(2)
+    e = shape.edges()
+    w = shape.edge_lengths()
+    n = shape.n_vertices
+    graph = sp.csr_matrix((np.r_[w, w], (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), (n, n))
+    all_d = csgraph.dijkstra(graph)
+    picked = farthest_points(lambda v: all_d[v], 12, first=5)
+    assert picked.tolist() == _fps_reference(all_d, 12, 5)
+    euclid = farthest_points(shape.vertices, 10)
+    assert euclid.tolist() == _fps_reference(cdist(shape.vertices, shape.vertices), 10, 0)
+    pool = rng.choice(n, 40, replace=False)
+    sub = farthest_points(lambda v: all_d[v], 8, candidates=pool)
+    assert set(sub.tolist()) <= set(pool.tolist()) and len(set(sub.tolist())) == 8
+    assert sub[0] == pool[0]
+
+
+def test_coincident_points_are_never_picked_twice():
+    # Points 0 and 1 coincide: the old matching.nn sampler picked [0, 2, 0].
+    points = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    assert farthest_points(points, 3).tolist() == [0, 2, 1]
+    # All points equal: every pick has distance 0 to the chosen set; still distinct.
+    same = np.zeros((5, 3))
+    assert sorted(farthest_points(same, 5, first=3).tolist()) == [0, 1, 2, 3, 4]
+    # Within candidates, and through the Shape wrapper (a duplicated vertex).
+    assert farthest_points(points, 2, candidates=np.array([0, 1])).tolist() == [0, 1]
+    assert farthest_points(points, 2, candidates=np.array([2, 2, 0])).tolist() == [2, 0]
+    shape = Shape(np.vstack([points, [[0.0, 1.0, 0.0]]]), np.array([[0, 2, 3], [1, 3, 2]]))
+    picked = farthest_point_sampling(shape, 4, seed=0)
+    assert sorted(picked.tolist()) == [0, 1, 2, 3]
+
+
+def test_farthest_points_rejects_bad_requests():
+    points = np.eye(3)
+    with pytest.raises(ValueError, match="cannot pick 4 samples from 3"):
+        farthest_points(points, 4)
+    with pytest.raises(ValueError, match="cannot pick 0"):
+        farthest_points(points, 0)
+    with pytest.raises(ValueError, match="cannot pick 2 samples from 1"):
+        farthest_points(points, 2, candidates=np.array([1, 1]))

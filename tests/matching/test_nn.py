@@ -4,14 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import scipy.sparse as sp
-import scipy.sparse.csgraph as csgraph
 from scipy.spatial.distance import cdist
 
 from shapebench.geometry.primitives import icosphere
 from shapebench.matching.nn import (
     Correspondence,
-    farthest_point_sampling,
     knn,
     nearest_neighbor_match,
     paired_distances,
@@ -87,31 +84,6 @@ def test_bad_descriptors_are_rejected(rng):
         nearest_neighbor_match(bad, x)
     with pytest.raises(ValueError, match="metric"):
         nearest_neighbor_match(x, x, metric="manhattan")
-
-
-def _fps_reference(dist: np.ndarray, n: int, first: int) -> list[int]:
-    picked = [first]
-    for _ in range(n - 1):
-        min_d = dist[picked].min(axis=0)
-        picked.append(int(np.argmax(min_d)))
-    return picked
-
-
-def test_farthest_point_sampling_matches_reference(rng):
-    shape = icosphere(2)
-    e = shape.edges()
-    w = shape.edge_lengths()
-    n = shape.n_vertices
-    graph = sp.csr_matrix((np.r_[w, w], (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), (n, n))
-    all_d = csgraph.dijkstra(graph)
-    picked = farthest_point_sampling(lambda v: all_d[v], 12, first=5)
-    assert picked.tolist() == _fps_reference(all_d, 12, 5)
-    euclid = farthest_point_sampling(shape.vertices, 10)
-    assert euclid.tolist() == _fps_reference(cdist(shape.vertices, shape.vertices), 10, 0)
-    pool = rng.choice(n, 40, replace=False)
-    sub = farthest_point_sampling(lambda v: all_d[v], 8, candidates=pool)
-    assert set(sub.tolist()) <= set(pool.tolist()) and len(set(sub.tolist())) == 8
-    assert sub[0] == pool[0]
 
 
 def test_correspondence_is_a_plain_record():

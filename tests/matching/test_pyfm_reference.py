@@ -74,7 +74,7 @@ def test_faust_r_no_worse_than_pyfm(data_root):
     """3 FAUST_r test pairs, 1,000 ground-truth points each, heat-method geodesics."""
     from shapebench.datasets.vts import read_vts
     from shapebench.geometry.io import read_mesh
-    from shapebench.matching.nn import farthest_point_sampling
+    from shapebench.geometry.sampling import farthest_points
 
     folder = data_root / "SGA18" / "FAUST" / "vtx_5k"
     ours, theirs, theirs_initial = [], [], []
@@ -82,7 +82,7 @@ def test_faust_r_no_worse_than_pyfm(data_root):
         x, y = read_mesh(folder / f"{a}.off"), read_mesh(folder / f"{b}.off")
         tx = read_vts(folder / "corres" / f"{a}.vts", n_vertices=x.n_vertices)
         ty = read_vts(folder / "corres" / f"{b}.vts", n_vertices=y.n_vertices)
-        keep = farthest_point_sampling(x.vertices[tx], 1000)
+        keep = farthest_points(x.vertices[tx], 1000)
         tx, ty = tx[keep], ty[keep]
         sx, sy = compute_spectrum(x, k=200), compute_spectrum(y, k=200)
         rows = GeodesicSolver(y, "heat").distances(ty).distances

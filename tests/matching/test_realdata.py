@@ -13,13 +13,13 @@ import scipy.sparse.csgraph as csgraph
 from sklearn.metrics import roc_auc_score
 from sklearn.metrics import roc_curve as sk_roc_curve
 
+from shapebench.geometry.sampling import farthest_points
 from shapebench.geometry.shape import Shape
 from shapebench.geometry.spectrum import compute_spectrum
 from shapebench.matching import (
     cmc_exact,
     cmc_osd,
     descriptor_roc,
-    farthest_point_sampling,
     geodesic_error,
     nearest_neighbor_match,
     normalizer_value,
@@ -98,7 +98,7 @@ def test_cmc_matches_brute_force_and_osd_helps(faust_pair):
         d = np.sum((fb - fa[gt[q, 0]]) ** 2, axis=1)
         assert result.ranks[q] == np.count_nonzero(d <= d[gt[q, 1]])
     assert np.all(np.diff(result.cmc) >= 0) and 0 < result.cmc[0] < result.cmc[-1] < 1
-    queries = farthest_point_sampling(lambda v: csgraph.dijkstra(a["graph"], indices=v), 100,
+    queries = farthest_points(lambda v: csgraph.dijkstra(a["graph"], indices=v), 100,
                                       candidates=gt[:, 0])
     query_pairs = gt[[int(np.flatnonzero(gt[:, 0] == v)[0]) for v in queries]]
     geo = csgraph.dijkstra(b["graph"], indices=query_pairs[:, 1])
@@ -130,7 +130,7 @@ def test_matchers_and_geodesic_error(faust_pair):
     err_zo = geodesic_error(zo.target[src], tgt, dist, norm, "sqrt_area", "dijkstra")
     assert err_zo.mean_error < err_nn.mean_error
 
-    points = farthest_point_sampling(lambda v: csgraph.dijkstra(a["graph"], indices=v), 100,
+    points = farthest_points(lambda v: csgraph.dijkstra(a["graph"], indices=v), 100,
                                      candidates=src)
     sm = spectral_match(a["wks"], b["wks"], points,
                         lambda s: csgraph.dijkstra(a["graph"], indices=s),

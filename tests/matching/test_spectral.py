@@ -9,8 +9,9 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 
 from shapebench.geometry.primitives import bend_strip_onto_cylinder, grid_strip
+from shapebench.geometry.sampling import farthest_points
 from shapebench.geometry.shape import Shape
-from shapebench.matching.nn import farthest_point_sampling, knn, nearest_neighbor_match
+from shapebench.matching.nn import knn, nearest_neighbor_match
 from shapebench.matching.spectral import (
     affinity_matrix,
     greedy_assignment,
@@ -86,7 +87,7 @@ def _isometric_pair(rng, noise: float):
 def test_spectral_matching_recovers_a_known_permutation(rng):
     source, target, truth, fx, fy = _isometric_pair(rng, noise=0.05)
     gx, gy = _graph(source), _graph(target)
-    points = farthest_point_sampling(lambda v: csgraph.dijkstra(gx, indices=v), 50)
+    points = farthest_points(lambda v: csgraph.dijkstra(gx, indices=v), 50)
     calls = []
 
     def target_geodesics(s):
@@ -113,7 +114,7 @@ def test_spectral_matching_exact_with_full_matrices_and_descriptor_diagonal(rng)
     source, target, truth, fx, fy = _isometric_pair(rng, noise=0.02)
     dx = csgraph.dijkstra(_graph(source))
     dy = csgraph.dijkstra(_graph(target))
-    points = farthest_point_sampling(lambda v: dx[v], 30)
+    points = farthest_points(lambda v: dx[v], 30)
     result = spectral_match(fx, fy, points, dx[np.ix_(points, points)], dy, k=5,
                             diagonal="descriptor")
     assert result.source.size == 30
