@@ -84,6 +84,7 @@ from shapebench.descriptors.base import Descriptor, DescriptorInfo, NotFittedErr
 from shapebench.geometry.cache import Cache
 from shapebench.geometry.primitives import icosphere
 from shapebench.geometry.shape import Shape
+from shapebench.matching.cmc import hit_rates
 
 logger = logging.getLogger(__name__)
 
@@ -273,34 +274,6 @@ def _same_params(p: dict, q: dict) -> bool:
         elif x != y:
             return False
     return True
-
-
-def nearest_neighbour_hit_rate(xa: np.ndarray, xb: np.ndarray, gt: np.ndarray, k: int,
-                               chunk: int = 512) -> float:
-    """Fraction of ground-truth pairs ``(i, j)`` whose ``xb[j]`` is among ``xa[i]``'s ``k`` nearest.
-
-    Parameters
-    ----------
-    xa : (n_a, d), xb : (n_b, d)
-        Descriptors of the two shapes.
-    gt : (n_pairs, 2) int
-        Ground-truth pairs.
-    k : int
-        Neighbourhood size.
-    """
-    xb = np.asarray(xb, dtype=np.float64)
-    xb_sq = (xb ** 2).sum(axis=1)
-    hits = 0
-    for start in range(0, len(gt), chunk):
-        rows = gt[start:start + chunk]
-        q = np.asarray(xa[rows[:, 0]], dtype=np.float64)
-        dist = xb_sq[None, :] - 2.0 * q @ xb.T  # + |q|^2, constant per row
-        target = dist[np.arange(len(rows)), rows[:, 1]]
-        # Rank of the true match = vertices strictly closer than it; ties count against it.
-        closer = (dist < target[:, None]).sum(axis=1)
-        ties = (dist == target[:, None]).sum(axis=1) - 1
-        hits += int(((closer + ties) < k).sum())
-    return hits / max(len(gt), 1)
 
 
 # -- the checks ------------------------------------------------------------------------
@@ -586,7 +559,7 @@ def check_nearest_neighbour(ctx: _Context) -> str:
     n_b = pair.b.n_vertices
     k = max(1, int(round(NN_FRACTION * n_b)))
     chance = k / n_b
-    rate = nearest_neighbour_hit_rate(xa, xb, gt, k)
+    rate = hit_rates(xa, xb, gt, ks=(k,))[f"top{k}"]
     message = (f"{pair.source}: true match in top-{k} of {n_b} for {rate:.1%} of {len(gt)} "
                f"pairs; chance {chance:.1%}, need >= {NN_FACTOR:g}x = {NN_FACTOR * chance:.1%}")
     if rate < NN_FACTOR * chance:

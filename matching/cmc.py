@@ -21,6 +21,7 @@ Ranks are computed on squared euclidean (or cosine) distances, in float64.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -144,3 +145,50 @@ def cmc_osd(source_descriptors: np.ndarray, target_descriptors: np.ndarray,
         d_best = np.where(ok, block, np.inf).min(axis=1)
         ranks[sl] = np.count_nonzero(block <= d_best[:, None], axis=1)
     return CMCResult(ranks, cmc_from_ranks(ranks, max_rank), "osd", metric, float(tolerance))
+
+
+def hit_rates(source_descriptors: np.ndarray, target_descriptors: np.ndarray,
+              gt_pairs: np.ndarray, ks: Sequence[int] = (1, 10, 50), metric: str = "euclidean"
+              ) -> dict[str, float]:
+    """Exact-vertex hit rates: how often the ground-truth target is among the ``k`` nearest.
+
+    :func:`cmc_exact` read at a few ``k`` (ties counted against the descriptor): the one
+    hit-rate function of the package (validation during training, the conformance check).
+
+    Parameters
+    ----------
+    source_descriptors : (n_source, d), target_descriptors : (n_target, d)
+    gt_pairs : (n_pairs, 2) int
+        Ground-truth pairs (source vertex, target vertex).
+    ks : ints >= 1
+    metric : {"euclidean", "sqeuclidean", "cosine"}
+
+    Returns
+    -------
+    dict ``{"top1": ..., "top10": ..., "top50": ..., "n": n_pairs}`` (one ``top{k}`` per k).
+    """
+    result = cmc_exact(source_descriptors, target_descriptors, gt_pairs, max_rank=max(ks),
+                       metric=metric)
+    out: dict[str, float] = {f"top{k}": result.at(k) for k in ks}
+    out["n"] = int(result.ranks.size)
+    return out
+
+
+def mean_hit_rates(descriptors: Sequence[np.ndarray],
+                   pairs: Sequence[tuple[int, int, np.ndarray]], ks: Sequence[int] = (1, 10, 50),
+                   prefix: str = "val_") -> dict[str, float]:
+    """The mean over shape pairs of :func:`hit_rates` (each pair weighs the same).
+
+    Parameters
+    ----------
+    descriptors : sequence of (n_i, d) arrays, one per shape
+    pairs : sequence of ``(a, b, gt_pairs)``
+        Shape indices into ``descriptors`` and their ``(n_pairs, 2)`` ground truth.
+    ks : ints >= 1
+    prefix : str
+        Put before each key: ``{prefix + "top1": ..., ...}``.
+    """
+    if not pairs:
+        raise ValueError("no shape pairs to compute hit rates on")
+    rates = [hit_rates(descriptors[a], descriptors[b], gt, ks) for a, b, gt in pairs]
+    return {f"{prefix}top{k}": float(np.mean([r[f"top{k}"] for r in rates])) for k in ks}

@@ -53,7 +53,8 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from shapebench.descriptors.triplet_cnn.network import TripletNetwork, triplet_loss
-    from shapebench.descriptors.triplet_cnn.training import TrainConfig, embed, hit_rates, train
+    from shapebench.descriptors.triplet_cnn.training import TrainConfig, embed, train
+    from shapebench.matching.cmc import hit_rates
 
     if not torch.cuda.is_available():
         print("CUDA is not available: this check is for a GPU machine", file=sys.stderr)

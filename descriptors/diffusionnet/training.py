@@ -16,7 +16,7 @@ the vertices involved.
   symmetric). ``n_contrastive`` caps the vertices per step (``None``: all).
 
 Validation: exact-vertex hit rates (top-1/10/50) between the validation shapes' ground-
-truth pairs (:func:`shapebench.descriptors.triplet_cnn.training.hit_rates`); the best
+truth pairs (:func:`shapebench.matching.cmc.mean_hit_rates`); the best
 checkpoint by validation top-50 is kept.
 """
 
@@ -35,7 +35,7 @@ from tqdm.auto import tqdm
 
 from shapebench.descriptors.diffusionnet.network import DiffusionNet, ShapeTensors
 from shapebench.descriptors.triplet_cnn.network import triplet_loss
-from shapebench.descriptors.triplet_cnn.training import hit_rates
+from shapebench.matching.cmc import mean_hit_rates
 
 logger = logging.getLogger(__name__)
 
@@ -122,8 +122,7 @@ def validate(model: DiffusionNet, val: Sequence[Prepared], pairs: list[tuple[int
     with torch.no_grad():
         desc = [forward(model, item).cpu().numpy() for item in val]
     model.train(was)
-    rates = [hit_rates(desc[a], desc[b], p) for a, b, p in pairs]
-    return {f"val_{k}": float(np.mean([r[k] for r in rates])) for k in ("top1", "top10", "top50")}
+    return mean_hit_rates(desc, pairs)
 
 
 def _lr(config: FitConfig, step: int, elapsed_s: float) -> float:

@@ -331,7 +331,8 @@ class TripletCNNDescriptor(Descriptor):
 
     def _val_hit_rate_callback(self, val_shapes, val_corr, recipe, norm, cache):
         """Top-k hit rates between two validation shapes, both ways (``select_by='val_top50'``)."""
-        from shapebench.descriptors.triplet_cnn.training import embed, hit_rates
+        from shapebench.descriptors.triplet_cnn.training import embed
+        from shapebench.matching.cmc import mean_hit_rates
 
         if not val_shapes or val_corr is None or len(val_shapes) < 2:
             raise ValueError("select_by='val_top50' needs at least two validation shapes with "
@@ -355,9 +356,7 @@ class TripletCNNDescriptor(Descriptor):
             dev = select_device(device)
             desc = [embed(cnn, im, device=dev, channels_last=bool(self.channels_last))
                     for im in images]
-            rates = [hit_rates(desc[a], desc[b], p) for a, b, p in pairs]
-            return {f"val_{k}": float(np.mean([r[k] for r in rates]))
-                    for k in ("top1", "top10", "top50")}
+            return mean_hit_rates(desc, pairs)
 
         return callback
 

@@ -11,7 +11,7 @@ The pieces, each usable alone (the experiment scripts do):
   optionally hit rates from a callback), the best state kept by ``select_by``, stopped
   by ``epochs`` or ``max_minutes`` of wall clock. Curves and timings are returned.
 - :func:`embed`: descriptors of many feature images, batched.
-- :func:`hit_rates`: the exact-vertex CMC at a few k (via :mod:`shapebench.matching.cmc`).
+- hit rates (the exact-vertex CMC at a few k) are :func:`shapebench.matching.cmc.hit_rates`.
 - :func:`save_checkpoint` / :func:`load_checkpoint`: safetensors, which cannot run code.
 
 Device: ``"auto"`` takes CUDA when available. On CUDA the step time is also measured
@@ -208,32 +208,6 @@ def embed(cnn: torch.nn.Module, images: np.ndarray | torch.Tensor, batch_size: i
     if not outs:
         return np.zeros((0, 160), np.float32)
     return torch.cat(outs).numpy().astype(np.float32)
-
-
-def hit_rates(desc_a: np.ndarray, desc_b: np.ndarray, pairs: np.ndarray,
-              ks: Sequence[int] = (1, 10, 50)) -> dict[str, float]:
-    """Exact-vertex CMC at a few ``k``: how often B's ground-truth vertex is among the k nearest.
-
-    A thin wrapper of :func:`shapebench.matching.cmc.cmc_exact` (Euclidean, ties counted
-    against the descriptor).
-
-    Parameters
-    ----------
-    desc_a : (n_a, d), desc_b : (n_b, d)
-    pairs : (P, 2) int
-        Ground-truth pairs (A vertex, B vertex).
-    ks : ints
-
-    Returns
-    -------
-    dict ``{"top1": ..., "top10": ..., "top50": ..., "n": P}``
-    """
-    from shapebench.matching.cmc import cmc_exact
-
-    result = cmc_exact(desc_a, desc_b, pairs, max_rank=max(ks))
-    out: dict[str, float] = {f"top{k}": result.at(k) for k in ks}
-    out["n"] = int(result.ranks.size)
-    return out
 
 
 @torch.no_grad()

@@ -19,7 +19,6 @@ from shapebench.testing import (
     assert_conforms,
     bumpy_ellipsoid,
     check_descriptor,
-    nearest_neighbour_hit_rate,
     relative_difference,
 )
 
@@ -282,20 +281,6 @@ def test_unfitted_learned_descriptor_raises_not_fitted():
 
 
 # -- the helpers -----------------------------------------------------------------------
-def test_nearest_neighbour_hit_rate():
-    rng = np.random.default_rng(0)
-    x = rng.standard_normal((500, 4))
-    gt = np.stack([np.arange(500), np.arange(500)], axis=1)
-    assert nearest_neighbour_hit_rate(x, x, gt, k=1) == 1.0
-    shuffled = rng.permutation(500)
-    assert nearest_neighbour_hit_rate(x, x[shuffled], np.stack([shuffled, np.arange(500)], 1),
-                                      k=1) == 1.0
-    noise = nearest_neighbour_hit_rate(x, rng.standard_normal((500, 4)), gt, k=25)
-    assert 0.0 <= noise < 0.15  # chance is 25 / 500 = 5 %
-    const = np.zeros((500, 2))  # all tied: ties count against the true match
-    assert nearest_neighbour_hit_rate(const, const, gt, k=5) == 0.0
-
-
 def test_relative_difference():
     a = np.array([[1.0, 1000.0], [2.0, 2000.0]])
     assert relative_difference(a, a) == 0.0

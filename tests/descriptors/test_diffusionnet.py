@@ -138,7 +138,7 @@ def humans():
 
 
 def _mean_top(desc, records, k="top10") -> float:
-    from shapebench.descriptors.triplet_cnn.training import hit_rates
+    from shapebench.matching.cmc import hit_rates
 
     X = [desc.compute(r.shape) for r in records]
     rates = []

@@ -120,3 +120,38 @@ def test_loading_a_file_that_is_not_a_checkpoint_fails_clearly(tmp_path):
         TripletCNNDescriptor().load(bad)
     with pytest.raises(FileNotFoundError, match="no triplet_cnn checkpoint"):
         TripletCNNDescriptor().load(tmp_path / "missing.safetensors")
+
+
+
+def test_val_top50_callback_gives_the_hit_rates_of_both_directions(synthetic):
+    """``select_by='val_top50'``: the validation callback's numbers are the mean exact-vertex
+    CMC of the first two validation shapes, A->B and B->A, on their ground-truth pairs."""
+    from shapebench.descriptors.triplet_cnn.features import (
+        features_from_spectrum,
+        fit_normalisation,
+        get_recipe,
+        shape_spectrum,
+    )
+    from shapebench.descriptors.triplet_cnn.network import TripletNetwork
+    from shapebench.descriptors.triplet_cnn.training import embed
+    from shapebench.matching.cmc import cmc_exact
+
+    torch.set_num_threads(1)
+    _, val, _ = synthetic
+    desc = TripletCNNDescriptor(recipe="improved", select_by="val_top50", device="cpu",
+                                progress=False)
+    recipe = get_recipe(desc.recipe)
+    spectra = [shape_spectrum(r.shape, recipe, None) for r in val[:2]]
+    norm = fit_normalisation(spectra, recipe, seed=0, block_size=desc.block_size)
+    torch.manual_seed(0)
+    cnn = TripletNetwork(in_channels=recipe.n_channels).cnn.eval()
+    callback = desc._val_hit_rate_callback([r.shape for r in val], [r.template_to_vertex for r in val],
+                                           recipe, norm, None)
+    got = callback(cnn)
+    out = [embed(cnn, features_from_spectrum(s, recipe, norm, block_size=desc.block_size)
+                 .astype(np.float16), device=torch.device("cpu")) for s in spectra]
+    for k in (1, 10, 50):
+        expected = np.mean([cmc_exact(out[a], out[b], ground_truth_pairs(val[a], val[b]),
+                                      max_rank=k).at(k) for a, b in ((0, 1), (1, 0))])
+        assert got[f"val_top{k}"] == pytest.approx(expected)
+    assert 0 < got["val_top50"] < 1  # an untrained network: neither perfect nor useless

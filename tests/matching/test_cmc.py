@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shapebench.matching.cmc import cmc_exact, cmc_from_ranks, cmc_osd
+from shapebench.matching.cmc import cmc_exact, cmc_from_ranks, cmc_osd, hit_rates, mean_hit_rates
 
 
 def _brute_rank(x: np.ndarray, y: np.ndarray, i: int, acceptable: np.ndarray) -> int:
@@ -97,3 +97,48 @@ def test_bad_input():
         cmc_exact(x, x, np.array([[0, 9]]))
     with pytest.raises(ValueError, match="one row per query"):
         cmc_osd(x, x, np.array([[0, 1]]), np.zeros((2, 4)), 1.0)
+
+
+def _brute_force_hit_rate(xa, xb, gt, k):
+    """Loop over pairs: a hit when fewer than k other targets are at least as close."""
+    hits = 0
+    for i, j in gt:
+        d = [float(np.sum((xb[t] - xa[i]) ** 2)) for t in range(len(xb))]
+        rank = sum(1 for t in range(len(xb)) if d[t] <= d[j])  # ties before the true match
+        hits += rank <= k
+    return hits / len(gt)
+
+
+def test_hit_rates_match_brute_force_loop(rng):
+    xa = rng.standard_normal((60, 3))
+    xb = xa[rng.permutation(60)] + 0.3 * rng.standard_normal((60, 3))
+    xb[5] = xb[7]  # a tie
+    gt = np.stack([rng.integers(0, 60, 40), rng.integers(0, 60, 40)], axis=1)
+    gt[0] = [1, 5]
+    rates = hit_rates(xa, xb, gt, ks=(1, 3, 10))
+    assert rates["n"] == 40
+    for k in (1, 3, 10):
+        assert rates[f"top{k}"] == pytest.approx(_brute_force_hit_rate(xa, xb, gt, k))
+
+
+def test_hit_rates_analytic_cases():
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((500, 4))
+    gt = np.stack([np.arange(500), np.arange(500)], axis=1)
+    assert hit_rates(x, x, gt, ks=(1,))["top1"] == 1.0
+    shuffled = rng.permutation(500)
+    assert hit_rates(x, x[shuffled], np.stack([shuffled, np.arange(500)], 1), ks=(1,))["top1"] == 1.0
+    noise = hit_rates(x, rng.standard_normal((500, 4)), gt, ks=(25,))["top25"]
+    assert 0.0 <= noise < 0.15  # chance is 25 / 500 = 5 %
+    const = np.zeros((500, 2))  # all tied: ties count against the true match
+    assert hit_rates(const, const, gt, ks=(5,))["top5"] == 0.0
+
+
+def test_mean_hit_rates_weighs_each_pair_the_same(rng):
+    x = rng.standard_normal((30, 3))
+    perfect = np.stack([np.arange(30), np.arange(30)], axis=1)
+    desc = [x, x, np.zeros((30, 3))]
+    out = mean_hit_rates(desc, [(0, 1, perfect), (0, 2, perfect[:10])], ks=(1, 10))
+    assert out == {"val_top1": 0.5, "val_top10": 0.5}
+    with pytest.raises(ValueError, match="no shape pairs"):
+        mean_hit_rates(desc, [])
