@@ -10,7 +10,13 @@ read by :mod:`.vts`; loaders are registered by name in :mod:`.registry`, and
 :mod:`.preprocess` decimates and rescales (cached).
 """
 
-from shapebench.datasets.base import Dataset, DatasetError, MeshRecord, ground_truth_pairs
+from shapebench.datasets.base import (
+    Dataset,
+    DatasetError,
+    MeshRecord,
+    ground_truth_pairs,
+    template_pairs,
+)
 from shapebench.datasets.registry import (
     dataset_names,
     list_datasets,
@@ -19,4 +25,4 @@ from shapebench.datasets.registry import (
 )
 
 __all__ = ["Dataset", "DatasetError", "MeshRecord", "dataset_names", "ground_truth_pairs",
-           "list_datasets", "load_dataset", "register_dataset"]
+           "list_datasets", "load_dataset", "register_dataset", "template_pairs"]

@@ -4,7 +4,8 @@ Ground truth is expressed against a shared index space of "template points". Eac
 shape carries ``template_to_vertex``, ``(n_template,) int64``: the vertex of this shape
 that template point ``k`` lands on, or ``-1`` where the shape has none. For a pair
 ``(A, B)`` the ground-truth correspondences are ``A.template_to_vertex[k] <->
-B.template_to_vertex[k]`` for every ``k`` present in both (:func:`ground_truth_pairs`).
+B.template_to_vertex[k]`` for every ``k`` present in both (:func:`ground_truth_pairs`, on
+plain arrays :func:`template_pairs`).
 
 ``symmetric_to_vertex`` (optional) is the same array for the left-right mirrored
 template: ``A[k] <-> B_sym[k]`` is the symmetric-flipped ground truth, used by
@@ -95,6 +96,30 @@ class MeshRecord:
         return int(self.template_to_vertex.size)
 
 
+def template_pairs(*template_maps: np.ndarray) -> np.ndarray:
+    """Vertex tuples of the template points present (index ``>= 0``) in every map.
+
+    The one place where ground-truth correspondences are read off template maps
+    (``template_to_vertex`` arrays, ``-1`` where a shape lacks the point).
+
+    Parameters
+    ----------
+    *template_maps : (n_template,) int arrays, at least one, all the same size
+
+    Returns
+    -------
+    (n_pairs, len(template_maps)) int64
+        Column ``m`` indexes the vertices of map ``m``'s shape, rows in template order.
+    """
+    if not template_maps:
+        raise ValueError("template_pairs needs at least one template map")
+    maps = [np.asarray(m, dtype=np.int64).ravel() for m in template_maps]
+    if len({m.size for m in maps}) != 1:
+        raise ValueError(f"template maps of different sizes: {[m.size for m in maps]}")
+    ok = np.logical_and.reduce([m >= 0 for m in maps])
+    return np.stack([m[ok] for m in maps], axis=1)
+
+
 def ground_truth_pairs(a: MeshRecord, b: MeshRecord, symmetric: bool = False) -> np.ndarray:
     """Ground-truth vertex pairs between two records.
 
@@ -125,8 +150,7 @@ def ground_truth_pairs(a: MeshRecord, b: MeshRecord, symmetric: bool = False) ->
     if a.template_to_vertex.shape != tb.shape:
         raise DatasetError(f"{a.name} and {b.name} have templates of different sizes "
                            f"({a.template_to_vertex.size} vs {tb.size})")
-    ok = (a.template_to_vertex >= 0) & (tb >= 0)
-    return np.stack([a.template_to_vertex[ok], tb[ok]], axis=1)
+    return template_pairs(a.template_to_vertex, tb)
 
 
 @dataclass(frozen=True, eq=False)

@@ -121,6 +121,7 @@ def _check(args: argparse.Namespace) -> int:
 
 # -- match ---------------------------------------------------------------------------
 def _errors_report(point_map: np.ndarray, shape_a, shape_b, args) -> list[str]:
+    from shapebench.datasets.base import template_pairs
     from shapebench.datasets.vts import read_vts
     from shapebench.geometry.geodesics import GeodesicSolver, geodesic_diameter
     from shapebench.matching.geodesic_error import geodesic_error
@@ -130,13 +131,13 @@ def _errors_report(point_map: np.ndarray, shape_a, shape_b, args) -> list[str]:
     if ta.size != tb.size:
         raise ValueError(f"{args.gt_a} has {ta.size} rows, {args.gt_b} has {tb.size}: ground "
                          "truth files must list the same template points")
-    ok = (ta >= 0) & (tb >= 0)
-    if not ok.any():
+    pairs = template_pairs(ta, tb)
+    if not len(pairs):
         raise ValueError(f"{args.gt_a}, {args.gt_b}: no template point present in both")
-    src, gt = ta[ok], tb[ok]
+    src, gt = pairs[:, 0], pairs[:, 1]
     predicted = point_map[src]
     result = GeodesicSolver(shape_b, method=args.geodesic_method).distances(gt)
-    lines = [f"ground truth: {ok.sum()} points; geodesics: {result.solver}"]
+    lines = [f"ground truth: {len(pairs)} points; geodesics: {result.solver}"]
     norms = {"sqrt_area": float(np.sqrt(shape_b.area)),
              "geodesic_diameter": float(geodesic_diameter(shape_b, method=args.geodesic_method))}
     for name, value in norms.items():

@@ -33,6 +33,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from shapebench.datasets.base import template_pairs
 from shapebench.descriptors.diffusionnet.network import DiffusionNet, ShapeTensors
 from shapebench.descriptors.triplet_cnn.network import triplet_loss
 from shapebench.matching.cmc import mean_hit_rates
@@ -90,13 +91,6 @@ def contrastive_loss(za: torch.Tensor, zb: torch.Tensor, tau: float) -> torch.Te
     target = torch.arange(za.shape[0], device=za.device)
     return 0.5 * (torch.nn.functional.cross_entropy(logits, target)
                   + torch.nn.functional.cross_entropy(logits.T, target))
-
-
-def gt_pairs(corr_a: np.ndarray, corr_b: np.ndarray) -> np.ndarray:
-    """``(P, 2)`` vertex pairs (A, B) of the template points with ground truth on both."""
-    ta, tb = np.asarray(corr_a), np.asarray(corr_b)
-    ok = (ta >= 0) & (tb >= 0)
-    return np.stack([ta[ok], tb[ok]], axis=1).astype(np.int64)
 
 
 def _autocast(device: torch.device, amp: str):
@@ -162,7 +156,7 @@ def train_diffusionnet(model: DiffusionNet, train: Sequence[Prepared], val: Sequ
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr,
                                  weight_decay=config.weight_decay)
     with_gt = [i for i, item in enumerate(train) if item.template_to_vertex is not None]
-    train_pairs = [(a, b) for a in with_gt for b in with_gt if a != b and gt_pairs(
+    train_pairs = [(a, b) for a in with_gt for b in with_gt if a != b and template_pairs(
         train[a].template_to_vertex, train[b].template_to_vertex).shape[0] > 0]
     if config.loss == "contrastive" and not train_pairs:
         raise ValueError("the contrastive loss needs two training shapes with common ground "
@@ -176,7 +170,7 @@ def train_diffusionnet(model: DiffusionNet, train: Sequence[Prepared], val: Sequ
         for b in range(len(val)):
             if a != b and val[a].template_to_vertex is not None and \
                     val[b].template_to_vertex is not None:
-                pairs = gt_pairs(val[a].template_to_vertex, val[b].template_to_vertex)
+                pairs = template_pairs(val[a].template_to_vertex, val[b].template_to_vertex)
                 if pairs.shape[0]:  # shapes of different classes share no ground truth
                     val_pairs.append((a, b, pairs))
     history: list[dict[str, Any]] = []
@@ -223,7 +217,7 @@ def train_diffusionnet(model: DiffusionNet, train: Sequence[Prepared], val: Sequ
             group["lr"] = _lr(config, step, elapsed)
         if config.loss == "contrastive":
             a, b = train_pairs[rng.integers(len(train_pairs))]
-            pairs = gt_pairs(train[a].template_to_vertex, train[b].template_to_vertex)
+            pairs = template_pairs(train[a].template_to_vertex, train[b].template_to_vertex)
             if config.n_contrastive and pairs.shape[0] > config.n_contrastive:
                 pairs = pairs[rng.choice(pairs.shape[0], config.n_contrastive, replace=False)]
             rot = [random_rotation(rng) if config.random_rotations else None for _ in range(2)]

@@ -331,6 +331,7 @@ class TripletCNNDescriptor(Descriptor):
 
     def _val_hit_rate_callback(self, val_shapes, val_corr, recipe, norm, cache):
         """Top-k hit rates between two validation shapes, both ways (``select_by='val_top50'``)."""
+        from shapebench.datasets.base import template_pairs
         from shapebench.descriptors.triplet_cnn.training import embed
         from shapebench.matching.cmc import mean_hit_rates
 
@@ -341,13 +342,8 @@ class TripletCNNDescriptor(Descriptor):
         images = [features_from_spectrum(shape_spectrum(val_shapes[i], recipe, cache), recipe,
                                          norm, block_size=self.block_size).astype(np.float16)
                   for i in members]
-        pairs = []
-        for a in members:
-            for b in members:
-                if a != b:
-                    ta, tb = np.asarray(val_corr[a]), np.asarray(val_corr[b])
-                    ok = (ta >= 0) & (tb >= 0)
-                    pairs.append((a, b, np.stack([ta[ok], tb[ok]], axis=1)))
+        pairs = [(a, b, template_pairs(val_corr[a], val_corr[b]))
+                 for a in members for b in members if a != b]
         device = self.train_config().device
 
         def callback(cnn) -> dict[str, float]:

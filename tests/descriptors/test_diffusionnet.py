@@ -14,13 +14,13 @@ from shapebench.geometry.shape import Shape
 
 torch = pytest.importorskip("torch")
 
+from shapebench.datasets.base import template_pairs  # noqa: E402
 from shapebench.descriptors.diffusionnet import DiffusionNetDescriptor  # noqa: E402
 from shapebench.descriptors.diffusionnet.network import (  # noqa: E402
     LearnedTimeDiffusion,
     ShapeTensors,
     SpatialGradientFeatures,
 )
-from shapebench.descriptors.diffusionnet.training import gt_pairs  # noqa: E402
 
 SMALL = dict(width=32, n_blocks=2, out_dim=32, k_eig=64, n_wks=32, eval_every=20,
              n_contrastive=512, progress=False, device="cpu", amp="off", num_threads=1)
@@ -144,7 +144,7 @@ def _mean_top(desc, records, k="top10") -> float:
     rates = []
     for a in range(len(records)):
         for b in range(len(records)):
-            pairs = gt_pairs(records[a].template_to_vertex, records[b].template_to_vertex)
+            pairs = template_pairs(records[a].template_to_vertex, records[b].template_to_vertex)
             if a != b and pairs.shape[0]:
                 rates.append(hit_rates(X[a], X[b], pairs)[k])
     return float(np.mean(rates))
