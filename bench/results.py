@@ -52,6 +52,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from shapebench.geometry.jsonable import jsonable
+
 logger = logging.getLogger(__name__)
 
 TABLES = ("scores", "curves", "pairs", "timings", "errors")
@@ -82,7 +84,7 @@ def write_json_atomic(path: Path, payload: Mapping[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=path.parent)
     with os.fdopen(fd, "w") as handle:
-        json.dump(payload, handle, indent=2, sort_keys=True, default=str)
+        json.dump(jsonable(payload), handle, indent=2, sort_keys=True)
     os.replace(tmp, path)
 
 

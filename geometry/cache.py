@@ -35,6 +35,8 @@ from typing import Any
 
 import numpy as np
 
+from shapebench.geometry.jsonable import jsonable
+
 logger = logging.getLogger(__name__)
 
 _META_KEY = "__meta_json__"
@@ -87,24 +89,15 @@ def default_cache_dir() -> Path | None:
     return Path(platformdirs.user_cache_dir("shapebench"))
 
 
+def _array_digest(value: np.ndarray) -> dict[str, Any]:
+    return {"__ndarray_sha1__": hashlib.sha1(np.ascontiguousarray(value).tobytes()).hexdigest(),
+            "shape": list(value.shape), "dtype": str(value.dtype)}
+
+
 def _canonical(value: Any) -> Any:
-    """Make ``value`` JSON-serialisable in a stable way (for hashing parameters)."""
-    if isinstance(value, Mapping):
-        return {str(k): _canonical(value[k]) for k in sorted(value, key=str)}
-    if isinstance(value, (list, tuple)):
-        return [_canonical(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return {"__ndarray_sha1__": hashlib.sha1(np.ascontiguousarray(value).tobytes()).hexdigest(),
-                "shape": list(value.shape), "dtype": str(value.dtype)}
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (np.floating,)):
-        return float(value)
-    if isinstance(value, Path):
-        return str(value)
-    if value is None or isinstance(value, (str, int, float, bool)):
-        return value
-    return repr(value)
+    """Make ``value`` JSON-serialisable in a stable way (for hashing parameters): arrays by
+    digest, keys sorted, unknown objects by ``repr``."""
+    return jsonable(value, array=_array_digest, fallback=repr, sort_keys=True)
 
 
 def make_key(kind: str, content_hash: str, params: Mapping[str, Any] | None,

@@ -23,6 +23,7 @@ import numpy as np
 
 from shapebench.descriptors.base import Descriptor, DescriptorInfo
 from shapebench.geometry.cache import Cache
+from shapebench.geometry.jsonable import jsonable
 from shapebench.geometry.shape import Shape
 
 logger = logging.getLogger(__name__)
@@ -274,9 +275,7 @@ class DiffusionNetDescriptor(Descriptor):
             "kernels": {"amp": amp, "amp_probe": probe},
             "eigensolver": ops[0].solver,
         }
-        from shapebench.descriptors.triplet_cnn.descriptor import _plain
-
-        self.train_info_ = _plain(self.train_info_)  # JSON-friendly (numpy scalars in counts)
+        self.train_info_ = jsonable(self.train_info_)  # JSON-friendly (numpy scalars in counts)
         self.fit_metadata_ = dict(self.train_info_, seed=int(self.seed))
         return self
 
@@ -369,14 +368,13 @@ class DiffusionNetDescriptor(Descriptor):
 
     def save(self, path: str | Path) -> Path:
         """Write the fitted model to ``path`` (one ``.safetensors`` file, no pickle)."""
-        from shapebench.descriptors.triplet_cnn.descriptor import _plain
         from shapebench.descriptors.triplet_cnn.training import save_checkpoint
 
         if not self.is_fitted:
             raise RuntimeError("diffusionnet: nothing to save, call fit() or load() first")
         meta = {"format": CHECKPOINT_FORMAT, "class": "DiffusionNetDescriptor",
                 "params": self.get_params(), "architecture": self._architecture(),
-                "history": _plain(self.history_), "train_info": _plain(self.train_info_)}
+                "history": jsonable(self.history_), "train_info": jsonable(self.train_info_)}
         return save_checkpoint(path, self.model_.state_dict(), self._state_arrays(), meta)
 
     def load(self, path: str | Path) -> DiffusionNetDescriptor:

@@ -37,6 +37,7 @@ from shapebench.descriptors.triplet_cnn.features import (
 )
 from shapebench.descriptors.triplet_cnn.triplets import TripletConfig, sample_triplets
 from shapebench.geometry.cache import Cache
+from shapebench.geometry.jsonable import jsonable
 from shapebench.geometry.shape import Shape
 
 logger = logging.getLogger(__name__)
@@ -309,8 +310,8 @@ class TripletCNNDescriptor(Descriptor):
         self.history_ = result.history
         self.train_info_ = {
             "best": result.best, "timings": timings,
-            "triplets": _plain(train_triplets.info),
-            "val_triplets": _plain(val_triplets.info) if val_triplets is not None else None,
+            "triplets": jsonable(train_triplets.info),
+            "val_triplets": jsonable(val_triplets.info) if val_triplets is not None else None,
             "n_train_shapes": len(train_shapes), "n_val_shapes": len(val_shapes or []),
             "bank_size": int(bank.shape[0]), "train_config": self.train_config().to_dict(),
             "hks_times": paper_hks_times().tolist(),
@@ -321,8 +322,8 @@ class TripletCNNDescriptor(Descriptor):
 
         self.fit_metadata_ = {  # what the runner writes to fit.json
             "timings": timings, "n_train_shapes": len(train_shapes),
-            "n_val_shapes": len(val_shapes or []), "triplets": _plain(train_triplets.info),
-            "steps": result.timings.get("steps"), "best": _plain(result.best),
+            "n_val_shapes": len(val_shapes or []), "triplets": jsonable(train_triplets.info),
+            "steps": result.timings.get("steps"), "best": jsonable(result.best),
             "kernels": {"amp": result.timings.get("amp"),
                         "amp_probe": result.timings.get("amp_probe"),
                         "int8_counts_probe": int8_counts_probe()},
@@ -429,7 +430,7 @@ class TripletCNNDescriptor(Descriptor):
         params = self.get_params()
         meta = {"format": CHECKPOINT_FORMAT, "class": "TripletCNNDescriptor",
                 "recipe": self.recipe_, "params": params, "history": self.history_,
-                "train_info": _plain(self.train_info_),
+                "train_info": jsonable(self.train_info_),
                 "hks_times": paper_hks_times().tolist(),
                 "l2_normalize": bool(self.model_.l2_normalize)}
         return save_checkpoint(path, self.model_.state_dict(), self._state_arrays(), meta)
@@ -469,16 +470,3 @@ class TripletCNNDescriptor(Descriptor):
     def from_checkpoint(cls, path: str | Path, **runtime: Any) -> TripletCNNDescriptor:
         """A new fitted descriptor read from ``path`` (``runtime``: device, num_threads...)."""
         return cls(**runtime).load(path)
-
-
-def _plain(value: Any) -> Any:
-    """JSON-friendly copy (numpy scalars and arrays to Python)."""
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    return value

@@ -41,6 +41,7 @@ from shapebench.descriptors.triplet_cnn.features import (
 from shapebench.descriptors.triplet_cnn.network import TripletNetwork, triplet_distances, triplet_loss
 from shapebench.descriptors.triplet_cnn.triplets import TripletSet
 from shapebench.geometry.cache import Cache
+from shapebench.geometry.jsonable import jsonable
 from shapebench.geometry.shape import Shape
 
 logger = logging.getLogger(__name__)
@@ -449,7 +450,7 @@ def save_checkpoint(path: str | Path, state_dict: dict[str, torch.Tensor],
         tensors[name] = torch.from_numpy(np.ascontiguousarray(value))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    save_file(tensors, str(path), metadata={"shapebench": json.dumps(metadata, default=_jsonable)})
+    save_file(tensors, str(path), metadata={"shapebench": json.dumps(jsonable(metadata, fallback=repr))})
     return path
 
 
@@ -507,13 +508,3 @@ def load_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str
     if "shapebench" not in meta:
         raise ValueError(f"{path} has no shapebench metadata: not a triplet_cnn checkpoint")
     return state, arrays, json.loads(meta["shapebench"])
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, Path):
-        return str(value)
-    return repr(value)

@@ -17,6 +17,7 @@ from shapebench.results import (
     load_artifact,
     load_run,
     write_cell,
+    write_json_atomic,
 )
 
 
@@ -68,3 +69,10 @@ def test_load_run(tmp_path):
     (tmp_path / "run.json").write_text("{bad")
     with pytest.raises(RunDirError, match="corrupt run.json"):
         load_run(tmp_path)
+
+
+def test_json_files_write_numpy_numbers_as_numbers(tmp_path):
+    write_json_atomic(tmp_path / "x.json", {"f": np.float32(0.5), "n": np.int64(3),
+                                            "a": np.arange(2), 4: "key"})
+    back = json.loads((tmp_path / "x.json").read_text())
+    assert back == {"f": 0.5, "n": 3, "a": [0, 1], "4": "key"}  # old code wrote "0.5", "3"
