@@ -30,6 +30,7 @@ import pandas as pd  # noqa: E402
 from matplotlib.colors import Normalize  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
+from shapebench.matching.similarity import common_scale  # noqa: E402
 from shapebench.reports.meshplot import choose_view, draw_mesh, project, visible_vertices  # noqa: E402
 
 logger = logging.getLogger(__name__)
@@ -319,10 +320,7 @@ def similarity_scale(items: Sequence[Mapping[str, Any]], percentile: float = SIM
     A robust scale: the few vertices far from the reference in descriptor space do not
     flatten the map (values above are drawn saturated).
     """
-    pooled = np.concatenate([np.asarray(i["distances"], dtype=np.float64).ravel() for i in items])
-    pooled = pooled[np.isfinite(pooled)]
-    top = float(np.percentile(pooled, percentile)) if len(pooled) else 1.0
-    return top if top > 0 else (float(pooled.max()) if len(pooled) and pooled.max() > 0 else 1.0)
+    return common_scale([i["distances"] for i in items], "percentile", percentile)
 
 
 def _short(text: str, n: int) -> str:

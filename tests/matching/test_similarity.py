@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.distance import cdist
 
-from shapebench.matching.similarity import similarity_maps, similarity_maps_from_vertex
+from shapebench.matching.similarity import common_scale, similarity_maps, similarity_maps_from_vertex
 
 
 def test_similarity_maps_against_cdist(rng):
@@ -38,3 +38,26 @@ def test_bad_input(rng):
         similarity_maps(np.zeros(3), [np.zeros((4, 3))], normalization="zscore")
     with pytest.raises(ValueError, match="dimensions differ"):
         similarity_maps(np.zeros(2), [np.zeros((4, 3))])
+
+
+def test_common_scale_analytic_cases():
+    d = [np.arange(5.0), np.array([10.0, np.nan, np.inf])]  # finite pool: 0 1 2 3 4 10
+    assert common_scale(d, "max") == 10.0
+    assert common_scale(d, "percentile", 50.0) == 2.5
+    assert common_scale(d, "none") == 1.0
+    # A low percentile that is 0: the maximum instead; all zero (or nothing finite): 1.
+    assert common_scale([np.array([0.0, 0.0, 0.0, 6.0])], "percentile", 20.0) == 6.0
+    assert common_scale([np.zeros(4)], "max") == 1.0
+    assert common_scale([np.array([np.nan])], "percentile") == 1.0
+    with pytest.raises(ValueError, match="normalization"):
+        common_scale(d, "median")
+
+
+def test_report_and_library_share_one_scale(rng):
+    from shapebench.reports.figures import SIMILARITY_PERCENTILE, similarity_scale
+
+    x = rng.standard_normal((50, 4))
+    maps = similarity_maps_from_vertex([x, x[::-1] + 0.1], 0, 3, normalization="percentile",
+                                       percentile=SIMILARITY_PERCENTILE)
+    items = [{"distances": d} for d in maps.distances]
+    assert similarity_scale(items) == maps.scale
