@@ -131,6 +131,7 @@ run_benchmark(config, sys.argv[1], progress=False)
 """
 
 
+@pytest.mark.slow  # ~40 s on 2 cores: a run in a child process, killed, then resumed
 def test_killed_run_resumes_without_duplicates(tmp_path):
     run_dir = tmp_path / "run"
     script = tmp_path / "run.py"

@@ -260,6 +260,7 @@ def test_dying_worker_costs_only_its_cell(tmp_path, violent_plugin):
     assert sorted(statuses.values()) == ["error"] * 4 + ["ok"] * 2
 
 
+@pytest.mark.slow  # waits out its 20 s cell_timeout
 def test_hung_cell_times_out(tmp_path, violent_plugin):
     config = _violent_config(violent_plugin, ["hang"], matchers=[], cell_timeout=20.0)
     results = run_benchmark(config, tmp_path / "run", progress=False)

@@ -42,6 +42,7 @@ def _mean_error(point_map, gt_x, gt_y, rows_y, scale) -> float:
     return float(np.mean(rows_y[np.arange(len(gt_y)), point_map[gt_x]]) / scale)
 
 
+@pytest.mark.slow  # ~60 s on 2 cores: two full ZoomOut refinements (ours and pyFM's)
 def test_synthetic_pair_no_worse_than_pyfm():
     """Two poses of a built-in synthetic human, remeshed independently (near-isometric)."""
     from shapebench.datasets.synthetic import generate_record
