@@ -52,6 +52,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
+    from shapebench.descriptors.cuda_timer import CudaTimer
     from shapebench.descriptors.triplet_cnn.network import TripletNetwork, triplet_loss
     from shapebench.descriptors.triplet_cnn.training import TrainConfig, embed, train
     from shapebench.matching.cmc import hit_rates
@@ -110,16 +111,14 @@ def main(argv: list[str] | None = None) -> int:
                 step(i)  # warm-up / compile
             torch.cuda.synchronize()
             warm = time.perf_counter() - t
-            start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+            timer = CudaTimer()
             n_steps = args.bench_steps - 5
             wall = time.perf_counter()
-            start.record()
+            timer.start()
             for i in range(5, args.bench_steps):
                 step(i)
-            end.record()
-            torch.cuda.synchronize()
+            ms = timer.stop()
             wall = time.perf_counter() - wall
-            ms = start.elapsed_time(end)
             bench[f"{name}@{batch}"] = {"triplets_per_s_cuda": batch * n_steps / (ms / 1000),
                                         "ms_per_step_cuda": ms / n_steps,
                                         "triplets_per_s_wall": batch * n_steps / wall,
@@ -148,14 +147,11 @@ def main(argv: list[str] | None = None) -> int:
     net = TripletNetwork(in_channels=channels).cnn.to(device).eval()
     images = np.concatenate([val_bank] * int(np.ceil(5000 / val_bank.shape[0])))[:5000]
     embed(net, images, device=device)  # warm-up
-    start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+    timer = CudaTimer()
     wall = time.perf_counter()
-    start.record()
+    timer.start()
     embed(net, images, device=device, batch_size=1024)
-    end.record()
-    torch.cuda.synchronize()
-    report["inference_5000"] = {"cuda_ms": start.elapsed_time(end),
-                                "wall_s": time.perf_counter() - wall}
+    report["inference_5000"] = {"cuda_ms": timer.stop(), "wall_s": time.perf_counter() - wall}
     print("inference", report["inference_5000"], flush=True)
 
     out_dir = os.environ.get("OUT")

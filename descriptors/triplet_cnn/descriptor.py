@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from shapebench.descriptors.base import Descriptor, DescriptorInfo
+from shapebench.descriptors.cuda_timer import CudaTimer
 from shapebench.descriptors.triplet_cnn.features import (
     FeatureNormalisation,
     FeatureRecipe,
@@ -383,15 +384,12 @@ class TripletCNNDescriptor(Descriptor):
         device = self._device()
         self.model_.to(device)
         timings = {}
-        if device.type == "cuda":
-            start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
-            start.record()
+        timer = CudaTimer(device.type == "cuda")
+        timer.start()
         out = embed(self.model_, images, device=device,
                     channels_last=bool(self.channels_last))
-        if device.type == "cuda":
-            end.record()
-            torch.cuda.synchronize()
-            timings["cnn_cuda_ms"] = start.elapsed_time(end)
+        if timer.enabled:
+            timings["cnn_cuda_ms"] = timer.stop()
         self.model_.to("cpu")
         t3 = time.perf_counter()
         timings.update({"spectrum_s": t1 - t0, "features_s": t2 - t1, "cnn_s": t3 - t2,

@@ -33,6 +33,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from shapebench.descriptors.cuda_timer import CudaTimer
 from shapebench.descriptors.triplet_cnn.features import (
     FeatureNormalisation,
     FeatureRecipe,
@@ -329,7 +330,7 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
     t0 = time.perf_counter()
     cpu0 = time.process_time()
     train_seconds = 0.0
-    cuda_ms = 0.0
+    cuda_timer = CudaTimer(device.type == "cuda")  # GPU time of the training steps
     seen = 0
     step = 0
     running, running_n = 0.0, 0
@@ -366,10 +367,7 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
     for epoch in range(1, config.epochs + 1):
         order = rng.permutation(n)
         epoch_start = time.perf_counter()
-        if device.type == "cuda":
-            ev_start = torch.cuda.Event(enable_timing=True)
-            ev_end = torch.cuda.Event(enable_timing=True)
-            ev_start.record()
+        cuda_timer.start()
         for b in range(steps_per_epoch):
             idx = torch.as_tensor(index[order[b * config.batch_size:(b + 1) * config.batch_size]])
             x = _with_channels(bank_t[idx.T.reshape(-1)].to(device=device, dtype=torch.float32))
@@ -397,22 +395,15 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
                 stop = True
                 break
             if config.eval_every and step % config.eval_every == 0 and b + 1 < steps_per_epoch:
-                if device.type == "cuda":
-                    ev_end.record()
-                    torch.cuda.synchronize()
-                    cuda_ms += ev_start.elapsed_time(ev_end)
+                cuda_timer.stop()
                 train_seconds += time.perf_counter() - epoch_start
                 validate(epoch)
                 epoch_start = time.perf_counter()
-                if device.type == "cuda":
-                    ev_start.record()
+                cuda_timer.start()
             if (time.perf_counter() - t0) / 60.0 > config.max_minutes:
                 stop = True
                 break
-        if device.type == "cuda":
-            ev_end.record()
-            torch.cuda.synchronize()
-            cuda_ms += ev_start.elapsed_time(ev_end)
+        cuda_timer.stop()
         train_seconds += time.perf_counter() - epoch_start
         validate(epoch)
         if stop:
@@ -430,8 +421,9 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
                "compile": config.compile, "torch_threads": torch.get_num_threads(),
                "amp_probe": probe}
     if device.type == "cuda":
-        timings["train_step_cuda_ms"] = cuda_ms
-        timings["triplets_per_s_cuda"] = seen / (cuda_ms / 1000.0) if cuda_ms > 0 else float("nan")
+        timings["train_step_cuda_ms"] = cuda_timer.ms
+        timings["triplets_per_s_cuda"] = (seen / (cuda_timer.ms / 1000.0) if cuda_timer.ms > 0
+                                          else float("nan"))
     model.load_state_dict(best_state)
     model.to("cpu")
     if config.channels_last:
