@@ -20,6 +20,7 @@ import sys
 from typing import Any
 
 from shapebench.datasets.base import DatasetError
+from shapebench.geometry.jsonable import jsonable
 
 
 def _parse_options(items: list[str] | None) -> dict[str, Any]:
@@ -64,7 +65,7 @@ def _info(args: argparse.Namespace) -> int:
         return 2
     summary = dataset.summary()
     if args.json:
-        sys.stdout.write(json.dumps(summary, indent=2, default=str) + "\n")
+        sys.stdout.write(json.dumps(jsonable(summary), indent=2) + "\n")
         return 0
     lo, hi = summary["vertices"]
     lines = [
@@ -80,7 +81,7 @@ def _info(args: argparse.Namespace) -> int:
     if not dataset.test_pairs:
         test = len(dataset.all_pairs("test")) if dataset.splits.get("test") else 0
         lines.append(f"  test-split pairs {test} (ordered, same template)")
-    lines.append("  loader options   " + json.dumps(summary["info"], default=str))
+    lines.append("  loader options   " + json.dumps(jsonable(summary["info"])))
     sys.stdout.write("\n".join(lines) + "\n")
     return 0
 
@@ -95,7 +96,7 @@ def _inspect(args: argparse.Namespace) -> int:
         sys.stderr.write(f"shapebench datasets inspect: {exc.args[0] if exc.args else exc}\n")
         return 2
     if args.json:
-        sys.stdout.write(json.dumps(report, indent=2, default=str) + "\n")
+        sys.stdout.write(json.dumps(jsonable(report), indent=2) + "\n")
     else:
         sys.stdout.write(format_inspection(report))
     return 0 if report["dataset"] is not None else 1
