@@ -68,9 +68,12 @@ WKS recipes (:data:`WKS_RECIPES`)
     ``lambda_max > 1``), 200 eigenpairs, each energy column divided by
     ``C(e) = sum_k exp(-(e - log lambda_k)^2 / (2 sigma^2))``.
 ``"pyfm"``
-    pyFM's ``auto_WKS``: ``sigma = 7 (log lambda_max - log lambda_1) / N`` and
-    ``N = 100`` energies evenly spaced from ``log lambda_1 + 2 sigma`` to
-    ``log lambda_max - 2 sigma``, columns divided by ``C(e)``, on unit-area shapes.
+    The WKS of pyFM's standard pipeline (``FunctionalMapping.preprocess(n_descr=100,
+    descr_type="WKS")``, which runs ``auto_WKS`` on its first ``k_descr = 128``
+    eigenpairs): ``sigma = 7 (log lambda_max - log lambda_1) / N`` and ``N = 100``
+    energies evenly spaced from ``log lambda_1 + 2 sigma`` to ``log lambda_max - 2 sigma``,
+    columns divided by ``C(e)``, on unit-area shapes, 128 eigenpairs. (pyFM then scales
+    each column to unit ``L2(M)`` norm; the functional-map matcher does that itself.)
 
 Both sum over the non-zero modes only (``log 0`` is undefined); eigenvalues below
 ``1e-8 lambda_max`` count as zero.
@@ -410,8 +413,9 @@ WKS_RECIPES: dict[str, WKSRecipe] = {
         source="Aubry, Schlickewei, Cremers 2011: 100 log-energies in "
                "[log lambda_1, log lambda_max / 1.02], sigma = 6 x step, unit area"),
     "pyfm": WKSRecipe(
-        "pyfm", 200, "area", _pyfm_energies,
-        source="pyFM auto_WKS: sigma = 7 (e_max - e_min) / N, energies shrunk by 2 sigma"),
+        "pyfm", 128, "area", _pyfm_energies,
+        source="pyFM preprocess(n_descr=100, descr_type='WKS'): auto_WKS on k_descr = 128 "
+               "eigenpairs, sigma = 7 (e_max - e_min) / N, energies shrunk by 2 sigma"),
 }
 
 
@@ -423,7 +427,7 @@ class WKS(_RecipeDescriptor):
     recipe : {"aubry2011", "pyfm"}
         Energy sampling (see the module docstring).
     k : int or None
-        Number of eigenpairs; ``None`` takes the recipe's (200).
+        Number of eigenpairs; ``None`` takes the recipe's (200; ``"pyfm"``: 128).
     scale : {"none", "area", "lambda300"} or None
         Rescale the spectrum to this scale first; ``None`` takes the recipe's (unit area).
     laplacian_kind : {"cotan", "robust"}
@@ -435,7 +439,7 @@ class WKS(_RecipeDescriptor):
     """
 
     info = DescriptorInfo(
-        name="wks", version="1", learned=False, kind="spectral",
+        name="wks", version="2", learned=False, kind="spectral",
         invariances=("rigid", "isometry"),
         citation="M. Aubry, U. Schlickewei, D. Cremers. The wave kernel signature: a quantum "
                  "mechanical approach to shape analysis. ICCV Workshops 2011.",

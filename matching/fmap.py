@@ -23,8 +23,20 @@ eigenbases: a function ``g = Phi_Y b`` on ``Y`` goes to ``g o T ~= Phi_X C b`` o
     f_d, grad g>``, the operator that changes sign under a reflection, so the term
     separates a map from its left-right mirror image.
 
-Each term is divided by the mean eigenvalue of its Hessian (``trace / (k_x k_y)``), so that
-its weight is dimensionless and only the ratios of the weights matter. All four terms are
+Each term is divided by its canonical scale, the normalisation of pyFM 1.3
+(``pyFM.optimize.weights.canonical_taus``; definitions read from its documentation), so
+that its weight is dimensionless and only the ratios of the weights matter. With ``m =
+min(k_x, k_y)`` and ``p_eff = (tr G)^2 / ||G||_F^2`` (``G = F^T F`` of the coefficients
+without the constant mode, the effective number of independent descriptors, averaged
+over both shapes):
+
+* descriptors: ``m ||B_{1:}||^2 / (k_y p_eff)`` (the constant mode left out);
+* laplacian: ``m sum(mask) / (k_x k_y)``;
+* commutativity: ``m T / (k_x k_y p_eff)`` with ``T = sum_d k_x ||D_Y^d||^2 + k_y
+  ||D_X^d||^2 - 2 tr D_Y^d tr D_X^d``, the trace of the term's Hessian;
+* orientation: the same without the cross term (the operators are skew).
+
+A degenerate term (scale 0) is left unscaled. All four terms are
 quadratic in ``C``: the minimiser solves one ``(k_x k_y)``-square symmetric positive
 definite linear system (Cholesky; a least-squares solve if it is singular). That is the
 exact global optimum, not an iterate, so "did the solver converge" has a definite answer.
@@ -165,10 +177,47 @@ def _commutator_hessian(ops_source: np.ndarray, ops_target: np.ndarray) -> np.nd
     return hess
 
 
+def effective_descriptor_count(*coefficients: np.ndarray) -> float:
+    """``p_eff = (tr G)^2 / ||G||_F^2`` with ``G = F_{1:}^T F_{1:}``, averaged over shapes.
+
+    Parameters
+    ----------
+    *coefficients : (k, p) float
+        Spectral coefficients of the descriptors; the first row (constant mode) is left
+        out. ``p_eff`` is ``p`` for orthogonal descriptors of equal energy and 1 for
+        ``p`` copies of one descriptor.
+    """
+    values = []
+    for F in coefficients:
+        gram = F[1:].T @ F[1:]
+        denom = float(np.sum(gram ** 2))
+        values.append(float(np.trace(gram)) ** 2 / denom if denom > 0 else 1.0)
+    return float(np.mean(values)) if values else 1.0
+
+
+def canonical_scales(coeffs_source: np.ndarray, coeffs_target: np.ndarray, mask: np.ndarray,
+                     operators: Sequence[tuple[np.ndarray, np.ndarray]] = (),
+                     skew_operators: Sequence[int] = ()) -> tuple[float, ...]:
+    """Canonical scale of each term (module notes): descriptors, laplacian, then one per
+    family of ``operators``; 0 for a degenerate term (left unscaled by the solver)."""
+    A, B = coeffs_source, coeffs_target
+    kx, ky = A.shape[0], B.shape[0]
+    n, m = kx * ky, min(kx, ky)
+    p_eff = max(effective_descriptor_count(A, B), 1e-12)
+    scales = [m * float(np.sum(B[1:] ** 2)) / ky / p_eff, m * float(np.sum(mask)) / n]
+    for t, (ops_x, ops_y) in enumerate(operators):
+        positive = ky * float(np.sum(ops_x ** 2)) + kx * float(np.sum(ops_y ** 2))
+        cross = 0.0 if t in skew_operators else 2.0 * float(
+            np.sum(np.trace(ops_x, axis1=1, axis2=2) * np.trace(ops_y, axis1=1, axis2=2)))
+        total = positive - cross
+        scales.append(m * total / n / p_eff if total > 1e-12 * positive else 0.0)
+    return tuple(scales)
+
+
 def solve_fmap(coeffs_source: np.ndarray, coeffs_target: np.ndarray, mask: np.ndarray,
                operators: Sequence[tuple[np.ndarray, np.ndarray]] = (),
-               weights: Sequence[float] = (1.0,), laplacian_weight: float = 1e-1
-               ) -> np.ndarray:
+               weights: Sequence[float] = (1.0,), laplacian_weight: float = 1e-1,
+               skew_operators: Sequence[int] | None = None) -> np.ndarray:
     """Exact minimiser ``C`` ``(k_x, k_y)`` of the functional-map energy (module notes).
 
     Parameters
@@ -185,6 +234,9 @@ def solve_fmap(coeffs_source: np.ndarray, coeffs_target: np.ndarray, mask: np.nd
     weights : sequence of float
         ``weights[0]`` for the descriptor term, then one per family of ``operators``.
     laplacian_weight : float
+    skew_operators : sequence of int, optional
+        Indices into ``operators`` of the skew-symmetric families (orientation): their
+        canonical scale leaves out the cross term (module notes).
 
     Returns
     -------
@@ -197,21 +249,17 @@ def solve_fmap(coeffs_source: np.ndarray, coeffs_target: np.ndarray, mask: np.nd
         raise ValueError(f"mask is {mask.shape}, expected {(kx, ky)}")
     if len(weights) != 1 + len(operators):
         raise ValueError(f"{len(weights)} weights for {1 + len(operators)} terms")
-    n = kx * ky
+    scales = canonical_scales(A, B, mask, operators, skew_operators or ())
 
-    def normalised(hess: np.ndarray) -> np.ndarray:
-        tau = float(np.trace(hess)) / n
-        return hess / tau if tau > 0 else hess
+    def scaled(term: np.ndarray, tau: float) -> np.ndarray:
+        return term / tau if tau > 0 else term
 
-    descr = np.kron(np.eye(kx), B @ B.T)
-    tau_descr = float(np.trace(descr)) / n or 1.0
-    hess = weights[0] * descr / tau_descr
-    rhs = weights[0] * (A @ B.T).ravel() / tau_descr
-    lap = np.diag(mask.ravel())
-    hess += laplacian_weight * normalised(lap)
-    for w, (ops_x, ops_y) in zip(weights[1:], operators, strict=True):
+    hess = weights[0] * scaled(np.kron(np.eye(kx), B @ B.T), scales[0])
+    rhs = weights[0] * scaled((A @ B.T).ravel(), scales[0])
+    hess += laplacian_weight * scaled(np.diag(mask.ravel()), scales[1])
+    for w, (ops_x, ops_y), tau in zip(weights[1:], operators, scales[2:], strict=True):
         if w:
-            hess += w * normalised(_commutator_hessian(ops_x, ops_y))
+            hess += w * scaled(_commutator_hessian(ops_x, ops_y), tau)
     try:
         c = scipy.linalg.solve(hess, rhs, assume_a="pos")
     except (np.linalg.LinAlgError, scipy.linalg.LinAlgError):
@@ -278,7 +326,7 @@ def fmap_from_descriptors(spectrum_source, spectrum_target, descriptors_source: 
     B = spectral_coefficients(ey, my, fy)
     mask = laplacian_mask(spectrum_source.evals[:k] * mx.sum(),
                           spectrum_target.evals[:k_target] * my.sum(), laplacian)
-    operators, weights = [], [descriptor_weight]
+    operators, weights, skew = [], [descriptor_weight], []
     if commutativity_weight:
         operators.append((multiplication_operators(ex, mx, fx), multiplication_operators(ey, my, fy)))
         weights.append(commutativity_weight)
@@ -288,6 +336,7 @@ def fmap_from_descriptors(spectrum_source, spectrum_target, descriptors_source: 
         oy = orientation_operators(shape_target.vertices, shape_target.faces, ey, my, fy)
         operators.append((ox, oy))
         weights.append(orientation_weight)
+        skew.append(len(operators) - 1)
     elif orientation_weight:
         logger.debug("orientation term skipped: no shapes given")
-    return solve_fmap(A, B, mask, operators, weights, laplacian_weight)
+    return solve_fmap(A, B, mask, operators, weights, laplacian_weight, skew)

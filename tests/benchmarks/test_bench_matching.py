@@ -221,15 +221,16 @@ class _Faust:
         sym = self.sampled_rows(b, keep, symmetric=True)[np.arange(len(keep)), idx] / scale
         return float(sym.mean()), float(np.mean(sym < true))
 
-    def inputs(self, name, descriptor):
+    def inputs(self, name, descriptor, **params):
         from shapebench.matching.base import MatchInput
 
         entry = self.get(name)
-        key = f"desc:{descriptor}"
+        key = f"desc:{descriptor}:{sorted(params.items())}"
         if key not in entry:
             from shapebench.descriptors.registry import make_descriptor
 
-            entry[key] = make_descriptor(descriptor).compute_from_spectrum(entry["spectrum"])
+            entry[key] = make_descriptor(descriptor, **params).compute_from_spectrum(
+                entry["spectrum"])
         spec = entry["spectrum"]
         return MatchInput(entry["shape"], entry[key], lambda: spec, None)
 
@@ -239,17 +240,25 @@ def faust(data_root):
     return _Faust(data_root)
 
 
-def _match(faust, a, b, matcher, descriptor="wks", **params):
+# The WKS of pyFM's standard pipeline (100 energies on 128 eigenpairs, descriptors/spectral.py)
+STANDARD_WKS = {"recipe": "pyfm"}
+
+
+def _match(faust, a, b, matcher, descriptor="wks", descriptor_params=None, **params):
     from shapebench.matching.registry import make_matcher
 
-    corr = make_matcher(matcher, **params).match(faust.inputs(a, descriptor),
-                                                 faust.inputs(b, descriptor))
+    dp = descriptor_params or {}
+    corr = make_matcher(matcher, **params).match(faust.inputs(a, descriptor, **dp),
+                                                 faust.inputs(b, descriptor, **dp))
     return corr.as_point_map(faust.get(a)["shape"].n_vertices)
 
 
 @pytest.mark.realdata
 def test_bench_faust_fmap_zoomout_goals(faust, data_root):
     """20 FAUST_r test pairs (80-99): WKS + fmap+zoomout, mean <= 0.015, >= 95 % within 0.05.
+
+    The WKS is the one of pyFM's standard pipeline (``WKS(recipe="pyfm")``: 100 energies
+    on 128 eigenpairs), the same descriptor pyFM computes for itself here.
 
     Side by side on every pair (when pyFM is installed): pyFM's standard pipeline
     (``tests/matching/pyfm_reference.py``: its WKS, ``fit(K=30, w_descr=1, w_lap=1e-1,
@@ -283,7 +292,7 @@ def test_bench_faust_fmap_zoomout_goals(faust, data_root):
         from pyfm_reference import pyfm_pipeline
     rows = []
     for a, b in pairs:
-        pm = _match(faust, a, b, "fmap+zoomout", **zoomout_params)
+        pm = _match(faust, a, b, "fmap+zoomout", descriptor_params=STANDARD_WKS, **zoomout_params)
         e = faust.errors(a, b, pm, sample=1000)
         sym, nearer = faust.flip_diagnosis(a, b, pm)
         row = {"pair": f"{a[-3:]}->{b[-3:]}", "fmap+zoomout": e.mean(), "within": np.mean(e <= 0.05),
@@ -340,6 +349,8 @@ def test_bench_faust_issue_table(faust):
         add("shapebench fmap+zoomout (defaults: 30->140)", a, b, _match(faust, a, b, "fmap+zoomout"))
         add("shapebench fmap+zoomout, k_end=100 (pyFM's schedule)", a, b,
             _match(faust, a, b, "fmap+zoomout", k_end=100))
+        add("shapebench fmap+zoomout, WKS recipe=pyfm (pyFM's WKS)", a, b,
+            _match(faust, a, b, "fmap+zoomout", descriptor_params=STANDARD_WKS))
         add("shapebench fmap alone (k=30)", a, b, _match(faust, a, b, "fmap"))
         add("shapebench nn+zoomout (WKS)", a, b, _match(faust, a, b, "nn+zoomout"))
     print("\n| pipeline | " + " | ".join(f"{a[-3:]}->{b[-3:]}" for a, b in ISSUE_PAIRS) + " | mean |")
@@ -368,7 +379,7 @@ def test_bench_faust_time_vs_pyfm(faust):
 
     a, b = ISSUE_PAIRS[0]
     ea, eb = faust.get(a), faust.get(b)
-    src, tgt = faust.inputs(a, "wks"), faust.inputs(b, "wks")
+    src, tgt = faust.inputs(a, "wks", **STANDARD_WKS), faust.inputs(b, "wks", **STANDARD_WKS)
     matcher = make_matcher("fmap+zoomout", k_end=100)
     model = FunctionalMapping(_trimesh(eb["shape"], eb["spectrum"]), _trimesh(ea["shape"], ea["spectrum"]))
     model.preprocess(k_process=200, verbose=False, **PYFM_PREPROCESS)
@@ -384,3 +395,101 @@ def test_bench_faust_time_vs_pyfm(faust):
     print(f"\n{a}->{b}: shapebench fmap+zoomout {min(ours):.2f} s, pyFM fit+zoomout_refine "
           f"{min(theirs):.2f} s, ratio {min(ours) / min(theirs):.2f}")
     assert min(ours) <= min(theirs)
+
+
+def _sparse_errors(faust, a, b, corr) -> np.ndarray:
+    """Geodesic error / sqrt(area(B)) of a sparse correspondence (spectral matching) at
+    the ground-truth points it covers, heat-method geodesics on B."""
+    from shapebench.geometry.geodesics import GeodesicSolver
+    from shapebench.matching.geodesic_error import correspondence_error
+
+    ea, eb = faust.get(a), faust.get(b)
+    covered = np.full(ea["shape"].n_vertices, -1)
+    covered[ea["gt"]] = eb["gt"]
+    gt = np.stack([corr.source, covered[corr.source]], axis=1)
+    gt = gt[(gt[:, 1] >= 0)]
+    solver = GeodesicSolver(eb["shape"], "heat")
+    result, _ = correspondence_error(corr, gt, lambda s: solver.distances(s).distances,
+                                     np.sqrt(eb["shape"].area), geodesic_solver="heat")
+    return result.errors
+
+
+@pytest.mark.realdata
+def test_bench_faust_zoomout_after_every_matcher(faust, data_root):
+    """What ZoomOut adds to each descriptor and initial matcher, on the 20 pairs above.
+
+    Descriptors: HKS, WKS, OSD (fitted here on the FAUST_r train split, shapes 0-79, its
+    defaults, seed 0) and, when ``SHAPEBENCH_BENCH_LEARNED=path/to/model`` names a saved
+    ``diffusionnet`` checkpoint fitted on the train split (``shapebench run --config
+    bench/configs/learned_faust_r.toml`` writes one under ``runs/.../models/<fit_id>/model``),
+    the learned descriptor. Matchers: ``nn``, ``nn+zoomout``, ``spectral`` (100 FPS source
+    points, k = 10 candidates, heat-method geodesics), ``spectral+zoomout``.
+    Dense maps are scored at the 1,000 template points of the goals test, spectral matching
+    at the ground-truth points among its 100 sources; error / sqrt(area(B)), heat-method
+    geodesics. Asserted: ZoomOut never makes the map worse on average than its initial map,
+    for every descriptor and initial matcher. ``SHAPEBENCH_BENCH_PAIRS`` as above.
+    """
+    import os
+    import time
+
+    from shapebench.geometry.geodesics import GeodesicSolver
+    from shapebench.matching.base import MatchInput
+    from shapebench.matching.registry import make_matcher
+
+    pairs = _faust_pairs(data_root, int(os.environ.get("SHAPEBENCH_BENCH_PAIRS", "20")))
+    models: dict = {}
+    from shapebench.datasets.registry import load_dataset
+    from shapebench.descriptors.registry import make_descriptor
+
+    train = load_dataset("faust_r", root=data_root, split="paper").split("train")
+    t0 = time.perf_counter()
+    models["osd"] = make_descriptor("osd").fit([r.shape for r in train],
+                                               [r.template_to_vertex for r in train])
+    print(f"\nosd fitted on {len(train)} train shapes in {time.perf_counter() - t0:.0f} s")
+    learned = os.environ.get("SHAPEBENCH_BENCH_LEARNED")
+    if learned:
+        models["diffusionnet"] = make_descriptor("diffusionnet", device="cpu",
+                                                 num_threads=1).load(learned)
+    names = ("hks", "wks", *models)
+    solvers: dict = {}
+
+    def side(name, desc):
+        entry = faust.get(name)
+        key = f"desc:{desc}"
+        if key not in entry:
+            model = models.get(desc) or make_descriptor(desc)
+            entry[key] = (model.compute_from_spectrum(entry["spectrum"]) if desc in ("hks", "wks")
+                          else model.compute(entry["shape"]))
+        if name not in solvers:
+            solvers[name] = GeodesicSolver(entry["shape"], "heat")
+        spec, solver = entry["spectrum"], solvers[name]
+        return MatchInput(entry["shape"], entry[key], lambda: spec,
+                          lambda s: solver.distances(s).distances)
+
+    matchers = ("nn", "nn+zoomout", "spectral", "spectral+zoomout")
+    table: dict[tuple[str, str], list[float]] = {}
+    seconds: dict[tuple[str, str], float] = {}
+    for a, b in pairs:
+        for desc in names:
+            src, tgt = side(a, desc), side(b, desc)
+            for m in matchers:
+                t0 = time.perf_counter()
+                corr = make_matcher(m).match(src, tgt)
+                seconds[desc, m] = seconds.get((desc, m), 0.0) + time.perf_counter() - t0
+                e = (_sparse_errors(faust, a, b, corr) if m == "spectral" else
+                     faust.errors(a, b, corr.as_point_map(src.n_vertices), sample=1000))
+                table.setdefault((desc, m), []).append(float(e.mean()))
+        print(f"{a[-3:]}->{b[-3:]} " + " ".join(f"{d}/{m}={v[-1]:.4f}" for (d, m), v in table.items()),
+              flush=True)
+    print(f"\nFAUST_r, {len(pairs)} pairs, mean error / sqrt(area), heat geodesics "
+          "(seconds per pair in brackets):")
+    print("| descriptor | " + " | ".join(matchers) + " |")
+    print("|---|" + "---|" * len(matchers))
+    for desc in names:
+        print(f"| {desc} | " + " | ".join(
+            f"{np.mean(table[desc, m]):.4f} ({seconds[desc, m] / len(pairs):.1f} s)"
+            for m in matchers) + " |")
+    worse = [(d, m, np.mean(table[d, f"{m}+zoomout"]), np.mean(table[d, m]))
+             for d in names for m in ("nn", "spectral")
+             if np.mean(table[d, f"{m}+zoomout"]) > np.mean(table[d, m])]
+    assert not worse, f"ZoomOut made the mean error worse: {worse}"

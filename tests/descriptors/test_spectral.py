@@ -142,7 +142,7 @@ def test_hks_recipes_match_a_reference_written_from_the_definition(bumpy):
 
 @pytest.mark.parametrize("recipe", sorted(WKS_RECIPES))
 def test_wks_recipes_match_a_reference_written_from_the_definition(bumpy, recipe):
-    evals, evecs, mass = dense_eigenpairs(bumpy, 200)
+    evals, evecs, mass = dense_eigenpairs(bumpy, WKS_RECIPES[recipe].k)
     ref, energies = reference_wks(evals, evecs, mass, recipe)
     d = WKS(recipe=recipe)
     np.testing.assert_allclose(d.samples(bumpy), energies, rtol=1e-6)
@@ -233,3 +233,29 @@ def test_random_descriptor_is_seeded_by_content_and_seed(bumpy):
         bumpy.vertices, name="renamed")))
     assert not np.allclose(a, RandomDescriptor(dim=8, seed=1).compute(bumpy))
     assert not np.allclose(a, RandomDescriptor(dim=8).compute(bumpy.scaled(2.0)))
+
+
+def test_wks_pyfm_recipe_is_pyfms_standard_pipeline_descriptor(bumpy):
+    """``WKS(recipe="pyfm")`` equals the descriptors of pyFM's ``preprocess(n_descr=100,
+    descr_type="WKS")`` (k_descr = 128) on the same eigenpairs, up to pyFM's per-column
+    L2(M) normalisation."""
+    pytest.importorskip("pyFM")
+    import scipy.sparse as sp
+    from pyFM.functional import FunctionalMapping
+    from pyFM.mesh import TriMesh
+
+    spectrum = compute_spectrum(bumpy, k=200)
+
+    def mesh():
+        m = TriMesh(np.asarray(bumpy.vertices, dtype=np.float64), np.asarray(bumpy.faces))
+        m.mass = sp.diags(np.asarray(spectrum.mass)).tocsc()
+        m.eigenvalues = np.array(spectrum.evals, dtype=np.float64)
+        m.eigenvectors = np.array(spectrum.evecs, dtype=np.float64)
+        return m
+
+    model = FunctionalMapping(mesh(), mesh())
+    model.preprocess(k_process=200, n_descr=100, descr_type="WKS", verbose=False)
+    theirs = np.asarray(model.descr1)
+    ours = WKS(recipe="pyfm").compute_from_spectrum(spectrum).astype(np.float64)
+    ours /= np.sqrt(spectrum.mass @ ours ** 2)
+    np.testing.assert_allclose(ours, theirs, rtol=1e-4, atol=1e-6 * np.abs(theirs).max())

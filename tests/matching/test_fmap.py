@@ -38,7 +38,7 @@ def test_solve_fmap_is_the_brute_force_weighted_least_squares(rng):
     mult = (_sym(rng, p, kx), _sym(rng, p, ky))
     orient = (rng.standard_normal((p, kx, kx)), rng.standard_normal((p, ky, ky)))
     w, w_lap = (1.0, 0.7, 0.3), 0.2
-    C = solve_fmap(A, B, mask, [mult, orient], w, w_lap)
+    C = solve_fmap(A, B, mask, [mult, orient], w, w_lap, skew_operators=[1])
     # row-major vec(C): vec(C M) = kron(I, M^T) vec(C), vec(M C) = kron(M, I) vec(C)
     n = kx * ky
     terms = [np.kron(np.eye(kx), B.T), np.diag(np.sqrt(mask.ravel()))]
@@ -46,7 +46,18 @@ def test_solve_fmap_is_the_brute_force_weighted_least_squares(rng):
         terms.append(np.vstack([np.kron(np.eye(kx), gy.T) - np.kron(gx, np.eye(ky))
                                 for gx, gy in zip(ops_x, ops_y, strict=True)]))
     weights = [w[0], w_lap, w[1], w[2]]
-    scale = [np.sqrt(wt / (np.sum(L ** 2) / n)) for wt, L in zip(weights, terms, strict=True)]
+    # canonical scales (pyFM 1.3), written out with loops
+    m = min(kx, ky)
+    gram = [F[1:].T @ F[1:] for F in (A, B)]
+    p_eff = np.mean([np.trace(g) ** 2 / np.sum(g ** 2) for g in gram])
+    taus = [m * sum(B[i, j] ** 2 for i in range(1, ky) for j in range(p)) / ky / p_eff,
+            m * mask.sum() / n]
+    for (ops_x, ops_y), skew in ((mult, False), (orient, True)):
+        total = sum(ky * np.sum(gx ** 2) + kx * np.sum(gy ** 2)
+                    - (0 if skew else 2 * np.trace(gx) * np.trace(gy))
+                    for gx, gy in zip(ops_x, ops_y, strict=True))
+        taus.append(m * total / n / p_eff)
+    scale = [np.sqrt(wt / tau) for wt, tau in zip(weights, taus, strict=True)]
     lhs = np.vstack([s * L for s, L in zip(scale, terms, strict=True)])
     rhs = np.concatenate([scale[0] * A.ravel(), np.zeros(lhs.shape[0] - A.size)])
     ref = np.linalg.lstsq(lhs, rhs, rcond=None)[0].reshape(kx, ky)
@@ -116,3 +127,23 @@ def test_identical_shapes_give_the_identity_map():
     d = WKS(k=40).compute_from_spectrum(spec)
     C = fmap_from_descriptors(spec, spec, d, d, 20, shape_source=shape, shape_target=shape)
     np.testing.assert_allclose(C, np.eye(20), atol=1e-6)
+
+
+def test_canonical_scales_are_pyfms(rng):
+    """The term scales equal pyFM 1.3's ``canonical_taus`` (pyFM's ``mesh1`` is our
+    target: its ``descr1_red`` is ``B``, its operators come first, its mask is ``mask.T``)."""
+    import pytest
+
+    weights = pytest.importorskip("pyFM.optimize.weights")
+    from shapebench.matching.fmap import canonical_scales
+
+    kx, ky, p = 6, 5, 9
+    A, B = rng.standard_normal((kx, p)), rng.standard_normal((ky, p))
+    mask = rng.random((kx, ky))
+    mult = (_sym(rng, p, kx), _sym(rng, p, ky))
+    skew = rng.standard_normal((p, kx, kx)), rng.standard_normal((p, ky, ky))
+    orient = (skew[0] - skew[0].transpose(0, 2, 1), skew[1] - skew[1].transpose(0, 2, 1))
+    ours = canonical_scales(A, B, mask, [mult, orient], skew_operators=[1])
+    theirs = weights.canonical_taus(B, A, (list(mult[1]), list(mult[0])),
+                                    (list(orient[1]), list(orient[0])), mask.T)
+    np.testing.assert_allclose(ours, theirs, rtol=1e-12)
