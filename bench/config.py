@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from shapebench.geometry.geodesics import GEODESIC_METHODS
+from shapebench.metrics import DEFAULT_METRICS
 from shapebench.plugins import did_you_mean
 
 
@@ -102,7 +103,7 @@ class BenchmarkConfig:
     descriptors: list[ComponentSpec] = field(default_factory=list)
     matchers: list[ComponentSpec] = field(default_factory=lambda: [ComponentSpec("nn")])
     methods: list[ComponentSpec] = field(default_factory=list)
-    metrics: list[str] = field(default_factory=lambda: list(METRICS))
+    metrics: list[str] = field(default_factory=lambda: list(DEFAULT_METRICS))
     metric_params: dict[str, Any] = field(default_factory=dict)
     plugins: list[str] = field(default_factory=list)
     seed: int = 0
@@ -119,9 +120,24 @@ class BenchmarkConfig:
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+    def dataset(self, label: str) -> DatasetSpec:
+        """The dataset entry with this label (``KeyError`` naming the labels if none)."""
+        return self.component("datasets", label)
 
-METRICS = ("cmc", "roc", "geodesic_error")
-METHODS = ("rf", "cn")
+    def component(self, section: str, label: str):
+        """The entry of ``section`` (``datasets``, ``descriptors``, ``matchers``, ``methods``)
+        with this label."""
+        for item in getattr(self, section):
+            if item.label == label:
+                return item
+        raise KeyError(f"no {section} entry labelled {label!r} (labels: "
+                       f"{[item.label for item in getattr(self, section)]})")
+
+    def fit_source(self, dataset: DatasetSpec) -> DatasetSpec:
+        """The dataset whose training split fits learned parts for ``dataset`` (``fit_on``)."""
+        return self.dataset(dataset.fit_on) if dataset.fit_on else dataset
+
+
 PAIR_MODES = ("published", "all", "sampled", "unordered")
 
 
@@ -146,7 +162,7 @@ class Key:
 TOP_KEYS: dict[str, Key] = {
     "datasets": Key("list[table]"), "descriptors": Key("list[table]"),
     "matchers": Key("list[table]"), "methods": Key("list[table]"),
-    "metrics": Key("list[str]", choices=METRICS),
+    "metrics": Key("list[str]"),  # names resolved at plan time by the metric registry
     "metric_params": Key("table"),
     "plugins": Key("list[str]"),
     "seed": Key("int", low=0),
@@ -173,8 +189,10 @@ COMPONENT_KEYS: dict[str, Key] = {"name": Key("str"), "label": Key("str"),
 SECTION_KEYS: dict[str, dict[str, Key]] = {
     "descriptors": {**COMPONENT_KEYS, "weights": Key("str", none=True)},
     "matchers": COMPONENT_KEYS,  # names resolved later by the matcher registry ("a+b" chains)
-    "methods": {**COMPONENT_KEYS, "name": Key("str", choices=METHODS)},
+    "methods": COMPONENT_KEYS,  # names resolved at plan time by the method registry
 }
+#: Types of the built-in metrics' ``metric_params`` (the names are checked against the
+#: configured metrics' constructors at plan time, :func:`shapebench.plan.validate_config`).
 METRIC_PARAM_KEYS: dict[str, Key] = {
     "cmc_max_rank": Key("int", low=1),
     "roc_positive_radius": Key("float", above=0, none=True),
@@ -293,8 +311,14 @@ def config_from_dict(data: Mapping[str, Any], source: str = "<config>") -> Bench
     methods = components("methods")
     if not descriptors and not methods:
         raise ConfigError(f"{source}: the matrix is empty: give [[descriptors]] or [[methods]]")
-    data["metric_params"] = check_table(data.get("metric_params", {}), METRIC_PARAM_KEYS,
-                                        "metric_params", source)
+    metric_params = data.get("metric_params", {})
+    if not isinstance(metric_params, Mapping):
+        raise ConfigError(f"{source}: metric_params must be a table, got "
+                          f"{type(metric_params).__name__}")
+    # "<metric>.<param>" keys belong to one (plugin) metric: checked at plan time
+    scoped = {k: v for k, v in metric_params.items() if "." in str(k)}
+    data["metric_params"] = {**check_table({k: v for k, v in metric_params.items() if k not in scoped},
+                                           METRIC_PARAM_KEYS, "metric_params", source), **scoped}
     return BenchmarkConfig(datasets=datasets, descriptors=descriptors, matchers=matchers,
                            methods=methods, **data)
 

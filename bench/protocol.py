@@ -1,30 +1,26 @@
-"""The evaluation protocol of one pair of shapes, and the aggregation of a cell's pairs.
+"""The evaluation protocol of one cell: loop over its pairs, match, update the metrics.
 
-For a pair ``(A, B)`` with ground truth (template points present in both):
+For each ordered pair ``(A, B)`` with ground truth (template points present in both) the
+protocol builds a lazy :class:`~shapebench.pair.Pair` and
 
-- *descriptor* cells: CMC (exact protocol: the ground-truth vertex among the k nearest
-  target vertices, over all ground-truth points) and ROC (positives: ground-truth pairs,
-  or targets within ``roc_positive_radius``; negatives: targets beyond
-  ``roc_negative_radius``, both in units of the target's geodesic diameter), on the
-  descriptor distances; the first pair's similarity maps are kept for the report, with
-  up to two more shapes of the reference's class met in later pairs (``target2_*``...).
-- *match* cells: the matcher (any registered one, see :mod:`shapebench.matching.registry`)
-  maps A to B and is scored at up to ``max_queries`` farthest-point-sampled ground-truth
-  points; a sparse matcher scores only the points it matched (``spectral``: 100 of them,
-  the paper's protocol), and the pair row ``coverage`` says what fraction that was.
-  Geodesic errors to the ground truth on B, normalised by
-  ``sqrt(area(B))`` and by B's geodesic diameter, give the correspondence curves
-  ``t in [0, 0.3]``; where the dataset has a symmetric map, the symmetry-aware variant
-  (the better of the map against the ground truth and against its left-right flip, chosen
-  per pair) is reported separately. The geodesic solver is recorded with every row,
-  per pair included (a mesh fast marching cannot handle is solved by the heat method,
-  and its rows say so). The solver is the dataset's ``geodesic_method``, else the
-  configuration's.
+- in *descriptor* cells hands it to every configured metric of ``info.cells ==
+  "descriptor"`` (built-ins: ``cmc``, ``roc``), and keeps the first pair's similarity maps
+  for the report, with up to two more shapes of the reference's class met in later
+  pairs (``target2_*``...);
+- in *match* cells lets the matcher (any registered one, see
+  :mod:`shapebench.matching.registry`) map A to B at up to ``max_queries``
+  farthest-point-sampled ground-truth points, records the pair's ``coverage`` (a sparse
+  matcher, e.g. ``spectral``, scores only the points it matched), and hands the
+  correspondence to every metric of ``info.cells == "match"`` (built-in:
+  ``geodesic_error``); the first pair's matches are kept for the report;
+- in *method* cells does the same with an end-to-end method (:mod:`shapebench.methods`,
+  ``rf``, ``cn``) fitted on the training split, one per template (class).
 
-A metric that fails on a pair (a geodesic solver error, say) becomes a row of the
-``errors`` table naming the pair and the metric; the pair's other metrics, and the other
-pairs, are still computed.
-- *method* cells: the same, with an end-to-end baseline (``rf``, ``cn``) as the matcher.
+Metrics come from the registry (:mod:`shapebench.metrics`); :func:`aggregate` collects
+their :meth:`~shapebench.metrics.Metric.compute` rows. A metric that fails on a pair
+becomes a row of the ``errors`` table naming the pair and the metric; the pair's other
+metrics, and the other pairs, are still computed. The geodesic solver is the dataset's
+``geodesic_method``, else the configuration's, and is recorded with every row.
 """
 
 from __future__ import annotations
@@ -34,179 +30,161 @@ import logging
 import traceback
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from shapebench.builtin_metrics import GeodesicError
 from shapebench.config import BenchmarkConfig, ComponentSpec, DatasetSpec
+from shapebench.matching.base import MatchInput
+from shapebench.matching.registry import make_matcher
+from shapebench.methods import make_method
+from shapebench.metrics import Metric, make_metric, metrics_of_kind
+from shapebench.pair import Pair, PairCorrespondence, geodesic_rows
+from shapebench.timings import Timings
 
 logger = logging.getLogger(__name__)
 
-CMC_KS = (1, 10, 50)
-ERROR_THRESHOLDS = (0.05, 0.1, 0.15, 0.25, 0.3)
-NORMALIZATIONS = ("sqrt_area", "geodesic_diameter")
 MATCH_DRAW_THRESHOLD = 0.15  # the paper's Fig. 9
 MAX_SIMILARITY_TARGETS = 3  # other poses kept for the similarity maps (Fig. 5)
 
 
+def metrics_for(config: BenchmarkConfig, kind: str) -> dict[str, Metric]:
+    """Fresh instances of the configured metrics that run in cells of ``kind``.
+
+    ``kind`` is the cell's kind (``descriptor``, ``match`` or ``method``; method cells
+    run the ``match`` metrics, see :func:`~shapebench.metrics.metrics_of_kind`). Each gets
+    the ``metric_params`` its constructor takes, and ``seed`` (the run's) when it takes one.
+    """
+    cells = "descriptor" if kind == "descriptor" else "match"
+    params = {"seed": config.seed, **config.metric_params}
+    return {name: make_metric(name, params) for name in metrics_of_kind(config.metrics, cells)}
+
+
 @dataclass
-class CellContext:
-    """Everything a cell needs while it loops over pairs, and what it accumulates."""
+class CellState:
+    """What one cell evaluates with, and what it accumulates over its pairs.
+
+    ``descriptor`` (descriptor and match cells), ``matcher`` (match cells) or
+    ``method`` (method cells: ``template -> fitted method``) say how a pair is matched;
+    ``metrics`` are the registry's metric instances; ``rows`` the cell's tables.
+    """
 
     config: BenchmarkConfig
-    dataset: Any
     dataset_spec: DatasetSpec
-    cell: dict
-    run_dir: Path
-    timings: Any
+    kind: str
+    label: str  # the matcher's or method's label ("-" in descriptor cells)
+    timings: Timings
     rows: dict[str, list[dict]]
-    labels: dict[str, str]
+    metrics: dict[str, Metric]
     descriptor: Any = None
-    descriptor_params: str = ""
-    matcher: ComponentSpec | None = None
-    method: Any = None
     cuda: bool = False
+    matcher: ComponentSpec | None = None
+    method: dict[str, Any] | None = None
     artifacts: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
-    ranks: list[np.ndarray] = field(default_factory=list)
-    roc_distances: list[np.ndarray] = field(default_factory=list)
-    roc_labels: list[np.ndarray] = field(default_factory=list)
-    errors: dict[str, list[np.ndarray]] = field(default_factory=dict)
-    sym_errors: dict[str, list[np.ndarray]] = field(default_factory=dict)
-    solvers: set[str] = field(default_factory=set)
     metric_failures: int = 0
 
     @property
     def geodesic_method(self) -> str:
         """The dataset's ``geodesic_method`` when it sets one, else the configuration's."""
-        return getattr(self.dataset_spec, "geodesic_method", None) or self.config.geodesic_method
+        return self.dataset_spec.geodesic_method or self.config.geodesic_method
 
-    @property
-    def params(self) -> dict[str, Any]:
-        return self.config.metric_params
-
-    def param(self, key: str, default: Any) -> Any:
-        return self.config.metric_params.get(key, default)
+    def pair(self, a, b) -> Pair:
+        return Pair(a, b, self.geodesic_method, self.timings, max_queries=self.config.max_queries,
+                    seed=self.config.seed, descriptor=self.descriptor, cuda=self.cuda)
 
 
-# -- helpers ---------------------------------------------------------------------------
-def aligned_ground_truth(a, b) -> tuple[np.ndarray, np.ndarray | None]:
-    """Ground-truth pairs ``(n, 2)`` and, row-aligned, B's symmetric targets ``(n,)`` or None.
-
-    Uses the template points present in A, B (and B's symmetric map, when it has one).
-    """
-    from shapebench.datasets.base import ground_truth_pairs
-
-    if b.symmetric_to_vertex is None or a.template_to_vertex.shape != b.symmetric_to_vertex.shape:
-        return ground_truth_pairs(a, b), None
-    ground_truth_pairs(a, b)  # raises the dataset's error for pairs without shared ground truth
-    ta, tb, ts = a.template_to_vertex, b.template_to_vertex, b.symmetric_to_vertex
-    ok = (ta >= 0) & (tb >= 0) & (ts >= 0)
-    return np.stack([ta[ok], tb[ok]], axis=1), ts[ok]
-
-
-def _descriptors(ctx: CellContext, a, b) -> tuple[np.ndarray, np.ndarray]:
-    from shapebench.geometry.spectrum import compute_spectrum
-
-    if ctx.descriptor.info.kind in ("spectral", "learned"):
-        with ctx.timings.stage("spectrum"):
-            compute_spectrum(a.shape)
-            compute_spectrum(b.shape)
-    with ctx.timings.stage("descriptor_compute", cuda=ctx.cuda):
-        da = ctx.descriptor.compute_cached(a.shape)
-        db = ctx.descriptor.compute_cached(b.shape)
-    return da, db
-
-
-def _pair_row(ctx: CellContext, a, b, metric: str, value: float, solver: str = "") -> None:
-    ctx.rows["pairs"].append({"source": a.name, "target": b.name, "metric": metric,
-                              "value": float(value), "geodesic_solver": solver})
+def _pair_rows(state: CellState, pair: Pair, rows: list[dict]) -> None:
+    a, b = pair.names
+    for row in rows:
+        state.rows["pairs"].append({"source": a, "target": b, "metric": row["metric"],
+                                    "value": float(row["value"]),
+                                    "geodesic_solver": row.get("geodesic_solver", "")})
 
 
 @contextlib.contextmanager
-def _isolated(ctx: CellContext, a, b, metric: str) -> Iterator[None]:
+def _isolated(state: CellState, pair: Pair, metric: str) -> Iterator[None]:
     """Run one metric of a pair; a failure becomes an ``errors`` row, not a lost cell."""
     try:
         yield
     except Exception as exc:  # noqa: BLE001 - recorded, the other metrics go on
-        ctx.metric_failures += 1
-        ctx.rows["errors"].append({"stage": f"pair {a.name}->{b.name}: {metric}",
-                                   "error_type": type(exc).__name__, "message": str(exc),
-                                   "traceback": traceback.format_exc()})
-        logger.warning("%s on %s->%s failed (%s: %s); the other metrics are kept", metric,
-                       a.name, b.name, type(exc).__name__, exc)
+        a, b = pair.names
+        state.metric_failures += 1
+        state.rows["errors"].append({"stage": f"pair {a}->{b}: {metric}",
+                                     "error_type": type(exc).__name__, "message": str(exc),
+                                     "traceback": traceback.format_exc()})
+        logger.warning("%s on %s->%s failed (%s: %s); the other metrics are kept", metric, a, b,
+                       type(exc).__name__, exc)
 
 
 # -- one pair -----------------------------------------------------------------------
-def evaluate_pair(ctx: CellContext, a, b) -> None:
-    """Evaluate one ordered pair of dataset records and accumulate into ``ctx``."""
-    gt, gt_sym = aligned_ground_truth(a, b)
-    if len(gt) == 0:
-        raise ValueError(f"{a.name} and {b.name} share no ground-truth points")
-    if ctx.cell["kind"] == "descriptor":
-        _descriptor_metrics(ctx, a, b, gt)
+def evaluate_pair(state: CellState, a, b) -> None:
+    """Evaluate one ordered pair of dataset records and accumulate into ``state``."""
+    pair = state.pair(a, b)
+    correspondence = None
+    if state.kind == "descriptor":
+        pair.descriptors()  # a descriptor that fails fails the cell, not each metric
     else:
-        _match_metrics(ctx, a, b, gt, gt_sym)
-
-
-def _descriptor_metrics(ctx: CellContext, a, b, gt: np.ndarray) -> None:
-    from shapebench.evaluate import query_points
-    from shapebench.matching.cmc import cmc_exact
-
-    da, db = _descriptors(ctx, a, b)
-    metrics = ctx.config.metrics
-    seed = ctx.config.seed
-    q = query_points(gt[:, 0], a.shape, ctx.config.max_queries, seed)
-    if "cmc" in metrics:
-        with _isolated(ctx, a, b, "cmc"), ctx.timings.stage("metrics"):
-            result = cmc_exact(da, db, gt, max_rank=int(ctx.param("cmc_max_rank", 100)))
-            ctx.ranks.append(result.ranks)
-            for k in CMC_KS:
-                _pair_row(ctx, a, b, f"cmc@{k}", result.at(k))
-    if "roc" in metrics:
-        with _isolated(ctx, a, b, "roc"):
-            _roc_metrics(ctx, a, b, gt, q, da, db)
-    if "similarity" not in ctx.artifacts:
-        ref, target_ref = int(gt[q[0], 0]), int(gt[q[0], 1])
-        template_index = np.flatnonzero(a.template_to_vertex == ref)
-        ctx.artifacts["similarity"] = {
-            "reference": np.int64(ref), "target_reference": np.int64(target_ref),
-            "reference_descriptor": np.asarray(da[ref]),
-            "reference_template": np.int64(template_index[0] if len(template_index) else -1),
-            "reference_group": np.array(str(a.group)),
-            "source_distances": np.linalg.norm(da - da[ref], axis=1),
-            "target_distances": np.linalg.norm(db - da[ref], axis=1),
-            "source_vertices": a.shape.vertices, "source_faces": a.shape.faces,
-            "target_vertices": b.shape.vertices, "target_faces": b.shape.faces,
-            "source_name": np.array(a.name), "target_name": np.array(b.name)}
+        correspondence = match_pair(state, pair)
+        _pair_rows(state, pair, [{"metric": "coverage", "value": correspondence.coverage}])
+    for name, metric in state.metrics.items():
+        with _isolated(state, pair, name):
+            _pair_rows(state, pair, metric.update(pair, correspondence) or [])
+    if state.kind == "descriptor":
+        _similarity_artifact(state, pair)
     else:
-        _more_similarity_targets(ctx.artifacts["similarity"], ((a, da), (b, db)))
+        _match_artifact(state, pair, correspondence)
 
 
-def _roc_metrics(ctx: CellContext, a, b, gt: np.ndarray, q: np.ndarray, da: np.ndarray,
-                 db: np.ndarray) -> None:
-    """One pair's ROC samples (accumulated) and its own AUC (a ``pairs`` row)."""
-    from shapebench.evaluate import geodesic_rows, normalisers
-    from shapebench.matching.nn import paired_distances
-    from shapebench.matching.roc import roc, roc_pairs
+def match_pair(state: CellState, pair: Pair) -> PairCorrespondence:
+    """The cell's matcher or method applied to one pair, at the pair's query points."""
+    gt, q = pair.ground_truth, pair.queries
+    a, b = pair.source, pair.target
+    if state.kind == "method":
+        if a.template not in state.method:
+            raise ValueError(f"{state.label}: no training shapes of template {a.template!r}")
+        with state.timings.stage("matching"):
+            predicted = np.asarray(state.method[a.template].match(a.shape, b.shape, gt[q, 0]))
+    else:
+        matcher = make_matcher(state.matcher.name, **state.matcher.params)
+        needs = matcher.info.needs
+        da, db = pair.descriptors() if "descriptors" in needs else (None, None)
+        sa, sb = pair.spectra() if "spectra" in needs else (None, None)
+        method = state.geodesic_method
 
-    with ctx.timings.stage("geodesics"):
-        rows, solver = geodesic_rows(b.shape, gt[q, 1], ctx.geodesic_method)
-        diameter = normalisers(b.shape, ctx.geodesic_method)["geodesic_diameter"]
-    with ctx.timings.stage("metrics"):
-        r = ctx.param("roc_positive_radius", None)
-        R = ctx.param("roc_negative_radius", 0.1)
-        pairs, labels = roc_pairs(gt[q], b.shape.n_vertices, rows,
-                                  positive_radius=None if r is None else r * diameter,
-                                  negative_radius=None if R is None else R * diameter,
-                                  negatives_per_query=int(ctx.param("roc_negatives", 10)),
-                                  seed=ctx.config.seed + len(ctx.roc_labels))
-        distances = paired_distances(da, db, pairs)
-    ctx.solvers.add(solver)
-    ctx.roc_distances.append(distances)
-    ctx.roc_labels.append(labels)
-    if labels.any() and not labels.all():
-        _pair_row(ctx, a, b, "roc_auc", roc(distances, labels).auc, solver)
+        def side(record, desc, spec) -> MatchInput:
+            return MatchInput(record.shape, desc, None if spec is None else (lambda: spec),
+                              lambda s: geodesic_rows(record.shape, s, method)[0])
+
+        with state.timings.stage("matching"):
+            corr = matcher.match(side(a, da, sa), side(b, db, sb), queries=gt[q, 0],
+                                 seed=state.config.seed)
+        predicted = corr.as_point_map(a.shape.n_vertices)[gt[q, 0]]
+    keep = predicted >= 0  # sparse matchers (spectral, mutual nn) leave points unmatched
+    return PairCorrespondence(q[keep], predicted[keep], float(keep.mean()) if len(keep) else 0.0)
+
+
+# -- what the report draws ------------------------------------------------------------
+def _similarity_artifact(state: CellState, pair: Pair) -> None:
+    """The similarity maps of the cell's first pair, plus more poses from later pairs."""
+    da, db = pair.descriptors()
+    a, b = pair.source, pair.target
+    if "similarity" in state.artifacts:
+        _more_similarity_targets(state.artifacts["similarity"], ((a, da), (b, db)))
+        return
+    gt, q = pair.ground_truth, pair.queries
+    ref, target_ref = int(gt[q[0], 0]), int(gt[q[0], 1])
+    template_index = np.flatnonzero(a.template_to_vertex == ref)
+    state.artifacts["similarity"] = {
+        "reference": np.int64(ref), "target_reference": np.int64(target_ref),
+        "reference_descriptor": np.asarray(da[ref]),
+        "reference_template": np.int64(template_index[0] if len(template_index) else -1),
+        "reference_group": np.array(str(a.group)),
+        "source_distances": np.linalg.norm(da - da[ref], axis=1),
+        "target_distances": np.linalg.norm(db - da[ref], axis=1),
+        "source_vertices": a.shape.vertices, "source_faces": a.shape.faces,
+        "target_vertices": b.shape.vertices, "target_faces": b.shape.faces,
+        "source_name": np.array(a.name), "target_name": np.array(b.name)}
 
 
 def _more_similarity_targets(art: dict[str, np.ndarray], records) -> None:
@@ -240,163 +218,59 @@ def _more_similarity_targets(art: dict[str, np.ndarray], records) -> None:
         i += 1
 
 
-def _predict(ctx: CellContext, a, b, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Query rows of ``gt`` and predicted target vertices for them."""
-    from shapebench.evaluate import geodesic_rows, query_points
-
-    seed = ctx.config.seed
-    method = ctx.geodesic_method
-    if ctx.cell["kind"] == "method":
-        q = query_points(gt[:, 0], a.shape, ctx.config.max_queries, seed)
-        if a.template not in ctx.method:
-            raise ValueError(f"{ctx.cell['matcher']}: no training shapes of template "
-                             f"{a.template!r}")
-        with ctx.timings.stage("matching"):
-            return q, ctx.method[a.template].match(a.shape, b.shape, gt[q, 0])
-    from shapebench.matching.base import MatchInput
-    from shapebench.matching.registry import make_matcher
-
-    matcher = make_matcher(ctx.matcher.name, **ctx.matcher.params)
-    needs = matcher.info.needs
-    da, db = _descriptors(ctx, a, b) if "descriptors" in needs else (None, None)
-    if "spectra" in needs:
-        from shapebench.geometry.spectrum import compute_spectrum
-
-        with ctx.timings.stage("spectrum"):
-            sa, sb = compute_spectrum(a.shape), compute_spectrum(b.shape)
-    else:
-        sa = sb = None
-
-    def side(record, desc, spec) -> MatchInput:
-        return MatchInput(record.shape, desc, None if spec is None else (lambda: spec),
-                          lambda s: geodesic_rows(record.shape, s, method)[0])
-
-    q = query_points(gt[:, 0], a.shape, ctx.config.max_queries, seed)
-    with ctx.timings.stage("matching"):
-        corr = matcher.match(side(a, da, sa), side(b, db, sb), queries=gt[q, 0], seed=seed)
-    predicted = corr.as_point_map(a.shape.n_vertices)[gt[q, 0]]
-    keep = predicted >= 0  # sparse matchers (spectral, mutual nn) leave points unmatched
-    _pair_row(ctx, a, b, "coverage", float(keep.mean()))
-    return q[keep], predicted[keep]
+def _match_artifact(state: CellState, pair: Pair, correspondence: PairCorrespondence) -> None:
+    """The first pair's matches and their geodesic-diameter errors (the paper's Fig. 9)."""
+    if "matches" in state.artifacts:
+        return
+    errors = next((m.last_errors() for m in state.metrics.values() if isinstance(m, GeodesicError)),
+                  None)
+    if errors is None or len(errors) != len(correspondence.rows):
+        return  # drawn from the geodesic errors; without them there is nothing to colour
+    a, b = pair.source, pair.target
+    state.artifacts["matches"] = {
+        "source_vertices": a.shape.vertices, "source_faces": a.shape.faces,
+        "target_vertices": b.shape.vertices, "target_faces": b.shape.faces,
+        "source_idx": pair.ground_truth[correspondence.rows, 0],
+        "target_idx": correspondence.predicted, "errors": errors,
+        "threshold": np.float64(MATCH_DRAW_THRESHOLD),
+        "source_name": np.array(a.name), "target_name": np.array(b.name)}
 
 
-def _match_metrics(ctx: CellContext, a, b, gt: np.ndarray, gt_sym: np.ndarray | None) -> None:
-    q, predicted = _predict(ctx, a, b, gt)
-    with _isolated(ctx, a, b, "geodesic_error"):
-        _geodesic_errors(ctx, a, b, gt, gt_sym, q, predicted)
+# -- the cell -------------------------------------------------------------------------
+def aggregate(state: CellState) -> None:
+    """Turn the metrics' accumulated pairs into the cell's ``scores`` and ``curves`` rows."""
+    for name, metric in state.metrics.items():
+        out = metric.compute() or {}
+        unknown = set(out) - {"scores", "curves"}
+        if unknown:
+            raise ValueError(f"metric {name!r}: compute() returned tables {sorted(unknown)}; "
+                             "expected 'scores' and 'curves'")
+        for row in out.get("scores", []):
+            state.rows["scores"].append({
+                "metric": row["metric"], "value": float(row["value"]), "n": int(row.get("n", 0)),
+                "normalization": row.get("normalization", "") or "",
+                "geodesic_solver": row.get("geodesic_solver", "")})
+        for row in out.get("curves", []):
+            state.rows["curves"].append({
+                "curve": row["curve"], "x": float(row["x"]), "y": float(row["y"]),
+                "normalization": row.get("normalization", "") or "",
+                "geodesic_solver": row.get("geodesic_solver", "")})
 
 
-def _geodesic_errors(ctx: CellContext, a, b, gt: np.ndarray, gt_sym: np.ndarray | None,
-                     q: np.ndarray, predicted: np.ndarray) -> None:
-    """Geodesic errors of one pair's predicted matches (accumulated, and ``pairs`` rows)."""
-    from shapebench.evaluate import geodesic_rows, normalisers
-    from shapebench.matching.geodesic_error import geodesic_error, symmetric_aware_geodesic_error
-
-    method = ctx.geodesic_method
-    gt_targets = gt[q, 1]
-    with ctx.timings.stage("geodesics"):
-        rows, solver = geodesic_rows(b.shape, gt_targets, method)
-        rows_sym = geodesic_rows(b.shape, gt_sym[q], method)[0] if gt_sym is not None else None
-        norms = normalisers(b.shape, method)
-    ctx.solvers.add(solver)
-    with ctx.timings.stage("metrics"):
-        for normalization in NORMALIZATIONS:
-            res = geodesic_error(predicted, gt_targets, rows, norms[normalization],
-                                 normalization=normalization, geodesic_solver=solver)
-            ctx.errors.setdefault(normalization, []).append(res.errors)
-            _pair_row(ctx, a, b, f"mean_error/{normalization}", res.mean_error, solver)
-            _pair_row(ctx, a, b, f"correct@0.25/{normalization}",
-                      float(np.mean(res.errors <= 0.25)), solver)
-            if gt_sym is not None:
-                sym = symmetric_aware_geodesic_error(predicted, gt_targets, gt_sym[q], rows, rows_sym,
-                                                     norms[normalization], normalization=normalization,
-                                                     geodesic_solver=solver)
-                ctx.sym_errors.setdefault(normalization, []).append(sym.errors)
-    if "matches" not in ctx.artifacts:
-        diameter_errors = ctx.errors["geodesic_diameter"][-1]
-        ctx.artifacts["matches"] = {
-            "source_vertices": a.shape.vertices, "source_faces": a.shape.faces,
-            "target_vertices": b.shape.vertices, "target_faces": b.shape.faces,
-            "source_idx": gt[q, 0], "target_idx": predicted, "errors": diameter_errors,
-            "threshold": np.float64(MATCH_DRAW_THRESHOLD),
-            "source_name": np.array(a.name), "target_name": np.array(b.name)}
-
-
-# -- aggregation ----------------------------------------------------------------------
-def _score(ctx: CellContext, metric: str, value: float, n: int, normalization: str = "",
-           solver: str = "") -> None:
-    ctx.rows["scores"].append({"descriptor_params": ctx.descriptor_params, "metric": metric,
-                               "value": float(value), "n": int(n), "normalization": normalization,
-                               "geodesic_solver": solver})
-
-
-def _curve(ctx: CellContext, curve: str, x: np.ndarray, y: np.ndarray, normalization: str = "",
-           solver: str = "") -> None:
-    for xi, yi in zip(np.asarray(x, dtype=float), np.asarray(y, dtype=float), strict=True):
-        ctx.rows["curves"].append({"curve": curve, "x": xi, "y": yi, "normalization": normalization,
-                                   "geodesic_solver": solver})
-
-
-def _thin(x: np.ndarray, y: np.ndarray, n: int = 300) -> tuple[np.ndarray, np.ndarray]:
-    if len(x) <= n:
-        return x, y
-    keep = np.unique(np.linspace(0, len(x) - 1, n).round().astype(int))
-    return x[keep], y[keep]
-
-
-def aggregate(ctx: CellContext) -> None:
-    """Turn the accumulated per-pair results into the cell's scores and curves."""
-    from shapebench.matching.cmc import cmc_from_ranks
-    from shapebench.matching.geodesic_error import DEFAULT_THRESHOLDS, correspondence_curve
-    from shapebench.matching.roc import roc
-
-    solver = ", ".join(sorted(ctx.solvers))
-    if ctx.ranks:
-        ranks = np.concatenate(ctx.ranks)
-        max_rank = int(ctx.param("cmc_max_rank", 100))
-        curve = cmc_from_ranks(ranks, max_rank)
-        for k in CMC_KS:
-            _score(ctx, f"cmc@{k}", float(np.mean(ranks <= k)), len(ranks))
-        _curve(ctx, "cmc", np.arange(1, max_rank + 1), curve)
-    if ctx.roc_labels:
-        result = roc(np.concatenate(ctx.roc_distances), np.concatenate(ctx.roc_labels))
-        _score(ctx, "roc_auc", result.auc, result.n_positive + result.n_negative, solver=solver)
-        _score(ctx, "roc_eer", result.eer, result.n_positive + result.n_negative, solver=solver)
-        fpr, tpr = _thin(result.fpr, result.tpr)
-        _curve(ctx, "roc", fpr, tpr, solver=solver)
-    for prefix, store, curve_name in (("", ctx.errors, "geodesic_error"),
-                                      ("sym_", ctx.sym_errors, "geodesic_error_sym")):
-        for normalization, parts in store.items():
-            errors = np.concatenate(parts)
-            finite = np.isfinite(errors)
-            for t in ERROR_THRESHOLDS:
-                _score(ctx, f"{prefix}correct@{t:g}", float(np.mean(errors <= t)), len(errors),
-                       normalization, solver)
-            mean = float(np.mean(errors[finite])) if finite.any() else float("nan")
-            _score(ctx, f"{prefix}mean_error", mean, int(finite.sum()), normalization, solver)
-            _curve(ctx, curve_name, DEFAULT_THRESHOLDS, correspondence_curve(errors, DEFAULT_THRESHOLDS),
-                   normalization, solver)
-
-
-def fit_method(ctx: CellContext, spec: ComponentSpec) -> dict[str, Any]:
-    """Fit an end-to-end baseline (``rf``, ``cn``) on the training split, one per group.
+def fit_method(spec: ComponentSpec, train, seed: int, timings: Timings) -> dict[str, Any]:
+    """Fit an end-to-end method on training records, one per template (class).
 
     The baselines classify vertices into template points, so each template (one per
-    TOSCA class) gets its own classifier. Returns ``template -> fitted method``.
+    TOSCA class) gets its own estimator. ``seed`` is passed when the method takes one
+    and the configuration gives none. Returns ``template -> fitted method``.
     """
-    from shapebench.evaluate import load_dataset_spec
-    from shapebench.matching.template_classifiers import make_method
-
-    source_spec = ctx.dataset_spec
-    if source_spec.fit_on:
-        source_spec = next(d for d in ctx.config.datasets if d.label == source_spec.fit_on)
-    dataset = load_dataset_spec(source_spec)
-    train = dataset.split(source_spec.train_split)
-    params = {"seed": ctx.config.seed, **spec.params}
     fitted = {}
-    with ctx.timings.stage("descriptor_fit"):
+    with timings.stage("descriptor_fit"):
         for template in sorted({r.template for r in train}):
             members = [r for r in train if r.template == template]
-            fitted[template] = make_method(spec.name, **params).fit(
-                [r.shape for r in members], [r.template_to_vertex for r in members])
+            method = make_method(spec.name, **spec.params)
+            if "seed" in method._param_names() and "seed" not in spec.params:
+                method.set_params(seed=seed)
+            fitted[template] = method.fit([r.shape for r in members],
+                                          [r.template_to_vertex for r in members])
     return fitted

@@ -95,6 +95,16 @@ class MeshRecord:
         return int(self.template_to_vertex.size)
 
 
+def describe_names(names: Sequence[str], limit: int = 6) -> str:
+    """``"20 shapes: mesh052, mesh053, ... mesh071"`` (or ``"no shapes"``)."""
+    names = list(names)
+    if not names:
+        return "no shapes"
+    if len(names) <= limit:
+        return f"{len(names)} shapes: {', '.join(names)}"
+    return f"{len(names)} shapes: {', '.join(names[:limit - 1])}, ... {names[-1]}"
+
+
 def ground_truth_pairs(a: MeshRecord, b: MeshRecord, symmetric: bool = False) -> np.ndarray:
     """Ground-truth vertex pairs between two records.
 
@@ -249,8 +259,6 @@ class Dataset:
         return [name for name, members in self.splits.items() if not members]
 
     def empty_split_error(self, name: str) -> DatasetError:
-        from shapebench.datasets.loaders import describe_names
-
         scheme = self.info.get("split")
         made_by = f" (made by split={scheme!r})" if isinstance(scheme, str) else ""
         filled = [f"{s} {len(m)}" for s, m in self.splits.items() if m]

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from shapebench.datasets.base import Dataset, DatasetError, MeshRecord
+from shapebench.datasets.base import Dataset, DatasetError, MeshRecord, describe_names  # noqa: F401
 from shapebench.datasets.registry import DATA_ENV, data_root
 from shapebench.datasets.vts import (
     check_index_base,
@@ -356,18 +356,6 @@ def select_split(named: Mapping[str, tuple[str, ...]], scheme: str,
     for role, source in zip(("train", "val", "test"), schemes[scheme], strict=True):
         splits[role] = named[source] if source else ()
     return splits
-
-
-def describe_names(names: Sequence[str], limit: int = 6) -> str:
-    """``"20 shapes: mesh052, mesh053, ... mesh071"`` (or ``"no shapes"``)."""
-    names = list(names)
-    if not names:
-        return "no shapes"
-    if len(names) <= limit:
-        return f"{len(names)} shapes: {', '.join(names)}"
-    return f"{len(names)} shapes: {', '.join(names[:limit - 1])}, ... {names[-1]}"
-
-
 
 
 def published_pairs(path: Path, known: Iterable[str]) -> tuple[tuple[str, str], ...]:

@@ -42,6 +42,17 @@ from typing import NoReturn
 
 import numpy as np
 
+from shapebench.geometry.meshtext import (  # noqa: F401 - MeshFormatError is public here
+    MeshFormatError,
+    _face_array,
+    _fail,
+    _fan,
+    _polygon_message,
+    _read_bytes,
+    _read_text,
+)
+from shapebench.geometry.obj import read_obj
+from shapebench.geometry.ply import read_ply
 from shapebench.geometry.shape import Shape
 
 logger = logging.getLogger(__name__)
@@ -53,14 +64,6 @@ BACKENDS = ("auto", "numpy", "pymeshlab")
 # OFF keywords whose vertex lines start with x y z (colours, normals, texture coordinates
 # may follow and are ignored). "4OFF"/"nOFF" (other dimensions) and binary OFF are refused.
 _OFF_KEYWORD = re.compile(r"^(ST)?C?N?OFF$")
-
-
-class MeshFormatError(ValueError):
-    """A mesh file is missing, unreadable or malformed. The message names the file."""
-
-
-def _fail(path: str | Path, problem: str) -> MeshFormatError:
-    return MeshFormatError(f"{path}: {problem}")
 
 
 # -- public API ----------------------------------------------------------------------
@@ -195,11 +198,7 @@ def _read_checked(path: Path, suffix: str, triangulate: bool) -> tuple[np.ndarra
     if suffix == ".off":
         return _read_off_numpy(path, triangulate)
     if suffix == ".ply":
-        from shapebench.geometry.ply import read_ply
-
         return read_ply(path, triangulate)
-    from shapebench.geometry.obj import read_obj
-
     return read_obj(path, triangulate)
 
 
@@ -225,26 +224,6 @@ def _check_indices(path: Path, faces: np.ndarray, n_vertices: int, one_based: bo
                           f"the file has {n_vertices} vertices)")
 
 
-def _read_bytes(path: Path) -> bytes:
-    """The file's bytes; a missing, unreadable or blank file is a :class:`MeshFormatError`."""
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise _fail(path, f"cannot read file ({exc.strerror})") from exc
-    if not data.strip():
-        raise _fail(path, "file is empty")
-    return data
-
-
-def _read_text(path: Path) -> str:
-    data = _read_bytes(path)
-    try:
-        return data.decode("ascii")
-    except UnicodeDecodeError as exc:
-        raise _fail(path, "not an ASCII text file (binary files are not supported "
-                          "for this format)") from exc
-
-
 def _content_lines(text: str) -> tuple[list[str], Sequence[int]]:
     """Non-blank lines with ``#`` comments removed, and their 1-based line numbers."""
     raw = text.splitlines()
@@ -259,28 +238,6 @@ def _content_lines(text: str) -> tuple[list[str], Sequence[int]]:
             lines.append(line)
             numbers.append(number)
     return lines, numbers
-
-
-def _face_array(path: Path, triangles: list[tuple[int, int, int]]) -> np.ndarray:
-    """``(m, 3) int64`` triangles; an index beyond 64 bits is an error naming the face."""
-    try:
-        return np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
-    except OverflowError:
-        row = next(i for i, t in enumerate(triangles) if any(abs(v) >= 2**63 for v in t))
-        raise _fail(path, f"face {row} has a vertex index that does not fit in 64 bits "
-                          f"({max(triangles[row], key=abs)})") from None
-
-
-def _fan(polygon: list[int] | np.ndarray) -> list[tuple[int, int, int]]:
-    return [(polygon[0], polygon[i], polygon[i + 1]) for i in range(1, len(polygon) - 1)]
-
-
-def _polygon_message(path: Path, n_polygons: int, n_faces: int, triangulate: bool) -> None:
-    if not triangulate:
-        raise _fail(path, f"{n_polygons} of {n_faces} faces are polygons with more than three "
-                          f"vertices (pass triangulate=True to split them into fans)")
-    logger.warning("%s: %d of %d faces are polygons with more than three vertices; "
-                   "fan-triangulated", path, n_polygons, n_faces)
 
 
 def _loadtxt_block(path: Path, dtype: type, width: int, what: str) -> np.ndarray:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shapebench.geometry.io import _face_array, _fail, _fan, _polygon_message, _read_text
+from shapebench.geometry.meshtext import _face_array, _fail, _fan, _polygon_message, _read_text
 
 
 def read_obj(path: Path, triangulate: bool) -> tuple[np.ndarray, np.ndarray]:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shapebench.geometry.io import _face_array, _fail, _fan, _polygon_message, _read_bytes
+from shapebench.geometry.meshtext import _face_array, _fail, _fan, _polygon_message, _read_bytes
 
 #: PLY scalar types and their numpy codes.
 TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2",

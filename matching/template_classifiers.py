@@ -38,6 +38,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from shapebench.geometry.shape import Shape
+from shapebench.methods import Method, MethodInfo
 
 logger = logging.getLogger(__name__)
 
@@ -89,13 +90,15 @@ def choose_template_classes(template_to_vertex: np.ndarray, shape: Shape, n_clas
     return present[np.sort(picked)]
 
 
-class TemplateClassifierMatcher:
+class TemplateClassifierMatcher(Method):
     """Shared logic: build the labelled training set, fit, label vertices, match pairs.
 
-    Subclasses implement :meth:`_fit_classifier` and :meth:`_predict_proba`.
+    Subclasses implement :meth:`_fit_classifier` and :meth:`_predict_proba`. A
+    :class:`~shapebench.methods.Method` (scikit-learn's estimator contract): ``get_params``
+    returns every constructor parameter.
     """
 
-    name = "template-classifier"
+    info = MethodInfo("template-classifier")
 
     def __init__(self, feature: str = "wks", feature_params: dict | None = None,
                  n_classes: int = 500, ring: int = 1, seed: int = 0) -> None:
@@ -104,10 +107,6 @@ class TemplateClassifierMatcher:
         self.n_classes = n_classes
         self.ring = ring
         self.seed = seed
-
-    def get_params(self) -> dict[str, Any]:
-        return {"feature": self.feature, "feature_params": self.feature_params,
-                "n_classes": self.n_classes, "ring": self.ring, "seed": self.seed}
 
     def features(self, shape: Shape) -> np.ndarray:
         """Per-vertex input features, ``(n_vertices, d) float32``."""
@@ -136,7 +135,7 @@ class TemplateClassifierMatcher:
     def fit(self, shapes: Sequence[Shape], correspondences: Sequence[np.ndarray]
             ) -> TemplateClassifierMatcher:
         X, y = self.training_set(shapes, correspondences)
-        logger.info("%s: %d training samples, %d classes", self.name, len(y), len(self.classes_))
+        logger.info("%s: %d training samples, %d classes", self.info.name, len(y), len(self.classes_))
         self._fit_classifier(X, y)
         return self
 
@@ -178,7 +177,9 @@ class RandomForestMatcher(TemplateClassifierMatcher):
         Threads for the forest; keep it at 1 inside parallel benchmark workers.
     """
 
-    name = "rf"
+    info = MethodInfo("rf", "random-forest vertex classification into template points",
+                      "Rodola et al., Dense non-rigid shape correspondence using random forests, "
+                      "CVPR 2014")
 
     def __init__(self, feature: str = "wks", feature_params: dict | None = None,
                  n_classes: int = 500, ring: int = 1, seed: int = 0, n_estimators: int = 40,
@@ -188,10 +189,6 @@ class RandomForestMatcher(TemplateClassifierMatcher):
         self.max_depth = max_depth
         self.min_samples_leaf = min_samples_leaf
         self.n_jobs = n_jobs
-
-    def get_params(self) -> dict[str, Any]:
-        return {**super().get_params(), "n_estimators": self.n_estimators,
-                "max_depth": self.max_depth, "min_samples_leaf": self.min_samples_leaf}
 
     def _fit_classifier(self, X: np.ndarray, y: np.ndarray) -> None:
         from sklearn.ensemble import RandomForestClassifier
@@ -229,7 +226,9 @@ class ClassifierNetworkMatcher(TemplateClassifierMatcher):
         ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
     """
 
-    name = "cn"
+    info = MethodInfo("cn", "network classification of per-vertex descriptors into template points",
+                      "after Wei et al., Dense human body correspondences using convolutional "
+                      "networks, CVPR 2016")
 
     def __init__(self, feature: str = "wks", feature_params: dict | None = None,
                  n_classes: int = 500, ring: int = 1, seed: int = 0,
@@ -242,10 +241,6 @@ class ClassifierNetworkMatcher(TemplateClassifierMatcher):
         self.batch_size = batch_size
         self.weight_decay = weight_decay
         self.device = device
-
-    def get_params(self) -> dict[str, Any]:
-        return {**super().get_params(), "hidden": list(self.hidden), "epochs": self.epochs,
-                "lr": self.lr, "batch_size": self.batch_size, "weight_decay": self.weight_decay}
 
     def _device(self):
         import torch
@@ -300,12 +295,3 @@ class ClassifierNetworkMatcher(TemplateClassifierMatcher):
             digest.update(tensor.numpy().tobytes())
         return digest.hexdigest()
 
-
-METHODS = {"rf": RandomForestMatcher, "cn": ClassifierNetworkMatcher}
-
-
-def make_method(name: str, **params: Any) -> TemplateClassifierMatcher:
-    """Build an end-to-end correspondence baseline by name (``rf`` or ``cn``)."""
-    if name not in METHODS:
-        raise KeyError(f"unknown method {name!r}; choose one of {sorted(METHODS)}")
-    return METHODS[name](**params)

@@ -27,7 +27,6 @@ def test_minimal_config_defaults():
      "unknown key(s) ['splitt'] in datasets[0]"),
     (minimal(descriptors=[{"name": "hks", "parms": {}}]), "unknown key(s) ['parms'] in descriptors[0]"),
     (minimal(matchers=[{"name": ""}]), "matchers[0].name must be a non-empty string"),
-    (minimal(metrics=["f1"]), "metrics must be one of ['cmc', 'roc', 'geodesic_error'], got 'f1'"),
     ({"descriptors": ["hks"]}, "at least one [[datasets]] entry is required"),
     ({"datasets": [{"name": "synthetic"}]}, "the matrix is empty"),
     (minimal(descriptors=["hks", "hks"]), "labels must be unique"),
@@ -117,7 +116,6 @@ def dataset(**extra):
                                                            "non-empty string"),
     (minimal(matchers=[{"name": "nn", "weights": "w"}]), "unknown key(s) ['weights'] in "
                                                          "matchers[0]"),
-    (minimal(methods=[{"name": "svm"}]), "methods[0].name must be one of ['rf', 'cn']"),
     (minimal(datasets=["synthetic"]), "datasets[0] must be a table"),
 ])
 def test_values_are_checked_at_load_time(data, message):

@@ -88,7 +88,7 @@ def test_per_dataset_geodesic_method_overrides_the_global_one(tmp_path):
 
 
 def test_a_failing_metric_keeps_the_other_metrics(tmp_path, monkeypatch):
-    import shapebench.evaluate as evaluate
+    import shapebench.pair as pair
 
     folder = tmp_path / "data"
     _write_dataset(folder)
@@ -96,7 +96,7 @@ def test_a_failing_metric_keeps_the_other_metrics(tmp_path, monkeypatch):
     def broken(shape, sources, method):
         raise RuntimeError(f"solver exploded on {shape.name}")
 
-    monkeypatch.setattr(evaluate, "geodesic_rows", broken)
+    monkeypatch.setattr(pair, "geodesic_rows", broken)
     config = config_from_dict({
         "datasets": [{"name": "folder", "root": str(folder), "options": {"index_base": 0},
                       "pairs": "all", "n_pairs": 2}],

@@ -78,10 +78,10 @@ def test_run_produces_tidy_tables(finished_run):
 
 def test_rerun_skips_finished_cells(finished_run, monkeypatch):
     config, results = finished_run
-    import shapebench.evaluate as evaluate
+    import shapebench.worker as worker
 
     calls = []
-    monkeypatch.setattr(evaluate, "execute_cell", lambda *a: calls.append(a))
+    monkeypatch.setattr(worker, "execute_cell", lambda *a: calls.append(a))
     again = run_benchmark(config, results.path, progress=False)
     assert calls == []
     pd.testing.assert_frame_equal(again.scores, results.scores)

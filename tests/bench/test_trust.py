@@ -100,7 +100,7 @@ def test_changed_data_recomputes_cells(tmp_path, editable_dataset, caplog):
 
 def test_cell_ids_carry_versions(monkeypatch):
     """Cell ids change with shapebench's version, the protocol and a component's version."""
-    import shapebench.runner as runner
+    import shapebench.plan as runner
     from shapebench.descriptors.spectral import HKS
 
     config = config_from_dict({"datasets": [dict(TINY)], "descriptors": [{"name": "hks"}],
@@ -185,7 +185,7 @@ def test_identical_fit_reused_across_run_dirs(tmp_path, monkeypatch):
 
 
 def test_execute_fit_verifies_an_existing_fit(tmp_path, monkeypatch):
-    from shapebench.evaluate import execute_fit
+    from shapebench.worker import execute_fit
 
     monkeypatch.setenv("SHAPEBENCH_CACHE", "off")
     config = _osd_config()
@@ -412,6 +412,10 @@ def test_plugins_and_runtime_datasets_reach_spawned_workers(tmp_path, editable_d
     ({"methods": [{"name": "rf", "params": {"n_estimator": 3}}]},
      "method 'rf' (rf): unknown parameter(s) ['n_estimator']. Did you mean 'n_estimators'"),
     ({"datasets": [{"name": "synthetc"}]}, "unknown dataset 'synthetc'. Did you mean 'synthetic'"),
+    # issue 14 item 8: metrics and methods are registries, resolved at plan time
+    ({"metrics": ["cmcc"]}, "unknown metric 'cmcc'. Did you mean 'cmc'"),
+    ({"methods": [{"name": "rff"}]}, "unknown method 'rff'. Did you mean 'rf'"),
+    ({"metric_params": {"cmc.max_rnk": 3}}, "unknown parameter(s) ['max_rnk']"),
     ({"datasets": [{"name": "synthetic", "options": {"presett": "tiny"}}]},
      "unknown parameter(s) ['presett']. Did you mean 'preset'"),
 ])

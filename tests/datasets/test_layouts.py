@@ -465,7 +465,7 @@ name = "nn"
 
 def test_every_layout_loads_by_configuration_alone_and_runs(tmp_path, rng):
     from shapebench.config import load_config
-    from shapebench.evaluate import load_dataset_spec
+    from shapebench.pair import load_dataset_spec
     from shapebench.runner import run_benchmark
 
     write_scape_release(tmp_path / "scape", rng)

@@ -226,15 +226,16 @@ def test_two_runs_side_by_side_read_results_only(run_dir, tmp_path, monkeypatch)
     def forbidden(*args, **kwargs):
         raise AssertionError("the report recomputed something")
 
-    import shapebench.evaluate
     import shapebench.geometry.spectrum
+    import shapebench.pair
     import shapebench.protocol
     import shapebench.runner
+    import shapebench.worker
     from shapebench.descriptors.base import Descriptor
 
-    for module, name in ((shapebench.runner, "run_benchmark"), (shapebench.evaluate, "execute_cell"),
-                         (shapebench.evaluate, "execute_fit"), (shapebench.evaluate, "geodesic_rows"),
-                         (shapebench.evaluate, "normalisers"), (shapebench.protocol, "evaluate_pair"),
+    for module, name in ((shapebench.runner, "run_benchmark"), (shapebench.worker, "execute_cell"),
+                         (shapebench.worker, "execute_fit"), (shapebench.pair, "geodesic_rows"),
+                         (shapebench.pair, "normalisers"), (shapebench.protocol, "evaluate_pair"),
                          (shapebench.protocol, "aggregate"),
                          (shapebench.geometry.spectrum, "compute_spectrum"),
                          (Descriptor, "compute"), (Descriptor, "compute_cached")):

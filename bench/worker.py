@@ -1,8 +1,10 @@
-"""What one cell (or one fit) of the benchmark matrix does. Runs inside a worker.
+"""The worker: the only entry points the executors call (in process, spawned pool, Dask).
 
-Each public function here takes plain, picklable arguments (the configuration as a
-dict, the cell as a dict, the run directory as a string), so it can run in this
-process, a local worker process or on a Dask worker alike.
+:func:`execute_fit`, :func:`execute_cell` and :func:`write_failed_cell` take plain,
+picklable arguments (the configuration as a dict, the planned cell or fit as a dict,
+the run directory as a string), so they run in this process, a local worker process or
+on a Dask worker alike. A cell carries what the plan resolved for it: its fit (if any),
+the dataset its learned parts are trained on, and the plugins to register.
 
 A cell never raises: a failure (a broken plugin, a bad mesh) becomes a row of the
 ``errors`` table and the cell is written with status ``"error"``; rows already computed
@@ -11,8 +13,6 @@ for earlier pairs are kept.
 
 from __future__ import annotations
 
-import contextlib
-import functools
 import inspect
 import json
 import logging
@@ -20,17 +20,30 @@ import shutil
 import tempfile
 import time
 import traceback
-from collections.abc import Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
+from filelock import FileLock
 
+from shapebench import protocol
 from shapebench.config import BenchmarkConfig, ComponentSpec, DatasetSpec, config_from_dict
 from shapebench.datasets.base import global_template_correspondences
-from shapebench.geometry.cache import computed_log
+from shapebench.datasets.registry import dataset_names, register_dataset
+from shapebench.descriptors.registry import (
+    UnknownDescriptorError,
+    get_descriptor_class,
+    make_descriptor,
+    register_descriptor,
+    resolve,
+)
+from shapebench.geometry.cache import default_cache_dir
+from shapebench.methods import REGISTRY as METHOD_REGISTRY
+from shapebench.metrics import REGISTRY as METRIC_REGISTRY
+from shapebench.pair import load_dataset_spec
+from shapebench.paths import confined_path
+from shapebench.plugins import UnknownPluginError
 from shapebench.results import (
     checksum_problem,
     folder_checksums,
@@ -38,30 +51,11 @@ from shapebench.results import (
     write_cell,
     write_json_atomic,
 )
-from shapebench.runner import find_by_label
+from shapebench.timings import Timings, uses_cuda
 
 logger = logging.getLogger(__name__)
 
-# -- loading ------------------------------------------------------------------------
-@functools.lru_cache(maxsize=8)
-def _load_dataset_cached(spec_json: str):
-    from shapebench.datasets.registry import load_dataset
-
-    spec = json.loads(spec_json)
-    return load_dataset(spec["name"], root=spec["root"], **spec["options"])
-
-
-def load_dataset_spec(spec: DatasetSpec):
-    """The :class:`~shapebench.datasets.base.Dataset` a spec names (cached per process)."""
-    return _load_dataset_cached(json.dumps({"name": spec.name, "root": spec.root,
-                                            "options": spec.options}, sort_keys=True))
-
-
-def clear_dataset_cache() -> None:
-    """Forget the datasets loaded by this process (their files may have changed)."""
-    _load_dataset_cached.cache_clear()
-
-
+# -- fits ----------------------------------------------------------------------------
 def _model_dir(run_dir: Path, fit_id: str) -> Path:
     return run_dir / "models" / fit_id
 
@@ -88,8 +82,6 @@ def load_fitted_model(cls, params: dict, folder: Path, info: dict):
     the run directory); the loaded model's ``weights_hash()`` must equal the recorded
     ``info["weights_hash"]``, so a swapped or edited model file is refused.
     """
-    from shapebench.paths import confined_path
-
     where = f"{folder / 'fit.json'}: model_file"
     path = confined_path(folder, info.get("model_file", "model"), where)
     model = _load_fitted(cls, params, path)
@@ -105,17 +97,11 @@ def install_registrations(registrations: dict | None) -> None:
     """Register, in this (worker) process, the plugins a planned cell or fit needs.
 
     ``registrations`` is what the plan recorded: ``{"datasets": {name: entry},
-    "descriptors": {name: "module:Class"}}``. Names already known here are left alone,
-    so built-ins and entry points are unaffected; names registered at run time in the
-    planning process (``--plugin``, ``register_dataset``) become known.
+    "descriptors": {name: "module:Class"}, "metrics": {...}, "methods": {...}}``. Names
+    already known here are left alone, so built-ins and entry points are unaffected;
+    names registered at run time in the planning process (``--plugin``,
+    ``register_dataset``, ``register_metric``) become known.
     """
-    from shapebench.datasets.registry import dataset_names, register_dataset
-    from shapebench.descriptors.registry import (
-        UnknownDescriptorError,
-        register_descriptor,
-        resolve,
-    )
-
     registrations = registrations or {}
     known = set(dataset_names())
     for name, entry in registrations.get("datasets", {}).items():
@@ -127,12 +113,16 @@ def install_registrations(registrations: dict | None) -> None:
             resolve(name)
         except UnknownDescriptorError:
             register_descriptor(name, target)
+    for kind, registry in (("metrics", METRIC_REGISTRY), ("methods", METHOD_REGISTRY)):
+        for name, target in registrations.get(kind, {}).items():
+            try:
+                registry.resolve(name)
+            except UnknownPluginError:
+                registry.register(name, target)
 
 
 def shared_fit_dir(fit_id: str) -> Path | None:
     """Where the cache keeps a fit for other run directories (``None``: cache disabled)."""
-    from shapebench.geometry.cache import default_cache_dir
-
     root = default_cache_dir()
     return None if root is None else root / "fits" / fit_id
 
@@ -174,10 +164,6 @@ def execute_fit(config_dict: dict, fit: dict, run_dir: str, overwrite: bool = Fa
     copy is there, else computed and stored in both places. A file lock per fit id makes
     concurrent runs wait for one fit instead of fitting twice.
     """
-    from filelock import FileLock
-
-    from shapebench.descriptors.registry import make_descriptor
-
     install_registrations(fit.get("registrations"))
     config = config_from_dict(config_dict)
     run_dir = Path(run_dir)
@@ -200,8 +186,8 @@ def execute_fit(config_dict: dict, fit: dict, run_dir: str, overwrite: bool = Fa
                 _copy_fit(shared, folder)
                 logger.info("fit %s reused from %s", fit_id, shared)
                 return json.loads((folder / "fit.json").read_text())
-        dataset_spec = find_by_label(config.datasets, fit["dataset"])
-        desc_spec = find_by_label(config.descriptors, fit["descriptor"])
+        dataset_spec = config.dataset(fit["dataset"])
+        desc_spec = config.component("descriptors", fit["descriptor"])
         dataset = load_dataset_spec(dataset_spec)
         descriptor = make_descriptor(desc_spec.name, **desc_spec.params)
         train = dataset.split(dataset_spec.train_split)
@@ -245,8 +231,6 @@ def build_descriptor(config: BenchmarkConfig, dataset_spec: DatasetSpec, desc_sp
     """A ready-to-compute descriptor: built-in/hand-crafted, or a learned one loaded from
     ``models/`` (fitted first, through :func:`execute_fit`, if the planned ``fit`` is not
     there yet)."""
-    from shapebench.descriptors.registry import get_descriptor_class
-
     cls = get_descriptor_class(desc_spec.name)
     if not cls.info.learned:
         return cls(**desc_spec.params), None
@@ -257,144 +241,13 @@ def build_descriptor(config: BenchmarkConfig, dataset_spec: DatasetSpec, desc_sp
     return load_fitted_model(cls, desc_spec.params, folder, info), info
 
 
-# -- timing -------------------------------------------------------------------------
-@dataclass
-class Timings:
-    """Accumulates (stage, seconds, device) rows; CUDA events when a GPU is in use.
-
-    Work shared between cells (cache misses: spectra, geodesic rows, descriptor
-    outputs of a shape) is not charged to the stage that happened to trigger it: its
-    time is subtracted from that stage's CPU wall time and reported by :meth:`shared_rows`
-    as a ``shared:<kind>`` stage of its own, one row per shape (column ``shape``).
-    """
-
-    rows: list[dict] = field(default_factory=list)
-    _log_start: int = field(default_factory=lambda: len(computed_log()))
-
-    def shared_rows(self) -> list[dict]:
-        """Per-shape rows of the shared work this cell computed (and forget it)."""
-        log = computed_log()
-        rows = [{"stage": "shared:" + entry["kind"].split("/")[0], "seconds": entry["seconds"],
-                 "device": "cpu-wall", "shape": entry["hash"]} for entry in log[self._log_start:]]
-        del log[self._log_start:]
-        return rows
-
-    @contextlib.contextmanager
-    def stage(self, name: str, cuda: bool = False) -> Iterator[None]:
-        log = computed_log()
-        n_before = len(log)
-        events = None
-        if cuda:
-            import torch
-
-            events = (torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True))
-            events[0].record()
-        t0 = time.perf_counter()
-        try:
-            yield
-        finally:
-            if events is not None:
-                import torch
-
-                events[1].record()
-                torch.cuda.synchronize()
-                self.rows.append({"stage": name, "seconds": events[0].elapsed_time(events[1]) / 1e3,
-                                  "device": f"cuda:{torch.cuda.get_device_name(0)}"})
-            shared = sum(entry["seconds"] for entry in log[n_before:])
-            self.rows.append({"stage": name, "seconds": max(0.0, time.perf_counter() - t0 - shared),
-                              "device": "cpu-wall"})
-
-
-def _uses_cuda(descriptor) -> bool:
-    device = getattr(descriptor, "device", None)
-    if device is None or not isinstance(device, str):
-        return False
-    try:
-        import torch
-    except ImportError:
-        return False
-    return torch.cuda.is_available() and (device in ("auto", "cuda") or device.startswith("cuda:"))
-
-
-# -- geodesics ------------------------------------------------------------------------
-#: What replaces fast marching on a mesh it cannot handle (the pair's rows name it).
-GEODESIC_FALLBACK = "heat"
-
-
-def geodesic_rows(shape, sources: np.ndarray, method: str) -> tuple[np.ndarray, str]:
-    """Geodesic distances ``(len(sources), n_vertices) float32`` from ``sources``, cached.
-
-    Returns the distances and the solver that produced them: with ``method="fmm"`` on a
-    mesh fast marching cannot handle, the :data:`GEODESIC_FALLBACK` method (with a
-    warning), named ``"heat:... [fallback from fmm]"``.
-    """
-    from shapebench.geometry.cache import Cache
-    from shapebench.geometry.geodesics import GeodesicSolver
-
-    sources = np.asarray(sources, dtype=np.int64)
-
-    def compute():
-        result = GeodesicSolver(shape, method=method, fallback=GEODESIC_FALLBACK).distances(sources)
-        return {"distances": result.distances.astype(np.float32),
-                "solver": np.frombuffer(result.solver.encode(), dtype=np.uint8)}
-
-    params = {"method": method, "sources": sources, "fallback": GEODESIC_FALLBACK}
-    arrays = Cache.default().get_or_compute("geodesic_rows", shape.hash, params, 1, compute,
-                                            required=("distances", "solver"))
-    return arrays["distances"], bytes(arrays["solver"]).decode()
-
-
-@functools.lru_cache(maxsize=64)
-def _diameter(shape_hash: str, method: str, shape_ref: Any) -> float:
-    from shapebench.geometry.geodesics import geodesic_diameter
-
-    return float(geodesic_diameter(shape_ref.shape, method=method, fallback=GEODESIC_FALLBACK))
-
-
-class _ShapeRef:
-    """Hashable wrapper so a Shape can key an lru_cache by its content hash."""
-
-    def __init__(self, shape) -> None:
-        self.shape = shape
-
-    def __hash__(self) -> int:
-        return hash(self.shape.hash)
-
-    def __eq__(self, other) -> bool:
-        return isinstance(other, _ShapeRef) and other.shape.hash == self.shape.hash
-
-
-def normalisers(shape, method: str) -> dict[str, float]:
-    """Geodesic-error normalisers of a target shape: ``sqrt_area`` and ``geodesic_diameter``."""
-    return {"sqrt_area": float(np.sqrt(shape.area)),
-            "geodesic_diameter": _diameter(shape.hash, method, _ShapeRef(shape))}
-
-
-def query_points(source_vertices: np.ndarray, shape, max_queries: int, seed: int) -> np.ndarray:
-    """Indices into ``source_vertices``: a Euclidean farthest-point subset of at most ``max_queries``.
-
-    The first point is drawn with ``seed``; the result is sorted.
-    """
-    from shapebench.matching.nn import farthest_point_sampling
-
-    n = len(source_vertices)
-    if n <= max_queries:
-        return np.arange(n)
-    first = int(np.random.default_rng(seed).integers(n))
-    picked = farthest_point_sampling(shape.vertices[source_vertices], max_queries, first=first)
-    return np.sort(picked)
-
-
 # -- the cell -------------------------------------------------------------------------
 def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
     """Run one cell and write it to ``RUN_DIR/cells/<cell_id>``; never raises."""
-    from shapebench import protocol as glue
-
     install_registrations(cell.get("registrations"))
     config = config_from_dict(config_dict)
     run_dir = Path(run_dir)
-    dataset_spec = find_by_label(config.datasets, cell["dataset"])
-    labels = {"dataset": cell["dataset"], "descriptor": cell["descriptor"], "matcher": cell["matcher"]}
+    dataset_spec = config.dataset(cell["dataset"])
     rows: dict[str, list[dict]] = {"scores": [], "curves": [], "pairs": [], "timings": [],
                                    "errors": []}
     timings = Timings()
@@ -411,32 +264,39 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
         if not pairs:
             raise ValueError(f"dataset {dataset_spec.label}: no evaluation pairs in split "
                              f"{dataset_spec.split!r}")
-        context = glue.CellContext(config=config, dataset=dataset, dataset_spec=dataset_spec,
-                                   cell=cell, run_dir=run_dir, timings=timings, rows=rows,
-                                   labels=labels)
+        descriptor = matcher = method = None
+        cuda = False
+        stage = "descriptor_fit"
         if cell["kind"] == "method":
-            stage = "descriptor_fit"
-            method_spec = find_by_label(config.methods, cell["matcher"])
-            context.method = glue.fit_method(context, method_spec)
-            context.descriptor_params = json.dumps(method_spec.params, sort_keys=True, default=str)
+            method_spec = config.component("methods", cell["matcher"])
+            train_spec = config.dataset(cell["train_dataset"])
+            train = load_dataset_spec(train_spec).split(train_spec.train_split)
+            method = protocol.fit_method(method_spec, train, config.seed, timings)
+            params = method_spec.params
         else:
-            stage = "descriptor_fit"
-            desc_spec = find_by_label(config.descriptors, cell["descriptor"])
-            context.descriptor, fit_info = build_descriptor(config, dataset_spec, desc_spec, run_dir,
-                                                                cell.get("fit"))
-            context.descriptor_params = json.dumps(desc_spec.params, sort_keys=True, default=str)
-            context.cuda = _uses_cuda(context.descriptor)
+            desc_spec = config.component("descriptors", cell["descriptor"])
+            descriptor, fit_info = build_descriptor(config, dataset_spec, desc_spec, run_dir,
+                                                    cell.get("fit"))
+            params = desc_spec.params
+            cuda = uses_cuda(descriptor)
             if fit_info:
                 timings.rows.append({"stage": "descriptor_fit", "seconds": fit_info["seconds"],
                                      "device": "cpu-wall"})
                 extra["fit"] = fit_info
             if cell["kind"] == "match":
-                context.matcher = find_by_label(config.matchers, cell["matcher"])
+                matcher = config.component("matchers", cell["matcher"])
+        stage = "metrics"
+        context = protocol.CellState(
+            config=config, dataset_spec=dataset_spec, kind=cell["kind"], label=cell["matcher"],
+            timings=timings, rows=rows, metrics=protocol.metrics_for(config, cell["kind"]),
+            descriptor=descriptor, cuda=cuda, matcher=matcher, method=method)
+        descriptor_params = json.dumps(params, sort_keys=True, default=str)
         for source_name, target_name in pairs:
             stage = f"pair {source_name}->{target_name}"
-            glue.evaluate_pair(context, dataset[source_name], dataset[target_name])
+            protocol.evaluate_pair(context, dataset[source_name], dataset[target_name])
         stage = "aggregate"
-        glue.aggregate(context)
+        protocol.aggregate(context)
+        rows["scores"] = [{"descriptor_params": descriptor_params, **row} for row in rows["scores"]]
         if context.metric_failures:
             status = "partial"  # the failed metrics are rows of errors; the rest is kept
     except Exception as exc:  # noqa: BLE001 - every failure becomes an error row

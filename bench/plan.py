@@ -1,0 +1,371 @@
+"""The plan of a run: its cells and fits, with their ids, versions and importable targets.
+
+:func:`validate_config` resolves every name (datasets, descriptors, matchers, methods,
+metrics) and checks every parameter before any work; :func:`make_plan` turns a
+configuration into :class:`CellSpec` and :class:`FitSpec` records. Everything a worker
+needs is in them: a cell carries its fit (found once here, not re-planned per cell),
+the dataset its learned parts train on, and the plugins (``--plugin``, entry points,
+run-time registrations) as ``module:attr`` targets that spawned and Dask workers load.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import importlib
+import importlib.metadata
+import inspect
+import json
+import re
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from shapebench._version import __version__
+from shapebench.config import METRIC_PARAM_KEYS, BenchmarkConfig, ComponentSpec, ConfigError
+from shapebench.datasets.registry import dataset_names, get_entry
+from shapebench.descriptors.registry import get_descriptor_class, resolve
+from shapebench.matching.registry import resolve_matcher
+from shapebench.methods import REGISTRY as METHOD_REGISTRY
+from shapebench.methods import get_method_class
+from shapebench.metrics import REGISTRY as METRIC_REGISTRY
+from shapebench.metrics import get_metric_class, metric_param_names
+from shapebench.pair import load_dataset_spec
+from shapebench.plugins import did_you_mean, target_string
+
+#: Bump when what a cell computes from its inputs changes (worker.py / protocol.py /
+#: pair.py): it enters every cell id, so old cells are recomputed instead of reused.
+PROTOCOL_VERSION = 3
+
+
+@dataclass(frozen=True)
+class CellSpec:
+    """One cell of the matrix (labels refer to the configuration's entries).
+
+    ``provenance`` is what the cell id was hashed from besides the configuration: the
+    content hashes of the data it reads, the shapebench and protocol versions, and each
+    component's version (recorded in ``cell.json`` and checked on resume). ``fit_id`` is
+    the learned fit the cell needs, if any; ``registrations`` the plugins it needs, as
+    importable targets, so that spawned and Dask workers can load them.
+    """
+
+    kind: str  # "descriptor" | "match" | "method"
+    dataset: str
+    descriptor: str  # descriptor label, "-" for methods
+    matcher: str  # matcher or method label, "-" for descriptor cells
+    cell_id: str
+    provenance: dict = field(default_factory=dict, compare=False, hash=False)
+    fit_id: str | None = None
+    registrations: dict = field(default_factory=dict, compare=False, hash=False)
+    train_dataset: str = ""
+    fit: dict | None = field(default=None, compare=False, hash=False)
+
+
+@dataclass(frozen=True)
+class FitSpec:
+    """A learned descriptor to fit on a dataset's training split.
+
+    ``fit_id`` is hashed from what the fit reads only (training and validation shapes'
+    and ground truth's content hashes, the descriptor's name, params and versions, the
+    seed): evaluation options never enter it, so identical fits share one id across
+    run directories (and are reused through the cache).
+    """
+
+    dataset: str  # the dataset label whose training split is used
+    descriptor: str
+    fit_id: str
+    provenance: dict = field(default_factory=dict, compare=False, hash=False)
+    registrations: dict = field(default_factory=dict, compare=False, hash=False)
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "-", text).strip("-") or "x"
+
+
+def _digest(payload: Any, n: int = 10) -> str:
+    return hashlib.sha1(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:n]
+
+
+# -- versions and content hashes --------------------------------------------------------
+@functools.lru_cache(maxsize=1)
+def _module_distributions() -> dict[str, list[str]]:
+    return importlib.metadata.packages_distributions()
+
+
+def distribution_version(obj: Any) -> str:
+    """Version of the installed distribution that provides ``obj`` (a class or function).
+
+    ``shapebench``'s own version for built-ins; the sha1 of the source file for a plugin
+    loaded from a ``.py`` file (it has no distribution); ``"unknown"`` otherwise.
+    """
+    module = getattr(obj, "__module__", "") or ""
+    top = module.split(".")[0]
+    if top == "shapebench":
+        return __version__
+    dists = _module_distributions().get(top)
+    if dists:
+        try:
+            return f"{dists[0]}=={importlib.metadata.version(dists[0])}"
+        except importlib.metadata.PackageNotFoundError:
+            pass
+    try:
+        source = Path(inspect.getfile(obj))
+        return "file-sha1:" + hashlib.sha1(source.read_bytes()).hexdigest()[:16]
+    except (TypeError, OSError):
+        return "unknown"
+
+
+def records_hash(records) -> str:
+    """Content hash of dataset records: names, shapes, ground truth and groups, in order."""
+    digest = hashlib.sha1()
+    for record in records:
+        digest.update(record.name.encode() + b"\0" + record.shape.hash.encode() + b"\0")
+        digest.update(str(record.group).encode() + b"\0")
+        digest.update(np.ascontiguousarray(record.template_to_vertex, dtype=np.int64).tobytes())
+        if record.symmetric_to_vertex is not None:
+            digest.update(b"sym")
+            digest.update(np.ascontiguousarray(record.symmetric_to_vertex, dtype=np.int64).tobytes())
+    return digest.hexdigest()[:16]
+
+
+@dataclass
+class _DatasetFacts:
+    eval_hash: str  # the evaluation pairs and every record they read
+    train_hash: str  # the training and validation records (what fits read)
+    registration: dict  # how a worker registers the dataset's name
+
+
+def _dataset_facts(config: BenchmarkConfig) -> dict[str, _DatasetFacts]:
+    """Load each dataset once and hash what its cells and fits read."""
+    facts = {}
+    for spec in config.datasets:
+        dataset = load_dataset_spec(spec)
+        pairs = dataset.pairs(split=spec.split, mode=spec.pairs, n=spec.n_pairs, seed=config.seed)
+        names = sorted({name for pair in pairs for name in pair})
+        eval_hash = _digest({"pairs": pairs, "records": records_hash([dataset[n] for n in names])}, 16)
+        # an empty split is an error only where a fit uses it (Dataset.split says why)
+        train = dataset.split(spec.train_split) if dataset.splits.get(spec.train_split) else []
+        val = dataset.split(spec.val_split) if dataset.splits.get(spec.val_split) else []
+        train_hash = _digest({"train": records_hash(train), "val": records_hash(val)}, 16)
+        entry = get_entry(spec.name)
+        registration = {"loader": entry.loader, "locate": entry.locate, "summary": entry.summary,
+                        "defaults": dict(entry.defaults)}
+        facts[spec.label] = _DatasetFacts(eval_hash, train_hash, registration)
+    return facts
+
+
+def _descriptor_facts(spec: ComponentSpec) -> tuple[dict, dict, bool]:
+    """``(version facts, registration, learned)`` of a descriptor spec (loads its class)."""
+    name, target, _ = resolve(spec.name)
+    if not isinstance(target, str):
+        target = f"{target.__module__}:{target.__qualname__}"
+    module, _, attr = target.rpartition(":")
+    if module.endswith(".py") or "/" in module:
+        target = f"{Path(module).expanduser().resolve()}:{attr}"
+    cls = get_descriptor_class(spec.name)
+    facts = {"name": name, "target": target, "params": spec.params, "version": cls.info.version,
+             "distribution": distribution_version(cls)}
+    return facts, {name: target}, bool(cls.info.learned)
+
+
+def _method_facts(spec: ComponentSpec) -> dict:
+    cls = get_method_class(spec.name)
+    return {"name": spec.name, "params": spec.params, "version": str(cls.info.version),
+            "distribution": distribution_version(cls)}
+
+
+def _plugin_targets(registry, names: list[str]) -> dict[str, str]:
+    """``name -> "module:Class"`` of the named plugins that are not built-ins (for workers)."""
+    out = {}
+    for name in names:
+        key, target, origin = registry.resolve(name)
+        if origin != "builtin":
+            out[key] = target_string(target)
+    return out
+
+
+def _metric_facts(config: BenchmarkConfig) -> list[dict]:
+    """Name, version and distribution of each configured metric (they enter cell ids)."""
+    facts = []
+    for name in config.metrics:
+        cls = get_metric_class(name)
+        facts.append({"name": name, "cells": cls.info.cells, "version": str(cls.info.version),
+                      "distribution": distribution_version(cls)})
+    return facts
+
+
+# -- plan-time validation ----------------------------------------------------------------
+class PlanError(ConfigError):
+    """A configuration names an unknown component or parameter (found before any work)."""
+
+
+def _keyword_names(obj: Any) -> tuple[list[str], bool]:
+    """Keyword parameters of a class's ``__init__`` or a function, and whether it takes **kwargs."""
+    fn = obj.__init__ if isinstance(obj, type) else obj
+    params = inspect.signature(fn).parameters.values()
+    names = [p.name for p in params if p.name != "self"
+             and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
+    return names, any(p.kind == p.VAR_KEYWORD for p in params)
+
+
+def _check_params(what: str, params: dict, allowed: list[str], open_ended: bool) -> None:
+    unknown = sorted(set(params) - set(allowed))
+    if unknown and not open_ended:
+        hint = did_you_mean(unknown[0], allowed)
+        raise PlanError(f"{what}: unknown parameter(s) {unknown}.{hint} (valid: {sorted(allowed)})")
+
+
+def _load_target(target: str) -> Any:
+    module, _, attr = target.partition(":")
+    obj: Any = importlib.import_module(module)
+    for part in attr.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _matcher_params(name: str) -> tuple[list[str], bool]:
+    """Valid parameters of a matcher or chain (``"nn+zoomout"``); PlanError for unknown names."""
+    try:
+        classes = resolve_matcher(name)
+    except Exception as exc:  # noqa: BLE001 - unknown name, broken plugin: stop the run
+        raise PlanError(f"matcher {name!r}: {exc}") from exc
+    allowed: list[str] = []
+    open_ended = False
+    for cls in classes:
+        names, var_kw = _keyword_names(cls)
+        allowed += names
+        open_ended = open_ended or var_kw
+    return allowed, open_ended
+
+
+def validate_config(config: BenchmarkConfig) -> None:
+    """Resolve every name and check every parameter of ``config`` before any work.
+
+    Datasets, descriptors (plugins included: register them first), matchers, methods
+    and metrics must be known, and each ``params`` / ``options`` key must be a parameter
+    of the component's constructor (or loader function).
+
+    Raises
+    ------
+    PlanError
+        Naming the component, the bad name or key, close matches and the valid ones.
+    """
+    for spec in config.datasets:
+        if spec.name not in dataset_names():
+            raise PlanError(f"dataset {spec.label!r}: unknown dataset {spec.name!r}"
+                            f".{did_you_mean(spec.name, dataset_names())} "
+                            f"(known: {', '.join(dataset_names())})")
+        loader = _load_target(get_entry(spec.name).loader)
+        names, open_ended = _keyword_names(loader)
+        _check_params(f"dataset {spec.label!r} ({spec.name}) options", spec.options, names, open_ended)
+    for spec in config.descriptors:
+        try:
+            cls = get_descriptor_class(spec.name)
+        except Exception as exc:  # noqa: BLE001 - unknown, missing requirement, broken plugin
+            raise PlanError(f"descriptor {spec.label!r}: {exc}") from exc
+        names, open_ended = _keyword_names(cls)
+        _check_params(f"descriptor {spec.label!r} ({spec.name})", spec.params, names, open_ended)
+    for spec in config.matchers:
+        names, open_ended = _matcher_params(spec.name)
+        _check_params(f"matcher {spec.label!r} ({spec.name})", spec.params, names, open_ended)
+    for spec in config.methods:
+        try:
+            cls = get_method_class(spec.name)
+        except Exception as exc:  # noqa: BLE001 - unknown, missing requirement, broken plugin
+            raise PlanError(f"method {spec.label!r}: {exc}") from exc
+        names, open_ended = _keyword_names(cls)
+        _check_params(f"method {spec.label!r} ({spec.name})", spec.params, names, open_ended)
+    for metric in config.metrics:
+        try:
+            get_metric_class(metric)
+        except Exception as exc:  # noqa: BLE001 - unknown, missing requirement, broken plugin
+            raise PlanError(f"metric {metric!r}: {exc}") from exc
+    plain = {k: v for k, v in config.metric_params.items() if "." not in k}
+    _check_params("metric_params", plain, sorted(metric_param_names(config.metrics)
+                                                 | set(METRIC_PARAM_KEYS)), False)
+    for key in sorted(set(config.metric_params) - set(plain)):
+        metric, _, param = key.partition(".")
+        if metric not in config.metrics:
+            raise PlanError(f"metric_params.{key}: {metric!r} is not one of the configured metrics "
+                            f"{config.metrics}.{did_you_mean(metric, config.metrics)}")
+        _check_params(f"metric_params of metric {metric!r}", {param: None},
+                      get_metric_class(metric)._param_names(), False)
+
+
+@dataclass
+class Plan:
+    """The cells and fits of a configuration, with their ids, versions and targets."""
+
+    cells: list[CellSpec]
+    fits: list[FitSpec]
+
+
+def make_plan(config: BenchmarkConfig) -> Plan:
+    """Cells and fits of the matrix, in a stable order.
+
+    Loads every dataset (to hash the shapes and ground truth the cells read) and every
+    descriptor class (for its versions); call :func:`validate_config` first for clear
+    errors about unknown names.
+    """
+    data = _dataset_facts(config)
+    versions = {"shapebench": __version__, "protocol": PROTOCOL_VERSION}
+    metrics = _metric_facts(config)
+    plugins = {"metrics": _plugin_targets(METRIC_REGISTRY, config.metrics),
+               "methods": _plugin_targets(METHOD_REGISTRY, [m.name for m in config.methods])}
+    descriptors = {d.label: _descriptor_facts(d) for d in config.descriptors}
+    fits: dict[str, FitSpec] = {}
+    cells = []
+    for ds in config.datasets:
+        source = config.fit_source(ds)
+        regs = {"datasets": {ds.name: data[ds.label].registration,
+                             source.name: data[source.label].registration}, "descriptors": {},
+                **plugins}
+        eval_facts = {"dataset": asdict(ds), "data": data[ds.label].eval_hash,
+                      "seed": config.seed, "geodesic_method": config.geodesic_method,
+                      "max_queries": config.max_queries, **versions}
+        for desc in config.descriptors:
+            facts, desc_reg, learned = descriptors[desc.label]
+            cell_regs = {**regs, "descriptors": desc_reg}
+            fit_id = None
+            if learned:
+                fit_facts = {"data": data[source.label].train_hash, "descriptor": facts,
+                             "seed": config.seed, "shapebench": __version__}
+                fit_id = f"{_slug(desc.name)}__{_digest(fit_facts, 16)}"
+                fits.setdefault(fit_id, FitSpec(source.label, desc.label, fit_id, fit_facts,
+                                                cell_regs))
+            fit = asdict(fits[fit_id]) if fit_id else None
+            base = {**eval_facts, "descriptor": facts, "fit_id": fit_id,
+                    "metrics": metrics, "metric_params": config.metric_params}
+            cid = f"{_slug(ds.label)}__{_slug(desc.label)}__desc__{_digest(base)}"
+            cells.append(CellSpec("descriptor", ds.label, desc.label, "-", cid, base, fit_id,
+                                  cell_regs, source.label, fit))
+            for matcher in config.matchers:
+                payload = {**base, "matcher": {"name": matcher.name, "params": matcher.params,
+                                               "version": __version__}}
+                cid = f"{_slug(ds.label)}__{_slug(desc.label)}__{_slug(matcher.label)}__{_digest(payload)}"
+                cells.append(CellSpec("match", ds.label, desc.label, matcher.label, cid, payload,
+                                      fit_id, cell_regs, source.label, fit))
+        for method in config.methods:
+            payload = {**eval_facts, "train_data": data[source.label].train_hash,
+                       "method": _method_facts(method), "metrics": metrics,
+                       "metric_params": config.metric_params}
+            cid = f"{_slug(ds.label)}__{_slug(method.label)}__method__{_digest(payload)}"
+            cells.append(CellSpec("method", ds.label, "-", method.label, cid, payload, None, regs,
+                                  source.label))
+    return Plan(cells, list(fits.values()))
+
+
+def plan_cells(config: BenchmarkConfig) -> list[CellSpec]:
+    """Every cell of the matrix, in a stable order (see :func:`make_plan`)."""
+    return make_plan(config).cells
+
+
+def plan_fits(config: BenchmarkConfig) -> list[FitSpec]:
+    """The learned descriptors to fit, one per (training data, descriptor configuration)."""
+    return make_plan(config).fits
+
+
+__all__ = ["PROTOCOL_VERSION", "PlanError", "validate_config", "CellSpec", "FitSpec", "Plan",
+           "make_plan", "plan_cells", "plan_fits", "distribution_version", "records_hash"]

@@ -1,0 +1,67 @@
+"""Per-stage timings of a cell, with shared per-shape work reported as its own stage."""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+from shapebench.geometry.cache import computed_log
+
+
+@dataclass
+class Timings:
+    """Accumulates (stage, seconds, device) rows; CUDA events when a GPU is in use.
+
+    Work shared between cells (cache misses: spectra, geodesic rows, descriptor
+    outputs of a shape) is not charged to the stage that happened to trigger it: its
+    time is subtracted from that stage's CPU wall time and reported by :meth:`shared_rows`
+    as a ``shared:<kind>`` stage of its own, one row per shape (column ``shape``).
+    """
+
+    rows: list[dict] = field(default_factory=list)
+    _log_start: int = field(default_factory=lambda: len(computed_log()))
+
+    def shared_rows(self) -> list[dict]:
+        """Per-shape rows of the shared work this cell computed (and forget it)."""
+        log = computed_log()
+        rows = [{"stage": "shared:" + entry["kind"].split("/")[0], "seconds": entry["seconds"],
+                 "device": "cpu-wall", "shape": entry["hash"]} for entry in log[self._log_start:]]
+        del log[self._log_start:]
+        return rows
+
+    @contextlib.contextmanager
+    def stage(self, name: str, cuda: bool = False) -> Iterator[None]:
+        log = computed_log()
+        n_before = len(log)
+        events = None
+        if cuda:
+            import torch  # heavy optional dependency: only when a CUDA descriptor runs
+
+            events = (torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True))
+            events[0].record()
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            if events is not None:
+                events[1].record()
+                torch.cuda.synchronize()
+                self.rows.append({"stage": name, "seconds": events[0].elapsed_time(events[1]) / 1e3,
+                                  "device": f"cuda:{torch.cuda.get_device_name(0)}"})
+            shared = sum(entry["seconds"] for entry in log[n_before:])
+            self.rows.append({"stage": name, "seconds": max(0.0, time.perf_counter() - t0 - shared),
+                              "device": "cpu-wall"})
+
+
+def uses_cuda(component) -> bool:
+    """Whether a descriptor (or method) asks for a CUDA device that is available."""
+    device = getattr(component, "device", None)
+    if device is None or not isinstance(device, str):
+        return False
+    try:
+        import torch  # heavy optional dependency: only for components with a device
+    except ImportError:
+        return False
+    return torch.cuda.is_available() and (device in ("auto", "cuda") or device.startswith("cuda:"))

@@ -1,0 +1,148 @@
+"""The shapebench modules import one way: no cycle, at module level or inside functions (issue 14).
+
+The graph is read from the sources with :mod:`ast` (nothing is imported): an edge
+``a -> b`` for every ``import b`` / ``from b import x`` in ``a``, wherever it is written
+(module level, function bodies, ``if TYPE_CHECKING`` blocks), resolved to the shapebench
+module it names (``from shapebench.matching import cmc`` is an edge to
+``shapebench.matching.cmc``). A function-local import no longer hides a cycle.
+"""
+
+from __future__ import annotations
+
+import ast
+import sys
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _package_dirs() -> dict[str, Path]:
+    """``import name -> folder`` from pyproject's ``[tool.setuptools.package-dir]``."""
+    data = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    return {name: ROOT / folder for name, folder in data["tool"]["setuptools"]["package-dir"].items()}
+
+
+def shapebench_modules() -> dict[str, Path]:
+    """Every shapebench module name -> its source file (subpackages each once)."""
+    modules: dict[str, Path] = {}
+    dirs = _package_dirs()
+    for package, folder in sorted(dirs.items(), key=lambda item: item[0].count(".")):
+        for path in sorted(folder.glob("*.py")):
+            name = package if path.stem == "__init__" else f"{package}.{path.stem}"
+            modules.setdefault(name, path)
+    return modules
+
+
+def _resolve(name: str, modules: dict[str, Path]) -> str | None:
+    """The longest shapebench module that ``name`` (a dotted import path) starts with."""
+    parts = name.split(".")
+    while parts:
+        candidate = ".".join(parts)
+        if candidate in modules:
+            return candidate
+        parts.pop()
+    return None
+
+
+def import_edges(module: str, path: Path, modules: dict[str, Path]) -> set[str]:
+    """The shapebench modules that ``module`` imports anywhere in its source."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    is_package = path.stem == "__init__"
+    edges: set[str] = set()
+    for node in ast.walk(tree):
+        targets: list[str] = []
+        if isinstance(node, ast.Import):
+            targets = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:  # relative import
+                base = module.split(".") if is_package else module.split(".")[:-1]
+                base = base[:len(base) - (node.level - 1)]
+                source = ".".join(base + ([node.module] if node.module else []))
+            else:
+                source = node.module or ""
+            targets = [f"{source}.{alias.name}" for alias in node.names] + [source]
+        for target in targets:
+            if not target.startswith("shapebench"):
+                continue
+            resolved = _resolve(target, modules)
+            if resolved is not None and resolved != module:
+                edges.add(resolved)
+                break  # ``from a import b``: the submodule a.b if it is one, else a
+    return edges
+
+
+def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """One cycle per strongly connected component with more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    components: list[list[str]] = []
+    counter = [0]
+    sys.setrecursionlimit(max(10_000, sys.getrecursionlimit()))
+
+    def visit(node: str) -> None:
+        index[node] = low[node] = counter[0]
+        counter[0] += 1
+        stack.append(node)
+        on_stack.add(node)
+        for succ in sorted(graph.get(node, ())):
+            if succ not in index:
+                visit(succ)
+                low[node] = min(low[node], low[succ])
+            elif succ in on_stack:
+                low[node] = min(low[node], index[succ])
+        if low[node] == index[node]:
+            component = []
+            while True:
+                item = stack.pop()
+                on_stack.discard(item)
+                component.append(item)
+                if item == node:
+                    break
+            if len(component) > 1:
+                components.append(sorted(component))
+
+    for node in sorted(graph):
+        if node not in index:
+            visit(node)
+    return components
+
+
+def import_graph() -> dict[str, set[str]]:
+    modules = shapebench_modules()
+    return {name: import_edges(name, path, modules) for name, path in modules.items()}
+
+
+def test_the_graph_reader_sees_function_level_imports_and_cycles(tmp_path):
+    """The checker itself: a cycle through a function-local import is found."""
+    a = tmp_path / "a.py"
+    b = tmp_path / "b.py"
+    a.write_text("import shapebench.b\n")
+    b.write_text("def f():\n    from shapebench import a\n    return a\n")
+    modules = {"shapebench.a": a, "shapebench.b": b}
+    graph = {name: import_edges(name, path, modules) for name, path in modules.items()}
+    assert graph == {"shapebench.a": {"shapebench.b"}, "shapebench.b": {"shapebench.a"}}
+    assert find_cycles(graph) == [["shapebench.a", "shapebench.b"]]
+    assert find_cycles({"shapebench.a": {"shapebench.b"}, "shapebench.b": set()}) == []
+
+
+def test_the_bench_pipeline_is_one_way():
+    """plan -> worker -> protocol -> pair: no module imports one above it."""
+    graph = import_graph()
+    order = ["shapebench.runner", "shapebench.plan", "shapebench.worker", "shapebench.protocol",
+             "shapebench.pair"]
+    assert set(order) <= set(graph)
+    assert "shapebench.evaluate" not in graph  # its parts live in worker / protocol / pair
+    for i, module in enumerate(order):
+        above = set(order[:i])
+        assert not graph[module] & above, f"{module} imports {graph[module] & above}"
+    assert "shapebench.worker" not in graph["shapebench.plan"]
+
+
+def test_no_import_cycle_among_shapebench_modules():
+    graph = import_graph()
+    assert len(graph) > 50  # the whole package was read
+    cycles = find_cycles(graph)
+    assert cycles == [], "import cycles: " + "; ".join(" <-> ".join(c) for c in cycles)
