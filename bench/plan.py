@@ -105,6 +105,9 @@ def distribution_version(obj: Any) -> str:
     if top == "shapebench":
         return __version__
     dists = _module_distributions().get(top)
+    if not dists:  # installed since the table was read (sys.path grew)?
+        _module_distributions.cache_clear()
+        dists = _module_distributions().get(top)
     if dists:
         try:
             return f"{dists[0]}=={importlib.metadata.version(dists[0])}"

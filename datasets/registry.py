@@ -21,6 +21,15 @@ with its options bound::
 
     register_dataset("my_scans", "folder", summary="my scans",
                      root="/data/my_scans", index_base=0)
+
+Installed plugins
+-----------------
+A distribution declares its loaders in the entry-point group ``shapebench.datasets``
+(``name = "module:loader"``); they are listed and loaded like built-ins. A built-in or
+run-time registration of the same name wins.
+
+    [project.entry-points."shapebench.datasets"]
+    my_scans = "my_pkg.data:load_my_scans"
 """
 
 from __future__ import annotations
@@ -34,11 +43,12 @@ from pathlib import Path
 from typing import Any
 
 from shapebench.datasets.base import Dataset, DatasetError
-from shapebench.plugins import did_you_mean
+from shapebench.plugins import did_you_mean, entry_points
 
 logger = logging.getLogger(__name__)
 
 DATA_ENV = "SHAPEBENCH_DATA"
+ENTRY_POINT_GROUP = "shapebench.datasets"
 
 
 @dataclass(frozen=True)
@@ -113,14 +123,28 @@ def _import(target: str) -> Callable[..., Any]:
                           f"{target!r})") from None
 
 
+def _entry_point_entries() -> dict[str, DatasetEntry]:
+    """Datasets of installed distributions (entry-point group ``shapebench.datasets``)."""
+    found: dict[str, DatasetEntry] = {}
+    for name, target, origin in entry_points(ENTRY_POINT_GROUP):
+        if name in found:
+            logger.warning("dataset %r is provided twice (%s and %s); using the first", name,
+                           found[name].summary, origin)
+            continue
+        found[name] = DatasetEntry(name=name, loader=target, summary=f"plugin dataset ({origin})")
+    return found
+
+
 def get_entry(name: str) -> DatasetEntry:
     """The entry for ``name``; an unknown name raises ``KeyError`` with suggestions."""
-    try:
+    if name in _REGISTRY:
         return _REGISTRY[name]
-    except KeyError:
-        hint = did_you_mean(name, list(_REGISTRY))
-        raise KeyError(f"unknown dataset {name!r}.{hint} (known: {', '.join(sorted(_REGISTRY))})"
-                       ) from None
+    plugins = _entry_point_entries()
+    if name in plugins:
+        return plugins[name]
+    known = dataset_names()
+    hint = did_you_mean(name, known)
+    raise KeyError(f"unknown dataset {name!r}.{hint} (known: {', '.join(known)})")
 
 
 def data_root(root: str | os.PathLike | None = None) -> Path | None:
@@ -192,11 +216,12 @@ def locate_dataset(name: str, root: str | os.PathLike | None = None) -> DatasetL
 
 def list_datasets(root: str | os.PathLike | None = None) -> list[DatasetListing]:
     """Every registered dataset, sorted by name, with whether its files were found."""
-    return [locate_dataset(name, root) for name in sorted(_REGISTRY)]
+    return [locate_dataset(name, root) for name in dataset_names()]
 
 
 def dataset_names() -> list[str]:
-    return sorted(_REGISTRY)
+    """Registered and installed (entry-point) dataset names, sorted."""
+    return sorted(set(_REGISTRY) | set(_entry_point_entries()))
 
 
 # -- built-in datasets ------------------------------------------------------------------

@@ -30,22 +30,30 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from shapebench.metrics import BUILTINS as BUILTIN_METRICS
+from shapebench.metrics import Column, report_columns
 from shapebench.reports.stats import CI_NOTE
 from shapebench.results import RunResults, load_artifact, load_run
 
 logger = logging.getLogger(__name__)
 
-# Columns of the summary tables: (metric, label, higher is better, normalization, unit)
-DESCRIPTOR_COLUMNS = (
-    ("cmc@1", "CMC@1", True, None, "%"), ("cmc@10", "CMC@10", True, None, "%"),
-    ("cmc@50", "CMC@50", True, None, "%"), ("roc_auc", "ROC AUC", True, None, ""),
-    ("roc_eer", "EER", False, None, ""))
+# Columns of the summary tables: (metric, label, higher is better, normalization, unit),
+# from the metrics' own column info (shapebench.metrics), plugins included.
+def descriptor_columns() -> tuple[Column, ...]:
+    """Columns of the descriptor tables: every registered descriptor metric's."""
+    return report_columns("descriptor")
+
+
+def match_columns() -> tuple[Column, ...]:
+    """Columns of the correspondence tables: every registered correspondence metric's."""
+    return report_columns("match")
+
+
 _GD = "geodesic_diameter"
-MATCH_COLUMNS = (
-    ("correct@0.05", "≤0.05", True, _GD, "%"), ("correct@0.1", "≤0.1", True, _GD, "%"),
-    ("correct@0.25", "≤0.25", True, _GD, "%"), ("correct@0.3", "≤0.3", True, _GD, "%"),
-    ("mean_error", "mean error", False, _GD, ""),
-    ("sym_correct@0.25", "sym ≤0.25", True, _GD, "%"))
+
+#: The built-in metrics' columns (a run without metric plugins shows these).
+DESCRIPTOR_COLUMNS = report_columns("descriptor", list(BUILTIN_METRICS))
+MATCH_COLUMNS = report_columns("match", list(BUILTIN_METRICS))
 
 REFERENCE = "chen2018.toml"  # the paper's published numbers (reports/references/)
 
@@ -405,7 +413,7 @@ def paper_comparison(dataset: str, descriptor_table: pd.DataFrame, match_table: 
     rows = []
     for fig in (f for f in reference.get("figures", []) if f["dataset"] == key):
         column = fig["column"]
-        table = match_table if column in {c[1] for c in MATCH_COLUMNS} else descriptor_table
+        table = match_table if column in {c[1] for c in match_columns()} else descriptor_table
         picks = []
         for series in table.index:
             matcher = matcher_of(series)
@@ -692,8 +700,8 @@ def console_summary(run_dirs: Sequence[str | Path] | RunResults) -> str:
         scores = ReportInputs.load(run_dirs).tables()["scores"]
     blocks = []
     for dataset in sorted(set(scores["dataset"].dropna())):
-        for title, columns, kind in (("descriptors", DESCRIPTOR_COLUMNS, "descriptor"),
-                                     ("correspondences", MATCH_COLUMNS, "match")):
+        for title, columns, kind in (("descriptors", descriptor_columns(), "descriptor"),
+                                     ("correspondences", match_columns(), "match")):
             table = summary_table(scores, dataset, columns, kind)
             if table.empty:
                 continue
@@ -871,12 +879,12 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
         doc.heading(3, dataset, f"summary-{_slug(dataset)}")
         doc.para(f"{len(n_pairs)} evaluated pair(s); geodesic solver: {', '.join(solvers) or 'n/a'}.",
                  "note")
-        dtab = attach_cis(summary_table(scores, dataset, DESCRIPTOR_COLUMNS, "descriptor"), pairs,
-                          dataset, DESCRIPTOR_COLUMNS, "descriptor")
-        mtab = attach_cis(summary_table(scores, dataset, MATCH_COLUMNS, "match"), pairs, dataset,
-                          MATCH_COLUMNS, "match")
-        for heading, tab, columns, kind in (("Descriptors", dtab, DESCRIPTOR_COLUMNS, "descriptor"),
-                                            ("Correspondence", mtab, MATCH_COLUMNS, "match")):
+        dtab = attach_cis(summary_table(scores, dataset, descriptor_columns(), "descriptor"), pairs,
+                          dataset, descriptor_columns(), "descriptor")
+        mtab = attach_cis(summary_table(scores, dataset, match_columns(), "match"), pairs, dataset,
+                          match_columns(), "match")
+        for heading, tab, columns, kind in (("Descriptors", dtab, descriptor_columns(), "descriptor"),
+                                            ("Correspondence", mtab, match_columns(), "match")):
             doc.heading(4, heading)
             doc.html.append(table_html(tab, columns, baseline))
             doc.md.append(table_markdown(tab, columns, baseline) + "\n")
@@ -908,8 +916,8 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
         doc.heading(3, "Leaderboard across the runs", "leaderboard")
         doc.para("Best value of each descriptor (and matcher) over all runs, per dataset and "
                  "metric, with the run and parameters that gave it.", "note")
-        for kind, columns, heading in (("descriptor", DESCRIPTOR_COLUMNS, "Descriptors"),
-                                       ("match", MATCH_COLUMNS, "Correspondence")):
+        for kind, columns, heading in (("descriptor", descriptor_columns(), "Descriptors"),
+                                       ("match", match_columns(), "Correspondence")):
             board = leaderboard(all_tables[kind], columns)
             if len(board):
                 doc.heading(4, heading)

@@ -12,10 +12,10 @@ import pytest
 from shapebench.datasets.base import DatasetError
 from shapebench.datasets.registry import load_dataset
 from shapebench.descriptors.base import Descriptor, DescriptorInfo
-from shapebench.worker import load_fitted_model
 from shapebench.geometry.io import write_mesh
 from shapebench.geometry.primitives import icosphere
 from shapebench.paths import confined_path
+from shapebench.worker import load_fitted_model
 
 SECRET = "root:x:0:0:secret-first-line\n"
 

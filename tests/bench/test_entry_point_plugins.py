@@ -1,0 +1,140 @@
+"""A metric and a dataset written outside the package, installed as a distribution with
+entry points (what ``pip install`` writes: a ``.dist-info`` folder on ``sys.path``), are
+planned, run and ranked in the report like built-ins (issue 14, "Done when")."""
+
+from __future__ import annotations
+
+import re
+import sys
+import textwrap
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from shapebench.config import config_from_dict
+
+PLUGIN_SOURCE = textwrap.dedent('''
+    import dataclasses
+
+    import numpy as np
+
+    from shapebench.datasets.synthetic import load_synthetic
+    from shapebench.metrics import Column, Metric, MetricInfo
+
+
+    def load_outside(root=None, preset="tiny"):
+        """Another team's data: here the tiny synthetic shapes under a name of their own."""
+        return dataclasses.replace(load_synthetic(preset=preset), name="outside_data")
+
+
+    class ExactHits(Metric):
+        """Fraction of matches that hit the ground-truth vertex exactly (higher is better)."""
+
+        info = MetricInfo("exact_hits", cells="match", version="2", columns=(
+            Column("exact_hits", "exact hits", True, None, "%"),))
+
+        def __init__(self, scale: float = 1.0):
+            self.scale = scale
+
+        def update(self, pair, correspondence):
+            truth = pair.ground_truth[correspondence.rows, 1]
+            hits = correspondence.predicted == truth
+            self.__dict__.setdefault("hits_", []).append(hits)
+            return [{"metric": "exact_hits", "value": float(hits.mean()) * self.scale}]
+
+        def compute(self):
+            hits = np.concatenate(self.hits_)
+            return {"scores": [{"metric": "exact_hits", "value": float(hits.mean()) * self.scale,
+                                "n": int(hits.size)}]}
+''')
+
+
+@pytest.fixture
+def installed_plugin(tmp_path, monkeypatch):
+    """A distribution ``sb-outside`` declaring one metric and one dataset entry point."""
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sb_outside_plugin.py").write_text(PLUGIN_SOURCE)
+    dist = site / "sb_outside-0.3.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: sb-outside\nVersion: 0.3\n")
+    (dist / "top_level.txt").write_text("sb_outside_plugin\n")
+    (dist / "entry_points.txt").write_text(
+        "[shapebench.metrics]\nexact_hits = sb_outside_plugin:ExactHits\n\n"
+        "[shapebench.datasets]\noutside_data = sb_outside_plugin:load_outside\n")
+    monkeypatch.syspath_prepend(str(site))
+    yield site
+    sys.modules.pop("sb_outside_plugin", None)
+
+
+def _md_table(md: str, heading: str) -> pd.DataFrame:
+    """The pipe table under the first ``heading`` of ``md``."""
+    lines = []
+    for line in md[md.index(heading):].splitlines()[1:]:
+        if line.startswith("|"):
+            lines.append(line)
+        elif lines:
+            break
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines]
+    return pd.DataFrame(rows[2:], columns=rows[0]).set_index(rows[0][0])
+
+
+def test_entry_point_metric_and_dataset_are_known_and_validated(installed_plugin, tmp_path):
+    from shapebench.datasets.registry import dataset_names, get_entry
+    from shapebench.metrics import metric_names, report_columns
+    from shapebench.plan import PlanError, make_plan, validate_config
+
+    assert "outside_data" in dataset_names() and "exact_hits" in metric_names()
+    assert get_entry("outside_data").loader == "sb_outside_plugin:load_outside"
+    assert [c.label for c in report_columns("match")][-1] == "exact hits"  # after the built-ins
+    config = config_from_dict({"datasets": [{"name": "outside_data", "n_pairs": 1}],
+                               "descriptors": ["xyz"], "matchers": ["nn"],
+                               "metrics": ["geodesic_error", "exact_hits"],
+                               "metric_params": {"exact_hits.scale": 1.0}})
+    validate_config(config)
+    cell = next(c for c in make_plan(config).cells if c.kind == "match")
+    facts = {m["name"]: m for m in cell.provenance["metrics"]}
+    assert facts["exact_hits"]["distribution"] == "sb-outside==0.3"
+    assert facts["exact_hits"]["version"] == "2"
+    assert cell.registrations["metrics"] == {"exact_hits": "sb_outside_plugin:ExactHits"}
+    bad = config_from_dict({**config.to_dict(), "metric_params": {"exact_hits.scael": 2.0}})
+    with pytest.raises(PlanError, match="unknown parameter.*Did you mean 'scale'"):
+        validate_config(bad)
+
+
+@pytest.mark.slow
+def test_entry_point_metric_and_dataset_are_ranked_in_the_report(installed_plugin, tmp_path):
+    from shapebench.reports.report import write_report
+    from shapebench.runner import run_benchmark
+
+    config = config_from_dict({
+        "datasets": [{"name": "outside_data", "n_pairs": 2}],
+        "descriptors": [{"name": "xyz"}, {"name": "hks"}], "matchers": [{"name": "nn"}],
+        "metrics": ["cmc", "geodesic_error", "exact_hits"], "max_queries": 200})
+    results = run_benchmark(config, tmp_path / "run", progress=False)
+    assert results.errors.empty, results.errors[["stage", "message"]].to_string()
+    scores = results.scores
+    hits = scores[scores["metric"] == "exact_hits"].set_index("descriptor")["value"]
+    assert set(hits.index) == {"xyz", "hks"} and set(scores["dataset"]) == {"outside_data"}
+    # the plugin's score is what it says: exact hits of the stored per-pair values
+    pairs = results.pairs[results.pairs["metric"] == "exact_hits"]
+    assert len(pairs) == 4 and ((pairs["value"] >= 0) & (pairs["value"] <= 1)).all()
+    for descriptor, value in hits.items():
+        n = scores[(scores["metric"] == "exact_hits") & (scores["descriptor"] == descriptor)]["n"].item()
+        per_pair = pairs[pairs["descriptor"] == descriptor]["value"].to_numpy()
+        assert n > 0 and min(per_pair) - 1e-12 <= value <= max(per_pair) + 1e-12
+    # xyz on identically meshed poses hits some vertices exactly; the two differ
+    assert hits.max() > 0 and not np.isclose(hits["xyz"], hits["hks"])
+
+    md = write_report([results.path], tmp_path / "report").with_suffix(".md").read_text()
+    assert "### outside_data" in md
+    table = _md_table(md[md.index("### outside_data"):], "#### Correspondence")
+    header = next(c for c in table.columns if c.startswith("exact hits"))
+    assert header.endswith("↑")
+    best = hits.idxmax()
+    for descriptor, value in hits.items():
+        row = next(i for i in table.index if i.rstrip(" †") == f"{descriptor} + nn")
+        cell = table.loc[row, header]
+        assert re.sub(r"[*†]", "", cell).split()[0] == f"{100 * value:.1f}"
+        assert cell.startswith("**") == (descriptor == best)  # ranked: the best is bold
