@@ -16,13 +16,18 @@ usual environment variables) to ``threads_per_job(jobs)`` so that
 from __future__ import annotations
 
 import logging
+import multiprocessing as mp
 import os
 import signal
+import sys
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
+from multiprocessing.connection import wait
 from typing import Any
+
+from threadpoolctl import threadpool_limits
 
 logger = logging.getLogger(__name__)
 
@@ -47,15 +52,11 @@ def limit_threads(n_threads: int) -> None:
     """Cap BLAS/OpenMP (threadpoolctl), torch (if imported) and env vars to ``n_threads``."""
     for var in THREAD_ENV_VARS:
         os.environ[var] = str(n_threads)
-    from threadpoolctl import threadpool_limits
-
     # Keep a reference so the limit outlives this call (threadpool_limits is a context).
     global _LIMITER
     _LIMITER = threadpool_limits(limits=n_threads)
-    import sys
-
     if "torch" in sys.modules:
-        import torch
+        import torch  # already imported by the work itself: only its thread pool is capped
 
         torch.set_num_threads(n_threads)
     os.environ["SHAPEBENCH_WORKER_THREADS"] = str(n_threads)
@@ -151,9 +152,6 @@ def run_tasks(fn: Callable[..., Any], tasks: Iterable[tuple], *, jobs: int = 1,
 
 def _run_workers(fn: Callable[..., Any], tasks: list[tuple], jobs: int, timeout: float | None
                  ) -> Iterator[tuple[tuple, Any, BaseException | None]]:
-    import multiprocessing as mp
-    from multiprocessing.connection import wait
-
     context = mp.get_context("spawn")
     n_threads = threads_per_job(jobs)
     logger.info("running %d tasks on %d processes x %d threads", len(tasks), jobs, n_threads)
@@ -231,6 +229,7 @@ def _run_workers(fn: Callable[..., Any], tasks: list[tuple], jobs: int, timeout:
 def _run_dask(fn: Callable[..., Any], tasks: list[tuple], scheduler: str, jobs: int
               ) -> Iterator[tuple[tuple, Any, BaseException | None]]:
     try:
+        # heavy optional dependency: imported only when a Dask scheduler is asked for
         from distributed import Client, LocalCluster
         from distributed import as_completed as dask_completed
     except ImportError as exc:  # pragma: no cover - declared dependency
