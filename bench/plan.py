@@ -243,6 +243,16 @@ def _matcher_params(name: str) -> tuple[list[str], bool]:
     return allowed, open_ended
 
 
+def _check_component(kind: str, spec: ComponentSpec, get_class) -> None:
+    """Load a descriptor or method class by name and check the spec's parameters against it."""
+    try:
+        cls = get_class(spec.name)
+    except Exception as exc:  # noqa: BLE001 - unknown, missing requirement, broken plugin
+        raise PlanError(f"{kind} {spec.label!r}: {exc}") from exc
+    names, open_ended = _keyword_names(cls)
+    _check_params(f"{kind} {spec.label!r} ({spec.name})", spec.params, names, open_ended)
+
+
 def validate_config(config: BenchmarkConfig) -> None:
     """Resolve every name and check every parameter of ``config`` before any work.
 
@@ -264,22 +274,12 @@ def validate_config(config: BenchmarkConfig) -> None:
         names, open_ended = _keyword_names(loader)
         _check_params(f"dataset {spec.label!r} ({spec.name}) options", spec.options, names, open_ended)
     for spec in config.descriptors:
-        try:
-            cls = get_descriptor_class(spec.name)
-        except Exception as exc:  # noqa: BLE001 - unknown, missing requirement, broken plugin
-            raise PlanError(f"descriptor {spec.label!r}: {exc}") from exc
-        names, open_ended = _keyword_names(cls)
-        _check_params(f"descriptor {spec.label!r} ({spec.name})", spec.params, names, open_ended)
+        _check_component("descriptor", spec, get_descriptor_class)
     for spec in config.matchers:
         names, open_ended = _matcher_params(spec.name)
         _check_params(f"matcher {spec.label!r} ({spec.name})", spec.params, names, open_ended)
     for spec in config.methods:
-        try:
-            cls = get_method_class(spec.name)
-        except Exception as exc:  # noqa: BLE001 - unknown, missing requirement, broken plugin
-            raise PlanError(f"method {spec.label!r}: {exc}") from exc
-        names, open_ended = _keyword_names(cls)
-        _check_params(f"method {spec.label!r} ({spec.name})", spec.params, names, open_ended)
+        _check_component("method", spec, get_method_class)
     for metric in config.metrics:
         try:
             get_metric_class(metric)
