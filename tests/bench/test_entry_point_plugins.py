@@ -138,3 +138,30 @@ def test_entry_point_metric_and_dataset_are_ranked_in_the_report(installed_plugi
         cell = table.loc[row, header]
         assert re.sub(r"[*†]", "", cell).split()[0] == f"{100 * value:.1f}"
         assert cell.startswith("**") == (descriptor == best)  # ranked: the best is bold
+
+
+@pytest.mark.slow
+def test_run_time_metric_reaches_spawned_workers(tmp_path):
+    """A metric registered in this process only (a file target) is planned as a target and
+    registered again in each spawned worker."""
+    from shapebench.metrics import REGISTRY, register_metric
+    from shapebench.plan import make_plan
+    from shapebench.runner import run_benchmark
+
+    plugin = tmp_path / "my_metric.py"
+    plugin.write_text(PLUGIN_SOURCE)
+    register_metric("exact_hits_here", f"{plugin}:ExactHits")
+    try:
+        config = config_from_dict({
+            "datasets": [{"name": "synthetic", "options": {"preset": "tiny"}, "n_pairs": 1}],
+            "descriptors": [{"name": "xyz"}, {"name": "hks"}], "matchers": [{"name": "nn"}],
+            "metrics": ["exact_hits_here"], "max_queries": 100})
+        cell = next(c for c in make_plan(config).cells if c.kind == "match")
+        assert cell.registrations["metrics"] == {"exact_hits_here": f"{plugin}:ExactHits"}
+        results = run_benchmark(config, tmp_path / "run", jobs=2, progress=False)
+    finally:
+        REGISTRY.unregister("exact_hits_here")
+    assert results.errors.empty, results.errors[["stage", "message"]].to_string()
+    # the plugin is the only match metric named: no geodesic errors were added to it
+    match = results.scores[results.scores["matcher"] == "nn"]
+    assert set(match["metric"]) == {"exact_hits"} and set(match["descriptor"]) == {"xyz", "hks"}
