@@ -28,6 +28,7 @@ from shapebench.matching.geodesic_error import (
 from shapebench.matching.nn import paired_distances
 from shapebench.matching.roc import roc, roc_pairs
 from shapebench.metrics import Column, Metric, MetricInfo
+from shapebench.schema import Key
 
 CMC_KS = (1, 10, 50)
 ERROR_THRESHOLDS = (0.05, 0.1, 0.15, 0.25, 0.3)
@@ -61,6 +62,7 @@ class CMC(Metric):
 
     info = MetricInfo("cmc", cells="descriptor", summary="CMC at ranks 1, 10, 50 and its curve",
                       columns=tuple(Column(f"cmc@{k}", f"CMC@{k}", True, None, "%") for k in CMC_KS))
+    param_schema = {"cmc_max_rank": Key("int", low=1)}
 
     def __init__(self, cmc_max_rank: int = 100) -> None:
         self.cmc_max_rank = cmc_max_rank
@@ -102,6 +104,9 @@ class ROC(Metric):
     info = MetricInfo("roc", cells="descriptor", summary="ROC AUC and equal-error rate, and the curve",
                       columns=(Column("roc_auc", "ROC AUC", True, None, ""),
                                Column("roc_eer", "EER", False, None, "")))
+    param_schema = {"roc_positive_radius": Key("float", above=0, none=True),
+                    "roc_negative_radius": Key("float", above=0),
+                    "roc_negatives": Key("int", low=1)}
 
     def __init__(self, roc_positive_radius: float | None = None, roc_negative_radius: float = 0.1,
                  roc_negatives: int = 10, seed: int = 0) -> None:

@@ -4,7 +4,7 @@ A configuration names the matrix ``datasets x descriptors x matchers`` plus end-
 ``methods`` (correspondence baselines that need no descriptor), the metrics, and how
 pairs are chosen. Every key is checked when the file is loaded, against one declarative
 table per section (:data:`TOP_KEYS`, :data:`DATASET_KEYS`, :data:`SECTION_KEYS`,
-:data:`METRIC_PARAM_KEYS`): its type (booleans are not numbers), range and choices;
+:attr:`shapebench.metrics.Metric.param_schema`): its type (booleans are not numbers), range and choices;
 unknown keys are errors. Each message names the file and the key path. Adding a key is
 one line in its table (and a field of the dataclass).
 
@@ -42,12 +42,12 @@ from pathlib import Path
 from typing import Any
 
 from shapebench.geometry.geodesics import GEODESIC_METHODS
-from shapebench.metrics import DEFAULT_METRICS
-from shapebench.plugins import did_you_mean
+from shapebench.metrics import DEFAULT_METRICS, metric_param_schema
+from shapebench.schema import ConfigError, Key, check_table, check_value
 
-
-class ConfigError(ValueError):
-    """An invalid configuration (the message names the file and the key)."""
+__all__ = ["ConfigError", "Key", "check_table", "check_value", "BenchmarkConfig", "DatasetSpec",
+           "ComponentSpec", "config_from_dict", "load_config", "parse_params", "parse_param_value",
+           "builtin_config_path"]
 
 
 @dataclass
@@ -142,23 +142,6 @@ PAIR_MODES = ("published", "all", "sampled", "unordered")
 
 
 # -- the schema: one table per section, one line per key --------------------------------
-@dataclass(frozen=True)
-class Key:
-    """What one configuration value must be.
-
-    ``kind`` is ``"int"``, ``"float"`` (an int is accepted), ``"bool"``, ``"str"`` (non-empty),
-    ``"table"``, ``"list[str]"`` or ``"list[int]"``; booleans are never numbers. ``low``
-    (inclusive) and ``above`` (exclusive) bound numbers; ``choices`` enumerates strings
-    (each item, for lists); ``none`` lets the value be absent/``None``.
-    """
-
-    kind: str
-    low: float | None = None
-    above: float | None = None
-    choices: tuple[str, ...] | None = None
-    none: bool = False
-
-
 TOP_KEYS: dict[str, Key] = {
     "datasets": Key("list[table]"), "descriptors": Key("list[table]"),
     "matchers": Key("list[table]"), "methods": Key("list[table]"),
@@ -191,85 +174,13 @@ SECTION_KEYS: dict[str, dict[str, Key]] = {
     "matchers": COMPONENT_KEYS,  # names resolved later by the matcher registry ("a+b" chains)
     "methods": COMPONENT_KEYS,  # names resolved at plan time by the method registry
 }
-#: Types of the built-in metrics' ``metric_params`` (the names are checked against the
-#: configured metrics' constructors at plan time, :func:`shapebench.plan.validate_config`).
-METRIC_PARAM_KEYS: dict[str, Key] = {
-    "cmc_max_rank": Key("int", low=1),
-    "roc_positive_radius": Key("float", above=0, none=True),
-    "roc_negative_radius": Key("float", above=0),
-    "roc_negatives": Key("int", low=1),
-}
-
-_KIND_NAMES = {"int": "an integer", "float": "a number", "bool": "true or false",
-               "str": "a non-empty string", "table": "a table", "list[str]": "a list of strings",
-               "list[int]": "a list of integers", "list[table]": "a list of tables"}
-
-
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def check_value(value: Any, key: Key, where: str, source: str) -> Any:
-    """Check one value against its :class:`Key`; raise :class:`ConfigError` naming it."""
-    def fail(rule: str) -> ConfigError:
-        shown = repr(value) if len(repr(value)) <= 40 else f"a {type(value).__name__}"
-        return ConfigError(f"{source}: {where} must be {rule}, got {shown}")
-
-    if value is None:
-        if key.none:
-            return None
-        raise fail(_KIND_NAMES[key.kind])
-    kind = key.kind
-    ok = {"int": _is_int(value),
-          "float": _is_int(value) or isinstance(value, float),
-          "bool": isinstance(value, bool),
-          "str": isinstance(value, str) and bool(value.strip()),
-          "table": isinstance(value, Mapping),
-          "list[str]": isinstance(value, list) and all(
-              isinstance(v, str) and v.strip() for v in value),
-          "list[int]": isinstance(value, list) and all(map(_is_int, value)),
-          "list[table]": isinstance(value, list) and all(
-              isinstance(v, (Mapping, str)) for v in value)}[kind]
-    if not ok:
-        raise fail(_KIND_NAMES[kind])
-    items = value if kind.startswith("list[") and kind != "list[table]" else [value]
-    for item in items:
-        if kind in ("int", "float", "list[int]"):
-            if key.low is not None and item < key.low:
-                raise fail(f"{_KIND_NAMES[kind]} >= {key.low:g}")
-            if key.above is not None and item <= key.above:
-                raise fail(f"{_KIND_NAMES[kind]} > {key.above:g}")
-            if kind == "float" and item != item:
-                raise fail("a number (not nan)")
-        if key.choices is not None and item not in key.choices:
-            raise ConfigError(f"{source}: {where} must be one of {list(key.choices)}, "
-                              f"got {item!r}")
-    return float(value) if kind == "float" else value
-
-
-def check_table(mapping: Any, schema: Mapping[str, Key], where: str, source: str,
-                required: tuple[str, ...] = ()) -> dict[str, Any]:
-    """Check every key of a section against its schema; unknown keys are errors."""
-    if not isinstance(mapping, Mapping):
-        raise ConfigError(f"{source}: {where} must be a table, got {type(mapping).__name__}")
-    unknown = sorted(set(mapping) - set(schema))
-    if unknown:
-        hint = "".join(did_you_mean(str(name), sorted(schema)) for name in unknown)
-        raise ConfigError(f"{source}: unknown key(s) {unknown} in {where}; "
-                          f"allowed: {sorted(schema)}.{hint}")
-    for name in required:
-        if name not in mapping:
-            raise ConfigError(f"{source}: {where} needs a {name}")
-    prefix = "" if where == "the top level" else f"{where}."
-    return {name: check_value(value, schema[name], f"{prefix}{name}", source)
-            for name, value in mapping.items()}
 
 
 def config_from_dict(data: Mapping[str, Any], source: str = "<config>") -> BenchmarkConfig:
     """Validate a plain mapping (as read from TOML) and build a :class:`BenchmarkConfig`.
 
     Every key is checked against :data:`TOP_KEYS`, :data:`DATASET_KEYS`,
-    :data:`SECTION_KEYS` and :data:`METRIC_PARAM_KEYS` (type, range, choices; unknown keys
+    :data:`SECTION_KEYS` and the metrics' ``param_schema`` (type, range, choices; unknown keys
     refused); each message names ``source`` and the key path.
     """
     data = check_table(copy.deepcopy(dict(data)), TOP_KEYS, "the top level", source)
@@ -317,8 +228,10 @@ def config_from_dict(data: Mapping[str, Any], source: str = "<config>") -> Bench
                           f"{type(metric_params).__name__}")
     # "<metric>.<param>" keys belong to one (plugin) metric: checked at plan time
     scoped = {k: v for k, v in metric_params.items() if "." in str(k)}
+    # the other keys are typed by the configured metrics' own param_schema
+    schema = metric_param_schema(data.get("metrics") or list(DEFAULT_METRICS))
     data["metric_params"] = {**check_table({k: v for k, v in metric_params.items() if k not in scoped},
-                                           METRIC_PARAM_KEYS, "metric_params", source), **scoped}
+                                           schema, "metric_params", source), **scoped}
     return BenchmarkConfig(datasets=datasets, descriptors=descriptors, matchers=matchers,
                            methods=methods, **data)
 

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from shapebench.plugins import Parametrized, PluginRegistry, UnknownPluginError
+from shapebench.schema import Key
 
 ENTRY_POINT_GROUP = "shapebench.metrics"
 
@@ -95,6 +96,9 @@ class Metric(Parametrized):
     """
 
     info: MetricInfo
+    #: Types of the parameters a configuration's ``metric_params`` may set, checked when
+    #: it loads (:class:`~shapebench.schema.Key` per constructor parameter).
+    param_schema: dict[str, Key] = {}
 
     def update(self, pair, correspondence) -> list[dict[str, Any]]:
         """Accumulate one :class:`~shapebench.pair.Pair`.
@@ -147,6 +151,21 @@ def make_metric(name: str, params: dict[str, Any] | None = None) -> Metric:
     chosen.update({k[len(prefix):]: v for k, v in params.items()
                    if k.startswith(prefix) and k[len(prefix):] in wanted})
     return cls(**chosen)
+
+
+def metric_param_schema(names: list[str]) -> dict[str, Key]:
+    """The ``metric_params`` keys (and their types) the named metrics declare.
+
+    A name that cannot be resolved is left out here: plan-time validation reports it
+    with did-you-mean.
+    """
+    schema: dict[str, Key] = {}
+    for name in names:
+        try:
+            schema.update(get_metric_class(name).param_schema)
+        except Exception:  # noqa: BLE001 - reported by shapebench.plan.validate_config
+            continue
+    return schema
 
 
 def metric_param_names(names: list[str]) -> set[str]:

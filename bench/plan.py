@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from shapebench._version import __version__
-from shapebench.config import METRIC_PARAM_KEYS, BenchmarkConfig, ComponentSpec, ConfigError
+from shapebench.config import BenchmarkConfig, ComponentSpec, ConfigError
 from shapebench.datasets.registry import dataset_names, get_entry
 from shapebench.descriptors.registry import get_descriptor_class, resolve
 from shapebench.matching.registry import resolve_matcher
@@ -286,8 +286,7 @@ def validate_config(config: BenchmarkConfig) -> None:
         except Exception as exc:  # noqa: BLE001 - unknown, missing requirement, broken plugin
             raise PlanError(f"metric {metric!r}: {exc}") from exc
     plain = {k: v for k, v in config.metric_params.items() if "." not in k}
-    _check_params("metric_params", plain, sorted(metric_param_names(config.metrics)
-                                                 | set(METRIC_PARAM_KEYS)), False)
+    _check_params("metric_params", plain, sorted(metric_param_names(config.metrics)), False)
     for key in sorted(set(config.metric_params) - set(plain)):
         metric, _, param = key.partition(".")
         if metric not in config.metrics:

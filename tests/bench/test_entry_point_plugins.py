@@ -21,6 +21,7 @@ PLUGIN_SOURCE = textwrap.dedent('''
 
     from shapebench.datasets.synthetic import load_synthetic
     from shapebench.metrics import Column, Metric, MetricInfo
+    from shapebench.schema import Key
 
 
     def load_outside(root=None, preset="tiny"):
@@ -33,6 +34,7 @@ PLUGIN_SOURCE = textwrap.dedent('''
 
         info = MetricInfo("exact_hits", cells="match", version="2", columns=(
             Column("exact_hits", "exact hits", True, None, "%"),))
+        param_schema = {"scale": Key("float", above=0)}
 
         def __init__(self, scale: float = 1.0):
             self.scale = scale
@@ -98,6 +100,11 @@ def test_entry_point_metric_and_dataset_are_known_and_validated(installed_plugin
     assert facts["exact_hits"]["distribution"] == "sb-outside==0.3"
     assert facts["exact_hits"]["version"] == "2"
     assert cell.registrations["metrics"] == {"exact_hits": "sb_outside_plugin:ExactHits"}
+    # the plugin's param_schema types its parameters when the configuration loads
+    from shapebench.config import ConfigError
+
+    with pytest.raises(ConfigError, match="metric_params.scale must be a number > 0, got -1"):
+        config_from_dict({**config.to_dict(), "metric_params": {"scale": -1}})
     bad = config_from_dict({**config.to_dict(), "metric_params": {"exact_hits.scael": 2.0}})
     with pytest.raises(PlanError, match="unknown parameter.*Did you mean 'scale'"):
         validate_config(bad)
