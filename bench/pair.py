@@ -20,12 +20,12 @@ from typing import Any
 import numpy as np
 
 from shapebench.config import DatasetSpec
-from shapebench.datasets.base import ground_truth_pairs
+from shapebench.datasets.base import ground_truth_pairs, template_pairs
 from shapebench.datasets.registry import load_dataset
 from shapebench.geometry.cache import Cache
 from shapebench.geometry.geodesics import GeodesicSolver, geodesic_diameter
+from shapebench.geometry.sampling import farthest_points
 from shapebench.geometry.spectrum import compute_spectrum
-from shapebench.matching.nn import farthest_point_sampling
 from shapebench.timings import Timings
 
 
@@ -105,7 +105,7 @@ def query_points(source_vertices: np.ndarray, shape, max_queries: int, seed: int
     if n <= max_queries:
         return np.arange(n)
     first = int(np.random.default_rng(seed).integers(n))
-    picked = farthest_point_sampling(shape.vertices[source_vertices], max_queries, first=first)
+    picked = farthest_points(shape.vertices[source_vertices], max_queries, first=first)
     return np.sort(picked)
 
 
@@ -117,9 +117,8 @@ def aligned_ground_truth(a, b) -> tuple[np.ndarray, np.ndarray | None]:
     if b.symmetric_to_vertex is None or a.template_to_vertex.shape != b.symmetric_to_vertex.shape:
         return ground_truth_pairs(a, b), None
     ground_truth_pairs(a, b)  # raises the dataset's error for pairs without shared ground truth
-    ta, tb, ts = a.template_to_vertex, b.template_to_vertex, b.symmetric_to_vertex
-    ok = (ta >= 0) & (tb >= 0) & (ts >= 0)
-    return np.stack([ta[ok], tb[ok]], axis=1), ts[ok]
+    pairs = template_pairs(a.template_to_vertex, b.template_to_vertex, b.symmetric_to_vertex)
+    return pairs[:, :2], pairs[:, 2]
 
 
 # -- one pair -------------------------------------------------------------------------

@@ -27,6 +27,7 @@ from shapebench._version import __version__
 from shapebench.config import BenchmarkConfig, ComponentSpec, ConfigError
 from shapebench.datasets.registry import dataset_names, get_entry
 from shapebench.descriptors.registry import get_descriptor_class, resolve
+from shapebench.geometry.jsonable import jsonable
 from shapebench.matching.registry import resolve_matcher
 from shapebench.methods import REGISTRY as METHOD_REGISTRY
 from shapebench.methods import get_method_class
@@ -85,7 +86,7 @@ def _slug(text: str) -> str:
 
 
 def _digest(payload: Any, n: int = 10) -> str:
-    return hashlib.sha1(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:n]
+    return hashlib.sha1(json.dumps(jsonable(payload), sort_keys=True).encode()).hexdigest()[:n]
 
 
 # -- versions and content hashes --------------------------------------------------------

@@ -38,6 +38,7 @@ from shapebench.builtin_metrics import GeodesicError
 from shapebench.config import BenchmarkConfig, ComponentSpec, DatasetSpec
 from shapebench.matching.base import MatchInput
 from shapebench.matching.registry import make_matcher
+from shapebench.matching.similarity import similarity_maps
 from shapebench.methods import make_method
 from shapebench.metrics import Metric, make_metric, metrics_of_kind
 from shapebench.pair import Pair, PairCorrespondence, geodesic_rows
@@ -175,13 +176,14 @@ def _similarity_artifact(state: CellState, pair: Pair) -> None:
     gt, q = pair.ground_truth, pair.queries
     ref, target_ref = int(gt[q[0], 0]), int(gt[q[0], 1])
     template_index = np.flatnonzero(a.template_to_vertex == ref)
+    source_distances, target_distances = similarity_maps(da[ref], [da, db],
+                                                         normalization="none").distances
     state.artifacts["similarity"] = {
         "reference": np.int64(ref), "target_reference": np.int64(target_ref),
         "reference_descriptor": np.asarray(da[ref]),
         "reference_template": np.int64(template_index[0] if len(template_index) else -1),
         "reference_group": np.array(str(a.group)),
-        "source_distances": np.linalg.norm(da - da[ref], axis=1),
-        "target_distances": np.linalg.norm(db - da[ref], axis=1),
+        "source_distances": source_distances, "target_distances": target_distances,
         "source_vertices": a.shape.vertices, "source_faces": a.shape.faces,
         "target_vertices": b.shape.vertices, "target_faces": b.shape.faces,
         "source_name": np.array(a.name), "target_name": np.array(b.name)}
@@ -210,7 +212,8 @@ def _more_similarity_targets(art: dict[str, np.ndarray], records) -> None:
         if k >= len(record.template_to_vertex) or record.template_to_vertex[k] < 0:
             continue
         art[f"target{i}_reference"] = np.int64(record.template_to_vertex[k])
-        art[f"target{i}_distances"] = np.linalg.norm(desc - art["reference_descriptor"], axis=1)
+        art[f"target{i}_distances"] = similarity_maps(art["reference_descriptor"], [desc],
+                                                      normalization="none").distances[0]
         art[f"target{i}_vertices"] = record.shape.vertices
         art[f"target{i}_faces"] = record.shape.faces
         art[f"target{i}_name"] = np.array(record.name)

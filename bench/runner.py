@@ -40,6 +40,7 @@ from shapebench import worker
 from shapebench._version import __version__
 from shapebench.config import BenchmarkConfig, ComponentSpec, DatasetSpec, config_from_dict
 from shapebench.descriptors.registry import register_plugin
+from shapebench.geometry.jsonable import jsonable
 from shapebench.info import package_versions
 from shapebench.pair import clear_dataset_cache
 from shapebench.parallel import available_cores, run_tasks, threads_per_job
@@ -97,7 +98,7 @@ def _now() -> str:
 
 
 def _normalised(payload: Any) -> Any:
-    return json.loads(json.dumps(payload, sort_keys=True, default=str))
+    return json.loads(json.dumps(jsonable(payload), sort_keys=True))
 
 
 def _reusable(run_dir: Path, cell: CellSpec, info: dict | None) -> bool | str:
@@ -217,7 +218,7 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
     config_dict = config.to_dict()
     meta_path = run_dir / "run.json"
     previous = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
-    if previous and previous.get("config") != json.loads(json.dumps(config_dict, default=str)):
+    if previous and previous.get("config") != json.loads(json.dumps(jsonable(config_dict))):
         logger.warning("%s holds a run of another configuration; cells are keyed by their "
                        "own parameters, so only matching cells are reused", run_dir)
     meta = {

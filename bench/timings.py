@@ -7,6 +7,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
+from shapebench.descriptors.cuda_timer import CudaTimer
 from shapebench.geometry.cache import computed_log
 
 
@@ -35,20 +36,16 @@ class Timings:
     def stage(self, name: str, cuda: bool = False) -> Iterator[None]:
         log = computed_log()
         n_before = len(log)
-        events = None
-        if cuda:
-            import torch  # heavy optional dependency: only when a CUDA descriptor runs
-
-            events = (torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True))
-            events[0].record()
+        timer = CudaTimer(cuda)
+        timer.start()
         t0 = time.perf_counter()
         try:
             yield
         finally:
-            if events is not None:
-                events[1].record()
-                torch.cuda.synchronize()
-                self.rows.append({"stage": name, "seconds": events[0].elapsed_time(events[1]) / 1e3,
+            if cuda:
+                import torch  # heavy optional dependency: only when a CUDA descriptor runs
+
+                self.rows.append({"stage": name, "seconds": timer.stop() / 1e3,
                                   "device": f"cuda:{torch.cuda.get_device_name(0)}"})
             shared = sum(entry["seconds"] for entry in log[n_before:])
             self.rows.append({"stage": name, "seconds": max(0.0, time.perf_counter() - t0 - shared),

@@ -39,6 +39,7 @@ from shapebench.descriptors.registry import (
     resolve,
 )
 from shapebench.geometry.cache import default_cache_dir
+from shapebench.geometry.jsonable import jsonable
 from shapebench.methods import REGISTRY as METHOD_REGISTRY
 from shapebench.metrics import REGISTRY as METRIC_REGISTRY
 from shapebench.pair import load_dataset_spec
@@ -290,7 +291,7 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
             config=config, dataset_spec=dataset_spec, kind=cell["kind"], label=cell["matcher"],
             timings=timings, rows=rows, metrics=protocol.metrics_for(config, cell["kind"]),
             descriptor=descriptor, cuda=cuda, matcher=matcher, method=method)
-        descriptor_params = json.dumps(params, sort_keys=True, default=str)
+        descriptor_params = json.dumps(jsonable(params), sort_keys=True)
         for source_name, target_name in pairs:
             stage = f"pair {source_name}->{target_name}"
             protocol.evaluate_pair(context, dataset[source_name], dataset[target_name])

@@ -17,9 +17,7 @@ Metrics
     ``1 - x.y / (|x| |y|)``. A zero descriptor has distance 1 to everything.
 
 Farthest point sampling (query points, source points of spectral matching) is
-:func:`shapebench.geometry.sampling.farthest_points`; ``farthest_point_sampling`` here is
-that function under its old name, kept only until ``bench/evaluate.py`` imports it from
-geometry.
+:func:`shapebench.geometry.sampling.farthest_points`.
 """
 
 from __future__ import annotations
@@ -29,8 +27,6 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from shapebench.geometry.sampling import farthest_points as farthest_point_sampling  # noqa: F401
 
 logger = logging.getLogger(__name__)
 

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from shapebench.geometry.jsonable import jsonable
 from shapebench.metrics import BUILTINS as BUILTIN_METRICS
 from shapebench.metrics import Column, report_columns
 from shapebench.reports.stats import CI_NOTE
@@ -106,7 +107,7 @@ def _is_baseline_descriptor(name: str) -> bool:
 
 
 def _param_text(value: Any) -> str:
-    return json.dumps(value, sort_keys=True, default=str) if isinstance(value, (list, dict)) else str(value)
+    return json.dumps(jsonable(value), sort_keys=True) if isinstance(value, (list, dict)) else str(value)
 
 
 def differing_params(specs: Mapping[str, Mapping[str, Any]]) -> dict[str, str]:
@@ -638,7 +639,7 @@ def _flatten(prefix: str, value: Any, out: dict[str, str]) -> None:
             key = item.get("label") or item.get("name") or i
             _flatten(f"{prefix}[{key}]", item, out)
     else:
-        out[prefix] = json.dumps(value, default=str, sort_keys=True)
+        out[prefix] = json.dumps(jsonable(value), sort_keys=True)
 
 
 def config_differences(inputs: ReportInputs) -> pd.DataFrame:
@@ -854,8 +855,8 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
         else:
             doc.para("The runs have the same configuration.")
     for name, res in inputs.runs:
-        cfg = json.dumps(res.meta.get("config") or {}, indent=2, default=str)
-        machine = json.dumps(res.meta.get("machine") or {}, indent=2, default=str)
+        cfg = json.dumps(jsonable(res.meta.get("config") or {}), indent=2)
+        machine = json.dumps(jsonable(res.meta.get("machine") or {}), indent=2)
         doc.html.append(f"<details><summary>configuration of {html.escape(name)}</summary><pre>"
                         f"{html.escape(cfg)}</pre></details><details><summary>machine of "
                         f"{html.escape(name)}</summary><pre>{html.escape(machine)}</pre></details>")
