@@ -16,7 +16,7 @@ Example (``configs/quick.toml`` is the built-in quick matrix)::
     [[datasets]]
     name = "synthetic"
     options = { preset = "default" }
-    pairs = "published"       # "published" | "all" | "sampled"
+    pairs = "published"       # "published" | "all" | "sampled" | "unordered"
     n_pairs = 6
 
     [[descriptors]]
@@ -115,7 +115,6 @@ class BenchmarkConfig:
     cell_timeout: float | None = None  # seconds a cell may run (issue 14; validated by issue 13)
     report: bool = True
     name: str = "benchmark"
-    cell_timeout: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -35,6 +35,7 @@ from shapebench.metrics import REGISTRY as METRIC_REGISTRY
 from shapebench.metrics import get_metric_class, metric_param_names
 from shapebench.pair import load_dataset_spec
 from shapebench.plugins import did_you_mean, target_string
+from shapebench.results import file_sha256, folder_checksums
 
 #: Bump when what a cell computes from its inputs changes (worker.py / protocol.py /
 #: pair.py): it enters every cell id, so old cells are recomputed instead of reused.
@@ -62,6 +63,7 @@ class CellSpec:
     registrations: dict = field(default_factory=dict, compare=False, hash=False)
     train_dataset: str = ""
     fit: dict | None = field(default=None, compare=False, hash=False)
+    seed: int = 0  # the replicate seed (``seeds``), else the configuration's ``seed``
 
 
 @dataclass(frozen=True)
@@ -79,6 +81,7 @@ class FitSpec:
     fit_id: str
     provenance: dict = field(default_factory=dict, compare=False, hash=False)
     registrations: dict = field(default_factory=dict, compare=False, hash=False)
+    seed: int = 0
 
 
 def _slug(text: str) -> str:
@@ -172,6 +175,21 @@ def _descriptor_facts(spec: ComponentSpec) -> tuple[dict, dict, bool]:
     facts = {"name": name, "target": target, "params": spec.params, "version": cls.info.version,
              "distribution": distribution_version(cls)}
     return facts, {name: target}, bool(cls.info.learned)
+
+
+def weights_facts(spec: ComponentSpec) -> dict:
+    """``{"path", "sha256"}`` of a descriptor's ``weights`` (a saved model: a file, or a
+    folder whose plain files are hashed together); :class:`PlanError` naming the entry and
+    the path when it is missing."""
+    path = Path(str(spec.weights)).expanduser().resolve()
+    if path.is_file():
+        digest = file_sha256(path)
+    elif path.is_dir():
+        digest = _digest(folder_checksums(path), 64)
+    else:
+        raise PlanError(f"descriptors entry {spec.label!r}: weights {spec.weights!r} not found "
+                        f"({path})")
+    return {"path": str(path), "sha256": digest}
 
 
 def _method_facts(spec: ComponentSpec) -> dict:
@@ -276,6 +294,11 @@ def validate_config(config: BenchmarkConfig) -> None:
         _check_params(f"dataset {spec.label!r} ({spec.name}) options", spec.options, names, open_ended)
     for spec in config.descriptors:
         _check_component("descriptor", spec, get_descriptor_class)
+        if spec.weights:
+            if not get_descriptor_class(spec.name).info.learned:
+                raise PlanError(f"descriptor {spec.label!r} ({spec.name}) is not learned: it "
+                                "has no weights to load (remove 'weights')")
+            weights_facts(spec)  # the file must be there
     for spec in config.matchers:
         names, open_ended = _matcher_params(spec.name)
         _check_params(f"matcher {spec.label!r} ({spec.name})", spec.params, names, open_ended)
@@ -318,46 +341,58 @@ def make_plan(config: BenchmarkConfig) -> Plan:
     plugins = {"metrics": _plugin_targets(METRIC_REGISTRY, config.metrics),
                "methods": _plugin_targets(METHOD_REGISTRY, [m.name for m in config.methods])}
     descriptors = {d.label: _descriptor_facts(d) for d in config.descriptors}
+    weights = {d.label: weights_facts(d) for d in config.descriptors if d.weights}
     fits: dict[str, FitSpec] = {}
     cells = []
-    for ds in config.datasets:
+    for ds, seed in ((ds, seed) for ds in config.datasets for seed in replicate_seeds(config)):
         source = config.fit_source(ds)
         regs = {"datasets": {ds.name: data[ds.label].registration,
                              source.name: data[source.label].registration}, "descriptors": {},
                 **plugins}
         eval_facts = {"dataset": asdict(ds), "data": data[ds.label].eval_hash,
-                      "seed": config.seed, "geodesic_method": config.geodesic_method,
+                      "seed": seed, "pair_seed": config.seed,
+                      "geodesic_method": config.geodesic_method,
                       "max_queries": config.max_queries, **versions}
         for desc in config.descriptors:
             facts, desc_reg, learned = descriptors[desc.label]
             cell_regs = {**regs, "descriptors": desc_reg}
             fit_id = None
-            if learned:
+            if desc.label in weights:  # a saved model: loaded, never fitted
+                facts = {**facts, "weights": weights[desc.label]}
+            elif learned:
                 fit_facts = {"data": data[source.label].train_hash, "descriptor": facts,
-                             "seed": config.seed, "shapebench": __version__}
+                             "seed": seed, "shapebench": __version__}
                 fit_id = f"{_slug(desc.name)}__{_digest(fit_facts, 16)}"
                 fits.setdefault(fit_id, FitSpec(source.label, desc.label, fit_id, fit_facts,
-                                                cell_regs))
+                                                cell_regs, seed))
             fit = asdict(fits[fit_id]) if fit_id else None
             base = {**eval_facts, "descriptor": facts, "fit_id": fit_id,
                     "metrics": metrics, "metric_params": config.metric_params}
             cid = f"{_slug(ds.label)}__{_slug(desc.label)}__desc__{_digest(base)}"
             cells.append(CellSpec("descriptor", ds.label, desc.label, "-", cid, base, fit_id,
-                                  cell_regs, source.label, fit))
+                                  cell_regs, source.label, fit, seed))
             for matcher in config.matchers:
                 payload = {**base, "matcher": {"name": matcher.name, "params": matcher.params,
                                                "version": __version__}}
                 cid = f"{_slug(ds.label)}__{_slug(desc.label)}__{_slug(matcher.label)}__{_digest(payload)}"
                 cells.append(CellSpec("match", ds.label, desc.label, matcher.label, cid, payload,
-                                      fit_id, cell_regs, source.label, fit))
+                                      fit_id, cell_regs, source.label, fit, seed))
         for method in config.methods:
             payload = {**eval_facts, "train_data": data[source.label].train_hash,
                        "method": _method_facts(method), "metrics": metrics,
                        "metric_params": config.metric_params}
             cid = f"{_slug(ds.label)}__{_slug(method.label)}__method__{_digest(payload)}"
             cells.append(CellSpec("method", ds.label, "-", method.label, cid, payload, None, regs,
-                                  source.label))
+                                  source.label, seed=seed))
     return Plan(cells, list(fits.values()))
+
+
+def replicate_seeds(config: BenchmarkConfig) -> list[int]:
+    """The seeds the matrix is run with: ``seeds`` (an axis: every cell and fit once per
+    seed), else ``[seed]``. The evaluation pairs are drawn with ``seed`` in every replicate,
+    so that replicates differ only in what their seed drives (fits, methods, query points,
+    metrics' sampling)."""
+    return list(dict.fromkeys(config.seeds)) if config.seeds else [config.seed]
 
 
 def plan_cells(config: BenchmarkConfig) -> list[CellSpec]:
@@ -371,4 +406,5 @@ def plan_fits(config: BenchmarkConfig) -> list[FitSpec]:
 
 
 __all__ = ["PROTOCOL_VERSION", "PlanError", "validate_config", "CellSpec", "FitSpec", "Plan",
+           "replicate_seeds", "weights_facts",
            "make_plan", "plan_cells", "plan_fits", "distribution_version", "records_hash"]

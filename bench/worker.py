@@ -13,6 +13,7 @@ for earlier pairs are kept.
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import json
 import logging
@@ -190,7 +191,7 @@ def execute_fit(config_dict: dict, fit: dict, run_dir: str, overwrite: bool = Fa
         dataset_spec = config.dataset(fit["dataset"])
         desc_spec = config.component("descriptors", fit["descriptor"])
         dataset = load_dataset_spec(dataset_spec)
-        descriptor = make_descriptor(desc_spec.name, **desc_spec.params)
+        descriptor = make_descriptor(desc_spec.name, **seeded(desc_spec, fit.get("seed", 0)))
         train = dataset.split(dataset_spec.train_split)
         val = dataset.split(dataset_spec.val_split) if dataset.splits.get(dataset_spec.val_split) else []
         # one template space over all groups (classes), so mixed-class training is well defined
@@ -227,6 +228,16 @@ def execute_fit(config_dict: dict, fit: dict, run_dir: str, overwrite: bool = Fa
     return info
 
 
+def seeded(spec: ComponentSpec, seed: int) -> dict[str, Any]:
+    """``spec.params`` with ``seed`` added when the component takes one and the params do
+    not set it (so a replicate seed reaches the fit)."""
+    params = dict(spec.params)
+    cls = get_descriptor_class(spec.name)
+    if "seed" not in params and "seed" in inspect.signature(cls.__init__).parameters:
+        params["seed"] = int(seed)
+    return params
+
+
 def build_descriptor(config: BenchmarkConfig, dataset_spec: DatasetSpec, desc_spec: ComponentSpec,
                      run_dir: Path, fit: dict | None = None):
     """A ready-to-compute descriptor: built-in/hand-crafted, or a learned one loaded from
@@ -235,6 +246,9 @@ def build_descriptor(config: BenchmarkConfig, dataset_spec: DatasetSpec, desc_sp
     cls = get_descriptor_class(desc_spec.name)
     if not cls.info.learned:
         return cls(**desc_spec.params), None
+    if desc_spec.weights:  # a saved model named by the configuration: loaded, not fitted
+        path = Path(str(desc_spec.weights)).expanduser().resolve()
+        return _load_fitted(cls, desc_spec.params, path), None
     if fit is None:
         raise RuntimeError(f"no fit planned for {desc_spec.label} on {dataset_spec.label}")
     info = execute_fit(config.to_dict(), fit, str(run_dir))
@@ -247,6 +261,8 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
     """Run one cell and write it to ``RUN_DIR/cells/<cell_id>``; never raises."""
     install_registrations(cell.get("registrations"))
     config = config_from_dict(config_dict)
+    pair_seed = config.seed  # the evaluation pairs are the same in every replicate
+    config = dataclasses.replace(config, seed=int(cell.get("seed", config.seed)))
     run_dir = Path(run_dir)
     dataset_spec = config.dataset(cell["dataset"])
     rows: dict[str, list[dict]] = {"scores": [], "curves": [], "pairs": [], "timings": [],
@@ -261,7 +277,7 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
         stage = "dataset"
         dataset = load_dataset_spec(dataset_spec)
         pairs = dataset.pairs(split=dataset_spec.split, mode=dataset_spec.pairs,
-                              n=dataset_spec.n_pairs, seed=config.seed)
+                              n=dataset_spec.n_pairs, seed=pair_seed)
         if not pairs:
             raise ValueError(f"dataset {dataset_spec.label}: no evaluation pairs in split "
                              f"{dataset_spec.split!r}")
@@ -343,5 +359,5 @@ def write_failed_cell(config_dict: dict, cell: dict, run_dir: str, exc: BaseExce
         "stage": "worker", "error_type": type(exc).__name__, "message": message,
         "traceback": "".join(traceback.format_exception(exc))}]}
     logger.error("cell %s failed: %s", cell["cell_id"], message)
-    seed = int(config_dict.get("seed", 0))
+    seed = int(cell.get("seed", config_dict.get("seed", 0)))
     return _write_cell_tables(Path(run_dir), cell, seed, rows, "error", {}, {})

@@ -305,13 +305,15 @@ class Dataset:
         Parameters
         ----------
         split : str
-            Split whose shapes are paired by ``"all"`` and ``"sampled"`` (and by
-            ``"published"`` when the dataset has no published pairs).
-        mode : {"published", "all", "sampled"}
+            Split whose shapes are paired by ``"all"``, ``"sampled"`` and ``"unordered"``
+            (and by ``"published"`` when the dataset has no published pairs).
+        mode : {"published", "all", "sampled", "unordered"}
             ``"published"``: the dataset's :attr:`test_pairs` (whatever ``split`` is),
             or :meth:`all_pairs` of ``split`` when it has none. ``"all"``:
             :meth:`all_pairs` of ``split``. ``"sampled"``: ``n`` of those, drawn with
-            ``seed`` (``n`` required).
+            ``seed`` (``n`` required). ``"unordered"``: each pair of shapes once, ``(a,
+            b)`` with ``a`` before ``b`` in the split (half of ``"all"``; for symmetric
+            measures such as descriptor CMC, where ``b -> a`` repeats ``a -> b``).
         n : int, optional
             Keep at most ``n`` pairs, drawn without replacement with ``seed`` and
             returned in their original order (any mode).
@@ -334,8 +336,12 @@ class Dataset:
             if n is None:
                 raise ValueError("mode='sampled' needs n")
             pairs = self.all_pairs(split)
+        elif mode == "unordered":
+            order = {r.name: i for i, r in enumerate(self.split(split))}
+            pairs = [(a, b) for a, b in self.all_pairs(split) if order[a] < order[b]]
         else:
-            raise ValueError(f"unknown pair mode {mode!r}; use 'published', 'all' or 'sampled'")
+            raise ValueError(f"unknown pair mode {mode!r}; use 'published', 'all', 'sampled' "
+                             "or 'unordered'")
         if n is not None and n < len(pairs):
             rng = np.random.default_rng(seed)
             keep = np.sort(rng.choice(len(pairs), size=n, replace=False))

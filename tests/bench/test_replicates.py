@@ -1,0 +1,90 @@
+"""Configuration keys that change what runs: ``seeds`` (an axis), a descriptor's
+``weights`` (a saved model, loaded instead of fitted) and ``pairs = "unordered"``."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from shapebench.config import config_from_dict
+from shapebench.datasets.synthetic import load_synthetic
+from shapebench.plan import PlanError, make_plan, validate_config
+from shapebench.runner import run_benchmark
+
+TINY = {"name": "synthetic", "options": {"preset": "tiny"}, "n_pairs": 1}
+
+
+def _osd(**extra):
+    return config_from_dict({"datasets": [dict(TINY)], "descriptors": [{"name": "osd", **extra}],
+                             "matchers": [], "metrics": ["cmc"], "max_queries": 100})
+
+
+def test_seeds_are_an_axis_of_cells_and_fits(tmp_path, monkeypatch):
+    monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path / "cache"))
+    config = config_from_dict({**_osd().to_dict(), "seeds": [0, 1]})
+    plan = make_plan(config)
+    assert sorted(c.seed for c in plan.cells) == [0, 1]
+    assert sorted(f.seed for f in plan.fits) == [0, 1]
+    assert len({c.cell_id for c in plan.cells}) == 2 and len({f.fit_id for f in plan.fits}) == 2
+    single = make_plan(_osd())
+    assert [c.seed for c in single.cells] == [0]
+    assert single.cells[0].cell_id in {c.cell_id for c in plan.cells}  # seed 0 is the same cell
+
+    results = run_benchmark(config, tmp_path / "run", progress=False)
+    assert results.errors.empty, results.errors["message"].tolist()
+    assert sorted(results.scores["seed"].unique()) == [0, 1]
+    # the same evaluation pairs in both replicates, different fits (the seed reached OSD)
+    assert (results.pairs.groupby("seed")[["source", "target"]].apply(
+        lambda f: tuple(map(tuple, f.drop_duplicates().values))).nunique() == 1)
+    fits = [json.loads(p.read_text()) for p in (tmp_path / "run" / "models").glob("*/fit.json")]
+    assert len(fits) == 2 and fits[0]["weights_hash"] != fits[1]["weights_hash"]
+    by_seed = results.scores[results.scores.metric == "cmc@1"].set_index("seed")["value"]
+    assert by_seed.index.tolist() == [0, 1]
+
+
+def test_weights_load_a_saved_model_instead_of_fitting(tmp_path, monkeypatch):
+    from shapebench.descriptors.osd import OSD
+
+    monkeypatch.setenv("SHAPEBENCH_CACHE", "off")
+    fitted = run_benchmark(_osd(), tmp_path / "fit", progress=False)
+    assert fitted.errors.empty
+    (fit_json,) = (tmp_path / "fit" / "models").glob("*/fit.json")
+    model = fit_json.parent / json.loads(fit_json.read_text())["model_file"]
+
+    def no_fit(self, *args, **kwargs):
+        raise AssertionError("a descriptor with weights was fitted")
+
+    monkeypatch.setattr(OSD, "fit", no_fit)
+    config = _osd(weights=str(model))
+    plan = make_plan(config)
+    assert plan.fits == [] and plan.cells[0].fit_id is None
+    assert plan.cells[0].provenance["descriptor"]["weights"]["path"] == str(model.resolve())
+    loaded = run_benchmark(config, tmp_path / "loaded", progress=False)
+    assert loaded.errors.empty, loaded.errors["message"].tolist()
+    a = fitted.scores.set_index("metric")["value"].sort_index()
+    b = loaded.scores.set_index("metric")["value"].sort_index()
+    np.testing.assert_allclose(a.values, b.values)
+
+    model.write_bytes(model.read_bytes() + b"x")  # another file: another cell id
+    assert make_plan(config).cells[0].cell_id != plan.cells[0].cell_id
+
+
+def test_bad_weights_stop_the_plan(tmp_path):
+    with pytest.raises(PlanError, match="not found"):
+        validate_config(_osd(weights=str(tmp_path / "nothing.safetensors")))
+    hks = config_from_dict({"datasets": [dict(TINY)],
+                            "descriptors": [{"name": "hks", "weights": str(tmp_path)}]})
+    with pytest.raises(PlanError, match="not learned"):
+        validate_config(hks)
+
+
+def test_unordered_pairs_are_each_pair_once():
+    data = load_synthetic(preset="tiny")
+    ordered = data.pairs(split="test", mode="all")
+    unordered = data.pairs(split="test", mode="unordered")
+    assert len(unordered) * 2 == len(ordered)
+    assert {frozenset(p) for p in unordered} == {frozenset(p) for p in ordered}
+    assert len({frozenset(p) for p in unordered}) == len(unordered)
+    assert len(data.pairs(split="test", mode="unordered", n=2, seed=0)) == 2
