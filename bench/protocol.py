@@ -68,6 +68,7 @@ class CellContext:
     method: Any = None
     cuda: bool = False
     artifacts: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+    match_pairs: list[dict] = field(default_factory=list)  # see ranked_matches
     ranks: list[np.ndarray] = field(default_factory=list)
     roc_distances: list[np.ndarray] = field(default_factory=list)
     roc_labels: list[np.ndarray] = field(default_factory=list)
@@ -299,11 +300,13 @@ def _geodesic_errors(ctx: CellContext, a, b, gt: np.ndarray, gt_sym: np.ndarray 
         rows_sym = geodesic_rows(b.shape, gt_sym[q], method)[0] if gt_sym is not None else None
         norms = normalisers(b.shape, method)
     ctx.solvers.add(solver)
+    means = {}
     with ctx.timings.stage("metrics"):
         for normalization in NORMALIZATIONS:
             res = geodesic_error(predicted, gt_targets, rows, norms[normalization],
                                  normalization=normalization, geodesic_solver=solver)
             ctx.errors.setdefault(normalization, []).append(res.errors)
+            means[normalization] = res.mean_error
             _pair_row(ctx, a, b, f"mean_error/{normalization}", res.mean_error, solver)
             _pair_row(ctx, a, b, f"correct@0.25/{normalization}",
                       float(np.mean(res.errors <= 0.25)), solver)
@@ -312,14 +315,60 @@ def _geodesic_errors(ctx: CellContext, a, b, gt: np.ndarray, gt_sym: np.ndarray 
                                                      norms[normalization], normalization=normalization,
                                                      geodesic_solver=solver)
                 ctx.sym_errors.setdefault(normalization, []).append(sym.errors)
-    if "matches" not in ctx.artifacts:
-        diameter_errors = ctx.errors["geodesic_diameter"][-1]
-        ctx.artifacts["matches"] = {
-            "source_vertices": a.shape.vertices, "source_faces": a.shape.faces,
-            "target_vertices": b.shape.vertices, "target_faces": b.shape.faces,
-            "source_idx": gt[q, 0], "target_idx": predicted, "errors": diameter_errors,
-            "threshold": np.float64(MATCH_DRAW_THRESHOLD),
-            "source_name": np.array(a.name), "target_name": np.array(b.name)}
+    pair = {"source": a.shape, "target": b.shape, "source_name": a.name, "target_name": b.name,
+            "source_idx": gt[q, 0], "target_idx": predicted,
+            "errors": ctx.errors["geodesic_diameter"][-1],
+            "mean_error": float(means["geodesic_diameter"])}
+    ctx.match_pairs.append(pair)
+    ctx.artifacts["matches"] = ranked_matches(ctx.match_pairs)
+
+
+def rank_pairs(mean_errors: list[float]) -> dict[str, int]:
+    """``role -> index``: the best, median and worst pair by mean geodesic error.
+
+    A stable ascending sort (ties keep the pairs' order, NaN last): best is the first,
+    worst the last, median the ``(n - 1) // 2``-th (the lower median for an even n).
+    """
+    values = np.asarray(mean_errors, dtype=np.float64)
+    order = np.argsort(np.where(np.isnan(values), np.inf, values), kind="stable")
+    return {"best": int(order[0]), "median": int(order[(len(order) - 1) // 2]),
+            "worst": int(order[-1])}
+
+
+def ranked_matches(pairs: list[dict]) -> dict[str, np.ndarray]:
+    """The ``matches`` artifact of a cell: the predicted matches of its best, median and
+    worst pair by mean geodesic error (÷ the target's geodesic diameter, as in the
+    ``mean_error/geodesic_diameter`` pair rows), for the report's Fig. 9.
+
+    Each mesh is stored once (``mesh<j>_vertices``/``_faces``, names in ``mesh_names``);
+    pair ``i`` (``roles[i]``: "best", "median", "worst", or several joined by ", " when
+    they are one pair) has ``pair_source[i]``/``pair_target[i]`` (mesh indices),
+    ``pair_mean_error[i]`` and ``pair<i>_source_idx``/``_target_idx``/``_errors``
+    (``target_idx`` -1 where a sparse matcher left a point unmatched).
+    """
+    roles: dict[int, list[str]] = {}
+    for role, index in rank_pairs([p["mean_error"] for p in pairs]).items():
+        roles.setdefault(index, []).append(role)
+    kept = list(roles)  # best, median, worst
+    art: dict[str, np.ndarray] = {"threshold": np.float64(MATCH_DRAW_THRESHOLD)}
+    meshes: dict[str, int] = {}
+    ends = np.zeros((len(kept), 2), dtype=np.int64)
+    for i, index in enumerate(kept):
+        pair = pairs[index]
+        for e, end in enumerate(("source", "target")):
+            name = str(pair[f"{end}_name"])
+            if name not in meshes:
+                j = meshes[name] = len(meshes)
+                art[f"mesh{j}_vertices"] = pair[end].vertices
+                art[f"mesh{j}_faces"] = pair[end].faces
+            ends[i, e] = meshes[name]
+        for key in ("source_idx", "target_idx", "errors"):
+            art[f"pair{i}_{key}"] = np.asarray(pair[key])
+    art["roles"] = np.array([", ".join(roles[index]) for index in kept])
+    art["pair_source"], art["pair_target"] = ends[:, 0], ends[:, 1]
+    art["pair_mean_error"] = np.array([pairs[index]["mean_error"] for index in kept], dtype=np.float64)
+    art["mesh_names"] = np.array(list(meshes))
+    return art
 
 
 # -- aggregation ----------------------------------------------------------------------

@@ -17,6 +17,8 @@ from pathlib import Path
 from typing import Any
 
 import matplotlib
+import matplotlib.axes
+import matplotlib.axis
 import matplotlib.text
 
 matplotlib.use("Agg")
@@ -148,30 +150,49 @@ def plain_text(fig: plt.Figure) -> None:
     A label such as ``$\\notacommand{x}$`` would otherwise crash matplotlib's mathtext
     parser (or render as math). This module sets ``rcParams["text.parse_math"] = False``
     when imported, so every text its figures create is plain; :func:`_save` also applies
-    this to any text that asked for mathtext explicitly.
+    this to any text that asked for mathtext explicitly. The axes of a mesh (axis off)
+    draw no tick labels: their ticks are not visited (visiting them would create them,
+    most of this function's time in a report).
     """
-    for text in fig.findobj(matplotlib.text.Text):
-        text.set_parse_math(False)
+    stack: list[Any] = [fig]
+    while stack:
+        artist = stack.pop()
+        if isinstance(artist, matplotlib.text.Text):
+            artist.set_parse_math(False)
+        if isinstance(artist, matplotlib.axes.Axes) and not artist.axison:
+            stack.extend(c for c in artist.get_children() if not isinstance(c, matplotlib.axis.Axis))
+        else:
+            stack.extend(artist.get_children())
 
 
 def _save(fig: plt.Figure, out_dir: Path, stem: str, svg: bool = True) -> Path:
-    """Write ``stem.png`` (and ``stem.svg``), all text plain; mesh figures skip the SVG:
-    their meshes are rasterized in it anyway, and drawing thousands of faces twice more
-    is most of a report's time."""
+    """Write ``stem.png`` (and ``stem.svg``), all text plain.
+
+    Mesh figures (``svg=False``) skip the SVG (their meshes are rasterized in it anyway,
+    and drawing thousands of faces twice more is most of a report's time) and are
+    written as 256-colour palette PNGs (an adaptive octree palette: indistinguishable
+    from the RGBA image for shaded meshes, a third of its size and faster to encode).
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
     out_dir.mkdir(parents=True, exist_ok=True)
     png = out_dir / f"{stem}.png"
     # bbox_inches="tight" would lay out and draw the figure twice per file: compute the
     # tight box once and give it to both files; mesh figures lay themselves out instead
     with matplotlib.rc_context({"text.parse_math": False}):
         plain_text(fig)
-        bbox = None
         if svg:
-            from matplotlib.backends.backend_agg import FigureCanvasAgg
-
             bbox = fig.get_tightbbox(FigureCanvasAgg(fig).get_renderer()).padded(0.1)
-        fig.savefig(png, dpi=DPI, bbox_inches=bbox)
-        if svg:
+            fig.savefig(png, dpi=DPI, bbox_inches=bbox)
             fig.savefig(out_dir / f"{stem}.svg", dpi=DPI, bbox_inches=bbox)
+        else:
+            from PIL import Image
+
+            fig.set_dpi(DPI)
+            canvas = FigureCanvasAgg(fig)
+            canvas.draw()
+            image = Image.fromarray(np.asarray(canvas.buffer_rgba())).convert("RGB")
+            image.quantize(256, method=Image.Quantize.FASTOCTREE).save(png, dpi=(DPI, DPI))
     plt.close(fig)
     return png
 
@@ -281,7 +302,9 @@ def curve_figure(curves: pd.DataFrame, curve: str, out_dir: Path, palette: Palet
             ax.set_ylabel("% correct correspondences")
             ax.set_xlim(0, float(sub["x"].max()))
     _shared_legend(fig, axes[0])
-    fig.tight_layout()
+    # no tight_layout (a layout pass over every text): the saved area is the figure's
+    # tight box anyway (see _save), and this spacing keeps panels' labels apart
+    fig.subplots_adjust(wspace=0.32)
     stem = curve if curve in ("cmc", "roc") else f"{curve}_{normalization}"
     return _save(fig, out_dir, stem)
 
@@ -405,61 +428,127 @@ def similarity_figure(artifacts: Sequence[tuple[str, Mapping[str, np.ndarray]]],
 
 
 # -- matches (Fig. 9) -------------------------------------------------------------------------
-def matches_figure(art: Mapping[str, np.ndarray], title: str, out_dir: Path, stem: str,
-                   threshold: float = 0.15, dataset: str | None = None) -> Path:
-    """Correspondences drawn between two shapes (the paper's Fig. 9).
+def match_pairs(art: Mapping[str, np.ndarray]) -> list[dict[str, Any]]:
+    """The pairs of a cell's ``matches`` artifact, best first.
 
-    Source (left) and target (right) are drawn side by side in the same canonical view
-    (the source's, :func:`~shapebench.reports.meshplot.choose_view`). A line joins each
-    query point to its predicted match: green when the geodesic error (÷ the target's
-    geodesic diameter) is below ``threshold``, red otherwise. Endpoints seen in this
-    view are filled dots and their lines solid; an endpoint hidden behind the surface is
-    a hollow circle and its line thin and dashed.
+    A run stores its cells' best, median and worst pair by mean geodesic error (see
+    ``shapebench.protocol.ranked_matches``); a run of an older shapebench stored one
+    pair (keys ``source_vertices``, ...), returned alone with role ``""``. Each item has
+    ``role``, ``mean_error`` (÷ geodesic diameter), ``source_name``, ``target_name``,
+    ``source_vertices``/``_faces``, ``target_vertices``/``_faces``, ``source_idx``,
+    ``target_idx`` and ``errors``.
     """
-    src_v, tgt_v = art["source_vertices"], art["target_vertices"]
+    if "roles" not in art:
+        item = dict(art)
+        errors = np.asarray(art["errors"], dtype=np.float64)
+        item.setdefault("role", "")
+        item.setdefault("mean_error", float(np.mean(errors[np.isfinite(errors)]))
+                        if np.isfinite(errors).any() else float("nan"))
+        return [item]
+    names = [str(n) for n in art["mesh_names"]]
+    out = []
+    for i, role in enumerate(art["roles"]):
+        s, t = int(art["pair_source"][i]), int(art["pair_target"][i])
+        out.append({"role": str(role), "mean_error": float(art["pair_mean_error"][i]),
+                    "source_name": names[s], "target_name": names[t],
+                    "source_vertices": art[f"mesh{s}_vertices"], "source_faces": art[f"mesh{s}_faces"],
+                    "target_vertices": art[f"mesh{t}_vertices"], "target_faces": art[f"mesh{t}_faces"],
+                    "source_idx": art[f"pair{i}_source_idx"], "target_idx": art[f"pair{i}_target_idx"],
+                    "errors": art[f"pair{i}_errors"]})
+    return out
+
+
+def _pair_layout(item: Mapping[str, Any], dataset: str | None) -> dict[str, Any]:
+    """The canonical view of a pair (the source's) and where the target goes beside it."""
+    src_v, tgt_v = item["source_vertices"], item["target_vertices"]
     up, azimuth = choose_view(src_v, dataset)
-    ps = project(src_v, azimuth, 0.0, up)
-    pt = project(tgt_v, azimuth, 0.0, up)
+    ps, pt = project(src_v, azimuth, 0.0, up), project(tgt_v, azimuth, 0.0, up)
     width = max(float(np.ptp(ps[:, 0])), float(np.ptp(pt[:, 0])))
     height = max(float(np.ptp(ps[:, 1])), float(np.ptp(pt[:, 1])))
     gap = 0.35 * width
-    offset = float(ps[:, 0].max() - pt[:, 0].min()) + gap
-    fig_w = float(np.clip(4.2 * (2 * width + gap) / max(height, 1e-12), 4.0, 12.0))
-    fig, ax = plt.subplots(figsize=(fig_w, 4.6))
-    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.01, top=0.86)
-    src = draw_mesh(ax, src_v, art["source_faces"], up=up, azimuth=azimuth, autoscale=False)
-    tgt = draw_mesh(ax, tgt_v, art["target_faces"], up=up, azimuth=azimuth, autoscale=False,
-                    base_color=(0.72, 0.76, 0.86), offset=(offset, 0.0))
-    source_idx = np.asarray(art["source_idx"], dtype=np.int64)
-    target_idx = np.asarray(art["target_idx"], dtype=np.int64)
-    errors = np.asarray(art["errors"], dtype=np.float64)
+    return {"up": up, "azimuth": azimuth, "width": width, "height": height, "gap": gap,
+            "offset": float(ps[:, 0].max() - pt[:, 0].min()) + gap}
+
+
+def _draw_pair(ax: plt.Axes, item: Mapping[str, Any], layout: Mapping[str, Any], threshold: float
+               ) -> int:
+    """Source and target of one pair side by side on ``ax``, a line per match (see
+    :func:`matches_figure`); returns the number of good matches."""
+    from matplotlib.collections import LineCollection
+
+    up, azimuth = layout["up"], layout["azimuth"]
+    src_v, tgt_v = item["source_vertices"], item["target_vertices"]
+    src = draw_mesh(ax, src_v, item["source_faces"], up=up, azimuth=azimuth, autoscale=False)
+    tgt = draw_mesh(ax, tgt_v, item["target_faces"], up=up, azimuth=azimuth, autoscale=False,
+                    base_color=(0.72, 0.76, 0.86), offset=(layout["offset"], 0.0))
+    source_idx = np.asarray(item["source_idx"], dtype=np.int64)
+    target_idx = np.asarray(item["target_idx"], dtype=np.int64)
+    errors = np.asarray(item["errors"], dtype=np.float64)
     valid = target_idx >= 0
     good = valid & (errors < threshold)
-    seen = visible_vertices(src_v, art["source_faces"], source_idx, azimuth=azimuth, up=up)
+    seen = visible_vertices(src_v, item["source_faces"], source_idx, azimuth=azimuth, up=up)
     seen_t = np.zeros_like(seen)
-    seen_t[valid] = visible_vertices(tgt_v, art["target_faces"], target_idx[valid], azimuth=azimuth,
+    seen_t[valid] = visible_vertices(tgt_v, item["target_faces"], target_idx[valid], azimuth=azimuth,
                                      up=up)
-    for i in np.flatnonzero(valid):
-        a, b = src[source_idx[i]], tgt[target_idx[i]]
-        front = seen[i] and seen_t[i]
-        ax.plot([a[0], b[0]], [a[1], b[1]], color="tab:green" if good[i] else "tab:red",
-                linewidth=0.9 if front else 0.5, alpha=0.85 if front else 0.45,
-                linestyle="-" if front else (0, (3, 2)), zorder=3)
+    colours = np.where(good[:, None], matplotlib.colors.to_rgba_array("tab:green"),
+                       matplotlib.colors.to_rgba_array("tab:red"))
+    segments = np.stack([src[source_idx], tgt[np.where(valid, target_idx, 0)]], axis=1)
+    front = seen & seen_t
+    # one collection for the lines between visible endpoints, one (thin, dashed) for the rest
+    for keep, width, alpha, style in ((valid & front, 0.9, 0.85, "solid"),
+                                      (valid & ~front, 0.5, 0.45, (0, (3, 2)))):
+        if keep.any():
+            lines = LineCollection(segments[keep], colors=colours[keep], linewidths=width,
+                                   alpha=alpha, linestyles=style, zorder=3)
+            lines.set_gid("matches-front" if style == "solid" else "matches-hidden")
+            ax.add_collection(lines)
     ends = [(src[source_idx], seen), (tgt[target_idx[valid]], seen_t[valid])]
     for points, visible in ends:
         ax.plot(*points[visible].T, linestyle="none", marker="o", markersize=2.5, color="k", zorder=4)
         ax.plot(*points[~visible].T, linestyle="none", marker="o", markersize=3.5,
                 markerfacecolor="none", markeredgecolor="0.25", markeredgewidth=0.6, zorder=4)
     pts = np.vstack([src, tgt])
-    pad = 0.04 * max(width, height)
+    pad = 0.04 * max(layout["width"], layout["height"])
     ax.set_xlim(pts[:, 0].min() - pad, pts[:, 0].max() + pad)
     ax.set_ylim(pts[:, 1].min() - pad, pts[:, 1].max() + pad)
-    names = ""
-    if "source_name" in art and "target_name" in art:
-        names = f"{art['source_name']} → {art['target_name']}\n"
-    ax.set_title(f"{title}\n{names}{int(good.sum())} of {len(errors)} correspondences good "
-                 f"(geodesic error < {threshold:g}, green); hollow: endpoint hidden in this view",
-                 fontsize=9)
+    return int(good.sum())
+
+
+def matches_figure(art: Mapping[str, np.ndarray], title: str, out_dir: Path, stem: str,
+                   threshold: float = 0.15, dataset: str | None = None,
+                   pair_labels: Sequence[str] | None = None) -> Path:
+    """Correspondences drawn between two shapes (the paper's Fig. 9), one row per pair.
+
+    The pairs are those of the cell's artifact (:func:`match_pairs`: its best, median
+    and worst pair by mean geodesic error), each row titled with its role, the pair and
+    its mean error (``pair_labels`` replaces the role and pair text). In a row, source
+    (left) and target (right) are drawn side by side in the same canonical view (the
+    source's, :func:`~shapebench.reports.meshplot.choose_view`). A line joins each
+    query point to its predicted match: green when the geodesic error (÷ the target's
+    geodesic diameter) is below ``threshold``, red otherwise. Endpoints seen in this
+    view are filled dots and their lines solid; an endpoint hidden behind the surface is
+    a hollow circle and its line thin and dashed.
+    """
+    items = match_pairs(art)
+    layouts = [_pair_layout(item, dataset) for item in items]
+    ratio = max((2 * lay["width"] + lay["gap"]) / max(lay["height"], 1e-12) for lay in layouts)
+    row_h = 2.7 if len(items) > 1 else 4.2
+    fig_w = float(np.clip(row_h * ratio, 4.0, 9.0 if len(items) > 1 else 12.0))
+    head = 0.75
+    fig_h = row_h * len(items) + head
+    fig, axes = plt.subplots(len(items), 1, figsize=(fig_w, fig_h), squeeze=False)
+    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.01, top=1 - head / fig_h,
+                        hspace=0.45 / row_h)
+    for i, (ax, item, layout) in enumerate(zip(axes[:, 0], items, layouts, strict=True)):
+        good = _draw_pair(ax, item, layout, threshold)
+        names = (pair_labels[i] if pair_labels is not None else
+                 (f"{item['role']}: " if item["role"] else "")
+                 + (f"{item['source_name']} → {item['target_name']}" if "source_name" in item else ""))
+        error = item["mean_error"]
+        ax.set_title(f"{names}{', ' if names else ''}mean error {error:.3f}; {good} of "
+                     f"{len(item['errors'])} good", fontsize=8.5, y=1.0)  # y: no tick-based placement
+    fig.suptitle(f"{title}\ngreen: geodesic error < {threshold:g}; hollow: endpoint hidden in "
+                 "this view", fontsize=9, y=1 - 0.08 / fig_h, va="top")
     return _save(fig, out_dir, stem, svg=False)
 
 
@@ -657,24 +746,27 @@ def timings_figure(timings: pd.DataFrame, out_dir: Path, palette: Palette | None
     gpu = any(str(d).startswith("cuda") for d in table["device"])
     fig, ax = plt.subplots(figsize=(8.5, 1.4 + 0.26 * len(labels) * (2 if gpu else 1)))
     height = 0.4 if gpu else 0.75
-    for y, label in enumerate(labels):
-        sub = table[table["label"] == label]
-        for d, (devices, hatch) in enumerate(((("cpu-wall",), None), (None, "///"))):
-            rows = (sub[sub["device"].isin(devices)] if devices else
-                    sub[sub["device"].astype(str).str.startswith("cuda")])
-            if not len(rows):
-                continue
-            yy = y + (0.22 - 0.44 * d if gpu else 0.0)
-            left = 0.0
-            for stage in stages:
-                sec = float(rows.loc[rows["stage"] == stage, "seconds"].sum())
-                if sec > 0:
-                    ax.barh(yy, sec, left=left, height=height, color=stage_colours[stage], hatch=hatch,
-                            edgecolor="white", linewidth=0.4)
-                    left += sec
-            total = rows.loc[rows["stage"] == "cell_total", "seconds"].sum()
-            if total > 0:
-                ax.plot([total, total], [yy - height / 2, yy + height / 2], color="black", linewidth=1.4)
+    cuda = table["device"].astype(str).str.startswith("cuda")
+    for d, (rows, hatch) in enumerate(((table[table["device"] == "cpu-wall"], None),
+                                       (table[cuda], "///"))):
+        if not len(rows):
+            continue
+        # seconds (label x stage), one stacked bar per label: one barh call per stage
+        wide = rows.pivot_table(index="label", columns="stage", values="seconds", aggfunc="sum"
+                                ).reindex(labels).fillna(0.0)
+        y = np.arange(len(labels)) + (0.22 - 0.44 * d if gpu else 0.0)
+        left = np.zeros(len(labels))
+        for stage in stages:
+            sec = wide[stage].to_numpy(float) if stage in wide else np.zeros(len(labels))
+            if (sec > 0).any():
+                ax.barh(y[sec > 0], sec[sec > 0], left=left[sec > 0], height=height,
+                        color=stage_colours[stage], hatch=hatch, edgecolor="white", linewidth=0.4)
+                left += np.where(sec > 0, sec, 0.0)
+        if "cell_total" in wide:
+            total = wide["cell_total"].to_numpy(float)
+            keep = total > 0
+            ax.vlines(total[keep], y[keep] - height / 2, y[keep] + height / 2, color="black",
+                      linewidth=1.4)
     ax.set_yticks(np.arange(len(labels)), labels, fontsize=7)
     if palette is not None:
         for tick, label in zip(ax.get_yticklabels(), labels, strict=True):
@@ -715,6 +807,6 @@ def load_fits(run_dir: Path) -> list[tuple[str, dict]]:
     return out
 
 
-__all__ = ["Palette", "similarity_scale", "convergence_figure", "curve_figure",
+__all__ = ["Palette", "match_pairs", "similarity_scale", "convergence_figure", "curve_figure",
            "history_curves", "is_baseline", "load_fits", "matches_figure", "series_name",
            "similarity_figure", "similarity_targets", "timing_table", "timings_figure"]

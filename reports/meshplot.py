@@ -1,9 +1,10 @@
 """Headless mesh rendering in plain matplotlib (Agg): fast enough for 5K-100K faces.
 
-Instead of ``mplot3d`` (slow, and it sorts faces badly), a mesh is drawn as a 2D
-``PolyCollection``: vertices are rotated to a view, projected orthographically, faces
-sorted back to front (painter's algorithm) and shaded with a headlight (Lambert term
-on the face normal), then coloured by a per-vertex scalar. The collection is
+Instead of ``mplot3d`` (slow, and it sorts faces badly), a mesh is drawn as 2D
+triangles (a ``TriMesh``, one renderer call for all faces): vertices are rotated to a
+view, projected orthographically, faces sorted back to front (painter's algorithm) and
+shaded with a headlight (Lambert term on the face normal), then coloured by a
+per-vertex scalar. The collection is
 rasterized inside vector outputs (SVG), so a figure of several 5K-vertex meshes stays
 small while its text and lines stay vector.
 
@@ -19,8 +20,9 @@ from __future__ import annotations
 
 import numpy as np
 from matplotlib.axes import Axes
-from matplotlib.collections import PolyCollection
+from matplotlib.collections import TriMesh
 from matplotlib.colors import Colormap, Normalize
+from matplotlib.tri import Triangulation
 
 # Up axis by (a substring of) the dataset's name.
 UP_AXIS = {"tosca": "z", "faust": "y", "scape": "y", "synthetic": "y"}
@@ -90,24 +92,31 @@ def visible_vertices(vertices: np.ndarray, faces: np.ndarray, index: np.ndarray,
     p = project(vertices, azimuth, elevation, up)
     tri = p[np.asarray(faces, dtype=np.int64)]
     eps = tolerance * float(np.linalg.norm(np.ptp(p, axis=0)))
-    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
     lo, hi = tri[:, :, :2].min(axis=1), tri[:, :, :2].max(axis=1)
+    index = np.asarray(index, dtype=np.int64)
     out = np.ones(len(index), dtype=bool)
-    for n, i in enumerate(np.asarray(index, dtype=np.int64)):
-        x, y, z = p[i]
-        cand = np.flatnonzero((lo[:, 0] <= x) & (x <= hi[:, 0]) & (lo[:, 1] <= y) & (y <= hi[:, 1]))
-        if not len(cand):
+    # all (point, face) pairs whose bounding box covers the point, a block of points at
+    # a time (at most ~4M pairs tested at once)
+    block = max(1, 4_000_000 // max(len(tri), 1))
+    for start in range(0, len(index), block):
+        pts = p[index[start:start + block]]
+        x, y = pts[:, 0:1], pts[:, 1:2]
+        n, f = np.nonzero((lo[:, 0] <= x) & (x <= hi[:, 0]) & (lo[:, 1] <= y) & (y <= hi[:, 1]))
+        if not len(n):
             continue
-        pa, pb, pc = a[cand], b[cand], c[cand]
+        pa, pb, pc = tri[f, 0], tri[f, 1], tri[f, 2]
+        xs, ys, zs = pts[n, 0], pts[n, 1], pts[n, 2]
         det = (pb[:, 1] - pc[:, 1]) * (pa[:, 0] - pc[:, 0]) + (pc[:, 0] - pb[:, 0]) * (pa[:, 1] - pc[:, 1])
         ok = np.abs(det) > 1e-18
         det = np.where(ok, det, 1.0)
-        l1 = ((pb[:, 1] - pc[:, 1]) * (x - pc[:, 0]) + (pc[:, 0] - pb[:, 0]) * (y - pc[:, 1])) / det
-        l2 = ((pc[:, 1] - pa[:, 1]) * (x - pc[:, 0]) + (pa[:, 0] - pc[:, 0]) * (y - pc[:, 1])) / det
+        l1 = ((pb[:, 1] - pc[:, 1]) * (xs - pc[:, 0]) + (pc[:, 0] - pb[:, 0]) * (ys - pc[:, 1])) / det
+        l2 = ((pc[:, 1] - pa[:, 1]) * (xs - pc[:, 0]) + (pa[:, 0] - pc[:, 0]) * (ys - pc[:, 1])) / det
         l3 = 1.0 - l1 - l2
         inside = ok & (l1 >= -1e-9) & (l2 >= -1e-9) & (l3 >= -1e-9)
         depth = l1 * pa[:, 2] + l2 * pb[:, 2] + l3 * pc[:, 2]
-        out[n] = not bool(np.any(inside & (depth > z + eps)))
+        hidden = np.zeros(len(pts), dtype=bool)
+        hidden[n[inside & (depth > zs + eps)]] = True
+        out[start:start + block] = ~hidden
     return out
 
 
@@ -133,7 +142,8 @@ def draw_mesh(ax: Axes, vertices: np.ndarray, faces: np.ndarray, values: np.ndar
     offset : (float, float)
         Shift of the drawing in view coordinates (to place shapes side by side).
     autoscale : bool
-        Fit the axes limits to this mesh (off when drawing several meshes on one axes).
+        Fit the axes limits to this mesh (off when drawing several meshes on one axes:
+        the caller sets the limits, the collection does not update the data limits).
     """
     import matplotlib
 
@@ -162,10 +172,16 @@ def draw_mesh(ax: Axes, vertices: np.ndarray, faces: np.ndarray, values: np.ndar
         rgb = np.tile(np.asarray(base_color, dtype=np.float64), (len(f), 1))
     rgb = np.clip(rgb * shade[:, None], 0, 1)
     order = np.argsort(tri[:, :, 2].mean(axis=1))  # far to near
-    polys = PolyCollection(tri[order][:, :, :2], facecolors=rgb[order], edgecolors=rgb[order],
-                           linewidths=0.15, antialiased=False)
-    polys.set_rasterized(True)
-    ax.add_collection(polys)
+    # flat-shaded triangles in one call of the renderer (Agg's draw_gouraud_triangles,
+    # with the three corners of a face in its colour): a few times faster than a
+    # PolyCollection's path per face, and no seams between faces
+    corners = tri[order][:, :, :2].reshape(-1, 2)
+    triangulation = Triangulation(corners[:, 0], corners[:, 1],
+                                  np.arange(len(corners), dtype=np.int64).reshape(-1, 3))
+    colours = np.repeat(np.column_stack([rgb[order], np.ones(len(f))]), 3, axis=0)
+    mesh = TriMesh(triangulation, facecolors=colours, linewidths=0.0)
+    mesh.set_rasterized(True)
+    ax.add_collection(mesh, autolim=False)  # limits are set below, or by the caller
     ax.set_aspect("equal")
     ax.set_axis_off()
     if not autoscale:

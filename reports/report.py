@@ -466,19 +466,21 @@ def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9.-]+", "_", text).strip("_") or "x"
 
 
-def pair_rank(pairs: pd.DataFrame, cell_id: str, art: Mapping[str, Any]) -> str:
-    """Where the pair stored in a matches artifact ranks among its cell's pairs, by mean
-    geodesic error (÷ geodesic diameter): "best", "median", "worst" or "rank r of n"."""
-    source, target = str(art.get("source_name", "")), str(art.get("target_name", ""))
+def pair_rank(pairs: pd.DataFrame, cell_id: str, source: str, target: str) -> tuple[int, int] | None:
+    """``(rank, n)`` of a pair among its cell's pairs in ``pairs.parquet`` by mean geodesic
+    error (÷ geodesic diameter), 1 the lowest error; ``None`` when the pair has no row."""
     cell = pairs[(pairs["cell_id"] == cell_id) & (pairs["metric"] == "mean_error/geodesic_diameter")]
-    cell = cell.sort_values("value", kind="stable").reset_index(drop=True)
-    hit = cell.index[(cell["source"] == source) & (cell["target"] == target)]
-    if not len(hit):
-        return "the stored pair"
-    r, n = int(hit[0]) + 1, len(cell)
-    word = ("best" if r == 1 else "worst" if r == n else "median" if r == (n + 1) // 2 else "")
-    label = f"rank {r} of {n} by mean error"
-    return f"the stored pair ({word}, {label})" if word else f"the stored pair ({label})"
+    cell = cell.sort_values("value", kind="stable", na_position="last").reset_index(drop=True)
+    hit = cell.index[(cell["source"] == str(source)) & (cell["target"] == str(target))]
+    return (int(hit[0]) + 1, len(cell)) if len(hit) else None
+
+
+def pair_label(item: Mapping[str, Any], rank: tuple[int, int] | None) -> str:
+    """Row title of a drawn pair: ``"worst pair (rank 3 of 3): a → b"``."""
+    role = f"{item['role']} pair" if item.get("role") else "the stored pair"
+    where = f" (rank {rank[0]} of {rank[1]} by mean error)" if rank else ""
+    names = f": {item['source_name']} → {item['target_name']}" if "source_name" in item else ""
+    return f"{role}{where}{names}"
 
 
 def _side_by_side(vertices: Sequence[np.ndarray], hint: str) -> tuple[str, float, list[np.ndarray]]:
@@ -544,10 +546,13 @@ def _artifact_figures(inputs: ReportInputs, fig_dir: Path, palette: Any,
     """Similarity-map and matches figures per dataset, from the cells' npz artifacts.
 
     Matches are drawn for every matcher and method cell (up to ``max_matches`` per run
-    and dataset); the caption says where the stored pair ranks among the cell's pairs.
+    and dataset), a row for each of the cell's best, median and worst pair by mean
+    geodesic error, labelled with its rank in ``pairs.parquet``; the 3D view gets the
+    median pair.
     """
     from shapebench.reports.figures import (
         SIMILARITY_PERCENTILE,
+        match_pairs,
         matches_figure,
         series_name,
         similarity_figure,
@@ -597,19 +602,29 @@ def _artifact_figures(inputs: ReportInputs, fig_dir: Path, palette: Any,
                 name = series_name(row)
                 plain = name.split(": ", 1)[-1] if inputs.several else name
                 threshold = float(art["threshold"]) if "threshold" in art else 0.15
+                items = match_pairs(art)
+                ranks = [pair_rank(run_pairs, row["cell_id"], str(item.get("source_name", "")),
+                                   str(item.get("target_name", ""))) for item in items]
                 path = matches_figure(art, f"{name} on {dataset}", fig_dir / "matches",
                                       f"{prefix}matches_{_slug(dataset)}_{_slug(plain)}",
-                                      threshold=threshold, dataset=view)
+                                      threshold=threshold, dataset=view,
+                                      pair_labels=[pair_label(i, r) for i, r in zip(items, ranks,
+                                                                                    strict=True)])
                 if path is None:
                     continue
-                rank = pair_rank(run_pairs, row["cell_id"], art)
+                shown = next((i for i in items if "median" in i["role"]), items[0])
                 if viewer is not None:
-                    _matches_scene(viewer, dataset, f"{name}, {rank}", art, threshold, view)
+                    _matches_scene(viewer, dataset, f"{name}, {pair_label(shown, None)}", shown,
+                                   threshold, view)
+                roles = ", ".join(i["role"] for i in items if i["role"]) or "one stored pair"
+                n = ranks[0][1] if ranks[0] else len(items)
                 out.setdefault(dataset, []).append(Figure(path, (
-                    f"Matches of {name} on {dataset}, {rank}: source and target in the same "
-                    f"view; green when the geodesic error is below {threshold:g} of the target's "
-                    "geodesic diameter, red otherwise; hollow circles and dashed lines: endpoints "
-                    "hidden in this view. The paper's Fig. 9.")))
+                    f"Matches of {name} on {dataset}, one row per pair ({roles} of the cell's {n} "
+                    "pair(s) by mean geodesic error ÷ the target's geodesic diameter, as in the "
+                    "per-pair table): source and target in the same view; green when the geodesic "
+                    f"error is below {threshold:g} of the target's geodesic diameter, red "
+                    "otherwise; hollow circles and dashed lines: endpoints hidden in this view. "
+                    "The paper's Fig. 9.")))
     return out
 
 
@@ -933,7 +948,7 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
             doc.html.append(viewer_block(_slug(dataset), (
                 f"Interactive 3D view of {dataset} (this HTML file only): the similarity maps "
                 "(reference and first other shape, same colour scale as above, the point in "
-                "yellow) and the matches (green: good, red: not). Meshes above "
+                "yellow) and the matches of each series's median pair (green: good, red: not). Meshes above "
                 f"{viewer.max_faces} faces are decimated for the page.")))
             doc.md.append("\n_An interactive 3D view of these figures is in report.html._\n\n")
     doc.heading(3, "Training convergence", "training")

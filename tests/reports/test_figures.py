@@ -278,8 +278,15 @@ def test_matches_use_one_view_and_draw_hidden_endpoints_hollow(tmp_path, monkeyp
     filled = [ln for ln in ax.lines if ln.get_marker() == "o" and ln.get_markerfacecolor() != "none"]
     assert sum(len(ln.get_xdata()) for ln in hollow) == hidden
     assert sum(len(ln.get_xdata()) for ln in filled) == 2 * len(idx) - hidden
-    dashed = [ln for ln in ax.lines if ln.get_marker() in ("None", "", None) and ln.get_linestyle() != "-"]
-    assert 0 < len(dashed) < len(idx)
+    # one line per match: solid between endpoints both in view, thin and dashed otherwise
+    front = (visible_vertices(v, f, idx, azimuth=azimuth, up=up)
+             & visible_vertices(tgt, f, idx, azimuth=azimuth, up=up))
+    lines = {c.get_gid(): c for c in ax.collections if c.get_gid() in ("matches-front", "matches-hidden")}
+    assert len(lines["matches-front"].get_segments()) == int(front.sum())
+    assert len(lines["matches-hidden"].get_segments()) == int((~front).sum()) > 0
+    assert lines["matches-front"].get_linestyle()[0][1] is None  # solid
+    assert lines["matches-hidden"].get_linestyle()[0][1] is not None  # dashed
+    assert lines["matches-hidden"].get_linewidth()[0] < lines["matches-front"].get_linewidth()[0]
 
 
 def test_timings_count_a_fit_once_and_shared_work_once_per_shape():
