@@ -470,17 +470,19 @@ def _pair_layout(item: Mapping[str, Any], dataset: str | None) -> dict[str, Any]
             "offset": float(ps[:, 0].max() - pt[:, 0].min()) + gap}
 
 
-def _draw_pair(ax: plt.Axes, item: Mapping[str, Any], layout: Mapping[str, Any], threshold: float
-               ) -> int:
-    """Source and target of one pair side by side on ``ax``, a line per match (see
-    :func:`matches_figure`); returns the number of good matches."""
+def _draw_pair(ax: plt.Axes, item: Mapping[str, Any], layout: Mapping[str, Any], threshold: float,
+               y: float = 0.0) -> tuple[int, np.ndarray]:
+    """Source and target of one pair side by side on ``ax`` (shifted by ``y``), a line
+    per match (see :func:`matches_figure`); returns the number of good matches and the
+    drawing's box ``[[xmin, ymin], [xmax, ymax]]``."""
     from matplotlib.collections import LineCollection
 
     up, azimuth = layout["up"], layout["azimuth"]
     src_v, tgt_v = item["source_vertices"], item["target_vertices"]
-    src = draw_mesh(ax, src_v, item["source_faces"], up=up, azimuth=azimuth, autoscale=False)
+    src = draw_mesh(ax, src_v, item["source_faces"], up=up, azimuth=azimuth, autoscale=False,
+                    offset=(0.0, y))
     tgt = draw_mesh(ax, tgt_v, item["target_faces"], up=up, azimuth=azimuth, autoscale=False,
-                    base_color=(0.72, 0.76, 0.86), offset=(layout["offset"], 0.0))
+                    base_color=(0.72, 0.76, 0.86), offset=(layout["offset"], y))
     source_idx = np.asarray(item["source_idx"], dtype=np.int64)
     target_idx = np.asarray(item["target_idx"], dtype=np.int64)
     errors = np.asarray(item["errors"], dtype=np.float64)
@@ -508,10 +510,7 @@ def _draw_pair(ax: plt.Axes, item: Mapping[str, Any], layout: Mapping[str, Any],
         ax.plot(*points[~visible].T, linestyle="none", marker="o", markersize=3.5,
                 markerfacecolor="none", markeredgecolor="0.25", markeredgewidth=0.6, zorder=4)
     pts = np.vstack([src, tgt])
-    pad = 0.04 * max(layout["width"], layout["height"])
-    ax.set_xlim(pts[:, 0].min() - pad, pts[:, 0].max() + pad)
-    ax.set_ylim(pts[:, 1].min() - pad, pts[:, 1].max() + pad)
-    return int(good.sum())
+    return int(good.sum()), np.array([pts.min(axis=0), pts.max(axis=0)])
 
 
 def matches_figure(art: Mapping[str, np.ndarray], title: str, out_dir: Path, stem: str,
@@ -531,24 +530,37 @@ def matches_figure(art: Mapping[str, np.ndarray], title: str, out_dir: Path, ste
     """
     items = match_pairs(art)
     layouts = [_pair_layout(item, dataset) for item in items]
-    ratio = max((2 * lay["width"] + lay["gap"]) / max(lay["height"], 1e-12) for lay in layouts)
-    row_h = 2.7 if len(items) > 1 else 4.2
-    fig_w = float(np.clip(row_h * ratio, 4.0, 9.0 if len(items) > 1 else 12.0))
-    head = 0.75
-    fig_h = row_h * len(items) + head
-    fig, axes = plt.subplots(len(items), 1, figsize=(fig_w, fig_h), squeeze=False)
-    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.01, top=1 - head / fig_h,
-                        hspace=0.45 / row_h)
-    for i, (ax, item, layout) in enumerate(zip(axes[:, 0], items, layouts, strict=True)):
-        good = _draw_pair(ax, item, layout, threshold)
+    # all rows on one axes (an axes per row costs more than its meshes), each row's
+    # title in a band above it, in data units of the tallest pair
+    pitch = max(lay["height"] for lay in layouts)
+    band = 0.16 * pitch
+    fig, ax = plt.subplots()
+    boxes = []
+    for i, (item, layout) in enumerate(zip(items, layouts, strict=True)):
+        good, box = _draw_pair(ax, item, layout, threshold, y=-i * (pitch + band))
+        boxes.append((item, good, box))
+    lo = np.min([b[0] for *_, b in boxes], axis=0)
+    hi = np.max([b[1] for *_, b in boxes], axis=0)
+    pad = 0.04 * float(max(hi - lo))
+    top = boxes[0][2][1, 1] + band
+    ax.set_xlim(lo[0] - pad, hi[0] + pad)
+    ax.set_ylim(lo[1] - pad, top)
+    for i, (item, good, box) in enumerate(boxes):
         names = (pair_labels[i] if pair_labels is not None else
                  (f"{item['role']}: " if item["role"] else "")
                  + (f"{item['source_name']} → {item['target_name']}" if "source_name" in item else ""))
-        error = item["mean_error"]
-        ax.set_title(f"{names}{', ' if names else ''}mean error {error:.3f}; {good} of "
-                     f"{len(item['errors'])} good", fontsize=8.5, y=1.0)  # y: no tick-based placement
+        ax.text((lo[0] + hi[0]) / 2, box[1, 1] + 0.3 * band,
+                f"{names}{', ' if names else ''}mean error {item['mean_error']:.3f}; {good} of "
+                f"{len(item['errors'])} good", ha="center", va="bottom", fontsize=8.5,
+                gid=f"pair-title-{i}")
+    data_w, data_h = float(hi[0] - lo[0] + 2 * pad), float(top - lo[1] + pad)
+    head = 0.55  # inches for the figure's title
+    fig_w = float(np.clip(2.9 * data_w / max(pitch + band, 1e-12), 4.0, 9.0 if len(items) > 1 else 12.0))
+    fig_h = fig_w * data_h / data_w + head
+    fig.set_size_inches(fig_w, fig_h)
+    fig.subplots_adjust(left=0.0, right=1.0, bottom=0.0, top=1 - head / fig_h)
     fig.suptitle(f"{title}\ngreen: geodesic error < {threshold:g}; hollow: endpoint hidden in "
-                 "this view", fontsize=9, y=1 - 0.08 / fig_h, va="top")
+                 "this view", fontsize=9, y=1 - 0.05 / fig_h, va="top")
     return _save(fig, out_dir, stem, svg=False)
 
 
