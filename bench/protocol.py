@@ -12,6 +12,8 @@ For a pair ``(A, B)`` with ground truth (template points present in both):
   maps A to B and is scored at up to ``max_queries`` farthest-point-sampled ground-truth
   points; a sparse matcher scores only the points it matched (``spectral``: 100 of them,
   the paper's protocol), and the pair row ``coverage`` says what fraction that was.
+  The matches of the cell's best, median and worst pair by mean geodesic error are kept
+  for the report's Fig. 9 (:func:`ranked_matches`).
   Geodesic errors to the ground truth on B, normalised by
   ``sqrt(area(B))`` and by B's geodesic diameter, give the correspondence curves
   ``t in [0, 0.3]``; where the dataset has a symmetric map, the symmetry-aware variant

@@ -321,3 +321,44 @@ def test_the_two_error_curve_panels_have_distinct_titles(tmp_path, monkeypatch):
         curve_figure(curves, "geodesic_error", tmp_path, palette, normalization=norm)
     titles = [fig.axes[0].get_title() for fig in kept]
     assert len(set(titles)) == 2 and "geodesic diameter" in titles[0] and "√area" in titles[1]
+
+
+def test_user_labels_are_plain_text_in_mesh_figures(tmp_path, monkeypatch):
+    """Mesh figures label rows and pairs with user names too: all their texts are plain."""
+    from shapebench.reports.figures import matches_figure, similarity_figure
+
+    kept = _capture(monkeypatch)
+    art = _similarity_art()
+    art["source_name"] = HOSTILE_LABEL
+    assert similarity_figure([(HOSTILE_LABEL, art)], "d$1$", tmp_path).is_file()
+    v, f = _blob()
+    idx = np.arange(0, len(v), 9)
+    pair = {"source_vertices": v, "source_faces": f, "target_vertices": v, "target_faces": f,
+            "source_idx": idx, "target_idx": idx, "errors": np.zeros(len(idx)),
+            "source_name": HOSTILE_LABEL, "target_name": "$x^2$"}
+    assert matches_figure(pair, HOSTILE_LABEL, tmp_path, "m", dataset="synthetic").is_file()
+    for fig in kept:
+        texts = fig.findobj(lambda a: hasattr(a, "get_parse_math"))
+        assert any(HOSTILE_LABEL in t.get_text() for t in texts)
+        assert not any(t.get_parse_math() for t in texts)
+
+
+def test_curves_of_two_runs_share_the_descriptor_colour_and_differ_in_style(tmp_path, monkeypatch):
+    """In the drawn figure (not only the palette): one colour per descriptor across runs."""
+    kept = _capture(monkeypatch)
+    rows = [{"dataset": "d", "descriptor": d, "matcher": m, "curve": "geodesic_error", "x": x,
+             "y": x * (1 + i), "normalization": "geodesic_diameter", "run": run}
+            for i, (d, m) in enumerate((("hks", "nn"), ("hks", "spectral"), ("wks", "nn"), ("-", "rf")))
+            for run in ("a", "b") for x in np.linspace(0, 0.3, 7)]
+    names = [series_name(r) for r in rows]
+    palette = Palette(names, baselines={"rf"}, runs=["a", "b"])
+    curve_figure(pd.DataFrame(rows), "geodesic_error", tmp_path, palette)
+    lines = {ln.get_label(): ln for ln in kept[0].axes[0].lines if not ln.get_label().startswith("_")}
+    assert set(lines) == set(names)
+    by_descriptor: dict[str, set] = {}
+    for name, line in lines.items():
+        by_descriptor.setdefault(name.split(": ")[1].split(" + ")[0], set()).add(line.get_color())
+    assert all(len(c) == 1 for c in by_descriptor.values())  # hks: one colour in both runs, both matchers
+    assert len({next(iter(c)) for c in by_descriptor.values()}) == 3
+    assert lines["a: hks + nn"].get_linestyle() != lines["b: hks + nn"].get_linestyle()
+    assert lines["a: hks + nn"].get_marker() != lines["a: hks + spectral"].get_marker()

@@ -31,7 +31,7 @@ from shapebench.reports.report import (
     summary_table,
     write_report,
 )
-from shapebench.results import load_run
+from shapebench.results import load_artifact, load_run
 
 CONFIG = """
 name = "report-test"
@@ -40,7 +40,7 @@ max_queries = 100
 [[datasets]]
 name = "synthetic"
 options = { preset = "tiny" }
-n_pairs = 2
+n_pairs = 3
 [[descriptors]]
 name = "hks"
 [[descriptors]]
@@ -335,7 +335,7 @@ def test_report_of_a_faust_like_dataset_has_the_paper_block(run_dir, tmp_path, m
     assert paper[paper["figure"] == rf["label"]].iloc[0]["here (%)"] == f"{100 * acc:.1f}"
     assert set(paper["series here"]) <= {"hks", "rf", "no triplet_cnn + spectral series in this run",
                                          "no triplet_cnn series in this run"}
-    assert "**Warning: this run evaluated 2 pair(s) of faust_r" in md and 'class="warning"' in html
+    assert "**Warning: this run evaluated 3 pair(s) of faust_r" in md and 'class="warning"' in html
     assert "Protocol differences" in md
 
 
@@ -620,3 +620,44 @@ def test_decimation_keeps_the_shape_and_bounds_the_faces():
     assert len(np.unique(np.sort(df, axis=1), axis=0)) == len(df)  # no duplicate faces
     same = decimate(v[:12], np.asarray(icosphere(0).faces), 2000)
     assert same[1].shape == (20, 3)
+
+
+# -- matches of the best, median and worst pair ------------------------------------------------
+def test_every_matcher_shows_its_best_median_and_worst_pair(run_dir, tmp_path, monkeypatch):
+    """Each matcher and method cell stores its best, median and worst pair by mean geodesic
+    error (in its checksummed files), and the report draws all three, each row labelled with
+    the pair, its rank and its error as ordered in pairs.parquet."""
+    pairs = pd.read_parquet(run_dir / "pairs.parquet")
+    errors = pairs[pairs["metric"] == "mean_error/geodesic_diameter"]
+    texts: dict[str, list[str]] = {}
+    real = figures_mod._save
+
+    def save(fig, out_dir, stem, svg=True):
+        texts[stem] = [t.get_text() for ax in fig.axes for t in ax.texts
+                       if (t.get_gid() or "").startswith("pair-title-")]
+        return real(fig, out_dir, stem, svg)
+
+    monkeypatch.setattr(figures_mod, "_save", save)
+    write_report([run_dir], tmp_path / "out")
+    cells = load_run(run_dir).scores.query("matcher != '-'").drop_duplicates("cell_id")
+    assert len(cells) == 5  # hks, xyz x nn, spectral; rf
+    for _, cell in cells.iterrows():
+        ranked = errors[errors["cell_id"] == cell["cell_id"]].sort_values("value", kind="stable")
+        n = len(ranked)
+        assert n >= 3
+        expected = {"best": ranked.iloc[0], "median": ranked.iloc[(n - 1) // 2], "worst": ranked.iloc[-1]}
+        assert len({(r.source, r.target) for r in expected.values()}) == 3
+        info = json.loads((run_dir / "cells" / cell["cell_id"] / "cell.json").read_text())
+        assert "matches.npz" in info["files"]  # checksummed like the cell's other files
+        items = figures_mod.match_pairs(load_artifact(run_dir, cell["cell_id"], "matches"))
+        assert [i["role"] for i in items] == ["best", "median", "worst"]
+        name = cell["descriptor"] if cell["matcher"] == "rf" else f"{cell['descriptor']}_{cell['matcher']}"
+        stem = "matches_synthetic_" + ("rf" if cell["matcher"] == "rf" else name)
+        assert len(texts[stem]) == 3, stem
+        for item, text, (role, row) in zip(items, texts[stem], expected.items(), strict=True):
+            assert (item["source_name"], item["target_name"]) == (row["source"], row["target"])
+            assert item["mean_error"] == pytest.approx(row["value"])
+            rank = list(ranked.index).index(row.name) + 1
+            assert text.startswith(f"{role} pair (rank {rank} of {n} by mean error): "
+                                   f"{row['source']} → {row['target']}, mean error {row['value']:.3f}")
+            assert len(item["source_idx"]) == len(item["target_idx"]) == len(item["errors"]) > 0
