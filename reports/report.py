@@ -476,7 +476,7 @@ def pair_rank(pairs: pd.DataFrame, cell_id: str, source: str, target: str) -> tu
 
 
 def pair_label(item: Mapping[str, Any], rank: tuple[int, int] | None) -> str:
-    """Row title of a drawn pair: ``"worst pair (rank 3 of 3): a → b"``."""
+    """Row title of a drawn pair: ``"worst pair (rank 3 of 3 by mean error): a → b"``."""
     role = f"{item['role']} pair" if item.get("role") else "the stored pair"
     where = f" (rank {rank[0]} of {rank[1]} by mean error)" if rank else ""
     names = f": {item['source_name']} → {item['target_name']}" if "source_name" in item else ""

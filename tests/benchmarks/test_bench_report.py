@@ -12,7 +12,8 @@ BLAS thread), set at about 2-3x the times measured on the development machine (a
 * ``draw_mesh`` of a coloured 5K-vertex mesh and rendering it to a PNG: under 1.2 s;
 * visibility of 100 points (the matches figure's occlusion test): under 0.15 s;
 * the report of two runs with 20 series (3 descriptors x 2 matchers + RF, each run; the
-  runs differ in a descriptor parameter), every figure and the 3D view: under 30 s.
+  runs differ in a descriptor parameter), every figure (a matches figure per matcher cell
+  with its best, median and worst pair) and the 3D view: under 30 s.
 """
 
 from __future__ import annotations
