@@ -531,14 +531,14 @@ def matches_figure(art: Mapping[str, np.ndarray], title: str, out_dir: Path, ste
     items = match_pairs(art)
     layouts = [_pair_layout(item, dataset) for item in items]
     # all rows on one axes (an axes per row costs more than its meshes), each row's
-    # title in a band above it, in data units of the tallest pair
-    pitch = max(lay["height"] for lay in layouts)
-    band = 0.16 * pitch
+    # title (two lines) in a band above it, in data units of the tallest pair
+    band = 0.3 * max(lay["height"] for lay in layouts)
     fig, ax = plt.subplots()
-    boxes = []
-    for i, (item, layout) in enumerate(zip(items, layouts, strict=True)):
-        good, box = _draw_pair(ax, item, layout, threshold, y=-i * (pitch + band))
+    boxes, y = [], 0.0
+    for item, layout in zip(items, layouts, strict=True):
+        good, box = _draw_pair(ax, item, layout, threshold, y=y - layout["height"] / 2)
         boxes.append((item, good, box))
+        y = float(box[0, 1]) - band
     lo = np.min([b[0] for *_, b in boxes], axis=0)
     hi = np.max([b[1] for *_, b in boxes], axis=0)
     pad = 0.04 * float(max(hi - lo))
@@ -549,13 +549,16 @@ def matches_figure(art: Mapping[str, np.ndarray], title: str, out_dir: Path, ste
         names = (pair_labels[i] if pair_labels is not None else
                  (f"{item['role']}: " if item["role"] else "")
                  + (f"{item['source_name']} → {item['target_name']}" if "source_name" in item else ""))
-        ax.text((lo[0] + hi[0]) / 2, box[1, 1] + 0.3 * band,
-                f"{names}{', ' if names else ''}mean error {item['mean_error']:.3f}; {good} of "
-                f"{len(item['errors'])} good", ha="center", va="bottom", fontsize=8.5,
-                gid=f"pair-title-{i}")
+        head_text, _, pair_text = names.partition(": ")
+        first = head_text if pair_text else ""
+        second = f"{pair_text or head_text}{', ' if names else ''}mean error {item['mean_error']:.3f}; " \
+                 f"{good} of {len(item['errors'])} good"
+        ax.text((lo[0] + hi[0]) / 2, box[1, 1] + 0.15 * band, f"{first}\n{second}" if first else second,
+                ha="center", va="bottom", fontsize=8, gid=f"pair-title-{i}")
     data_w, data_h = float(hi[0] - lo[0] + 2 * pad), float(top - lo[1] + pad)
     head = 0.55  # inches for the figure's title
-    fig_w = float(np.clip(2.9 * data_w / max(pitch + band, 1e-12), 4.0, 9.0 if len(items) > 1 else 12.0))
+    row_h = data_h / len(items)
+    fig_w = float(np.clip(2.9 * data_w / max(row_h, 1e-12), 5.5, 9.0 if len(items) > 1 else 12.0))
     fig_h = fig_w * data_h / data_w + head
     fig.set_size_inches(fig_w, fig_h)
     fig.subplots_adjust(left=0.0, right=1.0, bottom=0.0, top=1 - head / fig_h)

@@ -658,6 +658,6 @@ def test_every_matcher_shows_its_best_median_and_worst_pair(run_dir, tmp_path, m
             assert (item["source_name"], item["target_name"]) == (row["source"], row["target"])
             assert item["mean_error"] == pytest.approx(row["value"])
             rank = list(ranked.index).index(row.name) + 1
-            assert text.startswith(f"{role} pair (rank {rank} of {n} by mean error): "
+            assert text.startswith(f"{role} pair (rank {rank} of {n} by mean error)\n"
                                    f"{row['source']} → {row['target']}, mean error {row['value']:.3f}")
             assert len(item["source_idx"]) == len(item["target_idx"]) == len(item["errors"]) > 0
