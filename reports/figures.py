@@ -470,6 +470,9 @@ def _pair_layout(item: Mapping[str, Any], dataset: str | None) -> dict[str, Any]
             "offset": float(ps[:, 0].max() - pt[:, 0].min()) + gap}
 
 
+MAX_DRAWN_MATCHES = 150  # lines per pair in a matches figure (more are an unreadable mass)
+
+
 def _draw_pair(ax: plt.Axes, item: Mapping[str, Any], layout: Mapping[str, Any], threshold: float,
                y: float = 0.0) -> tuple[int, np.ndarray]:
     """Source and target of one pair side by side on ``ax`` (shifted by ``y``), a line
@@ -483,9 +486,13 @@ def _draw_pair(ax: plt.Axes, item: Mapping[str, Any], layout: Mapping[str, Any],
                     offset=(0.0, y))
     tgt = draw_mesh(ax, tgt_v, item["target_faces"], up=up, azimuth=azimuth, autoscale=False,
                     base_color=(0.72, 0.76, 0.86), offset=(layout["offset"], y))
-    source_idx = np.asarray(item["source_idx"], dtype=np.int64)
-    target_idx = np.asarray(item["target_idx"], dtype=np.int64)
-    errors = np.asarray(item["errors"], dtype=np.float64)
+    errors_all = np.asarray(item["errors"], dtype=np.float64)
+    n_good = int(((np.asarray(item["target_idx"]) >= 0) & (errors_all < threshold)).sum())
+    # at most MAX_DRAWN_MATCHES lines, an even stride through the queries (all are counted)
+    step = max(1, math.ceil(len(errors_all) / MAX_DRAWN_MATCHES))
+    source_idx = np.asarray(item["source_idx"], dtype=np.int64)[::step]
+    target_idx = np.asarray(item["target_idx"], dtype=np.int64)[::step]
+    errors = errors_all[::step]
     valid = target_idx >= 0
     good = valid & (errors < threshold)
     seen = visible_vertices(src_v, item["source_faces"], source_idx, azimuth=azimuth, up=up)
@@ -510,7 +517,7 @@ def _draw_pair(ax: plt.Axes, item: Mapping[str, Any], layout: Mapping[str, Any],
         ax.plot(*points[~visible].T, linestyle="none", marker="o", markersize=3.5,
                 markerfacecolor="none", markeredgecolor="0.25", markeredgewidth=0.6, zorder=4)
     pts = np.vstack([src, tgt])
-    return int(good.sum()), np.array([pts.min(axis=0), pts.max(axis=0)])
+    return n_good, np.array([pts.min(axis=0), pts.max(axis=0)])
 
 
 def matches_figure(art: Mapping[str, np.ndarray], title: str, out_dir: Path, stem: str,
@@ -524,7 +531,9 @@ def matches_figure(art: Mapping[str, np.ndarray], title: str, out_dir: Path, ste
     (left) and target (right) are drawn side by side in the same canonical view (the
     source's, :func:`~shapebench.reports.meshplot.choose_view`). A line joins each
     query point to its predicted match: green when the geodesic error (÷ the target's
-    geodesic diameter) is below ``threshold``, red otherwise. Endpoints seen in this
+    geodesic diameter) is below ``threshold``, red otherwise; with more than
+    :data:`MAX_DRAWN_MATCHES` queries, an even stride of them is drawn (the title counts
+    all: "467 of 500 good; 150 drawn"). Endpoints seen in this
     view are filled dots and their lines solid; an endpoint hidden behind the surface is
     a hollow circle and its line thin and dashed.
     """
@@ -551,8 +560,11 @@ def matches_figure(art: Mapping[str, np.ndarray], title: str, out_dir: Path, ste
                  + (f"{item['source_name']} → {item['target_name']}" if "source_name" in item else ""))
         head_text, _, pair_text = names.partition(": ")
         first = head_text if pair_text else ""
+        n = len(item["errors"])
+        drawn = f"; {len(range(0, n, max(1, math.ceil(n / MAX_DRAWN_MATCHES))))} drawn" \
+            if n > MAX_DRAWN_MATCHES else ""
         second = f"{pair_text or head_text}{', ' if names else ''}mean error {item['mean_error']:.3f}; " \
-                 f"{good} of {len(item['errors'])} good"
+                 f"{good} of {n} good{drawn}"
         ax.text((lo[0] + hi[0]) / 2, box[1, 1] + 0.15 * band, f"{first}\n{second}" if first else second,
                 ha="center", va="bottom", fontsize=8, gid=f"pair-title-{i}")
     data_w, data_h = float(hi[0] - lo[0] + 2 * pad), float(top - lo[1] + pad)

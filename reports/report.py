@@ -551,6 +551,7 @@ def _artifact_figures(inputs: ReportInputs, fig_dir: Path, palette: Any,
     median pair.
     """
     from shapebench.reports.figures import (
+        MAX_DRAWN_MATCHES,
         SIMILARITY_PERCENTILE,
         match_pairs,
         matches_figure,
@@ -623,8 +624,9 @@ def _artifact_figures(inputs: ReportInputs, fig_dir: Path, palette: Any,
                     "pair(s) by mean geodesic error ÷ the target's geodesic diameter, as in the "
                     "per-pair table): source and target in the same view; green when the geodesic "
                     f"error is below {threshold:g} of the target's geodesic diameter, red "
-                    "otherwise; hollow circles and dashed lines: endpoints hidden in this view. "
-                    "The paper's Fig. 9.")))
+                    "otherwise; hollow circles and dashed lines: endpoints hidden in this view; at "
+                    f"most {MAX_DRAWN_MATCHES} lines per pair (an even stride of the queries; the "
+                    "row title counts all of them). The paper's Fig. 9.")))
     return out
 
 

@@ -362,3 +362,20 @@ def test_curves_of_two_runs_share_the_descriptor_colour_and_differ_in_style(tmp_
     assert len({next(iter(c)) for c in by_descriptor.values()}) == 3
     assert lines["a: hks + nn"].get_linestyle() != lines["b: hks + nn"].get_linestyle()
     assert lines["a: hks + nn"].get_marker() != lines["a: hks + spectral"].get_marker()
+
+
+def test_many_queries_draw_a_stride_and_count_them_all(tmp_path, monkeypatch):
+    from shapebench.reports import figures as figures_mod
+
+    kept = _capture(monkeypatch)
+    v, f = _blob()
+    idx = np.arange(500) % len(v)
+    errors = np.where(np.arange(500) % 5 == 0, 0.5, 0.0)  # 100 bad, 400 good
+    art = {"source_vertices": v, "source_faces": f, "target_vertices": v, "target_faces": f,
+           "source_idx": idx, "target_idx": idx, "errors": errors, "source_name": "a", "target_name": "b"}
+    figures_mod.matches_figure(art, "x", tmp_path, "m", dataset="synthetic")
+    ax = kept[0].axes[0]
+    drawn = sum(len(c.get_segments()) for c in ax.collections if (c.get_gid() or "").startswith("matches-"))
+    assert drawn == len(range(0, 500, 4)) <= figures_mod.MAX_DRAWN_MATCHES
+    title = next(t.get_text() for t in ax.texts if t.get_gid() == "pair-title-0")
+    assert "400 of 500 good; 125 drawn" in title
