@@ -12,7 +12,8 @@ protocol builds a lazy :class:`~shapebench.pair.Pair` and
   farthest-point-sampled ground-truth points, records the pair's ``coverage`` (a sparse
   matcher, e.g. ``spectral``, scores only the points it matched), and hands the
   correspondence to every metric of ``info.cells == "match"`` (built-in:
-  ``geodesic_error``); the first pair's matches are kept for the report;
+  ``geodesic_error``); the matches of the cell's best, median and worst pair by mean
+  geodesic error are kept for the report's Fig. 9 (:func:`ranked_matches`);
 - in *method* cells does the same with an end-to-end method (:mod:`shapebench.methods`,
   ``rf``, ``cn``) fitted on the training split, one per template (class).
 
@@ -83,6 +84,7 @@ class CellState:
     matcher: ComponentSpec | None = None
     method: dict[str, Any] | None = None
     artifacts: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+    match_pairs: list[dict] = field(default_factory=list)  # see ranked_matches
     metric_failures: int = 0
 
     @property
@@ -222,21 +224,68 @@ def _more_similarity_targets(art: dict[str, np.ndarray], records) -> None:
 
 
 def _match_artifact(state: CellState, pair: Pair, correspondence: PairCorrespondence) -> None:
-    """The first pair's matches and their geodesic-diameter errors (the paper's Fig. 9)."""
-    if "matches" in state.artifacts:
-        return
+    """Keep this pair's matches and errors (÷ geodesic diameter); the cell's ``matches``
+    artifact holds its best, median and worst pair so far (:func:`ranked_matches`)."""
     errors = next((m.last_errors() for m in state.metrics.values() if isinstance(m, GeodesicError)),
                   None)
     if errors is None or len(errors) != len(correspondence.rows):
         return  # drawn from the geodesic errors; without them there is nothing to colour
     a, b = pair.source, pair.target
-    state.artifacts["matches"] = {
-        "source_vertices": a.shape.vertices, "source_faces": a.shape.faces,
-        "target_vertices": b.shape.vertices, "target_faces": b.shape.faces,
+    finite = np.isfinite(errors)
+    state.match_pairs.append({
+        "source": a.shape, "target": b.shape, "source_name": a.name, "target_name": b.name,
         "source_idx": pair.ground_truth[correspondence.rows, 0],
         "target_idx": correspondence.predicted, "errors": errors,
-        "threshold": np.float64(MATCH_DRAW_THRESHOLD),
-        "source_name": np.array(a.name), "target_name": np.array(b.name)}
+        "mean_error": float(np.mean(errors[finite])) if finite.any() else float("nan")})
+    state.artifacts["matches"] = ranked_matches(state.match_pairs)
+
+
+def rank_pairs(mean_errors: list[float]) -> dict[str, int]:
+    """``role -> index``: the best, median and worst pair by mean geodesic error.
+
+    A stable ascending sort (ties keep the pairs' order, NaN last): best is the first,
+    worst the last, median the ``(n - 1) // 2``-th (the lower median for an even n).
+    """
+    values = np.asarray(mean_errors, dtype=np.float64)
+    order = np.argsort(np.where(np.isnan(values), np.inf, values), kind="stable")
+    return {"best": int(order[0]), "median": int(order[(len(order) - 1) // 2]),
+            "worst": int(order[-1])}
+
+
+def ranked_matches(pairs: list[dict]) -> dict[str, np.ndarray]:
+    """The ``matches`` artifact of a cell: the predicted matches of its best, median and
+    worst pair by mean geodesic error (÷ the target's geodesic diameter, as in the
+    ``mean_error/geodesic_diameter`` pair rows), for the report's Fig. 9.
+
+    Each mesh is stored once (``mesh<j>_vertices``/``_faces``, names in ``mesh_names``);
+    pair ``i`` (``roles[i]``: "best", "median", "worst", or several joined by ", " when
+    they are one pair) has ``pair_source[i]``/``pair_target[i]`` (mesh indices),
+    ``pair_mean_error[i]`` and ``pair<i>_source_idx``/``_target_idx``/``_errors``
+    (``target_idx`` -1 where a sparse matcher left a point unmatched).
+    """
+    roles: dict[int, list[str]] = {}
+    for role, index in rank_pairs([p["mean_error"] for p in pairs]).items():
+        roles.setdefault(index, []).append(role)
+    kept = list(roles)  # best, median, worst
+    art: dict[str, np.ndarray] = {"threshold": np.float64(MATCH_DRAW_THRESHOLD)}
+    meshes: dict[str, int] = {}
+    ends = np.zeros((len(kept), 2), dtype=np.int64)
+    for i, index in enumerate(kept):
+        pair = pairs[index]
+        for e, end in enumerate(("source", "target")):
+            name = str(pair[f"{end}_name"])
+            if name not in meshes:
+                j = meshes[name] = len(meshes)
+                art[f"mesh{j}_vertices"] = pair[end].vertices
+                art[f"mesh{j}_faces"] = pair[end].faces
+            ends[i, e] = meshes[name]
+        for key in ("source_idx", "target_idx", "errors"):
+            art[f"pair{i}_{key}"] = np.asarray(pair[key])
+    art["roles"] = np.array([", ".join(roles[index]) for index in kept])
+    art["pair_source"], art["pair_target"] = ends[:, 0], ends[:, 1]
+    art["pair_mean_error"] = np.array([pairs[index]["mean_error"] for index in kept], dtype=np.float64)
+    art["mesh_names"] = np.array(list(meshes))
+    return art
 
 
 # -- the cell -------------------------------------------------------------------------

@@ -278,8 +278,15 @@ def test_matches_use_one_view_and_draw_hidden_endpoints_hollow(tmp_path, monkeyp
     filled = [ln for ln in ax.lines if ln.get_marker() == "o" and ln.get_markerfacecolor() != "none"]
     assert sum(len(ln.get_xdata()) for ln in hollow) == hidden
     assert sum(len(ln.get_xdata()) for ln in filled) == 2 * len(idx) - hidden
-    dashed = [ln for ln in ax.lines if ln.get_marker() in ("None", "", None) and ln.get_linestyle() != "-"]
-    assert 0 < len(dashed) < len(idx)
+    # one line per match: solid between endpoints both in view, thin and dashed otherwise
+    front = (visible_vertices(v, f, idx, azimuth=azimuth, up=up)
+             & visible_vertices(tgt, f, idx, azimuth=azimuth, up=up))
+    lines = {c.get_gid(): c for c in ax.collections if c.get_gid() in ("matches-front", "matches-hidden")}
+    assert len(lines["matches-front"].get_segments()) == int(front.sum())
+    assert len(lines["matches-hidden"].get_segments()) == int((~front).sum()) > 0
+    assert lines["matches-front"].get_linestyle()[0][1] is None  # solid
+    assert lines["matches-hidden"].get_linestyle()[0][1] is not None  # dashed
+    assert lines["matches-hidden"].get_linewidth()[0] < lines["matches-front"].get_linewidth()[0]
 
 
 def test_timings_count_a_fit_once_and_shared_work_once_per_shape():
@@ -314,3 +321,61 @@ def test_the_two_error_curve_panels_have_distinct_titles(tmp_path, monkeypatch):
         curve_figure(curves, "geodesic_error", tmp_path, palette, normalization=norm)
     titles = [fig.axes[0].get_title() for fig in kept]
     assert len(set(titles)) == 2 and "geodesic diameter" in titles[0] and "√area" in titles[1]
+
+
+def test_user_labels_are_plain_text_in_mesh_figures(tmp_path, monkeypatch):
+    """Mesh figures label rows and pairs with user names too: all their texts are plain."""
+    from shapebench.reports.figures import matches_figure, similarity_figure
+
+    kept = _capture(monkeypatch)
+    art = _similarity_art()
+    art["source_name"] = HOSTILE_LABEL
+    assert similarity_figure([(HOSTILE_LABEL, art)], "d$1$", tmp_path).is_file()
+    v, f = _blob()
+    idx = np.arange(0, len(v), 9)
+    pair = {"source_vertices": v, "source_faces": f, "target_vertices": v, "target_faces": f,
+            "source_idx": idx, "target_idx": idx, "errors": np.zeros(len(idx)),
+            "source_name": HOSTILE_LABEL, "target_name": "$x^2$"}
+    assert matches_figure(pair, HOSTILE_LABEL, tmp_path, "m", dataset="synthetic").is_file()
+    for fig in kept:
+        texts = fig.findobj(lambda a: hasattr(a, "get_parse_math"))
+        assert any(HOSTILE_LABEL in t.get_text() for t in texts)
+        assert not any(t.get_parse_math() for t in texts)
+
+
+def test_curves_of_two_runs_share_the_descriptor_colour_and_differ_in_style(tmp_path, monkeypatch):
+    """In the drawn figure (not only the palette): one colour per descriptor across runs."""
+    kept = _capture(monkeypatch)
+    rows = [{"dataset": "d", "descriptor": d, "matcher": m, "curve": "geodesic_error", "x": x,
+             "y": x * (1 + i), "normalization": "geodesic_diameter", "run": run}
+            for i, (d, m) in enumerate((("hks", "nn"), ("hks", "spectral"), ("wks", "nn"), ("-", "rf")))
+            for run in ("a", "b") for x in np.linspace(0, 0.3, 7)]
+    names = [series_name(r) for r in rows]
+    palette = Palette(names, baselines={"rf"}, runs=["a", "b"])
+    curve_figure(pd.DataFrame(rows), "geodesic_error", tmp_path, palette)
+    lines = {ln.get_label(): ln for ln in kept[0].axes[0].lines if not ln.get_label().startswith("_")}
+    assert set(lines) == set(names)
+    by_descriptor: dict[str, set] = {}
+    for name, line in lines.items():
+        by_descriptor.setdefault(name.split(": ")[1].split(" + ")[0], set()).add(line.get_color())
+    assert all(len(c) == 1 for c in by_descriptor.values())  # hks: one colour in both runs, both matchers
+    assert len({next(iter(c)) for c in by_descriptor.values()}) == 3
+    assert lines["a: hks + nn"].get_linestyle() != lines["b: hks + nn"].get_linestyle()
+    assert lines["a: hks + nn"].get_marker() != lines["a: hks + spectral"].get_marker()
+
+
+def test_many_queries_draw_a_stride_and_count_them_all(tmp_path, monkeypatch):
+    from shapebench.reports import figures as figures_mod
+
+    kept = _capture(monkeypatch)
+    v, f = _blob()
+    idx = np.arange(500) % len(v)
+    errors = np.where(np.arange(500) % 5 == 0, 0.5, 0.0)  # 100 bad, 400 good
+    art = {"source_vertices": v, "source_faces": f, "target_vertices": v, "target_faces": f,
+           "source_idx": idx, "target_idx": idx, "errors": errors, "source_name": "a", "target_name": "b"}
+    figures_mod.matches_figure(art, "x", tmp_path, "m", dataset="synthetic")
+    ax = kept[0].axes[0]
+    drawn = sum(len(c.get_segments()) for c in ax.collections if (c.get_gid() or "").startswith("matches-"))
+    assert drawn == len(range(0, 500, 4)) <= figures_mod.MAX_DRAWN_MATCHES
+    title = next(t.get_text() for t in ax.texts if t.get_gid() == "pair-title-0")
+    assert "400 of 500 good; 125 drawn" in title
