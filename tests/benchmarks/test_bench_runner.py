@@ -9,7 +9,8 @@ folder) and a fresh ``--out``, on the quick matrix (``configs/quick.toml``, the 
 synthetic data), so nothing is reused between the two. Goals (issue 14): ``--jobs 1`` (README's
 command as written) in <= 5 minutes, and ``--jobs 2`` at least 1.6x faster than ``--jobs 1``.
 The times, the speed-up and the machine's CPU are printed; the wall time of each run
-is also in its ``run.json`` (``wall_seconds``).
+is also in its ``run.json`` (``wall_seconds``). ``SHAPEBENCH_BENCH_JOBS=1`` (or ``=2``)
+runs only that one (its goal checked alone; the speed-up needs both).
 """
 
 from __future__ import annotations
@@ -53,10 +54,13 @@ def _run(tmp_path: Path, jobs: int) -> float:
 
 @pytest.mark.slow
 def test_bench_readme_run_cold_cache(tmp_path):
-    one = _run(tmp_path, 1)
-    two = _run(tmp_path, 2)
-    print(f"\nquick matrix, cold cache, {os.cpu_count()} cores ({_cpu()}): --jobs 1 {one:.1f} s "
-          f"(goal <= {GOAL_S:.0f} s), --jobs 2 {two:.1f} s, speed-up {one / two:.2f}x "
-          f"(goal >= {GOAL_SPEEDUP}x)")
-    assert one <= GOAL_S
-    assert one / two >= GOAL_SPEEDUP
+    wanted = [int(j) for j in os.environ.get("SHAPEBENCH_BENCH_JOBS", "1,2").split(",")]
+    walls = {jobs: _run(tmp_path, jobs) for jobs in wanted}
+    line = ", ".join(f"--jobs {j} {w:.1f} s" for j, w in walls.items())
+    print(f"\nquick matrix, cold cache, {os.cpu_count()} cores ({_cpu()}): {line}"
+          + (f", speed-up {walls[1] / walls[2]:.2f}x (goal >= {GOAL_SPEEDUP}x)"
+             if {1, 2} <= set(walls) else "") + f"; goal for --jobs 1 <= {GOAL_S:.0f} s")
+    if 1 in walls:
+        assert walls[1] <= GOAL_S
+    if {1, 2} <= set(walls):
+        assert walls[1] / walls[2] >= GOAL_SPEEDUP
