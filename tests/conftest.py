@@ -6,6 +6,7 @@ import os
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -68,3 +69,23 @@ def pytest_ignore_collect(collection_path, config):
         named = any("benchmarks" in str(arg) for arg in config.args)
         return not named
     return None
+
+
+def markdown_table(md: str, heading: str, index: bool = True) -> pd.DataFrame:
+    """The first pipe table after the first occurrence of ``heading`` in ``md`` (cells as
+    strings; indexed by its first column when ``index``)."""
+    lines = []
+    for line in md[md.index(heading):].splitlines()[1:]:
+        if line.startswith("|"):
+            lines.append(line)
+        elif lines:
+            break
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines]
+    table = pd.DataFrame(rows[2:], columns=rows[0])
+    return table.set_index(rows[0][0]) if index else table
+
+
+@pytest.fixture
+def md_table():
+    """:func:`markdown_table`, for tests that read the report's Markdown."""
+    return markdown_table

@@ -9,7 +9,6 @@ import sys
 import textwrap
 
 import numpy as np
-import pandas as pd
 import pytest
 
 from shapebench.config import config_from_dict
@@ -70,18 +69,6 @@ def installed_plugin(tmp_path, monkeypatch):
     sys.modules.pop("sb_outside_plugin", None)
 
 
-def _md_table(md: str, heading: str) -> pd.DataFrame:
-    """The pipe table under the first ``heading`` of ``md``."""
-    lines = []
-    for line in md[md.index(heading):].splitlines()[1:]:
-        if line.startswith("|"):
-            lines.append(line)
-        elif lines:
-            break
-    rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines]
-    return pd.DataFrame(rows[2:], columns=rows[0]).set_index(rows[0][0])
-
-
 def test_entry_point_metric_and_dataset_are_known_and_validated(installed_plugin, tmp_path):
     from shapebench.datasets.registry import dataset_names, get_entry
     from shapebench.metrics import metric_names, report_columns
@@ -111,7 +98,7 @@ def test_entry_point_metric_and_dataset_are_known_and_validated(installed_plugin
 
 
 @pytest.mark.slow
-def test_entry_point_metric_and_dataset_are_ranked_in_the_report(installed_plugin, tmp_path):
+def test_entry_point_metric_and_dataset_are_ranked_in_the_report(installed_plugin, tmp_path, md_table):
     from shapebench.reports.report import write_report
     from shapebench.runner import run_benchmark
 
@@ -136,7 +123,7 @@ def test_entry_point_metric_and_dataset_are_ranked_in_the_report(installed_plugi
 
     md = write_report([results.path], tmp_path / "report").with_suffix(".md").read_text()
     assert "### outside_data" in md
-    table = _md_table(md[md.index("### outside_data"):], "#### Correspondence")
+    table = md_table(md[md.index("### outside_data"):], "#### Correspondence")
     header = next(c for c in table.columns if c.startswith("exact hits"))
     assert header.endswith("↑")
     best = hits.idxmax()

@@ -403,21 +403,14 @@ def test_headline_numbers_carry_bootstrap_cis_containing_the_point(run_dir, repo
     assert "bootstrap over the evaluated pairs" in md and "seed 0" in md
 
 
-def test_per_pair_tables_equal_pairs_parquet_worst_first(run_dir, report_dir):
+def test_per_pair_tables_equal_pairs_parquet_worst_first(run_dir, report_dir, md_table):
     pairs = pd.read_parquet(run_dir / "pairs.parquet")
     html = (report_dir / "report.html").read_text()
     assert html.count('<details class="pairs">') == 2
     md = (report_dir / "report.md").read_text()
     for kind, after in (("descriptors", "per-pair values (descriptors"),
                         ("correspondence", "per-pair values (correspondence")):
-        lines = []
-        for line in md[md.index(after):].splitlines()[1:]:
-            if line.startswith("|"):
-                lines.append(line)
-            elif lines:
-                break
-        cells = [[c.strip() for c in line.strip("|").split("|")] for line in lines]
-        table = pd.DataFrame(cells[2:], columns=cells[0])
+        table = md_table(md, after, index=False)
         sub = pairs[(pairs["matcher"] == "-") == (kind == "descriptors")]
         assert len(table) == len(sub.drop_duplicates(["descriptor", "matcher", "source", "target"]))
         for _, row in sub.iterrows():
