@@ -3,8 +3,10 @@
 Settings: pyFM as in :mod:`pyfm_reference` (``fit(K=30, w_descr=1, w_lap=1e-1, w_dcomm=1,
 w_orient=1)``, ``zoomout_refine(nit=14, step=5)``, its own WKS with ``n_descr=100``). The
 project: ``make_matcher("fmap+zoomout")`` with its defaults (fmap k = 30 with the same
-weights; ZoomOut 30 -> 140 by 5) on its WKS (recipe ``aubry2011``). Both get the same
-eigenpairs (``compute_spectrum``, k = 200, cotan) and are scored by the same geodesics.
+weights and pyFM 1.3's canonical term scales; ZoomOut 30 -> 140 by 5) on its WKS: recipe
+``aubry2011`` on the synthetic pair, and on FAUST_r recipe ``"pyfm"``, the descriptor pyFM
+computes for itself (100 energies on 128 eigenpairs). Both get the same eigenpairs
+(``compute_spectrum``, k = 200, cotan) and are scored by the same geodesics.
 """
 
 from __future__ import annotations
@@ -31,8 +33,8 @@ pytestmark = pytest.mark.skipif(importlib.util.find_spec("pyFM") is None,
 logger = logging.getLogger(__name__)
 
 
-def _ours(shape_x, spec_x, shape_y, spec_y, **params) -> np.ndarray:
-    w = WKS()
+def _ours(shape_x, spec_x, shape_y, spec_y, recipe: str = "aubry2011", **params) -> np.ndarray:
+    w = WKS(recipe=recipe)
     src = MatchInput(shape_x, w.compute_from_spectrum(spec_x), lambda: spec_x)
     tgt = MatchInput(shape_y, w.compute_from_spectrum(spec_y), lambda: spec_y)
     return make_matcher("fmap+zoomout", **params).match(src, tgt).target
@@ -87,7 +89,7 @@ def test_faust_r_no_worse_than_pyfm(data_root):
         sx, sy = compute_spectrum(x, k=200), compute_spectrum(y, k=200)
         rows = GeodesicSolver(y, "heat").distances(ty).distances
         scale = np.sqrt(y.area)
-        ours.append(_mean_error(_ours(x, sx, y, sy), tx, ty, rows, scale))
+        ours.append(_mean_error(_ours(x, sx, y, sy, recipe="pyfm"), tx, ty, rows, scale))
         initial, final = pyfm_pipeline(x, sx, y, sy)
         theirs.append(_mean_error(final, tx, ty, rows, scale))
         theirs_initial.append(_mean_error(initial, tx, ty, rows, scale))
