@@ -25,6 +25,19 @@ def _bumpy_sphere():
     return s.with_vertices(v * np.array([1.0, 0.8, 0.6]))
 
 
+def _permuted_sphere_pair(rng):
+    """A bumpy sphere and a vertex permutation of it: ``(truth, spectrum_x, spectrum_y,
+    noisy descriptors x, noisy descriptors y)``, ``truth[i]`` the copy of vertex ``i``."""
+    shape = _bumpy_sphere()
+    n = shape.n_vertices
+    perm = rng.permutation(n)
+    sx = compute_spectrum(shape, k=50, cache=False)
+    sy = compute_spectrum(shape.permuted(perm), k=50, cache=False)
+    fx = shape.vertices + 0.1 * rng.standard_normal((n, 3))
+    fy = (shape.vertices + 0.1 * rng.standard_normal((n, 3)))[perm]
+    return np.argsort(perm), sx, sy, fx, fy
+
+
 def test_identity_map_gives_identity_fmap():
     shape = _bumpy_sphere()
     spec = compute_spectrum(shape, k=30, cache=False)
@@ -39,15 +52,7 @@ def test_identity_map_gives_identity_fmap():
 
 
 def test_zoomout_recovers_a_vertex_permutation_from_noisy_nn(rng):
-    shape = _bumpy_sphere()
-    n = shape.n_vertices
-    perm = rng.permutation(n)
-    copy = shape.permuted(perm)
-    truth = np.argsort(perm)
-    sx = compute_spectrum(shape, k=50, cache=False)
-    sy = compute_spectrum(copy, k=50, cache=False)
-    fx = shape.vertices + 0.1 * rng.standard_normal((n, 3))
-    fy = (shape.vertices + 0.1 * rng.standard_normal((n, 3)))[perm]
+    truth, sx, sy, fx, fy = _permuted_sphere_pair(rng)
     nn = nearest_neighbor_match(fx, fy)
     result = zoomout(sx.evecs, sy.evecs, 5, 50, 5, point_map=nn.target, mass_source=sx.mass,
                      progress=False)
@@ -125,21 +130,13 @@ def test_bijective_zoomout_recovers_a_permutation_and_needs_all_vertices(rng):
     """The bidirectional step (``bijective=True``) keeps ZoomOut's fixed point: from noisy
     descriptor nearest neighbours it recovers a vertex permutation, and its final map is
     the inverse of the map it finds in the other direction."""
-    shape = _bumpy_sphere()
-    n = shape.n_vertices
-    perm = rng.permutation(n)
-    copy = shape.permuted(perm)
-    truth = np.argsort(perm)
-    sx = compute_spectrum(shape, k=50, cache=False)
-    sy = compute_spectrum(copy, k=50, cache=False)
-    fx = shape.vertices + 0.1 * rng.standard_normal((n, 3))
-    fy = (shape.vertices + 0.1 * rng.standard_normal((n, 3)))[perm]
+    truth, sx, sy, fx, fy = _permuted_sphere_pair(rng)
     forward = zoomout(sx.evecs, sy.evecs, 5, 50, 5, point_map=nearest_neighbor_match(fx, fy).target,
                       mass_source=sx.mass, mass_target=sy.mass, bijective=True, progress=False)
     backward = zoomout(sy.evecs, sx.evecs, 5, 50, 5, point_map=nearest_neighbor_match(fy, fx).target,
                        mass_source=sy.mass, mass_target=sx.mass, bijective=True, progress=False)
     assert np.mean(forward.point_map == truth) > 0.99
-    assert np.mean(backward.point_map[forward.point_map] == np.arange(n)) > 0.99
+    assert np.mean(backward.point_map[forward.point_map] == np.arange(len(truth))) > 0.99
     with pytest.raises(ValueError, match="n_samples"):
         zoomout(sx.evecs, sy.evecs, 5, 50, 5, fmap=np.eye(5), bijective=True, n_samples=100)
     matcher = make_matcher("fmap+zoomout", bijective=True)
