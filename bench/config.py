@@ -63,6 +63,9 @@ class DatasetSpec:
     n_pairs: int | None = None
     fit_on: str | None = None  # label of another dataset to fit learned parts on (transfer)
     geodesic_method: str | None = None  # overrides the configuration's for this dataset
+    #: Labels of the configured matchers run on this dataset (``None``: all of them). It
+    #: only selects cells, never changes one, so it is not part of any cell id.
+    matchers: list[str] | None = None
 
     def __post_init__(self) -> None:
         self.label = self.label or self.name
@@ -165,6 +168,7 @@ DATASET_KEYS: dict[str, Key] = {
     "n_pairs": Key("int", low=1, none=True),
     "fit_on": Key("str", none=True),
     "geodesic_method": Key("str", choices=GEODESIC_METHODS, none=True),
+    "matchers": Key("list[str]", none=True),
 }
 COMPONENT_KEYS: dict[str, Key] = {"name": Key("str"), "label": Key("str"),
                                   "params": Key("table")}
@@ -219,6 +223,12 @@ def config_from_dict(data: Mapping[str, Any], source: str = "<config>") -> Bench
     descriptors = components("descriptors")
     matchers = components("matchers") if "matchers" in data else [ComponentSpec("nn")]
     methods = components("methods")
+    matcher_labels = [m.label for m in matchers]
+    for i, spec in enumerate(datasets):
+        unknown = [m for m in spec.matchers or [] if m not in matcher_labels]
+        if unknown:
+            raise ConfigError(f"{source}: datasets[{i}].matchers names {unknown}, which are "
+                              f"not configured matchers ({matcher_labels})")
     if not descriptors and not methods:
         raise ConfigError(f"{source}: the matrix is empty: give [[descriptors]] or [[methods]]")
     metric_params = data.get("metric_params", {})

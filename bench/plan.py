@@ -349,7 +349,8 @@ def make_plan(config: BenchmarkConfig) -> Plan:
         regs = {"datasets": {ds.name: data[ds.label].registration,
                              source.name: data[source.label].registration}, "descriptors": {},
                 **plugins}
-        eval_facts = {"dataset": asdict(ds), "data": data[ds.label].eval_hash,
+        dataset_facts = {k: v for k, v in asdict(ds).items() if k != "matchers"}
+        eval_facts = {"dataset": dataset_facts, "data": data[ds.label].eval_hash,
                       "seed": seed, "pair_seed": config.seed,
                       "geodesic_method": config.geodesic_method,
                       "max_queries": config.max_queries, **versions}
@@ -372,6 +373,8 @@ def make_plan(config: BenchmarkConfig) -> Plan:
             cells.append(CellSpec("descriptor", ds.label, desc.label, "-", cid, base, fit_id,
                                   cell_regs, source.label, fit, seed))
             for matcher in config.matchers:
+                if ds.matchers is not None and matcher.label not in ds.matchers:
+                    continue
                 payload = {**base, "matcher": {"name": matcher.name, "params": matcher.params,
                                                "version": __version__}}
                 cid = f"{_slug(ds.label)}__{_slug(desc.label)}__{_slug(matcher.label)}__{_digest(payload)}"

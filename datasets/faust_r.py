@@ -247,8 +247,8 @@ def load_tosca_r(root: str | os.PathLike | None = None, *, split: str = "all", s
     """Load TOSCA_r (76 shapes in 8 classes; ground truth within a class).
 
     Parameters are those of :func:`load_faust_r`, except ``split`` (``"all"``,
-    ``"michael"`` or a class name, with ``seed`` and ``train_fraction``: see
-    :mod:`shapebench.datasets.tosca`).
+    ``"michael"``, ``"humans"``, ``"animals"`` or a class name, with ``seed`` and
+    ``train_fraction``: see :mod:`shapebench.datasets.tosca`).
     """
     return _load_tosca_r("tosca_r", TOSCA_R_SUBDIRS, root, split, seed, train_fraction,
                          index_base, symmetric, validate, max_vertices, normalize, cache,

@@ -20,9 +20,16 @@ Splits (also used by ``tosca_r``):
 ``split=CLASS`` (e.g. ``"cat"``, ``"centaur"``: the paper's per-class splits)
     that class split into ``train`` (``floor(n * train_fraction)`` shapes, at least
     one) and ``test`` (the rest), chosen with ``seed``.
+``split="humans"``
+    the human classes present (``david``, ``michael``, ``victoria``) in ``test``, no
+    training: where a model fitted on another dataset (FAUST) is evaluated (``fit_on``).
+``split="animals"``
+    every other class at once: the union of their ``CLASS_train`` halves in ``train``
+    and of their ``CLASS_test`` halves in ``test`` (one model for all animals; pairs
+    stay within a class, where the ground truth is).
 
-Named splits: ``all``, each class by name, and ``CLASS_train``/``CLASS_test`` for every
-class except ``michael``.
+Named splits: ``all``, ``humans``, ``animals``, ``animals_train``, ``animals_test``,
+each class by name, and ``CLASS_train``/``CLASS_test`` for every class except ``michael``.
 """
 
 from __future__ import annotations
@@ -50,6 +57,8 @@ TOSCA_SUBDIRS = ("", "TOSCA_hires", "TOSCA", "tosca", "toscahires-asci")
 TOSCA_SUFFIXES = (".off", ".vert")
 #: Classes the paper uses whole, for testing only.
 TEST_ONLY_CLASSES = ("michael",)
+#: The human classes of TOSCA (the rest are animals, and the centaur).
+HUMAN_CLASSES = ("david", "michael", "victoria")
 
 
 def tosca_metadata(name: str) -> dict[str, Any]:
@@ -78,6 +87,16 @@ def tosca_splits(records: list[MeshRecord], split: str, seed: int, train_fractio
         named[f"{cls}_train"] = train
         named[f"{cls}_test"] = tuple(m for m in members if m not in train)
         schemes[cls] = (f"{cls}_train", "", f"{cls}_test")
+    humans = [c for c in classes if c in HUMAN_CLASSES]
+    animals = [c for c in classes if c not in HUMAN_CLASSES]
+    if humans:
+        named["humans"] = tuple(n for c in humans for n in classes[c])
+        schemes["humans"] = ("", "", "humans")
+    if animals:
+        for role in ("train", "test"):
+            named[f"animals_{role}"] = tuple(n for c in animals for n in named[f"{c}_{role}"])
+        named["animals"] = named["animals_train"] + named["animals_test"]
+        schemes["animals"] = ("animals_train", "", "animals_test")
     return select_split(named, split, schemes, dataset)
 
 

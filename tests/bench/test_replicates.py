@@ -88,3 +88,22 @@ def test_unordered_pairs_are_each_pair_once():
     assert {frozenset(p) for p in unordered} == {frozenset(p) for p in ordered}
     assert len({frozenset(p) for p in unordered}) == len(unordered)
     assert len(data.pairs(split="test", mode="unordered", n=2, seed=0)) == 2
+
+
+def test_dataset_matchers_select_cells_without_changing_their_ids(tmp_path, monkeypatch):
+    """``datasets[i].matchers``: an expensive matcher on one dataset only."""
+    monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path / "cache"))
+    base = {"datasets": [dict(TINY, label="A"), dict(TINY, label="B")],
+            "descriptors": ["hks"], "matchers": ["nn", "spectral"], "metrics": ["cmc"],
+            "max_queries": 100}
+    every = make_plan(config_from_dict(base)).cells
+    base["datasets"][1]["matchers"] = ["nn"]
+    chosen = make_plan(config_from_dict(base)).cells
+    matched = {(c.dataset, c.matcher) for c in chosen if c.kind == "match"}
+    assert matched == {("A", "nn"), ("A", "spectral"), ("B", "nn")}
+    # the cells kept are the very cells of the full matrix (a resumed run reuses them)
+    assert {c.cell_id for c in chosen} < {c.cell_id for c in every}
+    assert len(every) - len(chosen) == 1
+    base["datasets"][1]["matchers"] = ["spectrl"]
+    with pytest.raises(Exception, match=r"datasets\[1\]\.matchers names \['spectrl'\]"):
+        config_from_dict(base)

@@ -294,6 +294,24 @@ def test_tosca_r_splits(tosca_r_root):
         load_dataset("tosca_r", root=folder, split="dog", progress=False)
 
 
+def test_tosca_r_humans_and_animals_splits(tosca_r_root):
+    _, folder, _ = tosca_r_root
+    humans = load_dataset("tosca_r", root=folder, split="humans", progress=False)
+    assert humans.splits["test"] == ("michael0", "michael1", "michael2")
+    assert humans.splits["train"] == ()
+    animals = load_dataset("tosca_r", root=folder, split="animals", seed=3, progress=False)
+    cat = load_dataset("tosca_r", root=folder, split="cat", seed=3, progress=False)
+    wolf = load_dataset("tosca_r", root=folder, split="wolf", seed=3, progress=False)
+    # the union of the per-class halves, chosen with the same seeds as split=CLASS
+    assert animals.splits["train"] == cat.splits["train"] + wolf.splits["train"]
+    assert animals.splits["test"] == cat.splits["test"] + wolf.splits["test"]
+    assert not set(animals.splits["train"]) & set(animals.splits["test"])
+    assert not set(animals.splits["test"]) & set(humans.splits["test"])
+    # evaluation pairs stay within a class, where the ground truth is
+    pairs = animals.pairs("test", mode="all")
+    assert pairs and all(animals[a].group == animals[b].group for a, b in pairs)
+
+
 def test_tosca_r_noniso_same_layout(tosca_r_root, tmp_path):
     _, folder, _ = tosca_r_root
     target = tmp_path / "TOSCA_nonIsometric"
