@@ -30,6 +30,9 @@ logger = logging.getLogger(__name__)
 
 CHECKPOINT_FORMAT = 1
 INPUTS = ("wks", "xyz")
+#: Settings of where and how a fit runs, not of what it learns (not stored, not in the
+#: training-state key: a killed fit may resume with other threads or progress bars).
+RUNTIME_PARAMS = ("device", "num_threads", "progress")
 
 
 class DiffusionNetDescriptor(Descriptor):
@@ -182,6 +185,7 @@ class DiffusionNetDescriptor(Descriptor):
         from shapebench.descriptors.diffusionnet.network import DiffusionNet
         from shapebench.descriptors.diffusionnet.training import FitConfig, train_diffusionnet
         from shapebench.descriptors.kernels import autocast_probe
+        from shapebench.descriptors.training_state import TrainingCheckpoint, training_data_hash
         from shapebench.descriptors.triplet_cnn.training import resolve_amp, select_device
 
         if fit_params:
@@ -259,9 +263,13 @@ class DiffusionNetDescriptor(Descriptor):
                            random_rotations=bool(self.random_rotations
                                                  and self.input_features == "xyz"),
                            progress=bool(self.progress))
+        checkpoint = TrainingCheckpoint(
+            cache, "diffusionnet",
+            training_data_hash(shapes, correspondences, val_shapes, val_correspondences),
+            {k: v for k, v in self.get_params().items() if k not in RUNTIME_PARAMS})
         t = time.perf_counter()
         result = train_diffusionnet(model, train_items, val_items, config, groups, vertices,
-                                    device)
+                                    device, checkpoint=checkpoint)
         timings["train_s"] = time.perf_counter() - t
         timings["fit_total_s"] = time.perf_counter() - t_start
 
@@ -269,6 +277,7 @@ class DiffusionNetDescriptor(Descriptor):
         self.history_ = result["history"]
         self.train_info_ = {
             "best": result["best"], "steps": result["steps"], "stopped_by": result["stopped_by"],
+            "resumed_from_step": result["resumed_from_step"],
             "timings": timings, "n_train_shapes": len(shapes), "n_val_shapes": len(val_shapes),
             "train_config": config.to_dict(), "triplets": triplet_info,
             "device": str(device), "torch_threads": torch.get_num_threads(),
@@ -384,7 +393,7 @@ class DiffusionNetDescriptor(Descriptor):
 
         state, arrays, meta, params = read_checkpoint(
             path, "DiffusionNetDescriptor", CHECKPOINT_FORMAT, "diffusionnet",
-            ("device", "num_threads", "progress", "amp"))
+            RUNTIME_PARAMS + ("amp",))
         self.set_params(**{k: v for k, v in params.items() if k in self._param_names()})
         arch = meta["architecture"]
         model = DiffusionNet(arch["in_dim"], arch["out_dim"], arch["width"], arch["n_blocks"],

@@ -35,6 +35,7 @@ from tqdm.auto import tqdm
 
 from shapebench.datasets.base import template_pairs
 from shapebench.descriptors.diffusionnet.network import DiffusionNet, ShapeTensors
+from shapebench.descriptors.training_state import TrainingCheckpoint
 from shapebench.descriptors.triplet_cnn.network import triplet_loss
 from shapebench.matching.cmc import mean_hit_rates
 
@@ -125,11 +126,22 @@ def _lr(config: FitConfig, step: int, elapsed_s: float) -> float:
     return config.lr * 0.5 * (1.0 + math.cos(math.pi * min(progress, 1.0)))
 
 
+def expected_steps(config: FitConfig, step: int, elapsed_s: float) -> int:
+    """The step the training will stop at, as far as can be told now: ``max_steps``, or
+    fewer when the pace so far (``step`` in ``elapsed_s``) meets ``max_minutes`` first
+    (the total of the progress bar, so that its estimate is the real one)."""
+    if step <= 0 or elapsed_s <= 0 or not config.max_minutes:
+        return int(config.max_steps)
+    by_clock = int(step * 60.0 * config.max_minutes / elapsed_s)
+    return int(max(step, min(config.max_steps, by_clock)))
+
+
 def train_diffusionnet(model: DiffusionNet, train: Sequence[Prepared], val: Sequence[Prepared],
                        config: FitConfig, triplet_groups: dict[tuple[int, int], np.ndarray] | None
                        = None, triplet_vertices: np.ndarray | None = None,
                        device: torch.device | str = "cpu",
-                       on_validation: Callable[[dict[str, Any]], None] | None = None
+                       on_validation: Callable[[dict[str, Any]], None] | None = None,
+                       checkpoint: TrainingCheckpoint | None = None
                        ) -> dict[str, Any]:
     """Train ``model`` in place; it ends with the best checkpoint's weights.
 
@@ -180,8 +192,19 @@ def train_diffusionnet(model: DiffusionNet, train: Sequence[Prepared], val: Sequ
     losses: list[float] = []
     step = 0
     stopped_by = "steps"
-    bar = tqdm(total=config.max_steps, desc=f"diffusionnet training ({config.loss})",
-               disable=not config.progress, leave=False)
+    resumed_from = None
+    saved = checkpoint.load() if checkpoint is not None else None
+    if saved is not None:  # a killed fit of the same data and parameters: go on from it
+        best_state = checkpoint.restore(saved, model=model, optimizer=optimizer, rng=rng)
+        meta = saved["meta"]
+        step, history, best_row = int(meta["step"]), list(meta["history"]), meta["best_row"]
+        t0 -= float(meta["seconds"])  # the budget counts the time already spent
+        resumed_from = step
+        logger.info("diffusionnet: resuming the training at step %d (%.0f s already spent)",
+                    step, meta["seconds"])
+    bar = tqdm(total=expected_steps(config, step, time.perf_counter() - t0), initial=step,
+               desc=f"diffusionnet training ({config.loss})", disable=not config.progress,
+               leave=False)
 
     def evaluate() -> None:
         nonlocal best_state, best_row
@@ -204,10 +227,17 @@ def train_diffusionnet(model: DiffusionNet, train: Sequence[Prepared], val: Sequ
                                                      for k, v in row.items()})
         bar.set_postfix({k: round(v, 4) for k, v in row.items() if k.startswith("val_top50")
                          or k == "train_loss"})
+        bar.total = expected_steps(config, step, time.perf_counter() - t0)
+        bar.refresh()
+        if checkpoint is not None:
+            checkpoint.save(model=model, optimizer=optimizer, best_state=best_state, rng=rng,
+                            meta={"step": step, "history": history, "best_row": best_row,
+                                  "seconds": time.perf_counter() - t0})
         if on_validation is not None:
             on_validation(row)
 
-    evaluate()  # the untrained network: the checkpoint to beat
+    if saved is None:
+        evaluate()  # the untrained network: the checkpoint to beat
     while step < config.max_steps:
         elapsed = time.perf_counter() - t0
         if elapsed > 60.0 * config.max_minutes:
@@ -255,5 +285,8 @@ def train_diffusionnet(model: DiffusionNet, train: Sequence[Prepared], val: Sequ
     bar.close()
     model.load_state_dict(best_state)
     model.to("cpu").eval()
+    if checkpoint is not None:
+        checkpoint.clear()
     return {"history": history, "best": best_row, "steps": step,
-            "seconds": time.perf_counter() - t0, "stopped_by": stopped_by}
+            "seconds": time.perf_counter() - t0, "stopped_by": stopped_by,
+            "resumed_from_step": resumed_from}

@@ -24,9 +24,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from shapebench.descriptors.base import Descriptor, DescriptorInfo
 from shapebench.descriptors.cuda_timer import CudaTimer
+from shapebench.descriptors.training_state import TrainingCheckpoint, training_data_hash
 from shapebench.descriptors.triplet_cnn.features import (
     FeatureNormalisation,
     FeatureRecipe,
@@ -44,6 +46,9 @@ from shapebench.geometry.shape import Shape
 logger = logging.getLogger(__name__)
 
 CHECKPOINT_FORMAT = 1
+#: Settings of where and how a fit runs, not of what it learns (not restored by load(),
+#: not in the training-state key: a killed fit may resume with other threads).
+RUNTIME_PARAMS = ("device", "num_threads", "progress", "block_size")
 
 #: Training settings that belong to a named recipe (used where the parameter is None).
 TRAINING_DEFAULTS: dict[str, dict[str, Any]] = {
@@ -59,6 +64,12 @@ class TripletCNNDescriptor(Descriptor):
 
     Parameters
     ----------
+    The defaults are the recipe docs/triplet_cnn.md reports (``improved``, 60,000
+    triplets, 2,000 validation triplets, 20 minutes, the checkpoint chosen by validation
+    top-50 every 300 steps); the paper's own settings are ``recipe="paper",
+    n_triplets=181_000, n_val_triplets=20_000, max_minutes=30, select_by="val_accuracy",
+    eval_every=0`` (``bench/configs/paper.toml``).
+
     recipe : {"paper", "improved"} or dict
         Feature recipe (a dict: a custom :class:`FeatureRecipe`, for ablations).
     n_triplets : int
@@ -98,7 +109,9 @@ class TripletCNNDescriptor(Descriptor):
     loss_reduction : {"mean", "sum"}
         Optimise eq. 10's batch mean (default) or its sum.
     select_by : {"val_accuracy", "val_loss", "val_top50"}
-        Checkpoint selection on the validation split.
+        Checkpoint selection on the validation split (``val_top50`` needs two validation
+        shapes with ground truth; without them ``val_accuracy`` is used, with a warning,
+        and ``train_info_["select_by"]`` says so).
     eval_every : int
         Steps between validations (0: once per epoch).
     amp : {"auto", "off", "bf16"}
@@ -130,16 +143,16 @@ class TripletCNNDescriptor(Descriptor):
         extra={"recipes": ("paper", "improved"), "dim": 160},
     )
 
-    def __init__(self, recipe: str | dict = "paper", n_triplets: int = 181_000,
+    def __init__(self, recipe: str | dict = "improved", n_triplets: int = 60_000,
                  across_fraction: float = 0.5, n_feature_points: int = 2000,
                  r_pos: float = 0.02, r_neg: float = 0.04, across_negatives: str | None = None,
-                 n_val_triplets: int = 20_000,
-                 val_fraction: float = 0.15, epochs: int = 10, max_minutes: float = 30.0,
+                 n_val_triplets: int = 2_000,
+                 val_fraction: float = 0.15, epochs: int = 10, max_minutes: float = 20.0,
                  lr: float | None = None, lr_schedule: str | None = None, momentum: float = 0.9,
                  weight_decay: float = 5e-4, batch_size: int = 64, alpha: float = 0.5, dropout: float = 0.0,
                  l2_normalize: bool | None = None,
-                 loss_reduction: str = "mean", select_by: str = "val_accuracy",
-                 eval_every: int = 0, amp: str = "auto", channels_last: bool = True,
+                 loss_reduction: str = "mean", select_by: str = "val_top50",
+                 eval_every: int = 300, amp: str = "auto", channels_last: bool = True,
                  compile: bool = False, device: str = "auto", seed: int = 0,
                  num_threads: int = 0, block_size: int = 512, progress: bool = True) -> None:
         self.recipe = recipe
@@ -201,7 +214,8 @@ class TripletCNNDescriptor(Descriptor):
         recipe = recipe.split("+")[0]
         return TRAINING_DEFAULTS.get(recipe, TRAINING_DEFAULTS["paper"])[name]
 
-    def train_config(self):
+    def train_config(self, select_by: str | None = None):
+        """The :class:`TrainConfig` of these parameters (``select_by`` overrides)."""
         from shapebench.descriptors.triplet_cnn.training import TrainConfig
 
         return TrainConfig(lr=float(self._training_setting("lr")),
@@ -210,7 +224,8 @@ class TripletCNNDescriptor(Descriptor):
                            batch_size=int(self.batch_size), alpha=self.alpha,
                            loss_reduction=self.loss_reduction, dropout=self.dropout,
                            epochs=int(self.epochs), max_minutes=float(self.max_minutes),
-                           eval_every=int(self.eval_every), select_by=self.select_by,
+                           eval_every=int(self.eval_every),
+                           select_by=select_by or self.select_by,
                            seed=int(self.seed), device=self.device, amp=self.amp,
                            channels_last=bool(self.channels_last), compile=bool(self.compile),
                            num_threads=int(self.num_threads), progress=bool(self.progress))
@@ -268,7 +283,9 @@ class TripletCNNDescriptor(Descriptor):
         timings: dict[str, float] = {}
 
         t = time.perf_counter()
-        spectra = [shape_spectrum(s, recipe, cache) for s in train_shapes]
+        spectra = [shape_spectrum(s, recipe, cache)
+                   for s in tqdm(train_shapes, desc="triplet_cnn spectra",
+                                 disable=not self.progress, leave=False)]
         timings["spectra_s"] = time.perf_counter() - t
         t = time.perf_counter()
         norm = fit_normalisation(spectra, recipe, seed=self.seed, block_size=self.block_size)
@@ -294,13 +311,23 @@ class TripletCNNDescriptor(Descriptor):
         timings["features_s"] = time.perf_counter() - t
 
         callback = None
-        if self.select_by == "val_top50":
+        select_by = self.select_by
+        if select_by == "val_top50" and (len(val_shapes or []) < 2 or val_correspondences is None):
+            logger.warning("triplet_cnn: select_by='val_top50' needs two validation shapes with "
+                           "ground truth; selecting by 'val_accuracy' instead")
+            select_by = "val_accuracy"
+        if select_by == "val_top50":
             callback = self._val_hit_rate_callback(val_shapes, val_correspondences, recipe, norm,
                                                    cache)
         torch.manual_seed(int(self.seed))
         model = TripletNetwork(in_channels=recipe.n_channels, dropout=float(self.dropout),
                                l2_normalize=bool(self._training_setting("l2_normalize")))
-        result = train(model, bank, index, val_bank, val_index, self.train_config(), callback)
+        checkpoint = TrainingCheckpoint(
+            cache, "triplet_cnn",
+            training_data_hash(train_shapes, train_corr, val_shapes, val_correspondences),
+            {k: v for k, v in self.get_params().items() if k not in RUNTIME_PARAMS})
+        result = train(model, bank, index, val_bank, val_index,
+                       self.train_config(select_by=select_by), callback, checkpoint=checkpoint)
         timings.update({f"train_{k}" if not k.startswith("train") else k: v
                         for k, v in result.timings.items()})
         timings["fit_total_s"] = time.perf_counter() - t_start
@@ -314,7 +341,8 @@ class TripletCNNDescriptor(Descriptor):
             "triplets": jsonable(train_triplets.info),
             "val_triplets": jsonable(val_triplets.info) if val_triplets is not None else None,
             "n_train_shapes": len(train_shapes), "n_val_shapes": len(val_shapes or []),
-            "bank_size": int(bank.shape[0]), "train_config": self.train_config().to_dict(),
+            "bank_size": int(bank.shape[0]), "select_by": select_by,
+            "train_config": self.train_config(select_by=select_by).to_dict(),
             "hks_times": paper_hks_times().tolist(),
         }
         if val_shapes:
@@ -325,6 +353,7 @@ class TripletCNNDescriptor(Descriptor):
             "timings": timings, "n_train_shapes": len(train_shapes),
             "n_val_shapes": len(val_shapes or []), "triplets": jsonable(train_triplets.info),
             "steps": result.timings.get("steps"), "best": jsonable(result.best),
+            "resumed_from_step": result.timings.get("resumed_from_step"),
             "kernels": {"amp": result.timings.get("amp"),
                         "amp_probe": result.timings.get("amp_probe"),
                         "int8_counts_probe": int8_counts_probe()},
@@ -440,7 +469,7 @@ class TripletCNNDescriptor(Descriptor):
 
         state, arrays, meta, params = read_checkpoint(
             path, "TripletCNNDescriptor", CHECKPOINT_FORMAT, "triplet_cnn",
-            ("device", "num_threads", "progress", "block_size"))
+            RUNTIME_PARAMS)
         self.set_params(**{k: v for k, v in params.items() if k in self._param_names()})
         try:
             in_channels = int(state["conv1.weight"].shape[1])

@@ -34,6 +34,7 @@ import torch
 from tqdm.auto import tqdm
 
 from shapebench.descriptors.cuda_timer import CudaTimer
+from shapebench.descriptors.training_state import TrainingCheckpoint
 from shapebench.descriptors.triplet_cnn.features import (
     FeatureNormalisation,
     FeatureRecipe,
@@ -139,6 +140,15 @@ def scheduled_lr(config: TrainConfig, step: int, total_steps: int, elapsed_s: fl
         p = max(p, elapsed_s / (60.0 * config.max_minutes))
     p = min(max(p, 0.0), 1.0)
     return float(config.lr) * 0.5 * (1.0 + math.cos(math.pi * p))
+
+
+def expected_steps(config: TrainConfig, total_steps: int, step: int, elapsed_s: float) -> int:
+    """The step the training will stop at, as far as can be told now: all epochs'
+    ``total_steps``, or fewer when the pace so far (``step`` in ``elapsed_s``) meets
+    ``max_minutes`` first (the total of the progress bar, so that its estimate is real)."""
+    if step <= 0 or elapsed_s <= 0 or not config.max_minutes:
+        return int(total_steps)
+    return int(max(step, min(total_steps, step * 60.0 * config.max_minutes / elapsed_s)))
 
 
 # -- the feature bank ----------------------------------------------------------------------
@@ -280,8 +290,8 @@ def device_name(device: torch.device) -> str:
 
 def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: np.ndarray | None,
           val_index: np.ndarray | None, config: TrainConfig,
-          val_callback: Callable[[torch.nn.Module], dict[str, float]] | None = None
-          ) -> TrainResult:
+          val_callback: Callable[[torch.nn.Module], dict[str, float]] | None = None,
+          checkpoint: TrainingCheckpoint | None = None) -> TrainResult:
     """Train ``model`` on triplets ``index`` into ``bank`` (see the module docstring).
 
     Parameters
@@ -294,6 +304,10 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
     config : TrainConfig
     val_callback : callable, optional
         ``f(cnn) -> dict`` of extra validation metrics (e.g. ``{"val_top50": ...}``).
+    checkpoint : TrainingCheckpoint, optional
+        Where the training state is saved at every validation, and resumed from when a
+        killed training of the same data and parameters left one
+        (:mod:`shapebench.descriptors.training_state`).
     """
     if config.select_by not in SELECT_BY:
         raise ValueError(f"select_by must be one of {SELECT_BY}, got {config.select_by!r}")
@@ -360,15 +374,48 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
             best_row = dict(row)
             best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
 
-    validate(0)  # the untrained network, for the curves
+    def save_state(epoch: int, next_batch: int, order: np.ndarray | None) -> None:
+        """Where to go on from: batch ``next_batch`` of ``epoch`` (its shuffled ``order``)."""
+        if checkpoint is None:
+            return
+        checkpoint.save(model=model, optimizer=optimizer, best_state=best_state, rng=rng,
+                        meta={"step": step, "seen": seen, "epoch": epoch,
+                              "next_batch": next_batch, "history": history,
+                              "best_row": best_row, "best_score": best_score,
+                              "elapsed_s": time.perf_counter() - t0,
+                              "train_seconds": train_seconds},
+                        arrays={"order": order} if order is not None else None)
+
+    start_epoch, start_batch, order = 1, 0, None
+    resumed_from = None
+    saved = checkpoint.load() if checkpoint is not None else None
+    if saved is not None:  # a killed training of the same data and parameters
+        best_state = checkpoint.restore(saved, model=model, optimizer=optimizer, rng=rng)
+        meta = saved["meta"]
+        step, seen = int(meta["step"]), int(meta["seen"])
+        history, best_row = list(meta["history"]), dict(meta["best_row"])
+        best_score = float(meta["best_score"])
+        t0 -= float(meta["elapsed_s"])  # the wall-clock budget counts the time already spent
+        train_seconds = float(meta["train_seconds"])
+        start_epoch, start_batch = int(meta["epoch"]), int(meta["next_batch"])
+        if start_batch:
+            order = np.asarray(saved["arrays"]["order"], dtype=np.int64)
+        resumed_from = step
+        logger.info("triplet_cnn: resuming the training at step %d (epoch %d)", step,
+                    start_epoch)
+    else:
+        validate(0)  # the untrained network, for the curves
     total_steps = steps_per_epoch * config.epochs
-    bar = tqdm(total=total_steps, desc="training", disable=not config.progress, leave=False)
+    bar = tqdm(total=expected_steps(config, total_steps, step, time.perf_counter() - t0),
+               initial=step, desc="training", disable=not config.progress, leave=False)
     model.train()
-    for epoch in range(1, config.epochs + 1):
-        order = rng.permutation(n)
+    for epoch in range(start_epoch, config.epochs + 1):
+        first_batch = start_batch if epoch == start_epoch else 0
+        if order is None:
+            order = rng.permutation(n)
         epoch_start = time.perf_counter()
         cuda_timer.start()
-        for b in range(steps_per_epoch):
+        for b in range(first_batch, steps_per_epoch):
             idx = torch.as_tensor(index[order[b * config.batch_size:(b + 1) * config.batch_size]])
             x = _with_channels(bank_t[idx.T.reshape(-1)].to(device=device, dtype=torch.float32))
             if config.channels_last:
@@ -398,6 +445,9 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
                 cuda_timer.stop()
                 train_seconds += time.perf_counter() - epoch_start
                 validate(epoch)
+                save_state(epoch, b + 1, order)
+                bar.total = expected_steps(config, total_steps, step, time.perf_counter() - t0)
+                bar.refresh()
                 epoch_start = time.perf_counter()
                 cuda_timer.start()
             if (time.perf_counter() - t0) / 60.0 > config.max_minutes:
@@ -406,9 +456,13 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
         cuda_timer.stop()
         train_seconds += time.perf_counter() - epoch_start
         validate(epoch)
+        order = None
         if stop:
             break
+        save_state(epoch + 1, 0, None)
     bar.close()
+    if checkpoint is not None:
+        checkpoint.clear()
     wall = time.perf_counter() - t0
     timings = {"device": str(device), "device_name": device_name(device),
                "wall_s": wall, "cpu_s": time.process_time() - cpu0,
@@ -419,7 +473,7 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
                              ("nan-loss" if stop else "epochs"),
                "amp": config.amp, "channels_last": config.channels_last,
                "compile": config.compile, "torch_threads": torch.get_num_threads(),
-               "amp_probe": probe}
+               "amp_probe": probe, "resumed_from_step": resumed_from}
     if device.type == "cuda":
         timings["train_step_cuda_ms"] = cuda_timer.ms
         timings["triplets_per_s_cuda"] = (seen / (cuda_timer.ms / 1000.0) if cuda_timer.ms > 0

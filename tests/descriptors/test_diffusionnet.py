@@ -218,6 +218,51 @@ def test_xyz_input_with_random_rotations(humans):
     assert desc.train_info_["train_config"]["random_rotations"] is True
 
 
+class _Killed(Exception):
+    """Stands for the process being killed in the middle of a training."""
+
+
+def test_a_killed_fit_resumes_where_it_stopped(humans, tmp_path, monkeypatch):
+    """The training state saved at each validation takes a new fit on from there, to the
+    very weights of an uninterrupted fit (a step budget: nothing depends on the clock)."""
+    import shapebench.descriptors.diffusionnet.training as training
+
+    train, _ = humans
+    shapes, corr = [r.shape for r in train], [r.template_to_vertex for r in train]
+    params = dict(SMALL, max_steps=20, eval_every=5, max_minutes=1e6)
+    cache = tmp_path / "cache"
+    whole = DiffusionNetDescriptor(**params).fit(shapes, corr, cache=cache)
+    assert whole.train_info_["resumed_from_step"] is None
+
+    real, calls = training.contrastive_loss, []
+
+    def dies_at_step_13(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 13:
+            raise _Killed
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(training, "contrastive_loss", dies_at_step_13)
+    with pytest.raises(_Killed):
+        DiffusionNetDescriptor(**params).fit(shapes, corr, cache=cache)
+    states = list((cache / "training_state").rglob("*.npz"))
+    assert len(states) == 1  # saved at steps 5 and 10, under one key
+    monkeypatch.setattr(training, "contrastive_loss", real)
+
+    resumed = DiffusionNetDescriptor(**dict(params, progress=True)).fit(shapes, corr,
+                                                                         cache=cache)
+    assert resumed.train_info_["resumed_from_step"] == 10
+    assert resumed.fit_metadata_["resumed_from_step"] == 10
+    assert resumed.weights_hash() == whole.weights_hash()
+    assert [r["step"] for r in resumed.history_] == [0, 5, 10, 15, 20]
+    np.testing.assert_array_equal([r["train_loss"] for r in resumed.history_],
+                                  [r["train_loss"] for r in whole.history_])  # NaN at step 0
+    assert not list((cache / "training_state").rglob("*.npz"))  # cleared once complete
+    # other parameters (or other data) never pick up that state
+    other = DiffusionNetDescriptor(**dict(params, lr=2e-3)).fit(shapes, corr, cache=cache)
+    assert other.train_info_["resumed_from_step"] is None
+
+
 def test_bad_input_is_named():
     shapes = [icosphere(1), icosphere(1)]
     with pytest.raises(ValueError, match="ground-truth correspondences"):

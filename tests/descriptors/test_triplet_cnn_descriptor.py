@@ -155,3 +155,48 @@ def test_val_top50_callback_gives_the_hit_rates_of_both_directions(synthetic):
                                       max_rank=k).at(k) for a, b in ((0, 1), (1, 0))])
         assert got[f"val_top{k}"] == pytest.approx(expected)
     assert 0 < got["val_top50"] < 1  # an untrained network: neither perfect nor useless
+
+
+class _Killed(Exception):
+    """Stands for the process being killed in the middle of a training."""
+
+
+def test_a_killed_fit_resumes_where_it_stopped(synthetic, tmp_path, monkeypatch):
+    """The state saved at each validation (mid-epoch and at epoch ends) takes a new fit on
+    from there, to the very weights of an uninterrupted fit (an epoch budget)."""
+    import shapebench.descriptors.triplet_cnn.training as training
+
+    torch.set_num_threads(1)
+    train, val, _ = synthetic
+    data = ([r.shape for r in train], [r.template_to_vertex for r in train],
+            [r.shape for r in val], [r.template_to_vertex for r in val])
+    params = dict(recipe="improved", n_triplets=640, n_val_triplets=128, n_feature_points=200,
+                  epochs=3, eval_every=4, max_minutes=1e6, amp="off", device="cpu",
+                  progress=False, seed=0)
+    cache = tmp_path / "cache"
+    whole = TripletCNNDescriptor(**params).fit(*data, cache=cache)
+    assert whole.fit_metadata_["resumed_from_step"] is None
+    steps = whole.fit_metadata_["steps"]  # 10 per epoch: 640 triplets in batches of 64
+    assert steps == 30
+
+    real, calls = training.triplet_loss, []
+
+    def dies_at_step_19(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 19:
+            raise _Killed
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(training, "triplet_loss", dies_at_step_19)
+    with pytest.raises(_Killed):
+        TripletCNNDescriptor(**params).fit(*data, cache=cache)
+    monkeypatch.setattr(training, "triplet_loss", real)
+    assert len(list((cache / "training_state").rglob("*.npz"))) == 1
+
+    resumed = TripletCNNDescriptor(**params).fit(*data, cache=cache)
+    # saved at steps 4, 8, 10 (epoch end), 12, 16: resumed in the middle of epoch 2
+    assert resumed.fit_metadata_["resumed_from_step"] == 16
+    assert resumed.weights_hash() == whole.weights_hash()
+    assert [r["step"] for r in resumed.history_] == [r["step"] for r in whole.history_]
+    assert [r["val_loss"] for r in resumed.history_] == [r["val_loss"] for r in whole.history_]
+    assert not list((cache / "training_state").rglob("*.npz"))  # cleared once complete
