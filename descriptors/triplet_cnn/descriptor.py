@@ -53,9 +53,9 @@ RUNTIME_PARAMS = ("device", "num_threads", "progress", "block_size")
 #: Training settings that belong to a named recipe (used where the parameter is None).
 TRAINING_DEFAULTS: dict[str, dict[str, Any]] = {
     "paper": {"across_negatives": "random", "l2_normalize": False, "lr_schedule": "constant",
-              "lr": 0.01},
+              "lr": 0.01, "signature_skip": False},
     "improved": {"across_negatives": "ring", "l2_normalize": False, "lr_schedule": "cosine",
-                 "lr": 0.02},
+                 "lr": 0.02, "signature_skip": False},
 }
 
 
@@ -106,6 +106,11 @@ class TripletCNNDescriptor(Descriptor):
         After the second and fourth convolutions (0 disables).
     l2_normalize : bool or None
         Unit-length descriptors (not in the paper); ``None``: the recipe's choice.
+    signature_skip : bool or None
+        A linear residual path from the point's own (binned) signature to the
+        descriptor (:class:`~shapebench.descriptors.triplet_cnn.network.DescriptorCNN`;
+        not in the paper); ``None``: the recipe's choice (off for both recipes: not yet
+        chosen on validation).
     loss_reduction : {"mean", "sum"}
         Optimise eq. 10's batch mean (default) or its sum.
     select_by : {"val_accuracy", "val_loss", "val_top50"}
@@ -150,7 +155,7 @@ class TripletCNNDescriptor(Descriptor):
                  val_fraction: float = 0.15, epochs: int = 10, max_minutes: float = 20.0,
                  lr: float | None = None, lr_schedule: str | None = None, momentum: float = 0.9,
                  weight_decay: float = 5e-4, batch_size: int = 64, alpha: float = 0.5, dropout: float = 0.0,
-                 l2_normalize: bool | None = None,
+                 l2_normalize: bool | None = None, signature_skip: bool | None = None,
                  loss_reduction: str = "mean", select_by: str = "val_top50",
                  eval_every: int = 300, amp: str = "auto", channels_last: bool = True,
                  compile: bool = False, device: str = "auto", seed: int = 0,
@@ -174,6 +179,7 @@ class TripletCNNDescriptor(Descriptor):
         self.alpha = alpha
         self.dropout = dropout
         self.l2_normalize = l2_normalize
+        self.signature_skip = signature_skip
         self.loss_reduction = loss_reduction
         self.select_by = select_by
         self.eval_every = eval_every
@@ -321,7 +327,8 @@ class TripletCNNDescriptor(Descriptor):
                                                    cache)
         torch.manual_seed(int(self.seed))
         model = TripletNetwork(in_channels=recipe.n_channels, dropout=float(self.dropout),
-                               l2_normalize=bool(self._training_setting("l2_normalize")))
+                               l2_normalize=bool(self._training_setting("l2_normalize")),
+                               signature_skip=bool(self._training_setting("signature_skip")))
         checkpoint = TrainingCheckpoint(
             cache, "triplet_cnn",
             training_data_hash(train_shapes, train_corr, val_shapes, val_correspondences),
@@ -475,7 +482,8 @@ class TripletCNNDescriptor(Descriptor):
             in_channels = int(state["conv1.weight"].shape[1])
             model = DescriptorCNN(in_channels=in_channels,
                                   dropout=float(params.get("dropout", 0.0)),
-                                  l2_normalize=bool(meta.get("l2_normalize", False)))
+                                  l2_normalize=bool(meta.get("l2_normalize", False)),
+                                  signature_skip="skip.weight" in state)
             model.load_state_dict(state)
             norm = FeatureNormalisation.from_arrays(arrays)
             recipe = meta["recipe"]

@@ -26,6 +26,7 @@ from torch.nn import functional as F
 
 DESCRIPTOR_DIM = 160
 INPUT_SIZE = 64
+TILE = INPUT_SIZE // 2  # one region's 32 x 32 matrix
 
 
 class DescriptorCNN(nn.Module):
@@ -42,12 +43,20 @@ class DescriptorCNN(nn.Module):
         Divide ``Z`` by its Euclidean norm (not in the paper; no parameters). With it
         the margin ``alpha`` of eq. 10 is measured on the unit sphere, so the network
         cannot satisfy the margin by merely growing its outputs.
+    signature_skip : bool
+        Add a linear map of the image's first tile (``r_1``: with the ``improved``
+        radii the point alone, so the binned signature of the point and its outer
+        product) to ``Z``: a residual path for the point's own signature, which the
+        ablations found carries most of the information (not in the paper;
+        ``in_channels * 32 * 32 * 160 + 160`` parameters).
     """
 
     def __init__(self, in_channels: int = 1, dropout: float = 0.0,
-                 l2_normalize: bool = False) -> None:
+                 l2_normalize: bool = False, signature_skip: bool = False) -> None:
         super().__init__()
         self.l2_normalize = bool(l2_normalize)
+        self.skip = (nn.Linear(in_channels * TILE * TILE, DESCRIPTOR_DIM) if signature_skip
+                     else None)
         self.conv1 = nn.Conv2d(in_channels, 20, 3)
         self.conv2 = nn.Conv2d(20, 20, 3)
         self.conv3 = nn.Conv2d(20, 40, 3)
@@ -55,6 +64,7 @@ class DescriptorCNN(nn.Module):
         self.dropout = float(dropout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        first_tile = x[:, :, :TILE, :TILE] if self.skip is not None else None
         # ReLU is monotone, so max-pool(ReLU(y)) == ReLU(max-pool(y)) exactly: pooling
         # first runs the ReLU on 4x fewer values (the first stage is memory-bound).
         x = F.relu(F.max_pool2d(self.conv1(x), 2))
@@ -66,6 +76,8 @@ class DescriptorCNN(nn.Module):
         if self.dropout > 0:
             x = F.dropout(x, self.dropout, self.training)
         z = torch.flatten(x, 1)
+        if first_tile is not None:
+            z = z + self.skip(first_tile.reshape(first_tile.shape[0], -1))
         if self.l2_normalize:
             z = F.normalize(z.float(), dim=1, eps=1e-12)
         return z
@@ -79,9 +91,9 @@ class TripletNetwork(nn.Module):
     """
 
     def __init__(self, in_channels: int = 1, dropout: float = 0.0,
-                 l2_normalize: bool = False) -> None:
+                 l2_normalize: bool = False, signature_skip: bool = False) -> None:
         super().__init__()
-        self.cnn = DescriptorCNN(in_channels, dropout, l2_normalize)
+        self.cnn = DescriptorCNN(in_channels, dropout, l2_normalize, signature_skip)
 
     def forward(self, anchor: torch.Tensor, positive: torch.Tensor, negative: torch.Tensor
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

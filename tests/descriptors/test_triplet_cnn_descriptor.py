@@ -172,7 +172,7 @@ def test_a_killed_fit_resumes_where_it_stopped(synthetic, tmp_path, monkeypatch)
             [r.shape for r in val], [r.template_to_vertex for r in val])
     params = dict(recipe="improved", n_triplets=640, n_val_triplets=128, n_feature_points=200,
                   epochs=3, eval_every=4, max_minutes=1e6, amp="off", device="cpu",
-                  progress=False, seed=0)
+                  progress=False, seed=0, signature_skip=True)
     cache = tmp_path / "cache"
     whole = TripletCNNDescriptor(**params).fit(*data, cache=cache)
     assert whole.fit_metadata_["resumed_from_step"] is None
@@ -200,3 +200,8 @@ def test_a_killed_fit_resumes_where_it_stopped(synthetic, tmp_path, monkeypatch)
     assert [r["step"] for r in resumed.history_] == [r["step"] for r in whole.history_]
     assert [r["val_loss"] for r in resumed.history_] == [r["val_loss"] for r in whole.history_]
     assert not list((cache / "training_state").rglob("*.npz"))  # cleared once complete
+    # the skip path is saved and found again on loading
+    loaded = TripletCNNDescriptor(device="cpu").load(resumed.save(tmp_path / "m.safetensors"))
+    assert loaded.model_.skip is not None and loaded.weights_hash() == resumed.weights_hash()
+    shape = val[0].shape
+    np.testing.assert_array_equal(loaded.compute(shape), resumed.compute(shape))

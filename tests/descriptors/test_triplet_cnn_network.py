@@ -104,3 +104,20 @@ def test_two_channel_input_only_widens_the_first_layer():
     cnn = DescriptorCNN(in_channels=2).eval()
     assert count_parameters(cnn) == 25_500 + 20 * 9  # conv1 gains one 3 x 3 filter per output
     assert cnn(torch.randn(3, 2, 64, 64)).shape == (3, 160)
+
+
+def test_signature_skip_is_a_linear_map_of_the_first_tile_added_to_z():
+    torch.manual_seed(0)
+    cnn = DescriptorCNN(in_channels=2, signature_skip=True).eval()
+    plain = DescriptorCNN(in_channels=2).eval()
+    assert count_parameters(cnn) == count_parameters(plain) + 2 * 32 * 32 * 160 + 160
+    plain.load_state_dict({k: v for k, v in cnn.state_dict().items() if not k.startswith("skip")})
+    x = torch.randn(4, 2, 64, 64)
+    tile = x[:, :, :32, :32].reshape(4, -1)
+    expected = plain(x) + tile @ cnn.skip.weight.T + cnn.skip.bias
+    torch.testing.assert_close(cnn(x), expected, rtol=1e-5, atol=1e-5)
+    # only the first tile (r_1) reaches the skip path
+    y = x.clone()
+    y[:, :, 32:, :] += 1.0
+    torch.testing.assert_close(cnn(y) - plain(y), cnn(x) - plain(x), rtol=1e-5, atol=1e-5)
+    assert DescriptorCNN().skip is None
