@@ -388,9 +388,20 @@ def _ball_masks(D: np.ndarray, recipe: FeatureRecipe, dmax: float, mass: np.ndar
     """Boolean ``(b, n)`` masks of the four regions for a block of distance rows."""
     if recipe.radius_mode == "max_biharmonic":
         return [D <= r * dmax for r in recipe.radii]
-    order = np.argsort(D, axis=1)  # ties do not matter: the masks compare D with the radius
-    cum = np.cumsum(mass[order], axis=1)
     total = float(mass.sum())
+    # Only the nearest vertices can decide a radius: any `nearest` vertices together hold
+    # at least the largest fraction of the area, so the radius of every ball lies among
+    # the `nearest` smallest distances of a row. Sorting just those (after a linear-time
+    # partition) gives the same radii as sorting whole rows, in a fraction of the time.
+    nearest = int(np.searchsorted(np.cumsum(np.sort(mass)), max(recipe.radii) * total) + 1)
+    if nearest < D.shape[1]:
+        part = np.argpartition(D, nearest - 1, axis=1)[:, :nearest]
+        order = np.take_along_axis(part, np.argsort(np.take_along_axis(D, part, axis=1),
+                                                    axis=1), axis=1)
+    else:
+        order = np.argsort(D, axis=1)
+    # ties do not matter: the masks compare D with the radius
+    cum = np.cumsum(mass[order], axis=1)
     rows = np.arange(D.shape[0])
     masks = []
     for fraction in recipe.radii:

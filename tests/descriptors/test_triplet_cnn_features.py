@@ -246,3 +246,22 @@ def test_two_channel_layout_keeps_histograms_and_covariances_apart(humans):
                            atol=1e-4)
     with pytest.raises(ValueError, match="layout"):
         F.FeatureRecipe(layout="stacked")
+
+
+def test_area_balls_from_a_partial_sort_are_those_of_a_full_sort():
+    """``_ball_masks`` sorts only the nearest vertices that can decide a radius; the balls
+    must be those of sorting whole rows, ties and very uneven vertex areas included."""
+    rng = np.random.default_rng(3)
+    recipe = F.get_recipe("improved")
+    n = 900
+    mass = rng.lognormal(sigma=1.5, size=n)  # areas spread over orders of magnitude
+    D = np.round(rng.random((40, n)), 2)  # many ties
+    D[np.arange(40), rng.choice(n, 40)] = 0.0
+    got = F._ball_masks(D, recipe, 0.0, mass)
+    order = np.argsort(D, axis=1, kind="stable")
+    cum = np.cumsum(mass[order], axis=1)
+    for r, fraction in enumerate(recipe.radii):
+        k = np.argmax(cum >= fraction * mass.sum(), axis=1)
+        radius = D[np.arange(40), order[np.arange(40), k]]
+        np.testing.assert_array_equal(got[r], D <= radius[:, None])
+    assert 0 < got[-1].mean() < 0.5  # the outer ball is a real subset
