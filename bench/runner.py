@@ -250,6 +250,9 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
             bar.update()
         bar.close()
 
+    meta["kernels"] = _fit_kernels(run_dir, [f.fit_id for f in plan.fits])
+    write_json_atomic(meta_path, meta)
+
     bar = tqdm(total=len(todo), desc="cells", disable=not progress)
     cell_tasks = [(config_dict, asdict(c), str(run_dir)) for c in todo]
     to_run = {c.cell_id for c in todo}
@@ -275,6 +278,21 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
     meta["wall_seconds"] = round(time.perf_counter() - t0, 3)
     write_json_atomic(meta_path, meta)
     return load_run(run_dir)
+
+
+def _fit_kernels(run_dir: Path, fit_ids: list[str]) -> dict[str, Any]:
+    """The kernel choices each fit made on its machine (``fit.json``'s
+    ``metadata.kernels``: float32 or a faster path, and the probe that decided), by fit."""
+    out = {}
+    for fit_id in fit_ids:
+        path = run_dir / "models" / fit_id / "fit.json"
+        try:
+            kernels = (json.loads(path.read_text()).get("metadata") or {}).get("kernels")
+        except (OSError, json.JSONDecodeError):
+            continue
+        if kernels:
+            out[fit_id] = kernels
+    return out
 
 
 def run_from_dict(data: dict, run_dir: str | Path, **kwargs: Any) -> RunResults:

@@ -49,12 +49,24 @@ def apply_overrides(config: BenchmarkConfig, args: argparse.Namespace) -> Benchm
         config.methods = [ComponentSpec(name=name) for name in args.method if name != "none"]
     if args.seed is not None:
         config.seed = args.seed
+    if args.seeds is not None:  # a part of a seeds axis: the same cells as the whole
+        config.seeds = args.seeds
     if args.plugin:
         config.plugins = list(config.plugins) + list(args.plugin)
     if args.n_pairs is not None:
         for spec in config.datasets:
             spec.n_pairs = args.n_pairs
     return config
+
+
+def _seed_list(text: str) -> list[int]:
+    try:
+        seeds = [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a list of seeds: {text!r} (write 0 or 0,1,2)") from None
+    if not seeds or min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"not a list of seeds >= 0: {text!r}")
+    return seeds
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -146,7 +158,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="module:Class or path/to/file.py:Class descriptor plugin, registered "
                              "under its info.name (also in the worker processes)")
     parser.add_argument("--n-pairs", type=int, help="evaluate at most this many pairs")
-    parser.add_argument("--seed", type=int)
+    parser.add_argument("--seed", type=int, help="the configuration's seed (it also draws "
+                        "the evaluation pairs)")
+    parser.add_argument("--seeds", type=_seed_list, metavar="S[,S...]",
+                        help="replace the configuration's replicate seeds, e.g. 0 or 1,2 (the "
+                             "cells are those of the whole axis: a later run with all seeds "
+                             "reuses them)")
     parser.add_argument("--no-report", action="store_true")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(func=_run)

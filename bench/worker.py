@@ -210,7 +210,9 @@ def execute_fit(config_dict: dict, fit: dict, run_dir: str, overwrite: bool = Fa
             model_file = Path(saved).name if saved is not None else "model"
             info = {"fit_id": fit_id, "model_file": model_file, "dataset": fit["dataset"],
                     "descriptor": fit["descriptor"], "provenance": fit.get("provenance", {}),
-                    "seconds": seconds, "n_train": len(train),
+                    "seconds": seconds, "n_train": len(train), "seed": fit.get("seed", 0),
+                    "train_shapes": [r.name for r in train],
+                    "val_shapes": [r.name for r in val] if "val_shapes" in kwargs else [],
                     "weights_hash": descriptor.weights_hash(),
                     "history": getattr(descriptor, "history_", None),
                     "metadata": getattr(descriptor, "fit_metadata_", None),

@@ -40,6 +40,12 @@ def test_seeds_are_an_axis_of_cells_and_fits(tmp_path, monkeypatch):
         lambda f: tuple(map(tuple, f.drop_duplicates().values))).nunique() == 1)
     fits = [json.loads(p.read_text()) for p in (tmp_path / "run" / "models").glob("*/fit.json")]
     assert len(fits) == 2 and fits[0]["weights_hash"] != fits[1]["weights_hash"]
+    # what each fit used: its seed and the shapes it was trained and validated on
+    dataset = load_synthetic(preset="tiny")
+    assert sorted(f["seed"] for f in fits) == [0, 1]
+    for fit in fits:
+        assert fit["train_shapes"] == list(dataset.splits["train"])
+        assert fit["val_shapes"] == list(dataset.splits["val"])
     by_seed = results.scores[results.scores.metric == "cmc@1"].set_index("seed")["value"]
     assert by_seed.index.tolist() == [0, 1]
 
@@ -107,3 +113,51 @@ def test_dataset_matchers_select_cells_without_changing_their_ids(tmp_path, monk
     base["datasets"][1]["matchers"] = ["spectrl"]
     with pytest.raises(Exception, match=r"datasets\[1\]\.matchers names \['spectrl'\]"):
         config_from_dict(base)
+
+
+def test_seeds_option_runs_part_of_the_axis_and_the_whole_reuses_it(tmp_path, monkeypatch,
+                                                                     caplog):
+    """``shapebench run --seeds 1``: the seed-1 cells of the configured axis; a later run
+    with every seed computes only the others."""
+    import logging
+
+    from shapebench.cli import main
+    from shapebench.results import load_run
+
+    monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path / "cache"))
+    config = tmp_path / "seeds.toml"
+    config.write_text(
+        'name = "seeds"\nseeds = [0, 1]\nmax_queries = 100\nmetrics = ["cmc"]\n'
+        '[[datasets]]\nname = "synthetic"\noptions = { preset = "tiny" }\nn_pairs = 1\n'
+        '[[descriptors]]\nname = "hks"\n[[matchers]]\nname = "nn"\n')
+    out = tmp_path / "run"
+    args = ["run", "--config", str(config), "--out", str(out), "--quiet", "--no-report"]
+    assert main([*args, "--seeds", "1"]) == 0
+    assert sorted(load_run(out).scores["seed"].unique()) == [1]
+    with caplog.at_level(logging.INFO, logger="shapebench.runner"):
+        assert main(args) == 0
+    assert "4 cells, 2 finished, 2 to run" in caplog.text
+    assert sorted(load_run(out).scores["seed"].unique()) == [0, 1]
+    with pytest.raises(SystemExit):
+        main([*args, "--seeds", "x"])
+
+
+def test_run_json_records_the_kernels_each_fit_chose(tmp_path, monkeypatch):
+    """``amp="auto"``: the probe's verdict (float32 or bf16, and its timings) reaches
+    ``run.json``, per fit."""
+    pytest.importorskip("torch")
+    from shapebench.descriptors.diffusionnet import DiffusionNetDescriptor
+
+    monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path / "cache"))
+    params = {**DiffusionNetDescriptor.conformance_params(), "max_steps": 4, "amp": "auto"}
+    data = {"name": "synthetic", "options": {"preset": "tiny", "n_poses": 5}, "n_pairs": 1}
+    config = config_from_dict({"datasets": [data], "matchers": [], "metrics": ["cmc"],
+                               "descriptors": [{"name": "diffusionnet", "params": params}],
+                               "max_queries": 50})
+    run_benchmark(config, tmp_path / "run", progress=False)
+    run = json.loads((tmp_path / "run" / "run.json").read_text())
+    (fit_id,) = [f.fit_id for f in make_plan(config).fits]
+    kernels = run["kernels"][fit_id]
+    assert kernels["amp"] in ("off", "bf16")
+    probe = kernels["amp_probe"]
+    assert probe["use"] == (kernels["amp"] == "bf16") and probe["float32_s"] > 0
