@@ -1,33 +1,33 @@
-"""Experiments behind docs/triplet_cnn.md: the triplet_cnn descriptor on FAUST_r.
+"""What the benchmark runner cannot express, for docs/triplet_cnn.md: feature ablations
+without a network and throughput micro-benchmarks of the triplet CNN on FAUST_r.
 
-Every subcommand appends one JSON line per result to ``runs/triplet_cnn/results.jsonl``
-(``--results`` to change), so the numbers in the notes can be traced and re-run.
-FAUST_r is read from ``--data`` (default ``$SHAPEBENCH_DATA`` or ``../shared/data``);
-paper split: train 0-69, val 70-79, test 80-99. Spectra, baseline descriptors and
-training features go to the shapebench cache (``$SHAPEBENCH_CACHE``).
+Training, evaluating a checkpoint and the HKS/WKS baselines are ``shapebench run`` with
+the committed configurations (``learned_faust_r_tcnn_select``, ``learned_faust_r_tcnn``;
+a saved model through ``weights = "path"``), not this script.
+
+Results go to the runner's tables, in ``--out`` (default ``runs/triplet_cnn_experiments``):
+ablation hit rates to ``scores.parquet`` (the runner's ``scores`` columns; ``descriptor``
+is the ablation variant, ``descriptor_params`` the recipe as JSON), timings to
+``timings.parquet`` (the ``timings`` columns); each call appends its rows. FAUST_r is read
+from ``--data`` (default ``$SHAPEBENCH_DATA`` or ``../shared/data``); paper split: train
+0-69, val 70-79, test 80-99. Spectra go to the shapebench cache (``$SHAPEBENCH_CACHE``).
 
 Subcommands
 -----------
-``baselines``   HKS and WKS hit rates (exact-vertex CMC, top 1/10/50) on val and test.
 ``ablate``      Raw flattened features (no CNN) of a recipe, each ball alone, histogram
                 only, covariance only, the point's own signature: hit rates on a subset
                 (5 shapes, 10 pairs, 1,000 queries per pair) of val or test, with HKS and
                 WKS on the same subset. ``--override JSON`` changes recipe fields.
-``train``       Fit on the train split (validation: the val split), save a checkpoint,
-                evaluate on val and test.
-``evaluate``    Hit rates of a saved checkpoint on val and test.
 ``throughput``  Training steps per second: fp32 / channels-last / bf16 / torch.compile,
                 and how far bf16 drifts from fp32.
 ``timing``      Cold descriptor computation of one 5K-vertex mesh, by stage.
 ``gpu-data``    Writes real FAUST_r features (< 60 MiB) for
                 scripts/gpu_check_triplet_cnn.py.
-``report``      Markdown tables of the latest results (what docs/triplet_cnn.md shows).
 
 Examples
 --------
-    python scripts/triplet_cnn_experiments.py baselines
     python scripts/triplet_cnn_experiments.py ablate --recipe paper --split val
-    python scripts/triplet_cnn_experiments.py train --recipe paper --minutes 15
+    python scripts/triplet_cnn_experiments.py --threads 1 throughput --steps 20
 """
 
 from __future__ import annotations
@@ -52,12 +52,6 @@ def load_faust(data: str | None):
 
     root = data or os.environ.get("SHAPEBENCH_DATA") or str(REPO.parent / "shared" / "data")
     return load_dataset("faust_r", root=root, split="paper", progress=False)
-
-
-def eval_pairs(dataset, split: str) -> list[tuple[str, str]]:
-    """Unordered pairs (a < b) of a split: 45 for val, 190 for test."""
-    names = list(dataset.splits[split])
-    return [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]
 
 
 def subset_pairs(dataset, split: str, n_shapes: int = 5) -> list[tuple[str, str]]:
@@ -92,29 +86,54 @@ def hit_rates_over_pairs(dataset, pairs, describe, n_queries: int | None = None,
     return {f"top{k}": float(np.mean(v)) for k, v in rates.items()} | {"pairs": len(pairs)}
 
 
-def record(args, row: dict) -> None:
-    row = {"time": time.strftime("%Y-%m-%d %H:%M:%S"), **row}
-    path = Path(args.results)
+def append_rows(args, table: str, rows: list[dict]) -> Path:
+    """Append rows to ``<out>/<table>.parquet`` with the runner's columns for that table
+    (:data:`shapebench.results.COLUMNS`), written atomically."""
+    import pandas as pd
+
+    from shapebench.results import COLUMNS
+
+    unknown = {k for row in rows for k in row} - set(COLUMNS[table])
+    if unknown:
+        raise ValueError(f"{table}: columns {sorted(unknown)} are not the runner's")
+    path = Path(args.out) / f"{table}.parquet"
     path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("a") as handle:
-        handle.write(json.dumps(row, default=str) + "\n")
-    print(json.dumps(row, default=str), flush=True)
+    new = pd.DataFrame(rows, columns=list(COLUMNS[table]))
+    frame = pd.concat([pd.read_parquet(path), new], ignore_index=True) if path.is_file() else new
+    tmp = path.with_name(f".tmp-{path.name}")
+    frame.to_parquet(tmp, index=False)
+    os.replace(tmp, path)
+    for row in rows:
+        logger.info("%s: %s", table, {k: v for k, v in row.items() if k != "cell_id"})
+    return path
+
+
+def score_rows(cell_id: str, dataset: str, descriptor: str, params: dict,
+               rates: dict[str, float]) -> list[dict]:
+    """``scores`` rows (``cmc@k``) of one ablation variant."""
+    return [{"cell_id": cell_id, "seed": 0, "dataset": dataset, "descriptor": descriptor,
+             "descriptor_params": json.dumps(params, sort_keys=True, default=str),
+             "matcher": "-", "metric": f"cmc@{key[3:]}", "value": float(value),
+             "n": int(rates["pairs"]), "normalization": None, "geodesic_solver": None}
+            for key, value in rates.items() if key.startswith("top")]
+
+
+def timing_rows(cell_id: str, descriptor: str, timings: dict[str, float], device: str,
+                shape: str = "") -> list[dict]:
+    """``timings`` rows (stage, seconds) of a micro-benchmark: the ``*_s`` entries."""
+    return [{"cell_id": cell_id, "seed": 0, "dataset": "FAUST_r", "descriptor": descriptor,
+             "matcher": "-", "stage": stage, "seconds": float(value), "device": device,
+             "shape": shape} for stage, value in timings.items()
+            if stage.endswith("_s") and isinstance(value, (int, float))]
+
+
+def _digest(payload) -> str:
+    import hashlib
+
+    return hashlib.sha1(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:10]
 
 
 # -- subcommands ---------------------------------------------------------------------------
-def cmd_baselines(args) -> None:
-    from shapebench.descriptors.spectral import HKS, WKS
-
-    ds = load_faust(args.data)
-    for name, desc in [("hks", HKS()), ("wks", WKS()), ("hks_paper", HKS(recipe="chen2018"))]:
-        for split in args.splits:
-            t = time.perf_counter()
-            rates = hit_rates_over_pairs(ds, eval_pairs(ds, split),
-                                         lambda n, d=desc: d.compute_cached(ds[n].shape))
-            record(args, {"what": "baseline", "descriptor": name, "params": desc.get_params(),
-                          "split": split, **rates, "seconds": time.perf_counter() - t})
-
-
 def _recipe_from_args(args):
     from shapebench.descriptors.triplet_cnn.features import get_recipe, with_overrides
 
@@ -164,75 +183,24 @@ def cmd_ablate(args) -> None:
         "cov_only": lambda p: p["cov"].reshape(p["cov"].shape[0], -1),
         "signature_only": lambda p: p["signature"],
     }
-    base = {"what": "ablation", "recipe": recipe.to_dict(), "split": args.split,
-            "pairs": len(pairs), "queries_per_pair": args.queries,
-            "norm_shapes": len(train), "fit_norm_s": fit_s, "features_s_per_shape": features_s}
+    params = {"recipe": recipe.to_dict(), "queries_per_pair": args.queries,
+              "norm_shapes": len(train)}
+    dataset = f"FAUST_r {args.split} subset"
+    cell = f"ablation__{_digest([params, args.split])}"
+    rows = []
     for variant, fn in variants.items():
         rates = hit_rates_over_pairs(ds, pairs, lambda n, fn=fn: np.asarray(fn(parts[n]),
                                                                              np.float32),
                                      n_queries=args.queries)
-        record(args, {**base, "variant": variant, **rates})
+        rows += score_rows(cell, dataset, f"{recipe.name}:{variant}", params, rates)
     if args.with_baselines:
         for name, desc in [("hks", HKS()), ("wks", WKS())]:
             rates = hit_rates_over_pairs(ds, pairs, lambda n, d=desc: d.compute_cached(
                 ds[n].shape), n_queries=args.queries)
-            record(args, {**base, "variant": f"baseline_{name}", **rates})
-
-
-def evaluate_descriptor(args, ds, desc, label: str, extra: dict | None = None) -> None:
-    for split in args.splits:
-        t = time.perf_counter()
-        rates = hit_rates_over_pairs(ds, eval_pairs(ds, split),
-                                     lambda n: desc.compute_cached(ds[n].shape))
-        record(args, {"what": "evaluate", "descriptor": "triplet_cnn", "label": label,
-                      "split": split, **rates, "seconds": time.perf_counter() - t,
-                      **(extra or {})})
-
-
-def cmd_train(args) -> None:
-    import torch
-
-    from shapebench.descriptors.triplet_cnn import TripletCNNDescriptor
-
-    torch.set_num_threads(args.threads)
-    ds = load_faust(args.data)
-    recipe = _recipe_from_args(args)
-    params = dict(recipe=recipe.to_dict() if args.override else args.recipe,
-                  n_triplets=args.n_triplets, n_val_triplets=args.n_val_triplets,
-                  epochs=args.epochs, max_minutes=args.minutes, amp=args.amp,
-                  select_by=args.select_by, eval_every=args.eval_every, seed=args.seed,
-                  num_threads=args.threads, across_fraction=args.across_fraction,
-                  lr=args.lr, lr_schedule=args.lr_schedule, dropout=args.dropout,
-                  across_negatives=args.across_negatives,
-                  l2_normalize=args.l2_normalize)
-    desc = TripletCNNDescriptor(**params)
-    train, val = ds.split("train"), ds.split("val")
-    if args.train_shapes:
-        train = train[:args.train_shapes]
-    t = time.perf_counter()
-    desc.fit([r.shape for r in train], [r.template_to_vertex for r in train],
-             [r.shape for r in val], [r.template_to_vertex for r in val])
-    fit_s = time.perf_counter() - t
-    out = Path(args.out or f"runs/triplet_cnn/{args.label or recipe.name}.safetensors")
-    desc.save(out)
-    info = {"label": args.label or recipe.name, "checkpoint": str(out), "fit_s": fit_s,
-            "params": {k: v for k, v in desc.get_params().items() if k != "recipe"},
-            "recipe": desc.recipe_, "history": desc.history_, "train_info": desc.train_info_}
-    record(args, {"what": "train", **info})
-    evaluate_descriptor(args, ds, desc, args.label or recipe.name,
-                        {"checkpoint": str(out), "best": desc.train_info_["best"]})
-
-
-def cmd_evaluate(args) -> None:
-    import torch
-
-    from shapebench.descriptors.triplet_cnn import TripletCNNDescriptor
-
-    torch.set_num_threads(args.threads)
-    ds = load_faust(args.data)
-    desc = TripletCNNDescriptor(num_threads=args.threads).load(args.checkpoint)
-    evaluate_descriptor(args, ds, desc, args.label or Path(args.checkpoint).stem,
-                        {"checkpoint": args.checkpoint})
+            rows += score_rows(cell, dataset, name, {"params": desc.get_params()}, rates)
+    append_rows(args, "scores", rows)
+    append_rows(args, "timings", timing_rows(cell, recipe.name, {
+        "fit_normalisation": fit_s, "features_per_shape": features_s}, "cpu"))
 
 
 def cmd_throughput(args) -> None:
@@ -292,8 +260,11 @@ def cmd_throughput(args) -> None:
                          "warmup_s": warm, "final_loss": losses[-1],
                          "ref_final_loss": reference[0][-1],
                          "output_rel_diff_vs_fp32_after_training": drift}
-        record(args, {"what": "throughput", "config": name, "threads": args.threads,
-                      "steps": args.steps, **results[name]})
+        logger.info("throughput %s: %s", name, results[name])
+        append_rows(args, "timings", timing_rows(
+            f"throughput__{_digest([name, args.threads, args.steps])}", f"triplet_cnn {name}",
+            {"step_wall_s": wall / args.steps, "step_cpu_s": cpu / args.steps,
+             "warmup_s": warm}, f"cpu ({args.threads} threads)"))
 
 
 def cmd_timing(args) -> None:
@@ -313,14 +284,16 @@ def cmd_timing(args) -> None:
         if args.checkpoint:
             desc.load(args.checkpoint.replace("{recipe}", recipe_name))
         else:  # timing does not depend on the weights: a fresh network, norm from 1 shape
-            desc.model_ = DescriptorCNN().eval()
+            desc.model_ = DescriptorCNN(in_channels=recipe.n_channels).eval()
             desc.norm_ = F.fit_normalisation([F.shape_spectrum(ds["tr_reg_000"].shape, recipe)],
                                              recipe, n_points=50)
             desc.recipe_ = recipe.to_dict()
             desc.history_, desc.train_info_ = [], {}
         timings = desc.time_compute(shape, cache=Cache(None))  # cold: no cached spectrum
-        record(args, {"what": "timing", "recipe": recipe_name, "shape": args.shape,
-                      "threads": args.threads, **timings})
+        append_rows(args, "timings", timing_rows(
+            f"timing__{_digest([recipe_name, args.shape, args.threads])}",
+            f"triplet_cnn {recipe_name}", timings, str(timings.get("device", "cpu")),
+            args.shape))
 
 
 def cmd_gpu_data(args) -> None:
@@ -342,60 +315,22 @@ def cmd_gpu_data(args) -> None:
                  for r in records]
         out[f"{tag}_features"] = np.stack(feats).astype(np.float16)  # (shapes, points, 64, 64)
     out["template_points"] = template
-    path = Path(args.out)
+    path = Path(args.npz)
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(path, **out, recipe=np.frombuffer(json.dumps(recipe.to_dict()).encode(),
                                                           dtype=np.uint8))
-    record(args, {"what": "gpu-data", "path": str(path), "bytes": path.stat().st_size,
-                  "train_shapes": [r.name for r in train], "val_shapes": [r.name for r in val]})
-
-
-def cmd_report(args) -> None:
-    """Markdown tables of the latest result of each kind (for docs/triplet_cnn.md)."""
-    rows = [json.loads(line) for line in Path(args.results).read_text().splitlines() if line]
-    latest: dict[tuple, dict] = {}
-    for row in rows:
-        if row["what"] == "baseline":
-            key = ("main", row["descriptor"], row["split"])
-        elif row["what"] == "evaluate":
-            key = ("main", f"triplet_cnn:{row['label']}", row["split"])
-        elif row["what"] == "ablation":
-            key = ("ablation", row["recipe"]["name"], json.dumps(row["recipe"], sort_keys=True),
-                   row["split"], row["variant"])
-        else:
-            key = (row["what"], str(row.get("config", row.get("recipe", row.get("label", "")))),
-                   str(row.get("threads", "")))
-        latest[key] = row
-    fmt = lambda v: f"{100 * v:.1f}"  # noqa: E731
-    print("| descriptor | split | pairs | top-1 | top-10 | top-50 |\n|---|---|---|---|---|---|")
-    for key, row in sorted(latest.items()):
-        if key[0] == "main":
-            print(f"| {key[1]} | {key[2]} | {row['pairs']} | {fmt(row['top1'])} | "
-                  f"{fmt(row['top10'])} | {fmt(row['top50'])} |")
-    print("\n| recipe | split | variant | top-1 | top-10 | top-50 |\n|---|---|---|---|---|---|")
-    for key, row in latest.items():
-        if key[0] == "ablation":
-            r = row["recipe"]
-            desc = (f"{r['name']} (radii {r['radii']} {r['radius_mode']}, "
-                    f"{'+'.join(f'{k}{n}' for k, n in r['signature'])}, {r['bin_edges']}"
-                    f"{', soft' if r.get('soft_bins') else ''}, cov {r.get('cov_center', 'region')})")
-            print(f"| {desc} | {row['split']} | {row['variant']} | {fmt(row['top1'])} | "
-                  f"{fmt(row['top10'])} | {fmt(row['top50'])} |")
-    for key, row in latest.items():
-        if key[0] in ("throughput", "timing", "gpu-data"):
-            print(json.dumps({k: v for k, v in row.items() if k != "time"}, default=str))
+    logger.info("gpu-data: %s (%d bytes; train %s, val %s)", path, path.stat().st_size,
+                [r.name for r in train], [r.name for r in val])
 
 
 # -- main ----------------------------------------------------------------------------------
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--data", default=None)
-    parser.add_argument("--results", default="runs/triplet_cnn/results.jsonl")
+    parser.add_argument("--out", default="runs/triplet_cnn_experiments",
+                        help="folder of the scores/timings tables")
     parser.add_argument("--threads", type=int, default=1)
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("baselines")
-    p.add_argument("--splits", nargs="+", default=["val", "test"])
-    p.set_defaults(func=cmd_baselines)
     p = sub.add_parser("ablate")
     p.add_argument("--recipe", default="paper")
     p.add_argument("--override", default=None, help="JSON dict of recipe fields")
@@ -404,34 +339,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--norm-shapes", type=int, default=10)
     p.add_argument("--with-baselines", action="store_true")
     p.set_defaults(func=cmd_ablate)
-    p = sub.add_parser("train")
-    p.add_argument("--recipe", default="paper")
-    p.add_argument("--override", default=None)
-    p.add_argument("--label", default=None)
-    p.add_argument("--out", default=None)
-    p.add_argument("--n-triplets", type=int, default=181_000)
-    p.add_argument("--n-val-triplets", type=int, default=3000)
-    p.add_argument("--across-fraction", type=float, default=0.5)
-    p.add_argument("--across-negatives", default=None, help="default: the recipe's")
-    p.add_argument("--l2-normalize", type=lambda v: v.lower() in ("1", "true", "yes"),
-                   default=None, help="default: the recipe's")
-    p.add_argument("--epochs", type=int, default=10)
-    p.add_argument("--minutes", type=float, default=15.0)
-    p.add_argument("--amp", default="off")
-    p.add_argument("--lr", type=float, default=None, help="default: the recipe's")
-    p.add_argument("--lr-schedule", default=None, help="constant or cosine; default: the recipe's")
-    p.add_argument("--dropout", type=float, default=0.0)
-    p.add_argument("--select-by", default="val_top50")
-    p.add_argument("--eval-every", type=int, default=200)
-    p.add_argument("--train-shapes", type=int, default=0)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--splits", nargs="+", default=["val", "test"])
-    p.set_defaults(func=cmd_train)
-    p = sub.add_parser("evaluate")
-    p.add_argument("checkpoint")
-    p.add_argument("--label", default=None)
-    p.add_argument("--splits", nargs="+", default=["val", "test"])
-    p.set_defaults(func=cmd_evaluate)
     p = sub.add_parser("throughput")
     p.add_argument("--steps", type=int, default=20)
     p.add_argument("--compile", action="store_true")
@@ -440,12 +347,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--shape", default="tr_reg_080")
     p.add_argument("--checkpoint", default=None, help="path, '{recipe}' replaced by the recipe")
     p.set_defaults(func=cmd_timing)
-    p = sub.add_parser("report")
-    p.set_defaults(func=cmd_report)
     p = sub.add_parser("gpu-data")
     p.add_argument("--recipe", default="improved")
     p.add_argument("--points", type=int, default=800)
-    p.add_argument("--out", default=".gpu_data/faust_r_triplet_cnn.npz")
+    p.add_argument("--npz", default=".gpu_data/faust_r_triplet_cnn.npz")
     p.set_defaults(func=cmd_gpu_data)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
