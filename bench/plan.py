@@ -39,7 +39,7 @@ from shapebench.results import file_sha256, folder_checksums
 
 #: Bump when what a cell computes from its inputs changes (worker.py / protocol.py /
 #: pair.py): it enters every cell id, so old cells are recomputed instead of reused.
-PROTOCOL_VERSION = 3
+PROTOCOL_VERSION = 4  # 4: query points drawn with the pair seed in every replicate
 
 
 @dataclass(frozen=True)
@@ -392,9 +392,9 @@ def make_plan(config: BenchmarkConfig) -> Plan:
 
 def replicate_seeds(config: BenchmarkConfig) -> list[int]:
     """The seeds the matrix is run with: ``seeds`` (an axis: every cell and fit once per
-    seed), else ``[seed]``. The evaluation pairs are drawn with ``seed`` in every replicate,
-    so that replicates differ only in what their seed drives (fits, methods, query points,
-    metrics' sampling)."""
+    seed), else ``[seed]``. The evaluation pairs and their query points are drawn with
+    ``seed`` in every replicate, so that replicates differ only in what their seed drives
+    (fits, methods, metrics' own sampling)."""
     return list(dict.fromkeys(config.seeds)) if config.seeds else [config.seed]
 
 

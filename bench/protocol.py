@@ -86,6 +86,10 @@ class CellState:
     artifacts: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     match_pairs: list[dict] = field(default_factory=list)  # see ranked_matches
     metric_failures: int = 0
+    #: Seed of the query points (the configuration's ``seed``, like the pairs): every
+    #: replicate of a seeds axis scores the same points, so the spread over seeds is
+    #: that of what the seed drives (fits, methods), not of the sampling of queries.
+    query_seed: int | None = None
 
     @property
     def geodesic_method(self) -> str:
@@ -93,8 +97,9 @@ class CellState:
         return self.dataset_spec.geodesic_method or self.config.geodesic_method
 
     def pair(self, a, b) -> Pair:
+        seed = self.config.seed if self.query_seed is None else self.query_seed
         return Pair(a, b, self.geodesic_method, self.timings, max_queries=self.config.max_queries,
-                    seed=self.config.seed, descriptor=self.descriptor, cuda=self.cuda)
+                    seed=seed, descriptor=self.descriptor, cuda=self.cuda)
 
 
 def _pair_rows(state: CellState, pair: Pair, rows: list[dict]) -> None:

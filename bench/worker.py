@@ -308,7 +308,8 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
         context = protocol.CellState(
             config=config, dataset_spec=dataset_spec, kind=cell["kind"], label=cell["matcher"],
             timings=timings, rows=rows, metrics=protocol.metrics_for(config, cell["kind"]),
-            descriptor=descriptor, cuda=cuda, matcher=matcher, method=method)
+            descriptor=descriptor, cuda=cuda, matcher=matcher, method=method,
+            query_seed=pair_seed)
         descriptor_params = json.dumps(jsonable(params), sort_keys=True)
         for source_name, target_name in pairs:
             stage = f"pair {source_name}->{target_name}"

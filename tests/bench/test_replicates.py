@@ -161,3 +161,20 @@ def test_run_json_records_the_kernels_each_fit_chose(tmp_path, monkeypatch):
     assert kernels["amp"] in ("off", "bf16")
     probe = kernels["amp_probe"]
     assert probe["use"] == (kernels["amp"] == "bf16") and probe["float32_s"] > 0
+
+
+def test_replicates_score_the_same_query_points(tmp_path, monkeypatch):
+    """The query points are drawn with the configuration's seed, like the pairs: a
+    descriptor and matcher that no seed drives score identically in every replicate, even
+    when only some of the vertices are queries."""
+    monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path / "cache"))
+    config = config_from_dict({"datasets": [dict(TINY)], "descriptors": ["hks"],
+                               "matchers": ["nn"], "metrics": ["geodesic_error"],
+                               "max_queries": 40, "seeds": [0, 1, 2]})
+    results = run_benchmark(config, tmp_path / "run", progress=False)
+    scores = results.scores[results.scores.matcher == "nn"]
+    by_seed = scores.pivot_table(index=["metric", "normalization"], columns="seed",
+                                 values="value")
+    assert by_seed.shape[1] == 3 and (scores["n"] == 40).all()  # 40 of the vertices
+    np.testing.assert_array_equal(by_seed[0], by_seed[1])
+    np.testing.assert_array_equal(by_seed[0], by_seed[2])
