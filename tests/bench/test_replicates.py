@@ -47,7 +47,7 @@ def test_seeds_are_an_axis_of_cells_and_fits(tmp_path, monkeypatch):
         assert fit["train_shapes"] == list(dataset.splits["train"])
         assert fit["val_shapes"] == list(dataset.splits["val"])
     by_seed = results.scores[results.scores.metric == "cmc@1"].set_index("seed")["value"]
-    assert by_seed.index.tolist() == [0, 1]
+    assert sorted(by_seed.index) == [0, 1]  # one score per replicate (rows in cell-id order)
 
 
 def test_weights_load_a_saved_model_instead_of_fitting(tmp_path, monkeypatch):
