@@ -89,3 +89,28 @@ def markdown_table(md: str, heading: str, index: bool = True) -> pd.DataFrame:
 def md_table():
     """:func:`markdown_table`, for tests that read the report's Markdown."""
     return markdown_table
+
+
+class KilledInTraining(Exception):
+    """Stands for the process being killed in the middle of a fit (see ``kill_at_call``)."""
+
+
+@pytest.fixture
+def kill_at_call(monkeypatch):
+    """``arm(module, name, n)``: ``module.name`` raises :class:`KilledInTraining` on its
+    ``n``-th call (a fit killed mid-training); returns a function that restores it.
+    ``arm.error`` is the exception class, for ``pytest.raises``."""
+    def arm(module, name: str, n: int):
+        real, calls = getattr(module, name), []
+
+        def dying(*args, **kwargs):
+            calls.append(1)
+            if len(calls) == n:
+                raise KilledInTraining
+            return real(*args, **kwargs)
+
+        monkeypatch.setattr(module, name, dying)
+        return lambda: monkeypatch.setattr(module, name, real)
+
+    arm.error = KilledInTraining
+    return arm

@@ -218,11 +218,7 @@ def test_xyz_input_with_random_rotations(humans):
     assert desc.train_info_["train_config"]["random_rotations"] is True
 
 
-class _Killed(Exception):
-    """Stands for the process being killed in the middle of a training."""
-
-
-def test_a_killed_fit_resumes_where_it_stopped(humans, tmp_path, monkeypatch):
+def test_a_killed_fit_resumes_where_it_stopped(humans, tmp_path, kill_at_call):
     """The training state saved at each validation takes a new fit on from there, to the
     very weights of an uninterrupted fit (a step budget: nothing depends on the clock)."""
     import shapebench.descriptors.diffusionnet.training as training
@@ -234,20 +230,12 @@ def test_a_killed_fit_resumes_where_it_stopped(humans, tmp_path, monkeypatch):
     whole = DiffusionNetDescriptor(**params).fit(shapes, corr, cache=cache)
     assert whole.train_info_["resumed_from_step"] is None
 
-    real, calls = training.contrastive_loss, []
-
-    def dies_at_step_13(*args, **kwargs):
-        calls.append(1)
-        if len(calls) == 13:
-            raise _Killed
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(training, "contrastive_loss", dies_at_step_13)
-    with pytest.raises(_Killed):
+    restore = kill_at_call(training, "contrastive_loss", 13)  # killed at step 13
+    with pytest.raises(kill_at_call.error):
         DiffusionNetDescriptor(**params).fit(shapes, corr, cache=cache)
     states = list((cache / "training_state").rglob("*.npz"))
     assert len(states) == 1  # saved at steps 5 and 10, under one key
-    monkeypatch.setattr(training, "contrastive_loss", real)
+    restore()
 
     resumed = DiffusionNetDescriptor(**dict(params, progress=True)).fit(shapes, corr,
                                                                          cache=cache)

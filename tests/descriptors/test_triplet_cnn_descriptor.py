@@ -157,11 +157,7 @@ def test_val_top50_callback_gives_the_hit_rates_of_both_directions(synthetic):
     assert 0 < got["val_top50"] < 1  # an untrained network: neither perfect nor useless
 
 
-class _Killed(Exception):
-    """Stands for the process being killed in the middle of a training."""
-
-
-def test_a_killed_fit_resumes_where_it_stopped(synthetic, tmp_path, monkeypatch):
+def test_a_killed_fit_resumes_where_it_stopped(synthetic, tmp_path, kill_at_call):
     """The state saved at each validation (mid-epoch and at epoch ends) takes a new fit on
     from there, to the very weights of an uninterrupted fit (an epoch budget)."""
     import shapebench.descriptors.triplet_cnn.training as training
@@ -179,18 +175,10 @@ def test_a_killed_fit_resumes_where_it_stopped(synthetic, tmp_path, monkeypatch)
     steps = whole.fit_metadata_["steps"]  # 10 per epoch: 640 triplets in batches of 64
     assert steps == 30
 
-    real, calls = training.triplet_loss, []
-
-    def dies_at_step_19(*args, **kwargs):
-        calls.append(1)
-        if len(calls) == 19:
-            raise _Killed
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(training, "triplet_loss", dies_at_step_19)
-    with pytest.raises(_Killed):
+    restore = kill_at_call(training, "triplet_loss", 19)  # killed at step 19
+    with pytest.raises(kill_at_call.error):
         TripletCNNDescriptor(**params).fit(*data, cache=cache)
-    monkeypatch.setattr(training, "triplet_loss", real)
+    restore()
     assert len(list((cache / "training_state").rglob("*.npz"))) == 1
 
     resumed = TripletCNNDescriptor(**params).fit(*data, cache=cache)
