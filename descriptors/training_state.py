@@ -51,6 +51,15 @@ def training_data_hash(shapes: Sequence[Shape], correspondences: Sequence[np.nda
     return digest.hexdigest()
 
 
+def expected_steps(max_steps: int, max_minutes: float | None, step: int, elapsed_s: float) -> int:
+    """The step a training will stop at, as far as can be told now: ``max_steps``, or
+    fewer when the pace so far (``step`` in ``elapsed_s``) meets ``max_minutes`` first.
+    The total of the training progress bars, so that their estimates are the real ones."""
+    if step <= 0 or elapsed_s <= 0 or not max_minutes:
+        return int(max_steps)
+    return int(max(step, min(max_steps, step * 60.0 * max_minutes / elapsed_s)))
+
+
 def _tensor_arrays(prefix: str, state: Mapping[str, Any]) -> dict[str, np.ndarray]:
     return {f"{prefix}{name}": value.detach().cpu().contiguous().numpy()
             for name, value in state.items()}

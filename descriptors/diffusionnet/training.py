@@ -35,7 +35,7 @@ from tqdm.auto import tqdm
 
 from shapebench.datasets.base import template_pairs
 from shapebench.descriptors.diffusionnet.network import DiffusionNet, ShapeTensors
-from shapebench.descriptors.training_state import TrainingCheckpoint
+from shapebench.descriptors.training_state import TrainingCheckpoint, expected_steps
 from shapebench.descriptors.triplet_cnn.network import triplet_loss
 from shapebench.matching.cmc import mean_hit_rates
 
@@ -126,16 +126,6 @@ def _lr(config: FitConfig, step: int, elapsed_s: float) -> float:
     return config.lr * 0.5 * (1.0 + math.cos(math.pi * min(progress, 1.0)))
 
 
-def expected_steps(config: FitConfig, step: int, elapsed_s: float) -> int:
-    """The step the training will stop at, as far as can be told now: ``max_steps``, or
-    fewer when the pace so far (``step`` in ``elapsed_s``) meets ``max_minutes`` first
-    (the total of the progress bar, so that its estimate is the real one)."""
-    if step <= 0 or elapsed_s <= 0 or not config.max_minutes:
-        return int(config.max_steps)
-    by_clock = int(step * 60.0 * config.max_minutes / elapsed_s)
-    return int(max(step, min(config.max_steps, by_clock)))
-
-
 def train_diffusionnet(model: DiffusionNet, train: Sequence[Prepared], val: Sequence[Prepared],
                        config: FitConfig, triplet_groups: dict[tuple[int, int], np.ndarray] | None
                        = None, triplet_vertices: np.ndarray | None = None,
@@ -202,7 +192,10 @@ def train_diffusionnet(model: DiffusionNet, train: Sequence[Prepared], val: Sequ
         resumed_from = step
         logger.info("diffusionnet: resuming the training at step %d (%.0f s already spent)",
                     step, meta["seconds"])
-    bar = tqdm(total=expected_steps(config, step, time.perf_counter() - t0), initial=step,
+    def bar_total() -> int:
+        return expected_steps(config.max_steps, config.max_minutes, step, time.perf_counter() - t0)
+
+    bar = tqdm(total=bar_total(), initial=step,
                desc=f"diffusionnet training ({config.loss})", disable=not config.progress,
                leave=False)
 
@@ -227,7 +220,7 @@ def train_diffusionnet(model: DiffusionNet, train: Sequence[Prepared], val: Sequ
                                                      for k, v in row.items()})
         bar.set_postfix({k: round(v, 4) for k, v in row.items() if k.startswith("val_top50")
                          or k == "train_loss"})
-        bar.total = expected_steps(config, step, time.perf_counter() - t0)
+        bar.total = bar_total()
         bar.refresh()
         if checkpoint is not None:
             checkpoint.save(model=model, optimizer=optimizer, best_state=best_state, rng=rng,

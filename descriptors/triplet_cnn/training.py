@@ -34,7 +34,7 @@ import torch
 from tqdm.auto import tqdm
 
 from shapebench.descriptors.cuda_timer import CudaTimer
-from shapebench.descriptors.training_state import TrainingCheckpoint
+from shapebench.descriptors.training_state import TrainingCheckpoint, expected_steps
 from shapebench.descriptors.triplet_cnn.features import (
     FeatureNormalisation,
     FeatureRecipe,
@@ -140,15 +140,6 @@ def scheduled_lr(config: TrainConfig, step: int, total_steps: int, elapsed_s: fl
         p = max(p, elapsed_s / (60.0 * config.max_minutes))
     p = min(max(p, 0.0), 1.0)
     return float(config.lr) * 0.5 * (1.0 + math.cos(math.pi * p))
-
-
-def expected_steps(config: TrainConfig, total_steps: int, step: int, elapsed_s: float) -> int:
-    """The step the training will stop at, as far as can be told now: all epochs'
-    ``total_steps``, or fewer when the pace so far (``step`` in ``elapsed_s``) meets
-    ``max_minutes`` first (the total of the progress bar, so that its estimate is real)."""
-    if step <= 0 or elapsed_s <= 0 or not config.max_minutes:
-        return int(total_steps)
-    return int(max(step, min(total_steps, step * 60.0 * config.max_minutes / elapsed_s)))
 
 
 # -- the feature bank ----------------------------------------------------------------------
@@ -406,7 +397,7 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
     else:
         validate(0)  # the untrained network, for the curves
     total_steps = steps_per_epoch * config.epochs
-    bar = tqdm(total=expected_steps(config, total_steps, step, time.perf_counter() - t0),
+    bar = tqdm(total=expected_steps(total_steps, config.max_minutes, step, time.perf_counter() - t0),
                initial=step, desc="training", disable=not config.progress, leave=False)
     model.train()
     for epoch in range(start_epoch, config.epochs + 1):
@@ -446,7 +437,7 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
                 train_seconds += time.perf_counter() - epoch_start
                 validate(epoch)
                 save_state(epoch, b + 1, order)
-                bar.total = expected_steps(config, total_steps, step, time.perf_counter() - t0)
+                bar.total = expected_steps(total_steps, config.max_minutes, step, time.perf_counter() - t0)
                 bar.refresh()
                 epoch_start = time.perf_counter()
                 cuda_timer.start()

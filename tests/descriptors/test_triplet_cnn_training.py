@@ -47,3 +47,14 @@ def test_training_records_the_rate_it_used_and_refuses_unknown_schedules():
     with pytest.raises(ValueError, match="lr_schedule"):
         train(TripletNetwork(), bank, index, None, None,
               TrainConfig(lr_schedule="step", device="cpu", progress=False))
+
+
+def test_expected_steps_follow_the_pace_or_the_step_budget():
+    """The progress bars' total: the step budget, or where the clock will stop the run."""
+    from shapebench.descriptors.training_state import expected_steps
+
+    assert expected_steps(1000, 10.0, 0, 0.0) == 1000  # nothing measured yet
+    assert expected_steps(1000, 10.0, 50, 60.0) == 500  # 50 steps a minute, 10 minutes
+    assert expected_steps(100, 10.0, 50, 60.0) == 100  # the step budget ends first
+    assert expected_steps(1000, None, 50, 60.0) == 1000  # no clock limit
+    assert expected_steps(1000, 1.0, 80, 70.0) == 80  # past the clock: never below `step`
