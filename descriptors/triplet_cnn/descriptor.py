@@ -38,7 +38,11 @@ from shapebench.descriptors.triplet_cnn.features import (
     paper_hks_times,
     shape_spectrum,
 )
-from shapebench.descriptors.triplet_cnn.triplets import TripletConfig, sample_triplets
+from shapebench.descriptors.triplet_cnn.triplets import (
+    TripletConfig,
+    batch_geometry,
+    sample_triplets,
+)
 from shapebench.geometry.cache import Cache
 from shapebench.geometry.jsonable import jsonable
 from shapebench.geometry.shape import Shape
@@ -53,9 +57,9 @@ RUNTIME_PARAMS = ("device", "num_threads", "progress", "block_size")
 #: Training settings that belong to a named recipe (used where the parameter is None).
 TRAINING_DEFAULTS: dict[str, dict[str, Any]] = {
     "paper": {"across_negatives": "random", "l2_normalize": False, "lr_schedule": "constant",
-              "lr": 0.01, "signature_skip": False},
+              "lr": 0.01, "signature_skip": False, "batch_negatives": False},
     "improved": {"across_negatives": "ring", "l2_normalize": False, "lr_schedule": "cosine",
-                 "lr": 0.02, "signature_skip": False},
+                 "lr": 0.02, "signature_skip": False, "batch_negatives": False},
 }
 
 
@@ -111,6 +115,13 @@ class TripletCNNDescriptor(Descriptor):
         descriptor (:class:`~shapebench.descriptors.triplet_cnn.network.DescriptorCNN`;
         not in the paper); ``None``: the recipe's choice (off for both recipes: not yet
         chosen on validation).
+    batch_negatives : bool or None
+        Train each anchor against every valid negative of its batch, not only its own
+        (not in the paper): batches are drawn from the triplets of one shape (their
+        positives' shape), and every positive or negative of the batch more than ``R``
+        from an anchor's positive serves as a negative of that anchor
+        (:func:`~shapebench.descriptors.triplet_cnn.network.batch_negative_loss`);
+        ``None``: the recipe's choice (off for both recipes).
     loss_reduction : {"mean", "sum"}
         Optimise eq. 10's batch mean (default) or its sum.
     select_by : {"val_accuracy", "val_loss", "val_top50"}
@@ -156,6 +167,7 @@ class TripletCNNDescriptor(Descriptor):
                  lr: float | None = None, lr_schedule: str | None = None, momentum: float = 0.9,
                  weight_decay: float = 5e-4, batch_size: int = 64, alpha: float = 0.5, dropout: float = 0.0,
                  l2_normalize: bool | None = None, signature_skip: bool | None = None,
+                 batch_negatives: bool | None = None,
                  loss_reduction: str = "mean", select_by: str = "val_top50",
                  eval_every: int = 300, amp: str = "auto", channels_last: bool = True,
                  compile: bool = False, device: str = "auto", seed: int = 0,
@@ -180,6 +192,7 @@ class TripletCNNDescriptor(Descriptor):
         self.dropout = dropout
         self.l2_normalize = l2_normalize
         self.signature_skip = signature_skip
+        self.batch_negatives = batch_negatives
         self.loss_reduction = loss_reduction
         self.select_by = select_by
         self.eval_every = eval_every
@@ -234,7 +247,8 @@ class TripletCNNDescriptor(Descriptor):
                            select_by=select_by or self.select_by,
                            seed=int(self.seed), device=self.device, amp=self.amp,
                            channels_last=bool(self.channels_last), compile=bool(self.compile),
-                           num_threads=int(self.num_threads), progress=bool(self.progress))
+                           num_threads=int(self.num_threads), progress=bool(self.progress),
+                           batch_negatives=bool(self._training_setting("batch_negatives")))
 
     # -- learning --------------------------------------------------------------------------
     def _split(self, shapes: Sequence[Shape], correspondences: Sequence[np.ndarray] | None
@@ -305,6 +319,9 @@ class TripletCNNDescriptor(Descriptor):
             val_triplets = sample_triplets(val_shapes, val_correspondences,
                                            self.triplet_config(self.n_val_triplets),
                                            seed=self.seed + 1_000_003, progress=self.progress)
+        geometry = None
+        if self._training_setting("batch_negatives"):
+            geometry = batch_geometry(train_shapes, train_triplets, float(self.r_neg))
         timings["triplets_s"] = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -334,7 +351,8 @@ class TripletCNNDescriptor(Descriptor):
             training_data_hash(train_shapes, train_corr, val_shapes, val_correspondences),
             {k: v for k, v in self.get_params().items() if k not in RUNTIME_PARAMS})
         result = train(model, bank, index, val_bank, val_index,
-                       self.train_config(select_by=select_by), callback, checkpoint=checkpoint)
+                       self.train_config(select_by=select_by), callback, checkpoint=checkpoint,
+                       geometry=geometry)
         timings.update({f"train_{k}" if not k.startswith("train") else k: v
                         for k, v in result.timings.items()})
         timings["fit_total_s"] = time.perf_counter() - t_start

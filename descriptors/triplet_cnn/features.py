@@ -383,16 +383,25 @@ def soft_bin_weights(values: np.ndarray, edges: np.ndarray) -> tuple[np.ndarray,
 
 
 # -- region statistics ---------------------------------------------------------------------
-def _ball_masks(D: np.ndarray, recipe: FeatureRecipe, dmax: float, mass: np.ndarray
-                ) -> list[np.ndarray]:
-    """Boolean ``(b, n)`` masks of the four regions for a block of distance rows."""
-    if recipe.radius_mode == "max_biharmonic":
-        return [D <= r * dmax for r in recipe.radii]
+def _area_radii(D: np.ndarray, recipe: FeatureRecipe, mass: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Radii of the area balls of a block of distance rows, from a partial sort.
+
+    Only the nearest vertices can decide a radius: any ``m`` nearest vertices that
+    together hold at least the largest fraction of the area (whatever the vertex areas)
+    contain every ball's radius among their distances, so sorting just those (after a
+    linear-time partition) gives the same radii as sorting whole rows.
+
+    Returns
+    -------
+    order : (b, m) int64
+        Each row's ``m`` nearest vertices, by increasing distance (ties in any order).
+    sorted_d : (b, m)
+        Their distances.
+    radii : (b, 4)
+        Ball ``r`` of row ``i`` is every vertex ``v`` with ``D[i, v] <= radii[i, r]``.
+    """
     total = float(mass.sum())
-    # Only the nearest vertices can decide a radius: any `nearest` vertices together hold
-    # at least the largest fraction of the area, so the radius of every ball lies among
-    # the `nearest` smallest distances of a row. Sorting just those (after a linear-time
-    # partition) gives the same radii as sorting whole rows, in a fraction of the time.
     nearest = int(np.searchsorted(np.cumsum(np.sort(mass)), max(recipe.radii) * total) + 1)
     if nearest < D.shape[1]:
         part = np.argpartition(D, nearest - 1, axis=1)[:, :nearest]
@@ -400,15 +409,70 @@ def _ball_masks(D: np.ndarray, recipe: FeatureRecipe, dmax: float, mass: np.ndar
                                                     axis=1), axis=1)
     else:
         order = np.argsort(D, axis=1)
-    # ties do not matter: the masks compare D with the radius
+    sorted_d = np.take_along_axis(D, order, axis=1)
     cum = np.cumsum(mass[order], axis=1)
     rows = np.arange(D.shape[0])
-    masks = []
-    for fraction in recipe.radii:
-        k = np.argmax(cum >= fraction * total, axis=1)  # first index reaching the fraction
-        radius = D[rows, order[rows, k]]
-        masks.append(D <= radius[:, None])
-    return masks
+    radii = np.stack([sorted_d[rows, np.argmax(cum >= fraction * total, axis=1)]
+                      for fraction in recipe.radii], axis=1)  # first index reaching it
+    return order, sorted_d, radii
+
+
+def _ball_masks(D: np.ndarray, recipe: FeatureRecipe, dmax: float, mass: np.ndarray
+                ) -> list[np.ndarray]:
+    """Boolean ``(b, n)`` masks of the four regions for a block of distance rows."""
+    if recipe.radius_mode == "max_biharmonic":
+        return [D <= r * dmax for r in recipe.radii]
+    radii = _area_radii(D, recipe, mass)[2]
+    # ties do not matter: the masks compare D with the radius
+    return [D <= radii[:, r, None] for r in range(radii.shape[1])]
+
+
+def _shells_csr(order: np.ndarray, bounds: np.ndarray, n: int) -> list:
+    """Shell ``r`` of row ``i`` = vertices ``order[i, bounds[i, r]:bounds[i, r + 1]]``,
+    as ``(b, n)`` float32 CSR 0/1 matrices with sorted column indices (so that sparse
+    products sum in the same order as from a dense mask)."""
+    import scipy.sparse as sp
+
+    b, m = order.shape
+    position = np.arange(m)[None, :]
+    shells = []
+    for r in range(bounds.shape[1] - 1):
+        lo, hi = bounds[:, r], bounds[:, r + 1]
+        rows, cols = np.nonzero((position >= lo[:, None]) & (position < hi[:, None]))
+        indptr = np.concatenate([[0], np.cumsum(hi - lo)])
+        shell = sp.csr_matrix((np.ones(rows.size, np.float32), order[rows, cols], indptr),
+                              shape=(b, n))
+        shell.sort_indices()
+        shells.append(shell)
+    return shells
+
+
+def _area_shells(D: np.ndarray, recipe: FeatureRecipe, mass: np.ndarray) -> list | None:
+    """The shells of the nested area balls (:func:`_shell_sums`), straight from the
+    partial sort of :func:`_area_radii`, without forming dense ``(b, n)`` masks: the
+    same vertices as the masks of :func:`_ball_masks`. ``None`` when a ball might reach
+    past the sorted vertices (a tie at the partition's cut; the caller uses the masks)."""
+    order, sorted_d, radii = _area_radii(D, recipe, mass)
+    sizes = (sorted_d[:, :, None] <= radii[:, None, :]).sum(axis=1)  # (b, 4), nested
+    if order.shape[1] < D.shape[1] and np.any(sizes[:, -1] == order.shape[1]):
+        return None
+    bounds = np.concatenate([np.zeros((D.shape[0], 1), np.int64), sizes], axis=1)
+    return _shells_csr(order, bounds, D.shape[1])
+
+
+def _mask_shells(masks: list[np.ndarray]) -> list | None:
+    """The shells ``ball_r minus ball_(r-1)`` of nested masks as CSR matrices, or
+    ``None`` when the masks are not nested."""
+    import scipy.sparse as sp
+
+    if any(np.any(inner & ~outer) for inner, outer in zip(masks[:-1], masks[1:], strict=True)):
+        return None
+    previous = np.zeros_like(masks[0])
+    shells = []
+    for mask in masks:
+        shells.append(sp.csr_matrix(mask & ~previous, dtype=np.float32))
+        previous = mask
+    return shells
 
 
 def _count_matmul(mask: np.ndarray, onehot_t) -> np.ndarray:
@@ -438,37 +502,47 @@ def _count_matmul(mask: np.ndarray, onehot_t) -> np.ndarray:
 
 
 #: Largest fraction of the vertices in the outermost ball for which the sparse shell sums
-#: (:func:`_sparse_ball_sums`) beat dense float32 products (measured: docs/triplet_cnn.md).
+#: (:func:`_shell_sums`) beat dense float32 products (measured: docs/triplet_cnn.md).
 SPARSE_BALL_DENSITY = 0.15
 
 
-def _sparse_ball_sums(masks: list[np.ndarray], onehot_t, moments: np.ndarray
-                      ) -> list[tuple[np.ndarray, np.ndarray]] | None:
+def _sparse_enough(shells: list | None) -> bool:
+    """Whether the outermost ball (all shells) holds at most ``SPARSE_BALL_DENSITY`` of
+    the vertices on average (else dense BLAS products are faster)."""
+    if shells is None:
+        return False
+    b, n = shells[0].shape
+    return sum(s.nnz for s in shells) <= SPARSE_BALL_DENSITY * b * n
+
+
+def _shell_sums(shells: list, rhs: np.ndarray, n_counts: int
+                ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Counts and moment sums of nested balls through sparse products over their shells.
 
-    Ball ``r`` is the union of the disjoint shells ``ball_r minus ball_(r-1)``, so each
-    vertex of the outermost ball enters one sparse product, and the ball sums are running
-    sums of the shell sums (float64). Counts stay exact (float32 sums of small integers
-    below 2**24). Returns ``None`` (use the dense path) when the balls are not nested, the
-    outermost ball holds more than ``SPARSE_BALL_DENSITY`` of the vertices (dense BLAS is
-    faster then), or the int8 kernel was chosen.
-    """
-    import scipy.sparse as sp
+    Ball ``r`` is the union of the disjoint shells ``0..r``, so each vertex of the
+    outermost ball enters one sparse product, and the ball sums are running sums of the
+    shell sums (float64). Counts stay exact (float32 sums of small integers below 2**24).
 
-    if onehot_t[0] is not None or masks[-1].mean() > SPARSE_BALL_DENSITY:
-        return None
-    if any(np.any(inner & ~outer) for inner, outer in zip(masks[:-1], masks[1:], strict=True)):
-        return None
-    c = onehot_t[1].shape[1]
-    rhs = onehot_t[2] if len(onehot_t) > 2 else np.concatenate([onehot_t[1], moments], axis=1)
-    previous = np.zeros_like(masks[0])
-    total = np.zeros((masks[0].shape[0], rhs.shape[1]))
+    Parameters
+    ----------
+    shells : list of (b, n) CSR 0/1 matrices
+    rhs : (n, n_counts + p) float32
+        The one-hot bin weights, then the moments.
+    n_counts : int
+
+    Returns
+    -------
+    list, per ball, of ``(counts (b, n_counts) int64, sums (b, p) float64,
+    size (b,) float64)``.
+    """
+    total = np.zeros((shells[0].shape[0], rhs.shape[1]))
+    size = np.zeros(shells[0].shape[0])
     out = []
-    for mask in masks:
-        shell = sp.csr_matrix(mask & ~previous, dtype=np.float32)
+    for shell in shells:
         total = total + np.asarray(shell @ rhs, dtype=np.float64)
-        out.append((np.rint(total[:, :c]).astype(np.int64), total[:, c:].copy()))
-        previous = mask
+        size = size + np.diff(shell.indptr)
+        out.append((np.rint(total[:, :n_counts]).astype(np.int64), total[:, n_counts:].copy(),
+                    size.copy()))
     return out
 
 
@@ -544,8 +618,12 @@ def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: Feature
     z = (signature - mu) / sd
     iu0, iu1 = np.triu_indices(Q)
     moments = np.concatenate([z, z[:, iu0] * z[:, iu1]], axis=1).astype(np.float32)
-    onehot_t = (*onehot_t, np.concatenate([onehot_t[1], moments], axis=1))  # sparse path
+    onehot_t = (*onehot_t, np.concatenate([onehot_t[1], moments], axis=1))  # shell sums
     unscale = sd[iu0] * sd[iu1]
+    symmetric = np.empty((Q, Q), dtype=np.int64)  # entry (i, j) of the upper triangle list
+    symmetric[iu0, iu1] = np.arange(iu0.size)
+    symmetric[iu1, iu0] = np.arange(iu0.size)
+    symmetric = symmetric.reshape(-1)
     m = rows.size
     his = np.empty((m, 4, B, Q), dtype=np.float32)
     cov = np.empty((m, 4, Q, Q), dtype=np.float32)
@@ -554,15 +632,25 @@ def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: Feature
         block = rows[start:start + block_size]
         sl = slice(start, start + block.size)
         D = biharmonic_distances(spectrum, block, block_size=block.size)
-        masks = _ball_masks(D, recipe, float(dmax or 0.0), mass)
-        ball_sums = _sparse_ball_sums(masks, onehot_t, moments)
-        for r, mask in enumerate(masks):
+        masks = (None if recipe.radius_mode == "area"
+                 else _ball_masks(D, recipe, float(dmax or 0.0), mass))
+        shells = None
+        if onehot_t[0] is None:  # float32 counts: sparse shell sums where the balls are small
+            shells = _area_shells(D, recipe, mass) if masks is None else _mask_shells(masks)
+        if _sparse_enough(shells):
+            ball_sums = _shell_sums(shells, onehot_t[2], onehot_t[1].shape[1])
+        else:
+            ball_sums = None
+            if masks is None:
+                masks = _ball_masks(D, recipe, float(dmax or 0.0), mass)
+        for r in range(len(recipe.radii)):
             if ball_sums is not None:
-                counts, sums = ball_sums[r]
+                counts, sums, t = ball_sums[r]
             else:
+                mask = masks[r]
                 counts = _count_matmul(mask, onehot_t)  # (b, Q * B), in units of 1 / unit
                 sums = (mask.astype(np.float32) @ moments).astype(np.float64)
-            t = mask.sum(axis=1).astype(np.float64)  # >= 1: the point itself
+                t = mask.sum(axis=1).astype(np.float64)  # >= 1: the point itself
             his[sl, r] = (counts.reshape(-1, Q, B) / (unit * t[:, None, None])).transpose(0, 2, 1)
             mean = sums[:, :Q] / t[:, None]
             second = sums[:, Q:] - t[:, None] * mean[:, iu0] * mean[:, iu1]
@@ -571,19 +659,22 @@ def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: Feature
             else:  # about zero: biased covariance + mean mean^T, in signature units
                 mean_s = mu + mean * sd  # (b, Q)
                 upper = second / t[:, None] * unscale + mean_s[:, iu0] * mean_s[:, iu1]
-            full = np.zeros((block.size, Q, Q))
-            full[:, iu0, iu1] = upper
-            full[:, iu1, iu0] = upper
-            cov[sl, r] = full
+            cov[sl, r] = upper[:, symmetric].reshape(-1, Q, Q)
             count[sl, r] = t.astype(np.int64)
     return {"his": his, "cov": cov, "count": count}
 
 
-def _tile(loc: np.ndarray) -> np.ndarray:
-    """``(m, 4, 32, 32) -> (m, 64, 64)`` in the order ``[[r_1, r_2], [r_3, r_4]]``."""
-    top = np.concatenate([loc[:, 0], loc[:, 1]], axis=2)
-    bottom = np.concatenate([loc[:, 2], loc[:, 3]], axis=2)
-    return np.concatenate([top, bottom], axis=1)
+def _tile(loc: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """``(m, 4, 32, 32) -> (m, 64, 64)`` in the order ``[[r_1, r_2], [r_3, r_4]]``
+    (written into ``out`` when given)."""
+    m, _, h, w = loc.shape
+    if out is None:
+        out = np.empty((m, 2 * h, 2 * w), dtype=loc.dtype)
+    out[:, :h, :w] = loc[:, 0]
+    out[:, :h, w:] = loc[:, 1]
+    out[:, h:, :w] = loc[:, 2]
+    out[:, h:, w:] = loc[:, 3]
+    return out
 
 
 def assemble_images(his: np.ndarray, cov: np.ndarray, cov_scale: float, his_weight: float = 0.5,
@@ -597,7 +688,12 @@ def assemble_images(his: np.ndarray, cov: np.ndarray, cov_scale: float, his_weig
     ``[[r_1, r_2], [r_3, r_4]]``.
     """
     if layout == "channels":
-        return np.stack([_tile(his), _tile(cov_scale * cov)], axis=1).astype(np.float32)
+        m, _, h, w = his.shape
+        image = np.empty((m, 2, 2 * h, 2 * w), dtype=np.float32)
+        _tile(his, image[:, 0])
+        _tile(cov, image[:, 1])
+        image[:, 1] *= np.float32(cov_scale)
+        return image
     loc = his_weight * his + (1.0 - his_weight) * cov_scale * cov  # (m, 4, 32, 32)
     return _tile(loc).astype(np.float32)
 
@@ -702,10 +798,12 @@ def features_from_spectrum(spectrum: Spectrum, recipe: FeatureRecipe, norm: Feat
     stats = region_statistics(sig, spectrum, recipe, norm.bin_edges, rows, block_size)
     image = assemble_images(stats["his"], stats["cov"], norm.cov_scale, recipe.his_weight,
                             recipe.layout)
-    image = (image - norm.pixel_mean) / norm.pixel_std
+    image = image.astype(np.float32, copy=False)
+    image -= norm.pixel_mean  # in place: the same float32 arithmetic, no temporaries
+    image /= norm.pixel_std
     if parts:
-        return {"image": image.astype(np.float32), **stats}
-    return image.astype(np.float32)
+        return {"image": image, **stats}
+    return image
 
 
 def multiscale_features(shape: Shape, recipe: str | FeatureRecipe, norm: FeatureNormalisation,

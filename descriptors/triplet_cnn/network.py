@@ -142,3 +142,43 @@ def triplet_loss(za: torch.Tensor, zp: torch.Tensor, zn: torch.Tensor, alpha: fl
 def count_parameters(module: nn.Module) -> int:
     """Number of trainable parameters (each shared tensor counted once)."""
     return sum(p.numel() for p in module.parameters() if p.requires_grad)
+
+
+def batch_negative_loss(za: torch.Tensor, zp: torch.Tensor, zn: torch.Tensor,
+                        points: torch.Tensor, alpha: float = 0.5) -> torch.Tensor:
+    """Eq. 10 against every negative the batch offers (not in the paper).
+
+    The batch's triplets all have their positive on one shape (see
+    :func:`shapebench.descriptors.triplet_cnn.training.grouped_order`), so every positive
+    and negative of the batch is a point of that shape, and for anchor ``i`` each of them
+    that lies more than ``R`` (3-D, hence more than ``R`` along the surface too) from
+    anchor ``i``'s positive is a negative as valid as its own, ``R = r_neg * D`` the
+    radius of the paper's negatives. The hinge ``max(0, d+_i - d-_ij + alpha)`` is
+    averaged over the *active* terms (those above zero; Hermans, Beyer & Leibe 2017,
+    "batch all"), so that the many satisfied terms do not dilute the gradient.
+
+    Parameters
+    ----------
+    za, zp, zn : (b, d) tensors
+        Descriptors of anchors, positives and negatives.
+    points : (b, 2, 3) tensor
+        3-D positions of each triplet's positive and negative, divided by ``R``.
+    alpha : float
+        The margin.
+
+    Returns
+    -------
+    Scalar tensor (zero when no term is active).
+    """
+    za, zp, zn = za.float(), zp.float(), zn.float()
+    b = za.shape[0]
+    candidates = torch.cat([zp, zn])  # (2b, d)
+    where = torch.cat([points[:, 0], points[:, 1]]).float()  # (2b, 3)
+    d_pos = torch.sqrt(((za - zp) ** 2).sum(dim=1) + 1e-12)  # (b,)
+    d_all = torch.sqrt(((za[:, None, :] - candidates[None, :, :]) ** 2).sum(dim=2) + 1e-12)
+    valid = torch.cdist(points[:, 0].float(), where) > 1.0  # (b, 2b): far from the positive
+    own = torch.arange(b, device=za.device)
+    valid[own, b + own] = True  # a triplet's own negative always counts (eq. 10)
+    terms = torch.clamp(d_pos[:, None] - d_all + alpha, min=0.0) * valid
+    active = (terms > 0).sum()
+    return terms.sum() / torch.clamp(active, min=1)

@@ -40,7 +40,12 @@ from shapebench.descriptors.triplet_cnn.features import (
     FeatureRecipe,
     multiscale_features,
 )
-from shapebench.descriptors.triplet_cnn.network import TripletNetwork, triplet_distances, triplet_loss
+from shapebench.descriptors.triplet_cnn.network import (
+    TripletNetwork,
+    batch_negative_loss,
+    triplet_distances,
+    triplet_loss,
+)
 from shapebench.descriptors.triplet_cnn.triplets import TripletSet
 from shapebench.geometry.cache import Cache
 from shapebench.geometry.jsonable import jsonable
@@ -120,6 +125,7 @@ class TrainConfig:
     compile: bool = False
     num_threads: int = 0  # torch CPU threads; 0 leaves torch's setting
     progress: bool = True
+    batch_negatives: bool = False  # every valid negative of the batch (batch_negative_loss)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -140,6 +146,33 @@ def scheduled_lr(config: TrainConfig, step: int, total_steps: int, elapsed_s: fl
         p = max(p, elapsed_s / (60.0 * config.max_minutes))
     p = min(max(p, 0.0), 1.0)
     return float(config.lr) * 0.5 * (1.0 + math.cos(math.pi * p))
+
+
+def grouped_order(groups: np.ndarray, batch_size: int, rng: np.random.Generator) -> np.ndarray:
+    """One epoch's row order in which every ``batch_size`` consecutive rows share a group.
+
+    Each group's rows are shuffled and cut into full batches (its remainder, fewer than
+    ``batch_size`` random rows, sits this epoch out), and the batches are shuffled.
+
+    Parameters
+    ----------
+    groups : (T,) int
+        Group of each row (for :func:`batch_negative_loss`: the shape of the positive).
+    batch_size : int
+    rng : numpy Generator
+
+    Returns
+    -------
+    (n_batches * batch_size,) int64
+    """
+    batches = []
+    for g in np.unique(groups):
+        rows = rng.permutation(np.flatnonzero(groups == g))
+        n_full = rows.size // batch_size
+        batches.extend(rows[:n_full * batch_size].reshape(n_full, batch_size))
+    if not batches:
+        raise ValueError(f"no group has a full batch of {batch_size} rows")
+    return np.concatenate([batches[i] for i in rng.permutation(len(batches))]).astype(np.int64)
 
 
 # -- the feature bank ----------------------------------------------------------------------
@@ -282,7 +315,8 @@ def device_name(device: torch.device) -> str:
 def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: np.ndarray | None,
           val_index: np.ndarray | None, config: TrainConfig,
           val_callback: Callable[[torch.nn.Module], dict[str, float]] | None = None,
-          checkpoint: TrainingCheckpoint | None = None) -> TrainResult:
+          checkpoint: TrainingCheckpoint | None = None,
+          geometry: tuple[np.ndarray, np.ndarray] | None = None) -> TrainResult:
     """Train ``model`` on triplets ``index`` into ``bank`` (see the module docstring).
 
     Parameters
@@ -299,7 +333,13 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
         Where the training state is saved at every validation, and resumed from when a
         killed training of the same data and parameters left one
         (:mod:`shapebench.descriptors.training_state`).
+    geometry : ((T,) int, (T, 2, 3) float32), optional
+        For ``config.batch_negatives``: the group of each triplet (the shape of its
+        positive) and the 3-D positions of its positive and negative divided by the
+        negative radius ``R`` (:func:`shapebench.descriptors.triplet_cnn.triplets.batch_geometry`).
     """
+    if config.batch_negatives and geometry is None:
+        raise ValueError("batch_negatives needs the triplets' geometry (groups and points)")
     if config.select_by not in SELECT_BY:
         raise ValueError(f"select_by must be one of {SELECT_BY}, got {config.select_by!r}")
     if config.lr_schedule not in LR_SCHEDULES:
@@ -328,6 +368,18 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
         val_bank_t = None if val_bank_t is None else val_bank_t.to(device)
     n = index.shape[0]
     steps_per_epoch = max(1, math.ceil(n / config.batch_size))
+    points_t = None
+    if config.batch_negatives:
+        groups = np.asarray(geometry[0])
+        points_t = torch.from_numpy(np.ascontiguousarray(geometry[1], dtype=np.float32))
+        steps_per_epoch = int(sum(c // config.batch_size
+                                  for c in np.unique(groups, return_counts=True)[1]))
+
+    def epoch_order() -> np.ndarray:
+        if config.batch_negatives:
+            return grouped_order(groups, config.batch_size, rng)
+        return rng.permutation(n)
+
     history: list[dict[str, Any]] = []
     best_row: dict[str, Any] = {}
     best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
@@ -403,18 +455,23 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
     for epoch in range(start_epoch, config.epochs + 1):
         first_batch = start_batch if epoch == start_epoch else 0
         if order is None:
-            order = rng.permutation(n)
+            order = epoch_order()
         epoch_start = time.perf_counter()
         cuda_timer.start()
         for b in range(first_batch, steps_per_epoch):
-            idx = torch.as_tensor(index[order[b * config.batch_size:(b + 1) * config.batch_size]])
+            rows = order[b * config.batch_size:(b + 1) * config.batch_size]
+            idx = torch.as_tensor(index[rows])
             x = _with_channels(bank_t[idx.T.reshape(-1)].to(device=device, dtype=torch.float32))
             if config.channels_last:
                 x = x.contiguous(memory_format=torch.channels_last)
             with _autocast(device, config.amp):
                 z = step_fn_model(x)
             za, zp, zn = torch.chunk(z.float(), 3, dim=0)
-            loss = triplet_loss(za, zp, zn, config.alpha, config.loss_reduction)
+            if points_t is not None:
+                loss = batch_negative_loss(za, zp, zn, points_t[torch.as_tensor(rows)].to(device),
+                                           config.alpha)
+            else:
+                loss = triplet_loss(za, zp, zn, config.alpha, config.loss_reduction)
             lr = scheduled_lr(config, step, total_steps, time.perf_counter() - t0)
             for group in optimizer.param_groups:
                 group["lr"] = lr
@@ -422,7 +479,8 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
             loss.backward()
             optimizer.step()
             batch = idx.shape[0]
-            loss_value = float(loss.detach()) / (batch if config.loss_reduction == "sum" else 1)
+            loss_value = float(loss.detach()) / (batch if config.loss_reduction == "sum"
+                                                 and points_t is None else 1)
             running += loss_value
             running_n += 1
             seen += batch

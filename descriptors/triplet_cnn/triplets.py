@@ -371,3 +371,39 @@ def sample_triplets(shapes: Sequence[Shape], correspondences: Sequence[np.ndarra
     logger.info("sampled %d triplets (%d across, %d within) on %d shapes", len(out),
                 info["across_triplets"], info["within_triplets"], n_shapes)
     return out
+
+
+def batch_geometry(shapes: Sequence[Shape], triplets: TripletSet, r_neg: float,
+                   geodesic_method: str = "fmm") -> tuple[np.ndarray, np.ndarray]:
+    """What in-batch negatives need (:func:`~shapebench.descriptors.triplet_cnn.network.batch_negative_loss`).
+
+    Parameters
+    ----------
+    shapes : list of Shape
+        The shapes the triplets index.
+    triplets : TripletSet
+        Its ``info["max_geodesic_distance"]`` (from :func:`sample_triplets`) gives the
+        shapes' maximum geodesic distances ``D``; missing ones are computed.
+    r_neg : float
+        ``R = r_neg * D`` is the radius beyond which a point is a negative.
+    geodesic_method : str
+
+    Returns
+    -------
+    groups : (T,) int64
+        The shape of each triplet's positive (and negative: always the same shape).
+    points : (T, 2, 3) float32
+        3-D positions of the positive and the negative, divided by their shape's ``R``.
+    """
+    if len(triplets) and np.any(triplets.shape[:, 1] != triplets.shape[:, 2]):
+        raise ValueError("a triplet's positive and negative must lie on one shape")
+    known = list(triplets.info.get("max_geodesic_distance") or [])
+    groups = triplets.shape[:, 1].astype(np.int64)
+    points = np.empty((len(triplets), 2, 3), dtype=np.float32)
+    for i in np.unique(groups):
+        D = known[i] if i < len(known) and known[i] is not None else \
+            geodesic_diameter(shapes[int(i)], geodesic_method)
+        rows = np.flatnonzero(groups == i)
+        vertices = np.asarray(shapes[int(i)].vertices, dtype=np.float64)
+        points[rows] = vertices[triplets.vertex[rows, 1:]] / (r_neg * float(D))
+    return groups, points

@@ -157,9 +157,12 @@ def test_val_top50_callback_gives_the_hit_rates_of_both_directions(synthetic):
     assert 0 < got["val_top50"] < 1  # an untrained network: neither perfect nor useless
 
 
-def test_a_killed_fit_resumes_where_it_stopped(synthetic, tmp_path, kill_at_call):
+@pytest.mark.parametrize("batch_negatives", [False, True])
+def test_a_killed_fit_resumes_where_it_stopped(synthetic, tmp_path, kill_at_call,
+                                               batch_negatives):
     """The state saved at each validation (mid-epoch and at epoch ends) takes a new fit on
-    from there, to the very weights of an uninterrupted fit (an epoch budget)."""
+    from there, to the very weights of an uninterrupted fit (an epoch budget), with the
+    plain shuffled batches and with the grouped batches of ``batch_negatives``."""
     import shapebench.descriptors.triplet_cnn.training as training
 
     torch.set_num_threads(1)
@@ -168,22 +171,30 @@ def test_a_killed_fit_resumes_where_it_stopped(synthetic, tmp_path, kill_at_call
             [r.shape for r in val], [r.template_to_vertex for r in val])
     params = dict(recipe="improved", n_triplets=640, n_val_triplets=128, n_feature_points=200,
                   epochs=3, eval_every=4, max_minutes=1e6, amp="off", device="cpu",
-                  progress=False, seed=0, signature_skip=True)
+                  progress=False, seed=0, signature_skip=True, batch_negatives=batch_negatives)
     cache = tmp_path / "cache"
     whole = TripletCNNDescriptor(**params).fit(*data, cache=cache)
     assert whole.fit_metadata_["resumed_from_step"] is None
-    steps = whole.fit_metadata_["steps"]  # 10 per epoch: 640 triplets in batches of 64
-    assert steps == 30
+    assert whole.train_info_["train_config"]["batch_negatives"] is batch_negatives
+    steps = whole.fit_metadata_["steps"]
+    per_epoch = steps // 3
+    if not batch_negatives:
+        assert per_epoch == 10  # 640 triplets in batches of 64
+    else:  # full batches of one positive shape each: some rows sit each epoch out
+        assert 5 <= per_epoch < 10
 
-    restore = kill_at_call(training, "triplet_loss", 19)  # killed at step 19
+    loss = "batch_negative_loss" if batch_negatives else "triplet_loss"
+    kill = per_epoch + 9  # in the middle of epoch 2
+    restore = kill_at_call(training, loss, kill)
     with pytest.raises(kill_at_call.error):
         TripletCNNDescriptor(**params).fit(*data, cache=cache)
     restore()
     assert len(list((cache / "training_state").rglob("*.npz"))) == 1
 
     resumed = TripletCNNDescriptor(**params).fit(*data, cache=cache)
-    # saved at steps 4, 8, 10 (epoch end), 12, 16: resumed in the middle of epoch 2
-    assert resumed.fit_metadata_["resumed_from_step"] == 16
+    # saved every 4 steps and at epoch ends: the last save before the kill
+    saves = {*range(4, kill, 4), *range(per_epoch, kill, per_epoch)}
+    assert resumed.fit_metadata_["resumed_from_step"] == max(s for s in saves if s < kill)
     assert resumed.weights_hash() == whole.weights_hash()
     assert [r["step"] for r in resumed.history_] == [r["step"] for r in whole.history_]
     assert [r["val_loss"] for r in resumed.history_] == [r["val_loss"] for r in whole.history_]

@@ -265,3 +265,28 @@ def test_area_balls_from_a_partial_sort_are_those_of_a_full_sort():
         radius = D[np.arange(40), order[np.arange(40), k]]
         np.testing.assert_array_equal(got[r], D <= radius[:, None])
     assert 0 < got[-1].mean() < 0.5  # the outer ball is a real subset
+
+
+def test_area_shells_hold_the_vertices_of_the_ball_masks():
+    """The shells built straight from the partial sort (no dense masks) are exactly the
+    differences of consecutive ball masks, ties and uneven areas included; where a tie
+    at the partition's cut could put more vertices in the outer ball, there are none
+    (the masks are used instead)."""
+    rng = np.random.default_rng(4)
+    recipe = F.get_recipe("improved")
+    n = 900
+    mass = rng.lognormal(sigma=1.5, size=n)
+    D = np.round(rng.random((40, n)), 3)  # ties
+    D[np.arange(40), rng.choice(n, 40)] = 0.0
+    masks = F._ball_masks(D, recipe, 0.0, mass)
+    shells = F._area_shells(D, recipe, mass)
+    assert shells is not None
+    previous = np.zeros_like(masks[0])
+    for mask, shell in zip(masks, shells, strict=True):
+        np.testing.assert_array_equal(shell.toarray() > 0, mask & ~previous)
+        assert shell.has_sorted_indices
+        previous = mask
+    tied = np.ones((3, n))  # every distance equal: the outer ball is every vertex
+    tied[:, 0] = 0.0
+    assert F._area_shells(tied, recipe, np.ones(n)) is None
+    assert F._ball_masks(tied, recipe, 0.0, np.ones(n))[-1].all()

@@ -114,15 +114,16 @@ def test_sparse_shell_sums_equal_dense_products(rng):
     masks = [d <= r for r in (0.01, 0.03, 0.08)]  # nested, sparse
     onehot = rng.integers(0, 4, size=(n, c)).astype(np.float32)
     moments = rng.normal(size=(n, m)).astype(np.float32)
-    out = F._sparse_ball_sums(masks, (None, onehot), moments)
-    assert out is not None
-    for mask, (counts, sums) in zip(masks, out, strict=True):
+    shells = F._mask_shells(masks)
+    assert F._sparse_enough(shells)
+    out = F._shell_sums(shells, np.concatenate([onehot, moments], axis=1), c)
+    for mask, (counts, sums, size) in zip(masks, out, strict=True):
         np.testing.assert_array_equal(counts, mask.astype(np.int64) @ onehot.astype(np.int64))
         np.testing.assert_allclose(sums, mask.astype(np.float64) @ moments, rtol=1e-5, atol=1e-5)
-    not_nested = [masks[1], masks[0]]
-    assert F._sparse_ball_sums(not_nested, (None, onehot), moments) is None
-    dense = [d <= 0.5]
-    assert F._sparse_ball_sums(dense, (None, onehot), moments) is None  # dense BLAS wins
+        np.testing.assert_array_equal(size, mask.sum(axis=1))
+    assert F._mask_shells([masks[1], masks[0]]) is None  # not nested
+    assert not F._sparse_enough(F._mask_shells([d <= 0.5]))  # dense BLAS wins
+    assert not F._sparse_enough(None)
 
 
 def test_auto_amp_is_float32_unless_the_probe_says_faster():

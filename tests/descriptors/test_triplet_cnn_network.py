@@ -9,6 +9,7 @@ torch = pytest.importorskip("torch")
 from shapebench.descriptors.triplet_cnn.network import (  # noqa: E402
     DescriptorCNN,
     TripletNetwork,
+    batch_negative_loss,
     count_parameters,
     triplet_loss,
 )
@@ -121,3 +122,43 @@ def test_signature_skip_is_a_linear_map_of_the_first_tile_added_to_z():
     y[:, :, 32:, :] += 1.0
     torch.testing.assert_close(cnn(y) - plain(y), cnn(x) - plain(x), rtol=1e-5, atol=1e-5)
     assert DescriptorCNN().skip is None
+
+
+def test_batch_negative_loss_is_the_mean_active_hinge_over_valid_negatives():
+    """Against a loop over anchors and candidates: every positive or negative of the batch
+    more than R (here 1 in the scaled units) from the anchor's positive, plus the
+    triplet's own negative, enters ``max(0, d+ - d- + alpha)``; the loss averages the
+    terms above zero."""
+    import numpy as np
+
+    g = torch.Generator().manual_seed(0)
+    b, d, alpha = 7, 5, 0.5
+    za, zp, zn = (torch.randn(b, d, generator=g) for _ in range(3))
+    points = torch.rand(b, 2, 3, generator=g) * 3.0
+    points[2, 1] = points[2, 0]  # an own negative at the positive: still counted
+    got = batch_negative_loss(za, zp, zn, points, alpha)
+
+    A, P, N, X = (t.double().numpy() for t in (za, zp, zn, points))
+    candidates = np.concatenate([P, N])
+    where = np.concatenate([X[:, 0], X[:, 1]])
+    terms = []
+    for i in range(b):
+        d_pos = np.linalg.norm(A[i] - P[i])
+        for j in range(2 * b):
+            if j == b + i or np.linalg.norm(where[j] - X[i, 0]) > 1.0:
+                terms.append(max(0.0, d_pos - np.linalg.norm(A[i] - candidates[j]) + alpha))
+    terms = np.array(terms)
+    assert (terms > 0).sum() > b  # the check sees more than the own negatives
+    assert float(got) == pytest.approx(terms[terms > 0].mean(), rel=1e-5)
+
+
+def test_batch_negative_loss_with_no_other_valid_negative_is_the_active_triplet_mean():
+    g = torch.Generator().manual_seed(1)
+    za, zp, zn = (torch.randn(6, 4, generator=g) for _ in range(3))
+    points = torch.zeros(6, 2, 3)  # all points together: only the own negatives count
+    per_triplet = triplet_loss(za, zp, zn, 0.5, "none")
+    active = per_triplet[per_triplet > 0]
+    assert float(batch_negative_loss(za, zp, zn, points, 0.5)) == pytest.approx(
+        float(active.mean()), rel=1e-6)
+    far = torch.zeros(6, 4)
+    assert float(batch_negative_loss(far, far, far + 10.0, points, 0.5)) == 0.0  # none active

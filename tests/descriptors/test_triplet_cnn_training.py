@@ -58,3 +58,18 @@ def test_expected_steps_follow_the_pace_or_the_step_budget():
     assert expected_steps(100, 10.0, 50, 60.0) == 100  # the step budget ends first
     assert expected_steps(1000, None, 50, 60.0) == 1000  # no clock limit
     assert expected_steps(1000, 1.0, 80, 70.0) == 80  # past the clock: never below `step`
+
+
+def test_grouped_order_makes_full_batches_of_one_group_each():
+    from shapebench.descriptors.triplet_cnn.training import grouped_order
+
+    groups = np.repeat([0, 1, 2, 3], [10, 7, 3, 12])  # group 2 is smaller than a batch
+    order = grouped_order(groups, 4, np.random.default_rng(0))
+    assert order.size == 4 * (10 // 4 + 7 // 4 + 12 // 4)
+    assert np.unique(order).size == order.size  # no row twice
+    batches = order.reshape(-1, 4)
+    assert all(np.unique(groups[batch]).size == 1 for batch in batches)
+    assert set(groups[batches[:, 0]]) == {0, 1, 3}
+    assert not np.array_equal(order, grouped_order(groups, 4, np.random.default_rng(1)))
+    with pytest.raises(ValueError, match="full batch"):
+        grouped_order(np.arange(3), 4, np.random.default_rng(0))

@@ -10,6 +10,7 @@ from shapebench.descriptors.triplet_cnn.triplets import (
     WITHIN,
     TripletConfig,
     across_shape_triplets,
+    batch_geometry,
     sample_triplets,
     vertex_to_template,
     within_shape_triplets,
@@ -121,3 +122,18 @@ def test_ring_negatives_of_the_across_strategy_obey_the_radius_rule(sphere_pair)
     with pytest.raises(ValueError, match="needs the shapes"):
         across_shape_triplets(fps, corr, [s.n_vertices for s in shapes], 10,
                               np.random.default_rng(0), negatives="ring")
+
+
+def test_batch_geometry_groups_by_the_positives_shape_in_units_of_r(sphere_pair):
+    shapes, corr = sphere_pair
+    config = TripletConfig(n_triplets=300, n_feature_points=60, across_negatives="ring")
+    triplets = sample_triplets(shapes, corr, config, seed=0, progress=False)
+    groups, points = batch_geometry(shapes, triplets, config.r_neg)
+    np.testing.assert_array_equal(groups, triplets.shape[:, 1])
+    for t in (0, len(triplets) // 2, len(triplets) - 1):
+        s = triplets.shape[t, 1]
+        R = config.r_neg * geodesic_diameter(shapes[s], config.geodesic_method)
+        np.testing.assert_allclose(points[t], shapes[s].vertices[triplets.vertex[t, 1:]] / R,
+                                   rtol=1e-5)
+    # ring and within-shape negatives lie more than R from their positives
+    assert np.all(np.linalg.norm(points[:, 0] - points[:, 1], axis=1) > 1.0 - 1e-5)
