@@ -41,7 +41,7 @@ from shapebench.descriptors.triplet_cnn.features import (
 from shapebench.descriptors.triplet_cnn.triplets import (
     TripletConfig,
     batch_geometry,
-    sample_triplets,
+    cached_triplets,
 )
 from shapebench.geometry.cache import Cache
 from shapebench.geometry.jsonable import jsonable
@@ -312,13 +312,13 @@ class TripletCNNDescriptor(Descriptor):
         timings["normalisation_s"] = time.perf_counter() - t
 
         t = time.perf_counter()
-        train_triplets = sample_triplets(train_shapes, train_corr, self.triplet_config(),
-                                         seed=self.seed, progress=self.progress)
+        train_triplets = cached_triplets(train_shapes, train_corr, self.triplet_config(),
+                                         self.seed, cache, self.progress)
         val_triplets = None
         if val_shapes and self.n_val_triplets > 0:
-            val_triplets = sample_triplets(val_shapes, val_correspondences,
+            val_triplets = cached_triplets(val_shapes, val_correspondences,
                                            self.triplet_config(self.n_val_triplets),
-                                           seed=self.seed + 1_000_003, progress=self.progress)
+                                           self.seed + 1_000_003, cache, self.progress)
         geometry = None
         if self._training_setting("batch_negatives"):
             geometry = batch_geometry(train_shapes, train_triplets, float(self.r_neg))

@@ -407,3 +407,41 @@ def batch_geometry(shapes: Sequence[Shape], triplets: TripletSet, r_neg: float,
         vertices = np.asarray(shapes[int(i)].vertices, dtype=np.float64)
         points[rows] = vertices[triplets.vertex[rows, 1:]] / (r_neg * float(D))
     return groups, points
+
+
+TRIPLETS_CACHE_VERSION = 1
+
+
+def cached_triplets(shapes: Sequence[Shape], correspondences: Sequence[np.ndarray] | None,
+                    config: TripletConfig, seed: int = 0, cache=None,
+                    progress: bool = True) -> TripletSet:
+    """:func:`sample_triplets`, kept in the disk cache (kind ``triplet_cnn/triplets``).
+
+    Keyed by the shapes and their ground truth (in order), the configuration and the
+    seed, so that a killed fit that is started again, or another fit of the same data,
+    does not sample (and compute geodesics) again.
+
+    Parameters
+    ----------
+    cache : Cache, path, bool or None
+        See :func:`shapebench.geometry.cache.resolve_cache`.
+    """
+    import json
+
+    from shapebench.descriptors.training_state import training_data_hash
+    from shapebench.geometry.cache import resolve_cache
+
+    def compute() -> dict[str, np.ndarray]:
+        t = sample_triplets(shapes, correspondences, config, seed=seed, progress=progress)
+        info = json.dumps(t.info, sort_keys=True,
+                          default=lambda v: v.item() if hasattr(v, "item") else str(v)).encode()
+        return {"shape": t.shape, "vertex": t.vertex, "strategy": t.strategy,
+                "info_json": np.frombuffer(info, dtype=np.uint8)}
+
+    arrays = resolve_cache(cache).get_or_compute(
+        "triplet_cnn/triplets", training_data_hash(shapes, correspondences),
+        {"config": config.to_dict(), "seed": int(seed)}, TRIPLETS_CACHE_VERSION, compute,
+        required=("shape", "vertex", "strategy", "info_json"))
+    return TripletSet(np.asarray(arrays["shape"], np.int32), np.asarray(arrays["vertex"], np.int64),
+                      np.asarray(arrays["strategy"], np.int8),
+                      json.loads(bytes(np.asarray(arrays["info_json"], np.uint8)).decode()))

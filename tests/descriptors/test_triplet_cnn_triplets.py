@@ -11,6 +11,7 @@ from shapebench.descriptors.triplet_cnn.triplets import (
     TripletConfig,
     across_shape_triplets,
     batch_geometry,
+    cached_triplets,
     sample_triplets,
     vertex_to_template,
     within_shape_triplets,
@@ -137,3 +138,26 @@ def test_batch_geometry_groups_by_the_positives_shape_in_units_of_r(sphere_pair)
                                    rtol=1e-5)
     # ring and within-shape negatives lie more than R from their positives
     assert np.all(np.linalg.norm(points[:, 0] - points[:, 1], axis=1) > 1.0 - 1e-5)
+
+
+def test_cached_triplets_are_sampled_once_and_equal_the_sampled_ones(sphere_pair, tmp_path,
+                                                                     monkeypatch):
+    import shapebench.descriptors.triplet_cnn.triplets as T
+
+    shapes, corr = sphere_pair
+    config = TripletConfig(n_triplets=300, n_feature_points=60, across_negatives="ring")
+    calls = []
+    real = T.sample_triplets
+    monkeypatch.setattr(T, "sample_triplets", lambda *a, **k: calls.append(1) or real(*a, **k))
+    first = cached_triplets(shapes, corr, config, seed=4, cache=tmp_path, progress=False)
+    again = cached_triplets(shapes, corr, config, seed=4, cache=tmp_path, progress=False)
+    assert len(calls) == 1
+    direct = real(shapes, corr, config, seed=4, progress=False)
+    for t in (first, again):
+        np.testing.assert_array_equal(t.shape, direct.shape)
+        np.testing.assert_array_equal(t.vertex, direct.vertex)
+        np.testing.assert_array_equal(t.strategy, direct.strategy)
+        assert t.info == direct.info
+    cached_triplets(shapes, corr, config, seed=5, cache=tmp_path, progress=False)
+    cached_triplets(shapes, corr[::-1], config, seed=4, cache=tmp_path, progress=False)
+    assert len(calls) == 3  # another seed or other ground truth: sampled anew
