@@ -70,10 +70,22 @@ def test_toml_file_errors_name_the_file(tmp_path):
         load_config(tmp_path / "missing.toml")
 
 
-@pytest.mark.parametrize("name", ["quick", "paper", "faust_r"])
+SHIPPED = sorted(p.stem for p in builtin_config_path("quick").parent.glob("*.toml"))
+
+
+@pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_configs_validate(name):
+    """Every committed configuration parses and names only known components and
+    parameters (the learned ones' params included)."""
+    from shapebench.plan import validate_config
+
     config = load_config(builtin_config_path(name))
     assert config.datasets and (config.descriptors or config.methods)
+    validate_config(config)
+
+
+def test_every_documented_config_is_shipped():
+    assert {"quick", "paper", "faust_r", "learned_faust_r", "learned_faust_r_tcnn"} <= set(SHIPPED)
 
 
 def test_unknown_builtin_config_lists_available():
