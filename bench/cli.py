@@ -55,11 +55,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
+    _terminate_like_interrupt()
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         sys.stderr.write("interrupted\n")
         return 130
+
+
+def _terminate_like_interrupt() -> None:
+    """Make SIGTERM (``kill``, a batch system's stop) unwind like Ctrl-C, so that the
+    runner's clean-up runs: its worker processes are stopped and the run directory's lock
+    released (finished cells are already on disk)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def handler(signum, frame):  # noqa: ARG001 - the signal module's signature
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, handler)
 
 
 if __name__ == "__main__":  # pragma: no cover

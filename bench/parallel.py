@@ -87,8 +87,35 @@ def describe_exit(exitcode: int | None) -> str:
     return f"the worker process exited with status {exitcode} (os._exit or sys.exit in a plugin?)"
 
 
-def _worker_main(conn, n_threads: int) -> None:
+#: Seconds between a worker's checks that the runner that started it is still alive.
+ORPHAN_POLL_S = 1.0
+
+
+def _exit_when_orphaned(parent_pid: int, poll_s: float = ORPHAN_POLL_S) -> None:
+    """Stop this worker process once the runner that started it is gone.
+
+    A runner killed outright (SIGKILL, or SIGTERM before its handlers run) cannot stop
+    its workers, and an orphaned worker would go on fitting or scoring a task nobody
+    will read, on cores a new run needs. Each worker therefore watches its parent: when
+    it is re-parented (its parent id changes), it exits. What it had finished is already
+    on disk (cells and fits are written atomically); a killed fit resumes from its last
+    training checkpoint.
+    """
+    import threading
+
+    def watch() -> None:
+        while True:
+            time.sleep(poll_s)
+            if os.getppid() != parent_pid:
+                os._exit(3)
+
+    threading.Thread(target=watch, name="orphan-watch", daemon=True).start()
+
+
+def _worker_main(conn, n_threads: int, parent_pid: int | None = None) -> None:
     """A worker: receive ``(fn, task)``, send back ``(ok, result or exception)``; ``None`` stops."""
+    if parent_pid is not None:
+        _exit_when_orphaned(parent_pid)
     limit_threads(n_threads)
     while True:
         try:
@@ -158,7 +185,8 @@ def _run_workers(fn: Callable[..., Any], tasks: list[tuple], jobs: int, timeout:
 
     def start() -> _Worker:
         parent, child = context.Pipe()
-        process = context.Process(target=_worker_main, args=(child, n_threads), daemon=True)
+        process = context.Process(target=_worker_main, args=(child, n_threads, os.getpid()),
+                                  daemon=True)
         process.start()
         child.close()
         return _Worker(process, parent)

@@ -62,3 +62,54 @@ def test_limit_threads_caps_blas():
 def test_dask_local_cluster_runs_tasks():
     out = sorted(r for _, r, e in run_tasks(_square, [(2,), (3,)], scheduler="local"))
     assert out == [4, 9]
+
+
+def _report_pid_and_sleep(folder):
+    import time
+    from pathlib import Path
+
+    Path(folder, f"{os.getpid()}.pid").write_text("")
+    time.sleep(120)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as handle:
+            return not any(line.startswith("State:") and "Z" in line.split()[1]
+                           for line in handle)
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc to watch processes")
+def test_workers_of_a_killed_runner_exit(tmp_path):
+    """A runner killed outright (SIGKILL: no clean-up runs) must not leave its workers
+    running their tasks on the cores."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    here, folder = os.path.dirname(__file__), str(tmp_path)
+    code = (f"import sys; sys.path.insert(0, {here!r})\n"
+            "from test_parallel import _report_pid_and_sleep\n"
+            "from shapebench.parallel import run_tasks\n"
+            f"list(run_tasks(_report_pid_and_sleep, [({folder!r},), ({folder!r},)], jobs=2))\n")
+    runner = subprocess.Popen([sys.executable, "-c", code])
+    try:
+        deadline = time.monotonic() + 60
+        while len(list(tmp_path.glob("*.pid"))) < 2:
+            assert time.monotonic() < deadline, "the workers did not start"
+            assert runner.poll() is None, "the runner exited early"
+            time.sleep(0.1)
+        workers = [int(p.stem) for p in tmp_path.glob("*.pid")]
+        assert all(_alive(pid) for pid in workers)
+        runner.send_signal(signal.SIGKILL)
+        runner.wait(timeout=10)
+        deadline = time.monotonic() + 15
+        while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(_alive(pid) for pid in workers), "orphaned workers still running"
+    finally:
+        if runner.poll() is None:
+            runner.kill()
