@@ -154,8 +154,11 @@ def batch_negative_loss(za: torch.Tensor, zp: torch.Tensor, zn: torch.Tensor,
     that lies more than ``R`` (3-D, hence more than ``R`` along the surface too) from
     anchor ``i``'s positive is a negative as valid as its own, ``R = r_neg * D`` the
     radius of the paper's negatives. The hinge ``max(0, d+_i - d-_ij + alpha)`` is
-    averaged over the *active* terms (those above zero; Hermans, Beyer & Leibe 2017,
-    "batch all"), so that the many satisfied terms do not dilute the gradient.
+    averaged over all valid terms (a "batch all" triplet loss, Hermans, Beyer & Leibe
+    2017). Averaging over the active terms only, as they also propose, diverged here:
+    with the recipe's SGD (lr 0.02, momentum 0.9) the FAUST_r fits reached a NaN loss
+    within ~400 steps. Each term's gradient is bounded as in eq. 10, so their mean over
+    all valid terms is bounded like eq. 10's batch mean.
 
     Parameters
     ----------
@@ -168,7 +171,7 @@ def batch_negative_loss(za: torch.Tensor, zp: torch.Tensor, zn: torch.Tensor,
 
     Returns
     -------
-    Scalar tensor (zero when no term is active).
+    Scalar tensor.
     """
     za, zp, zn = za.float(), zp.float(), zn.float()
     b = za.shape[0]
@@ -180,5 +183,4 @@ def batch_negative_loss(za: torch.Tensor, zp: torch.Tensor, zn: torch.Tensor,
     own = torch.arange(b, device=za.device)
     valid[own, b + own] = True  # a triplet's own negative always counts (eq. 10)
     terms = torch.clamp(d_pos[:, None] - d_all + alpha, min=0.0) * valid
-    active = (terms > 0).sum()
-    return terms.sum() / torch.clamp(active, min=1)
+    return terms.sum() / valid.sum()

@@ -124,11 +124,10 @@ def test_signature_skip_is_a_linear_map_of_the_first_tile_added_to_z():
     assert DescriptorCNN().skip is None
 
 
-def test_batch_negative_loss_is_the_mean_active_hinge_over_valid_negatives():
+def test_batch_negative_loss_is_the_mean_hinge_over_valid_negatives():
     """Against a loop over anchors and candidates: every positive or negative of the batch
     more than R (here 1 in the scaled units) from the anchor's positive, plus the
-    triplet's own negative, enters ``max(0, d+ - d- + alpha)``; the loss averages the
-    terms above zero."""
+    triplet's own negative, enters ``max(0, d+ - d- + alpha)``; the loss is their mean."""
     import numpy as np
 
     g = torch.Generator().manual_seed(0)
@@ -147,18 +146,13 @@ def test_batch_negative_loss_is_the_mean_active_hinge_over_valid_negatives():
         for j in range(2 * b):
             if j == b + i or np.linalg.norm(where[j] - X[i, 0]) > 1.0:
                 terms.append(max(0.0, d_pos - np.linalg.norm(A[i] - candidates[j]) + alpha))
-    terms = np.array(terms)
-    assert (terms > 0).sum() > b  # the check sees more than the own negatives
-    assert float(got) == pytest.approx(terms[terms > 0].mean(), rel=1e-5)
+    assert b < len(terms) < 2 * b * b  # more than the own negatives, fewer than all
+    assert float(got) == pytest.approx(np.mean(terms), rel=1e-5)
 
 
-def test_batch_negative_loss_with_no_other_valid_negative_is_the_active_triplet_mean():
+def test_batch_negative_loss_with_no_other_valid_negative_is_eq_10():
     g = torch.Generator().manual_seed(1)
     za, zp, zn = (torch.randn(6, 4, generator=g) for _ in range(3))
     points = torch.zeros(6, 2, 3)  # all points together: only the own negatives count
-    per_triplet = triplet_loss(za, zp, zn, 0.5, "none")
-    active = per_triplet[per_triplet > 0]
     assert float(batch_negative_loss(za, zp, zn, points, 0.5)) == pytest.approx(
-        float(active.mean()), rel=1e-6)
-    far = torch.zeros(6, 4)
-    assert float(batch_negative_loss(far, far, far + 10.0, points, 0.5)) == 0.0  # none active
+        float(triplet_loss(za, zp, zn, 0.5, "mean")), rel=1e-6)
