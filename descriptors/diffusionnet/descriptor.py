@@ -271,6 +271,8 @@ class DiffusionNetDescriptor(Descriptor):
         result = train_diffusionnet(model, train_items, val_items, config, groups, vertices,
                                     device, checkpoint=checkpoint)
         timings["train_s"] = time.perf_counter() - t
+        if result["train_step_cuda_ms"] is not None:  # GPU time of the steps (CUDA events)
+            timings["train_step_cuda_ms"] = result["train_step_cuda_ms"]
         timings["fit_total_s"] = time.perf_counter() - t_start
 
         self.model_ = model.eval()

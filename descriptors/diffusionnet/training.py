@@ -34,6 +34,7 @@ import torch
 from tqdm.auto import tqdm
 
 from shapebench.datasets.base import template_pairs
+from shapebench.descriptors.cuda_timer import CudaTimer
 from shapebench.descriptors.diffusionnet.network import DiffusionNet, ShapeTensors
 from shapebench.descriptors.training_state import TrainingCheckpoint, expected_steps
 from shapebench.descriptors.triplet_cnn.network import triplet_loss
@@ -231,6 +232,8 @@ def train_diffusionnet(model: DiffusionNet, train: Sequence[Prepared], val: Sequ
 
     if saved is None:
         evaluate()  # the untrained network: the checkpoint to beat
+    cuda_timer = CudaTimer(device.type == "cuda")  # GPU time of the training steps
+    cuda_timer.start()
     while step < config.max_steps:
         elapsed = time.perf_counter() - t0
         if elapsed > 60.0 * config.max_minutes:
@@ -272,7 +275,10 @@ def train_diffusionnet(model: DiffusionNet, train: Sequence[Prepared], val: Sequ
         step += 1
         bar.update(1)
         if config.eval_every and step % config.eval_every == 0:
+            cuda_timer.stop()
             evaluate()
+            cuda_timer.start()
+    cuda_timer.stop()
     if not history or history[-1]["step"] != step:
         evaluate()
     bar.close()
@@ -282,4 +288,5 @@ def train_diffusionnet(model: DiffusionNet, train: Sequence[Prepared], val: Sequ
         checkpoint.clear()
     return {"history": history, "best": best_row, "steps": step,
             "seconds": time.perf_counter() - t0, "stopped_by": stopped_by,
-            "resumed_from_step": resumed_from}
+            "resumed_from_step": resumed_from,
+            "train_step_cuda_ms": cuda_timer.ms if cuda_timer.enabled else None}
