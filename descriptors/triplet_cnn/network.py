@@ -177,10 +177,10 @@ def batch_negative_loss(za: torch.Tensor, zp: torch.Tensor, zn: torch.Tensor,
     b = za.shape[0]
     candidates = torch.cat([zp, zn])  # (2b, d)
     where = torch.cat([points[:, 0], points[:, 1]]).float()  # (2b, 3)
-    d_pos = torch.sqrt(((za - zp) ** 2).sum(dim=1) + 1e-12)  # (b,)
     d_all = torch.sqrt(((za[:, None, :] - candidates[None, :, :]) ** 2).sum(dim=2) + 1e-12)
-    valid = torch.cdist(points[:, 0].float(), where) > 1.0  # (b, 2b): far from the positive
     own = torch.arange(b, device=za.device)
+    d_pos = d_all[own, own]  # candidate i is anchor i's positive: d+ of eqs. 8-9, (b,)
+    valid = torch.cdist(points[:, 0].float(), where) > 1.0  # (b, 2b): far from the positive
     valid[own, b + own] = True  # a triplet's own negative always counts (eq. 10)
     terms = torch.clamp(d_pos[:, None] - d_all + alpha, min=0.0) * valid
     return terms.sum() / valid.sum()

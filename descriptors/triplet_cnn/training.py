@@ -148,6 +148,11 @@ def scheduled_lr(config: TrainConfig, step: int, total_steps: int, elapsed_s: fl
     return float(config.lr) * 0.5 * (1.0 + math.cos(math.pi * p))
 
 
+def grouped_batches(groups: np.ndarray, batch_size: int) -> int:
+    """Batches per epoch of :func:`grouped_order`: the full batches of every group."""
+    return int(sum(c // batch_size for c in np.unique(groups, return_counts=True)[1]))
+
+
 def grouped_order(groups: np.ndarray, batch_size: int, rng: np.random.Generator) -> np.ndarray:
     """One epoch's row order in which every ``batch_size`` consecutive rows share a group.
 
@@ -340,6 +345,8 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
     """
     if config.batch_negatives and geometry is None:
         raise ValueError("batch_negatives needs the triplets' geometry (groups and points)")
+    if config.batch_negatives and config.loss_reduction != "mean":
+        raise ValueError("batch_negatives averages its terms: use loss_reduction='mean'")
     if config.select_by not in SELECT_BY:
         raise ValueError(f"select_by must be one of {SELECT_BY}, got {config.select_by!r}")
     if config.lr_schedule not in LR_SCHEDULES:
@@ -372,8 +379,7 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
     if config.batch_negatives:
         groups = np.asarray(geometry[0])
         points_t = torch.from_numpy(np.ascontiguousarray(geometry[1], dtype=np.float32))
-        steps_per_epoch = int(sum(c // config.batch_size
-                                  for c in np.unique(groups, return_counts=True)[1]))
+        steps_per_epoch = grouped_batches(groups, config.batch_size)
 
     def epoch_order() -> np.ndarray:
         if config.batch_negatives:
@@ -479,8 +485,7 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
             loss.backward()
             optimizer.step()
             batch = idx.shape[0]
-            loss_value = float(loss.detach()) / (batch if config.loss_reduction == "sum"
-                                                 and points_t is None else 1)
+            loss_value = float(loss.detach()) / (batch if config.loss_reduction == "sum" else 1)
             running += loss_value
             running_n += 1
             seen += batch

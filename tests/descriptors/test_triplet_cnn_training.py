@@ -61,11 +61,11 @@ def test_expected_steps_follow_the_pace_or_the_step_budget():
 
 
 def test_grouped_order_makes_full_batches_of_one_group_each():
-    from shapebench.descriptors.triplet_cnn.training import grouped_order
+    from shapebench.descriptors.triplet_cnn.training import grouped_batches, grouped_order
 
     groups = np.repeat([0, 1, 2, 3], [10, 7, 3, 12])  # group 2 is smaller than a batch
     order = grouped_order(groups, 4, np.random.default_rng(0))
-    assert order.size == 4 * (10 // 4 + 7 // 4 + 12 // 4)
+    assert order.size == 4 * (10 // 4 + 7 // 4 + 12 // 4) == 4 * grouped_batches(groups, 4)
     assert np.unique(order).size == order.size  # no row twice
     batches = order.reshape(-1, 4)
     assert all(np.unique(groups[batch]).size == 1 for batch in batches)
