@@ -493,3 +493,68 @@ def test_bench_faust_zoomout_after_every_matcher(faust, data_root):
              for d in names for m in ("nn", "spectral")
              if np.mean(table[d, f"{m}+zoomout"]) > np.mean(table[d, m])]
     assert not worse, f"ZoomOut made the mean error worse: {worse}"
+
+
+@pytest.mark.realdata
+def test_bench_faust_zoomout_from_ground_truth(data_root):
+    """How low ZoomOut can go on the pairs of ``learned_faust_r``: seeded by the ground truth.
+
+    The descriptor-seeded goal of issue 12 (``diffusionnet`` + ``fmap+zoomout``, mean
+    error / sqrt(area) <= 0.012) bounds what the refinement itself reaches. Here ZoomOut
+    (the registered matcher, defaults 30 -> 140 by 5) is seeded by the *ground truth* of
+    each of the 40 FAUST_r test pairs the committed config scores (same pairs, same 1,000
+    farthest-point queries, heat-method geodesics, the runner's
+    :class:`shapebench.pair.Pair` and error function), beside WKS + ``fmap+zoomout``.
+    Check: ZoomOut from the ground truth ends below ZoomOut
+    from WKS on average. Run::
+
+        OMP_NUM_THREADS=1 python -m pytest tests/benchmarks/test_bench_matching.py \
+            -k zoomout_from_ground_truth -s
+    """
+    from shapebench.config import builtin_config_path, load_config
+    from shapebench.datasets.registry import load_dataset
+    from shapebench.descriptors.registry import make_descriptor
+    from shapebench.geometry.spectrum import compute_spectrum
+    from shapebench.matching.base import MatchInput
+    from shapebench.matching.geodesic_error import geodesic_error
+    from shapebench.matching.nn import Correspondence
+    from shapebench.matching.registry import make_matcher
+    from shapebench.pair import Pair
+    from shapebench.timings import Timings
+
+    config = load_config(builtin_config_path("learned_faust_r"))
+    spec = next(s for s in config.datasets if s.name == "faust_r")
+    data = load_dataset("faust_r", root=data_root, **spec.options)
+    pairs = data.pairs(split=spec.split, mode=spec.pairs, n=spec.n_pairs, seed=config.seed)
+    wks = make_descriptor("wks")
+    zoomout = make_matcher("zoomout")
+    rows = []
+    for a, b in pairs:
+        pair = Pair(data[a], data[b], config.geodesic_method, Timings(),
+                    max_queries=config.max_queries, seed=config.seed)
+        sides = []
+        for record in (pair.source, pair.target):
+            spectrum = compute_spectrum(record.shape)
+            sides.append(MatchInput(record.shape, wks.compute_from_spectrum(spectrum),
+                                    lambda s=spectrum: s))
+        gt = pair.ground_truth
+        n_source = pair.source.shape.n_vertices
+        seed_map = Correspondence(gt[:, 0], gt[:, 1], np.zeros(len(gt)), "ground_truth")
+        from_gt = zoomout.refine(*sides, seed_map).as_point_map(n_source)
+        from_wks = make_matcher("fmap+zoomout").match(*sides).as_point_map(n_source)
+        q = pair.queries
+        dist, solver = pair.geodesic_rows(gt[q, 1])
+        norm = pair.normalisers()["sqrt_area"]
+        rows.append(tuple(geodesic_error(pm[gt[q, 0]], gt[q, 1], dist, norm,
+                                         geodesic_solver=solver).mean_error
+                          for pm in (from_gt, from_wks)))
+        print(f"{a} -> {b}: ground truth + zoomout {rows[-1][0]:.4f}, "
+              f"WKS + fmap+zoomout {rows[-1][1]:.4f}")
+    rows = np.array(rows)
+    print(f"\nFAUST_r test, the {len(pairs)} pairs of learned_faust_r, error / sqrt(area), {solver}"
+          f"; mean (median, range) over pairs:")
+    for label, col in (("ground truth + zoomout (30 -> 140)", rows[:, 0]),
+                       ("WKS + fmap+zoomout", rows[:, 1])):
+        print(f"  {label:36s} {col.mean():.4f} ({np.median(col):.4f}, "
+              f"{col.min():.4f} - {col.max():.4f})")
+    assert rows[:, 0].mean() < rows[:, 1].mean()
