@@ -64,13 +64,17 @@ class DiffusionNetDescriptor(Descriptor):
     lr, weight_decay : Adam settings (cosine decay over the budget).
     max_steps, max_minutes : training budget (whichever ends first).
     eval_every : int
-        Steps between validations; the best checkpoint by validation top-50 is kept.
+        Steps between validations; the best checkpoint by ``select_by`` is kept.
     n_val_shapes : int
         Validation shapes used for the hit rates (all ordered pairs among them).
     val_fraction : float
         Held out of ``shapes`` when ``fit`` gets no ``val_shapes``.
     random_rotations : bool
         Rotate the xyz input at random during training.
+    select_by : {"val_cmc", "val_top50"}
+        Checkpoint criterion (:func:`~shapebench.descriptors.diffusionnet.training.validation_score`):
+        the mean of the validation hit rates at ranks 1, 10 and 50 (default), or top-50
+        alone (the criterion of descriptor version 1, which saturates on FAUST_r).
     seed : int
     device : str
         ``"auto"`` (CUDA when available), ``"cpu"``, ``"cuda"``.
@@ -85,7 +89,7 @@ class DiffusionNetDescriptor(Descriptor):
     """
 
     info = DescriptorInfo(
-        name="diffusionnet", version="1", learned=True, kind="learned",
+        name="diffusionnet", version="2", learned=True, kind="learned",
         invariances=("rigid",), requires=("torch", "safetensors"),
         citation="N. Sharp, S. Attaiki, K. Crane, M. Ovsjanikov. DiffusionNet: "
                  "discretization agnostic learning on surfaces. ACM TOG 41(3), 2022. Triplet "
@@ -103,7 +107,8 @@ class DiffusionNetDescriptor(Descriptor):
                  n_contrastive: int | None = 2048, tau: float = 0.07, lr: float = 1e-3,
                  weight_decay: float = 0.0, max_steps: int = 4000, max_minutes: float = 25.0,
                  eval_every: int = 200, n_val_shapes: int = 4, val_fraction: float = 0.15,
-                 random_rotations: bool = True, seed: int = 0, device: str = "auto",
+                 random_rotations: bool = True, select_by: str = "val_cmc", seed: int = 0,
+                 device: str = "auto",
                  amp: str = "auto", num_threads: int | None = None, progress: bool = True
                  ) -> None:
         self.input_features = input_features
@@ -129,6 +134,7 @@ class DiffusionNetDescriptor(Descriptor):
         self.n_val_shapes = n_val_shapes
         self.val_fraction = val_fraction
         self.random_rotations = random_rotations
+        self.select_by = select_by
         self.seed = seed
         self.device = device
         self.amp = amp
@@ -183,7 +189,11 @@ class DiffusionNetDescriptor(Descriptor):
         from tqdm.auto import tqdm
 
         from shapebench.descriptors.diffusionnet.network import DiffusionNet
-        from shapebench.descriptors.diffusionnet.training import FitConfig, train_diffusionnet
+        from shapebench.descriptors.diffusionnet.training import (
+            SELECT_BY,
+            FitConfig,
+            train_diffusionnet,
+        )
         from shapebench.descriptors.kernels import autocast_probe
         from shapebench.descriptors.training_state import TrainingCheckpoint, training_data_hash
         from shapebench.descriptors.triplet_cnn.training import resolve_amp, select_device
@@ -193,6 +203,8 @@ class DiffusionNetDescriptor(Descriptor):
         if self.input_features not in INPUTS:
             raise ValueError(f"input_features must be one of {INPUTS}, got "
                              f"{self.input_features!r}")
+        if self.select_by not in SELECT_BY:
+            raise ValueError(f"select_by must be one of {SELECT_BY}, got {self.select_by!r}")
         if correspondences is None:
             raise ValueError("diffusionnet.fit needs ground-truth correspondences "
                              "(template_to_vertex per shape)")
@@ -262,7 +274,7 @@ class DiffusionNetDescriptor(Descriptor):
                            eval_every=int(self.eval_every), seed=int(self.seed), amp=amp,
                            random_rotations=bool(self.random_rotations
                                                  and self.input_features == "xyz"),
-                           progress=bool(self.progress))
+                           progress=bool(self.progress), select_by=str(self.select_by))
         checkpoint = TrainingCheckpoint(
             cache, "diffusionnet",
             training_data_hash(shapes, correspondences, val_shapes, val_correspondences),

@@ -55,6 +55,10 @@ class Prepared:
     vertices: torch.Tensor | None = None  # (n, 3), for the xyz input with random rotations
 
 
+#: Checkpoint criteria: the validation CMC at ranks 1, 10 and 50 averaged, or top-50 alone.
+SELECT_BY = ("val_cmc", "val_top50")
+
+
 @dataclass(frozen=True)
 class FitConfig:
     loss: str = "contrastive"
@@ -71,9 +75,32 @@ class FitConfig:
     amp: str = "off"
     random_rotations: bool = False
     progress: bool = True
+    select_by: str = "val_cmc"
+
+    def __post_init__(self) -> None:
+        if self.select_by not in SELECT_BY:
+            raise ValueError(f"select_by must be one of {SELECT_BY}, got {self.select_by!r}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+def validation_score(row: dict[str, Any], select_by: str = "val_cmc") -> float:
+    """How good a validation row is (higher is better), for the checkpoint choice.
+
+    ``"val_cmc"``: the mean of the exact-vertex hit rates at ranks 1, 10 and 50 (top-50
+    alone saturates near 98 % on FAUST_r after a few hundred steps, where top-1 and top-10
+    still rise); ``"val_top50"``: top-50 only. Without validation pairs: minus the
+    training loss (``-inf`` for a non-finite loss).
+    """
+    if select_by not in SELECT_BY:
+        raise ValueError(f"select_by must be one of {SELECT_BY}, got {select_by!r}")
+    if "val_top50" in row:
+        if select_by == "val_top50":
+            return float(row["val_top50"])
+        return float(np.mean([row["val_top1"], row["val_top10"], row["val_top50"]]))
+    loss = row["train_loss"]
+    return -float(loss) if np.isfinite(loss) else -np.inf
 
 
 def random_rotation(rng: np.random.Generator) -> torch.Tensor:
@@ -209,12 +236,8 @@ def train_diffusionnet(model: DiffusionNet, train: Sequence[Prepared], val: Sequ
             row.update(validate(model, val, val_pairs))
         losses.clear()
         history.append(row)
-        score = row.get("val_top50", -row["train_loss"] if np.isfinite(row["train_loss"]) else
-                        -np.inf)
-        best_score = (None if best_row is None else
-                      best_row.get("val_top50", -best_row["train_loss"]
-                                   if np.isfinite(best_row["train_loss"]) else -np.inf))
-        if best_row is None or score > best_score:
+        if best_row is None or (validation_score(row, config.select_by)
+                                > validation_score(best_row, config.select_by)):
             best_row = dict(row)
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
         logger.info("diffusionnet validation: %s", {k: round(v, 4) if isinstance(v, float) else v

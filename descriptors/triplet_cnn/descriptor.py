@@ -59,7 +59,7 @@ TRAINING_DEFAULTS: dict[str, dict[str, Any]] = {
     "paper": {"across_negatives": "random", "l2_normalize": False, "lr_schedule": "constant",
               "lr": 0.01, "signature_skip": False, "batch_negatives": False},
     "improved": {"across_negatives": "ring", "l2_normalize": False, "lr_schedule": "cosine",
-                 "lr": 0.02, "signature_skip": False, "batch_negatives": False},
+                 "lr": 0.02, "signature_skip": False, "batch_negatives": True},
 }
 
 
@@ -121,7 +121,8 @@ class TripletCNNDescriptor(Descriptor):
         positives' shape), and every positive or negative of the batch more than ``R``
         from an anchor's positive serves as a negative of that anchor
         (:func:`~shapebench.descriptors.triplet_cnn.network.batch_negative_loss`);
-        ``None``: the recipe's choice (off for both recipes).
+        ``None``: the recipe's choice (on for ``improved``, chosen on FAUST_r validation
+        over three seeds, docs/triplet_cnn.md; off for ``paper``).
     loss_reduction : {"mean", "sum"}
         Optimise eq. 10's batch mean (default) or its sum.
     select_by : {"val_accuracy", "val_loss", "val_top50"}
@@ -150,7 +151,7 @@ class TripletCNNDescriptor(Descriptor):
     """
 
     info = DescriptorInfo(
-        name="triplet_cnn", version="1", learned=True, kind="learned",
+        name="triplet_cnn", version="2", learned=True, kind="learned",
         invariances=("rigid", "isometry", "scale"), requires=("torch", "safetensors"),
         citation="M. Chen, C. Wang, H. Qin. Jointly learning shape descriptors and their "
                  "correspondence via deep triplet CNNs. Computer Aided Geometric Design, 2018.",

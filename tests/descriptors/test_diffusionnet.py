@@ -188,6 +188,38 @@ def test_save_load_identity(fitted, humans, tmp_path):
         DiffusionNetDescriptor().load(tmp_path / "other.safetensors")
 
 
+def test_validation_score_averages_the_cmc_at_1_10_50():
+    from shapebench.descriptors.diffusionnet.training import validation_score
+
+    early = {"val_top1": 0.29, "val_top10": 0.86, "val_top50": 0.980, "train_loss": 2.2}
+    late = {"val_top1": 0.32, "val_top10": 0.90, "val_top50": 0.978, "train_loss": 1.5}
+    assert validation_score(early) == pytest.approx((0.29 + 0.86 + 0.980) / 3)
+    assert validation_score(late) > validation_score(early)  # top-50 alone says the opposite
+    assert validation_score(late, "val_top50") < validation_score(early, "val_top50")
+    assert validation_score({"train_loss": 1.5}) == -1.5  # no validation pairs
+    assert validation_score({"train_loss": float("nan")}) == -np.inf
+    with pytest.raises(ValueError, match="select_by"):
+        validation_score(late, "val_top5")
+    with pytest.raises(ValueError, match="select_by"):
+        DiffusionNetDescriptor(select_by="top50", **SMALL).fit(
+            [icosphere(1)] * 2, [np.arange(42)] * 2)
+
+
+@pytest.mark.parametrize("select_by", ["val_cmc", "val_top50"])
+def test_the_kept_checkpoint_is_the_best_validation_row(humans, select_by):
+    from shapebench.descriptors.diffusionnet.training import validation_score
+
+    train, test = humans
+    desc = DiffusionNetDescriptor(select_by=select_by, **{**SMALL, "max_steps": 30,
+                                                          "eval_every": 5})
+    desc.fit([r.shape for r in train], [r.template_to_vertex for r in train],
+             [r.shape for r in test], [r.template_to_vertex for r in test])
+    rows = desc.history_
+    assert len(rows) == 7 and all("val_top1" in row for row in rows)
+    best = max(rows, key=lambda row: validation_score(row, select_by))
+    assert desc.fit_metadata_["best"]["step"] == best["step"]
+
+
 def test_output_is_float32_per_vertex_and_unit_length(fitted, humans):
     shape = humans[1][0].shape
     X = fitted.compute(shape)
