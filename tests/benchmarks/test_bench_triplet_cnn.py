@@ -10,7 +10,8 @@ is shared and wall time varies by 2x or more; wall time is printed too):
 
 * all descriptors of a 5,000-vertex FAUST_r mesh, cold (no cached spectrum: eigenpairs,
   HKS/WKS, multi-scale features, CNN) under 6 s, for both recipes, with the kernels the
-  probe picks on this machine (float32 counts unless int8 is faster here);
+  probe picks on this machine (float32 counts unless int8 is faster here); and, for
+  ``improved``, under 6 s of wall time on two threads (``-k two_threads``, idle machine);
 * one 512-row block of the region statistics with the int8 and the float32 counts
   (the int8 path was the only one before the probe): both timed, the ratio printed;
 * the features of all 5,000 vertices (warm spectrum) under 5 s;
@@ -84,6 +85,24 @@ def test_cold_descriptor_of_a_5k_mesh(benchmark, mesh, recipe):
     print(f"\n{recipe}: cold descriptor of {mesh.n_vertices} vertices: {cpu:.2f} s CPU, "
           f"{wall:.2f} s wall; stages {timings}")
     assert cpu < COLD_SECONDS_GOAL
+
+
+def test_cold_descriptor_on_two_threads(benchmark, mesh):
+    """The same cold descriptor (``improved``) on both cores of a 2-core machine: two torch
+    and two BLAS threads, the goal read as wall time (the one-thread test above reads it
+    as CPU time). Meaningful only on an otherwise idle machine."""
+    torch.set_num_threads(2)
+    try:
+        desc = _descriptor("improved", mesh)
+        desc.num_threads = 2
+        with threadpool_limits(2):
+            timings, cpu, wall = _cpu_and_wall(lambda: benchmark.pedantic(
+                lambda: desc.time_compute(mesh, cache=Cache(None)), rounds=1, iterations=1))
+    finally:
+        torch.set_num_threads(1)
+    print(f"\nimproved, 2 threads: cold descriptor of {mesh.n_vertices} vertices: {wall:.2f} s "
+          f"wall, {cpu:.2f} s CPU; stages {timings}")
+    assert wall < COLD_SECONDS_GOAL
 
 
 def test_features_of_all_vertices(benchmark, mesh):
