@@ -205,19 +205,33 @@ def test_validation_score_averages_the_cmc_at_1_10_50():
             [icosphere(1)] * 2, [np.arange(42)] * 2)
 
 
-@pytest.mark.parametrize("select_by", ["val_cmc", "val_top50"])
-def test_the_kept_checkpoint_is_the_best_validation_row(humans, select_by):
-    from shapebench.descriptors.diffusionnet.training import validation_score
+@pytest.mark.parametrize("select_by, kept_step", [("val_cmc", 20), ("val_top50", 10)])
+def test_the_kept_checkpoint_is_the_best_validation_row(humans, monkeypatch, select_by,
+                                                        kept_step):
+    """Validation scores scripted so that the two criteria disagree: top-50 peaks at step
+    10, the mean of ranks 1/10/50 at step 20; the fit must keep that step's weights."""
+    from shapebench.descriptors.diffusionnet import training
 
+    scripted = iter([(0.10, 0.40, 0.60), (0.20, 0.60, 0.80), (0.25, 0.70, 0.95),
+                     (0.30, 0.80, 0.90), (0.40, 0.90, 0.93), (0.30, 0.85, 0.94),
+                     (0.30, 0.80, 0.91)])  # steps 0, 5, ..., 30
+    weights = {}
+
+    def fake_validate(model, val, pairs):
+        top1, top10, top50 = next(scripted)
+        weights[len(weights) * 5] = {k: v.clone() for k, v in model.state_dict().items()}
+        return {"val_top1": top1, "val_top10": top10, "val_top50": top50}
+
+    monkeypatch.setattr(training, "validate", fake_validate)
     train, test = humans
     desc = DiffusionNetDescriptor(select_by=select_by, **{**SMALL, "max_steps": 30,
                                                           "eval_every": 5})
     desc.fit([r.shape for r in train], [r.template_to_vertex for r in train],
              [r.shape for r in test], [r.template_to_vertex for r in test])
-    rows = desc.history_
-    assert len(rows) == 7 and all("val_top1" in row for row in rows)
-    best = max(rows, key=lambda row: validation_score(row, select_by))
-    assert desc.fit_metadata_["best"]["step"] == best["step"]
+    assert [row["step"] for row in desc.history_] == [0, 5, 10, 15, 20, 25, 30]
+    assert desc.fit_metadata_["best"]["step"] == kept_step
+    for name, value in desc.model_.state_dict().items():
+        torch.testing.assert_close(value, weights[kept_step][name], rtol=0, atol=0)
 
 
 def test_output_is_float32_per_vertex_and_unit_length(fitted, humans):
