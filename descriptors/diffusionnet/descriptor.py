@@ -190,8 +190,8 @@ class DiffusionNetDescriptor(Descriptor):
 
         from shapebench.descriptors.diffusionnet.network import DiffusionNet
         from shapebench.descriptors.diffusionnet.training import (
-            SELECT_BY,
             FitConfig,
+            check_select_by,
             train_diffusionnet,
         )
         from shapebench.descriptors.kernels import autocast_probe
@@ -203,8 +203,7 @@ class DiffusionNetDescriptor(Descriptor):
         if self.input_features not in INPUTS:
             raise ValueError(f"input_features must be one of {INPUTS}, got "
                              f"{self.input_features!r}")
-        if self.select_by not in SELECT_BY:
-            raise ValueError(f"select_by must be one of {SELECT_BY}, got {self.select_by!r}")
+        check_select_by(self.select_by)  # before the operators are built
         if correspondences is None:
             raise ValueError("diffusionnet.fit needs ground-truth correspondences "
                              "(template_to_vertex per shape)")

@@ -59,6 +59,12 @@ class Prepared:
 SELECT_BY = ("val_cmc", "val_top50")
 
 
+def check_select_by(select_by: str) -> None:
+    """Raise ``ValueError`` unless ``select_by`` names a checkpoint criterion."""
+    if select_by not in SELECT_BY:
+        raise ValueError(f"select_by must be one of {SELECT_BY}, got {select_by!r}")
+
+
 @dataclass(frozen=True)
 class FitConfig:
     loss: str = "contrastive"
@@ -78,8 +84,7 @@ class FitConfig:
     select_by: str = "val_cmc"
 
     def __post_init__(self) -> None:
-        if self.select_by not in SELECT_BY:
-            raise ValueError(f"select_by must be one of {SELECT_BY}, got {self.select_by!r}")
+        check_select_by(self.select_by)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -93,8 +98,7 @@ def validation_score(row: dict[str, Any], select_by: str = "val_cmc") -> float:
     still rise); ``"val_top50"``: top-50 only. Without validation pairs: minus the
     training loss (``-inf`` for a non-finite loss).
     """
-    if select_by not in SELECT_BY:
-        raise ValueError(f"select_by must be one of {SELECT_BY}, got {select_by!r}")
+    check_select_by(select_by)
     if "val_top50" in row:
         if select_by == "val_top50":
             return float(row["val_top50"])
