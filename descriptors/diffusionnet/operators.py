@@ -30,6 +30,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from shapebench.geometry.cache import Cache
+from shapebench.geometry.differential import face_gradient_vectors
 from shapebench.geometry.shape import Shape
 from shapebench.geometry.spectrum import compute_spectrum
 
@@ -63,31 +64,6 @@ def tangent_frames(normals: np.ndarray) -> np.ndarray:
     x /= np.linalg.norm(x, axis=1, keepdims=True)
     y = np.cross(n, x)
     return np.stack([x, y, n], axis=1)
-
-
-def face_gradient_vectors(vertices: np.ndarray, faces: np.ndarray
-                          ) -> tuple[np.ndarray, np.ndarray]:
-    """Per face and corner, the vector ``c_fi`` with ``grad f = sum_i f_i c_fi`` on face f.
-
-    Returns
-    -------
-    c : (n_faces, 3, 3) float64
-        ``c[f, i]`` for corner ``i``.
-    area : (n_faces,) float64
-    """
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    p = v[f]  # (F, 3 corners, 3)
-    cross = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    double_area = np.linalg.norm(cross, axis=1)
-    safe = np.maximum(double_area, 1e-300)
-    normal = cross / safe[:, None]
-    c = np.empty_like(p)
-    for i in range(3):
-        edge = p[:, (i + 2) % 3] - p[:, (i + 1) % 3]  # opposite corner i, counter-clockwise
-        c[:, i] = np.cross(normal, edge) / safe[:, None]
-    c[double_area < 1e-300] = 0.0
-    return c, 0.5 * double_area
 
 
 def gradient_operator(vertices: np.ndarray, faces: np.ndarray,

@@ -61,6 +61,7 @@ TRAINING_DEFAULTS: dict[str, dict[str, Any]] = {
     "improved": {"across_negatives": "ring", "l2_normalize": False, "lr_schedule": "cosine",
                  "lr": 0.02, "signature_skip": False, "batch_negatives": True},
 }
+TRAINING_DEFAULTS["oriented"] = dict(TRAINING_DEFAULTS["improved"])  # the same training
 
 
 class TripletCNNDescriptor(Descriptor):
@@ -74,8 +75,10 @@ class TripletCNNDescriptor(Descriptor):
     n_triplets=181_000, n_val_triplets=20_000, max_minutes=30, select_by="val_accuracy",
     eval_every=0`` (``bench/configs/paper.toml``).
 
-    recipe : {"paper", "improved"} or dict
+    recipe : {"paper", "improved", "oriented"} or dict
         Feature recipe (a dict: a custom :class:`FeatureRecipe`, for ablations).
+        ``"oriented"`` is ``improved`` plus a third input channel of orientation-aware
+        samples (:func:`~shapebench.descriptors.triplet_cnn.features.orientation_signature`).
     n_triplets : int
         Training triplets (the paper: 181K on FAUST).
     across_fraction : float
@@ -309,7 +312,8 @@ class TripletCNNDescriptor(Descriptor):
                                  disable=not self.progress, leave=False)]
         timings["spectra_s"] = time.perf_counter() - t
         t = time.perf_counter()
-        norm = fit_normalisation(spectra, recipe, seed=self.seed, block_size=self.block_size)
+        norm = fit_normalisation(spectra, recipe, seed=self.seed, block_size=self.block_size,
+                                 shapes=train_shapes)
         timings["normalisation_s"] = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -397,7 +401,8 @@ class TripletCNNDescriptor(Descriptor):
                              "ground truth")
         members = [0, 1]
         images = [features_from_spectrum(shape_spectrum(val_shapes[i], recipe, cache), recipe,
-                                         norm, block_size=self.block_size).astype(np.float16)
+                                         norm, block_size=self.block_size,
+                                         shape=val_shapes[i]).astype(np.float16)
                   for i in members]
         pairs = [(a, b, template_pairs(val_corr[a], val_corr[b]))
                  for a in members for b in members if a != b]
@@ -434,7 +439,8 @@ class TripletCNNDescriptor(Descriptor):
         t0 = time.perf_counter()
         spectrum = shape_spectrum(shape, recipe, cache)
         t1 = time.perf_counter()
-        images = features_from_spectrum(spectrum, recipe, self.norm_, block_size=self.block_size)
+        images = features_from_spectrum(spectrum, recipe, self.norm_, block_size=self.block_size,
+                                        shape=shape)
         t2 = time.perf_counter()
         device = self._device()
         self.model_.to(device)

@@ -126,6 +126,12 @@ class FeatureRecipe:
         ``c M_cov`` (the CNN's first layer then has two input channels).
     input_norm : {"global", "pixel"}
         Divide the image by one training RMS, or z-score every pixel.
+    orientation : int
+        0 (the paper's, and ``improved``), or ``n_bins``: that many orientation-aware
+        samples (:func:`orientation_signature`: ``N . (grad f_a x grad f_b)`` of pairs of
+        log-WKS channels, which change sign under a reflection), whose histograms in the
+        four balls tile a third channel (``layout="channels"`` only). Every function of
+        HKS/WKS values is blind to the left-right symmetry of a body; this is not.
     k_eigs : int
         Eigenpairs of the Laplace-Beltrami operator.
     laplacian : str
@@ -146,6 +152,7 @@ class FeatureRecipe:
     input_norm: str = "global"
     k_eigs: int = 200
     laplacian: str = "cotan"
+    orientation: int = 0
 
     def __post_init__(self) -> None:
         for kind, count in self.signature:
@@ -166,15 +173,25 @@ class FeatureRecipe:
                                      (self.layout, LAYOUTS, "layout")):
             if value not in allowed:
                 raise ValueError(f"{what} must be one of {allowed}, got {value!r}")
+        if self.orientation not in (0, self.n_bins):
+            raise ValueError(f"orientation must be 0 or n_bins ({self.n_bins}) samples, got "
+                             f"{self.orientation}")
+        if self.orientation and self.layout != "channels":
+            raise ValueError("orientation needs layout='channels' (it is a third channel)")
 
     @property
     def n_channels(self) -> int:
-        """Input channels of the CNN: 1 (eq. 2) or 2 (``layout="channels"``)."""
-        return 2 if self.layout == "channels" else 1
+        """Input channels of the CNN: 1 (eq. 2), 2 (``layout="channels"``), 3 (with
+        ``orientation``)."""
+        if self.layout != "channels":
+            return 1
+        return 3 if self.orientation else 2
 
     @property
     def image_shape(self) -> tuple[int, ...]:
-        return (IMAGE_SIZE, IMAGE_SIZE) if self.n_channels == 1 else (2, IMAGE_SIZE, IMAGE_SIZE)
+        if self.n_channels == 1:
+            return (IMAGE_SIZE, IMAGE_SIZE)
+        return (self.n_channels, IMAGE_SIZE, IMAGE_SIZE)
 
     @property
     def n_signature(self) -> int:
@@ -184,6 +201,8 @@ class FeatureRecipe:
         d = asdict(self)
         d["signature"] = [list(pair) for pair in self.signature]
         d["radii"] = list(self.radii)
+        if not self.orientation:
+            del d["orientation"]  # recipes without it keep their cache keys and fit ids
         return d
 
     @classmethod
@@ -210,6 +229,8 @@ RECIPES: dict[str, FeatureRecipe] = {
         input_norm="pixel",
     ),
 }
+#: ``improved`` plus the orientation-aware third channel (``FeatureRecipe.orientation``).
+RECIPES["oriented"] = replace(RECIPES["improved"], name="oriented", orientation=32)
 
 
 def get_recipe(recipe: str | FeatureRecipe | dict) -> FeatureRecipe:
@@ -236,8 +257,13 @@ class FeatureNormalisation:
         Histogram edges per sample (of the standardised signature).
     cov_scale : float
         ``c`` of the scale matching of eq. 2.
-    pixel_mean, pixel_std : (64, 64) or (2, 64, 64) float32
+    pixel_mean, pixel_std : (64, 64) or (C, 64, 64) float32
         Image normalisation ``(M - mean) / std``.
+    orientation_scale : (n_orientation,) float64
+        The orientation samples are divided by it (their training RMS; no shift, so that
+        a reflection still flips their sign). Empty without ``orientation``.
+    orientation_edges : (n_orientation, n_bins + 1) float64
+        Their histogram edges (of the scaled values).
     """
 
     shift: np.ndarray
@@ -246,14 +272,20 @@ class FeatureNormalisation:
     cov_scale: float = 1.0
     pixel_mean: np.ndarray = field(default_factory=lambda: np.zeros((64, 64), np.float32))
     pixel_std: np.ndarray = field(default_factory=lambda: np.ones((64, 64), np.float32))
+    orientation_scale: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    orientation_edges: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        return {"norm.shift": np.asarray(self.shift, np.float64),
-                "norm.scale": np.asarray(self.scale, np.float64),
-                "norm.bin_edges": np.asarray(self.bin_edges, np.float64),
-                "norm.cov_scale": np.asarray([self.cov_scale], np.float64),
-                "norm.pixel_mean": np.asarray(self.pixel_mean, np.float32),
-                "norm.pixel_std": np.asarray(self.pixel_std, np.float32)}
+        arrays = {"norm.shift": np.asarray(self.shift, np.float64),
+                  "norm.scale": np.asarray(self.scale, np.float64),
+                  "norm.bin_edges": np.asarray(self.bin_edges, np.float64),
+                  "norm.cov_scale": np.asarray([self.cov_scale], np.float64),
+                  "norm.pixel_mean": np.asarray(self.pixel_mean, np.float32),
+                  "norm.pixel_std": np.asarray(self.pixel_std, np.float32)}
+        if np.size(self.orientation_scale):  # absent otherwise: older hashes stay valid
+            arrays["norm.orientation_scale"] = np.asarray(self.orientation_scale, np.float64)
+            arrays["norm.orientation_edges"] = np.asarray(self.orientation_edges, np.float64)
+        return arrays
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, Any]) -> FeatureNormalisation:
@@ -262,7 +294,10 @@ class FeatureNormalisation:
                    bin_edges=get("bin_edges").astype(np.float64),
                    cov_scale=float(get("cov_scale").reshape(-1)[0]),
                    pixel_mean=get("pixel_mean").astype(np.float32),
-                   pixel_std=get("pixel_std").astype(np.float32))
+                   pixel_std=get("pixel_std").astype(np.float32),
+                   **({"orientation_scale": get("orientation_scale").astype(np.float64),
+                       "orientation_edges": get("orientation_edges").astype(np.float64)}
+                      if "norm.orientation_scale" in arrays else {}))
 
     def hash(self) -> str:
         digest = hashlib.sha1()
@@ -330,6 +365,55 @@ def standardized_signature(spectrum: Spectrum, recipe: FeatureRecipe,
                            norm: FeatureNormalisation) -> np.ndarray:
     """``(signature - shift) / scale``, ``(n_vertices, n_signature) float64``."""
     return (signature_matrix(spectrum, recipe) - norm.shift) / norm.scale
+
+
+#: log-WKS channels (of the 100 ``aubry2011`` energies) whose gradient pairs give the
+#: orientation samples: 9 evenly spaced energies, 36 pairs, 32 of them evenly kept.
+ORIENTATION_ENERGIES = 9
+
+
+def orientation_signature(shape: Shape, spectrum: Spectrum, n: int) -> np.ndarray:
+    """Orientation-aware per-vertex samples: ``N . (grad w_a x grad w_b) * area``.
+
+    ``w`` are log-WKS channels (:data:`ORIENTATION_ENERGIES` evenly spaced energies of the
+    ``aubry2011`` recipe); for ``n`` of their pairs (evenly chosen among all pairs ``a <
+    b``) the pseudo-scalar of :func:`shapebench.geometry.differential.gradient_cross`
+    with outward normals. Intrinsic, scale-invariant, and its sign flips under a
+    reflection of the surface, so a left and a right hand get different values.
+
+    Chosen on FAUST_r validation shapes (raw features, no network, docs/triplet_cnn.md):
+    appended to the ``improved`` signature with weight 0.25 it lifts exact-vertex top-1 /
+    top-10 / top-50 from 9.9 / 47.6 / 87.1 to 16.7 / 63.2 / 92.5 %.
+
+    Returns
+    -------
+    (n_vertices, n) float64
+    """
+    import itertools
+
+    from shapebench.descriptors.spectral import WKS
+    from shapebench.geometry.differential import gradient_cross
+
+    if int(shape.n_vertices) != spectrum.evecs.shape[0]:
+        raise ValueError(f"shape has {shape.n_vertices} vertices, its spectrum "
+                         f"{spectrum.evecs.shape[0]}")
+    wks = WKS(recipe="aubry2011", k=spectrum.k).compute_from_spectrum(spectrum)
+    fields = np.log(np.maximum(wks[:, _even_subsample(wks.shape[1], ORIENTATION_ENERGIES)],
+                               1e-300))
+    pairs = list(itertools.combinations(range(fields.shape[1]), 2))
+    pairs = [pairs[i] for i in _even_subsample(len(pairs), n)]
+    return gradient_cross(shape.vertices, shape.faces, fields, pairs)
+
+
+def scaled_orientation(shape: Shape | None, spectrum: Spectrum, recipe: FeatureRecipe,
+                       norm: FeatureNormalisation) -> np.ndarray | None:
+    """:func:`orientation_signature` divided by the training scale (None without it)."""
+    if not recipe.orientation:
+        return None
+    if shape is None:
+        raise ValueError(f"recipe {recipe.name!r} has orientation samples: they need the mesh "
+                         "(pass shape=...), not only its spectrum")
+    return orientation_signature(shape, spectrum, recipe.orientation) / norm.orientation_scale
 
 
 def bin_indices(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
@@ -555,8 +639,9 @@ def use_int8_counts() -> bool:
 
 def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: FeatureRecipe,
                       bin_edges: np.ndarray, rows: np.ndarray | None = None,
-                      block_size: int = 512, dmax: float | None = None
-                      ) -> dict[str, np.ndarray]:
+                      block_size: int = 512, dmax: float | None = None,
+                      orientation: np.ndarray | None = None,
+                      orientation_edges: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Histograms and covariances of the signature in the four regions of each row.
 
     Parameters
@@ -573,13 +658,17 @@ def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: Feature
         Rows per block (working memory ~ ``block_size * n_vertices * 30`` bytes).
     dmax : float, optional
         Maximum biharmonic distance (computed when not given).
+    orientation, orientation_edges : (n_vertices, Q) and (Q, B + 1) float64, optional
+        Scaled orientation samples (:func:`scaled_orientation`) and their bin edges:
+        histogrammed like the signature (in the same products), no covariance.
 
     Returns
     -------
     dict with
         ``his`` (m, 4, B, Q) float32, probability per column;
         ``cov`` (m, 4, Q, Q) float32, eq. 1;
-        ``count`` (m, 4) int64, vertices per region.
+        ``count`` (m, 4) int64, vertices per region;
+        ``his_orientation`` (m, 4, B, Q) float32, with ``orientation``.
 
     Notes
     -----
@@ -594,16 +683,23 @@ def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: Feature
 
     n, Q = signature.shape
     B = bin_edges.shape[1] - 1
+    binned, binned_edges = signature, bin_edges  # what is histogrammed
+    if orientation is not None:
+        if orientation_edges is None or orientation.shape[0] != n:
+            raise ValueError("orientation needs one row per vertex and its bin edges")
+        binned = np.concatenate([signature, orientation], axis=1)
+        binned_edges = np.concatenate([bin_edges, orientation_edges], axis=0)
+    Qh = binned.shape[1]
     rows = np.arange(n) if rows is None else np.asarray(rows, dtype=np.int64).reshape(-1)
     if dmax is None and recipe.radius_mode == "max_biharmonic":
         dmax = max_biharmonic_distance(spectrum)
     mass = np.asarray(spectrum.mass, dtype=np.float64)
     n_pad = -(-n // 8) * 8  # int8 kernel: inner dimension a multiple of 8
-    onehot8 = torch.zeros((n_pad, Q * B), dtype=torch.int8)
+    onehot8 = torch.zeros((n_pad, Qh * B), dtype=torch.int8)
     rows_idx = torch.arange(n)[:, None]
-    column0 = np.arange(Q)[None, :] * B
+    column0 = np.arange(Qh)[None, :] * B
     if recipe.soft_bins:
-        lower, weight = soft_bin_weights(signature, bin_edges)
+        lower, weight = soft_bin_weights(binned, binned_edges)
         unit = SOFT_UNITS
         onehot8[rows_idx, torch.from_numpy(column0 + lower)] = torch.from_numpy(weight).to(
             torch.int8)
@@ -611,7 +707,7 @@ def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: Feature
             unit - weight).to(torch.int8)
     else:
         unit = 1
-        onehot8[rows_idx, torch.from_numpy(column0 + bin_indices(signature, bin_edges))] = 1
+        onehot8[rows_idx, torch.from_numpy(column0 + bin_indices(binned, binned_edges))] = 1
     onehot_t = (onehot8 if use_int8_counts() else None, onehot8[:n].numpy().astype(np.float32))
     mu = signature.mean(axis=0)
     sd = np.maximum(signature.std(axis=0), 1e-300)
@@ -625,7 +721,7 @@ def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: Feature
     symmetric[iu1, iu0] = np.arange(iu0.size)
     symmetric = symmetric.reshape(-1)
     m = rows.size
-    his = np.empty((m, 4, B, Q), dtype=np.float32)
+    his = np.empty((m, 4, B, Qh), dtype=np.float32)
     cov = np.empty((m, 4, Q, Q), dtype=np.float32)
     count = np.empty((m, 4), dtype=np.int64)
     for start in range(0, m, block_size):
@@ -648,10 +744,10 @@ def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: Feature
                 counts, sums, t = ball_sums[r]
             else:
                 mask = masks[r]
-                counts = _count_matmul(mask, onehot_t)  # (b, Q * B), in units of 1 / unit
+                counts = _count_matmul(mask, onehot_t)  # (b, Qh * B), in units of 1 / unit
                 sums = (mask.astype(np.float32) @ moments).astype(np.float64)
                 t = mask.sum(axis=1).astype(np.float64)  # >= 1: the point itself
-            his[sl, r] = (counts.reshape(-1, Q, B) / (unit * t[:, None, None])).transpose(0, 2, 1)
+            his[sl, r] = (counts.reshape(-1, Qh, B) / (unit * t[:, None, None])).transpose(0, 2, 1)
             mean = sums[:, :Q] / t[:, None]
             second = sums[:, Q:] - t[:, None] * mean[:, iu0] * mean[:, iu1]
             if recipe.cov_center == "region":
@@ -661,7 +757,10 @@ def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: Feature
                 upper = second / t[:, None] * unscale + mean_s[:, iu0] * mean_s[:, iu1]
             cov[sl, r] = upper[:, symmetric].reshape(-1, Q, Q)
             count[sl, r] = t.astype(np.int64)
-    return {"his": his, "cov": cov, "count": count}
+    if orientation is None:
+        return {"his": his, "cov": cov, "count": count}
+    return {"his": np.ascontiguousarray(his[..., :Q]), "cov": cov, "count": count,
+            "his_orientation": np.ascontiguousarray(his[..., Q:])}
 
 
 def _tile(loc: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -678,22 +777,28 @@ def _tile(loc: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
 
 
 def assemble_images(his: np.ndarray, cov: np.ndarray, cov_scale: float, his_weight: float = 0.5,
-                    layout: str = "sum") -> np.ndarray:
+                    layout: str = "sum", his_orientation: np.ndarray | None = None) -> np.ndarray:
     """Eq. 2 per region and the 2 x 2 tiling.
 
     Returns
     -------
     (m, 64, 64) float32 for ``layout="sum"``; (m, 2, 64, 64) float32 for ``"channels"``
-    (channel 0 the histograms, channel 1 the scaled covariances). Tile order:
+    (channel 0 the histograms, channel 1 the scaled covariances; with ``his_orientation``
+    (m, 3, 64, 64), channel 2 the orientation samples' histograms). Tile order:
     ``[[r_1, r_2], [r_3, r_4]]``.
     """
     if layout == "channels":
         m, _, h, w = his.shape
-        image = np.empty((m, 2, 2 * h, 2 * w), dtype=np.float32)
+        n_channels = 2 if his_orientation is None else 3
+        image = np.empty((m, n_channels, 2 * h, 2 * w), dtype=np.float32)
         _tile(his, image[:, 0])
         _tile(cov, image[:, 1])
         image[:, 1] *= np.float32(cov_scale)
+        if his_orientation is not None:
+            _tile(his_orientation, image[:, 2])
         return image
+    if his_orientation is not None:
+        raise ValueError("orientation histograms need layout='channels'")
     loc = his_weight * his + (1.0 - his_weight) * cov_scale * cov  # (m, 4, 32, 32)
     return _tile(loc).astype(np.float32)
 
@@ -715,7 +820,8 @@ def _edges_from(values: np.ndarray, n_bins: int, mode: str) -> np.ndarray:
 
 
 def fit_normalisation(spectra: list[Spectrum], recipe: FeatureRecipe, n_points: int = 200,
-                      seed: int = 0, block_size: int = 512) -> FeatureNormalisation:
+                      seed: int = 0, block_size: int = 512,
+                      shapes: list[Shape] | None = None) -> FeatureNormalisation:
     """Training statistics of the features: standardisation, bin edges, scale matching.
 
     Parameters
@@ -726,9 +832,18 @@ def fit_normalisation(spectra: list[Spectrum], recipe: FeatureRecipe, n_points: 
     n_points : int
         Random points per shape used for the scale matching and the image statistics.
     seed : int
+    shapes : list of Shape, optional
+        The meshes of ``spectra`` (needed by a recipe with ``orientation``).
     """
     rng = np.random.default_rng(seed)
     sigs = [signature_matrix(s, recipe) for s in spectra]
+    orients: list[np.ndarray | None] = [None] * len(spectra)
+    if recipe.orientation:
+        if shapes is None or len(shapes) != len(spectra):
+            raise ValueError(f"recipe {recipe.name!r} has orientation samples: pass the "
+                             "training meshes (shapes=...) with their spectra")
+        orients = [orientation_signature(sh, sp, recipe.orientation)
+                   for sh, sp in zip(shapes, spectra, strict=True)]
     allsig = np.concatenate(sigs, axis=0)
     Q = allsig.shape[1]
     if recipe.standardize:
@@ -738,21 +853,30 @@ def fit_normalisation(spectra: list[Spectrum], recipe: FeatureRecipe, n_points: 
         shift, scale = np.zeros(Q), np.ones(Q)
     edges = _edges_from((allsig - shift) / scale, recipe.n_bins, recipe.bin_edges)
     norm = FeatureNormalisation(shift=shift, scale=scale, bin_edges=edges)
-    his_all, cov_all = [], []
-    for spectrum, sig in zip(spectra, sigs, strict=True):
+    if recipe.orientation:
+        allori = np.concatenate(orients, axis=0)
+        norm.orientation_scale = np.maximum(np.sqrt(np.mean(np.square(allori), axis=0)), 1e-300)
+        norm.orientation_edges = _edges_from(allori / norm.orientation_scale, recipe.n_bins,
+                                             recipe.bin_edges)
+    his_all, cov_all, ori_all = [], [], []
+    for spectrum, sig, ori in zip(spectra, sigs, orients, strict=True):
         n = sig.shape[0]
         rows = np.sort(rng.choice(n, size=min(n_points, n), replace=False))
-        stats = region_statistics((sig - shift) / scale, spectrum, recipe, edges, rows,
-                                  block_size)
+        stats = region_statistics(
+            (sig - shift) / scale, spectrum, recipe, edges, rows, block_size,
+            orientation=None if ori is None else ori / norm.orientation_scale,
+            orientation_edges=norm.orientation_edges if recipe.orientation else None)
         his_all.append(stats["his"])
         cov_all.append(stats["cov"])
+        ori_all.append(stats.get("his_orientation"))
     his = np.concatenate(his_all)
     cov = np.concatenate(cov_all)
+    his_ori = np.concatenate(ori_all) if recipe.orientation else None
     rms_his = float(np.sqrt(np.mean(np.square(his, dtype=np.float64))))
     rms_cov = float(np.sqrt(np.mean(np.square(cov, dtype=np.float64))))
     norm.cov_scale = rms_his / rms_cov if rms_cov > 0 else 1.0
     images = assemble_images(his, cov, norm.cov_scale, recipe.his_weight,
-                             recipe.layout).astype(np.float64)
+                             recipe.layout, his_ori).astype(np.float64)
     if recipe.input_norm == "global":
         rms = float(np.sqrt(np.mean(np.square(images))))
         norm.pixel_mean = np.zeros(recipe.image_shape, np.float32)
@@ -775,7 +899,8 @@ def shape_spectrum(shape: Shape, recipe: FeatureRecipe,
 
 def features_from_spectrum(spectrum: Spectrum, recipe: FeatureRecipe, norm: FeatureNormalisation,
                            rows: np.ndarray | None = None, block_size: int = 512,
-                           parts: bool = False) -> np.ndarray | dict[str, np.ndarray]:
+                           parts: bool = False, shape: Shape | None = None
+                           ) -> np.ndarray | dict[str, np.ndarray]:
     """Normalised 64 x 64 multi-scale features of some vertices.
 
     Parameters
@@ -788,16 +913,22 @@ def features_from_spectrum(spectrum: Spectrum, recipe: FeatureRecipe, norm: Feat
     block_size : int
     parts : bool
         Also return the raw ``his``/``cov`` of :func:`region_statistics` (for ablations).
+    shape : Shape, optional
+        The mesh of ``spectrum``; needed by a recipe with ``orientation``.
 
     Returns
     -------
-    (m, 64, 64) float32 (``(m, 2, 64, 64)`` for ``layout="channels"``), or a dict with
+    (m, 64, 64) float32 (``(m, C, 64, 64)`` for ``layout="channels"``), or a dict with
     ``image`` and the region statistics.
     """
     sig = standardized_signature(spectrum, recipe, norm)
-    stats = region_statistics(sig, spectrum, recipe, norm.bin_edges, rows, block_size)
+    orientation = scaled_orientation(shape, spectrum, recipe, norm)
+    stats = region_statistics(sig, spectrum, recipe, norm.bin_edges, rows, block_size,
+                              orientation=orientation,
+                              orientation_edges=norm.orientation_edges if recipe.orientation
+                              else None)
     image = assemble_images(stats["his"], stats["cov"], norm.cov_scale, recipe.his_weight,
-                            recipe.layout)
+                            recipe.layout, stats.get("his_orientation"))
     image = image.astype(np.float32, copy=False)
     image -= norm.pixel_mean  # in place: the same float32 arithmetic, no temporaries
     image /= norm.pixel_std
@@ -821,11 +952,11 @@ def multiscale_features(shape: Shape, recipe: str | FeatureRecipe, norm: Feature
     def compute() -> dict[str, np.ndarray]:
         spectrum = shape_spectrum(shape, recipe, cache)
         return {"features": features_from_spectrum(spectrum, recipe, norm, rows_arr,
-                                                   block_size).astype(np.float16)}
+                                                   block_size, shape=shape).astype(np.float16)}
 
     if not store:
         spectrum = shape_spectrum(shape, recipe, cache)
-        return features_from_spectrum(spectrum, recipe, norm, rows_arr, block_size)
+        return features_from_spectrum(spectrum, recipe, norm, rows_arr, block_size, shape=shape)
     params = {"recipe": recipe.to_dict(), "norm": norm.hash(),
               "rows": rows_arr if rows_arr is not None else "all"}
     arrays = resolve_cache(cache).get_or_compute("triplet_cnn/features", shape.hash, params,
