@@ -158,7 +158,7 @@ def cmd_ablate(args) -> None:
     train = ds.split("train")[::7][:args.norm_shapes]
     t = time.perf_counter()
     norm = F.fit_normalisation([F.shape_spectrum(r.shape, recipe) for r in train], recipe,
-                               n_points=200, seed=0)
+                               n_points=200, seed=0, shapes=[r.shape for r in train])
     fit_s = time.perf_counter() - t
     pairs = subset_pairs(ds, args.split)
     names = sorted({n for p in pairs for n in p})
@@ -166,13 +166,16 @@ def cmd_ablate(args) -> None:
     t = time.perf_counter()
     for name in names:
         spectrum = F.shape_spectrum(ds[name].shape, recipe)
-        out = F.features_from_spectrum(spectrum, recipe, norm, parts=True)
+        out = F.features_from_spectrum(spectrum, recipe, norm, parts=True, shape=ds[name].shape)
         sig = F.standardized_signature(spectrum, recipe, norm)
         n = out["image"].shape[0]
         parts[name] = {"image": out["image"].reshape(n, -1).astype(np.float16),
                        "his": out["his"].reshape(n, 4, -1).astype(np.float16),
                        "cov": (norm.cov_scale * out["cov"]).reshape(n, 4, -1).astype(np.float16),
                        "signature": sig.astype(np.float32)}
+        if recipe.orientation:
+            parts[name]["orientation"] = F.scaled_orientation(ds[name].shape, spectrum, recipe,
+                                                              norm).astype(np.float32)
     features_s = (time.perf_counter() - t) / len(names)
     variants = {
         "raw_image": lambda p: p["image"],
@@ -183,6 +186,13 @@ def cmd_ablate(args) -> None:
         "cov_only": lambda p: p["cov"].reshape(p["cov"].shape[0], -1),
         "signature_only": lambda p: p["signature"],
     }
+    if recipe.orientation:  # the orientation samples alone, and beside the signature
+        variants["orientation_only"] = lambda p: p["orientation"]
+        variants["third_channel_only"] = lambda p: p["image"].reshape(
+            p["image"].shape[0], -1, 64, 64)[:, 2].reshape(p["image"].shape[0], -1)
+        for weight in (0.25, 0.5, 1.0):
+            variants[f"signature+{weight}*orientation"] = (
+                lambda p, w=weight: np.concatenate([p["signature"], w * p["orientation"]], 1))
     params = {"recipe": recipe.to_dict(), "queries_per_pair": args.queries,
               "norm_shapes": len(train)}
     dataset = f"FAUST_r {args.split} subset"

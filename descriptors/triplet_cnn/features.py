@@ -381,9 +381,8 @@ def orientation_signature(shape: Shape, spectrum: Spectrum, n: int) -> np.ndarra
     with outward normals. Intrinsic, scale-invariant, and its sign flips under a
     reflection of the surface, so a left and a right hand get different values.
 
-    Chosen on FAUST_r validation shapes (raw features, no network, docs/triplet_cnn.md):
-    appended to the ``improved`` signature with weight 0.25 it lifts exact-vertex top-1 /
-    top-10 / top-50 from 9.9 / 47.6 / 87.1 to 16.7 / 63.2 / 92.5 %.
+    How much they add, raw and trained, on FAUST_r validation shapes: docs/triplet_cnn.md
+    ("The oriented recipe").
 
     Returns
     -------

@@ -60,7 +60,8 @@ def _descriptor(recipe: str, mesh) -> TripletCNNDescriptor:
     desc = TripletCNNDescriptor(recipe=recipe, device="cpu", num_threads=1)
     r = F.get_recipe(recipe)
     desc.model_ = DescriptorCNN(in_channels=r.n_channels).eval()
-    desc.norm_ = F.fit_normalisation([F.shape_spectrum(mesh, r)], r, n_points=50)
+    desc.norm_ = F.fit_normalisation([F.shape_spectrum(mesh, r)], r, n_points=50,
+                                     shapes=[mesh])
     desc.recipe_ = r.to_dict()
     desc.history_, desc.train_info_ = [], {}
     return desc
@@ -72,7 +73,7 @@ def _cpu_and_wall(fn):
     return out, time.process_time() - cpu, time.perf_counter() - wall
 
 
-@pytest.mark.parametrize("recipe", ["paper", "improved"])
+@pytest.mark.parametrize("recipe", ["paper", "improved", "oriented"])
 def test_cold_descriptor_of_a_5k_mesh(benchmark, mesh, recipe):
     torch.set_num_threads(1)
     desc = _descriptor(recipe, mesh)
