@@ -133,3 +133,22 @@ def test_an_oriented_fit_saves_and_loads_to_identical_outputs(tmp_path):
     again = TripletCNNDescriptor().load(path)
     assert again.feature_recipe() == F.get_recipe("oriented")
     np.testing.assert_array_equal(again.compute(shape), out)
+
+
+def test_orientation_histograms_are_those_of_the_samples_binned_alone(human, norms):
+    """The third channel's histograms, computed in the same products as the signature's,
+    equal the histograms of the orientation samples binned on their own."""
+    _, pose, _ = human
+    recipe, norm = F.get_recipe("oriented"), norms["oriented"]
+    spectrum = compute_spectrum(pose, k=200)
+    rows = np.arange(1, pose.n_vertices, 11)
+    sig = F.standardized_signature(spectrum, recipe, norm)
+    ori = F.scaled_orientation(pose, spectrum, recipe, norm)
+    joint = F.region_statistics(sig, spectrum, recipe, norm.bin_edges, rows, block_size=64,
+                                orientation=ori, orientation_edges=norm.orientation_edges)
+    alone = F.region_statistics(ori, spectrum, recipe, norm.orientation_edges, rows,
+                                block_size=64)
+    np.testing.assert_array_equal(joint["his_orientation"], alone["his"])
+    plain = F.region_statistics(sig, spectrum, recipe, norm.bin_edges, rows, block_size=64)
+    np.testing.assert_array_equal(joint["his"], plain["his"])
+    np.testing.assert_array_equal(joint["cov"], plain["cov"])
