@@ -720,7 +720,8 @@ def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: Feature
     symmetric[iu1, iu0] = np.arange(iu0.size)
     symmetric = symmetric.reshape(-1)
     m = rows.size
-    his = np.empty((m, 4, B, Qh), dtype=np.float32)
+    his = np.empty((m, 4, B, Q), dtype=np.float32)
+    his_o = None if orientation is None else np.empty((m, 4, B, Qh - Q), dtype=np.float32)
     cov = np.empty((m, 4, Q, Q), dtype=np.float32)
     count = np.empty((m, 4), dtype=np.int64)
     for start in range(0, m, block_size):
@@ -746,7 +747,10 @@ def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: Feature
                 counts = _count_matmul(mask, onehot_t)  # (b, Qh * B), in units of 1 / unit
                 sums = (mask.astype(np.float32) @ moments).astype(np.float64)
                 t = mask.sum(axis=1).astype(np.float64)  # >= 1: the point itself
-            his[sl, r] = (counts.reshape(-1, Qh, B) / (unit * t[:, None, None])).transpose(0, 2, 1)
+            per_sample = counts.reshape(-1, Qh, B) / (unit * t[:, None, None])
+            his[sl, r] = per_sample[:, :Q].transpose(0, 2, 1)
+            if his_o is not None:
+                his_o[sl, r] = per_sample[:, Q:].transpose(0, 2, 1)
             mean = sums[:, :Q] / t[:, None]
             second = sums[:, Q:] - t[:, None] * mean[:, iu0] * mean[:, iu1]
             if recipe.cov_center == "region":
@@ -756,10 +760,9 @@ def region_statistics(signature: np.ndarray, spectrum: Spectrum, recipe: Feature
                 upper = second / t[:, None] * unscale + mean_s[:, iu0] * mean_s[:, iu1]
             cov[sl, r] = upper[:, symmetric].reshape(-1, Q, Q)
             count[sl, r] = t.astype(np.int64)
-    if orientation is None:
+    if his_o is None:
         return {"his": his, "cov": cov, "count": count}
-    return {"his": np.ascontiguousarray(his[..., :Q]), "cov": cov, "count": count,
-            "his_orientation": np.ascontiguousarray(his[..., Q:])}
+    return {"his": his, "cov": cov, "count": count, "his_orientation": his_o}
 
 
 def _tile(loc: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
