@@ -4,9 +4,11 @@
 section 5.1), the multi-scale features of section 4.1 and trains the CNN of section 4.2
 with the triplet loss; ``compute(shape)`` gives every vertex a 160-d descriptor.
 
-Two recipes, both first-class (parameter ``recipe``; cached separately since the
-recipe enters the cache key): ``"paper"`` (the paper as written) and ``"improved"``
-(see :mod:`shapebench.descriptors.triplet_cnn.features` and docs/triplet_cnn.md).
+Three recipes, all first-class (parameter ``recipe``; cached separately since the
+recipe enters the cache key): ``"paper"`` (the paper as written), ``"improved"`` and
+``"oriented"`` (``improved`` plus a channel of orientation-aware samples; the registered
+default since descriptor version 3, chosen on FAUST_r validation over three seeds; see
+:mod:`shapebench.descriptors.triplet_cnn.features` and docs/triplet_cnn.md).
 
 Checkpoints (:meth:`TripletCNNDescriptor.save` / :meth:`~TripletCNNDescriptor.load`)
 are one ``.safetensors`` file: weights, the feature normalisation (signature
@@ -69,8 +71,8 @@ class TripletCNNDescriptor(Descriptor):
 
     Parameters
     ----------
-    The defaults are the recipe docs/triplet_cnn.md reports (``improved``, 60,000
-    triplets, 2,000 validation triplets, 20 minutes, the checkpoint chosen by validation
+    The defaults are the recipe docs/triplet_cnn.md reports (``oriented``: the
+    ``improved`` features and training plus the orientation channel; 60,000 triplets, 2,000 validation triplets, 20 minutes, the checkpoint chosen by validation
     top-50 every 300 steps); the paper's own settings are ``recipe="paper",
     n_triplets=181_000, n_val_triplets=20_000, max_minutes=30, select_by="val_accuracy",
     eval_every=0`` (``bench/configs/paper.toml``).
@@ -154,16 +156,16 @@ class TripletCNNDescriptor(Descriptor):
     """
 
     info = DescriptorInfo(
-        name="triplet_cnn", version="2", learned=True, kind="learned",
+        name="triplet_cnn", version="3", learned=True, kind="learned",
         invariances=("rigid", "isometry", "scale"), requires=("torch", "safetensors"),
         citation="M. Chen, C. Wang, H. Qin. Jointly learning shape descriptors and their "
                  "correspondence via deep triplet CNNs. Computer Aided Geometric Design, 2018.",
         summary="Multi-scale HKS histogram/covariance images (biharmonic balls) mapped to "
                 "160-d by a triplet-trained CNN",
-        extra={"recipes": ("paper", "improved"), "dim": 160},
+        extra={"recipes": ("paper", "improved", "oriented"), "dim": 160},
     )
 
-    def __init__(self, recipe: str | dict = "improved", n_triplets: int = 60_000,
+    def __init__(self, recipe: str | dict = "oriented", n_triplets: int = 60_000,
                  across_fraction: float = 0.5, n_feature_points: int = 2000,
                  r_pos: float = 0.02, r_neg: float = 0.04, across_negatives: str | None = None,
                  n_val_triplets: int = 2_000,
