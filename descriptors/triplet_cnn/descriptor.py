@@ -63,7 +63,9 @@ TRAINING_DEFAULTS: dict[str, dict[str, Any]] = {
     "improved": {"across_negatives": "ring", "l2_normalize": False, "lr_schedule": "cosine",
                  "lr": 0.02, "signature_skip": False, "batch_negatives": True},
 }
-TRAINING_DEFAULTS["oriented"] = dict(TRAINING_DEFAULTS["improved"])  # the same training
+#: ``improved``'s training plus the signature residual path (chosen on FAUST_r validation
+#: over three seeds, docs/triplet_cnn.md).
+TRAINING_DEFAULTS["oriented"] = {**TRAINING_DEFAULTS["improved"], "signature_skip": True}
 
 
 class TripletCNNDescriptor(Descriptor):
@@ -72,7 +74,8 @@ class TripletCNNDescriptor(Descriptor):
     Parameters
     ----------
     The defaults are the recipe docs/triplet_cnn.md reports (``oriented``: the
-    ``improved`` features and training plus the orientation channel; 60,000 triplets, 2,000 validation triplets, 20 minutes, the checkpoint chosen by validation
+    ``improved`` features and training plus the orientation channel and the signature
+    residual path; 60,000 triplets, 2,000 validation triplets, 20 minutes, the checkpoint chosen by validation
     top-50 every 300 steps); the paper's own settings are ``recipe="paper",
     n_triplets=181_000, n_val_triplets=20_000, max_minutes=30, select_by="val_accuracy",
     eval_every=0`` (``bench/configs/paper.toml``).
@@ -118,8 +121,8 @@ class TripletCNNDescriptor(Descriptor):
     signature_skip : bool or None
         A linear residual path from the point's own (binned) signature to the
         descriptor (:class:`~shapebench.descriptors.triplet_cnn.network.DescriptorCNN`;
-        not in the paper); ``None``: the recipe's choice (off for both recipes: not yet
-        chosen on validation).
+        not in the paper); ``None``: the recipe's choice (on for ``oriented``, where it
+        won on validation; off for ``paper`` and ``improved``, where it did not).
     batch_negatives : bool or None
         Train each anchor against every valid negative of its batch, not only its own
         (not in the paper): batches are drawn from the triplets of one shape (their

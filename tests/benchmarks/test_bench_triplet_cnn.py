@@ -59,7 +59,8 @@ def mesh(data_root):
 def _descriptor(recipe: str, mesh) -> TripletCNNDescriptor:
     desc = TripletCNNDescriptor(recipe=recipe, device="cpu", num_threads=1)
     r = F.get_recipe(recipe)
-    desc.model_ = DescriptorCNN(in_channels=r.n_channels).eval()
+    desc.model_ = DescriptorCNN(in_channels=r.n_channels, signature_skip=bool(
+        desc._training_setting("signature_skip"))).eval()
     desc.norm_ = F.fit_normalisation([F.shape_spectrum(mesh, r)], r, n_points=50,
                                      shapes=[mesh])
     desc.recipe_ = r.to_dict()

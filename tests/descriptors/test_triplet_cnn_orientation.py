@@ -125,6 +125,7 @@ def test_an_oriented_fit_saves_and_loads_to_identical_outputs(tmp_path):
              [r.shape for r in val], [r.template_to_vertex for r in val],
              cache=tmp_path / "cache")
     assert desc.model_.conv1.weight.shape[1] == 3
+    assert desc.model_.skip is not None  # the recipe's signature residual path
     shape = test[0].shape
     out = desc.compute(shape)
     assert out.shape == (shape.n_vertices, 160) and np.all(np.isfinite(out))
@@ -152,3 +153,15 @@ def test_orientation_histograms_are_those_of_the_samples_binned_alone(human, nor
     plain = F.region_statistics(sig, spectrum, recipe, norm.bin_edges, rows, block_size=64)
     np.testing.assert_array_equal(joint["his"], plain["his"])
     np.testing.assert_array_equal(joint["cov"], plain["cov"])
+
+
+def test_the_registered_defaults_are_oriented_with_the_signature_path():
+    from shapebench.descriptors.triplet_cnn import TripletCNNDescriptor
+
+    desc = TripletCNNDescriptor()
+    assert desc.recipe == "oriented" and desc.feature_recipe() == F.get_recipe("oriented")
+    assert desc._training_setting("signature_skip") is True
+    assert desc._training_setting("batch_negatives") is True
+    assert TripletCNNDescriptor(recipe="improved")._training_setting("signature_skip") is False
+    assert TripletCNNDescriptor(signature_skip=False)._training_setting("signature_skip") is False
+    assert TripletCNNDescriptor.info.version == "3"
