@@ -185,6 +185,12 @@ class ZoomOut(Matcher):
     bijective : bool
         Bidirectional iterations (:func:`shapebench.matching.zoomout.zoomout`); off by
         default, as in pyFM's standard pipeline.
+    descriptor_weight : float
+        Weight of a descriptor term in every point-map step
+        (:func:`shapebench.matching.zoomout.pointmap_from_fmap_and_descriptors`): 0, the
+        default, is the standard ZoomOut; > 0 needs descriptors and keeps more of their
+        detail than a spectral basis of ``k_end`` functions can carry (for learned
+        descriptors; docs/matching.md gives the measured effect and how it was chosen).
     """
 
     info = MatcherInfo(
@@ -196,23 +202,30 @@ class ZoomOut(Matcher):
 
     def __init__(self, k_start: int = 30, k_end: int = 140, step: int = 5,
                  n_samples: int | None = None, fmap_params: dict | None = None,
-                 bijective: bool = False) -> None:
+                 bijective: bool = False, descriptor_weight: float = 0.0) -> None:
         self.k_start = k_start
         self.k_end = k_end
         self.step = step
         self.n_samples = n_samples
         self.fmap_params = fmap_params
         self.bijective = bijective
+        self.descriptor_weight = descriptor_weight
 
     def _run(self, source: MatchInput, target: MatchInput, seed: int, **start) -> Correspondence:
         from shapebench.matching.zoomout import correspondence_from_fmap, zoomout
 
         sx, sy = source.spectrum(int(self.k_end)), target.spectrum(int(self.k_end))
         k0 = start.pop("k_start", int(self.k_start))
+        w = float(self.descriptor_weight)
+        if w < 0:
+            raise ValueError(f"{self.name}: descriptor_weight must be >= 0, got {w}")
+        if w > 0:
+            start["descriptors_source"] = source.require_descriptors(self.name)
+            start["descriptors_target"] = target.require_descriptors(self.name)
         result = zoomout(sx.evecs, sy.evecs, k0, int(self.k_end), int(self.step),
                          mass_source=sx.mass, n_samples=self.n_samples, seed=seed,
                          progress=False, bijective=bool(self.bijective), mass_target=sy.mass,
-                         **start)
+                         descriptor_weight=w, **start)
         return correspondence_from_fmap(result.fmap, sx.evecs, sy.evecs, self.name,
                                         self.get_params(), point_map=result.point_map)
 

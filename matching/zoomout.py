@@ -16,6 +16,9 @@ functions on ``Y`` back to ``X``; in the eigenbases that pull-back is the functi
 - The descriptor functional map that starts ZoomOut is in :mod:`shapebench.matching.fmap`.
 - :func:`zoomout`: alternate point map and functional map while growing the basis from
   ``k_start`` to ``k_end`` by ``step``.
+- :func:`pointmap_from_fmap_and_descriptors`: the point-map step with a descriptor term
+  (``descriptor_weight`` of :func:`zoomout`), for descriptors precise enough that the
+  spectral step alone loses their detail.
 """
 
 from __future__ import annotations
@@ -99,6 +102,81 @@ def pointmap_from_fmap(fmap: np.ndarray, evecs_source: np.ndarray, evecs_target:
     return idx
 
 
+def _rms(diff: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.einsum("ij,ij->i", diff, diff))))
+
+
+def _scale(residual: np.ndarray, values: np.ndarray) -> float:
+    """RMS of ``residual``; when the current map fits exactly (0), the RMS of the values."""
+    return _rms(residual) or _rms(values) or 1.0
+
+
+def pointmap_from_fmap_and_descriptors(fmap: np.ndarray, evecs_source: np.ndarray,
+                                       evecs_target: np.ndarray, descriptors_source: np.ndarray,
+                                       descriptors_target: np.ndarray, weight: float,
+                                       current: np.ndarray, rows: np.ndarray | None = None,
+                                       chunk_size: int | None = DEFAULT_CHUNK) -> np.ndarray:
+    """The point-map step with a descriptor term: ``(n_rows,) int64``.
+
+    Source vertex ``i`` goes to the target vertex ``y`` minimising
+
+    ``||Phi_X[i] - Phi_Y[y] C^T||^2 / s_phi^2 + weight^2 ||d_X[i] - d_Y[y]||^2 / s_d^2``
+
+    where ``s_phi`` and ``s_d`` are the root-mean-square residuals of the two terms under
+    the ``current`` map (``s_phi^2 = mean_i ||Phi_X[i] - Phi_Y[current(i)] C^T||^2``, the
+    same for the descriptors; a term the current map fits exactly is scaled by the RMS of
+    its values instead). Each term is thus measured in units of its own present misfit, so
+    the step does not depend on the descriptors' scale, and ``weight`` is the relative
+    weight of the descriptors (0: the standard step of :func:`pointmap_from_fmap`).
+    Solved exactly as a nearest neighbour in the concatenated embedding ``[Phi / s_phi,
+    weight d / s_d]``, the way the discrete solvers of Ren et al. 2021 ("Discrete
+    optimization for shape matching") turn map energies into nearest-neighbour problems;
+    the descriptor-preservation energy itself is the oldest term of functional maps
+    (Ovsjanikov et al. 2012), here kept at full resolution instead of through ``C``.
+
+    Parameters
+    ----------
+    fmap : (k_source, k_target) float
+    evecs_source : (n_source, >= k_source) float
+    evecs_target : (n_target, >= k_target) float
+    descriptors_source : (n_source, d) float
+    descriptors_target : (n_target, d) float
+    weight : float
+        Relative weight of the descriptor term, >= 0.
+    current : (n_rows,) int
+        The present target of each source row (sets the two scales).
+    rows : (n_rows,) int, optional
+        Source vertices to map (all by default).
+    """
+    if weight < 0:
+        raise ValueError(f"descriptor weight must be >= 0, got {weight}")
+    if weight == 0:
+        return pointmap_from_fmap(fmap, evecs_source, evecs_target, rows, chunk_size)
+    k_source, k_target = fmap.shape
+    _check_k(evecs_source, k_source, "source")
+    _check_k(evecs_target, k_target, "target")
+    dx = np.asarray(descriptors_source, dtype=np.float64)
+    dy = np.asarray(descriptors_target, dtype=np.float64)
+    if dx.ndim != 2 or dy.ndim != 2 or dx.shape[1] != dy.shape[1]:
+        raise ValueError(f"descriptors must be (n, d) with one d, got {dx.shape} and {dy.shape}")
+    if dx.shape[0] != evecs_source.shape[0] or dy.shape[0] != evecs_target.shape[0]:
+        raise ValueError(f"descriptors have {dx.shape[0]} and {dy.shape[0]} rows for "
+                         f"{evecs_source.shape[0]} and {evecs_target.shape[0]} vertices")
+    emb_x = evecs_source[:, :k_source] if rows is None else evecs_source[np.asarray(rows), :k_source]
+    if rows is not None:
+        dx = dx[np.asarray(rows)]
+    emb_y = evecs_target[:, :k_target] @ fmap.T
+    current = np.asarray(current, dtype=np.int64)
+    if current.shape != (emb_x.shape[0],):
+        raise ValueError(f"current map must have shape ({emb_x.shape[0]},), got {current.shape}")
+    s_phi = _scale(emb_x - emb_y[current], emb_x)
+    s_d = _scale(dx - dy[current], dx)
+    lhs = np.hstack([emb_x / s_phi, (weight / s_d) * dx])
+    rhs = np.hstack([emb_y / s_phi, (weight / s_d) * dy])
+    idx, _ = nearest_target(lhs, rhs, "euclidean", chunk_size, dtype=np.float32)
+    return idx
+
+
 @dataclass(frozen=True)
 class ZoomOutResult:
     """Output of :func:`zoomout`.
@@ -122,7 +200,9 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
             step: int = 5, fmap: np.ndarray | None = None, point_map: np.ndarray | None = None,
             mass_source: np.ndarray | None = None, n_samples: int | None = None,
             seed: int = 0, progress: bool = True, bijective: bool = False,
-            mass_target: np.ndarray | None = None) -> ZoomOutResult:
+            mass_target: np.ndarray | None = None, descriptors_source: np.ndarray | None = None,
+            descriptors_target: np.ndarray | None = None,
+            descriptor_weight: float = 0.0) -> ZoomOutResult:
     """ZoomOut refinement from an initial functional map or point map.
 
     Parameters
@@ -153,11 +233,20 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
         pulled towards a bijection. Needs all vertices (no ``n_samples``).
     mass_target : (n_target,) float, optional
         Least-squares weights on the target, used by ``bijective``.
+    descriptors_source, descriptors_target : (n, d) float, optional
+        Descriptors for the point-map step's descriptor term (needed when
+        ``descriptor_weight > 0``).
+    descriptor_weight : float
+        Relative weight of that term (:func:`pointmap_from_fmap_and_descriptors`; each of
+        its scales is set by the map of the previous iteration). 0, the default, is the
+        standard ZoomOut of Melzi et al.
     """
     if bijective and n_samples is not None:
         raise ValueError("bijective ZoomOut runs on all vertices: leave n_samples unset")
     if (fmap is None) == (point_map is None):
         raise ValueError("give exactly one of fmap and point_map")
+    if descriptor_weight and (descriptors_source is None or descriptors_target is None):
+        raise ValueError("descriptor_weight > 0 needs descriptors_source and descriptors_target")
     if not 1 <= k_start <= k_end:
         raise ValueError(f"need 1 <= k_start <= k_end, got {k_start}, {k_end}")
     if step < 1:
@@ -181,15 +270,35 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
     sizes = list(range(k_start + step, k_end + 1, step))
     if k_end > k_start and (not sizes or sizes[-1] != k_end):
         sizes.append(k_end)
+    w = float(descriptor_weight)
+
+    def step(C: np.ndarray, current: np.ndarray | None, rows: np.ndarray | None) -> np.ndarray:
+        if w == 0:
+            return pointmap_from_fmap(C, evecs_source, evecs_target, rows)
+        if current is None:  # the scales of the first step: the standard step's map
+            current = pointmap_from_fmap(C, evecs_source, evecs_target, rows)
+        return pointmap_from_fmap_and_descriptors(C, evecs_source, evecs_target,
+                                                  descriptors_source, descriptors_target, w,
+                                                  current, rows)
+
+    pm_rows = None
+    inverse = None
     for k in tqdm(sizes, desc="zoomout", leave=False, disable=not progress):
-        pm_rows = pointmap_from_fmap(C, evecs_source, evecs_target, rows)
+        pm_rows = step(C, pm_rows, rows)
         C_next = fmap_from_pointmap(pm_rows, evecs_source, evecs_target, k, k, mass_source, rows)
         if bijective:
-            inverse = pointmap_from_fmap(C.T, evecs_target, evecs_source)
+            if w == 0:
+                inverse = pointmap_from_fmap(C.T, evecs_target, evecs_source)
+            else:
+                if inverse is None:
+                    inverse = pointmap_from_fmap(C.T, evecs_target, evecs_source)
+                inverse = pointmap_from_fmap_and_descriptors(
+                    C.T, evecs_target, evecs_source, descriptors_target, descriptors_source, w,
+                    inverse)
             C_next = 0.5 * (C_next + fmap_from_pointmap(inverse, evecs_target, evecs_source, k, k,
                                                         mass_target).T)
         C = C_next
-    final = pointmap_from_fmap(C, evecs_source, evecs_target)
+    final = step(C, pm_rows if rows is None else None, None)
     return ZoomOutResult(final, C, (k_start, *sizes))
 
 

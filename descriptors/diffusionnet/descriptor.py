@@ -35,6 +35,35 @@ INPUTS = ("wks", "xyz")
 RUNTIME_PARAMS = ("device", "num_threads", "progress")
 
 
+def stretched_copies(shapes: Sequence[Shape], n_copies: int, stretch: float, seed: int
+                     ) -> list[Shape]:
+    """``n_copies`` stretched copies of each shape, in order (all copies of the first shape,
+    then of the second...): vertices scaled by ``exp(u)`` along three random orthogonal
+    axes, ``u ~ U[-stretch, stretch]`` per axis. Same faces (so the same ground truth).
+
+    Parameters
+    ----------
+    shapes : sequence of Shape
+    n_copies : int
+        Copies per shape (>= 0).
+    stretch : float
+        Largest log-scale factor (>= 0).
+    seed : int
+    """
+    if n_copies < 0 or stretch < 0:
+        raise ValueError(f"n_stretched and stretch must be >= 0, got {n_copies}, {stretch}")
+    rng = np.random.default_rng([seed, 0x57e7c4])
+    out = []
+    for shape in shapes:
+        for j in range(n_copies):
+            axes, _ = np.linalg.qr(rng.standard_normal((3, 3)))
+            factors = np.exp(rng.uniform(-stretch, stretch, 3))
+            centre = shape.vertices.mean(axis=0)
+            v = (shape.vertices - centre) @ axes @ np.diag(factors) @ axes.T + centre
+            out.append(shape.with_vertices(v, name=f"{shape.name}~stretch{j}"))
+    return out
+
+
 class DiffusionNetDescriptor(Descriptor):
     """DiffusionNet per-vertex descriptor (``out_dim`` per vertex).
 
@@ -71,6 +100,15 @@ class DiffusionNetDescriptor(Descriptor):
         Held out of ``shapes`` when ``fit`` gets no ``val_shapes``.
     random_rotations : bool
         Rotate the xyz input at random during training.
+    n_stretched : int
+        Stretched copies of every training shape added to the training set (0: none).
+        Each copy scales the shape by ``exp(u)`` along each of three random orthogonal
+        axes, ``u`` uniform in ``[-stretch, stretch]`` (seeded by ``seed``), and keeps the
+        original's ground truth. Its eigenvalues, and so its WKS, shift as those of a body
+        of other proportions do: an augmentation for transfer to other bodies than the
+        training ones (docs/diffusionnet.md gives the measured effect).
+    stretch : float
+        Largest log-scale factor of the stretched copies.
     select_by : {"val_cmc", "val_top50"}
         Checkpoint criterion (:func:`~shapebench.descriptors.diffusionnet.training.validation_score`):
         the mean of the validation hit rates at ranks 1, 10 and 50 (default), or top-50
@@ -107,7 +145,8 @@ class DiffusionNetDescriptor(Descriptor):
                  n_contrastive: int | None = 2048, tau: float = 0.07, lr: float = 1e-3,
                  weight_decay: float = 0.0, max_steps: int = 4000, max_minutes: float = 25.0,
                  eval_every: int = 200, n_val_shapes: int = 4, val_fraction: float = 0.15,
-                 random_rotations: bool = True, select_by: str = "val_cmc", seed: int = 0,
+                 random_rotations: bool = True, n_stretched: int = 0, stretch: float = 0.25,
+                 select_by: str = "val_cmc", seed: int = 0,
                  device: str = "auto",
                  amp: str = "auto", num_threads: int | None = None, progress: bool = True
                  ) -> None:
@@ -134,6 +173,8 @@ class DiffusionNetDescriptor(Descriptor):
         self.n_val_shapes = n_val_shapes
         self.val_fraction = val_fraction
         self.random_rotations = random_rotations
+        self.n_stretched = n_stretched
+        self.stretch = stretch
         self.select_by = select_by
         self.seed = seed
         self.device = device
@@ -227,6 +268,13 @@ class DiffusionNetDescriptor(Descriptor):
             raise ValueError("diffusionnet.fit needs at least two training shapes")
         device = select_device(self.device)
         timings: dict[str, float] = {}
+        data_hash = training_data_hash(shapes, correspondences, val_shapes, val_correspondences)
+        n_original = len(shapes)
+        copies = stretched_copies(shapes, int(self.n_stretched), float(self.stretch),
+                                  int(self.seed))
+        shapes = shapes + copies
+        correspondences = correspondences + [c for c in correspondences
+                                             for _ in range(int(self.n_stretched))]
 
         t = time.perf_counter()
         ops = [self._operators(s, cache) for s in tqdm(shapes, desc="diffusionnet operators",
@@ -276,7 +324,7 @@ class DiffusionNetDescriptor(Descriptor):
                            progress=bool(self.progress), select_by=str(self.select_by))
         checkpoint = TrainingCheckpoint(
             cache, "diffusionnet",
-            training_data_hash(shapes, correspondences, val_shapes, val_correspondences),
+            data_hash,
             {k: v for k, v in self.get_params().items() if k not in RUNTIME_PARAMS})
         t = time.perf_counter()
         result = train_diffusionnet(model, train_items, val_items, config, groups, vertices,
@@ -291,7 +339,8 @@ class DiffusionNetDescriptor(Descriptor):
         self.train_info_ = {
             "best": result["best"], "steps": result["steps"], "stopped_by": result["stopped_by"],
             "resumed_from_step": result["resumed_from_step"],
-            "timings": timings, "n_train_shapes": len(shapes), "n_val_shapes": len(val_shapes),
+            "timings": timings, "n_train_shapes": n_original, "n_stretched_copies": len(copies),
+            "n_val_shapes": len(val_shapes),
             "train_config": config.to_dict(), "triplets": triplet_info,
             "device": str(device), "torch_threads": torch.get_num_threads(),
             "kernels": {"amp": amp, "amp_probe": probe},

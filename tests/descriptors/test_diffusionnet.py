@@ -264,6 +264,38 @@ def test_xyz_input_with_random_rotations(humans):
     assert desc.train_info_["train_config"]["random_rotations"] is True
 
 
+def test_stretched_copies_change_proportions_and_keep_connectivity(humans):
+    from shapebench.descriptors.diffusionnet.descriptor import stretched_copies
+
+    shapes = [r.shape for r in humans[0][:2]]
+    copies = stretched_copies(shapes, 2, 0.3, seed=4)
+    assert [c.name for c in copies] == [f"{s.name}~stretch{j}" for s in shapes for j in range(2)]
+    again = stretched_copies(shapes, 2, 0.3, seed=4)
+    assert [c.hash for c in copies] == [c.hash for c in again]  # seeded
+    for copy, original in zip(copies, [s for s in shapes for _ in range(2)], strict=True):
+        np.testing.assert_array_equal(copy.faces, original.faces)
+        # a linear map x -> A x: the covariance of the vertices is A S A^T, and A is
+        # symmetric with eigenvalues exp(u), |u| <= 0.3, not all 1
+        a = np.linalg.lstsq(original.vertices - original.vertices.mean(0),
+                            copy.vertices - copy.vertices.mean(0), rcond=None)[0]
+        np.testing.assert_allclose(a, a.T, atol=1e-9)
+        factors = np.linalg.eigvalsh(a)
+        assert np.all(np.abs(np.log(factors)) <= 0.3 + 1e-9)
+        assert np.abs(np.log(factors)).max() > 0.01
+    assert stretched_copies(shapes, 0, 0.3, seed=4) == []
+    with pytest.raises(ValueError, match=">= 0"):
+        stretched_copies(shapes, -1, 0.3, seed=4)
+
+
+def test_fit_with_stretched_copies_trains_on_them(humans):
+    train, _ = humans
+    desc = DiffusionNetDescriptor(max_steps=4, n_stretched=1, stretch=0.2, **SMALL)
+    desc.fit([r.shape for r in train], [r.template_to_vertex for r in train])
+    info = desc.train_info_
+    assert info["n_stretched_copies"] == info["n_train_shapes"]
+    assert info["n_train_shapes"] + info["n_val_shapes"] == len(train)
+
+
 def test_a_killed_fit_resumes_where_it_stopped(humans, tmp_path, kill_at_call):
     """The training state saved at each validation takes a new fit on from there, to the
     very weights of an uninterrupted fit (a step budget: nothing depends on the clock)."""

@@ -13,6 +13,7 @@ from shapebench.matching.registry import make_matcher
 from shapebench.matching.zoomout import (
     fmap_from_pointmap,
     pointmap_from_fmap,
+    pointmap_from_fmap_and_descriptors,
     zoomout,
     zoomout_match,
 )
@@ -141,3 +142,103 @@ def test_bijective_zoomout_recovers_a_permutation_and_needs_all_vertices(rng):
         zoomout(sx.evecs, sy.evecs, 5, 50, 5, fmap=np.eye(5), bijective=True, n_samples=100)
     matcher = make_matcher("fmap+zoomout", bijective=True)
     assert matcher.get_params()["zoomout.bijective"] is True
+
+
+def test_descriptor_step_is_the_argmin_of_its_cost(rng):
+    """Brute force over every (source, target) pair of the documented cost: spectral and
+    descriptor residuals, each divided by its root-mean-square under the current map."""
+    ex, ey = rng.standard_normal((40, 6)), rng.standard_normal((50, 8))
+    dx, dy = rng.standard_normal((40, 5)), rng.standard_normal((50, 5))
+    C = rng.standard_normal((6, 8))
+    current = rng.integers(0, 50, 40)
+    pulled = ey @ C.T
+    s_phi2 = np.mean([np.sum((ex[i] - pulled[current[i]]) ** 2) for i in range(40)])
+    s_d2 = np.mean([np.sum((dx[i] - dy[current[i]]) ** 2) for i in range(40)])
+    for weight in (0.5, 2.0):
+        cost = np.empty((40, 50))
+        for i in range(40):
+            for y in range(50):
+                cost[i, y] = (np.sum((ex[i] - pulled[y]) ** 2) / s_phi2
+                              + weight ** 2 * np.sum((dx[i] - dy[y]) ** 2) / s_d2)
+        got = pointmap_from_fmap_and_descriptors(C, ex, ey, dx, dy, weight, current)
+        np.testing.assert_array_equal(got, cost.argmin(1))
+        rows = np.array([3, 7, 11, 30])
+        sub = pointmap_from_fmap_and_descriptors(C, ex, ey, dx, dy, weight, current[rows], rows)
+        assert sub.shape == (4,)
+        # the scales come from the rows' own current map: recompute the cost for the rows
+        s_phi2_r = np.mean([np.sum((ex[i] - pulled[current[i]]) ** 2) for i in rows])
+        s_d2_r = np.mean([np.sum((dx[i] - dy[current[i]]) ** 2) for i in rows])
+        sub_cost = np.array([[np.sum((ex[i] - pulled[y]) ** 2) / s_phi2_r
+                              + weight ** 2 * np.sum((dx[i] - dy[y]) ** 2) / s_d2_r
+                              for y in range(50)] for i in rows])
+        np.testing.assert_array_equal(sub, sub_cost.argmin(1))
+    # weight 0 is the standard step; the descriptors' scale does not matter
+    np.testing.assert_array_equal(
+        pointmap_from_fmap_and_descriptors(C, ex, ey, dx, dy, 0.0, current),
+        pointmap_from_fmap(C, ex, ey))
+    np.testing.assert_array_equal(
+        pointmap_from_fmap_and_descriptors(C, ex, ey, 1e3 * dx, 1e3 * dy, 1.0, current),
+        pointmap_from_fmap_and_descriptors(C, ex, ey, dx, dy, 1.0, current))
+    with pytest.raises(ValueError, match=">= 0"):
+        pointmap_from_fmap_and_descriptors(C, ex, ey, dx, dy, -1.0, current)
+    with pytest.raises(ValueError, match="rows"):
+        pointmap_from_fmap_and_descriptors(C, ex, ey, dx[:30], dy, 1.0, current)
+    with pytest.raises(ValueError, match="current map"):
+        pointmap_from_fmap_and_descriptors(C, ex, ey, dx, dy, 1.0, current[:10])
+
+
+def test_descriptor_term_keeps_detail_a_small_basis_loses(rng):
+    """A strip and its bent copy (permuted), exact descriptors (the flat coordinates) and a
+    basis too small to tell neighbouring vertices apart: standard ZoomOut stays coarse, the
+    descriptor term recovers the permutation. Weight 0 is standard ZoomOut, bit for bit."""
+    strip, target, perm, _, _ = _strip_pair(rng, noise=0.0)
+    truth = np.argsort(perm)
+    sx = compute_spectrum(strip, k=8, cache=False)
+    sy = compute_spectrum(target, k=8, cache=False)
+    fx = strip.vertices[:, :2]
+    fy = fx[perm]
+    noisy = nearest_neighbor_match(fx + 0.1 * rng.standard_normal(fx.shape), fy).target
+    kwargs = dict(point_map=noisy, mass_source=sx.mass, progress=False)
+    plain = zoomout(sx.evecs, sy.evecs, 4, 8, 2, **kwargs)
+    zero = zoomout(sx.evecs, sy.evecs, 4, 8, 2, descriptors_source=fx, descriptors_target=fy,
+                   descriptor_weight=0.0, **kwargs)
+    np.testing.assert_array_equal(zero.point_map, plain.point_map)
+    np.testing.assert_array_equal(zero.fmap, plain.fmap)
+    guided = zoomout(sx.evecs, sy.evecs, 4, 8, 2, descriptors_source=fx, descriptors_target=fy,
+                     descriptor_weight=1.0, **kwargs)
+    assert np.mean(plain.point_map == truth) < 0.6  # about 0.49 for seeds 0-2
+    assert np.mean(guided.point_map == truth) > 0.99
+    both = zoomout(sx.evecs, sy.evecs, 4, 8, 2, descriptors_source=fx, descriptors_target=fy,
+                   descriptor_weight=1.0, bijective=True, mass_target=sy.mass, **kwargs)
+    assert np.mean(both.point_map == truth) > 0.99
+    with pytest.raises(ValueError, match="needs descriptors"):
+        zoomout(sx.evecs, sy.evecs, 4, 8, 2, descriptor_weight=1.0, **kwargs)
+
+
+def test_descriptor_step_when_the_current_map_fits_the_descriptors_exactly():
+    """A zero residual (the current map already preserves the descriptors) falls back to
+    the descriptors' own RMS as scale: finite, and the exact map stays."""
+    ex = np.eye(5)
+    d = np.arange(10.0).reshape(5, 2)
+    got = pointmap_from_fmap_and_descriptors(np.eye(5), ex, ex, d, d, 1.0, np.arange(5))
+    np.testing.assert_array_equal(got, np.arange(5))
+
+
+def test_zoomout_matcher_descriptor_weight(rng):
+    strip, target, perm, fx, fy = _strip_pair(rng, noise=0.1)
+    sx = compute_spectrum(strip, k=60, cache=False)
+    sy = compute_spectrum(target, k=60, cache=False)
+    src, tgt = MatchInput(strip, fx, lambda: sx), MatchInput(target, fy, lambda: sy)
+    params = dict(k=10, k_start=10, k_end=60)
+    plain = make_matcher("fmap+zoomout", **params).match(src, tgt)
+    zero = make_matcher("fmap+zoomout", **params, **{"zoomout.descriptor_weight": 0.0}).match(src, tgt)
+    np.testing.assert_array_equal(zero.target, plain.target)
+    guided = make_matcher("fmap+zoomout", **params, **{"zoomout.descriptor_weight": 0.5})
+    assert guided.get_params()["zoomout.descriptor_weight"] == 0.5
+    assert guided.match(src, tgt).target.shape == (strip.n_vertices,)
+    no_desc = MatchInput(strip, None, lambda: sx), MatchInput(target, None, lambda: sy)
+    with pytest.raises(Exception, match="descriptor"):
+        make_matcher("zoomout", k_end=60, descriptor_weight=0.5).refine(
+            *no_desc, nearest_neighbor_match(fx, fy))
+    with pytest.raises(ValueError, match=">= 0"):
+        make_matcher("fmap+zoomout", **params, **{"zoomout.descriptor_weight": -1.0}).match(src, tgt)
