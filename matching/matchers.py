@@ -190,11 +190,11 @@ class ZoomOut(Matcher):
         (:func:`shapebench.matching.zoomout.pointmap_from_fmap_and_descriptors`): 0, the
         default, is the standard ZoomOut; > 0 needs descriptors and keeps more of their
         detail than a spectral basis of ``k_end`` functions can carry (for learned
-        descriptors; docs/matching.md gives the measured effect and how it was chosen).
+        descriptors; docs/diffusionnet.md gives the measured effect and how it was chosen).
     """
 
     info = MatcherInfo(
-        name="zoomout", needs=("spectra",), refiner=True, dense=True,
+        name="zoomout", needs=("descriptors", "spectra"), refiner=True, dense=True,
         citation="S. Melzi, J. Ren, E. Rodola, A. Sharma, P. Wonka, M. Ovsjanikov. ZoomOut: "
                  "spectral upsampling for efficient shape correspondence. SIGGRAPH Asia 2019",
         summary="alternate point map and functional map while growing the basis; alone, "

@@ -242,3 +242,9 @@ def test_zoomout_matcher_descriptor_weight(rng):
             *no_desc, nearest_neighbor_match(fx, fy))
     with pytest.raises(ValueError, match=">= 0"):
         make_matcher("fmap+zoomout", **params, **{"zoomout.descriptor_weight": -1.0}).match(src, tgt)
+    # the runner hands descriptors to a matcher only when its info says it needs them:
+    # zoomout alone starts from a descriptor fmap, and its descriptor term reads them too
+    assert make_matcher("zoomout").info.needs == ("descriptors", "spectra")
+    alone = make_matcher("zoomout", k_start=10, k_end=60, fmap_params={"k": 10},
+                         descriptor_weight=0.5).match(src, tgt)
+    assert alone.target.shape == (strip.n_vertices,)
