@@ -248,7 +248,12 @@ def _load_target(target: str) -> Any:
 
 
 def _matcher_params(name: str) -> tuple[list[str], bool]:
-    """Valid parameters of a matcher or chain (``"nn+zoomout"``); PlanError for unknown names."""
+    """Valid parameters of a matcher or chain (``"nn+zoomout"``); PlanError for unknown names.
+
+    A chain takes each step's parameters plain (routed to every step that has them) and
+    prefixed with the step's name (``"zoomout.k_end"``: that step only), as
+    :func:`shapebench.matching.registry.make_matcher` does.
+    """
     try:
         classes = resolve_matcher(name)
     except Exception as exc:  # noqa: BLE001 - unknown name, broken plugin: stop the run
@@ -257,7 +262,9 @@ def _matcher_params(name: str) -> tuple[list[str], bool]:
     open_ended = False
     for cls in classes:
         names, var_kw = _keyword_names(cls)
-        allowed += names
+        allowed += [n for n in names if n not in allowed]
+        if len(classes) > 1:
+            allowed += [f"{cls.info.name}.{n}" for n in names]
         open_ended = open_ended or var_kw
     return allowed, open_ended
 

@@ -419,6 +419,11 @@ def test_plugins_and_runtime_datasets_reach_spawned_workers(tmp_path, editable_d
     ({"metric_params": {"cmc.max_rnk": 3}}, "unknown parameter(s) ['max_rnk']"),
     ({"datasets": [{"name": "synthetic", "options": {"presett": "tiny"}}]},
      "unknown parameter(s) ['presett']. Did you mean 'preset'"),
+    # a chain's parameters, prefixed with the step they go to
+    ({"matchers": [{"name": "fmap+zoomout", "params": {"zoomout.k_ned": 60}}]},
+     "unknown parameter(s) ['zoomout.k_ned']. Did you mean 'zoomout.k_end'"),
+    ({"matchers": [{"name": "fmap+zoomout", "params": {"nn.metric": "cosine"}}]},
+     "unknown parameter(s) ['nn.metric']"),
 ])
 def test_unknown_names_and_params_stop_the_run(tmp_path, change, message):
     from shapebench.runner import PlanError
@@ -430,6 +435,17 @@ def test_unknown_names_and_params_stop_the_run(tmp_path, change, message):
         run_benchmark(config, tmp_path / "run", progress=False)
     assert message in str(info.value)
     assert not (tmp_path / "run").exists()  # nothing was planned, locked or written
+
+
+def test_prefixed_chain_parameters_pass_validation():
+    """``"zoomout.descriptor_weight"`` names one step of a chain (``fmap`` has a
+    ``descriptor_weight`` of its own): the plan accepts it as make_matcher does."""
+    from shapebench.plan import validate_config
+
+    data = {"datasets": [dict(TINY)], "descriptors": [{"name": "hks"}],
+            "matchers": [{"name": "fmap+zoomout",
+                          "params": {"zoomout.descriptor_weight": 1.0, "k_end": 40}}]}
+    validate_config(config_from_dict(data))
 
 
 def test_unknown_metric_params_stop_at_load_time():
