@@ -177,6 +177,21 @@ def pointmap_from_fmap_and_descriptors(fmap: np.ndarray, evecs_source: np.ndarra
     return idx
 
 
+def _pointmap_step(fmap, evecs_source, evecs_target, descriptors_source, descriptors_target,
+                   weight: float, current: np.ndarray | None, rows: np.ndarray | None = None
+                   ) -> np.ndarray:
+    """ZoomOut's point-map step: the standard one for ``weight == 0``, else with the
+    descriptor term, its scales set by ``current`` (the previous iteration's map; the
+    standard step's map on the first iteration)."""
+    if weight == 0:
+        return pointmap_from_fmap(fmap, evecs_source, evecs_target, rows)
+    if current is None:
+        current = pointmap_from_fmap(fmap, evecs_source, evecs_target, rows)
+    return pointmap_from_fmap_and_descriptors(fmap, evecs_source, evecs_target,
+                                              descriptors_source, descriptors_target, weight,
+                                              current, rows)
+
+
 @dataclass(frozen=True)
 class ZoomOutResult:
     """Output of :func:`zoomout`.
@@ -271,34 +286,18 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
     if k_end > k_start and (not sizes or sizes[-1] != k_end):
         sizes.append(k_end)
     w = float(descriptor_weight)
-
-    def step(C: np.ndarray, current: np.ndarray | None, rows: np.ndarray | None) -> np.ndarray:
-        if w == 0:
-            return pointmap_from_fmap(C, evecs_source, evecs_target, rows)
-        if current is None:  # the scales of the first step: the standard step's map
-            current = pointmap_from_fmap(C, evecs_source, evecs_target, rows)
-        return pointmap_from_fmap_and_descriptors(C, evecs_source, evecs_target,
-                                                  descriptors_source, descriptors_target, w,
-                                                  current, rows)
-
-    pm_rows = None
-    inverse = None
+    dx, dy = descriptors_source, descriptors_target
+    pm_rows = inverse = None
     for k in tqdm(sizes, desc="zoomout", leave=False, disable=not progress):
-        pm_rows = step(C, pm_rows, rows)
+        pm_rows = _pointmap_step(C, evecs_source, evecs_target, dx, dy, w, pm_rows, rows)
         C_next = fmap_from_pointmap(pm_rows, evecs_source, evecs_target, k, k, mass_source, rows)
         if bijective:
-            if w == 0:
-                inverse = pointmap_from_fmap(C.T, evecs_target, evecs_source)
-            else:
-                if inverse is None:
-                    inverse = pointmap_from_fmap(C.T, evecs_target, evecs_source)
-                inverse = pointmap_from_fmap_and_descriptors(
-                    C.T, evecs_target, evecs_source, descriptors_target, descriptors_source, w,
-                    inverse)
+            inverse = _pointmap_step(C.T, evecs_target, evecs_source, dy, dx, w, inverse)
             C_next = 0.5 * (C_next + fmap_from_pointmap(inverse, evecs_target, evecs_source, k, k,
                                                         mass_target).T)
         C = C_next
-    final = step(C, pm_rows if rows is None else None, None)
+    final = _pointmap_step(C, evecs_source, evecs_target, dx, dy, w,
+                           pm_rows if rows is None else None)
     return ZoomOutResult(final, C, (k_start, *sizes))
 
 
