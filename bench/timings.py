@@ -52,6 +52,26 @@ class Timings:
                               "device": "cpu-wall"})
 
 
+def fit_timing_rows(fit_info: dict) -> list[dict]:
+    """``timings`` rows of a learned descriptor's fit (its ``fit.json``).
+
+    Stage ``descriptor_fit``: the fit's wall seconds (device ``cpu-wall``) and, for a fit
+    that trained on a GPU, the CUDA-event time of its training steps
+    (``metadata.timings.train_step_cuda_ms``) on device ``cuda:<GPU name>``, the same
+    pairing of a wall row and a CUDA row as :meth:`Timings.stage` writes.
+    """
+    rows = [{"stage": "descriptor_fit", "seconds": float(fit_info["seconds"]),
+             "device": "cpu-wall"}]
+    meta = fit_info.get("metadata") or {}
+    fit_timings = meta.get("timings") or {}
+    cuda_ms = fit_timings.get("train_step_cuda_ms")
+    if cuda_ms is not None:
+        gpu = fit_timings.get("train_device_name") or meta.get("device_name") or "cuda"
+        rows.append({"stage": "descriptor_fit", "seconds": float(cuda_ms) / 1e3,
+                     "device": f"cuda:{gpu}"})
+    return rows
+
+
 def uses_cuda(component) -> bool:
     """Whether a descriptor (or method) asks for a CUDA device that is available."""
     device = getattr(component, "device", None)

@@ -53,7 +53,7 @@ from shapebench.results import (
     write_cell,
     write_json_atomic,
 )
-from shapebench.timings import Timings, uses_cuda
+from shapebench.timings import Timings, fit_timing_rows, uses_cuda
 
 logger = logging.getLogger(__name__)
 
@@ -299,8 +299,7 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
             params = desc_spec.params
             cuda = uses_cuda(descriptor)
             if fit_info:
-                timings.rows.append({"stage": "descriptor_fit", "seconds": fit_info["seconds"],
-                                     "device": "cpu-wall"})
+                timings.rows.extend(fit_timing_rows(fit_info))
                 extra["fit"] = fit_info
             if cell["kind"] == "match":
                 matcher = config.component("matchers", cell["matcher"])

@@ -237,7 +237,11 @@ class DiffusionNetDescriptor(Descriptor):
         )
         from shapebench.descriptors.kernels import autocast_probe
         from shapebench.descriptors.training_state import TrainingCheckpoint, training_data_hash
-        from shapebench.descriptors.triplet_cnn.training import resolve_amp, select_device
+        from shapebench.descriptors.triplet_cnn.training import (
+            device_name,
+            resolve_amp,
+            select_device,
+        )
 
         if fit_params:
             raise TypeError(f"unexpected fit parameters {sorted(fit_params)}")
@@ -342,7 +346,8 @@ class DiffusionNetDescriptor(Descriptor):
             "timings": timings, "n_train_shapes": n_original, "n_stretched_copies": len(copies),
             "n_val_shapes": len(val_shapes),
             "train_config": config.to_dict(), "triplets": triplet_info,
-            "device": str(device), "torch_threads": torch.get_num_threads(),
+            "device": str(device), "device_name": device_name(device),
+            "torch_threads": torch.get_num_threads(),
             "kernels": {"amp": amp, "amp_probe": probe},
             "eigensolver": ops[0].solver,
         }

@@ -294,6 +294,7 @@ def test_fit_with_stretched_copies_trains_on_them(humans):
     info = desc.train_info_
     assert info["n_stretched_copies"] == info["n_train_shapes"]
     assert info["n_train_shapes"] + info["n_val_shapes"] == len(train)
+    assert info["device_name"].startswith("cpu (")  # "cuda:<GPU>" rows use it on a GPU
 
 
 def test_a_killed_fit_resumes_where_it_stopped(humans, tmp_path, kill_at_call):
