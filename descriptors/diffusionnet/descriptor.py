@@ -55,10 +55,10 @@ def stretched_copies(shapes: Sequence[Shape], n_copies: int, stretch: float, see
     rng = np.random.default_rng([seed, 0x57e7c4])
     out = []
     for shape in shapes:
+        centre = shape.vertices.mean(axis=0)
         for j in range(n_copies):
             axes, _ = np.linalg.qr(rng.standard_normal((3, 3)))
             factors = np.exp(rng.uniform(-stretch, stretch, 3))
-            centre = shape.vertices.mean(axis=0)
             v = (shape.vertices - centre) @ axes @ np.diag(factors) @ axes.T + centre
             out.append(shape.with_vertices(v, name=f"{shape.name}~stretch{j}"))
     return out

@@ -287,11 +287,22 @@ def test_stretched_copies_change_proportions_and_keep_connectivity(humans):
         stretched_copies(shapes, -1, 0.3, seed=4)
 
 
-def test_fit_with_stretched_copies_trains_on_them(humans):
+def test_fit_with_stretched_copies_trains_on_them(humans, monkeypatch):
+    import shapebench.descriptors.diffusionnet.training as training
+
+    seen = {}
+    real = training.train_diffusionnet
+
+    def spy(model, train_items, *args, **kwargs):
+        seen["n_items"] = len(train_items)
+        return real(model, train_items, *args, **kwargs)
+
+    monkeypatch.setattr(training, "train_diffusionnet", spy)
     train, _ = humans
     desc = DiffusionNetDescriptor(max_steps=4, n_stretched=1, stretch=0.2, **SMALL)
     desc.fit([r.shape for r in train], [r.template_to_vertex for r in train])
     info = desc.train_info_
+    assert seen["n_items"] == 2 * info["n_train_shapes"]  # the originals and one copy each
     assert info["n_stretched_copies"] == info["n_train_shapes"]
     assert info["n_train_shapes"] + info["n_val_shapes"] == len(train)
     assert info["device_name"].startswith("cpu (")  # "cuda:<GPU>" rows use it on a GPU

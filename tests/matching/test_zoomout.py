@@ -237,7 +237,7 @@ def test_zoomout_matcher_descriptor_weight(rng):
     assert guided.get_params()["zoomout.descriptor_weight"] == 0.5
     assert guided.match(src, tgt).target.shape == (strip.n_vertices,)
     no_desc = MatchInput(strip, None, lambda: sx), MatchInput(target, None, lambda: sy)
-    with pytest.raises(Exception, match="descriptor"):
+    with pytest.raises(ValueError, match="needs descriptors"):
         make_matcher("zoomout", k_end=60, descriptor_weight=0.5).refine(
             *no_desc, nearest_neighbor_match(fx, fy))
     with pytest.raises(ValueError, match=">= 0"):
