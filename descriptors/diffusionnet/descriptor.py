@@ -236,12 +236,12 @@ class DiffusionNetDescriptor(Descriptor):
             train_diffusionnet,
         )
         from shapebench.descriptors.kernels import autocast_probe
-        from shapebench.descriptors.training_state import TrainingCheckpoint, training_data_hash
-        from shapebench.descriptors.triplet_cnn.training import (
+        from shapebench.descriptors.learning.device import (
             device_name,
-            resolve_amp,
             select_device,
+            training_amp,
         )
+        from shapebench.descriptors.learning.state import TrainingCheckpoint, training_data_hash
 
         if fit_params:
             raise TypeError(f"unexpected fit parameters {sorted(fit_params)}")
@@ -309,14 +309,16 @@ class DiffusionNetDescriptor(Descriptor):
         torch.manual_seed(int(self.seed))
         model = DiffusionNet(in_dim, int(self.out_dim), int(self.width), int(self.n_blocks),
                              float(self.dropout), l2_normalize=self.loss == "contrastive")
-        probe = None
-        if self.amp == "auto":
-            probe = autocast_probe(
+
+        def probe() -> dict[str, Any]:
+            verdict = autocast_probe(
                 f"diffusionnet_{self.input_features}_w{self.width}_b{self.n_blocks}"
                 f"_n{train_items[0].tensors.n_vertices}", _ProbeModule(model, train_items[0]),
                 (train_items[0].features,), device=str(device))
             model.zero_grad(set_to_none=True)
-        amp = resolve_amp(self.amp, device, probe)
+            return verdict
+
+        amp, probe_verdict = training_amp(self.amp, device, probe)
         config = FitConfig(loss=self.loss, lr=float(self.lr), weight_decay=float(self.weight_decay),
                            max_steps=int(self.max_steps), max_minutes=float(self.max_minutes),
                            batch_triplets=int(self.batch_triplets), alpha=0.5,
@@ -334,21 +336,21 @@ class DiffusionNetDescriptor(Descriptor):
         result = train_diffusionnet(model, train_items, val_items, config, groups, vertices,
                                     device, checkpoint=checkpoint)
         timings["train_s"] = time.perf_counter() - t
-        if result["train_step_cuda_ms"] is not None:  # GPU time of the steps (CUDA events)
-            timings["train_step_cuda_ms"] = result["train_step_cuda_ms"]
+        if result.cuda_ms is not None:  # GPU time of the steps (CUDA events)
+            timings["train_step_cuda_ms"] = result.cuda_ms
         timings["fit_total_s"] = time.perf_counter() - t_start
 
         self.model_ = model.eval()
-        self.history_ = result["history"]
+        self.history_ = result.history
         self.train_info_ = {
-            "best": result["best"], "steps": result["steps"], "stopped_by": result["stopped_by"],
-            "resumed_from_step": result["resumed_from_step"],
+            "best": result.best, "steps": result.steps, "stopped_by": result.stopped_by,
+            "resumed_from_step": result.resumed_from_step,
             "timings": timings, "n_train_shapes": n_original, "n_stretched_copies": len(copies),
             "n_val_shapes": len(val_shapes),
             "train_config": config.to_dict(), "triplets": triplet_info,
             "device": str(device), "device_name": device_name(device),
             "torch_threads": torch.get_num_threads(),
-            "kernels": {"amp": amp, "amp_probe": probe},
+            "kernels": {"amp": amp, "amp_probe": probe_verdict},
             "eigensolver": ops[0].solver,
         }
         self.train_info_ = jsonable(self.train_info_)  # JSON-friendly (numpy scalars in counts)
@@ -394,7 +396,7 @@ class DiffusionNetDescriptor(Descriptor):
         import torch
 
         from shapebench.descriptors.diffusionnet.training import forward
-        from shapebench.descriptors.triplet_cnn.training import select_device
+        from shapebench.descriptors.learning.device import select_device
 
         device = select_device(self.device)
         t0 = time.perf_counter()
@@ -430,7 +432,7 @@ class DiffusionNetDescriptor(Descriptor):
     def weights_hash(self) -> str | None:
         if not hasattr(self, "model_"):
             return None
-        from shapebench.descriptors.triplet_cnn.training import weights_digest
+        from shapebench.descriptors.learning.model_file import weights_digest
 
         return weights_digest(self.model_.state_dict(), self._state_arrays(),
                               self._architecture())
@@ -444,7 +446,7 @@ class DiffusionNetDescriptor(Descriptor):
 
     def save(self, path: str | Path) -> Path:
         """Write the fitted model to ``path`` (one ``.safetensors`` file, no pickle)."""
-        from shapebench.descriptors.triplet_cnn.training import save_checkpoint
+        from shapebench.descriptors.learning.model_file import save_checkpoint
 
         if not self.is_fitted:
             raise RuntimeError("diffusionnet: nothing to save, call fit() or load() first")
@@ -456,7 +458,7 @@ class DiffusionNetDescriptor(Descriptor):
     def load(self, path: str | Path) -> DiffusionNetDescriptor:
         """Read a checkpoint written by :meth:`save` into this instance; returns ``self``."""
         from shapebench.descriptors.diffusionnet.network import DiffusionNet
-        from shapebench.descriptors.triplet_cnn.training import read_checkpoint
+        from shapebench.descriptors.learning.model_file import read_checkpoint
 
         state, arrays, meta, params = read_checkpoint(
             path, "DiffusionNetDescriptor", CHECKPOINT_FORMAT, "diffusionnet",

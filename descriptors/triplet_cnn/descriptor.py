@@ -30,7 +30,7 @@ from tqdm.auto import tqdm
 
 from shapebench.descriptors.base import Descriptor, DescriptorInfo
 from shapebench.descriptors.cuda_timer import CudaTimer
-from shapebench.descriptors.training_state import TrainingCheckpoint, training_data_hash
+from shapebench.descriptors.learning.state import TrainingCheckpoint, training_data_hash
 from shapebench.descriptors.triplet_cnn.features import (
     FeatureNormalisation,
     FeatureRecipe,
@@ -414,7 +414,7 @@ class TripletCNNDescriptor(Descriptor):
         device = self.train_config().device
 
         def callback(cnn) -> dict[str, float]:
-            from shapebench.descriptors.triplet_cnn.training import select_device
+            from shapebench.descriptors.learning.device import select_device
 
             dev = select_device(device)
             desc = [embed(cnn, im, device=dev, channels_last=bool(self.channels_last))
@@ -425,7 +425,7 @@ class TripletCNNDescriptor(Descriptor):
 
     # -- computing -------------------------------------------------------------------------
     def _device(self):
-        from shapebench.descriptors.triplet_cnn.training import select_device
+        from shapebench.descriptors.learning.device import select_device
 
         return select_device(self.device)
 
@@ -475,7 +475,7 @@ class TripletCNNDescriptor(Descriptor):
     def weights_hash(self) -> str | None:
         if not hasattr(self, "model_"):
             return None
-        from shapebench.descriptors.triplet_cnn.training import weights_digest
+        from shapebench.descriptors.learning.model_file import weights_digest
 
         return weights_digest(self.model_.state_dict(), self._state_arrays(), self.recipe_)
 
@@ -487,7 +487,7 @@ class TripletCNNDescriptor(Descriptor):
 
     def save(self, path: str | Path) -> Path:
         """Write the fitted model to ``path`` (``.safetensors``)."""
-        from shapebench.descriptors.triplet_cnn.training import save_checkpoint
+        from shapebench.descriptors.learning.model_file import save_checkpoint
 
         if not self.is_fitted:
             raise RuntimeError("triplet_cnn: nothing to save, call fit() or load() first")
@@ -501,8 +501,8 @@ class TripletCNNDescriptor(Descriptor):
 
     def load(self, path: str | Path) -> TripletCNNDescriptor:
         """Read a checkpoint written by :meth:`save` into this instance; returns ``self``."""
+        from shapebench.descriptors.learning.model_file import read_checkpoint
         from shapebench.descriptors.triplet_cnn.network import DescriptorCNN
-        from shapebench.descriptors.triplet_cnn.training import read_checkpoint
 
         state, arrays, meta, params = read_checkpoint(
             path, "TripletCNNDescriptor", CHECKPOINT_FORMAT, "triplet_cnn",

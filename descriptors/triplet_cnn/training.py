@@ -12,29 +12,40 @@ The pieces, each usable alone (the experiment scripts do):
   by ``epochs`` or ``max_minutes`` of wall clock. Curves and timings are returned.
 - :func:`embed`: descriptors of many feature images, batched.
 - hit rates (the exact-vertex CMC at a few k) are :func:`shapebench.matching.cmc.hit_rates`.
-- :func:`save_checkpoint` / :func:`load_checkpoint`: safetensors, which cannot run code.
 
-Device: ``"auto"`` takes CUDA when available. On CUDA the step time is also measured
-with CUDA events; on every device the wall and process CPU times are recorded.
+The loop itself (budget, validation and selection, resumable state, progress, timings)
+is the learning core's (:func:`shapebench.descriptors.learning.loop.train_loop`); this
+module gives it the triplet CNN's steps, validation and criterion
+(:class:`TripletTask`). The device, autocast and model-file helpers are the core's too
+(:mod:`shapebench.descriptors.learning`); ``resolve_amp``, ``save_checkpoint`` and
+``weights_digest`` stay importable from here.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import math
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from shapebench.descriptors.cuda_timer import CudaTimer
-from shapebench.descriptors.training_state import TrainingCheckpoint, expected_steps
+from shapebench.descriptors.learning.device import (  # noqa: F401 - resolve_amp re-exported
+    autocast,
+    device_name,
+    resolve_amp,
+    select_device,
+    training_amp,
+)
+from shapebench.descriptors.learning.loop import Budget, TrainingTask, cosine_lr, train_loop
+from shapebench.descriptors.learning.model_file import (  # noqa: F401 - re-exported
+    save_checkpoint,
+    weights_digest,
+)
+from shapebench.descriptors.learning.state import TrainingCheckpoint
 from shapebench.descriptors.triplet_cnn.features import (
     FeatureNormalisation,
     FeatureRecipe,
@@ -48,38 +59,12 @@ from shapebench.descriptors.triplet_cnn.network import (
 )
 from shapebench.descriptors.triplet_cnn.triplets import TripletSet
 from shapebench.geometry.cache import Cache
-from shapebench.geometry.jsonable import jsonable
 from shapebench.geometry.shape import Shape
 
 logger = logging.getLogger(__name__)
 
 SELECT_BY = ("val_accuracy", "val_loss", "val_top50")
 LR_SCHEDULES = ("constant", "cosine")
-
-
-def select_device(device: str = "auto") -> torch.device:
-    """``"auto"`` -> CUDA if available, else CPU; otherwise ``torch.device(device)``."""
-    if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    dev = torch.device(device)
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise RuntimeError("device='cuda' asked for, but CUDA is not available")
-    return dev
-
-
-def resolve_amp(amp: str, device: torch.device, probe: dict | None = None) -> str:
-    """The autocast mode to use: ``"off"`` (float32) or ``"bf16"``.
-
-    ``"auto"`` means bf16 only where ``probe`` (a verdict of
-    :func:`shapebench.descriptors.kernels.autocast_probe` for this workload on this machine)
-    found it faster and close enough to float32; without a probe, float32. bf16 autocast
-    trains ~2x faster on CPUs with AMX and on recent GPUs, and can be slower elsewhere.
-    """
-    if amp not in ("auto", "off", "bf16"):
-        raise ValueError(f"amp must be 'auto', 'off' or 'bf16', got {amp!r}")
-    if amp != "auto":
-        return amp
-    return "bf16" if probe is not None and probe.get("use") else "off"
 
 
 def amp_probe(in_channels: int, batch_size: int, device: torch.device,
@@ -141,11 +126,7 @@ def scheduled_lr(config: TrainConfig, step: int, total_steps: int, elapsed_s: fl
     """
     if config.lr_schedule == "constant":
         return float(config.lr)
-    p = step / max(total_steps, 1)
-    if config.max_minutes and config.max_minutes > 0:
-        p = max(p, elapsed_s / (60.0 * config.max_minutes))
-    p = min(max(p, 0.0), 1.0)
-    return float(config.lr) * 0.5 * (1.0 + math.cos(math.pi * p))
+    return cosine_lr(config.lr, step, total_steps, elapsed_s, config.max_minutes)
 
 
 def grouped_batches(groups: np.ndarray, batch_size: int) -> int:
@@ -212,11 +193,6 @@ def _with_channels(x: torch.Tensor) -> torch.Tensor:
     return x[:, None] if x.ndim == 3 else x
 
 
-def _autocast(device: torch.device, amp: str):
-    enabled = amp == "bf16"
-    return torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=enabled)
-
-
 @torch.no_grad()
 def embed(cnn: torch.nn.Module, images: np.ndarray | torch.Tensor, batch_size: int = 64,
           device: torch.device | str = "cpu", amp: str = "off", channels_last: bool = True
@@ -240,7 +216,7 @@ def embed(cnn: torch.nn.Module, images: np.ndarray | torch.Tensor, batch_size: i
         x = x_all[start:start + batch_size].to(device=device, dtype=torch.float32)
         if channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
-        with _autocast(device, amp):
+        with autocast(device, amp):
             z = cnn(x)
         outs.append(z.float().cpu())
     cnn.train(was_training)
@@ -264,7 +240,7 @@ def evaluate_triplets(cnn: torch.nn.Module, bank: torch.Tensor, index: np.ndarra
         x = _with_channels(bank[idx.reshape(-1)].to(device=device, dtype=torch.float32))
         if config.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
-        with _autocast(device, config.amp):
+        with autocast(device, config.amp):
             z = cnn(x).float()
         z = z.reshape(idx.shape[0], 3, -1)
         d_pos, d_neg = triplet_distances(z[:, 0], z[:, 1], z[:, 2])
@@ -288,7 +264,8 @@ class TrainResult:
         Weights of the best checkpoint (by ``select_by``), on CPU.
     history : list of dict
         One row per validation: step, epoch, triplets seen, train loss (mean since the
-        last row; None before any step), validation metrics, elapsed seconds.
+        last row; None before any step), learning rate, elapsed seconds, validation
+        metrics (:func:`shapebench.descriptors.learning.loop.train_loop`).
     best : dict
         The history row of the selected checkpoint.
     timings : dict
@@ -302,19 +279,87 @@ class TrainResult:
     timings: dict[str, Any]
 
 
-def _score(row: dict[str, Any], select_by: str) -> float:
-    value = row.get(select_by)
-    if value is None or not np.isfinite(value):
-        return -math.inf
-    return -value if select_by == "val_loss" else value
+class TripletTask(TrainingTask):
+    """The triplet CNN's part of a training: epochs of shuffled (or grouped) triplet
+    batches through the bank, eq. 10 (or the batch-negative loss), validation triplets and
+    an optional hit-rate callback, the criterion ``select_by``."""
 
+    def __init__(self, cnn: torch.nn.Module, bank_t: torch.Tensor, index: np.ndarray,
+                 val_bank_t: torch.Tensor | None, val_index: np.ndarray | None,
+                 config: TrainConfig, device: torch.device, rng: np.random.Generator,
+                 steps_per_epoch: int, groups: np.ndarray | None, points_t: torch.Tensor | None,
+                 val_callback: Callable[[torch.nn.Module], dict[str, float]] | None) -> None:
+        self.cnn, self.bank_t, self.index = cnn, bank_t, index
+        self.val_bank_t, self.val_index = val_bank_t, val_index
+        self.config, self.device, self.rng = config, device, rng
+        self.steps_per_epoch, self.groups, self.points_t = steps_per_epoch, groups, points_t
+        self.val_callback = val_callback
+        self.step_model = torch.compile(cnn) if config.compile else cnn
+        self.order: np.ndarray | None = None  # this epoch's row order
+        self.seen = 0  # triplets trained on
+        self.next_step = 0
+        self.batch = 0
 
-def device_name(device: torch.device) -> str:
-    if device.type == "cuda":
-        return torch.cuda.get_device_name(device)
-    import platform
+    def _epoch_order(self) -> np.ndarray:
+        if self.groups is not None:
+            return grouped_order(self.groups, self.config.batch_size, self.rng)
+        return self.rng.permutation(self.index.shape[0])
 
-    return f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"
+    def loss(self, step: int) -> torch.Tensor:
+        config = self.config
+        b = step % self.steps_per_epoch
+        if b == 0:
+            self.order = self._epoch_order()
+        self.next_step = step + 1
+        rows = self.order[b * config.batch_size:(b + 1) * config.batch_size]
+        idx = torch.as_tensor(self.index[rows])
+        x = _with_channels(self.bank_t[idx.T.reshape(-1)].to(device=self.device,
+                                                              dtype=torch.float32))
+        if config.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        with autocast(self.device, config.amp):
+            z = self.step_model(x)
+        za, zp, zn = torch.chunk(z.float(), 3, dim=0)
+        self.batch = idx.shape[0]
+        self.seen += self.batch
+        if self.points_t is not None:
+            return batch_negative_loss(za, zp, zn,
+                                       self.points_t[torch.as_tensor(rows)].to(self.device),
+                                       config.alpha)
+        return triplet_loss(za, zp, zn, config.alpha, config.loss_reduction)
+
+    def loss_value(self, loss: torch.Tensor) -> float:
+        return float(loss.detach()) / (self.batch if self.config.loss_reduction == "sum" else 1)
+
+    def validate(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        if self.val_bank_t is not None and self.val_index is not None and len(self.val_index):
+            out.update(evaluate_triplets(self.cnn, self.val_bank_t, self.val_index, self.config,
+                                         self.device))
+        if self.val_callback is not None:
+            out.update(self.val_callback(self.cnn))
+        return out
+
+    def score(self, row: dict[str, Any]) -> float:
+        """``select_by`` (minus ``val_loss``); without that metric, minus the training loss."""
+        value = row.get(self.config.select_by)
+        if value is not None and np.isfinite(value):
+            return -value if self.config.select_by == "val_loss" else value
+        loss = row["train_loss"]  # no validation data: the training loss selects
+        return -loss if loss is not None and np.isfinite(loss) else -math.inf
+
+    def row(self) -> dict[str, Any]:
+        return {"triplets_seen": self.seen}
+
+    def state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """The triplets seen, and the epoch's order when the next step is inside it."""
+        mid_epoch = self.next_step % self.steps_per_epoch != 0
+        return {"seen": self.seen}, ({"order": self.order} if mid_epoch else {})
+
+    def restore(self, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+        self.seen = int(meta["seen"])
+        if "order" in arrays:
+            self.order = np.asarray(arrays["order"], dtype=np.int64)
 
 
 def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: np.ndarray | None,
@@ -337,7 +382,7 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
     checkpoint : TrainingCheckpoint, optional
         Where the training state is saved at every validation, and resumed from when a
         killed training of the same data and parameters left one
-        (:mod:`shapebench.descriptors.training_state`).
+        (:mod:`shapebench.descriptors.learning.state`).
     geometry : ((T,) int, (T, 2, 3) float32), optional
         For ``config.batch_negatives``: the group of each triplet (the shape of its
         positive) and the 3-D positions of its positive and negative divided by the
@@ -354,18 +399,15 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
     if config.num_threads:
         torch.set_num_threads(int(config.num_threads))
     device = select_device(config.device)
-    probe = None
-    if config.amp == "auto":
-        in_channels = 1 if bank.ndim == 3 else int(bank.shape[1])
-        probe = amp_probe(in_channels, config.batch_size, device, config.channels_last)
-    config = replace(config, amp=resolve_amp(config.amp, device, probe))
+    in_channels = 1 if bank.ndim == 3 else int(bank.shape[1])
+    amp, probe = training_amp(config.amp, device, lambda: amp_probe(
+        in_channels, config.batch_size, device, config.channels_last))
+    config = replace(config, amp=amp)
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     model.to(device)
     if config.channels_last:
         model.to(memory_format=torch.channels_last)
-    cnn = model.cnn
-    step_fn_model = torch.compile(cnn) if config.compile else cnn
     optimizer = torch.optim.SGD(model.parameters(), lr=config.lr, momentum=config.momentum,
                                 weight_decay=config.weight_decay)
     bank_t = torch.from_numpy(np.ascontiguousarray(bank))
@@ -373,238 +415,36 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
     if device.type == "cuda":
         bank_t = bank_t.to(device)
         val_bank_t = None if val_bank_t is None else val_bank_t.to(device)
-    n = index.shape[0]
-    steps_per_epoch = max(1, math.ceil(n / config.batch_size))
-    points_t = None
+    steps_per_epoch = max(1, math.ceil(index.shape[0] / config.batch_size))
+    groups = points_t = None
     if config.batch_negatives:
         groups = np.asarray(geometry[0])
         points_t = torch.from_numpy(np.ascontiguousarray(geometry[1], dtype=np.float32))
         steps_per_epoch = grouped_batches(groups, config.batch_size)
-
-    def epoch_order() -> np.ndarray:
-        if config.batch_negatives:
-            return grouped_order(groups, config.batch_size, rng)
-        return rng.permutation(n)
-
-    history: list[dict[str, Any]] = []
-    best_row: dict[str, Any] = {}
-    best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
-    best_score = -math.inf
-    t0 = time.perf_counter()
-    cpu0 = time.process_time()
-    train_seconds = 0.0
-    cuda_timer = CudaTimer(device.type == "cuda")  # GPU time of the training steps
-    seen = 0
-    step = 0
-    running, running_n = 0.0, 0
-    stop = False
-
-    def validate(epoch: int) -> None:
-        nonlocal best_score, best_state, best_row, running, running_n
-        row: dict[str, Any] = {"step": step, "epoch": epoch, "triplets_seen": seen,
-                               "train_loss": running / running_n if running_n else None,
-                               "lr": optimizer.param_groups[0]["lr"],
-                               "elapsed_s": time.perf_counter() - t0}
-        running, running_n = 0.0, 0
-        if val_bank_t is not None and val_index is not None and len(val_index):
-            row.update(evaluate_triplets(cnn, val_bank_t, val_index, config, device))
-        if val_callback is not None:
-            row.update(val_callback(cnn))
-        if config.select_by not in row or not np.isfinite(row.get(config.select_by, np.nan)):
-            loss = row["train_loss"]  # no validation data: the training loss selects
-            score = -loss if loss is not None and np.isfinite(loss) else -math.inf
-        else:
-            score = _score(row, config.select_by)
-        history.append(row)
-        logger.info("validation %s", {k: (round(v, 4) if isinstance(v, float) else v)
-                                      for k, v in row.items()})
-        if score > best_score:
-            best_score = score
-            best_row = dict(row)
-            best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
-
-    def save_state(epoch: int, next_batch: int, order: np.ndarray | None) -> None:
-        """Where to go on from: batch ``next_batch`` of ``epoch`` (its shuffled ``order``)."""
-        if checkpoint is None:
-            return
-        checkpoint.save(model=model, optimizer=optimizer, best_state=best_state, rng=rng,
-                        meta={"step": step, "seen": seen, "epoch": epoch,
-                              "next_batch": next_batch, "history": history,
-                              "best_row": best_row, "best_score": best_score,
-                              "elapsed_s": time.perf_counter() - t0,
-                              "train_seconds": train_seconds},
-                        arrays={"order": order} if order is not None else None)
-
-    start_epoch, start_batch, order = 1, 0, None
-    resumed_from = None
-    saved = checkpoint.load() if checkpoint is not None else None
-    if saved is not None:  # a killed training of the same data and parameters
-        best_state = checkpoint.restore(saved, model=model, optimizer=optimizer, rng=rng)
-        meta = saved["meta"]
-        step, seen = int(meta["step"]), int(meta["seen"])
-        history, best_row = list(meta["history"]), dict(meta["best_row"])
-        best_score = float(meta["best_score"])
-        t0 -= float(meta["elapsed_s"])  # the wall-clock budget counts the time already spent
-        train_seconds = float(meta["train_seconds"])
-        start_epoch, start_batch = int(meta["epoch"]), int(meta["next_batch"])
-        if start_batch:
-            order = np.asarray(saved["arrays"]["order"], dtype=np.int64)
-        resumed_from = step
-        logger.info("triplet_cnn: resuming the training at step %d (epoch %d)", step,
-                    start_epoch)
-    else:
-        validate(0)  # the untrained network, for the curves
+    task = TripletTask(model.cnn, bank_t, index, val_bank_t, val_index, config, device, rng,
+                       steps_per_epoch, groups, points_t, val_callback)
     total_steps = steps_per_epoch * config.epochs
-    bar = tqdm(total=expected_steps(total_steps, config.max_minutes, step, time.perf_counter() - t0),
-               initial=step, desc="training", disable=not config.progress, leave=False)
-    model.train()
-    for epoch in range(start_epoch, config.epochs + 1):
-        first_batch = start_batch if epoch == start_epoch else 0
-        if order is None:
-            order = epoch_order()
-        epoch_start = time.perf_counter()
-        cuda_timer.start()
-        for b in range(first_batch, steps_per_epoch):
-            rows = order[b * config.batch_size:(b + 1) * config.batch_size]
-            idx = torch.as_tensor(index[rows])
-            x = _with_channels(bank_t[idx.T.reshape(-1)].to(device=device, dtype=torch.float32))
-            if config.channels_last:
-                x = x.contiguous(memory_format=torch.channels_last)
-            with _autocast(device, config.amp):
-                z = step_fn_model(x)
-            za, zp, zn = torch.chunk(z.float(), 3, dim=0)
-            if points_t is not None:
-                loss = batch_negative_loss(za, zp, zn, points_t[torch.as_tensor(rows)].to(device),
-                                           config.alpha)
-            else:
-                loss = triplet_loss(za, zp, zn, config.alpha, config.loss_reduction)
-            lr = scheduled_lr(config, step, total_steps, time.perf_counter() - t0)
-            for group in optimizer.param_groups:
-                group["lr"] = lr
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            batch = idx.shape[0]
-            loss_value = float(loss.detach()) / (batch if config.loss_reduction == "sum" else 1)
-            running += loss_value
-            running_n += 1
-            seen += batch
-            step += 1
-            bar.update(1)
-            if not np.isfinite(loss_value):
-                logger.warning("training loss is %s at step %d: stopping", loss_value, step)
-                stop = True
-                break
-            if config.eval_every and step % config.eval_every == 0 and b + 1 < steps_per_epoch:
-                cuda_timer.stop()
-                train_seconds += time.perf_counter() - epoch_start
-                validate(epoch)
-                save_state(epoch, b + 1, order)
-                bar.total = expected_steps(total_steps, config.max_minutes, step, time.perf_counter() - t0)
-                bar.refresh()
-                epoch_start = time.perf_counter()
-                cuda_timer.start()
-            if (time.perf_counter() - t0) / 60.0 > config.max_minutes:
-                stop = True
-                break
-        cuda_timer.stop()
-        train_seconds += time.perf_counter() - epoch_start
-        validate(epoch)
-        order = None
-        if stop:
-            break
-        save_state(epoch + 1, 0, None)
-    bar.close()
-    if checkpoint is not None:
-        checkpoint.clear()
-    wall = time.perf_counter() - t0
+    budget = Budget(max_steps=total_steps, max_minutes=config.max_minutes,
+                    eval_every=config.eval_every, steps_per_epoch=steps_per_epoch, name="epochs")
+    loop = train_loop(task, model, optimizer, budget,
+                      lr=lambda step, elapsed: scheduled_lr(config, step, total_steps, elapsed),
+                      rng=rng, device=device, checkpoint=checkpoint, progress=config.progress,
+                      postfix=("train_loss", config.select_by), label="triplet_cnn")
+    seen = task.seen
     timings = {"device": str(device), "device_name": device_name(device),
-               "wall_s": wall, "cpu_s": time.process_time() - cpu0,
-               "train_step_wall_s": train_seconds, "steps": step, "triplets_seen": seen,
-               "epochs_run": history[-1]["epoch"] if history else 0,
-               "triplets_per_s": seen / train_seconds if train_seconds > 0 else float("nan"),
-               "stopped_by": "wall-clock" if stop and wall / 60 > config.max_minutes else
-                             ("nan-loss" if stop else "epochs"),
+               "wall_s": loop.elapsed_s, "cpu_s": loop.cpu_s,
+               "train_step_wall_s": loop.train_s, "steps": loop.steps, "triplets_seen": seen,
+               "epochs_run": loop.history[-1]["epoch"],
+               "triplets_per_s": seen / loop.train_s if loop.train_s > 0 else float("nan"),
+               "stopped_by": loop.stopped_by,
                "amp": config.amp, "channels_last": config.channels_last,
                "compile": config.compile, "torch_threads": torch.get_num_threads(),
-               "amp_probe": probe, "resumed_from_step": resumed_from}
-    if device.type == "cuda":
-        timings["train_step_cuda_ms"] = cuda_timer.ms
-        timings["triplets_per_s_cuda"] = (seen / (cuda_timer.ms / 1000.0) if cuda_timer.ms > 0
+               "amp_probe": probe, "resumed_from_step": loop.resumed_from_step}
+    if loop.cuda_ms is not None:
+        timings["train_step_cuda_ms"] = loop.cuda_ms
+        timings["triplets_per_s_cuda"] = (seen / (loop.cuda_ms / 1000.0) if loop.cuda_ms > 0
                                           else float("nan"))
-    model.load_state_dict(best_state)
     model.to("cpu")
     if config.channels_last:
         model.to(memory_format=torch.contiguous_format)
-    return TrainResult(best_state, history, best_row, timings)
-
-
-# -- checkpoints ---------------------------------------------------------------------------
-def save_checkpoint(path: str | Path, state_dict: dict[str, torch.Tensor],
-                    arrays: dict[str, np.ndarray], metadata: dict[str, Any]) -> Path:
-    """Write weights, extra arrays and JSON metadata to one ``.safetensors`` file."""
-    from safetensors.torch import save_file
-
-    tensors = {f"weights.{k}": v.detach().cpu().contiguous() for k, v in state_dict.items()}
-    for name, value in arrays.items():
-        tensors[name] = torch.from_numpy(np.ascontiguousarray(value))
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    save_file(tensors, str(path), metadata={"shapebench": json.dumps(jsonable(metadata, fallback=repr))})
-    return path
-
-
-def weights_digest(state_dict: dict[str, torch.Tensor], arrays: dict[str, np.ndarray],
-                   extra: Any = None) -> str:
-    """SHA-1 of a model's weights, its extra arrays and a JSON-able ``extra`` (the cache key)."""
-    import hashlib
-
-    digest = hashlib.sha1()
-    for name, tensor in sorted(state_dict.items()):
-        digest.update(name.encode())
-        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
-    for name, value in sorted(arrays.items()):
-        digest.update(name.encode())
-        digest.update(np.ascontiguousarray(value).tobytes())
-    digest.update(json.dumps(extra, sort_keys=True).encode())
-    return digest.hexdigest()
-
-
-def read_checkpoint(path: str | Path, class_name: str, fmt: int, label: str,
-                    runtime_keys: Sequence[str]) -> tuple[dict[str, torch.Tensor],
-                                                          dict[str, np.ndarray], dict[str, Any],
-                                                          dict[str, Any]]:
-    """:func:`load_checkpoint`, checking the class and format; also the stored parameters
-    without the runtime settings (``runtime_keys``), which stay the loading instance's."""
-    state, arrays, meta = load_checkpoint(path)
-    if meta.get("class") != class_name:
-        raise ValueError(f"{path} is not a {label} checkpoint")
-    if meta.get("format") != fmt:
-        raise ValueError(f"{path}: checkpoint format {meta.get('format')} is not {fmt}")
-    params = {k: v for k, v in dict(meta.get("params", {})).items() if k not in runtime_keys}
-    return state, arrays, meta, params
-
-
-def load_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, np.ndarray],
-                                               dict[str, Any]]:
-    """Read a checkpoint written by :func:`save_checkpoint` (no pickle involved)."""
-    from safetensors import safe_open
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no triplet_cnn checkpoint at {path}")
-    state, arrays = {}, {}
-    try:
-        with safe_open(str(path), framework="pt") as handle:
-            meta = handle.metadata() or {}
-            for key in handle.keys():
-                tensor = handle.get_tensor(key)
-                if key.startswith("weights."):
-                    state[key[len("weights."):]] = tensor
-                else:
-                    arrays[key] = tensor.numpy()
-    except Exception as exc:  # safetensors raises its own error types
-        raise ValueError(f"{path} is not a readable triplet_cnn checkpoint: {exc}") from exc
-    if "shapebench" not in meta:
-        raise ValueError(f"{path} has no shapebench metadata: not a triplet_cnn checkpoint")
-    return state, arrays, json.loads(meta["shapebench"])
+    return TrainResult(loop.best_state, loop.history, loop.best, timings)

@@ -428,7 +428,7 @@ def cached_triplets(shapes: Sequence[Shape], correspondences: Sequence[np.ndarra
     """
     import json
 
-    from shapebench.descriptors.training_state import training_data_hash
+    from shapebench.descriptors.learning.state import training_data_hash
     from shapebench.geometry.cache import resolve_cache
 
     def compute() -> dict[str, np.ndarray]:

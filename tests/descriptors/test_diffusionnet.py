@@ -182,7 +182,7 @@ def test_save_load_identity(fitted, humans, tmp_path):
     np.testing.assert_array_equal([r["train_loss"] for r in loaded.history_],
                                   [r["train_loss"] for r in fitted.history_])  # NaN at step 0
     with pytest.raises(ValueError, match="not a diffusionnet checkpoint"):
-        from shapebench.descriptors.triplet_cnn.training import save_checkpoint
+        from shapebench.descriptors.learning.model_file import save_checkpoint
 
         save_checkpoint(tmp_path / "other.safetensors", {}, {}, {"class": "Other"})
         DiffusionNetDescriptor().load(tmp_path / "other.safetensors")

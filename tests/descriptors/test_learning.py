@@ -1,0 +1,267 @@
+"""The learning core (``shapebench.descriptors.learning``): the loop on a toy task, and
+both learned descriptors fitting exactly as before it existed, under the same fit ids."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import platform
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from shapebench.descriptors.learning.loop import (  # noqa: E402
+    Budget,
+    TrainingTask,
+    cosine_lr,
+    train_loop,
+)
+from shapebench.descriptors.learning.state import TrainingCheckpoint  # noqa: E402
+
+
+# -- the loop on a toy task ----------------------------------------------------------------
+class LineTask(TrainingTask):
+    """Least squares of a line on noisy points; a random batch of 8 points per step.
+    ``validate`` returns the scripted ``val_score`` values in turn (when given)."""
+
+    def __init__(self, model, rng, scripted=None, nan_at=None):
+        self.model, self.rng, self.scripted, self.nan_at = model, rng, scripted, nan_at
+        x = np.linspace(-1, 1, 64)
+        self.x = torch.from_numpy(x[:, None].astype(np.float32))
+        self.y = torch.from_numpy((2 * x + 1 + 0.1 * np.sin(7 * x))[:, None].astype(np.float32))
+        self.calls = 0
+
+    def loss(self, step):
+        rows = torch.from_numpy(self.rng.choice(64, 8, replace=False))
+        loss = torch.mean((self.model(self.x[rows]) - self.y[rows]) ** 2)
+        return loss * float("nan") if step == self.nan_at else loss
+
+    def validate(self):
+        self.calls += 1
+        if self.scripted is not None:
+            return {"val_score": self.scripted[self.calls - 1]}
+        with torch.no_grad():
+            return {"val_mse": float(torch.mean((self.model(self.x) - self.y) ** 2))}
+
+    def score(self, row):
+        return row["val_score"] if "val_score" in row else -row["val_mse"]
+
+
+def _fit_line(max_steps=20, eval_every=5, checkpoint=None, scripted=None, nan_at=None,
+              max_minutes=1e6, steps_per_epoch=None):
+    torch.manual_seed(0)
+    model = torch.nn.Linear(1, 1)
+    rng = np.random.default_rng(0)
+    task = LineTask(model, rng, scripted, nan_at)
+    optimizer = torch.optim.SGD(model.parameters(), lr=0.1)
+    budget = Budget(max_steps, max_minutes, eval_every, steps_per_epoch)
+    result = train_loop(task, model, optimizer, budget, lr=lambda step, elapsed: 0.1, rng=rng,
+                        device=torch.device("cpu"), checkpoint=checkpoint, progress=False)
+    return model, result
+
+
+def test_validations_rows_and_the_kept_weights():
+    """Rows at 0, every ``eval_every`` steps and at epoch ends; the kept weights are the
+    best-scored row's, not the last ones."""
+    scores = [0.0, 0.5, 0.9, 0.2, 0.4, 0.3, 0.1]  # rows at steps 0, 4, 5, 8, 10, 12, 14
+    model, result = _fit_line(max_steps=14, eval_every=4, scripted=scores, steps_per_epoch=5)
+    assert [r["step"] for r in result.history] == [0, 4, 5, 8, 10, 12, 14]
+    assert [r["epoch"] for r in result.history] == [0, 1, 1, 2, 2, 3, 3]
+    assert result.history[0]["train_loss"] is None and result.history[1]["train_loss"] > 0
+    assert result.best["step"] == 5 and result.stopped_by == "steps" and result.steps == 14
+    _, to_five = _fit_line(max_steps=5, eval_every=0, scripted=[0.0, 1.0])  # the same steps
+    for name, value in model.state_dict().items():
+        torch.testing.assert_close(value, to_five.best_state[name], rtol=0, atol=0)
+    assert {"train_loss", "lr", "elapsed_s", "val_score"} <= set(result.history[-1])
+
+
+def test_a_non_finite_loss_stops_before_its_step():
+    model, result = _fit_line(max_steps=20, eval_every=5, nan_at=7)
+    assert result.stopped_by == "nan-loss" and result.steps == 7
+    assert [r["step"] for r in result.history] == [0, 5, 7]  # a last row where it stopped
+    assert all(torch.isfinite(p).all() for p in model.parameters())
+
+
+def test_the_wall_clock_ends_the_run():
+    _, result = _fit_line(max_steps=1000, max_minutes=0.0)
+    assert result.stopped_by == "wall-clock" and result.steps == 0
+    assert [r["step"] for r in result.history] == [0]
+
+
+def test_a_killed_loop_resumes_to_the_same_weights(tmp_path):
+    checkpoint = lambda: TrainingCheckpoint(tmp_path, "line", "data", {"lr": 0.1})  # noqa: E731
+    whole, whole_result = _fit_line(checkpoint=checkpoint())
+
+    class Killed(Exception):
+        pass
+
+    def dying(step):  # killed in the middle of step 13, after the save at step 10
+        if step == 13:
+            raise Killed
+        return real(step)
+
+    torch.manual_seed(0)
+    model = torch.nn.Linear(1, 1)
+    rng = np.random.default_rng(0)
+    task = LineTask(model, rng)
+    real, task.loss = task.loss, dying
+    with pytest.raises(Killed):
+        train_loop(task, model, torch.optim.SGD(model.parameters(), lr=0.1), Budget(20, 1e6, 5),
+                   lr=lambda step, elapsed: 0.1, rng=rng, device=torch.device("cpu"),
+                   checkpoint=checkpoint(), progress=False)
+    resumed, result = _fit_line(checkpoint=checkpoint())
+    assert result.resumed_from_step == 10 and whole_result.resumed_from_step is None
+    assert [r["step"] for r in result.history] == [0, 5, 10, 15, 20]
+    for name, value in whole.state_dict().items():
+        torch.testing.assert_close(resumed.state_dict()[name], value, rtol=0, atol=0)
+    assert checkpoint().load() is None  # cleared once complete
+
+
+def test_cosine_lr_follows_steps_or_the_clock():
+    assert cosine_lr(0.1, 0, 100, 0.0, 10.0) == pytest.approx(0.1)
+    assert cosine_lr(0.1, 50, 100, 0.0, 10.0) == pytest.approx(0.05)
+    assert cosine_lr(0.1, 10, 100, 300.0, 10.0) == pytest.approx(0.05)  # half the minutes
+    assert cosine_lr(0.1, 10, 100, 300.0, 0.0) == pytest.approx(0.05 * (1 + math.cos(0.1 * math.pi)))
+    assert cosine_lr(0.1, 200, 100, 0.0, None) == pytest.approx(0.0, abs=1e-15)
+
+
+def test_a_missing_model_file_names_its_kind(tmp_path):
+    from shapebench.descriptors.diffusionnet import DiffusionNetDescriptor
+
+    with pytest.raises(FileNotFoundError, match="no diffusionnet checkpoint"):
+        DiffusionNetDescriptor().load(tmp_path / "missing.safetensors")
+
+
+def test_diffusionnet_does_not_reach_into_the_triplet_cnn_training():
+    code = ("import sys\n"
+            "import shapebench.descriptors.diffusionnet.descriptor\n"
+            "import shapebench.descriptors.diffusionnet.training\n"
+            "assert 'shapebench.descriptors.triplet_cnn.training' not in sys.modules\n")
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+# -- bit-identical fits --------------------------------------------------------------------
+# Reference values, produced on 558b734 (before the learning core existed) by fitting the
+# descriptors below with that commit's code (/work/main with its venv, torch 2.13.0+cpu,
+# x86_64, one torch thread) and printing ``weights_hash()``, the first 16 hex digits of the
+# SHA-1 of ``compute(test shape).tobytes()`` and of :func:`_trajectory` of ``history_``.
+# The same fits through the learning core must give the same bytes. The digests depend on
+# the floating-point kernels: on another platform or torch version the test is skipped,
+# and new references come from running this test's fits with 558b734's code.
+REFERENCE_PLATFORM = ("2.13.0", "x86_64")
+TRIPLET_CNN = {  # 2 epochs of 3 (grouped) or 5 batches, validations every 3 steps
+    "oriented": (dict(n_triplets=320, n_val_triplets=64, n_feature_points=100, epochs=2,
+                      eval_every=3),
+                 ("f7bdfe9685a8ccb4a6390ffb96444fd79d0b6885", "e7126e02881d9496",
+                  "eddeedcb6d850900")),
+    "paper": (dict(recipe="paper", select_by="val_loss", n_triplets=320, n_val_triplets=64,
+                   n_feature_points=100, epochs=2, eval_every=3),
+              ("c32e65cf792f524974ba8731fbff038dbe4ca3c3", "abaf3aa3ac2246a3",
+               "8355dcb4edb16bb4")),
+}
+DN_SMALL = dict(width=32, n_blocks=2, out_dim=16, k_eig=48, n_wks=32, n_contrastive=256)
+DIFFUSIONNET = {
+    "contrastive": (dict(max_steps=12, eval_every=4),
+                    ("0a0db43e3ce9982381eb3f4d128336e9268398db", "128dab4f279363bc",
+                     "6b322849bceccea8")),
+    "triplet": (dict(loss="triplet", n_triplets=1000, n_feature_points=100, batch_triplets=256,
+                     max_steps=8, eval_every=4),
+                ("3dd0a78cfd136f03c94167eac79bdb431e874dba", "6efa774a4c0ebc16",
+                 "b14cf2eded06f266")),
+    "xyz": (dict(input_features="xyz", max_steps=6, eval_every=3),
+            ("a86ffedce4702d61815abb8b830e007aa004712b", "a678a5269fa6d2f6",
+             "a8f1dadb6b5aa50b")),
+}
+# run settings of every fit: no clock limit that matters (max_minutes=1e9 keeps the cosine
+# decay's clock term below float64 resolution), float32, CPU, one thread
+RUN = dict(max_minutes=1e9, amp="off", device="cpu", num_threads=1, progress=False)
+
+
+def _trajectory(history) -> str:
+    """Digest of the curves: train loss (NaN for none) and validation metrics, per row."""
+    keys = ("train_loss", "val_loss", "val_accuracy", "val_top1", "val_top10", "val_top50")
+    rows = [[float("nan") if r.get(k) is None else float(r[k]) for k in keys if k in r]
+            for r in history]
+    return hashlib.sha1(repr(rows).encode()).hexdigest()[:16]
+
+
+@pytest.fixture(scope="module")
+def humans():
+    """3 training, 2 validation and 1 test human of the tiny synthetic set (5 poses)."""
+    from shapebench.datasets.synthetic import load_synthetic
+
+    data = load_synthetic(preset="tiny", n_poses=5)
+    pick = lambda split: [r for r in data.split(split) if r.group == "human"]  # noqa: E731
+    train, val, test = pick("train")[:3], pick("val"), pick("test")
+    return ([r.shape for r in train], [r.template_to_vertex for r in train],
+            [r.shape for r in val], [r.template_to_vertex for r in val]), test[0].shape
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("cache")
+
+
+def _check_against_558b734(desc, humans, cache, expected):
+    if (torch.__version__.split("+")[0], platform.machine()) != REFERENCE_PLATFORM:
+        pytest.skip(f"references recorded with torch {REFERENCE_PLATFORM[0]} on "
+                    f"{REFERENCE_PLATFORM[1]}")
+    torch.set_num_threads(1)
+    data, test_shape = humans
+    desc.fit(*data, cache=cache)
+    out = desc.compute(test_shape)
+    got = (desc.weights_hash(), hashlib.sha1(out.tobytes()).hexdigest()[:16],
+           _trajectory(desc.history_))
+    assert got == expected
+
+
+@pytest.mark.parametrize("case", sorted(TRIPLET_CNN))
+def test_triplet_cnn_fits_as_on_558b734(humans, cache, case):
+    from shapebench.descriptors.triplet_cnn import TripletCNNDescriptor
+
+    params, expected = TRIPLET_CNN[case]
+    _check_against_558b734(TripletCNNDescriptor(**params, **RUN, seed=0), humans, cache, expected)
+
+
+@pytest.mark.parametrize("case", sorted(DIFFUSIONNET))
+def test_diffusionnet_fits_as_on_558b734(humans, cache, case):
+    from shapebench.descriptors.diffusionnet import DiffusionNetDescriptor
+
+    params, expected = DIFFUSIONNET[case]
+    _check_against_558b734(DiffusionNetDescriptor(**DN_SMALL, **params, **RUN), humans, cache,
+                           expected)
+
+
+# -- fit ids -------------------------------------------------------------------------------
+def test_fit_ids_of_the_learned_descriptors_are_those_of_558b734():
+    """Fits cached under these ids (hours of training) must be found again: the ids hash
+    the descriptors' registered class paths, versions and parameters. Printed by
+    ``plan_fits`` of this config on 558b734."""
+    from shapebench.config import config_from_dict
+    from shapebench.runner import plan_fits
+
+    dn64 = {"width": 64, "n_blocks": 4, "out_dim": 128, "k_eig": 128, "loss": "contrastive",
+            "max_minutes": 22.0, "max_steps": 100000, "eval_every": 100, "n_val_shapes": 4,
+            "num_threads": 1}  # learned_faust_r's diffusionnet
+    config = config_from_dict({
+        "datasets": [{"name": "synthetic", "options": {"preset": "tiny"}, "n_pairs": 1}],
+        "matchers": [{"name": "nn"}], "seeds": [0, 1],
+        "descriptors": [{"name": "triplet_cnn"},
+                        {"name": "triplet_cnn", "label": "tcnn paper",
+                         "params": {"recipe": "paper", "max_minutes": 30.0}},
+                        {"name": "diffusionnet"},
+                        {"name": "diffusionnet", "label": "dn64", "params": dn64}]})
+    assert [(f.descriptor, f.seed, f.fit_id) for f in plan_fits(config)] == [
+        ("triplet_cnn", 0, "triplet_cnn__ecabb9cb8733be08"),
+        ("tcnn paper", 0, "triplet_cnn__5f5401ccbe9a62d3"),
+        ("diffusionnet", 0, "diffusionnet__93f4ad8bafb5312e"),
+        ("dn64", 0, "diffusionnet__47ddd1d326e5584f"),
+        ("triplet_cnn", 1, "triplet_cnn__2d1c92c412767994"),
+        ("tcnn paper", 1, "triplet_cnn__00cc586e7cf37b19"),
+        ("diffusionnet", 1, "diffusionnet__c1dff98aa7d8942a"),
+        ("dn64", 1, "diffusionnet__3fab556f60d5a3e4"),
+    ]
