@@ -16,12 +16,12 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from shapebench.descriptors.base import Descriptor, DescriptorInfo
+from shapebench.descriptors.base import DescriptorInfo
+from shapebench.descriptors.learning.descriptor import LearnedDescriptor
 from shapebench.geometry.cache import Cache
 from shapebench.geometry.jsonable import jsonable
 from shapebench.geometry.shape import Shape
@@ -64,7 +64,7 @@ def stretched_copies(shapes: Sequence[Shape], n_copies: int, stretch: float, see
     return out
 
 
-class DiffusionNetDescriptor(Descriptor):
+class DiffusionNetDescriptor(LearnedDescriptor):
     """DiffusionNet per-vertex descriptor (``out_dim`` per vertex).
 
     Parameters
@@ -136,6 +136,9 @@ class DiffusionNetDescriptor(Descriptor):
         summary="DiffusionNet (learned diffusion + gradient features) trained for "
                 "correspondence (contrastive or the triplet loss of Chen et al.)",
     )
+    checkpoint_class = "DiffusionNetDescriptor"
+    checkpoint_format = CHECKPOINT_FORMAT
+    kept_on_load = RUNTIME_PARAMS + ("amp",)
 
     def __init__(self, input_features: str = "wks", n_wks: int = 100, k_eig: int = 128,
                  width: int = 128, n_blocks: int = 4, out_dim: int = 128, dropout: float = 0.0,
@@ -388,9 +391,6 @@ class DiffusionNetDescriptor(Descriptor):
         return groups, triplets.vertex.astype(np.int64), triplets.info
 
     # -- computing -------------------------------------------------------------------------
-    def _compute(self, shape: Shape) -> np.ndarray:
-        return self._compute_timed(shape)[0]
-
     def _compute_timed(self, shape: Shape, cache: Cache | str | None | bool = None
                        ) -> tuple[np.ndarray, dict[str, float]]:
         import torch
@@ -412,11 +412,6 @@ class DiffusionNetDescriptor(Descriptor):
         return out, {"operators_s": t1 - t0, "features_s": t2 - t1, "network_s": t3 - t2,
                      "total_s": t3 - t0, "n_vertices": shape.n_vertices, "device": str(device)}
 
-    def time_compute(self, shape: Shape, cache: Cache | str | None | bool = None
-                     ) -> dict[str, float]:
-        """Wall timings of one :meth:`compute`, by stage (operators include the spectrum)."""
-        return self._compute_timed(shape, cache)[1]
-
     # -- state -----------------------------------------------------------------------------
     def _state_arrays(self) -> dict[str, np.ndarray]:
         return {"input_shift": np.asarray(self.input_shift_, dtype=np.float64),
@@ -429,13 +424,8 @@ class DiffusionNetDescriptor(Descriptor):
                 "n_blocks": len(self.model_.blocks),
                 "l2_normalize": bool(self.model_.l2_normalize)}
 
-    def weights_hash(self) -> str | None:
-        if not hasattr(self, "model_"):
-            return None
-        from shapebench.descriptors.learning.model_file import weights_digest
-
-        return weights_digest(self.model_.state_dict(), self._state_arrays(),
-                              self._architecture())
+    def _weights_extra(self) -> Any:
+        return self._architecture()
 
     def cache_params(self) -> dict[str, Any]:
         """The output depends on the inputs, the eigenpairs and the weights only."""
@@ -444,36 +434,20 @@ class DiffusionNetDescriptor(Descriptor):
                 "class": f"{type(self).__module__}:{type(self).__qualname__}",
                 "weights": self.weights_hash()}
 
-    def save(self, path: str | Path) -> Path:
-        """Write the fitted model to ``path`` (one ``.safetensors`` file, no pickle)."""
-        from shapebench.descriptors.learning.model_file import save_checkpoint
-
-        if not self.is_fitted:
-            raise RuntimeError("diffusionnet: nothing to save, call fit() or load() first")
-        meta = {"format": CHECKPOINT_FORMAT, "class": "DiffusionNetDescriptor",
-                "params": self.get_params(), "architecture": self._architecture(),
+    def _file_metadata(self) -> dict[str, Any]:
+        return {"params": self.get_params(), "architecture": self._architecture(),
                 "history": jsonable(self.history_), "train_info": jsonable(self.train_info_)}
-        return save_checkpoint(path, self.model_.state_dict(), self._state_arrays(), meta)
 
-    def load(self, path: str | Path) -> DiffusionNetDescriptor:
-        """Read a checkpoint written by :meth:`save` into this instance; returns ``self``."""
+    def _fitted_from_file(self, state, arrays, meta, params) -> dict[str, Any]:
         from shapebench.descriptors.diffusionnet.network import DiffusionNet
-        from shapebench.descriptors.learning.model_file import read_checkpoint
 
-        state, arrays, meta, params = read_checkpoint(
-            path, "DiffusionNetDescriptor", CHECKPOINT_FORMAT, "diffusionnet",
-            RUNTIME_PARAMS + ("amp",))
-        self.set_params(**{k: v for k, v in params.items() if k in self._param_names()})
         arch = meta["architecture"]
         model = DiffusionNet(arch["in_dim"], arch["out_dim"], arch["width"], arch["n_blocks"],
                              float(params.get("dropout", 0.0)), arch["l2_normalize"])
         model.load_state_dict(state)
-        self.model_ = model.eval()
-        self.input_shift_ = np.asarray(arrays["input_shift"], dtype=np.float64)
-        self.input_scale_ = np.asarray(arrays["input_scale"], dtype=np.float64)
-        self.history_ = meta.get("history", [])
-        self.train_info_ = meta.get("train_info", {})
-        return self
+        return {"model_": model.eval(),
+                "input_shift_": np.asarray(arrays["input_shift"], dtype=np.float64),
+                "input_scale_": np.asarray(arrays["input_scale"], dtype=np.float64)}
 
 
 class _ProbeModule:

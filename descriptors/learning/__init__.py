@@ -13,6 +13,8 @@ everything else of a fit, written once:
 - :mod:`.device`: the device, bf16 autocast and the one-time kernel probe that decides it.
 - :mod:`.model_file`: a fitted model as one ``.safetensors`` file (weights, arrays, JSON
   metadata; no pickle) and the weights digest that keys the descriptor cache.
+- :mod:`.descriptor`: :class:`~.descriptor.LearnedDescriptor`, the base class that gives
+  a learned descriptor ``save``, ``load``, ``weights_hash`` and ``time_compute``.
 
-Importing this package (or :mod:`.state`) does not import torch.
+Importing this package (or :mod:`.state`, :mod:`.descriptor`) does not import torch.
 """

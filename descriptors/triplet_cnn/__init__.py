@@ -1,8 +1,11 @@
 """The learned descriptor of Chen, Wang & Qin 2018: multi-scale features + a triplet CNN.
 
-Modules: :mod:`.features` (section 4.1), :mod:`.network` (4.2, torch), :mod:`.triplets`
-(4.4 / 5.1), :mod:`.training` (4.3, torch) and :mod:`.descriptor` (the registered
-``triplet_cnn`` descriptor). Importing this package imports no torch:
+Modules: the features of section 4.1 by layer, :mod:`.recipe` (what defines them),
+:mod:`.signatures` (per vertex), :mod:`.regions` (the balls) and :mod:`.features` (region
+statistics, images, normalisation, the features of a shape); :mod:`.network` (4.2,
+torch), :mod:`.triplets` (4.4 / 5.1), :mod:`.training` (4.3, torch: the CNN's steps in
+the loop of :mod:`shapebench.descriptors.learning`) and :mod:`.descriptor` (the
+registered ``triplet_cnn`` descriptor). Importing this package imports no torch:
 :class:`TripletCNNDescriptor` is loaded on first access.
 """
 

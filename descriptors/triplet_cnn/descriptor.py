@@ -28,8 +28,9 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from shapebench.descriptors.base import Descriptor, DescriptorInfo
+from shapebench.descriptors.base import DescriptorInfo
 from shapebench.descriptors.cuda_timer import CudaTimer
+from shapebench.descriptors.learning.descriptor import LearnedDescriptor
 from shapebench.descriptors.learning.state import TrainingCheckpoint, training_data_hash
 from shapebench.descriptors.triplet_cnn.features import (
     FeatureNormalisation,
@@ -68,7 +69,7 @@ TRAINING_DEFAULTS: dict[str, dict[str, Any]] = {
 TRAINING_DEFAULTS["oriented"] = {**TRAINING_DEFAULTS["improved"], "signature_skip": True}
 
 
-class TripletCNNDescriptor(Descriptor):
+class TripletCNNDescriptor(LearnedDescriptor):
     """Deep triplet CNN descriptor (160-d per vertex).
 
     Parameters
@@ -167,6 +168,9 @@ class TripletCNNDescriptor(Descriptor):
                 "160-d by a triplet-trained CNN",
         extra={"recipes": ("paper", "improved", "oriented"), "dim": 160},
     )
+    checkpoint_class = "TripletCNNDescriptor"
+    checkpoint_format = CHECKPOINT_FORMAT
+    kept_on_load = RUNTIME_PARAMS
 
     def __init__(self, recipe: str | dict = "oriented", n_triplets: int = 60_000,
                  across_fraction: float = 0.5, n_feature_points: int = 2000,
@@ -429,10 +433,7 @@ class TripletCNNDescriptor(Descriptor):
 
         return select_device(self.device)
 
-    def _compute(self, shape: Shape) -> np.ndarray:
-        return self._compute_timed(shape, None)[0]
-
-    def _compute_timed(self, shape: Shape, cache: Cache | str | None | bool
+    def _compute_timed(self, shape: Shape, cache: Cache | str | None | bool = None
                        ) -> tuple[np.ndarray, dict[str, float]]:
         import torch
 
@@ -463,21 +464,12 @@ class TripletCNNDescriptor(Descriptor):
                         "device": str(device)})
         return out, timings
 
-    def time_compute(self, shape: Shape, cache: Cache | str | None | bool = None
-                     ) -> dict[str, float]:
-        """Wall (and CUDA-event) timings of one :meth:`compute`, split by stage."""
-        return self._compute_timed(shape, cache)[1]
-
     # -- state -----------------------------------------------------------------------------
     def _state_arrays(self) -> dict[str, np.ndarray]:
         return self.norm_.to_arrays()
 
-    def weights_hash(self) -> str | None:
-        if not hasattr(self, "model_"):
-            return None
-        from shapebench.descriptors.learning.model_file import weights_digest
-
-        return weights_digest(self.model_.state_dict(), self._state_arrays(), self.recipe_)
+    def _weights_extra(self) -> Any:
+        return self.recipe_
 
     def cache_params(self) -> dict[str, Any]:
         """Output depends on the recipe and the learned state only (not training settings)."""
@@ -485,51 +477,22 @@ class TripletCNNDescriptor(Descriptor):
                 "class": f"{type(self).__module__}:{type(self).__qualname__}",
                 "weights": self.weights_hash()}
 
-    def save(self, path: str | Path) -> Path:
-        """Write the fitted model to ``path`` (``.safetensors``)."""
-        from shapebench.descriptors.learning.model_file import save_checkpoint
-
-        if not self.is_fitted:
-            raise RuntimeError("triplet_cnn: nothing to save, call fit() or load() first")
-        params = self.get_params()
-        meta = {"format": CHECKPOINT_FORMAT, "class": "TripletCNNDescriptor",
-                "recipe": self.recipe_, "params": params, "history": self.history_,
+    def _file_metadata(self) -> dict[str, Any]:
+        return {"recipe": self.recipe_, "params": self.get_params(), "history": self.history_,
                 "train_info": jsonable(self.train_info_),
                 "hks_times": paper_hks_times().tolist(),
                 "l2_normalize": bool(self.model_.l2_normalize)}
-        return save_checkpoint(path, self.model_.state_dict(), self._state_arrays(), meta)
 
-    def load(self, path: str | Path) -> TripletCNNDescriptor:
-        """Read a checkpoint written by :meth:`save` into this instance; returns ``self``."""
-        from shapebench.descriptors.learning.model_file import read_checkpoint
+    def _fitted_from_file(self, state, arrays, meta, params) -> dict[str, Any]:
         from shapebench.descriptors.triplet_cnn.network import DescriptorCNN
 
-        state, arrays, meta, params = read_checkpoint(
-            path, "TripletCNNDescriptor", CHECKPOINT_FORMAT, "triplet_cnn",
-            RUNTIME_PARAMS)
-        self.set_params(**{k: v for k, v in params.items() if k in self._param_names()})
-        try:
-            in_channels = int(state["conv1.weight"].shape[1])
-            model = DescriptorCNN(in_channels=in_channels,
-                                  dropout=float(params.get("dropout", 0.0)),
-                                  l2_normalize=bool(meta.get("l2_normalize", False)),
-                                  signature_skip="skip.weight" in state)
-            model.load_state_dict(state)
-            norm = FeatureNormalisation.from_arrays(arrays)
-            recipe = meta["recipe"]
-        except KeyError as exc:
-            raise ValueError(f"{path}: incomplete triplet_cnn checkpoint, {exc} is missing "
-                             f"(the file was not written by save(), or was edited)") from None
-        except (RuntimeError, TypeError, ValueError) as exc:
-            detail = " ".join(str(exc).split())[:300]
-            raise ValueError(f"{path}: the checkpoint's weights do not fit the network "
-                             f"({detail})") from None
-        self.model_ = model.eval()
-        self.norm_ = norm
-        self.recipe_ = recipe
-        self.history_ = meta.get("history", [])
-        self.train_info_ = meta.get("train_info", {})
-        return self
+        model = DescriptorCNN(in_channels=int(state["conv1.weight"].shape[1]),
+                              dropout=float(params.get("dropout", 0.0)),
+                              l2_normalize=bool(meta.get("l2_normalize", False)),
+                              signature_skip="skip.weight" in state)
+        model.load_state_dict(state)
+        return {"model_": model.eval(), "norm_": FeatureNormalisation.from_arrays(arrays),
+                "recipe_": meta["recipe"]}
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, **runtime: Any) -> TripletCNNDescriptor:

@@ -72,6 +72,7 @@ from shapebench.descriptors.triplet_cnn.regions import (  # noqa: F401 - re-expo
 from shapebench.descriptors.triplet_cnn.signatures import (  # noqa: F401 - re-exported
     ORIENTATION_ENERGIES,
     SOFT_UNITS,
+    _even_subsample,
     bin_indices,
     orientation_signature,
     paper_hks,
