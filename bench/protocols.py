@@ -16,13 +16,20 @@ Vocabulary (one tuple of allowed values per fact):
     the harness's default); ``"ordered_with_self"`` every ordered pair of the test shapes,
     self-pairs included (``itertools.product(range(n), repeat=2)``); ``"ordered"`` every
     ordered pair without self-pairs; ``"unordered"`` every unordered pair
-    (``itertools.combinations(range(n), 2)``), each scored in one direction, first shape
-    as source; ``"published"`` the benchmark's published pair list.
+    (``itertools.combinations(range(n), 2)``, ``i < j`` in the split's order), each
+    scored in one direction: the map from the *second* shape ``j`` onto the first
+    ``i``, errors measured on ``i`` (AttentiveFMaps' ``pmap10``: shape 1 -> shape 0);
+    ``"published"`` the benchmark's published pair list, each pair ``(A, B)`` scored as
+    the map ``A -> B``. Every rule yields maps ``(source, target)``: the map sends each
+    vertex of the source to a vertex of the target, and errors are geodesic distances on
+    the target (both codebases below measure on the shape the map lands on).
 ``geodesics`` (:data:`GEODESICS`)
     ``"config"`` the dataset's / configuration's ``geodesic_method``; ``"exact"`` exact
     polyhedral; ``"fmm"`` fast marching; ``"fmm_symmetric"`` fast marching symmetrised,
     ``0.5 (D + D^T)``; ``"heat"`` the heat method; ``"dijkstra_unit_area"`` shortest paths
-    along edges of the mesh scaled to unit area (graph distance, an overestimate).
+    along edges of the mesh scaled to unit area (graph distance, an overestimate; on the
+    target's mesh scaled by ``1 / sqrt(area)``, so raw distances are already divided by
+    the square root of the target's area: use it with normalisation ``"none"``).
 ``normalization`` (:data:`NORMALIZATIONS`)
     ``"sqrt_area_target"`` / ``"sqrt_area_source"`` divide by the square root of the
     surface area of the shape on which errors are measured / of the other shape;
@@ -33,7 +40,9 @@ Vocabulary (one tuple of allowed values per fact):
     the configuration's ``max_queries``).
 ``aggregate`` (:data:`AGGREGATES`)
     ``"mean_of_pair_means"`` the mean over pairs of each pair's mean error;
-    ``"all_points"`` the mean over every scored point of every pair.
+    ``"all_points"`` the mean over every scored point of every pair (the per-pair errors
+    concatenated, then averaged; equal to the former when every pair scores as many
+    points, as on FAUST_r and SCAPE_r, whose ``.vts`` files all have the same length).
 ``symmetric`` (:data:`SYMMETRY`)
     ``"none"`` the ground truth as given; ``"better_of_flip"`` per pair the better of the
     map and its left-right flip (needs ``.sym.vts``).
@@ -134,25 +143,35 @@ BUILTIN_PROTOCOLS: dict[str, Protocol] = {p.name: p for p in (
     Protocol(
         name="ulrssm",
         pairs="ordered_with_self", geodesics="dijkstra_unit_area", normalization="none",
-        queries="all", aggregate="mean_of_pair_means", symmetric="none",
+        queries="all", aggregate="all_points", symmetric="none",
         source="dongliangcao/Unsupervised-Learning-of-Robust-Spectral-Shape-Matching "
-               "datasets/shape_dataset.py::PairShapeDataset, utils/shape_util.py::"
-               "compute_geodesic_distmat, metrics/geodist_metric.py::calculate_geodesic_error",
-        summary="ULRSSM family: 400 ordered pairs with self-pairs, Dijkstra on the unit-area "
-                "mesh's edges, mean of per-pair means"),
+               "datasets/shape_dataset.py::PairShapeDataset (itertools.product, repeat=2), "
+               "preprocess.py (vertices / sqrt(area) before the distances), "
+               "utils/shape_util.py::compute_geodesic_distmat (shortest_path on the mesh "
+               "edges, Euclidean lengths), metrics/geodist_metric.py::calculate_geodesic_error "
+               "(dist_x[corr_x, p2p[corr_y]], p2p: second shape -> first), "
+               "models/base_model.py::BaseModel.validation (errors of all pairs "
+               "concatenated, then averaged)",
+        summary="ULRSSM family: 400 ordered pairs with self-pairs, Dijkstra on the edges of "
+                "the unit-area target, raw distances, mean over all points"),
     Protocol(
         name="attentivefmaps",
         pairs="unordered", geodesics="fmm_symmetric", normalization="sqrt_area_target",
-        queries="all", aggregate="mean_of_pair_means", symmetric="none",
-        source="craigleili/AttentiveFMaps eval_corr.py, data/faust.py",
-        summary="AttentiveFMaps / DiffZO: 190 unordered pairs, symmetrised fast marching, "
-                "errors / sqrt(area), mean of per-pair means"),
+        queries="all", aggregate="all_points", symmetric="none",
+        source="craigleili/AttentiveFMaps eval_corr.py::run_exp (geodist0[corr0, "
+               "pmap10[corr1]] / sqrt_area0, pmap10: shape 1 -> shape 0; errors of all pairs "
+               "concatenated, then averaged), data/faust.py::ShapePairDataset "
+               "(itertools.combinations), scripts/Utils/+MESH/compute_geodesic_dist_matrix.m "
+               "(fast marching, 0.5 (D + D'))",
+        summary="AttentiveFMaps / DiffZO: 190 unordered pairs (second shape onto the first), "
+                "symmetrised fast marching, errors / sqrt(target area), mean over all points"),
     Protocol(
         name="chen2018",
         pairs="config", geodesics="config", normalization="geodesic_diameter", queries="fps",
         aggregate="all_points", symmetric="none",
         source="Chen, Wang & Qin, CAGD 2018, section 5.1 (shapes scaled to unit geodesic "
-               "diameter; 100 FPS feature points per shape)",
+               "diameter) and 5.2, 'Shape correspondence' (100 FPS feature points per shape, "
+               "the geodesic radius measured on the target)",
         summary="the seed paper: errors / geodesic diameter at farthest-point samples"),
 )}
 

@@ -429,3 +429,58 @@ def geodesic_diameter(shape: Shape, method: str = "fmm", exact: bool = False,
         best = float(d[far])
         current = far
     return max(best, 0.0)
+
+
+# ----------------------------------------------------------------------------------
+#: Full-matrix solvers named by the evaluation protocols (:mod:`shapebench.protocols`,
+#: its ``geodesics`` fact): ``"fmm_symmetric"`` fast marching from every vertex,
+#: symmetrised ``0.5 (D + D^T)`` (AttentiveFMaps' MATLAB ``compute_geodesic_dist_matrix``);
+#: ``"dijkstra_unit_area"`` shortest paths along the edges of the mesh scaled to unit
+#: area (ULRSSM's ``compute_geodesic_distmat`` after ``preprocess.py``).
+PROTOCOL_SOLVERS = ("fmm_symmetric", "dijkstra_unit_area")
+
+
+def unit_area_shape(shape: Shape) -> Shape:
+    """``shape`` with its vertices divided by ``sqrt(area)`` (total area 1; same faces)."""
+    area = shape.area
+    if not area > 0:
+        raise ValueError(f"shape {shape.name!r} has no positive area ({area})")
+    return Shape(shape.vertices / np.sqrt(area), shape.faces, name=shape.name,
+                 source=shape.source)
+
+
+def distance_matrix(shape: Shape, solver: str,
+                    cache: Cache | str | os.PathLike | None | bool = None,
+                    progress: bool = False) -> tuple[np.ndarray, str]:
+    """The full distance matrix of one of :data:`PROTOCOL_SOLVERS`, cached on disk.
+
+    Parameters
+    ----------
+    shape : Shape
+    solver : {"fmm_symmetric", "dijkstra_unit_area"}
+    cache : Cache, path, bool or None
+        As in :func:`all_pairs` (keyed by the shape's content hash, the method, the
+        implementation and its parameters; ``dijkstra_unit_area`` by the hash of the
+        rescaled mesh).
+    progress : bool
+
+    Returns
+    -------
+    D : (n_vertices, n_vertices) float32
+        Symmetric; ``dijkstra_unit_area`` distances are those of the unit-area mesh (the
+        original's divided by ``sqrt(area)``).
+    name : str
+        The solver and its implementation, e.g. ``"fmm_symmetric:potpourri3d-1.4.0"``.
+        Fast marching does not fall back to another method here: a mesh it cannot
+        handle is a ``ValueError`` naming the shape.
+    """
+    if solver == "fmm_symmetric":
+        D = all_pairs(shape, "fmm", cache=cache, symmetrize=True, progress=progress,
+                      fallback=None)
+        return D, f"fmm_symmetric:potpourri3d-{_package_version('potpourri3d')}"
+    if solver == "dijkstra_unit_area":
+        D = all_pairs(unit_area_shape(shape), "dijkstra", cache=cache, symmetrize=False,
+                      progress=progress)
+        return D, f"dijkstra_unit_area:scipy-{_package_version('scipy')}-csgraph"
+    raise ValueError(f"unknown protocol geodesic solver {solver!r}; choose one of "
+                     f"{PROTOCOL_SOLVERS}")
