@@ -37,7 +37,7 @@ def test_differences_names_the_facts_that_differ():
     assert differences(ulrssm, afm) == ["pairs", "geodesics", "normalization"]
     # a published row given as a mapping; unknown facts are differences, not matches
     row = {"pairs": "unordered", "geodesics": "fmm_symmetric", "normalization": "sqrt_area_target",
-           "queries": "all", "aggregate": "mean_of_pair_means", "symmetric": "none"}
+           "queries": "all", "aggregate": "all_points", "symmetric": "none"}
     assert differences(afm, row) == []
     assert differences(afm, {**row, "geodesics": ""}) == ["geodesics"]
     assert differences(afm, row, keys=FACTS + ("tta",)) == ["tta"]
