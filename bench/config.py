@@ -43,6 +43,7 @@ from typing import Any
 
 from shapebench.geometry.geodesics import GEODESIC_METHODS
 from shapebench.metrics import DEFAULT_METRICS, metric_param_schema
+from shapebench.protocols import protocol_names
 from shapebench.schema import ConfigError, Key, check_table, check_value
 
 __all__ = ["ConfigError", "Key", "check_table", "check_value", "BenchmarkConfig", "DatasetSpec",
@@ -118,6 +119,9 @@ class BenchmarkConfig:
     cell_timeout: float | None = None  # seconds a cell may run (issue 14; validated by issue 13)
     report: bool = True
     name: str = "benchmark"
+    #: Named protocols the match and method cells are scored under (shapebench.protocols)
+    protocols: list[str] = field(default_factory=lambda: ["shapebench"])
+    export_maps: bool = False  # write every pair's point map (RUN_DIR/maps/<cell_id>/)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -159,6 +163,8 @@ TOP_KEYS: dict[str, Key] = {
     "report": Key("bool"),
     "name": Key("str"),
     "cell_timeout": Key("float", above=0, none=True),
+    "protocols": Key("list[str]", choices=tuple(protocol_names())),
+    "export_maps": Key("bool"),
 }
 DATASET_KEYS: dict[str, Key] = {
     "name": Key("str"), "label": Key("str"), "root": Key("str", none=True),
@@ -187,6 +193,11 @@ def config_from_dict(data: Mapping[str, Any], source: str = "<config>") -> Bench
     refused); each message names ``source`` and the key path.
     """
     data = check_table(copy.deepcopy(dict(data)), TOP_KEYS, "the top level", source)
+    if "protocols" in data:
+        if not data["protocols"]:
+            raise ConfigError(f"{source}: protocols must name at least one protocol "
+                              f"({', '.join(protocol_names())})")
+        data["protocols"] = list(dict.fromkeys(data["protocols"]))
     if not data.get("datasets"):
         raise ConfigError(f"{source}: at least one [[datasets]] entry is required")
 

@@ -35,6 +35,7 @@ from shapebench.metrics import REGISTRY as METRIC_REGISTRY
 from shapebench.metrics import get_metric_class, metric_param_names
 from shapebench.pair import load_dataset_spec
 from shapebench.plugins import did_you_mean, target_string
+from shapebench.protocol_runs import protocol_facts
 from shapebench.results import file_sha256, folder_checksums
 
 #: Bump when what a cell computes from its inputs changes (worker.py / protocol.py /
@@ -361,6 +362,7 @@ def make_plan(config: BenchmarkConfig) -> Plan:
                       "seed": seed, "pair_seed": config.seed,
                       "geodesic_method": config.geodesic_method,
                       "max_queries": config.max_queries, **versions}
+        protocols = protocol_facts(config, ds)  # {} by default: the ids stay as they were
         for desc in config.descriptors:
             facts, desc_reg, learned = descriptors[desc.label]
             cell_regs = {**regs, "descriptors": desc_reg}
@@ -383,14 +385,14 @@ def make_plan(config: BenchmarkConfig) -> Plan:
                 if ds.matchers is not None and matcher.label not in ds.matchers:
                     continue
                 payload = {**base, "matcher": {"name": matcher.name, "params": matcher.params,
-                                               "version": __version__}}
+                                               "version": __version__}, **protocols}
                 cid = f"{_slug(ds.label)}__{_slug(desc.label)}__{_slug(matcher.label)}__{_digest(payload)}"
                 cells.append(CellSpec("match", ds.label, desc.label, matcher.label, cid, payload,
                                       fit_id, cell_regs, source.label, fit, seed))
         for method in config.methods:
             payload = {**eval_facts, "train_data": data[source.label].train_hash,
                        "method": _method_facts(method), "metrics": metrics,
-                       "metric_params": config.metric_params}
+                       "metric_params": config.metric_params, **protocols}
             cid = f"{_slug(ds.label)}__{_slug(method.label)}__method__{_digest(payload)}"
             cells.append(CellSpec("method", ds.label, "-", method.label, cid, payload, None, regs,
                                   source.label, seed=seed))

@@ -126,14 +126,19 @@ def _isolated(state: CellState, pair: Pair, metric: str) -> Iterator[None]:
 
 
 # -- one pair -----------------------------------------------------------------------
-def evaluate_pair(state: CellState, a, b) -> None:
-    """Evaluate one ordered pair of dataset records and accumulate into ``state``."""
+def evaluate_pair(state: CellState, a, b, point_map: np.ndarray | None = None) -> None:
+    """Evaluate one ordered pair of dataset records and accumulate into ``state``.
+
+    ``point_map`` (``(n_source,)``, match and method cells): the pair's map, already
+    computed (:mod:`shapebench.protocol_runs`), read at the pair's queries instead of
+    matching again.
+    """
     pair = state.pair(a, b)
     correspondence = None
     if state.kind == "descriptor":
         pair.descriptors()  # a descriptor that fails fails the cell, not each metric
     else:
-        correspondence = match_pair(state, pair)
+        correspondence = match_pair(state, pair, point_map)
         _pair_rows(state, pair, [{"metric": "coverage", "value": correspondence.coverage}])
     for name, metric in state.metrics.items():
         with _isolated(state, pair, name):
@@ -144,32 +149,44 @@ def evaluate_pair(state: CellState, a, b) -> None:
         _match_artifact(state, pair, correspondence)
 
 
-def match_pair(state: CellState, pair: Pair) -> PairCorrespondence:
-    """The cell's matcher or method applied to one pair, at the pair's query points."""
+def match_pair(state: CellState, pair: Pair, point_map: np.ndarray | None = None
+               ) -> PairCorrespondence:
+    """The cell's matcher or method applied to one pair, at the pair's query points
+    (read off ``point_map`` when given)."""
     gt, q = pair.ground_truth, pair.queries
+    if point_map is None:
+        point_map = pair_point_map(state, pair, gt[q, 0])
+    predicted = point_map[gt[q, 0]]
+    keep = predicted >= 0  # sparse matchers (spectral, mutual nn) leave points unmatched
+    return PairCorrespondence(q[keep], predicted[keep], float(keep.mean()) if len(keep) else 0.0)
+
+
+def pair_point_map(state: CellState, pair: Pair, queries: np.ndarray) -> np.ndarray:
+    """The cell's matcher or method on one pair: ``(n_source,) int64``, the target vertex
+    of each source vertex (``-1`` where it gave none). ``queries`` are the source vertices
+    the caller evaluates (a method is asked for those only; a dense matcher maps all)."""
     a, b = pair.source, pair.target
+    out = np.full(a.shape.n_vertices, -1, dtype=np.int64)
     if state.kind == "method":
         if a.template not in state.method:
             raise ValueError(f"{state.label}: no training shapes of template {a.template!r}")
         with state.timings.stage("matching"):
-            predicted = np.asarray(state.method[a.template].match(a.shape, b.shape, gt[q, 0]))
-    else:
-        matcher = make_matcher(state.matcher.name, **state.matcher.params)
-        needs = matcher.info.needs
-        da, db = pair.descriptors() if "descriptors" in needs else (None, None)
-        sa, sb = pair.spectra() if "spectra" in needs else (None, None)
-        method = state.geodesic_method
+            out[queries] = np.asarray(state.method[a.template].match(a.shape, b.shape, queries))
+        return out
+    matcher = make_matcher(state.matcher.name, **state.matcher.params)
+    needs = matcher.info.needs
+    da, db = pair.descriptors() if "descriptors" in needs else (None, None)
+    sa, sb = pair.spectra() if "spectra" in needs else (None, None)
+    method = state.geodesic_method
 
-        def side(record, desc, spec) -> MatchInput:
-            return MatchInput(record.shape, desc, None if spec is None else (lambda: spec),
-                              lambda s: geodesic_rows(record.shape, s, method)[0])
+    def side(record, desc, spec) -> MatchInput:
+        return MatchInput(record.shape, desc, None if spec is None else (lambda: spec),
+                          lambda s: geodesic_rows(record.shape, s, method)[0])
 
-        with state.timings.stage("matching"):
-            corr = matcher.match(side(a, da, sa), side(b, db, sb), queries=gt[q, 0],
-                                 seed=state.config.seed)
-        predicted = corr.as_point_map(a.shape.n_vertices)[gt[q, 0]]
-    keep = predicted >= 0  # sparse matchers (spectral, mutual nn) leave points unmatched
-    return PairCorrespondence(q[keep], predicted[keep], float(keep.mean()) if len(keep) else 0.0)
+    with state.timings.stage("matching"):
+        corr = matcher.match(side(a, da, sa), side(b, db, sb), queries=queries,
+                             seed=state.config.seed)
+    return corr.as_point_map(a.shape.n_vertices)
 
 
 # -- what the report draws ------------------------------------------------------------

@@ -28,7 +28,7 @@ import numpy as np
 import pandas as pd
 from filelock import FileLock
 
-from shapebench import protocol
+from shapebench import protocol, protocol_runs
 from shapebench.config import BenchmarkConfig, ComponentSpec, DatasetSpec, config_from_dict
 from shapebench.datasets.base import global_template_correspondences
 from shapebench.datasets.registry import dataset_names, register_dataset
@@ -310,11 +310,16 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
             descriptor=descriptor, cuda=cuda, matcher=matcher, method=method,
             query_seed=pair_seed)
         descriptor_params = json.dumps(jsonable(params), sort_keys=True)
-        for source_name, target_name in pairs:
-            stage = f"pair {source_name}->{target_name}"
-            protocol.evaluate_pair(context, dataset[source_name], dataset[target_name])
-        stage = "aggregate"
-        protocol.aggregate(context)
+        if protocol_runs.active(config, cell["kind"]):  # named protocols: one map per pair
+            stage = "pairs (protocols)"
+            protocol_runs.evaluate_cell(context, dataset, pairs,
+                                        run_dir / "maps" / cell["cell_id"])
+        else:
+            for source_name, target_name in pairs:
+                stage = f"pair {source_name}->{target_name}"
+                protocol.evaluate_pair(context, dataset[source_name], dataset[target_name])
+            stage = "aggregate"
+            protocol.aggregate(context)
         rows["scores"] = [{"descriptor_params": descriptor_params, **row} for row in rows["scores"]]
         if context.metric_failures:
             status = "partial"  # the failed metrics are rows of errors; the rest is kept

@@ -1,0 +1,152 @@
+"""Named protocols in the runner: one map per pair, scored under every protocol of a cell.
+
+A configuration's ``protocols`` (default ``["shapebench"]``) names the protocols
+(:mod:`shapebench.protocols`) its match and method cells are scored under. With the
+default, cells run as they always have (:func:`shapebench.protocol.evaluate_pair`; cell
+ids and scores unchanged). Otherwise (or with ``export_maps = true``) a cell
+
+1. takes the union of the pairs its protocols score (``shapebench``: the dataset entry's
+   pairs; the others: their pair rule on the entry's ``split``, :func:`protocol_pairs`),
+   each ``(source, target)`` once, in order;
+2. matches each pair once, at every ground-truth point of the source (a dense matcher
+   returns a target for every source vertex; a method is asked for every vertex), and
+   keeps the point map ``(n_source,)`` (``-1`` unmatched), written to
+   ``RUN_DIR/maps/<cell_id>/SOURCE-TARGET.npy`` with ``export_maps``;
+3. hands the maps of the entry's own pairs to the configured metrics exactly as a default
+   cell does, at the same farthest-point queries (protocol ``shapebench``), and scores
+   the maps under every other protocol with :func:`shapebench.scoring.score_maps`.
+
+Every row of such a cell (scores, curves, pairs, errors) carries ``protocol``. A pair
+that fails to match is an ``errors`` row naming it (status ``partial``); the others are
+scored, and each protocol lists the pairs it lacks (``MissingMap`` rows,
+``pairs_missing`` score).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import tempfile
+import traceback
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from shapebench import protocol as cell_protocol
+from shapebench.protocols import get_protocol
+from shapebench.scoring import ScoringOptions, protocol_pairs, score_maps, score_rows
+
+logger = logging.getLogger(__name__)
+
+DEFAULT_PROTOCOLS = ("shapebench",)
+
+
+def active(config, kind: str) -> bool:
+    """Whether a cell of ``kind`` runs through this module (match and method cells of a
+    configuration with non-default ``protocols`` or ``export_maps``)."""
+    return kind != "descriptor" and (tuple(config.protocols) != DEFAULT_PROTOCOLS
+                                     or bool(config.export_maps))
+
+
+def protocol_facts(config, dataset_spec) -> dict[str, Any]:
+    """What enters the ids of match and method cells: ``{}`` for the default (ids as
+    before), else every protocol's facts, ``export_maps`` and a content hash of the
+    shapes and ground truth the protocols' pairs read."""
+    if tuple(config.protocols) == DEFAULT_PROTOCOLS and not config.export_maps:
+        return {}
+    from shapebench.pair import load_dataset_spec
+
+    dataset = load_dataset_spec(dataset_spec)
+    options = ScoringOptions(config_pairs=[], split=dataset_spec.split)
+    names: set[str] = set()
+    for name in config.protocols:
+        p = get_protocol(name)
+        if p.pairs != "config":
+            names.update(n for pair in protocol_pairs(p, dataset, options) for n in pair)
+    digest = hashlib.sha1()
+    for name in sorted(names):  # the shapes and ground truth the protocols' pairs read
+        record = dataset[name]
+        digest.update(f"{name}\0{record.shape.hash}\0{record.template}\0".encode())
+        digest.update(np.ascontiguousarray(record.template_to_vertex, np.int64).tobytes())
+    return {"protocols": [get_protocol(n).to_dict() for n in config.protocols],
+            "protocol_data": digest.hexdigest()[:16], "export_maps": bool(config.export_maps)}
+
+
+def _save_map(folder: Path, source: str, target: str, point_map: np.ndarray) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npy", dir=folder)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            np.save(handle, point_map.astype(np.int64))
+        os.replace(tmp, folder / f"{source}-{target}.npy")
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _tag(rows: list[dict], name: str) -> None:
+    for row in rows:
+        row.setdefault("protocol", name)
+
+
+def evaluate_cell(state, dataset, config_pairs: list[tuple[str, str]], maps_dir: Path) -> None:
+    """Match the union of the protocols' pairs once each, score them, aggregate.
+
+    Accumulates into ``state`` (a :class:`shapebench.protocol.CellState`) what
+    :func:`shapebench.protocol.evaluate_pair` and :func:`~shapebench.protocol.aggregate`
+    would, plus the rows of every other protocol (see the module docstring).
+    """
+    config = state.config
+    protocols = [get_protocol(name) for name in config.protocols]
+    seed = config.seed if state.query_seed is None else state.query_seed
+    options = ScoringOptions(config_pairs=config_pairs, geodesic_method=state.geodesic_method,
+                             max_queries=config.max_queries, seed=seed,
+                             split=state.dataset_spec.split)
+    own = "shapebench" in config.protocols
+    scored = {p.name: protocol_pairs(p, dataset, options) for p in protocols
+              if p.name != "shapebench"}
+    union = list(dict.fromkeys([*(config_pairs if own else []),
+                                *(pair for pairs in scored.values() for pair in pairs)]))
+    config_set = set(config_pairs) if own else set()
+    maps: dict[tuple[str, str], np.ndarray] = {}
+    logger.info("cell %s: %d pairs for protocols %s", state.label, len(union), config.protocols)
+    for i, (s, t) in enumerate(union):
+        a, b = dataset[s], dataset[t]
+        try:
+            pair = state.pair(a, b)
+            if state.kind == "method":
+                queries = np.arange(a.shape.n_vertices)
+            else:
+                queries = pair.ground_truth[:, 0]
+            point_map = cell_protocol.pair_point_map(state, pair, queries)
+        except Exception as exc:  # noqa: BLE001 - recorded; the other pairs go on
+            state.metric_failures += 1
+            state.rows["errors"].append({"stage": f"pair {s}->{t}: matching",
+                                         "error_type": type(exc).__name__, "message": str(exc),
+                                         "traceback": traceback.format_exc()})
+            logger.warning("%s: matching %s->%s failed (%s)", state.label, s, t, exc)
+            continue
+        maps[(s, t)] = point_map
+        if config.export_maps:
+            _save_map(maps_dir, s, t, point_map)
+        if (s, t) in config_set:
+            cell_protocol.evaluate_pair(state, a, b, point_map=point_map)
+        if (i + 1) % 50 == 0:
+            logger.info("cell %s: %d of %d pairs matched", state.label, i + 1, len(union))
+    cell_protocol.aggregate(state)
+    for table in ("scores", "curves", "pairs"):
+        _tag(state.rows[table], "shapebench")
+    for p in protocols:
+        if p.name == "shapebench":
+            continue
+        with state.timings.stage(f"protocol:{p.name}"):
+            result = score_maps(p, dataset, maps, options, pairs=scored[p.name])
+        rows = score_rows(result)
+        for table, items in rows.items():
+            state.rows[table].extend(items)
+        state.metric_failures += len(result.problems)
+        logger.info("cell %s: protocol %s: %.5f over %d of %d pairs", state.label, p.name,
+                    result.value, len(result.errors), len(result.pairs))
+
