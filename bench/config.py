@@ -67,6 +67,9 @@ class DatasetSpec:
     #: Labels of the configured matchers run on this dataset (``None``: all of them). It
     #: only selects cells, never changes one, so it is not part of any cell id.
     matchers: list[str] | None = None
+    #: An entry whose loader or data is missing is absent, not an error
+    #: (:mod:`shapebench.availability`); not part of any cell id.
+    optional: bool = False
 
     def __post_init__(self) -> None:
         self.label = self.label or self.name
@@ -175,6 +178,7 @@ DATASET_KEYS: dict[str, Key] = {
     "fit_on": Key("str", none=True),
     "geodesic_method": Key("str", choices=GEODESIC_METHODS, none=True),
     "matchers": Key("list[str]", none=True),
+    "optional": Key("bool"),
 }
 COMPONENT_KEYS: dict[str, Key] = {"name": Key("str"), "label": Key("str"),
                                   "params": Key("table")}

@@ -357,7 +357,7 @@ def make_plan(config: BenchmarkConfig) -> Plan:
         regs = {"datasets": {ds.name: data[ds.label].registration,
                              source.name: data[source.label].registration}, "descriptors": {},
                 **plugins}
-        dataset_facts = {k: v for k, v in asdict(ds).items() if k != "matchers"}
+        dataset_facts = {k: v for k, v in asdict(ds).items() if k not in ("matchers", "optional")}
         eval_facts = {"dataset": dataset_facts, "data": data[ds.label].eval_hash,
                       "seed": seed, "pair_seed": config.seed,
                       "geodesic_method": config.geodesic_method,

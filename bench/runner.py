@@ -38,6 +38,7 @@ from tqdm.auto import tqdm
 
 from shapebench import worker
 from shapebench._version import __version__
+from shapebench.availability import drop_absent
 from shapebench.config import BenchmarkConfig, ComponentSpec, DatasetSpec, config_from_dict
 from shapebench.descriptors.registry import register_plugin
 from shapebench.geometry.jsonable import jsonable
@@ -202,14 +203,17 @@ def run_benchmark(config: BenchmarkConfig, run_dir: str | Path, *, overwrite: bo
     """
     for target in config.plugins:  # the plan records them as targets for the workers
         register_plugin(target)
+    config, absent = drop_absent(config)  # optional datasets whose loader or data is missing
     validate_config(config)  # unknown names and parameters stop the run before any work
     run_dir = Path(run_dir)
     with run_dir_lock(run_dir, lock_timeout):
-        return _run_locked(config, run_dir, overwrite, jobs, scheduler, progress, cell_timeout)
+        return _run_locked(config, run_dir, overwrite, jobs, scheduler, progress, cell_timeout,
+                           absent)
 
 
 def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: int | None,
-                scheduler: str | None, progress: bool, cell_timeout: float | None) -> RunResults:
+                scheduler: str | None, progress: bool, cell_timeout: float | None,
+                absent: list | None = None) -> RunResults:
     t0 = time.perf_counter()
     clear_dataset_cache()  # plan from the data as it is now, not as an earlier run saw it
     jobs = jobs or config.jobs
@@ -227,6 +231,7 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
         "resumed": bool(previous) and not overwrite, "finished": None,
         "git_commit": git_commit(), "machine": machine_info(),
         "jobs": jobs, "threads_per_job": threads_per_job(jobs), "scheduler": scheduler,
+        "absent_datasets": list(absent or []),
     }
     write_json_atomic(meta_path, meta)
 

@@ -99,6 +99,8 @@ def _run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"shapebench run: {exc}\n")
         return 2
     sys.stdout.write(f"results in {out}\n")
+    for item in results.meta.get("absent_datasets", []):
+        sys.stdout.write(f"absent: {item['label']} ({item['name']}): {item['reason']}\n")
     from shapebench.reports.report import console_summary
 
     sys.stdout.write(console_summary(results))
