@@ -26,6 +26,7 @@ ENTRY_POINT_GROUP = "shapebench.methods"
 BUILTINS: dict[str, str] = {
     "rf": "shapebench.matching.template_classifiers:RandomForestMatcher",
     "cn": "shapebench.matching.template_classifiers:ClassifierNetworkMatcher",
+    "maps": "shapebench.map_files:MapFiles",  # another codebase's maps, read from files
 }
 
 

@@ -112,6 +112,12 @@ def evaluate_cell(state, dataset, config_pairs: list[tuple[str, str]], maps_dir:
     config_set = set(config_pairs) if own else set()
     maps: dict[tuple[str, str], np.ndarray] = {}
     logger.info("cell %s: %d pairs for protocols %s", state.label, len(union), config.protocols)
+    fitted = {id(m): m for m in (state.method or {}).values()}.values()
+    for problem in (p for m in fitted if hasattr(m, "audit") for p in m.audit(dataset)):
+        state.metric_failures += 1  # e.g. a map file that names no pair of the dataset
+        state.rows["errors"].append({"stage": f"maps folder: {problem['file']}",
+                                     "error_type": "MapFileError", "message": problem["message"],
+                                     "traceback": ""})
     for i, (s, t) in enumerate(union):
         a, b = dataset[s], dataset[t]
         try:

@@ -56,6 +56,8 @@ def apply_overrides(config: BenchmarkConfig, args: argparse.Namespace) -> Benchm
     if args.n_pairs is not None:
         for spec in config.datasets:
             spec.n_pairs = args.n_pairs
+    if getattr(args, "export_maps", False):
+        config.export_maps = True
     return config
 
 
@@ -166,6 +168,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="replace the configuration's replicate seeds, e.g. 0 or 1,2 (the "
                              "cells are those of the whole axis: a later run with all seeds "
                              "reuses them)")
+    parser.add_argument("--export-maps", action="store_true",
+                        help="write each pair's point map to OUT/maps/<cell_id>/SOURCE-TARGET.npy "
+                             "(row i: the 0-based target vertex of source vertex i; "
+                             "`shapebench score` reads them)")
     parser.add_argument("--no-report", action="store_true")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(func=_run)
