@@ -11,7 +11,9 @@ ids and scores unchanged). Otherwise (or with ``export_maps = true``) a cell
 2. matches each pair once, at every ground-truth point of the source (a dense matcher
    returns a target for every source vertex; a method is asked for every vertex), and
    keeps the point map ``(n_source,)`` (``-1`` unmatched), written to
-   ``RUN_DIR/maps/<cell_id>/SOURCE-TARGET.npy`` with ``export_maps``;
+   ``RUN_DIR/maps/<map id>/SOURCE-TARGET.npy`` with ``export_maps`` (:func:`maps_dir`;
+   a later run of the same cell under other protocols, or a killed run resumed, reuses
+   them);
 3. hands the maps of the entry's own pairs to the configured metrics exactly as a default
    cell does, at the same farthest-point queries (protocol ``shapebench``), and scores
    the maps under every other protocol with :func:`shapebench.scoring.score_maps`.
@@ -74,6 +76,43 @@ def protocol_facts(config, dataset_spec) -> dict[str, Any]:
             "protocol_data": digest.hexdigest()[:16], "export_maps": bool(config.export_maps)}
 
 
+#: Cell-id facts that do not change a cell's maps (only how they are scored or kept).
+_SCORING_FACTS = ("protocols", "protocol_data", "export_maps")
+
+
+def maps_dir(run_dir: Path, cell: dict) -> Path:
+    """``RUN_DIR/maps/<map id>``: the exported maps of a cell.
+
+    The map id is the cell id with its digest taken over the cell's facts *without* the
+    protocols (:data:`_SCORING_FACTS`): cells that differ only in their protocols share a
+    folder, so a run under other protocols reuses the maps already there (a map file is
+    reused when it holds one target vertex per source vertex; an unreadable one is
+    recomputed).
+    """
+    import json
+
+    facts = {k: v for k, v in (cell.get("provenance") or {}).items() if k not in _SCORING_FACTS}
+    digest = hashlib.sha1(json.dumps(facts, sort_keys=True, default=str).encode()).hexdigest()
+    prefix = cell["cell_id"].rsplit("__", 1)[0]
+    return Path(run_dir) / "maps" / f"{prefix}__{digest[:10]}"
+
+
+def _load_map(folder: Path, source: str, target: str, n_source: int) -> np.ndarray | None:
+    path = folder / f"{source}-{target}.npy"
+    if not path.is_file():
+        return None
+    try:
+        point_map = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        logger.warning("%s is unreadable (%s): matching the pair again", path, exc)
+        return None
+    if point_map.shape != (n_source,) or not np.issubdtype(point_map.dtype, np.integer):
+        logger.warning("%s does not hold %d vertex indices: matching the pair again", path,
+                       n_source)
+        return None
+    return point_map.astype(np.int64)
+
+
 def _save_map(folder: Path, source: str, target: str, point_map: np.ndarray) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npy", dir=folder)
@@ -118,6 +157,7 @@ def evaluate_cell(state, dataset, config_pairs: list[tuple[str, str]], maps_dir:
         state.rows["errors"].append({"stage": f"maps folder: {problem['file']}",
                                      "error_type": "MapFileError", "message": problem["message"],
                                      "traceback": ""})
+    reused = 0
     for i, (s, t) in enumerate(union):
         a, b = dataset[s], dataset[t]
         try:
@@ -126,7 +166,14 @@ def evaluate_cell(state, dataset, config_pairs: list[tuple[str, str]], maps_dir:
                 queries = np.arange(a.shape.n_vertices)
             else:
                 queries = pair.ground_truth[:, 0]
-            point_map = cell_protocol.pair_point_map(state, pair, queries)
+            point_map = (_load_map(maps_dir, s, t, a.shape.n_vertices)
+                         if config.export_maps else None)
+            if point_map is None:
+                point_map = cell_protocol.pair_point_map(state, pair, queries)
+                if config.export_maps:
+                    _save_map(maps_dir, s, t, point_map)
+            else:
+                reused += 1
         except Exception as exc:  # noqa: BLE001 - recorded; the other pairs go on
             state.metric_failures += 1
             state.rows["errors"].append({"stage": f"pair {s}->{t}: matching",
@@ -135,12 +182,13 @@ def evaluate_cell(state, dataset, config_pairs: list[tuple[str, str]], maps_dir:
             logger.warning("%s: matching %s->%s failed (%s)", state.label, s, t, exc)
             continue
         maps[(s, t)] = point_map
-        if config.export_maps:
-            _save_map(maps_dir, s, t, point_map)
         if (s, t) in config_set:
             cell_protocol.evaluate_pair(state, a, b, point_map=point_map)
         if (i + 1) % 50 == 0:
             logger.info("cell %s: %d of %d pairs matched", state.label, i + 1, len(union))
+    if reused:
+        logger.info("cell %s: %d of %d maps reused from %s", state.label, reused, len(union),
+                    maps_dir)
     cell_protocol.aggregate(state)
     for table in ("scores", "curves", "pairs"):
         _tag(state.rows[table], "shapebench")

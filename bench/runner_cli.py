@@ -58,6 +58,13 @@ def apply_overrides(config: BenchmarkConfig, args: argparse.Namespace) -> Benchm
             spec.n_pairs = args.n_pairs
     if getattr(args, "export_maps", False):
         config.export_maps = True
+    if getattr(args, "protocol", None):
+        from shapebench.protocols import UnknownProtocolError, get_protocol
+
+        try:
+            config.protocols = list(dict.fromkeys(get_protocol(p).name for p in args.protocol))
+        except UnknownProtocolError as exc:
+            raise ConfigError(f"--protocol: {exc.args[0]}") from None
     return config
 
 
@@ -169,9 +176,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "cells are those of the whole axis: a later run with all seeds "
                              "reuses them)")
     parser.add_argument("--export-maps", action="store_true",
-                        help="write each pair's point map to OUT/maps/<cell_id>/SOURCE-TARGET.npy "
+                        help="write each pair's point map to OUT/maps/<map id>/SOURCE-TARGET.npy "
                              "(row i: the 0-based target vertex of source vertex i; "
-                             "`shapebench score` reads them)")
+                             "`shapebench score` reads them; a later run reuses them)")
+    parser.add_argument("--protocol", action="append", metavar="P",
+                        help="replace the config's protocols (repeatable): shapebench, ulrssm, "
+                             "attentivefmaps, chen2018")
     parser.add_argument("--no-report", action="store_true")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(func=_run)

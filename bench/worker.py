@@ -313,7 +313,7 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
         if protocol_runs.active(config, cell["kind"]):  # named protocols: one map per pair
             stage = "pairs (protocols)"
             protocol_runs.evaluate_cell(context, dataset, pairs,
-                                        run_dir / "maps" / cell["cell_id"])
+                                        protocol_runs.maps_dir(run_dir, cell))
         else:
             for source_name, target_name in pairs:
                 stage = f"pair {source_name}->{target_name}"

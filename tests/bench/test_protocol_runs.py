@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
+
 import numpy as np
 import pytest
 
 from shapebench.config import ConfigError, config_from_dict
 from shapebench.pair import load_dataset_spec
+from shapebench.protocol_runs import maps_dir
 from shapebench.runner import make_plan, run_benchmark
 from shapebench.scoring import ScoringOptions, score_maps
 
@@ -67,7 +70,7 @@ def test_every_row_names_its_protocol_and_shapebench_rows_equal_a_default_run(ru
 def test_exported_maps_rescore_to_the_same_numbers(runs):
     config, _, named = runs
     cell = next(c for c in make_plan(config).cells if c.kind == "match")
-    folder = named.path / "maps" / cell.cell_id
+    folder = maps_dir(named.path, asdict(cell))
     files = sorted(folder.glob("*.npy"))
     assert len(files) == 2 * 16  # the union: ulrssm's pairs hold the others
     maps = {tuple(f.stem.split("-")): np.load(f) for f in files}
@@ -77,3 +80,22 @@ def test_exported_maps_rescore_to_the_same_numbers(runs):
         value = score_maps(name, dataset, maps, ScoringOptions()).value
         stored = scores[scores["protocol"] == name]["value"].item()
         assert value == stored
+
+
+def test_a_run_under_other_protocols_reuses_the_exported_maps(runs, caplog):
+    """The maps folder is keyed without the protocols: a run of the same cells under
+    another protocol set reads the maps instead of matching again (same numbers)."""
+    import logging
+
+    config, _, named = runs
+    other = _config(protocols=["attentivefmaps"], export_maps=True)
+    cell = next(c for c in make_plan(config).cells if c.kind == "match")
+    cell2 = next(c for c in make_plan(other).cells if c.kind == "match")
+    assert cell.cell_id != cell2.cell_id
+    assert maps_dir(named.path, asdict(cell)) == maps_dir(named.path, asdict(cell2))
+    with caplog.at_level(logging.INFO, logger="shapebench.protocol_runs"):
+        again = run_benchmark(other, named.path, progress=False)
+    assert "12 of 12 maps reused" in caplog.text
+    s, t = again.scores, named.scores
+    pick = lambda f: f[(f["metric"] == "mean_error") & (f["protocol"] == "attentivefmaps")]  # noqa: E731
+    assert pick(s)["value"].tolist() == pick(t)["value"].tolist()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+from dataclasses import asdict
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ import scipy.io
 
 from shapebench.cli import main
 from shapebench.config import config_from_dict
+from shapebench.protocol_runs import maps_dir
 from shapebench.results import load_run
 from shapebench.runner import make_plan, run_benchmark
 
@@ -24,7 +26,7 @@ def exported(tmp_path_factory):
                                "max_queries": 100, "protocols": PROTOCOLS, "export_maps": True})
     run = run_benchmark(config, tmp_path_factory.mktemp("run"), progress=False)
     cell = next(c for c in make_plan(config).cells if c.kind == "match")
-    return run, run.path / "maps" / cell.cell_id
+    return run, maps_dir(run.path, asdict(cell))
 
 
 def _score(folder, out, *extra):
