@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 from shapebench.config import ConfigError, config_from_dict, parse_params
+from shapebench.parallel import available_cores
 
 EXIT_STATUS = """exit status:
   0  every pair of every protocol was scored
@@ -56,6 +57,13 @@ def _score(args: argparse.Namespace) -> int:
         return 2
     try:
         config = config_from_dict(score_config(args), source="shapebench score")
+        if args.jobs > 1:  # the protocols' full distance matrices, in parallel, into the cache
+            from shapebench.pair import load_dataset_spec
+            from shapebench.scoring import ScoringOptions, warm_distances
+
+            spec = config.datasets[0]
+            warm_distances(config.protocols, load_dataset_spec(spec),
+                           ScoringOptions(split=spec.split), jobs=args.jobs)
         results = run_benchmark(config, args.out, overwrite=True, progress=not args.quiet)
     except (ConfigError, RunDirLocked) as exc:
         sys.stderr.write(f"shapebench score: {exc}\n")
@@ -114,5 +122,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--geodesic-method", default="fmm",
                         help="shapebench/chen2018 protocols: the geodesic solver")
     parser.add_argument("--seed", type=int, default=0, help="draws the farthest-point queries")
+    parser.add_argument("--jobs", type=int, default=available_cores(),
+                        help="processes computing the protocols' geodesic matrices the first "
+                             "time (cached after; default: the available cores)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(func=_score)

@@ -332,6 +332,39 @@ def score_maps(protocol: Protocol | str, dataset, maps: MapSource,
     return result
 
 
+def _compute_matrix(shape, solver: str) -> str:
+    """One full distance matrix into the cache (a worker task); returns the solver name."""
+    return distance_matrix(shape, solver)[1]
+
+
+def warm_distances(protocols: Sequence[Protocol | str], dataset, options: ScoringOptions | None = None,
+                   jobs: int = 1, pairs: Mapping[str, Sequence[PairName]] | None = None
+                   ) -> list[str]:
+    """Compute the full distance matrices the protocols' pairs need, ``jobs`` at a time.
+
+    Only the ``fmm_symmetric`` / ``dijkstra_unit_area`` protocols use full matrices (one
+    per target shape); they land in the disk cache, where :func:`score_maps` finds them.
+    ``pairs`` (``protocol name -> pairs``) defaults to :func:`protocol_pairs`. Returns the
+    problems (one line per shape whose matrix failed); the scoring reports them per pair.
+    """
+    from shapebench.parallel import run_tasks
+
+    options = options or ScoringOptions()
+    tasks: dict[tuple[str, str], tuple] = {}
+    for protocol in map(get_protocol, protocols):
+        if protocol.geodesics not in PROTOCOL_SOLVERS:
+            continue
+        chosen = (pairs or {}).get(protocol.name) or protocol_pairs(protocol, dataset, options)
+        for _, target in chosen:
+            shape = dataset[target].shape
+            tasks.setdefault((shape.hash, protocol.geodesics), (shape, protocol.geodesics))
+    problems = []
+    for task, _, exc in run_tasks(_compute_matrix, list(tasks.values()), jobs=jobs):
+        if exc is not None:
+            problems.append(f"{task[0].name}: {task[1]}: {type(exc).__name__}: {exc}")
+    return problems
+
+
 # -- rows of the run tables ---------------------------------------------------------------
 def score_rows(result: ProtocolScore) -> dict[str, list[dict[str, Any]]]:
     """The ``scores``, ``curves``, ``pairs`` and ``errors`` rows of a result.

@@ -1,0 +1,81 @@
+"""Speed of ``shapebench score``: all 190 FAUST_r pairs of one method, one protocol.
+
+Run explicitly (benchmarks are not collected by default; needs the real data)::
+
+    OMP_NUM_THREADS=1 SHAPEBENCH_DATA=../shared/data python -m pytest \\
+        tests/benchmarks/test_bench_scoring.py --benchmark-only -s
+
+Goals (issue 25): the 190 unordered test pairs under ``attentivefmaps``, maps given as
+``SOURCE-TARGET.npy`` files, scored end to end by the command (a fresh process: dataset
+loading, the run directory, the tables) in
+
+* at most 10 minutes the first time, with an empty cache (the 20 symmetrised fast-marching
+  matrices computed, ``--jobs`` = the available cores);
+* at most 3 minutes with the geodesics cached (the same command again, same cache).
+
+The maps are the ground truth with 30% of the vertices sent to random vertices (the
+time does not depend on the maps). Wall times are printed; the machine may be shared, so
+say how loaded it was beside any number quoted.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+COLD_GOAL_S = 600.0
+WARM_GOAL_S = 180.0
+
+
+@pytest.fixture(scope="module")
+def maps_dir(tmp_path_factory, data_root):
+    from shapebench.datasets.registry import load_dataset
+    from shapebench.scoring import protocol_pairs
+
+    dataset = load_dataset("faust_r", root=str(data_root), progress=False)
+    folder = tmp_path_factory.mktemp("maps")
+    rng = np.random.default_rng(0)
+    pairs = protocol_pairs("attentivefmaps", dataset)
+    assert len(pairs) == 190
+    for s, t in pairs:
+        a, b = dataset[s], dataset[t]
+        m = rng.integers(0, b.shape.n_vertices, a.shape.n_vertices)
+        keep = rng.random(a.shape.n_vertices) > 0.3
+        truth = np.full(a.shape.n_vertices, -1)
+        truth[a.template_to_vertex] = b.template_to_vertex
+        keep &= truth >= 0
+        m[keep] = truth[keep]
+        np.save(folder / f"{s}-{t}.npy", m)
+    return folder
+
+
+def _score(maps: Path, out: Path, data_root: Path, cache: Path) -> float:
+    env = {**os.environ, "SHAPEBENCH_CACHE": str(cache), "OMP_NUM_THREADS": "1"}
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, "-m", "shapebench", "score", str(maps),
+                           "--dataset", "faust_r", "--data-root", str(data_root),
+                           "--protocol", "attentivefmaps", "--out", str(out), "--quiet"],
+                          env=env, capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "attentivefmaps: mean geodesic error" in done.stdout
+    print(done.stdout.strip())
+    return seconds
+
+
+def test_score_190_faust_r_pairs_cold_then_cached(benchmark, maps_dir, data_root, tmp_path):
+    cache = tmp_path / "cache"
+    cold = _score(maps_dir, tmp_path / "cold", data_root, cache)
+    warm = benchmark.pedantic(_score, args=(maps_dir, tmp_path / "warm", data_root, cache),
+                              rounds=1, iterations=1)
+    print(f"shapebench score, 190 FAUST_r pairs, attentivefmaps: cold {cold:.0f} s "
+          f"(goal {COLD_GOAL_S:.0f}), cached {warm:.0f} s (goal {WARM_GOAL_S:.0f}), "
+          f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
+    assert warm <= WARM_GOAL_S
+    assert cold <= COLD_GOAL_S
