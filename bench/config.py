@@ -43,6 +43,7 @@ from typing import Any
 
 from shapebench.geometry.geodesics import GEODESIC_METHODS
 from shapebench.metrics import DEFAULT_METRICS, metric_param_schema
+from shapebench.protocols import protocol_names
 from shapebench.schema import ConfigError, Key, check_table, check_value
 
 __all__ = ["ConfigError", "Key", "check_table", "check_value", "BenchmarkConfig", "DatasetSpec",
@@ -66,6 +67,9 @@ class DatasetSpec:
     #: Labels of the configured matchers run on this dataset (``None``: all of them). It
     #: only selects cells, never changes one, so it is not part of any cell id.
     matchers: list[str] | None = None
+    #: An entry whose loader or data is missing is absent, not an error
+    #: (:mod:`shapebench.availability`); not part of any cell id.
+    optional: bool = False
 
     def __post_init__(self) -> None:
         self.label = self.label or self.name
@@ -118,6 +122,9 @@ class BenchmarkConfig:
     cell_timeout: float | None = None  # seconds a cell may run (issue 14; validated by issue 13)
     report: bool = True
     name: str = "benchmark"
+    #: Named protocols the match and method cells are scored under (shapebench.protocols)
+    protocols: list[str] = field(default_factory=lambda: ["shapebench"])
+    export_maps: bool = False  # write every pair's point map (RUN_DIR/maps/<cell_id>/)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -159,6 +166,8 @@ TOP_KEYS: dict[str, Key] = {
     "report": Key("bool"),
     "name": Key("str"),
     "cell_timeout": Key("float", above=0, none=True),
+    "protocols": Key("list[str]", choices=tuple(protocol_names())),
+    "export_maps": Key("bool"),
 }
 DATASET_KEYS: dict[str, Key] = {
     "name": Key("str"), "label": Key("str"), "root": Key("str", none=True),
@@ -169,6 +178,7 @@ DATASET_KEYS: dict[str, Key] = {
     "fit_on": Key("str", none=True),
     "geodesic_method": Key("str", choices=GEODESIC_METHODS, none=True),
     "matchers": Key("list[str]", none=True),
+    "optional": Key("bool"),
 }
 COMPONENT_KEYS: dict[str, Key] = {"name": Key("str"), "label": Key("str"),
                                   "params": Key("table")}
@@ -187,6 +197,11 @@ def config_from_dict(data: Mapping[str, Any], source: str = "<config>") -> Bench
     refused); each message names ``source`` and the key path.
     """
     data = check_table(copy.deepcopy(dict(data)), TOP_KEYS, "the top level", source)
+    if "protocols" in data:
+        if not data["protocols"]:
+            raise ConfigError(f"{source}: protocols must name at least one protocol "
+                              f"({', '.join(protocol_names())})")
+        data["protocols"] = list(dict.fromkeys(data["protocols"]))
     if not data.get("datasets"):
         raise ConfigError(f"{source}: at least one [[datasets]] entry is required")
 

@@ -56,6 +56,15 @@ def apply_overrides(config: BenchmarkConfig, args: argparse.Namespace) -> Benchm
     if args.n_pairs is not None:
         for spec in config.datasets:
             spec.n_pairs = args.n_pairs
+    if getattr(args, "export_maps", False):
+        config.export_maps = True
+    if getattr(args, "protocol", None):
+        from shapebench.protocols import UnknownProtocolError, get_protocol
+
+        try:
+            config.protocols = list(dict.fromkeys(get_protocol(p).name for p in args.protocol))
+        except UnknownProtocolError as exc:
+            raise ConfigError(f"--protocol: {exc.args[0]}") from None
     return config
 
 
@@ -99,6 +108,8 @@ def _run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"shapebench run: {exc}\n")
         return 2
     sys.stdout.write(f"results in {out}\n")
+    for item in results.meta.get("absent_datasets", []):
+        sys.stdout.write(f"absent: {item['label']} ({item['name']}): {item['reason']}\n")
     from shapebench.reports.report import console_summary
 
     sys.stdout.write(console_summary(results))
@@ -164,6 +175,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="replace the configuration's replicate seeds, e.g. 0 or 1,2 (the "
                              "cells are those of the whole axis: a later run with all seeds "
                              "reuses them)")
+    parser.add_argument("--export-maps", action="store_true",
+                        help="write each pair's point map to OUT/maps/<map id>/SOURCE-TARGET.npy "
+                             "(row i: the 0-based target vertex of source vertex i; "
+                             "`shapebench score` reads them; a later run reuses them)")
+    parser.add_argument("--protocol", action="append", metavar="P",
+                        help="replace the config's protocols (repeatable): shapebench, ulrssm, "
+                             "attentivefmaps, chen2018")
     parser.add_argument("--no-report", action="store_true")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(func=_run)
