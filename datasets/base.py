@@ -16,6 +16,13 @@ have ground truth between them, whatever their ``group`` (class). By default the
 template is the group (TOSCA classes each have their own); a release whose ``.vts``
 rows index one template shared by several classes (TOSCA non-isometric: gorilla, man,
 woman) gives all its shapes one template, so cross-class pairs have ground truth.
+
+Some releases give ground truth between shapes of *different* templates: DT4D-H's
+inter-class files map one class template's points to another's, and SHREC'19_r's
+``.map`` files (each shape its own template, the identity) map one shape's vertices to
+another's. A :class:`Dataset` holds these as ``template_links``: ``(template A, template
+B) -> (n, 2) int64`` rows ``(point of A, point of B)``; :meth:`Dataset.ground_truth` reads
+them, :func:`ground_truth_pairs` takes one as ``link``.
 """
 
 from __future__ import annotations
@@ -130,7 +137,8 @@ def describe_names(names: Sequence[str], limit: int = 6) -> str:
     return f"{len(names)} shapes: {', '.join(names[:limit - 1])}, ... {names[-1]}"
 
 
-def ground_truth_pairs(a: MeshRecord, b: MeshRecord, symmetric: bool = False) -> np.ndarray:
+def ground_truth_pairs(a: MeshRecord, b: MeshRecord, symmetric: bool = False,
+                       link: np.ndarray | None = None) -> np.ndarray:
     """Ground-truth vertex pairs between two records.
 
     Parameters
@@ -138,6 +146,11 @@ def ground_truth_pairs(a: MeshRecord, b: MeshRecord, symmetric: bool = False) ->
     a, b : MeshRecord
     symmetric : bool
         Use ``b.symmetric_to_vertex`` (the left-right flipped ground truth).
+    link : (n, 2) int array, optional
+        Rows ``(point of a's template, point of b's template)`` joining two different
+        templates (:attr:`Dataset.template_links`); then the pairs are
+        ``(a.template_to_vertex[i], b.template_to_vertex[j])`` for each row ``(i, j)``
+        where both are present, in row order.
 
     Returns
     -------
@@ -147,8 +160,13 @@ def ground_truth_pairs(a: MeshRecord, b: MeshRecord, symmetric: bool = False) ->
     Raises
     ------
     DatasetError
-        When the two shapes share no ground truth (different templates).
+        When the two shapes share no ground truth (different templates, no link).
     """
+    if link is not None and a.template != b.template:
+        if symmetric:
+            raise DatasetError(f"{a.name} -> {b.name}: a cross-template link has no symmetric "
+                               "ground truth")
+        return linked_pairs(a.template_to_vertex, b.template_to_vertex, link)
     if a.template != b.template:
         what = (f"{a.name} ({a.group}) and {b.name} ({b.group}) belong to different classes"
                 if a.group != b.group else f"{a.name} and {b.name}")
@@ -161,6 +179,30 @@ def ground_truth_pairs(a: MeshRecord, b: MeshRecord, symmetric: bool = False) ->
         raise DatasetError(f"{a.name} and {b.name} have templates of different sizes "
                            f"({a.template_to_vertex.size} vs {tb.size})")
     return template_pairs(a.template_to_vertex, tb)
+
+
+def linked_pairs(map_a: np.ndarray, map_b: np.ndarray, link: np.ndarray) -> np.ndarray:
+    """Vertex pairs ``(map_a[i], map_b[j])`` of the link rows ``(i, j)`` present in both.
+
+    Returns
+    -------
+    (n_pairs, 2) int64, in link-row order.
+    """
+    link = np.asarray(link, dtype=np.int64).reshape(-1, 2)
+    map_a, map_b = np.asarray(map_a, dtype=np.int64), np.asarray(map_b, dtype=np.int64)
+    ok = ((link[:, 0] >= 0) & (link[:, 0] < map_a.size)
+          & (link[:, 1] >= 0) & (link[:, 1] < map_b.size))
+    va, vb = map_a[link[ok, 0]], map_b[link[ok, 1]]
+    keep = (va >= 0) & (vb >= 0)
+    return np.stack([va[keep], vb[keep]], axis=1)
+
+
+#: Which pairs of shapes a dataset scores (:attr:`Dataset.pair_scope`).
+PAIR_SCOPES = ("template", "linked")
+
+#: ``Dataset.pairs`` modes that apply a named protocol's pair rule
+#: (:data:`shapebench.protocols.PAIR_RULES`) to the shapes of a split.
+RULE_MODES = ("ordered", "ordered_with_self")
 
 
 @dataclass(frozen=True, eq=False)
@@ -182,6 +224,14 @@ class Dataset:
         Where the files came from (``"synthetic"`` for generated data).
     info : dict
         Loader parameters (index base, preprocessing, seed ...), recorded with results.
+    template_links : mapping (template A, template B) -> (n, 2) int64
+        Ground truth between shapes of two different templates (module docstring):
+        rows ``(point of A, point of B)``, one direction (``A -> B``).
+    pair_scope : {"template", "linked"}
+        Which pairs the benchmark scores, and so which pairs :meth:`pairs` forms from a
+        split: ``"template"`` (default) pairs of shapes sharing a template;
+        ``"linked"`` pairs joined by a ``template_links`` entry (DT4D-H inter-class,
+        SHREC'19_r, TOPKIDS), in the link's direction.
     """
 
     name: str
@@ -190,6 +240,8 @@ class Dataset:
     test_pairs: tuple[tuple[str, str], ...] = ()
     root: str = ""
     info: Mapping[str, Any] = field(default_factory=dict)
+    template_links: Mapping[tuple[str, str], np.ndarray] = field(default_factory=dict)
+    pair_scope: str = "template"
     _index: dict[str, int] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -208,6 +260,18 @@ class Dataset:
                 raise DatasetError(f"dataset {self.name}: split {split!r} names unknown shapes "
                                    f"{unknown[:5]}")
         object.__setattr__(self, "splits", splits)
+        if self.pair_scope not in PAIR_SCOPES:
+            raise ValueError(f"dataset {self.name}: pair_scope must be one of {PAIR_SCOPES}, "
+                             f"got {self.pair_scope!r}")
+        links = {}
+        for (ta, tb), link in self.template_links.items():
+            array = np.array(link, dtype=np.int64, copy=True)
+            if array.ndim != 2 or array.shape[1] != 2:
+                raise DatasetError(f"dataset {self.name}: template link {ta} -> {tb} must be "
+                                   f"(n, 2), got shape {array.shape}")
+            array.setflags(write=False)
+            links[(str(ta), str(tb))] = array
+        object.__setattr__(self, "template_links", links)
         pairs = tuple((str(a), str(b)) for a, b in self.test_pairs)
         for a, b in pairs:
             for name in (a, b):
@@ -215,7 +279,7 @@ class Dataset:
                     raise DatasetError(f"dataset {self.name}: test pair ({a}, {b}) names "
                                        f"unknown shape {name!r}")
             ra, rb = records[index[a]], records[index[b]]
-            if ra.template != rb.template:
+            if ra.template != rb.template and (ra.template, rb.template) not in links:
                 crosses = (f"crosses classes ({ra.group} vs {rb.group})" if ra.group != rb.group
                            else "crosses templates")
                 raise DatasetError(f"dataset {self.name}: test pair ({a}, {b}) {crosses} that "
@@ -291,12 +355,33 @@ class Dataset:
                             f"{', '.join(filled) or 'all empty'}). Choose another split "
                             "scheme, or name the splits (a mesh_dirs mapping or splits lists)")
 
+    @property
+    def test_shapes(self) -> list[str]:
+        """Names of the ``test`` split in their published order (the order the field's
+        pair rules, ``itertools.product`` / ``combinations`` over indices, run over)."""
+        return list(self.splits.get("test", ()))
+
+    def link(self, a: str, b: str) -> np.ndarray | None:
+        """The ``template_links`` entry joining shape ``a``'s template to ``b``'s, if any."""
+        ta, tb = self[a].template, self[b].template
+        return None if ta == tb else self.template_links.get((ta, tb))
+
+    def has_ground_truth(self, a: str, b: str) -> bool:
+        """Whether ``(a, b)`` has ground truth: one template, or a template link."""
+        return self[a].template == self[b].template or self.link(a, b) is not None
+
+    def _in_scope(self, a: MeshRecord, b: MeshRecord) -> bool:
+        if self.pair_scope == "linked":
+            return a.template != b.template and (a.template, b.template) in self.template_links
+        return a.template == b.template
+
     def all_pairs(self, split: str = "test") -> list[tuple[str, str]]:
-        """Every ordered pair ``(a, b)``, ``a != b``, of a split whose shapes share a
-        template (so have ground truth)."""
+        """Every ordered pair ``(a, b)``, ``a != b``, of a split that the dataset scores:
+        shapes sharing a template (``pair_scope="template"``), or joined by a template
+        link in its direction (``"linked"``)."""
         members = self.split(split)
         return [(a.name, b.name) for a in members for b in members
-                if a.name != b.name and a.template == b.template]
+                if a.name != b.name and self._in_scope(a, b)]
 
     def pairs(self, split: str = "test", mode: str = "published", n: int | None = None,
               seed: int = 0) -> list[tuple[str, str]]:
@@ -307,13 +392,18 @@ class Dataset:
         split : str
             Split whose shapes are paired by ``"all"``, ``"sampled"`` and ``"unordered"``
             (and by ``"published"`` when the dataset has no published pairs).
-        mode : {"published", "all", "sampled", "unordered"}
+        mode : {"published", "all", "sampled", "unordered", "ordered", "ordered_with_self"}
             ``"published"``: the dataset's :attr:`test_pairs` (whatever ``split`` is),
             or :meth:`all_pairs` of ``split`` when it has none. ``"all"``:
             :meth:`all_pairs` of ``split``. ``"sampled"``: ``n`` of those, drawn with
             ``seed`` (``n`` required). ``"unordered"``: each pair of shapes once, ``(a,
             b)`` with ``a`` before ``b`` in the split (half of ``"all"``; for symmetric
-            measures such as descriptor CMC, where ``b -> a`` repeats ``a -> b``).
+            measures such as descriptor CMC, where ``b -> a`` repeats ``a -> b``; a
+            linked pair keeps its link's direction). The names of the protocols' pair
+            rules (:data:`shapebench.protocols.PAIR_RULES`) work too: ``"ordered"`` is
+            ``"all"``; ``"ordered_with_self"`` is every ordered pair of the split's shapes
+            in split order, ``(a, a)`` included (``itertools.product(range(n),
+            repeat=2)``: 400 pairs on FAUST_r's 20 test shapes), kept where in scope.
         n : int, optional
             Keep at most ``n`` pairs, drawn without replacement with ``seed`` and
             returned in their original order (any mode).
@@ -330,18 +420,25 @@ class Dataset:
             pairs = list(self.test_pairs) if self.test_pairs else self.all_pairs(split)
             if self.test_pairs:
                 self._warn_if_published_pairs_train(split)
-        elif mode == "all":
+        elif mode in ("all", "ordered"):
             pairs = self.all_pairs(split)
+        elif mode == "ordered_with_self":
+            members = self.split(split)
+            pairs = [(a.name, b.name) for a in members for b in members
+                     if a.name == b.name or self._in_scope(a, b)]
         elif mode == "sampled":
             if n is None:
                 raise ValueError("mode='sampled' needs n")
             pairs = self.all_pairs(split)
         elif mode == "unordered":
             order = {r.name: i for i, r in enumerate(self.split(split))}
-            pairs = [(a, b) for a, b in self.all_pairs(split) if order[a] < order[b]]
+            ordered = self.all_pairs(split)
+            present = set(ordered)
+            pairs = [(a, b) for a, b in ordered
+                     if order[a] < order[b] or (b, a) not in present]
         else:
-            raise ValueError(f"unknown pair mode {mode!r}; use 'published', 'all', 'sampled' "
-                             "or 'unordered'")
+            raise ValueError(f"unknown pair mode {mode!r}; use 'published', 'all', 'sampled', "
+                             "'unordered', 'ordered' or 'ordered_with_self'")
         if n is not None and n < len(pairs):
             rng = np.random.default_rng(seed)
             keep = np.sort(rng.choice(len(pairs), size=n, replace=False))
@@ -359,8 +456,9 @@ class Dataset:
                            "split %r instead", self.name, len(overlap), sorted(overlap)[0], split)
 
     def ground_truth(self, a: str, b: str, symmetric: bool = False) -> np.ndarray:
-        """:func:`ground_truth_pairs` of two shapes named ``a`` and ``b``."""
-        return ground_truth_pairs(self[a], self[b], symmetric=symmetric)
+        """:func:`ground_truth_pairs` of two shapes named ``a`` and ``b`` (through their
+        template link where their templates differ)."""
+        return ground_truth_pairs(self[a], self[b], symmetric=symmetric, link=self.link(a, b))
 
     def shapes(self, split: str) -> Sequence[Shape]:
         return [r.shape for r in self.split(split)]
@@ -383,6 +481,8 @@ class Dataset:
             "templates": {t: len(m) for t, m in self.templates.items()},
             "splits": {s: len(m) for s, m in self.splits.items()},
             "test_pairs": len(self.test_pairs),
+            "template_links": len(self.template_links),
+            "pair_scope": self.pair_scope,
             "info": dict(self.info),
         }
 

@@ -16,7 +16,9 @@ Ground truth is ``"samples"`` semantics (:mod:`shapebench.datasets.vts`): every
 Where the files are: ``root`` (else ``$SHAPEBENCH_DATA``), then below it
 
 * ``faust_r``: ``FAUST``, ``SGA18/FAUST``, ``FAUST_r`` (a folder whose ``vtx_5k/corres``
-  holds ``sampleID.vts``);
+  holds ``sampleID.vts``; else the ULRSSM-family release of
+  :mod:`~shapebench.datasets.release`, ``off/`` or ``shapes_train/``, ``shapes_test/``
+  with ``corres/NAME.vts``);
 * ``tosca_r``: ``TOSCA_Isometric``, ``SGA18/TOSCA_Isometric``, ``TOSCA_r`` (a folder whose
   ``vtx_5k/corres`` holds ``CLASS_sampleID.vts`` files);
 * ``tosca_r_noniso``: ``TOSCA_nonIsometric``, ``SGA18/TOSCA_nonIsometric``,
@@ -81,8 +83,21 @@ def _is_tosca_r(folder: Path) -> bool:
     return corres.is_dir() and any(corres.glob("*_sampleID.vts"))
 
 
+def _is_faust_r_release(folder: Path) -> bool:
+    """The ULRSSM-family release (``off/`` or ``shapes_train``/``shapes_test``, ``corres/``,
+    100 shapes) that no other benchmark's layout or folder name claims."""
+    from shapebench.datasets.release import is_faust_r_release, recognise_benchmark
+
+    if not is_faust_r_release(folder):
+        return False
+    found = recognise_benchmark(folder)
+    return found is None or found.name == "faust_r"
+
+
 def locate_faust_r(root: str | os.PathLike | None = None) -> Path | None:
-    return find_dataset_dir(root, FAUST_R_SUBDIRS, _is_faust_r)
+    """The SGA18 release (searched first), else the ULRSSM-family release."""
+    return (find_dataset_dir(root, FAUST_R_SUBDIRS, _is_faust_r)
+            or find_dataset_dir(root, FAUST_R_SUBDIRS, _is_faust_r_release))
 
 
 def locate_tosca_r(root: str | os.PathLike | None = None) -> Path | None:
@@ -198,10 +213,23 @@ def load_faust_r(root: str | os.PathLike | None = None, *, split: str = "paper",
     -------
     Dataset
         Metadata ``index``, ``subject`` (index // 10), ``pose``; ``test_pairs`` from
-        ``test_pairs.txt`` (300 pairs over all 100 shapes).
+        ``test_pairs.txt`` (300 pairs over all 100 shapes) in the SGA18 release; none in
+        the ULRSSM-family release (``off/`` or ``shapes_train/``, ``shapes_test/``, and
+        ``corres/NAME.vts``: :mod:`~shapebench.datasets.release`), whose published split
+        is ``split="ren"`` (80/20 by file order, or its folders) and whose test pairs are
+        a protocol's rule over the 20 test shapes (:attr:`Dataset.test_shapes`).
     """
+    folder = locate_faust_r(root)
+    if folder is not None and not _is_faust_r(folder):
+        from shapebench.datasets.release import load_faust_r_release
+
+        return load_faust_r_release(folder, split=split, index_base=index_base,
+                                    symmetric=symmetric, validate=validate,
+                                    max_vertices=max_vertices, normalize=normalize,
+                                    cache=cache, progress=progress)
     folder = require_dataset_dir(root, FAUST_R_SUBDIRS, _is_faust_r, "faust_r",
-                                 "vtx_5k/corres/sampleID.vts")
+                                 "vtx_5k/corres/sampleID.vts (SGA18) or off/ (or shapes_train/, "
+                                 "shapes_test/) with corres/*.vts (100 shapes)")
     records, pairs, sizes = _load_ren(folder, "faust_r", faust_metadata, None,
                                       lambda group: "sampleID.vts", index_base, symmetric,
                                       validate, progress, cache)

@@ -92,9 +92,19 @@ def inspect_dataset(root: str | Path | None, loader: str = "folder",
     listing = locate_dataset(loader, base)
     folder = Path(listing.path) if listing.path else base
     out: dict[str, Any] = {"folder": str(folder) if folder else None, "loader": loader,
-                           "options": dict(options), "layout": None,
+                           "options": dict(options), "benchmark": None, "layout": None,
                            "ground_truth_files": None, "dataset": None, "error": None,
                            "meshes": None, "problems": []}
+    if folder is not None and folder.is_dir():
+        from shapebench.datasets.release import recognise_benchmark
+
+        found = recognise_benchmark(folder)
+        if found is not None:
+            out["benchmark"] = {"name": found.name, "title": found.title,
+                                "reason": found.reason}
+            if found.name != loader:
+                out["problems"].append(f"this folder is the {found.title} release: load it "
+                                       f"with --loader {found.name}")
     if folder is not None and folder.is_dir():
         layout_options = {k: options[k] for k in LAYOUT_OPTIONS if k in options}
         try:
@@ -156,6 +166,9 @@ def _short(items: list[str], limit: int = 4) -> str:
 def format_inspection(report: dict[str, Any]) -> str:
     """The text ``shapebench datasets inspect`` prints."""
     lines = [f"{report['folder']}  (loader {report['loader']})"]
+    found = report.get("benchmark")
+    lines.append(f"  benchmark        {found['name']} ({found['title']}: {found['reason']})"
+                 if found else "  benchmark        none recognised")
     layout = report["layout"]
     if layout is None:
         lines.append("  mesh folders     folder not found")

@@ -376,11 +376,14 @@ def finish_dataset(name: str, records: Sequence[MeshRecord], splits: Mapping[str
                    test_pairs: Sequence[tuple[str, str]], root: Path | str,
                    info: Mapping[str, Any], *, max_vertices: int | None = None,
                    normalize: str | None = None, cache: Any = None,
-                   progress: bool = True) -> Dataset:
+                   progress: bool = True,
+                   template_links: Mapping[tuple[str, str], np.ndarray] | None = None,
+                   pair_scope: str = "template") -> Dataset:
     """Build the :class:`Dataset`, then preprocess it if asked."""
     dataset = Dataset(name=name, records=tuple(records),
                       splits={k: tuple(v) for k, v in splits.items()},
-                      test_pairs=tuple(test_pairs), root=str(root), info=dict(info))
+                      test_pairs=tuple(test_pairs), root=str(root), info=dict(info),
+                      template_links=dict(template_links or {}), pair_scope=pair_scope)
     logger.info("%s: %d shapes from %s", name, len(dataset), root)
     if max_vertices is None and normalize is None:
         return dataset

@@ -193,4 +193,5 @@ def preprocess_dataset(dataset: Dataset, max_vertices: int | None = None,
                                            "geodesic_method": geodesic_method,
                                            "version": PREPROCESS_VERSION}}
     return Dataset(dataset.name, tuple(records), dataset.splits, dataset.test_pairs,
-                   dataset.root, info)
+                   dataset.root, info, template_links=dataset.template_links,
+                   pair_scope=dataset.pair_scope)

@@ -35,6 +35,7 @@ run-time registration of the same name wins.
 from __future__ import annotations
 
 import importlib
+import inspect
 import logging
 import os
 from collections.abc import Callable, Mapping
@@ -147,6 +148,55 @@ def get_entry(name: str) -> DatasetEntry:
     raise KeyError(f"unknown dataset {name!r}.{hint} (known: {', '.join(known)})")
 
 
+class DatasetOptionError(DatasetError):
+    """A loader was given an option it does not take (the message lists its options)."""
+
+
+def loader_options(loader: Callable[..., Any]) -> tuple[str, ...] | None:
+    """The keyword options a loader takes, in signature order (``None``: it takes any,
+    through ``**options``)."""
+    try:
+        parameters = inspect.signature(loader).parameters.values()
+    except (TypeError, ValueError):  # a builtin without a signature: let it check
+        return None
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters):
+        return None
+    return tuple(p.name for p in parameters
+                 if p.kind in (inspect.Parameter.POSITIONAL_OR_KEYWORD,
+                               inspect.Parameter.KEYWORD_ONLY))
+
+
+def check_options(name: str, loader: Callable[..., Any], options: Mapping[str, Any],
+                  root: str | os.PathLike | None = None) -> None:
+    """Refuse options the loader does not take, before it is called.
+
+    Raises
+    ------
+    DatasetOptionError
+        One line: the unknown option(s), the loader's options, a did-you-mean, and, when
+        the folder is the release of another registered benchmark, its name.
+    """
+    accepted = loader_options(loader)
+    if accepted is None:
+        return
+    unknown = [key for key in options if key not in accepted]
+    if not unknown:
+        return
+    shown = ", ".join(repr(k) for k in unknown)
+    hints = "".join(did_you_mean(k, list(accepted)) for k in unknown)
+    message = (f"dataset {name!r}: unknown option{'s' if len(unknown) > 1 else ''} {shown}; "
+               f"its options are {', '.join(accepted)}.{hints}")
+    base = data_root(root if root is not None else options.get("root"))
+    if base is not None:
+        from shapebench.datasets.release import recognise_benchmark
+
+        found = recognise_benchmark(base)
+        if found is not None and found.name != name:
+            message += (f" The folder {base} looks like a {found.title} release: load it as "
+                        f"{found.name!r}.")
+    raise DatasetOptionError(message)
+
+
 def data_root(root: str | os.PathLike | None = None) -> Path | None:
     """``root`` if given, else ``$SHAPEBENCH_DATA``, else ``None``."""
     if root is not None:
@@ -173,6 +223,7 @@ def load_dataset(name: str, /, root: str | os.PathLike | None = None, **options:
     if root is not None:
         kwargs["root"] = root
     loader = _import(entry.loader)
+    check_options(name, loader, kwargs)
     logger.info("loading dataset %s with %s", name, kwargs)
     dataset = loader(**kwargs)
     if not isinstance(dataset, Dataset):
@@ -226,8 +277,9 @@ def dataset_names() -> list[str]:
 
 # -- built-in datasets ------------------------------------------------------------------
 register_dataset("faust_r", f"{_PKG}.faust_r:load_faust_r",
-                 "FAUST remeshed (Ren et al. 2018): 100 shapes, ~5K vertices, .vts ground truth, "
-                 "300 published pairs", f"{_PKG}.faust_r:locate_faust_r")
+                 "FAUST remeshed (Ren et al. 2018): 100 shapes, ~5K vertices, .vts ground truth; "
+                 "SGA18 release (300 published pairs) or ULRSSM-family release (80/20)",
+                 f"{_PKG}.faust_r:locate_faust_r")
 register_dataset("tosca_r", f"{_PKG}.faust_r:load_tosca_r",
                  "TOSCA remeshed (Ren et al. 2018): 76 shapes in 8 classes, .vts ground truth "
                  "within a class", f"{_PKG}.faust_r:locate_tosca_r")
@@ -246,5 +298,19 @@ register_dataset("scape", f"{_PKG}.scape:load_scape",
 register_dataset("folder", f"{_PKG}.folder:load_folder",
                  "any folder of meshes plus .vts files (index base and semantics as options)",
                  f"{_PKG}.folder:locate_folder")
+# the field's benchmarks in their published release layout (shapebench.datasets.release)
+for _name, _summary in (
+        ("faust_a", "FAUST_a, anisotropic remeshing (release layout): every shape a test shape"),
+        ("scape_r", "SCAPE_r (release layout): 71 shapes, 51 train / 20 test by file order"),
+        ("scape_a", "SCAPE_a, anisotropic remeshing (release layout): every shape a test shape"),
+        ("shrec19_r", "SHREC'19_r: 44 humans, .map pair ground truth; partial shape 40 excluded "
+                      "(407 of 430 pairs)"),
+        ("smal_r", "SMAL_r animals: split files train_cat/test_cat (split='cat', 29/20) or "
+                   "train/test (split='plain', 32/17)"),
+        ("dt4d_h", "DT4D-H humanoids: per-class folders, intra-class (pairs='intra') or "
+                   "inter-class (pairs='inter') pairs"),
+        ("topkids", "TOPKIDS: 26 kids with topological noise, 25 pairs kid00 -> kidXX")):
+    register_dataset(_name, f"{_PKG}.release:load_{_name}", _summary,
+                     f"{_PKG}.release:locate_{_name}")
 register_dataset("synthetic", "shapebench.datasets.synthetic:load_synthetic",
                  "generated deformable shapes with exact ground truth (no files needed)")
