@@ -109,11 +109,16 @@ def query_points(source_vertices: np.ndarray, shape, max_queries: int, seed: int
     return np.sort(picked)
 
 
-def aligned_ground_truth(a, b) -> tuple[np.ndarray, np.ndarray | None]:
+def aligned_ground_truth(a, b, link: np.ndarray | None = None
+                         ) -> tuple[np.ndarray, np.ndarray | None]:
     """Ground-truth pairs ``(n, 2)`` and, row-aligned, B's symmetric targets ``(n,)`` or None.
 
-    Uses the template points present in A, B (and B's symmetric map, when it has one).
+    Uses the template points present in A, B (and B's symmetric map, when it has one);
+    records of two templates use the dataset's ``link`` between them
+    (:attr:`~shapebench.datasets.base.Dataset.template_links`; no symmetric targets).
     """
+    if link is not None and a.template != b.template:
+        return ground_truth_pairs(a, b, link=link), None
     if b.symmetric_to_vertex is None or a.template_to_vertex.shape != b.symmetric_to_vertex.shape:
         return ground_truth_pairs(a, b), None
     ground_truth_pairs(a, b)  # raises the dataset's error for pairs without shared ground truth
@@ -151,13 +156,15 @@ class Pair:
     seed: int = 0
     descriptor: Any = None
     cuda: bool = False
+    link: np.ndarray | None = None  # the dataset's template link, for records of two templates
     ground_truth: np.ndarray = field(init=False)
     symmetric_targets: np.ndarray | None = field(init=False)
     queries: np.ndarray = field(init=False)
     _descriptors: tuple[np.ndarray, np.ndarray] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        self.ground_truth, self.symmetric_targets = aligned_ground_truth(self.source, self.target)
+        self.ground_truth, self.symmetric_targets = aligned_ground_truth(self.source, self.target,
+                                                                         self.link)
         if len(self.ground_truth) == 0:
             raise ValueError(f"{self.source.name} and {self.target.name} share no ground-truth points")
         self.queries = query_points(self.ground_truth[:, 0], self.source.shape, self.max_queries,

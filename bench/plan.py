@@ -137,6 +137,17 @@ def records_hash(records) -> str:
     return digest.hexdigest()[:16]
 
 
+def links_hash(dataset, pairs) -> str:
+    """Content hash of the template links the evaluation pairs read."""
+    digest = hashlib.sha1()
+    for a, b in pairs:
+        link = dataset.link(a, b)
+        if link is not None:
+            digest.update(f"{a}\0{b}\0".encode())
+            digest.update(np.ascontiguousarray(link, dtype=np.int64).tobytes())
+    return digest.hexdigest()[:16]
+
+
 @dataclass
 class _DatasetFacts:
     eval_hash: str  # the evaluation pairs and every record they read
@@ -151,7 +162,10 @@ def _dataset_facts(config: BenchmarkConfig) -> dict[str, _DatasetFacts]:
         dataset = load_dataset_spec(spec)
         pairs = dataset.pairs(split=spec.split, mode=spec.pairs, n=spec.n_pairs, seed=config.seed)
         names = sorted({name for pair in pairs for name in pair})
-        eval_hash = _digest({"pairs": pairs, "records": records_hash([dataset[n] for n in names])}, 16)
+        evaluated = {"pairs": pairs, "records": records_hash([dataset[n] for n in names])}
+        if dataset.template_links:  # cross-template ground truth (absent: ids as before)
+            evaluated["links"] = links_hash(dataset, pairs)
+        eval_hash = _digest(evaluated, 16)
         # an empty split is an error only where a fit uses it (Dataset.split says why)
         train = dataset.split(spec.train_split) if dataset.splits.get(spec.train_split) else []
         val = dataset.split(spec.val_split) if dataset.splits.get(spec.val_split) else []

@@ -42,7 +42,7 @@ from shapebench.matching.registry import make_matcher
 from shapebench.matching.similarity import similarity_maps
 from shapebench.methods import make_method
 from shapebench.metrics import Metric, make_metric, metrics_of_kind
-from shapebench.pair import Pair, PairCorrespondence, geodesic_rows
+from shapebench.pair import Pair, PairCorrespondence, geodesic_rows, load_dataset_spec
 from shapebench.timings import Timings
 
 logger = logging.getLogger(__name__)
@@ -98,8 +98,11 @@ class CellState:
 
     def pair(self, a, b) -> Pair:
         seed = self.config.seed if self.query_seed is None else self.query_seed
+        link = None
+        if a.template != b.template:  # cross-template ground truth (SHREC'19_r, DT4D-H inter)
+            link = load_dataset_spec(self.dataset_spec).link(a.name, b.name)
         return Pair(a, b, self.geodesic_method, self.timings, max_queries=self.config.max_queries,
-                    seed=seed, descriptor=self.descriptor, cuda=self.cuda)
+                    seed=seed, descriptor=self.descriptor, cuda=self.cuda, link=link)
 
 
 def _pair_rows(state: CellState, pair: Pair, rows: list[dict]) -> None:

@@ -65,7 +65,11 @@ def pytest_collection_modifyitems(config, items):
 
 def pytest_ignore_collect(collection_path, config):
     """Benchmarks (tests/benchmarks) run only when named explicitly on the command line."""
-    if "benchmarks" in collection_path.parts:
+    try:  # the path inside the checkout (which may itself live under a "benchmarks" folder)
+        parts = collection_path.relative_to(config.rootpath).parts
+    except ValueError:
+        parts = collection_path.parts
+    if "benchmarks" in parts:
         named = any("benchmarks" in str(arg) for arg in config.args)
         return not named
     return None
