@@ -75,12 +75,18 @@ def _info(args: argparse.Namespace) -> int:
         f"  symmetric map    {summary['symmetric']} of {summary['shapes']} shapes",
         "  groups           " + ", ".join(f"{g} {n}" for g, n in summary["groups"].items()),
         "  splits           " + ", ".join(f"{s} {n}" for s, n in summary["splits"].items()),
-        "  templates        " + ", ".join(f"{t} {n}" for t, n in summary["templates"].items()),
+        "  templates        " + (", ".join(f"{t} {n}" for t, n in summary["templates"].items())
+                                 if len(summary["templates"]) <= 6 else
+                                 f"{len(summary['templates'])} (one per shape)"),
         f"  published pairs  {summary['test_pairs']}",
     ]
+    if summary["template_links"]:
+        lines.append(f"  template links   {summary['template_links']} (ground truth across "
+                     f"templates; pairs scored: {summary['pair_scope']})")
     if not dataset.test_pairs:
         test = len(dataset.all_pairs("test")) if dataset.splits.get("test") else 0
-        lines.append(f"  test-split pairs {test} (ordered, same template)")
+        scope = "same template" if dataset.pair_scope == "template" else "linked"
+        lines.append(f"  test-split pairs {test} (ordered, {scope})")
     lines.append("  loader options   " + json.dumps(jsonable(summary["info"])))
     sys.stdout.write("\n".join(lines) + "\n")
     return 0
@@ -129,8 +135,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     inspect = commands.add_parser(
         "inspect", help="what a loader would load from a folder (nothing is computed)")
     inspect.add_argument("root_dir", metavar="ROOT", help="the dataset folder")
-    inspect.add_argument("--loader", default="folder",
-                         help="registered dataset / loader name (default: folder)")
+    inspect.add_argument("--loader", default=None,
+                         help="registered dataset / loader name (default: the benchmark the "
+                              "folder's layout is the release of, else folder)")
     inspect.add_argument("-o", "--option", action="append", metavar="KEY=VALUE",
                          help="loader option, repeatable (e.g. -o mesh_dirs=shapes_test)")
     inspect.add_argument("--json", action="store_true", help="print JSON")

@@ -35,6 +35,9 @@ def _vts_scan(gt_dir: Path, names: list[str]) -> dict[str, Any]:
     lo, hi, zero, missing = None, None, False, []
     for name in names:
         path = by_name.get(name)
+        if path is None and "/" in name and (gt_dir / f"{name}.vts").is_file():
+            path = gt_dir / f"{name}.vts"  # per-class folders (DT4D-H): corres/CLASS/NAME.vts
+            files.append(path)
         if path is None:
             missing.append(name)
             continue
@@ -54,8 +57,10 @@ def _vts_scan(gt_dir: Path, names: list[str]) -> dict[str, Any]:
         base = "0 (a 0 appears)"
     else:
         base = "1 (no 0 in any file)" if lo >= 1 else "unknown"
+    sym_files = len(list(gt_dir.glob("*.sym.vts"))) + sum(
+        (gt_dir / f"{n}.sym.vts").is_file() for n in names if "/" in n)
     return {"folder": str(gt_dir), "files": len(files) - len(sample_files),
-            "sym_files": len(list(gt_dir.glob("*.sym.vts"))), "sample_files": sample_files,
+            "sym_files": sym_files, "sample_files": sample_files,
             "rows": {str(k): v for k, v in sorted(lengths.items())}, "index_min": lo,
             "index_max": hi, "index_base_found": base, "missing": missing}
 
@@ -75,38 +80,66 @@ def _mesh_checks(dataset) -> dict[str, list[str]]:
     return {"non_manifold": nonmanifold, "disconnected": disconnected}
 
 
-def inspect_dataset(root: str | Path | None, loader: str = "folder",
+def inspect_dataset(root: str | Path | None, loader: str | None = "folder",
                     **options: Any) -> dict[str, Any]:
     """Describe what ``load_dataset(loader, root=root, **options)`` would load.
+
+    Parameters
+    ----------
+    root : str or Path, optional
+    loader : str or None
+        A registered dataset name; ``None``: the benchmark the folder's layout is the
+        release of (:func:`~shapebench.datasets.release.recognise_benchmark`), else
+        ``"folder"``.
+    **options
+        Loader options.
 
     Returns
     -------
     dict
-        ``folder``, ``loader``, ``layout`` (mesh folders and counts, or ``error``),
-        ``ground_truth_files`` (``.vts`` scan, or ``None``), ``dataset`` (counts, or
-        ``None``), ``error`` (the loader's message, or ``None``), ``meshes`` (non-manifold
-        and disconnected shapes) and ``problems`` (lines worth a look).
+        ``folder``, ``loader``, ``benchmark`` (the recognised benchmark: ``name``,
+        ``title``, ``reason``; or ``None``), ``layout`` (mesh folders and counts, or
+        ``error``), ``ground_truth_files`` (``.vts`` scan, or ``None``), ``dataset``
+        (counts, or ``None``), ``error`` (the loader's message, or ``None``), ``meshes``
+        (non-manifold and disconnected shapes) and ``problems`` (lines worth a look).
     """
-    get_entry(loader)  # an unknown loader name fails here, with suggestions
+    from shapebench.datasets.release import is_release, read_release, recognise_benchmark
+
     base = data_root(root)
+    found = recognise_benchmark(base) if base is not None and base.is_dir() else None
+    if loader is None:
+        loader = found.name if found is not None else "folder"
+    get_entry(loader)  # an unknown loader name fails here, with suggestions
     listing = locate_dataset(loader, base)
     folder = Path(listing.path) if listing.path else base
+    if folder is not None and folder != base and folder.is_dir():
+        found = recognise_benchmark(folder)
     out: dict[str, Any] = {"folder": str(folder) if folder else None, "loader": loader,
                            "options": dict(options), "benchmark": None, "layout": None,
                            "ground_truth_files": None, "dataset": None, "error": None,
                            "meshes": None, "problems": []}
-    if folder is not None and folder.is_dir():
-        from shapebench.datasets.release import recognise_benchmark
-
-        found = recognise_benchmark(folder)
-        if found is not None:
-            out["benchmark"] = {"name": found.name, "title": found.title,
-                                "reason": found.reason}
-            if found.name != loader:
-                out["problems"].append(f"this folder is the {found.title} release: load it "
-                                       f"with --loader {found.name}")
-    if folder is not None and folder.is_dir():
-        layout_options = {k: options[k] for k in LAYOUT_OPTIONS if k in options}
+    if found is not None:
+        out["benchmark"] = {"name": found.name, "title": found.title, "reason": found.reason}
+        if found.name != loader:
+            out["problems"].append(f"this folder is the {found.title} release: load it with "
+                                   f"--loader {found.name}")
+    layout_options = {k: options[k] for k in LAYOUT_OPTIONS if k in options}
+    if folder is not None and folder.is_dir() and found is not None and not layout_options \
+            and is_release(folder) and loader != "folder":
+        try:
+            release = read_release(folder, loader)
+        except DatasetError as exc:
+            out["layout"] = {"error": str(exc)}
+        else:
+            counts = {d: sum(folder / d in p.parents for p in release.paths)
+                      for d in release.mesh_dirs}
+            out["layout"] = {"mesh_dirs": counts, "guessed": "release",
+                             "formats": sorted({p.suffix.lower() for p in release.paths}),
+                             "splits_from_folders": {k: len(v) for k, v in
+                                                     release.folder_splits.items()}}
+            if any((release.corres / f"{n}.vts").is_file() for n in release.names):
+                out["ground_truth_files"] = _vts_scan(release.corres, list(release.names))
+    elif folder is not None and folder.is_dir():
         try:
             layout = resolve_layout(folder, dataset=loader, **layout_options)
         except (DatasetError, ValueError) as exc:
@@ -128,6 +161,10 @@ def inspect_dataset(root: str | Path | None, loader: str = "folder",
                  for t, m in dataset.templates.items()}
     cross = sum(dataset[a].group != dataset[b].group for a, b in dataset.test_pairs)
     test_pairs = len(dataset.all_pairs("test")) if dataset.splits.get("test") else 0
+    if len(templates) > 6:  # one per shape (SHREC'19_r, TOPKIDS): say so, not each
+        sizes = sorted({v["points"] for v in templates.values()})
+        templates = {f"{len(templates)} templates": {"shapes": len(dataset),
+                                                     "points": f"{sizes[0]}-{sizes[-1]}"}}
     info = dict(dataset.info)
     out["dataset"] = {
         "name": dataset.name, "root": dataset.root, "shapes": len(dataset),
@@ -137,7 +174,8 @@ def inspect_dataset(root: str | Path | None, loader: str = "folder",
         "templates": templates, "groups": {g: len(m) for g, m in dataset.groups.items()},
         "splits": {s: len(m) for s, m in dataset.splits.items()},
         "published_pairs": len(dataset.test_pairs), "cross_class_published_pairs": cross,
-        "test_split_pairs": test_pairs,
+        "test_split_pairs": test_pairs, "pair_scope": dataset.pair_scope,
+        "template_links": len(dataset.template_links),
         "symmetric": sum(r.symmetric_to_vertex is not None for r in dataset),
         "info": info,
     }
@@ -176,7 +214,8 @@ def format_inspection(report: dict[str, Any]) -> str:
         lines.append(f"  mesh folders     {layout['error']}")
     else:
         folders = ", ".join(f"{k} {v}" for k, v in layout["mesh_dirs"].items())
-        how = "guessed" if layout["guessed"] else "from mesh_dirs"
+        how = {True: "guessed", False: "from mesh_dirs"}.get(layout["guessed"],
+                                                             layout["guessed"])
         lines.append(f"  mesh folders     {folders} ({'/'.join(layout['formats'])}; {how})")
         if layout["splits_from_folders"]:
             lines.append("  folder splits    " + ", ".join(
@@ -199,6 +238,7 @@ def format_inspection(report: dict[str, Any]) -> str:
     data = report["dataset"]
     if data is None:
         lines.append(f"  loads            NO: {report['error']}")
+        lines += [f"  note             {problem}" for problem in report["problems"]]
         return "\n".join(lines) + "\n"
     lo, hi = data["vertices"]
     lines += [
@@ -212,7 +252,9 @@ def format_inspection(report: dict[str, Any]) -> str:
         "  splits           " + ", ".join(f"{s} {n}" for s, n in data["splits"].items()),
         f"  pairs            published {data['published_pairs']} "
         f"({data['cross_class_published_pairs']} cross-class); test split "
-        f"{data['test_split_pairs']} (ordered, same template)",
+        f"{data['test_split_pairs']} (ordered, "
+        + ("same template)" if data["pair_scope"] == "template"
+           else f"linked by {data['template_links']} template links)"),
         f"  symmetric map    {data['symmetric']} of {data['shapes']} shapes",
         f"  non-manifold     {_short(report['meshes']['non_manifold'])}",
         f"  disconnected     {_short(report['meshes']['disconnected'])}",

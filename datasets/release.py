@@ -63,7 +63,7 @@ release folder, its published split and test pairs; sources are the publishers' 
 Uncertain (not checked against a release, only against the publishers' code): the shape
 file names (``tr_reg_NNN`` for FAUST, the SMAL and DT4D names), whether FAUST_a / SCAPE_a
 ship training shapes, and TOPKIDS' ``.vts`` file names (read by position, as ULRSSM does;
-a file whose name holds ``kidNN`` must name its positional shape).
+a file whose name ends in a number must end in its positional shape's).
 
 Where the files are: ``root`` (else ``$SHAPEBENCH_DATA``) itself, or the release folder
 under it by its published name (``FAUST_a``, ``SHREC19_r`` ...: :attr:`Benchmark.folders`).
@@ -93,6 +93,7 @@ from shapebench.datasets.loaders import (
     read_shapes,
     require_dataset_dir,
     require_files,
+    split_name,
     vts_records,
 )
 from shapebench.datasets.vts import check_index_base, read_vts
@@ -224,6 +225,12 @@ def read_release(folder: Path, dataset: str, names: Sequence[str] | None = None)
         raise DatasetError(f"{dataset}: {folder}: no meshes in {MESH_DIR}/ or "
                            f"{'/, '.join(SPLIT_DIRS.values())}/ (the release layout)")
     paths, seen, splits = [], {}, {}
+    off = folder / MESH_DIR
+    if dirs == [MESH_DIR] and not list_meshes(off, RELEASE_SUFFIXES):  # per-class folders
+        classes = sorted((p for p in off.iterdir() if p.is_dir()), key=lambda p: p.name)
+        paths = [path for c in classes for path in list_meshes(c, RELEASE_SUFFIXES)]
+        names = tuple(f"{p.parent.name}/{p.stem}" for p in paths)
+        return Release(folder, names, tuple(paths), {}, corres, (MESH_DIR,))
     for sub in dirs:
         found = list_meshes(folder / sub, RELEASE_SUFFIXES)
         for path in found:
@@ -699,10 +706,11 @@ def load_topkids(root: str | os.PathLike | None = None, *, index_base: int = 1,
                  progress: bool = True) -> Dataset:
     """Load TOPKIDS: ``off/kidNN`` meshes, 25 pairs ``kid00 -> kidXX``.
 
-    The i-th ``corres/*.vts`` (natural order) holds one row per vertex of the (i+1)-th
-    shape: the vertex of the first shape (``kid00``) it matches (ULRSSM
-    ``PairTopKidsDataset``). Each file must be as long as its shape's vertex count, and a
-    file whose name holds a ``kidNN`` must name its positional shape.
+    The i-th ``corres/*.vts`` (ordered by the number ending its name, as ULRSSM's
+    ``sort_list`` orders them) holds one row per vertex of the (i+1)-th shape: the vertex
+    of the first shape (``kid00``) it matches (ULRSSM ``PairTopKidsDataset``). Each file
+    must be as long as its shape's vertex count, and a file whose name ends in a number
+    must end in its positional shape's.
 
     Parameters
     ----------
@@ -716,7 +724,10 @@ def load_topkids(root: str | os.PathLike | None = None, *, index_base: int = 1,
     release = read_release(folder, "topkids")
     records = identity_template_records(release, "topkids", validate=validate,
                                         progress=progress, cache=cache)
-    files = sorted(release.corres.glob("*.vts"), key=lambda p: natural_key(p.stem))
+    # ULRSSM's sort_list: by the number ending the name (then the name, for ties)
+    files = sorted(release.corres.glob("*.vts"),
+                   key=lambda p: (-1 if split_name(p.stem)[1] is None else split_name(p.stem)[1],
+                                  p.stem))
     if len(files) != len(records) - 1:
         raise DatasetError(f"topkids: {release.corres}: {len(files)} .vts files for "
                            f"{len(records)} shapes; the release pairs the first shape with "
@@ -724,10 +735,11 @@ def load_topkids(root: str | os.PathLike | None = None, *, index_base: int = 1,
     reference = records[0]
     links, pairs = {}, []
     for path, record in zip(files, records[1:], strict=True):
-        named = _KID.findall(path.stem)
-        if named and named[-1].lower() != record.name.lower():
-            raise DatasetError(f"{path}: names {named[-1]} but is file {files.index(path) + 1} "
-                               f"in order, which pairs {reference.name} with {record.name}")
+        number, expected = split_name(path.stem)[1], split_name(record.name)[1]
+        if number is not None and expected is not None and number != expected:
+            raise DatasetError(f"{path}: its name ends in {number} but it is file "
+                               f"{files.index(path) + 1} in order, which pairs "
+                               f"{reference.name} with {record.name}")
         to_reference = read_vts(path, index_base, reference.shape.n_vertices,
                                 expected_length=record.shape.n_vertices)
         links[(reference.name, record.name)] = np.stack(

@@ -168,7 +168,7 @@ def topkids(root: Path, rng) -> tuple[Path, dict]:
     for i, name in enumerate(KIDS):
         perms[name], invs[name] = write_shape(folder / "off" / f"{name}.off", i, rng)
     for name in KIDS[1:]:
-        write_lines(folder / "corres" / f"{name}_ref.vts", invs["kid00"][perms[name]] + 1)
+        write_lines(folder / "corres" / f"kid00_{name}.vts", invs["kid00"][perms[name]] + 1)
     return folder, perms
 
 
@@ -390,9 +390,9 @@ def test_topkids_pairs_the_first_kid_with_each_other(tmp_path, rng):
 
 def test_topkids_file_naming_another_kid_is_an_error(tmp_path, rng):
     folder, _ = topkids(tmp_path, rng)
-    (folder / "corres" / "kid01_ref.vts").rename(folder / "corres" / "kid09_ref.vts")
-    with pytest.raises(DatasetError, match=r"kid02_ref\.vts: names kid02 but is file 1 in "
-                                           r"order, which pairs kid00 with kid01"):
+    (folder / "corres" / "kid00_kid01.vts").rename(folder / "corres" / "kid00_kid09.vts")
+    with pytest.raises(DatasetError, match=r"kid00_kid02\.vts: its name ends in 2 but it is "
+                                           r"file 1 in order, which pairs kid00 with kid01"):
         load("topkids", folder)
 
 
@@ -403,9 +403,10 @@ def test_inspect_names_the_benchmark(tmp_path, rng, capsys, layout):
     name = layout.split()[0]
     found = recognise_benchmark(folder)
     assert found is not None and found.name == name
-    code = main(["datasets", "inspect", str(folder), "--loader", name, "-o", "progress=false"])
+    code = main(["datasets", "inspect", str(folder), "-o", "progress=false"])
     out = capsys.readouterr().out
     assert code == 0, out
+    assert f"(loader {name})" in out  # no --loader: the benchmark it recognises
     assert f"  benchmark        {name} (" in out and "  loads            yes" in out
 
 
@@ -415,12 +416,16 @@ def test_inspect_recognises_by_layout_without_the_folder_name(tmp_path, rng, cap
     assert recognise_benchmark(renamed).reason.endswith("with 100 shapes")
     folder, _ = shrec19_r(tmp_path, rng)
     assert recognise_benchmark(folder.rename(tmp_path / "x")).name == "shrec19_r"
-    code = main(["datasets", "inspect", str(tmp_path / "x")])  # the folder loader, by default
+    code = main(["datasets", "inspect", str(tmp_path / "x")])  # loads as what it recognises
     out = capsys.readouterr().out
-    assert "benchmark        shrec19_r" in out
+    assert code == 0 and "(loader shrec19_r)" in out and "benchmark        shrec19_r" in out
+    assert "published 38" in out
+    main(["datasets", "inspect", str(tmp_path / "x"), "--loader", "folder"])
+    out = capsys.readouterr().out
     assert "this folder is the SHREC19_r release: load it with --loader shrec19_r" in out
-    assert code in (0, 1)
     assert recognise_benchmark(tmp_path) is None
+    main(["datasets", "inspect", str(tmp_path)])  # nothing recognised: the folder loader
+    assert "(loader folder)" in capsys.readouterr().out
 
 
 def test_datasets_list_shows_the_benchmarks_found(tmp_path, rng, capsys):
