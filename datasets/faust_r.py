@@ -59,6 +59,12 @@ from shapebench.datasets.loaders import (
     require_files,
     vts_records,
 )
+from shapebench.datasets.recognise import (
+    is_faust_r_release,
+    is_sga18_faust_r,
+    is_sga18_tosca_r,
+    recognise_benchmark,
+)
 from shapebench.datasets.tosca import tosca_metadata, tosca_splits
 from shapebench.datasets.vts import read_vts
 
@@ -74,20 +80,13 @@ def _corres(folder: Path) -> Path:
     return folder / "vtx_5k" / "corres"
 
 
-def _is_faust_r(folder: Path) -> bool:
-    return (_corres(folder) / "sampleID.vts").is_file()
-
-
-def _is_tosca_r(folder: Path) -> bool:
-    corres = _corres(folder)
-    return corres.is_dir() and any(corres.glob("*_sampleID.vts"))
+_is_faust_r = is_sga18_faust_r
+_is_tosca_r = is_sga18_tosca_r
 
 
 def _is_faust_r_release(folder: Path) -> bool:
     """The ULRSSM-family release (``off/`` or ``shapes_train``/``shapes_test``, ``corres/``,
     100 shapes) that no other benchmark's layout or folder name claims."""
-    from shapebench.datasets.release import is_faust_r_release, recognise_benchmark
-
     if not is_faust_r_release(folder):
         return False
     found = recognise_benchmark(folder)

@@ -103,7 +103,8 @@ def inspect_dataset(root: str | Path | None, loader: str | None = "folder",
         (counts, or ``None``), ``error`` (the loader's message, or ``None``), ``meshes``
         (non-manifold and disconnected shapes) and ``problems`` (lines worth a look).
     """
-    from shapebench.datasets.release import is_release, read_release, recognise_benchmark
+    from shapebench.datasets.recognise import is_release, recognise_benchmark
+    from shapebench.datasets.release import read_release
 
     base = data_root(root)
     found = recognise_benchmark(base) if base is not None and base.is_dir() else None

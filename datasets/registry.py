@@ -188,7 +188,7 @@ def check_options(name: str, loader: Callable[..., Any], options: Mapping[str, A
                f"its options are {', '.join(accepted)}.{hints}")
     base = data_root(root if root is not None else options.get("root"))
     if base is not None:
-        from shapebench.datasets.release import recognise_benchmark
+        from shapebench.datasets.recognise import recognise_benchmark
 
         found = recognise_benchmark(base)
         if found is not None and found.name != name:

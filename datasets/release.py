@@ -67,8 +67,9 @@ a file whose name ends in a number must end in its positional shape's).
 
 Where the files are: ``root`` (else ``$SHAPEBENCH_DATA``) itself, or the release folder
 under it by its published name (``FAUST_a``, ``SHREC19_r`` ...: :attr:`Benchmark.folders`).
-:func:`recognise_benchmark` names the benchmark a folder's layout is the release of
-(``shapebench datasets inspect`` shows it).
+The layouts' predicates and :func:`~shapebench.datasets.recognise.recognise_benchmark`
+(which benchmark a folder's layout is the release of; ``shapebench datasets inspect``
+shows it) are in :mod:`~shapebench.datasets.recognise`.
 """
 
 from __future__ import annotations
@@ -96,47 +97,25 @@ from shapebench.datasets.loaders import (
     split_name,
     vts_records,
 )
+from shapebench.datasets.recognise import (
+    BENCHMARKS,
+    CORRES,
+    CROSS,
+    MESH_DIR,
+    RELEASE_SUFFIXES,
+    SMAL_SPLITS,
+    SPLIT_DIRS,
+    is_dt4d,
+    is_release,
+    is_shrec19,
+    is_smal,
+    is_topkids,
+    recognise_benchmark,
+    release_mesh_dirs,
+)
 from shapebench.datasets.vts import check_index_base, read_vts
 
 logger = logging.getLogger(__name__)
-
-RELEASE_SUFFIXES = (".off", ".obj", ".ply")
-MESH_DIR = "off"
-SPLIT_DIRS = {"train": "shapes_train", "test": "shapes_test"}
-CORRES = "corres"
-
-
-@dataclass(frozen=True)
-class Benchmark:
-    """One of the field's benchmarks.
-
-    Attributes
-    ----------
-    name : str
-        Registry name (``"faust_a"``).
-    title : str
-        The release's name (``"FAUST_a"``).
-    folders : tuple of str
-        The release folder's published names, searched under a data root.
-
-    The one-line summaries are the registry's (:mod:`~shapebench.datasets.registry`).
-    """
-
-    name: str
-    title: str
-    folders: tuple[str, ...]
-
-
-BENCHMARKS: dict[str, Benchmark] = {b.name: b for b in (
-    Benchmark("faust_r", "FAUST_r", ("FAUST_r",)),
-    Benchmark("faust_a", "FAUST_a", ("FAUST_a",)),
-    Benchmark("scape_r", "SCAPE_r", ("SCAPE_r",)),
-    Benchmark("scape_a", "SCAPE_a", ("SCAPE_a",)),
-    Benchmark("shrec19_r", "SHREC19_r", ("SHREC19_r", "SHREC19", "SHREC'19_r")),
-    Benchmark("smal_r", "SMAL_r", ("SMAL_r",)),
-    Benchmark("dt4d_h", "DT4D-H", ("DT4D_r", "DT4D-H", "DT4D_H", "DT4D")),
-    Benchmark("topkids", "TOPKIDS", ("TOPKIDS", "topkids")),
-)}
 
 
 # -- the shared reader --------------------------------------------------------------------
@@ -165,25 +144,6 @@ class Release:
     folder_splits: dict[str, tuple[str, ...]] = field(default_factory=dict)
     corres: Path | None = None
     mesh_dirs: tuple[str, ...] = ()
-
-
-def release_mesh_dirs(folder: Path) -> list[str]:
-    """The release's mesh folders: ``shapes_train``/``shapes_test`` where present, else
-    ``off`` (empty when neither holds meshes)."""
-    split_dirs = [d for d in SPLIT_DIRS.values()
-                  if (folder / d).is_dir() and list_meshes(folder / d, RELEASE_SUFFIXES)]
-    if split_dirs:
-        return split_dirs
-    off = folder / MESH_DIR
-    if off.is_dir() and (list_meshes(off, RELEASE_SUFFIXES)
-                         or any(p.is_dir() for p in off.iterdir())):
-        return [MESH_DIR]
-    return []
-
-
-def is_release(folder: Path) -> bool:
-    """A folder in the release layout: mesh folder(s) and ``corres/``."""
-    return folder.is_dir() and bool(release_mesh_dirs(folder)) and (folder / CORRES).is_dir()
 
 
 def read_release(folder: Path, dataset: str, names: Sequence[str] | None = None) -> Release:
@@ -292,13 +252,10 @@ def order_split(names: Sequence[str], n_train: int, n_test: int, dataset: str,
     return {"train": tuple(names[:n_train]), "test": tuple(names[n_train:])}
 
 
-def _splits(names: Sequence[str], published: dict[str, tuple[str, ...]], split: str,
-            dataset: str) -> dict[str, tuple[str, ...]]:
+def _splits(names: Sequence[str], published: dict[str, tuple[str, ...]],
+            split: str) -> dict[str, tuple[str, ...]]:
     """``train``/``val``/``test`` for ``split`` ("published" or "all"), plus named
     ``published_train``/``published_test`` and ``all``."""
-    if split not in ("published", "all"):
-        raise ValueError(f"{dataset}: unknown split {split!r}; choose one of "
-                         "['all', 'published']")
     out = {"all": tuple(names), "published_train": published.get("train", ()),
            "published_test": published.get("test", ())}
     if split == "all":
@@ -337,6 +294,9 @@ def _load_vts_benchmark(benchmark: str, root, split: str, order: tuple[int, int]
                         index_base: int, symmetric: bool, validate: bool, max_vertices,
                         normalize, cache, progress, folder: Path | None = None) -> Dataset:
     check_index_base(index_base)
+    if split not in ("published", "all"):
+        raise ValueError(f"{benchmark}: unknown split {split!r}; choose one of "
+                         "['all', 'published']")
     if folder is None:
         folder = _require(root, benchmark, is_release, _LAYOUT)
     release = read_release(folder, benchmark)
@@ -360,7 +320,7 @@ def _load_vts_benchmark(benchmark: str, root, split: str, order: tuple[int, int]
             "split": split, "published_split": how, "index_base": index_base,
             "vts_semantics": "samples", "template_points": int(records[0].n_template),
             "published_pairs": 0}
-    return finish_dataset(benchmark, records, _splits(names, published, split, benchmark), (),
+    return finish_dataset(benchmark, records, _splits(names, published, split), (),
                           folder, info, max_vertices=max_vertices, normalize=normalize,
                           cache=cache, progress=progress)
 
@@ -399,11 +359,6 @@ def load_faust_r_release(folder: Path, *, split: str, index_base: int, symmetric
     return finish_dataset("faust_r", records, splits, (), folder, info,
                           max_vertices=max_vertices, normalize=normalize, cache=cache,
                           progress=progress)
-
-
-def is_faust_r_release(folder: Path) -> bool:
-    return is_release(folder) and sum(
-        len(list_meshes(folder / d, RELEASE_SUFFIXES)) for d in release_mesh_dirs(folder)) == 100
 
 
 def load_faust_a(root: str | os.PathLike | None = None, *, split: str = "published",
@@ -452,10 +407,6 @@ def load_scape_r(root: str | os.PathLike | None = None, *, split: str = "publish
 _MAP_NAME = re.compile(r"^(.+?)_(.+)$")
 
 
-def _is_shrec19(folder: Path) -> bool:
-    return is_release(folder) and any((folder / CORRES).glob("*.map"))
-
-
 def load_shrec19_r(root: str | os.PathLike | None = None, *, exclude: Sequence[str] = ("40",),
                    index_base: int = 1, validate: bool = True, max_vertices: int | None = None,
                    normalize: str | None = None, cache: Any = None,
@@ -486,12 +437,12 @@ def load_shrec19_r(root: str | os.PathLike | None = None, *, exclude: Sequence[s
         order; ``info`` says how many pairs were excluded and why.
     """
     check_index_base(index_base)
-    folder = _require(root, "shrec19_r", _is_shrec19, "off/ and corres/*.map")
+    folder = _require(root, "shrec19_r", is_shrec19, "off/ and corres/*.map")
     release = read_release(folder, "shrec19_r")
     records = identity_template_records(release, "shrec19_r", validate=validate,
                                         progress=progress, cache=cache)
     by_name = {r.name: r for r in records}
-    excluded = {str(e) for e in exclude}
+    excluded = {exclude} if isinstance(exclude, str) else {str(e) for e in exclude}
     unknown = sorted(excluded - set(by_name))
     if unknown:
         raise ValueError(f"shrec19_r: exclude names shapes the release does not have: {unknown}")
@@ -530,13 +481,6 @@ def load_shrec19_r(root: str | os.PathLike | None = None, *, exclude: Sequence[s
 
 
 # -- SMAL_r -------------------------------------------------------------------------------------
-SMAL_SPLITS = {"cat": ("train_cat.txt", "test_cat.txt"), "plain": ("train.txt", "test.txt")}
-
-
-def _is_smal(folder: Path) -> bool:
-    return is_release(folder) and any((folder / f).is_file()
-                                      for files in SMAL_SPLITS.values() for f in files) \
-        and not _is_dt4d(folder)
 
 
 def load_smal_r(root: str | os.PathLike | None = None, *, split: str = "cat",
@@ -561,7 +505,7 @@ def load_smal_r(root: str | os.PathLike | None = None, *, split: str = "cat",
     if split not in SMAL_SPLITS:
         raise ValueError(f"smal_r: unknown split {split!r}; choose one of {sorted(SMAL_SPLITS)} "
                          f"({', '.join(f'{k}: {a}/{b}' for k, (a, b) in SMAL_SPLITS.items())})")
-    folder = _require(root, "smal_r", _is_smal,
+    folder = _require(root, "smal_r", is_smal,
                       "off/, corres/*.vts and train_cat.txt/test_cat.txt or train.txt/test.txt")
     lists: dict[str, tuple[str, ...]] = {}
     for scheme, files in SMAL_SPLITS.items():
@@ -594,13 +538,6 @@ def load_smal_r(root: str | os.PathLike | None = None, *, split: str = "cat",
 
 # -- DT4D-H ---------------------------------------------------------------------------------
 DT4D_PAIRS = ("intra", "inter")
-CROSS = "cross_category_corres"
-
-
-def _is_dt4d(folder: Path) -> bool:
-    return (folder / MESH_DIR).is_dir() and (folder / CORRES).is_dir() and \
-        (folder / "test.txt").is_file() and \
-        any(p.is_dir() for p in (folder / MESH_DIR).iterdir())
 
 
 def load_dt4d_h(root: str | os.PathLike | None = None, *, pairs: str = "intra",
@@ -632,9 +569,10 @@ def load_dt4d_h(root: str | os.PathLike | None = None, *, pairs: str = "intra",
     check_index_base(index_base)
     if pairs not in DT4D_PAIRS:
         raise ValueError(f"dt4d_h: unknown pairs {pairs!r}; choose one of {list(DT4D_PAIRS)}")
-    folder = _require(root, "dt4d_h", _is_dt4d,
+    folder = _require(root, "dt4d_h", is_dt4d,
                       "off/CLASS/*.off, corres/CLASS/*.vts, train.txt and test.txt")
-    skip = {str(c) for c in exclude_classes}
+    skip = {exclude_classes} if isinstance(exclude_classes, str) else \
+        {str(c) for c in exclude_classes}
     lists = {}
     for role in ("train", "test"):
         path = folder / f"{role}.txt"
@@ -689,17 +627,6 @@ def load_dt4d_h(root: str | os.PathLike | None = None, *, pairs: str = "intra",
 
 
 # -- TOPKIDS --------------------------------------------------------------------------------
-_KID = re.compile(r"kid\d+", re.IGNORECASE)
-
-
-def _is_topkids(folder: Path) -> bool:
-    if not is_release(folder):
-        return False
-    names = [p.stem for p in list_meshes(folder / MESH_DIR, RELEASE_SUFFIXES)] \
-        if (folder / MESH_DIR).is_dir() else []
-    return bool(names) and all(_KID.fullmatch(n) for n in names)
-
-
 def load_topkids(root: str | os.PathLike | None = None, *, index_base: int = 1,
                  validate: bool = True, max_vertices: int | None = None,
                  normalize: str | None = None, cache: Any = None,
@@ -720,7 +647,7 @@ def load_topkids(root: str | os.PathLike | None = None, *, index_base: int = 1,
         As for the other loaders.
     """
     check_index_base(index_base)
-    folder = _require(root, "topkids", _is_topkids, "off/kidNN.off and corres/*.vts")
+    folder = _require(root, "topkids", is_topkids, "off/kidNN.off and corres/*.vts")
     release = read_release(folder, "topkids")
     records = identity_template_records(release, "topkids", validate=validate,
                                         progress=progress, cache=cache)
@@ -758,66 +685,7 @@ def load_topkids(root: str | os.PathLike | None = None, *, index_base: int = 1,
 locate_faust_a = _locate("faust_a", is_release)
 locate_scape_a = _locate("scape_a", is_release)
 locate_scape_r = _locate("scape_r", is_release)
-locate_shrec19_r = _locate("shrec19_r", _is_shrec19)
-locate_smal_r = _locate("smal_r", _is_smal)
-locate_dt4d_h = _locate("dt4d_h", _is_dt4d)
-locate_topkids = _locate("topkids", _is_topkids)
-
-
-# -- which benchmark is this folder? ----------------------------------------------------------
-@dataclass(frozen=True)
-class Recognition:
-    """What :func:`recognise_benchmark` found: the benchmark and why."""
-
-    name: str
-    title: str
-    reason: str
-
-
-def _count(folder: Path) -> int:
-    return sum(len(list_meshes(folder / d, RELEASE_SUFFIXES)) for d in release_mesh_dirs(folder))
-
-
-def recognise_benchmark(folder: str | os.PathLike) -> Recognition | None:
-    """The registered benchmark whose published layout ``folder`` has, or ``None``.
-
-    Features decide first (SGA18's ``vtx_5k/corres/sampleID.vts``; ``.map`` pair files;
-    per-class folders with cross-category files; SMAL's split lists; ``kidNN`` shapes),
-    then the release folder's published name (``FAUST_a`` ...), then the shape count
-    (100: FAUST_r, 71: SCAPE_r). FAUST_r/FAUST_a and SCAPE_r/SCAPE_a share one layout:
-    without the folder's name or the published count they are not told apart (``None``).
-    """
-    folder = Path(folder)
-    if not folder.is_dir():
-        return None
-    from shapebench.datasets.faust_r import _is_faust_r, _is_tosca_r
-
-    if _is_faust_r(folder):
-        return Recognition("faust_r", "FAUST_r", "SGA18 layout (vtx_5k/corres/sampleID.vts)")
-    if _is_tosca_r(folder):
-        return Recognition("tosca_r", "TOSCA_r", "SGA18 layout (vtx_5k/corres/"
-                           "CLASS_sampleID.vts)")
-    def found(name: str, reason: str) -> Recognition:
-        return Recognition(name, BENCHMARKS[name].title, reason)
-
-    if _is_shrec19(folder):
-        return found("shrec19_r", "corres/*.map pair files")
-    if _is_dt4d(folder):
-        return found("dt4d_h", "per-class folders off/CLASS/ with test.txt")
-    if _is_smal(folder):
-        return found("smal_r", "split lists train_cat.txt/test_cat.txt or train.txt/test.txt")
-    if _is_topkids(folder):
-        return found("topkids", "off/kidNN meshes")
-    if not is_release(folder):
-        return None
-    layout = "/, ".join(release_mesh_dirs(folder)) + "/ and corres/"
-    for bench in BENCHMARKS.values():
-        if folder.name.lower() in {f.lower() for f in bench.folders}:
-            return found(bench.name, f"release layout ({layout}) in a folder named "
-                                     f"{folder.name}")
-    count = _count(folder)
-    if count == 100:
-        return found("faust_r", f"release layout ({layout}) with 100 shapes")
-    if count == 71:
-        return found("scape_r", f"release layout ({layout}) with 71 shapes")
-    return None
+locate_shrec19_r = _locate("shrec19_r", is_shrec19)
+locate_smal_r = _locate("smal_r", is_smal)
+locate_dt4d_h = _locate("dt4d_h", is_dt4d)
+locate_topkids = _locate("topkids", is_topkids)

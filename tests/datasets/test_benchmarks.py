@@ -17,8 +17,8 @@ import pytest
 from shapebench.cli import main
 from shapebench.datasets import DatasetError, dataset_names, load_dataset
 from shapebench.datasets.base import Dataset, MeshRecord
+from shapebench.datasets.recognise import recognise_benchmark
 from shapebench.datasets.registry import DatasetOptionError
-from shapebench.datasets.release import recognise_benchmark
 from shapebench.geometry.io import write_mesh
 from shapebench.geometry.primitives import icosphere
 from shapebench.geometry.shape import Shape
@@ -280,6 +280,9 @@ def test_scape_r_with_another_count_is_an_error_naming_it(tmp_path, rng):
     with pytest.raises(DatasetError, match="70 shapes, but the published split"):
         load("scape_r", folder)
     assert len(load("scape_r", folder, split="all").test_shapes) == 70
+    with pytest.raises(ValueError, match=r"unknown split 'paper'; choose one of \['all', "
+                                         r"'published'\]"):
+        load("scape_r", folder, split="paper")
 
 
 def test_scape_a_release(tmp_path, rng):
@@ -308,6 +311,10 @@ def test_shrec19_r_reads_map_pairs_and_excludes_shape_40(tmp_path, rng):
     assert dataset.pairs(mode="ordered") == kept  # the linked pairs among the test shapes
     every = load("shrec19_r", folder, exclude=())
     assert len(every.test_pairs) == 41 and every.info["excluded_pairs"] == 0
+    assert load("shrec19_r", folder, exclude="1").info["excluded_pairs"] == 2
+    with pytest.raises(ValueError, match=r"exclude names shapes the release does not have: "
+                                         r"\['99'\]"):
+        load("shrec19_r", folder, exclude=["99"])
 
 
 def test_shrec19_map_of_the_wrong_length_names_the_file(tmp_path, rng):
