@@ -20,12 +20,16 @@ release folder, its published split and test pairs; sources are the publishers' 
     ``data/faust.py``: ``TRAIN_IDX = 0..79``, ``TEST_IDX = 80..99``). In a
     ``shapes_train``/``shapes_test`` release the folders are the split.
 ``scape_r`` (``SCAPE_r``)
-    71 shapes, train the first 51, test the last 20 (``SingleScapeDataset``;
-    AttentiveFMaps ``data/scape.py``).
+    71 shapes (``mesh000`` ... ``mesh071`` without ``mesh051``, which no SCAPE release
+    has), train the first 51, test the last 20 (``SingleScapeDataset``; AttentiveFMaps
+    ``data/scape.py``; the GeomFmaps authors in LIX-shape-analysis/GeomFmaps issue #8:
+    "0, ..., 50 train, 52, ..., 71 test").
 ``faust_a``, ``scape_a`` (``FAUST_a``, ``SCAPE_a``: anisotropic remeshings)
-    Every shape of the release is a test shape (ULRSSM ``options/test/faust_a.yaml``,
-    ``scape_a.yaml``: ``PairDataset`` over the whole folder); no training split. A
-    ``shapes_train``/``shapes_test`` release is split by its folders.
+    The 20 test shapes (``tr_reg_080`` ... ``tr_reg_099``; ``mesh052`` ... ``mesh071``)
+    in ``shapes_test/`` with ``corres/`` (nicolasdonati/DUO-FM ``data/FAUST_a``,
+    ``data/SCAPE_a``); ULRSSM reads them from ``off/`` (``options/test/faust_a.yaml``,
+    ``scape_a.yaml``: ``PairDataset`` over the whole folder). Every shape is a test shape;
+    no training split.
 ``shrec19_r`` (``SHREC19_r``)
     44 shapes; ground truth is per pair: ``corres/A_B.map`` holds, for each vertex of shape
     ``A``, the (1-based) vertex of shape ``B`` (ULRSSM ``PairShrec19Dataset``: ``first``
@@ -36,12 +40,14 @@ release folder, its published split and test pairs; sources are the publishers' 
     No training split (the field trains on FAUST_r and/or SCAPE_r).
 ``smal_r`` (``SMAL_r``)
     Two published splits, each a pair of name lists at the top of the release, chosen by
-    ``split``: ``"cat"`` (default) ``train_cat.txt``/``test_cat.txt`` (ULRSSM
-    ``SingleSmalDataset`` with ``category: true``, as in ``options/test/smal.yaml``: 29
-    train / 20 test) and ``"plain"`` ``train.txt``/``test.txt`` (``category: false``: 32 /
-    17). One method's published number moves from 3.90 to 4.30 between them. Every shape
-    indexes the one SMAL template; groups are the animal (the name before its first
-    ``_``).
+    ``split``: ``"cat"`` ``train_cat.txt``/``test_cat.txt`` (ULRSSM ``SingleSmalDataset``
+    with ``category: true``, as in ``options/test/smal.yaml``: 29 train / 20 test) and
+    ``"plain"`` ``train.txt``/``test.txt`` (``category: false``: 32 / 17); DUO-FM ships
+    its SMAL_r split by folders instead (``shapes_train/`` 32, ``shapes_test/`` 17,
+    nicolasdonati/DUO-FM ``data/SMAL_r``): ``"folders"``. One method's published number
+    moves from 3.90 to 4.30 between the two splits. Every shape indexes the one SMAL
+    template (one group: the names, ``cougar``, ``Davis_cow_00000``, ``muybridge_071_04``
+    ..., do not name the animal consistently).
 ``dt4d_h`` (``DT4D_r`` in ULRSSM, ``DT4D-H`` in papers)
     Per-class folders ``off/CLASS/SHAPE.off`` and ``corres/CLASS/SHAPE.vts``; shapes and
     split from ``train.txt``/``test.txt`` (lines ``CLASS/SHAPE``; shape names keep that
@@ -60,10 +66,12 @@ release folder, its published split and test pairs; sources are the publishers' 
     published pairs ``kid00 -> kidXX`` (ULRSSM ``PairTopKidsDataset``). No training split
     (ULRSSM trains unsupervised on the same 26 shapes, ``options/train/topkids.yaml``).
 
-Uncertain (not checked against a release, only against the publishers' code): the shape
-file names (``tr_reg_NNN`` for FAUST, the SMAL and DT4D names), whether FAUST_a / SCAPE_a
-ship training shapes, and TOPKIDS' ``.vts`` file names (read by position, as ULRSSM does;
-a file whose name ends in a number must end in its positional shape's).
+Checked against a published release (DUO-FM's ``data/``): FAUST_a, SCAPE_a and SMAL_r's
+file names and folders. Uncertain (checked against the publishers' code only, not a
+release): the FAUST_r / SCAPE_r ``off/`` names, the DT4D-H names, SHREC'19_r's layout
+(DUO-FM's ``groundtruth/`` and ``test_pairs.txt`` variant is not read), and TOPKIDS'
+``.vts`` file names (read by position, as ULRSSM does; a file whose name ends in a number
+must end in its positional shape's).
 
 Where the files are: ``root`` (else ``$SHAPEBENCH_DATA``) itself, or the release folder
 under it by its published name (``FAUST_a``, ``SHREC19_r`` ...: :attr:`Benchmark.folders`).
@@ -483,30 +491,51 @@ def load_shrec19_r(root: str | os.PathLike | None = None, *, exclude: Sequence[s
 # -- SMAL_r -------------------------------------------------------------------------------------
 
 
-def load_smal_r(root: str | os.PathLike | None = None, *, split: str = "cat",
+SMAL_SCHEMES = ("auto", *SMAL_SPLITS, "folders")
+
+
+def _is_smal_release(folder: Path) -> bool:
+    """SMAL_r with split lists, or split by folders (DUO-FM) in a folder named SMAL_r."""
+    return is_smal(folder) or (is_release(folder) and folder.name.lower() == "smal_r")
+
+
+def load_smal_r(root: str | os.PathLike | None = None, *, split: str = "auto",
                 index_base: int = 1, symmetric: bool = True, validate: bool = True,
                 max_vertices: int | None = None, normalize: str | None = None,
                 cache: Any = None, progress: bool = True) -> Dataset:
-    """Load SMAL_r with one of its two published splits.
+    """Load SMAL_r with one of its published splits.
 
     Parameters
     ----------
     root : str or Path, optional
         The release folder, or a folder holding ``SMAL_r/``.
-    split : {"cat", "plain"}
+    split : {"auto", "cat", "plain", "folders"}
         ``"cat"``: ``train_cat.txt``/``test_cat.txt`` (ULRSSM's ``category: true``, its
-        test config's choice); ``"plain"``: ``train.txt``/``test.txt``. Both are also
-        named splits (``cat_train``, ``cat_test``, ``plain_train``, ``plain_test``) when
-        their files are present.
+        test config's choice; 29 / 20); ``"plain"``: ``train.txt``/``test.txt`` (32 /
+        17); ``"folders"``: ``shapes_train/``/``shapes_test/`` (DUO-FM's release,
+        nicolasdonati/DUO-FM ``data/SMAL_r``: 32 / 17). ``"auto"`` (default): the first
+        of ``"cat"``, ``"plain"``, ``"folders"`` the release has; ``info["split"]`` names
+        the one used. Every split present is also a named split (``cat_train``,
+        ``cat_test``, ``plain_train`` ..., ``folders_train`` ...).
     index_base, symmetric, validate, max_vertices, normalize, cache, progress
         As for the other loaders.
+
+    Returns
+    -------
+    Dataset
+        One group and one template (every ``.vts`` indexes the SMAL template, so every
+        pair, across animals too, has ground truth); no pair list (a protocol's rule
+        applies to the test shapes, in split-file order: ULRSSM pairs all 400 ordered
+        pairs of the 20 ``test_cat.txt`` shapes).
     """
     check_index_base(index_base)
-    if split not in SMAL_SPLITS:
-        raise ValueError(f"smal_r: unknown split {split!r}; choose one of {sorted(SMAL_SPLITS)} "
-                         f"({', '.join(f'{k}: {a}/{b}' for k, (a, b) in SMAL_SPLITS.items())})")
-    folder = _require(root, "smal_r", is_smal,
-                      "off/, corres/*.vts and train_cat.txt/test_cat.txt or train.txt/test.txt")
+    if split not in SMAL_SCHEMES:
+        raise ValueError(f"smal_r: unknown split {split!r}; choose one of {list(SMAL_SCHEMES)} "
+                         f"({', '.join(f'{k}: {a}/{b}' for k, (a, b) in SMAL_SPLITS.items())}, "
+                         "folders: shapes_train/shapes_test)")
+    folder = _require(root, "smal_r", _is_smal_release,
+                      "off/ with train_cat.txt/test_cat.txt or train.txt/test.txt (or "
+                      "shapes_train/, shapes_test/), and corres/*.vts")
     lists: dict[str, tuple[str, ...]] = {}
     for scheme, files in SMAL_SPLITS.items():
         present = [(folder / f).is_file() for f in files]
@@ -517,20 +546,30 @@ def load_smal_r(root: str | os.PathLike | None = None, *, split: str = "cat",
             missing = [f for f, ok in zip(files, present, strict=True) if not ok]
             raise DatasetError(f"smal_r: {folder}: split {split!r} needs {' and '.join(files)}; "
                                f"missing {', '.join(missing)}")
-    names = list(dict.fromkeys(n for members in lists.values() for n in members))
-    release = read_release(folder, "smal_r", names=names)
-    groups = [n.split("_", 1)[0] if "_" in n else "all" for n in names]
-    metadata = [{"index": i, "class": g} for i, g in enumerate(groups)]
+    if lists:
+        names = list(dict.fromkeys(n for members in lists.values() for n in members))
+        release = read_release(folder, "smal_r", names=names)
+    else:
+        release = read_release(folder, "smal_r")
+        names = list(release.names)
+    for role, members in release.folder_splits.items():
+        lists[f"folders_{role}"] = members
+    if split == "auto":
+        split = next((s for s in ("cat", "plain", "folders") if f"{s}_test" in lists), "")
+    if f"{split}_test" not in lists:
+        raise DatasetError(f"smal_r: {folder}: no split {split or 'file or folder'!r} "
+                           f"(found: {sorted({k.rsplit('_', 1)[0] for k in lists}) or 'none'})")
+    metadata = [{"index": i} for i in range(len(names))]
     records = release_vts_records(release, "smal_r", index_base=index_base,
-                                  symmetric=symmetric, groups=groups,
+                                  symmetric=symmetric, groups=["all"] * len(names),
                                   templates=["smal"] * len(names), metadata=metadata,
                                   validate=validate, progress=progress, cache=cache)
-    splits = {"all": tuple(names), **lists, "train": lists[f"{split}_train"], "val": (),
-              "test": lists[f"{split}_test"]}
+    splits = {"all": tuple(names), **lists, "train": lists.get(f"{split}_train", ()),
+              "val": (), "test": lists[f"{split}_test"]}
     info = {"loader": "smal_r", "layout": "release", "split": split,
-            "split_files": list(SMAL_SPLITS[split]), "index_base": index_base,
-            "vts_semantics": "samples", "template_points": int(records[0].n_template),
-            "published_pairs": 0}
+            "split_files": list(SMAL_SPLITS.get(split, ("shapes_train/", "shapes_test/"))),
+            "index_base": index_base, "vts_semantics": "samples",
+            "template_points": int(records[0].n_template), "published_pairs": 0}
     return finish_dataset("smal_r", records, splits, (), folder, info,
                           max_vertices=max_vertices, normalize=normalize, cache=cache,
                           progress=progress)
@@ -686,6 +725,6 @@ locate_faust_a = _locate("faust_a", is_release)
 locate_scape_a = _locate("scape_a", is_release)
 locate_scape_r = _locate("scape_r", is_release)
 locate_shrec19_r = _locate("shrec19_r", is_shrec19)
-locate_smal_r = _locate("smal_r", is_smal)
+locate_smal_r = _locate("smal_r", _is_smal_release)
 locate_dt4d_h = _locate("dt4d_h", is_dt4d)
 locate_topkids = _locate("topkids", is_topkids)

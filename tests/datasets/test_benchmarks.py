@@ -96,7 +96,7 @@ def faust_a(root: Path, rng) -> tuple[Path, dict]:
     return folder, write_vts_release(folder, {"shapes_test": FAUST[80:]}, rng)
 
 
-SCAPE = [f"mesh{i:03d}" for i in range(71)]
+SCAPE = [f"mesh{i:03d}" for i in range(72) if i != 51]  # no SCAPE release has mesh051
 
 
 def scape_r(root: Path, rng) -> tuple[Path, dict]:
@@ -105,8 +105,9 @@ def scape_r(root: Path, rng) -> tuple[Path, dict]:
 
 
 def scape_a(root: Path, rng) -> tuple[Path, dict]:
+    """As DUO-FM publishes it: ``shapes_test/mesh052`` ... ``mesh071`` and ``corres/``."""
     folder = root / "SCAPE_a"
-    return folder, write_vts_release(folder, {"off": SCAPE[51:56]}, rng, sym=False)
+    return folder, write_vts_release(folder, {"shapes_test": SCAPE[51:]}, rng, sym=False)
 
 
 SHREC_PAIRS = [(str(k), str(k + 1)) for k in range(1, 41)] + [("40", "1")]
@@ -123,8 +124,9 @@ def shrec19_r(root: Path, rng) -> tuple[Path, dict]:
     return folder, perms
 
 
-SMAL = {"train_cat.txt": ["cow_01", "cow_02", "dog_01"], "test_cat.txt": ["horse_01", "hippo_01"],
-        "train.txt": ["cow_01", "dog_01", "horse_01"], "test.txt": ["cow_02", "hippo_01"]}
+SMAL = {"train_cat.txt": ["cougar", "Davis_cow_00000", "dog2"],
+        "test_cat.txt": ["hippos", "muybridge_071_04"],
+        "train.txt": ["cougar", "dog2", "hippos"], "test.txt": ["Davis_cow_00000", "muybridge_071_04"]}
 
 
 def smal_r(root: Path, rng) -> tuple[Path, dict]:
@@ -270,7 +272,8 @@ def test_scape_r_is_51_train_20_test_by_file_order(tmp_path, rng):
     dataset = load("scape_r", folder)
     assert list(dataset.splits["train"]) == SCAPE[:51] and dataset.test_shapes == SCAPE[51:]
     assert len(dataset.pairs(mode="ordered_with_self")) == 400
-    assert_ground_truth(dataset, perms, "mesh051", "mesh070")
+    assert dataset.test_shapes[0] == "mesh052" and dataset.splits["train"][-1] == "mesh050"
+    assert_ground_truth(dataset, perms, "mesh052", "mesh071")
     assert load("scape_r", folder, split="all").test_shapes == SCAPE
 
 
@@ -288,8 +291,9 @@ def test_scape_r_with_another_count_is_an_error_naming_it(tmp_path, rng):
 def test_scape_a_release(tmp_path, rng):
     folder, perms = scape_a(tmp_path, rng)
     dataset = load("scape_a", folder)
-    assert dataset.test_shapes == SCAPE[51:56] and dataset.splits["train"] == ()
-    assert_ground_truth(dataset, perms, "mesh052", "mesh055")
+    assert dataset.test_shapes == SCAPE[51:] and dataset.splits["train"] == ()
+    assert len(dataset.pairs(mode="unordered")) == 190
+    assert_ground_truth(dataset, perms, "mesh052", "mesh071")
 
 
 # -- SHREC'19_r: .map pairs, partial shape 40 excluded ------------------------------------------
@@ -335,11 +339,25 @@ def test_smal_r_split_files_by_name(tmp_path, rng):
     assert list(plain.splits["train"]) == SMAL["train.txt"]
     assert plain.test_shapes == SMAL["test.txt"]
     assert plain.splits["cat_test"] == cat.splits["test"]  # both are named splits
-    assert cat["horse_01"].group == "horse"
-    assert_ground_truth(cat, perms, "horse_01", "hippo_01")  # one SMAL template: cross-animal
-    with pytest.raises(ValueError, match=r"unknown split 'category'; choose one of \['cat', "
-                                         r"'plain'\]"):
+    assert cat.info["split"] == "cat" and plain.info["split"] == "plain"
+    assert_ground_truth(cat, perms, "hippos", "muybridge_071_04")  # one SMAL template
+    assert_ground_truth(cat, perms, "cougar", "hippos")
+    with pytest.raises(ValueError, match=r"unknown split 'category'; choose one of \['auto', "
+                                         r"'cat', 'plain', 'folders'\]"):
         load("smal_r", folder, split="category")
+    with pytest.raises(DatasetError, match=r"no split 'folders' \(found: \['cat', 'plain'\]\)"):
+        load("smal_r", folder, split="folders")
+
+
+def test_smal_r_split_by_folders_as_duo_fm_ships_it(tmp_path, rng):
+    folder = tmp_path / "SMAL_r"
+    perms = write_vts_release(folder, {"shapes_train": ["cougar", "dog2", "hippos"],
+                                       "shapes_test": ["Davis_cow_00000", "fox"]}, rng)
+    dataset = load("smal_r", tmp_path)
+    assert dataset.info["split"] == "folders" and dataset.test_shapes == ["Davis_cow_00000", "fox"]
+    assert list(dataset.splits["train"]) == ["cougar", "dog2", "hippos"]
+    assert_ground_truth(dataset, perms, "fox", "cougar")
+    assert recognise_benchmark(folder).name == "smal_r"
 
 
 def test_smal_r_missing_split_file_is_named(tmp_path, rng):
@@ -347,7 +365,8 @@ def test_smal_r_missing_split_file_is_named(tmp_path, rng):
     (folder / "test_cat.txt").unlink()
     with pytest.raises(DatasetError, match="split 'cat' needs train_cat.txt and test_cat.txt; "
                                            "missing test_cat.txt"):
-        load("smal_r", folder)
+        load("smal_r", folder, split="cat")
+    assert load("smal_r", folder).info["split"] == "plain"  # auto: the split present
     assert load("smal_r", folder, split="plain").test_shapes == SMAL["test.txt"]
 
 
