@@ -217,9 +217,12 @@ class Dataset:
         At least ``"train"``, ``"val"`` (may be empty) and ``"test"``; other named
         splits (``"ren_train"`` ...) may be present.
     test_pairs : tuple of (str, str)
-        The published evaluation pairs, where the dataset has them (else empty:
-        :meth:`pairs` then pairs the shapes of a split). Every pair must name known
-        shapes of one template.
+        The published evaluation pairs, where the release lists them in files (SGA18's
+        ``test_pairs.txt``, SHREC'19_r's ``.map`` files, TOPKIDS, DT4D-H inter-class);
+        else empty: the benchmark's pairs are a rule over its test shapes
+        (:attr:`test_shapes`, in order), which :meth:`pairs` applies by name
+        (``mode="ordered_with_self"``, ``"unordered"`` ...). Every pair must name known
+        shapes of one template, or of two templates joined by a ``template_links`` entry.
     root : str
         Where the files came from (``"synthetic"`` for generated data).
     info : dict
