@@ -15,6 +15,7 @@ usual environment variables) to ``threads_per_job(jobs)`` so that
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing as mp
 import os
@@ -48,8 +49,84 @@ def threads_per_job(jobs: int, cores: int | None = None) -> int:
     return max(1, cores // max(1, jobs))
 
 
+def busy_cores(interval: float = 0.1) -> float:
+    """Cores kept busy by other processes, measured over ``interval`` seconds.
+
+    Read from ``/proc/stat`` (all CPUs' non-idle time) minus this process's own CPU time
+    over the same interval; ``0.0`` where ``/proc/stat`` is unavailable.
+    """
+    def sample() -> tuple[float, float, float]:
+        with open("/proc/stat") as handle:
+            fields = [float(x) for x in handle.readline().split()[1:]]
+        idle = fields[3] + (fields[4] if len(fields) > 4 else 0.0)  # idle + iowait
+        return sum(fields), idle, time.process_time()
+
+    try:
+        total0, idle0, own0 = sample()
+        time.sleep(interval)
+        total1, idle1, own1 = sample()
+    except (OSError, ValueError, IndexError):
+        return 0.0
+    ticks = total1 - total0
+    if ticks <= 0:
+        return 0.0
+    n_cpus = os.cpu_count() or 1
+    busy = (1.0 - (idle1 - idle0) / ticks) * n_cpus  # in cores, over the whole machine
+    own = (own1 - own0) / interval
+    return max(0.0, min(float(available_cores()), busy - own))
+
+
+def thread_plan(jobs: int, cores: int | None = None, busy: float | None = None) -> dict[str, Any]:
+    """How many threads each of ``jobs`` processes may use: its share of the free cores.
+
+    The cores are this process's (CPU affinity); cores kept busy by other processes
+    (:func:`busy_cores`, measured now unless ``busy`` is given) are not counted, so a
+    run beside a busy core does not put two threads on the one core left. At least one
+    thread per job. ``SHAPEBENCH_THREADS=N`` sets the per-job count instead (no
+    measurement).
+
+    Returns
+    -------
+    dict
+        ``cores``, ``busy_cores`` (measured; ``None`` when set by the environment),
+        ``jobs``, ``threads_per_job`` and ``source`` (``"measured"`` or ``"env"``);
+        recorded in ``run.json`` as ``threads``.
+    """
+    cores = cores or available_cores()
+    jobs = max(1, int(jobs))
+    fixed = os.environ.get("SHAPEBENCH_THREADS", "").strip()
+    if fixed:
+        try:
+            per_job = max(1, int(fixed))
+        except ValueError:
+            raise ValueError(f"SHAPEBENCH_THREADS must be a positive integer, got {fixed!r}") from None
+        return {"cores": cores, "busy_cores": None, "jobs": jobs, "threads_per_job": per_job,
+                "source": "env"}
+    busy = busy_cores() if busy is None else float(busy)
+    free = max(1, int(round(cores - busy)))
+    return {"cores": cores, "busy_cores": round(busy, 2), "jobs": jobs,
+            "threads_per_job": max(1, free // jobs), "source": "measured"}
+
+
+def thread_state() -> dict[str, Any]:
+    """The thread pools of this process as they are: BLAS/OpenMP libraries and torch."""
+    from threadpoolctl import threadpool_info
+
+    state: dict[str, Any] = {"pools": sorted({f"{p.get('internal_api')}={p.get('num_threads')}"
+                                              for p in threadpool_info()})}
+    if "torch" in sys.modules:
+        torch = sys.modules["torch"]
+        state["torch_intra_op"] = torch.get_num_threads()
+    state["env"] = {var: os.environ.get(var) for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+    return state
+
+
 def limit_threads(n_threads: int) -> None:
-    """Cap BLAS/OpenMP (threadpoolctl), torch (if imported) and env vars to ``n_threads``."""
+    """Cap BLAS/OpenMP (threadpoolctl), torch (if imported) and env vars to ``n_threads``.
+
+    The environment variables cap the pools of libraries loaded later (torch reads
+    ``OMP_NUM_THREADS`` when it is imported), threadpoolctl those already loaded.
+    """
     for var in THREAD_ENV_VARS:
         os.environ[var] = str(n_threads)
     # Keep a reference so the limit outlives this call (threadpool_limits is a context).
@@ -63,6 +140,35 @@ def limit_threads(n_threads: int) -> None:
 
 
 _LIMITER: Any = None
+
+
+@contextlib.contextmanager
+def capped_threads(n_threads: int) -> Iterator[dict[str, Any]]:
+    """Cap this process's thread pools to ``n_threads`` for the duration of a block.
+
+    Like :func:`limit_threads` (BLAS/OpenMP through threadpoolctl, torch's intra-op
+    threads now and, through the environment, when torch is imported inside the
+    block), then restores what was there. Yields :func:`thread_state` as it was once
+    capped.
+    """
+    saved_env = {var: os.environ.get(var) for var in (*THREAD_ENV_VARS, "SHAPEBENCH_WORKER_THREADS")}
+    torch_threads = sys.modules["torch"].get_num_threads() if "torch" in sys.modules else None
+    global _LIMITER
+    saved_limiter = _LIMITER
+    limit_threads(n_threads)
+    limiter = _LIMITER
+    try:
+        yield thread_state()
+    finally:
+        limiter.restore_original_limits()
+        _LIMITER = saved_limiter
+        for var, value in saved_env.items():
+            if value is None:
+                os.environ.pop(var, None)
+            else:
+                os.environ[var] = value
+        if "torch" in sys.modules:
+            sys.modules["torch"].set_num_threads(torch_threads or available_cores())
 
 
 class WorkerDied(RuntimeError):
@@ -145,8 +251,8 @@ class _Worker:
 
 
 def run_tasks(fn: Callable[..., Any], tasks: Iterable[tuple], *, jobs: int = 1,
-              scheduler: str | None = None, timeout: float | None = None
-              ) -> Iterator[tuple[tuple, Any, BaseException | None]]:
+              scheduler: str | None = None, timeout: float | None = None,
+              threads: int | None = None) -> Iterator[tuple[tuple, Any, BaseException | None]]:
     """Run ``fn(*task)`` for each task; yield ``(task, result, exception)`` as they finish.
 
     Parameters
@@ -162,10 +268,13 @@ def run_tasks(fn: Callable[..., Any], tasks: Iterable[tuple], *, jobs: int = 1,
         Seconds a task may run in a local worker; past it the worker is killed and the
         task yields :class:`TaskTimeout`. With ``jobs=1`` a timeout runs the tasks in
         one worker process (a task in this process cannot be stopped).
+    threads : int, optional
+        Threads each worker process (local or Dask) caps its pools to (default
+        :func:`threads_per_job`); tasks run in this process use its own caps.
     """
     tasks = list(tasks)
     if scheduler:
-        yield from _run_dask(fn, tasks, scheduler, jobs)
+        yield from _run_dask(fn, tasks, scheduler, jobs, threads)
         return
     if jobs <= 1 and timeout is None:
         for task in tasks:
@@ -174,13 +283,13 @@ def run_tasks(fn: Callable[..., Any], tasks: Iterable[tuple], *, jobs: int = 1,
             except Exception as exc:  # the caller records it; the run goes on
                 yield task, None, exc
         return
-    yield from _run_workers(fn, tasks, max(1, jobs), timeout)
+    yield from _run_workers(fn, tasks, max(1, jobs), timeout, threads)
 
 
-def _run_workers(fn: Callable[..., Any], tasks: list[tuple], jobs: int, timeout: float | None
-                 ) -> Iterator[tuple[tuple, Any, BaseException | None]]:
+def _run_workers(fn: Callable[..., Any], tasks: list[tuple], jobs: int, timeout: float | None,
+                 threads: int | None = None) -> Iterator[tuple[tuple, Any, BaseException | None]]:
     context = mp.get_context("spawn")
-    n_threads = threads_per_job(jobs)
+    n_threads = threads or threads_per_job(jobs)
     logger.info("running %d tasks on %d processes x %d threads", len(tasks), jobs, n_threads)
 
     def start() -> _Worker:
@@ -254,8 +363,16 @@ def _run_workers(fn: Callable[..., Any], tasks: list[tuple], jobs: int, timeout:
             retire(worker, kill=worker in busy)
 
 
-def _run_dask(fn: Callable[..., Any], tasks: list[tuple], scheduler: str, jobs: int
-              ) -> Iterator[tuple[tuple, Any, BaseException | None]]:
+def _cap_worker_share(workers_on_host: int, threads: int | None) -> int:
+    """In a Dask worker: cap its pools to ``threads``, else to its host's cores divided
+    by the workers on that host; returns the cap."""
+    n = threads or max(1, available_cores() // max(1, workers_on_host))
+    limit_threads(n)
+    return n
+
+
+def _run_dask(fn: Callable[..., Any], tasks: list[tuple], scheduler: str, jobs: int,
+              threads: int | None = None) -> Iterator[tuple[tuple, Any, BaseException | None]]:
     try:
         # heavy optional dependency: imported only when a Dask scheduler is asked for
         from distributed import Client, LocalCluster
@@ -269,6 +386,16 @@ def _run_dask(fn: Callable[..., Any], tasks: list[tuple], scheduler: str, jobs: 
         client = Client(cluster)
     else:
         client = Client(scheduler)
+        # each worker process gets its share of the cores its workers share (one machine
+        # per host: the workers of a host divide its cores)
+        workers = client.scheduler_info().get("workers", {})
+        per_host: dict[str, int] = {}
+        for address in workers:
+            host = address.rsplit(":", 1)[0]
+            per_host[host] = per_host.get(host, 0) + 1
+        for address in workers:
+            client.run(_cap_worker_share, per_host[address.rsplit(":", 1)[0]], threads,
+                       workers=[address])
     try:
         futures = {}
         for task in tasks:

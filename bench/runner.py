@@ -43,7 +43,7 @@ from shapebench.descriptors.registry import register_plugin
 from shapebench.geometry.jsonable import jsonable
 from shapebench.info import package_versions
 from shapebench.pair import clear_dataset_cache
-from shapebench.parallel import available_cores, run_tasks, threads_per_job
+from shapebench.parallel import available_cores, capped_threads, run_tasks, thread_plan, thread_state
 from shapebench.plan import (
     PROTOCOL_VERSION,
     CellSpec,
@@ -204,12 +204,18 @@ def run_benchmark(config: BenchmarkConfig, run_dir: str | Path, *, overwrite: bo
         register_plugin(target)
     validate_config(config)  # unknown names and parameters stop the run before any work
     run_dir = Path(run_dir)
-    with run_dir_lock(run_dir, lock_timeout):
-        return _run_locked(config, run_dir, overwrite, jobs, scheduler, progress, cell_timeout)
+    # every process runs on its share of the free cores: this one too (it runs the cells
+    # itself with jobs=1), capped for the run and restored after
+    threads = thread_plan(jobs or config.jobs)
+    with run_dir_lock(run_dir, lock_timeout), capped_threads(threads["threads_per_job"]) as state:
+        threads["this_process"] = state
+        return _run_locked(config, run_dir, overwrite, jobs, scheduler, progress, cell_timeout,
+                           threads)
 
 
 def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: int | None,
-                scheduler: str | None, progress: bool, cell_timeout: float | None) -> RunResults:
+                scheduler: str | None, progress: bool, cell_timeout: float | None,
+                threads: dict) -> RunResults:
     t0 = time.perf_counter()
     clear_dataset_cache()  # plan from the data as it is now, not as an earlier run saw it
     jobs = jobs or config.jobs
@@ -226,7 +232,8 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
         "started": previous.get("started", _now()) if not overwrite else _now(),
         "resumed": bool(previous) and not overwrite, "finished": None,
         "git_commit": git_commit(), "machine": machine_info(),
-        "jobs": jobs, "threads_per_job": threads_per_job(jobs), "scheduler": scheduler,
+        "jobs": jobs, "threads_per_job": threads["threads_per_job"], "threads": threads,
+        "scheduler": scheduler,
     }
     write_json_atomic(meta_path, meta)
 
@@ -244,7 +251,8 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
                  if f.fit_id in wanted]
     if fit_tasks:
         bar = tqdm(total=len(fit_tasks), desc="fit", disable=not progress)
-        for task, _, exc in run_tasks(worker.execute_fit, fit_tasks, jobs=jobs, scheduler=scheduler):
+        for task, _, exc in run_tasks(worker.execute_fit, fit_tasks, jobs=jobs, scheduler=scheduler,
+                                           threads=threads["threads_per_job"]):
             if exc is not None:  # recorded by the cells that need the model
                 logger.error("fitting %s failed: %s", task[1]["fit_id"], exc)
             bar.update()
@@ -258,7 +266,7 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
     to_run = {c.cell_id for c in todo}
     status = {c.cell_id: "ok" for c in cells if c.cell_id not in to_run}
     for task, result, exc in run_tasks(worker.execute_cell, cell_tasks, jobs=jobs, scheduler=scheduler,
-                                       timeout=cell_timeout):
+                                       timeout=cell_timeout, threads=threads["threads_per_job"]):
         cell_id = task[1]["cell_id"]
         if exc is not None:  # the worker died, timed out, or the cell crashed while writing
             result = worker.write_failed_cell(config_dict, task[1], str(run_dir), exc)
@@ -274,6 +282,7 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
         logger.warning("%d of %d cells failed (see errors.parquet in %s)", len(failed), len(cells),
                        run_dir)
     consolidate(run_dir, only=set(meta["cells"]))
+    threads["this_process_end"] = thread_state()  # torch's pool, if the cells imported it
     meta["finished"] = _now()
     meta["wall_seconds"] = round(time.perf_counter() - t0, 3)
     write_json_atomic(meta_path, meta)
