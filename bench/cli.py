@@ -22,6 +22,7 @@ SUBCOMMAND_MODULES = (
     "shapebench.datasets.cli",
     "shapebench.descriptors.cli",
     "shapebench.matching.cli",
+    "shapebench.match_cli",
     "shapebench.runner_cli",
     "shapebench.reports.cli",
 )

@@ -146,6 +146,78 @@ def check_index_base_evidence(indices: list[np.ndarray], n_vertices: list[int],
     return False
 
 
+def check_index_base_of_files(paths: list[Path], indices: list[np.ndarray],
+                              n_vertices: list[int], index_base: int,
+                              max_siblings: int = 256) -> bool:
+    """The loaders' index-base check for ``.vts`` files given on their own (``match``).
+
+    Two files rarely prove their base (a 1-based file holds its last vertex with
+    probability ~0.44), and a wrong base shifts every index by one vertex without an
+    out-of-range error. So, as a loader weighs all the files of its dataset
+    (:func:`check_index_base_evidence`), the other ``.vts`` files in the same folders
+    are read too (their raw integers, at most ``max_siblings``): a ``0`` in any of them
+    confirms a 0-based reading and refutes a 1-based one; no ``0`` in at least
+    :data:`BASE_EVIDENCE_FILES` files refutes a 0-based reading.
+
+    Parameters
+    ----------
+    paths : list of Path
+        The files given.
+    indices : list of (n_rows,) int64
+        Their 0-based indices as :func:`read_vts` returned them.
+    n_vertices : list of int
+        The vertex count of each file's shape.
+    index_base : {0, 1}
+
+    Returns
+    -------
+    bool
+        True when the files (or their neighbours) confirm the base; False (and a
+        warning) when too few files say either way.
+
+    Raises
+    ------
+    DatasetError
+        When the files and their neighbours contradict the declared base.
+    """
+    paths = [Path(p) for p in paths]
+    own = [n - 1 if index_base == 1 else 0 for n in n_vertices]
+    if any((t2v == t).any() for t2v, t in zip(indices, own, strict=True)):
+        return True
+    given = {p.resolve() for p in paths}
+    folders = sorted({p.resolve().parent for p in paths})
+    siblings = sorted(p for folder in folders for p in folder.glob("*.vts")
+                      if p.resolve() not in given)[:max_siblings]
+    with_zero, n_read = None, len(paths)
+    for path in siblings:
+        try:
+            raw = read_int_lines(path)
+        except DatasetError:  # not ours to judge: only the files given must be valid
+            continue
+        n_read += 1
+        if with_zero is None and (raw == 0).any():
+            with_zero = path
+    where = ", ".join(str(f) for f in folders)
+    if index_base == 1 and with_zero is not None:
+        raise DatasetError(f"{with_zero}: index 0 in a .vts file beside {paths[0].name}: the "
+                           f"files in {where} count from 0, so reading {paths[0].name} as "
+                           "1-based shifts every correspondence by one vertex (pass "
+                           "--index-base 0)")
+    if index_base == 0 and with_zero is not None:
+        return True
+    if n_read >= BASE_EVIDENCE_FILES:
+        if index_base == 1:
+            return True  # no 0 in any of n_read files: they count from 1
+        raise DatasetError(f"{where}: index_base=0 is not confirmed by the data: none of its "
+                           f"{n_read} .vts files uses index 0, which 0-based files contain; "
+                           "if they are 1-based, every correspondence is shifted by one "
+                           "vertex (pass --index-base 1)")
+    logger.warning("%s: index_base=%d is not confirmed by the data (%d .vts files, none "
+                   "using index %s); a wrong base shifts every correspondence by one vertex",
+                   where, index_base, n_read, "n" if index_base == 1 else "0")
+    return False
+
+
 def read_vts(path: str | Path, index_base: int = 1, n_vertices: int | None = None,
              expected_length: int | None = None) -> np.ndarray:
     """Read a ``.vts`` file as 0-based vertex indices.
