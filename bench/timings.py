@@ -10,6 +10,11 @@ from dataclasses import dataclass, field
 from shapebench.descriptors.cuda_timer import CudaTimer
 from shapebench.geometry.cache import computed_log
 
+#: The ``device`` of CPU-time rows: this process's CPU seconds (all its threads) in a
+#: stage, beside its wall clock (``cpu-wall``). On a loaded machine the wall clock grows
+#: with the load and the CPU time does not: compare runs on a shared machine by it.
+CPU_TIME = "cpu-time"
+
 
 @dataclass
 class Timings:
@@ -27,8 +32,14 @@ class Timings:
     def shared_rows(self) -> list[dict]:
         """Per-shape rows of the shared work this cell computed (and forget it)."""
         log = computed_log()
-        rows = [{"stage": "shared:" + entry["kind"].split("/")[0], "seconds": entry["seconds"],
-                 "device": "cpu-wall", "shape": entry["hash"]} for entry in log[self._log_start:]]
+        rows = []
+        for entry in log[self._log_start:]:
+            stage = "shared:" + entry["kind"].split("/")[0]
+            rows.append({"stage": stage, "seconds": entry["seconds"], "device": "cpu-wall",
+                         "shape": entry["hash"]})
+            if "cpu_seconds" in entry:
+                rows.append({"stage": stage, "seconds": entry["cpu_seconds"],
+                             "device": CPU_TIME, "shape": entry["hash"]})
         del log[self._log_start:]
         return rows
 
@@ -38,7 +49,7 @@ class Timings:
         n_before = len(log)
         timer = CudaTimer(cuda)
         timer.start()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             yield
         finally:
@@ -48,8 +59,11 @@ class Timings:
                 self.rows.append({"stage": name, "seconds": timer.stop() / 1e3,
                                   "device": f"cuda:{torch.cuda.get_device_name(0)}"})
             shared = sum(entry["seconds"] for entry in log[n_before:])
+            shared_cpu = sum(entry.get("cpu_seconds", 0.0) for entry in log[n_before:])
             self.rows.append({"stage": name, "seconds": max(0.0, time.perf_counter() - t0 - shared),
                               "device": "cpu-wall"})
+            self.rows.append({"stage": name, "device": CPU_TIME,
+                              "seconds": max(0.0, time.process_time() - c0 - shared_cpu)})
 
 
 def fit_timing_rows(fit_info: dict) -> list[dict]:
@@ -62,6 +76,9 @@ def fit_timing_rows(fit_info: dict) -> list[dict]:
     """
     rows = [{"stage": "descriptor_fit", "seconds": float(fit_info["seconds"]),
              "device": "cpu-wall"}]
+    if fit_info.get("cpu_seconds") is not None:
+        rows.append({"stage": "descriptor_fit", "seconds": float(fit_info["cpu_seconds"]),
+                     "device": CPU_TIME})
     meta = fit_info.get("metadata") or {}
     fit_timings = meta.get("timings") or {}
     cuda_ms = fit_timings.get("train_step_cuda_ms")

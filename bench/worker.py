@@ -53,7 +53,7 @@ from shapebench.results import (
     write_cell,
     write_json_atomic,
 )
-from shapebench.timings import Timings, fit_timing_rows, uses_cuda
+from shapebench.timings import CPU_TIME, Timings, fit_timing_rows, uses_cuda
 
 logger = logging.getLogger(__name__)
 
@@ -200,9 +200,9 @@ def execute_fit(config_dict: dict, fit: dict, run_dir: str, overwrite: bool = Fa
         if val and _accepts(descriptor.fit, "val_shapes"):
             kwargs["val_shapes"] = [r.shape for r in val]
             kwargs["val_correspondences"] = corr[len(train):]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         descriptor.fit([r.shape for r in train], corr[:len(train)], **kwargs)
-        seconds = time.perf_counter() - t0
+        seconds, cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
         folder.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{fit_id}-", dir=folder.parent))
         try:
@@ -210,7 +210,8 @@ def execute_fit(config_dict: dict, fit: dict, run_dir: str, overwrite: bool = Fa
             model_file = Path(saved).name if saved is not None else "model"
             info = {"fit_id": fit_id, "model_file": model_file, "dataset": fit["dataset"],
                     "descriptor": fit["descriptor"], "provenance": fit.get("provenance", {}),
-                    "seconds": seconds, "n_train": len(train), "seed": fit.get("seed", 0),
+                    "seconds": seconds, "cpu_seconds": cpu_seconds, "n_train": len(train),
+                    "seed": fit.get("seed", 0),
                     "train_shapes": [r.name for r in train],
                     "val_shapes": [r.name for r in val] if "val_shapes" in kwargs else [],
                     "weights_hash": descriptor.weights_hash(),
@@ -274,7 +275,7 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
     status = "ok"
     extra: dict[str, Any] = {}
     context = None
-    t_cell = time.perf_counter()
+    t_cell, c_cell = time.perf_counter(), time.process_time()
     try:
         stage = "dataset"
         dataset = load_dataset_spec(dataset_spec)
@@ -326,6 +327,8 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
     timings.rows.extend(timings.shared_rows())
     timings.rows.append({"stage": "cell_total", "seconds": time.perf_counter() - t_cell,
                          "device": "cpu-wall"})
+    timings.rows.append({"stage": "cell_total", "seconds": time.process_time() - c_cell,
+                         "device": CPU_TIME})
     rows["timings"] = timings.rows
     artifacts = context.artifacts if context is not None else {}
     return _write_cell_tables(run_dir, cell, config.seed, rows, status, extra, artifacts)

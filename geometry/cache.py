@@ -251,7 +251,8 @@ def _key_lock(path: Path):
 
 
 def computed_log() -> list[dict]:
-    """What this thread computed through a cache miss: ``kind``, ``hash``, ``seconds``.
+    """What this thread computed through a cache miss: ``kind``, ``hash``, ``seconds``
+    (wall) and ``cpu_seconds`` (this process's CPU time, all its threads).
 
     ``seconds`` excludes nested cache computations (a descriptor's spectrum is its own
     entry), so the entries add up to the wall time spent computing. The runner turns
@@ -266,16 +267,18 @@ def _timed(kind: str, content_hash: str, compute: Callable[[], Mapping[str, np.n
            ) -> Mapping[str, np.ndarray]:
     log = computed_log()
     stack = _COMPUTED.stack
-    stack.append(0.0)
-    t0 = time.perf_counter()
+    stack.append([0.0, 0.0])  # nested (wall, CPU) seconds
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         arrays = compute()
     finally:
-        seconds = time.perf_counter() - t0
+        seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
         inner = stack.pop()
         if stack:
-            stack[-1] += seconds
-    log.append({"kind": kind, "hash": content_hash, "seconds": seconds - inner})
+            stack[-1][0] += seconds
+            stack[-1][1] += cpu
+    log.append({"kind": kind, "hash": content_hash, "seconds": seconds - inner[0],
+                "cpu_seconds": cpu - inner[1]})
     return arrays
 
 
