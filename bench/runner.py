@@ -34,7 +34,6 @@ from pathlib import Path
 from typing import Any
 
 from filelock import FileLock, Timeout
-from tqdm.auto import tqdm
 
 from shapebench import worker
 from shapebench._version import __version__
@@ -55,6 +54,7 @@ from shapebench.plan import (
     plan_fits,
     validate_config,
 )
+from shapebench.progress import RunProgress, progress_mode, silenced_bars
 from shapebench.results import (
     RunDirError,
     RunResults,
@@ -161,7 +161,7 @@ def run_dir_lock(run_dir: Path, timeout: float | None = 0) -> Iterator[None]:
 
 def run_benchmark(config: BenchmarkConfig, run_dir: str | Path, *, overwrite: bool = False,
                   jobs: int | None = None, scheduler: str | None = None,
-                  progress: bool = True, cell_timeout: float | None = None,
+                  progress: bool | str = True, cell_timeout: float | None = None,
                   lock_timeout: float | None = 0) -> RunResults:
     """Run (or resume) the benchmark matrix of ``config`` into ``run_dir``.
 
@@ -183,6 +183,10 @@ def run_benchmark(config: BenchmarkConfig, run_dir: str | Path, *, overwrite: bo
         cells go on. With a timeout, cells run in worker processes even for ``jobs=1``.
         Applies to local workers (not to ``scheduler``) and to cells, not to the fits
         run before them.
+    progress : bool or "cells"
+        ``True``: one run-level progress line with an estimate of the time left on a
+        terminal, one line per finished fit and cell elsewhere; ``"cells"``: the latter
+        always; ``False``: nothing (:mod:`shapebench.progress`).
     lock_timeout : float or None
         Seconds to wait when another run holds ``run_dir`` (see :func:`run_dir_lock`);
         ``0`` (default) raises :class:`RunDirLocked` at once, ``None`` waits.
@@ -207,14 +211,15 @@ def run_benchmark(config: BenchmarkConfig, run_dir: str | Path, *, overwrite: bo
     # every process runs on its share of the free cores: this one too (it runs the cells
     # itself with jobs=1), capped for the run and restored after
     threads = thread_plan(jobs or config.jobs)
-    with run_dir_lock(run_dir, lock_timeout), capped_threads(threads["threads_per_job"]) as state:
+    with (run_dir_lock(run_dir, lock_timeout), capped_threads(threads["threads_per_job"]) as state,
+          silenced_bars(progress_mode(progress) != "off")):  # one progress line, not nested bars
         threads["this_process"] = state
         return _run_locked(config, run_dir, overwrite, jobs, scheduler, progress, cell_timeout,
                            threads)
 
 
 def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: int | None,
-                scheduler: str | None, progress: bool, cell_timeout: float | None,
+                scheduler: str | None, progress: bool | str, cell_timeout: float | None,
                 threads: dict) -> RunResults:
     t0 = time.perf_counter()
     clear_dataset_cache()  # plan from the data as it is now, not as an earlier run saw it
@@ -249,19 +254,22 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
     wanted = {c.fit_id for c in todo if c.fit_id}
     fit_tasks = [(config_dict, asdict(f), str(run_dir), overwrite) for f in plan.fits
                  if f.fit_id in wanted]
+    bar = RunProgress([asdict(c) for c in todo], len(cells) - len(todo),
+                      [t[1]["fit_id"] for t in fit_tasks], jobs=jobs, mode=progress_mode(progress))
+    bar.begin()
     if fit_tasks:
-        bar = tqdm(total=len(fit_tasks), desc="fit", disable=not progress)
+        last = time.perf_counter()
         for task, _, exc in run_tasks(worker.execute_fit, fit_tasks, jobs=jobs, scheduler=scheduler,
-                                           threads=threads["threads_per_job"]):
+                                      threads=threads["threads_per_job"]):
             if exc is not None:  # recorded by the cells that need the model
                 logger.error("fitting %s failed: %s", task[1]["fit_id"], exc)
-            bar.update()
-        bar.close()
+            now = time.perf_counter()
+            bar.fit_done(task[1]["fit_id"], now - last, ok=exc is None)
+            last = now
 
     meta["kernels"] = _fit_kernels(run_dir, [f.fit_id for f in plan.fits])
     write_json_atomic(meta_path, meta)
 
-    bar = tqdm(total=len(todo), desc="cells", disable=not progress)
     cell_tasks = [(config_dict, asdict(c), str(run_dir)) for c in todo]
     to_run = {c.cell_id for c in todo}
     status = {c.cell_id: "ok" for c in cells if c.cell_id not in to_run}
@@ -273,8 +281,7 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
         elif result and result.get("status") != "ok":
             logger.warning("cell %s: %s", cell_id, result.get("status"))
         status[cell_id] = (result or {}).get("status", "error")
-        bar.update()
-    bar.close()
+        bar.cell_done(task[1], status[cell_id], (result or {}).get("wall_seconds"))
 
     failed = sorted(cid for cid, value in status.items() if value != "ok")
     meta["failed_cells"] = failed
@@ -286,6 +293,7 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
     meta["finished"] = _now()
     meta["wall_seconds"] = round(time.perf_counter() - t0, 3)
     write_json_atomic(meta_path, meta)
+    bar.close()
     return load_run(run_dir)
 
 

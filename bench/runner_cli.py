@@ -92,7 +92,8 @@ def _run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / name
     try:
         results = run_benchmark(config, out, overwrite=args.overwrite, jobs=args.jobs,
-                                scheduler=args.scheduler, progress=not args.quiet,
+                                scheduler=args.scheduler,
+                                progress="cells" if args.quiet else True,  # a line per cell
                                 cell_timeout=args.cell_timeout,
                                 lock_timeout=None if args.wait else 0)
     except (RunDirLocked, ConfigError) as exc:  # PlanError: unknown name, found before any work
@@ -165,5 +166,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "cells are those of the whole axis: a later run with all seeds "
                              "reuses them)")
     parser.add_argument("--no-report", action="store_true")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--quiet", action="store_true",
+                        help="no progress line: one line per finished fit and cell (as when "
+                             "the output is not a terminal)")
     parser.set_defaults(func=_run)

@@ -330,6 +330,7 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
     timings.rows.append({"stage": "cell_total", "seconds": time.process_time() - c_cell,
                          "device": CPU_TIME})
     rows["timings"] = timings.rows
+    extra["wall_seconds"] = round(time.perf_counter() - t_cell, 3)  # the run's progress estimate
     artifacts = context.artifacts if context is not None else {}
     return _write_cell_tables(run_dir, cell, config.seed, rows, status, extra, artifacts)
 

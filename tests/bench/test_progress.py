@@ -1,0 +1,91 @@
+"""One run-level progress line with an estimate from history and this run (issue 27)."""
+
+from __future__ import annotations
+
+import io
+
+from shapebench.config import config_from_dict
+from shapebench.progress import RunProgress, label_key, load_history, progress_mode, save_history
+from shapebench.runner import run_benchmark
+
+TINY = {"name": "synthetic", "options": {"preset": "tiny"}, "n_pairs": 1}
+
+
+def _cells(n):
+    return [{"cell_id": f"c{i}", "kind": "match", "dataset": "d", "descriptor": "hks",
+             "matcher": f"m{i}", "seed": 0} for i in range(n)]
+
+
+def test_estimate_scales_history_by_this_runs_speed():
+    cells = _cells(4)
+    history = {"cells": {"c0": 10.0, "c1": 10.0, "c2": 20.0, "c3": 40.0}, "fits": {}}
+    bar = RunProgress(cells, 0, [], mode="off", history=history)
+    assert bar.remaining_seconds() == 80.0
+    bar.cell_done(cells[0], "ok", 20.0)  # this machine is twice as slow as the history's
+    assert bar.remaining_seconds() == 2 * (10 + 20 + 40)
+    bar2 = RunProgress(cells, 0, [], jobs=2, mode="off", history=history)
+    assert bar2.remaining_seconds() == 40.0  # two workers share what is left
+
+
+def test_cells_without_history_count_as_this_runs_mean():
+    cells = _cells(3)
+    bar = RunProgress(cells, 0, [], mode="off", history={"cells": {}, "fits": {}})
+    assert bar.remaining_seconds() is None  # nothing known yet
+    bar.cell_done(cells[0], "ok", 6.0)
+    assert bar.remaining_seconds() == 12.0
+    # across versions the labels still find an earlier run's time
+    other = dict(cells[1], cell_id="new-version")
+    bar3 = RunProgress([other], 0, [], mode="off",
+                       history={"cells": {label_key(cells[1]): 5.0}, "fits": {}})
+    assert bar3.remaining_seconds() == 5.0
+
+
+def test_cells_mode_prints_one_line_per_finished_cell():
+    stream = io.StringIO()
+    cells = _cells(2)
+    bar = RunProgress(cells, 3, ["fitA"], mode="cells", stream=stream,
+                      history={"cells": {}, "fits": {}})
+    bar.begin()
+    bar.fit_done("fitA", 4.0)
+    bar.cell_done(cells[0], "ok", 1.0)
+    bar.cell_done(cells[1], "error", 2.0)
+    lines = stream.getvalue().splitlines()
+    assert len(lines) == 3
+    assert lines[-1].startswith("run: fits 1/1, cells 2/2 (+3 reused), 1 failed")
+    assert "error" in lines[-1] and "\r" not in stream.getvalue()
+
+
+def test_line_mode_rewrites_one_line():
+    stream = io.StringIO()
+    cells = _cells(2)
+    bar = RunProgress(cells, 0, [], mode="line", stream=stream, history={"cells": {}, "fits": {}})
+    bar.begin()
+    bar.cell_done(cells[0], "ok", 1.0)
+    bar.cell_done(cells[1], "ok", 1.0)
+    bar.close()
+    text = stream.getvalue()
+    assert text.count("\n") == 1 and text.count("\r") == 3
+    assert progress_mode(True, io.StringIO()) == "cells"  # not a terminal
+    assert progress_mode("cells") == "cells" and progress_mode(False) == "off"
+
+
+def test_history_round_trip(tmp_path):
+    path = tmp_path / "h.json"
+    save_history({"cells": {"a": 1.5}, "fits": {"f": 3.0}}, path)
+    save_history({"cells": {"b": 2.0}}, path)
+    assert load_history(path) == {"cells": {"a": 1.5, "b": 2.0}, "fits": {"f": 3.0}}
+    path.write_text("not json")
+    assert load_history(path) == {"cells": {}, "fits": {}}
+
+
+def test_a_run_prints_a_line_per_cell_and_the_next_run_estimates(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path / "cache"))
+    config = config_from_dict({"datasets": [dict(TINY)], "descriptors": [{"name": "hks"}],
+                               "matchers": [{"name": "nn"}], "max_queries": 50})
+    run_benchmark(config, tmp_path / "run1", progress="cells")
+    first = [line for line in capsys.readouterr().err.splitlines() if line.startswith("run: ")]
+    assert len(first) == 2  # a descriptor cell and a match cell
+    assert "estimating" in first[0] or "left" in first[0]
+    run_benchmark(config, tmp_path / "run2", progress="cells")  # a fresh --out: all to run
+    second = [line for line in capsys.readouterr().err.splitlines() if line.startswith("run: ")]
+    assert len(second) == 2 and all("left" in line for line in second)
