@@ -8,7 +8,6 @@ matcher changes the marker, baselines are dashed.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import re
@@ -20,20 +19,16 @@ import matplotlib
 import matplotlib.axes
 import matplotlib.axis
 import matplotlib.text
+import numpy as np
+import pandas as pd
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.cm import ScalarMappable
+from matplotlib.colors import Normalize
+from matplotlib.figure import Figure as MplFigure
+from matplotlib.ticker import FixedFormatter, FuncFormatter
 
-matplotlib.use("Agg")
-# Labels come from users (descriptor, dataset, shape names): render them as plain text,
-# never as mathtext, in every figure (tight_layout draws before saving, so a per-save
-# switch is too late). See plain_text().
-matplotlib.rcParams["text.parse_math"] = False
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-from matplotlib.colors import Normalize  # noqa: E402
-from matplotlib.ticker import MaxNLocator  # noqa: E402
-
-from shapebench.matching.similarity import common_scale  # noqa: E402
-from shapebench.reports.meshplot import choose_view, draw_mesh, project, visible_vertices  # noqa: E402
+from shapebench.matching.similarity import common_scale
+from shapebench.reports.meshplot import choose_view, draw_mesh, project, visible_vertices
 
 logger = logging.getLogger(__name__)
 
@@ -104,8 +99,8 @@ class Palette:
                  matchers: Mapping[str, str] | None = None, runs: Sequence[str] = ()) -> None:
         names = list(names)
         keys = sorted({self.key(n) for n in names})
-        colours = list(plt.get_cmap("tab10").colors)
-        colours += [c for i, c in enumerate(plt.get_cmap("tab20").colors) if i % 2]
+        colours = list(matplotlib.colormaps["tab10"].colors)
+        colours += [c for i, c in enumerate(matplotlib.colormaps["tab20"].colors) if i % 2]
         self.colours = {k: colours[i % len(colours)] for i, k in enumerate(keys)}
         self.baselines = frozenset(baselines)
         self.matchers = dict(matchers or {})
@@ -145,68 +140,112 @@ class Palette:
         return style
 
 
-def plain_text(fig: plt.Figure) -> None:
-    """Render every text of ``fig`` as plain text: labels come from users, never mathtext.
+def new_figure(**kwargs: Any) -> MplFigure:
+    """A figure drawn by Agg, outside pyplot (no global figure list, no backend switch:
+    importing this module changes none of matplotlib's settings)."""
+    fig = MplFigure(**kwargs)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def literal(text: str) -> str:
+    """``text`` as matplotlib shows it literally: every ``$`` escaped (``\\$``), so no
+    part of it is read as mathtext; matplotlib turns ``\\$`` back into ``$`` when it
+    draws a text that has no unescaped dollar."""
+    return str(text).replace("$", r"\$")
+
+
+def plain_text(fig: MplFigure) -> None:
+    """Make every text of ``fig`` literal: labels come from users, never mathtext.
 
     A label such as ``$\\notacommand{x}$`` would otherwise crash matplotlib's mathtext
-    parser (or render as math). This module sets ``rcParams["text.parse_math"] = False``
-    when imported, so every text its figures create is plain; :func:`_save` also applies
-    this to any text that asked for mathtext explicitly. The axes of a mesh (axis off)
-    draw no tick labels: their ticks are not visited (visiting them would create them,
-    most of this function's time in a report).
+    parser (or render as math). Each text's string is escaped (:func:`literal`) once, and
+    so are fixed tick labels (the timings' series names); tick labels that an axis's own
+    formatter writes (the log axis's ``10^-4``) are left to it, so they still render as
+    math, and nothing global is changed. Call it before anything draws the figure
+    (``tight_layout``); :func:`_save` calls it too (escaping is done once per text). The
+    axes of a mesh (axis off) draw no tick labels: their ticks are not visited (visiting
+    them would create them, most of this function's time in a report).
     """
     stack: list[Any] = [fig]
     while stack:
         artist = stack.pop()
         if isinstance(artist, matplotlib.text.Text):
-            artist.set_parse_math(False)
+            if not getattr(artist, "_sb_literal", False):
+                artist.set_text(literal(artist.get_text()))
+                artist._sb_literal = True
+            continue
+        if isinstance(artist, matplotlib.axis.Axis):
+            for which, ticks in (("major", "majorTicks"), ("minor", "minorTicks")):
+                formatter = getattr(artist, f"get_{which}_formatter")()
+                # labels given as text (set_ticks(..., labels), set_ticklabels): escaped as
+                # the formatter writes them; numeric formatters are the axis's own
+                if isinstance(formatter, (FixedFormatter, FuncFormatter)) and not getattr(
+                        formatter, "_sb_literal", False):
+                    escaped = FuncFormatter(lambda x, pos=None, f=formatter: literal(f(x, pos)))
+                    escaped._sb_literal = True
+                    getattr(artist, f"set_{which}_formatter")(escaped)
+                    # and the tick labels already written from it (a layout reads them)
+                    stack.extend(t for tick in getattr(artist, ticks) for t in (tick.label1, tick.label2))
+            stack.extend([artist.label, artist.offsetText])
+            continue
         if isinstance(artist, matplotlib.axes.Axes) and not artist.axison:
             stack.extend(c for c in artist.get_children() if not isinstance(c, matplotlib.axis.Axis))
         else:
             stack.extend(artist.get_children())
 
 
-def _save(fig: plt.Figure, out_dir: Path, stem: str, svg: bool = True) -> Path:
-    """Write ``stem.png`` (and ``stem.svg``), all text plain.
+def _save(fig: MplFigure, out_dir: Path, stem: str, svg: bool = True) -> Path:
+    """Write ``stem.png`` (and ``stem.svg``), all user text literal (:func:`plain_text`).
 
     Mesh figures (``svg=False``) skip the SVG (their meshes are rasterized in it anyway,
     and drawing thousands of faces twice more is most of a report's time) and are
     written as 256-colour palette PNGs (an adaptive octree palette: indistinguishable
     from the RGBA image for shaded meshes, a third of its size and faster to encode).
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
     out_dir.mkdir(parents=True, exist_ok=True)
     png = out_dir / f"{stem}.png"
+    plain_text(fig)
     # bbox_inches="tight" would lay out and draw the figure twice per file: compute the
     # tight box once and give it to both files; mesh figures lay themselves out instead
-    with matplotlib.rc_context({"text.parse_math": False}):
-        plain_text(fig)
-        if svg:
-            bbox = fig.get_tightbbox(FigureCanvasAgg(fig).get_renderer()).padded(0.1)
-            fig.savefig(png, dpi=DPI, bbox_inches=bbox)
-            fig.savefig(out_dir / f"{stem}.svg", dpi=DPI, bbox_inches=bbox)
-        else:
-            from PIL import Image
+    if svg:
+        bbox = fig.get_tightbbox(FigureCanvasAgg(fig).get_renderer()).padded(0.1)
+        fig.savefig(png, dpi=DPI, bbox_inches=bbox)
+        fig.savefig(out_dir / f"{stem}.svg", dpi=DPI, bbox_inches=bbox)
+    else:
+        from PIL import Image
 
-            fig.set_dpi(DPI)
-            canvas = FigureCanvasAgg(fig)
-            canvas.draw()
-            image = Image.fromarray(np.asarray(canvas.buffer_rgba())).convert("RGB")
-            image.quantize(256, method=Image.Quantize.FASTOCTREE).save(png, dpi=(DPI, DPI))
-    plt.close(fig)
+        fig.set_dpi(DPI)
+        canvas = FigureCanvasAgg(fig)
+        canvas.draw()
+        image = Image.fromarray(np.asarray(canvas.buffer_rgba())).convert("RGB")
+        image.quantize(256, method=Image.Quantize.FASTOCTREE).save(png, dpi=(DPI, DPI))
     return png
 
 
-def _shared_legend(fig: plt.Figure, axes: Sequence[plt.Axes]) -> None:
-    """One legend for all panels, right of the figure (never over a curve)."""
+#: Text sizes (points) of the curve and run figures: at :data:`DPI` and the page width the
+#: report shows them at (see :mod:`shapebench.reports.document`), at least 9 px high.
+FONT = {"title": 10, "label": 9, "tick": 9, "legend": 9}
+
+
+def _shared_legend(fig: MplFigure, axes: Sequence[matplotlib.axes.Axes], below: bool = False
+                   ) -> None:
+    """One legend for all panels (never over a curve): right of the figure, or below it
+    in columns (``below``, for grids of panels, so the figure does not grow wider)."""
     handles: dict[str, Any] = {}
     for ax in axes:
         for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
             handles.setdefault(label, handle)
-    if handles:
+    if not handles:
+        return
+    if below:
+        bottom = min(ax.get_position().y0 for ax in axes if ax.get_visible())
+        fig.legend(list(handles.values()), list(handles), loc="upper center",
+                   bbox_to_anchor=(0.5, bottom - 0.55 / fig.get_figheight()),
+                   ncol=min(4, len(handles)), fontsize=FONT["legend"], frameon=False)
+    else:
         fig.legend(list(handles.values()), list(handles), loc="center left",
-                   bbox_to_anchor=(1.0, 0.5), fontsize=8, frameon=False)
+                   bbox_to_anchor=(1.0, 0.5), fontsize=FONT["legend"], frameon=False)
 
 
 # -- curves (Figs. 6-8) -------------------------------------------------------------------
@@ -240,16 +279,78 @@ def curve_intervals(pairs: pd.DataFrame, curve: str, normalization: str | None
     return pd.DataFrame(rows, columns=["dataset", "series", "x", "mean", "low", "high"])
 
 
+#: Above this many series a curve panel is split into small multiples (:func:`curve_panels`).
+MAX_SERIES_PER_PANEL = 8
+PANEL_COLUMNS = 3  # panels per row of a curve figure
+
+
+def _strip_params(label: str) -> str:
+    return re.sub(r"\[[^\]]*\]$", "", label)
+
+
+def curve_panels(rows: pd.DataFrame, max_series: int = MAX_SERIES_PER_PANEL
+                 ) -> list[tuple[str, list[str]]]:
+    """The panels of one dataset's curves: ``[(panel title, series names)]``.
+
+    ``rows`` has one row per series (``series``, ``descriptor``, ``matcher``, ``run``).
+    Up to ``max_series`` series share one panel (title ``""``). Above that, one panel per
+    matcher (the end-to-end methods together in one), or per descriptor when there is
+    one matcher (or none: descriptor curves); a panel still too full is split by run,
+    then into chunks of ``max_series``.
+    """
+    rows = rows.drop_duplicates("series").sort_values("series")
+    if len(rows) <= max_series:
+        return [("", list(rows["series"]))]
+    matched = rows[(rows["descriptor"] != "-") & (rows["matcher"] != "-")]
+    by_matcher = matched["matcher"].map(_strip_params).nunique() > 1
+
+    def key(row: pd.Series) -> str:
+        if by_matcher:
+            return ("end-to-end methods" if row["descriptor"] == "-" else
+                    f"matcher {_strip_params(str(row['matcher']))}")
+        return _base(str(row["series"]))
+
+    groups: dict[str, list[str]] = {}
+    for _, row in rows.iterrows():
+        groups.setdefault(key(row), []).append(str(row["series"]))
+    panels: list[tuple[str, list[str]]] = []
+    for title, names in sorted(groups.items()):
+        if len(names) > max_series and len({run_of(n) for n in names}) > 1:
+            by_run: dict[str, list[str]] = {}
+            for n in names:
+                by_run.setdefault(run_of(n), []).append(n)
+            parts = [(f"{title}, run {r}", ns) for r, ns in sorted(by_run.items())]
+        else:
+            parts = [(title, names)]
+        for part_title, ns in parts:
+            chunks = [ns[i:i + max_series] for i in range(0, len(ns), max_series)]
+            panels += [(part_title if len(chunks) == 1 else f"{part_title} ({i + 1}/{len(chunks)})", c)
+                       for i, c in enumerate(chunks)]
+    return panels
+
+
+def _legend_label(name: str, panel: str) -> str:
+    """A series' legend text in a panel that already names its matcher."""
+    if panel.startswith("matcher ") and " + " in name:
+        return name.rsplit(" + ", 1)[0]
+    return name
+
+
 def curve_figure(curves: pd.DataFrame, curve: str, out_dir: Path, palette: Palette,
                  normalization: str | None = "geodesic_diameter", pairs: pd.DataFrame | None = None
                  ) -> Path | None:
-    """One panel per dataset of ``curve`` ("cmc", "roc", "geodesic_error", ...).
+    """Panels of ``curve`` ("cmc", "roc", "geodesic_error", ...): per dataset, and small
+    multiples (:func:`curve_panels`) where more than :data:`MAX_SERIES_PER_PANEL` series
+    would share one.
 
-    A series' curve is the mean of its rows at each ``x`` (one row per x per cell).
-    With ``pairs``, an error bar (in the series' colour, centred on the mean of the pair
-    values) shows the 95 % bootstrap CI over pairs at each point where the run stored
-    per-pair values (see :func:`curve_intervals`); between those points nothing is drawn
-    rather than an interpolated band.
+    A series' curve is the mean of its rows at each ``x`` (one row per x per cell). The
+    panels share their axes, a descriptor has its colour in every panel (and run), and
+    the legend is drawn once (in small multiples the panel names the matcher, so the
+    legend names the descriptors). With ``pairs``, an error bar (in the series' colour,
+    centred on the mean of the pair values) shows the 95 % bootstrap CI over pairs at
+    each point where the run stored per-pair values (see :func:`curve_intervals`), the
+    bars of a panel's series side by side (offset along x, never over each other);
+    between those points nothing is drawn rather than an interpolated band.
     """
     frame = curves[curves["curve"] == curve]
     if normalization is not None and "normalization" in frame:
@@ -257,56 +358,81 @@ def curve_figure(curves: pd.DataFrame, curve: str, out_dir: Path, palette: Palet
     if frame.empty:
         return None
     frame = frame.assign(series=frame.apply(series_name, axis=1))
+    if "run" not in frame:
+        frame = frame.assign(run="")
     bands = curve_intervals(pairs, curve, normalization) if pairs is not None else None
-    datasets = sorted(frame["dataset"].unique())
-    fig, axes = plt.subplots(1, len(datasets), figsize=(4.6 * len(datasets), 3.8), squeeze=False)
-    for ax, dataset in zip(axes[0], datasets, strict=True):
+    panels = [(dataset, title, names) for dataset in sorted(frame["dataset"].unique())
+              for title, names in curve_panels(frame[frame["dataset"] == dataset])]
+    multiples = any(title for _, title, _ in panels)
+    ncols = min(PANEL_COLUMNS, len(panels))
+    nrows = math.ceil(len(panels) / ncols)
+    fig = new_figure(figsize=(3.9 * ncols, 3.3 * nrows))
+    axes = fig.subplots(nrows, ncols, squeeze=False, sharex=True, sharey=True)
+    x_max = float(frame["x"].max())
+    positive = frame.loc[frame["x"] > 0, "x"]
+    low = 10 ** math.floor(math.log10(positive.min())) if len(positive) else 1e-4
+    heading = CURVE_TITLES.get(curve, curve)
+    if curve.startswith("geodesic") and normalization:
+        heading += f" (÷ {_NORM_TEXT.get(normalization, normalization)})"
+    for i, (dataset, title, names) in enumerate(panels):
+        ax = axes.flat[i]
         sub = frame[frame["dataset"] == dataset]
-        for name in sorted(sub["series"].unique()):
+        for j, name in enumerate(names):
             g = sub[sub["series"] == name].groupby("x", as_index=False)["y"].mean().sort_values("x")
             x, y = g["x"].to_numpy(float), 100 * g["y"].to_numpy(float)
             if curve == "roc":  # fpr = 0 cannot be drawn on a log axis
                 keep = x > 0
                 x, y = x[keep], y[keep]
             style = palette.style(name)
-            ax.plot(x, y, label=name, **style)
+            if multiples:  # the panel is the matcher: no marker for it
+                for k in ("marker", "markevery", "markersize"):
+                    style.pop(k, None)
+            ax.plot(x, y, label=_legend_label(name, title), **style)
             if bands is not None and len(bands):
                 b = bands[(bands["dataset"] == dataset) & (bands["series"] == name)].sort_values("x")
                 if len(b):
                     mid = 100 * b["mean"].to_numpy()
-                    ax.errorbar(b["x"], mid, yerr=[mid - 100 * b["low"].to_numpy(),
-                                                   100 * b["high"].to_numpy() - mid],
-                                fmt="none", ecolor=style["color"], elinewidth=1.2, capsize=3,
+                    shift = (j - (len(names) - 1) / 2) * 0.012 * x_max
+                    ax.errorbar(b["x"].to_numpy(float) + shift, mid,
+                                yerr=[mid - 100 * b["low"].to_numpy(), 100 * b["high"].to_numpy() - mid],
+                                fmt="none", ecolor=style["color"], elinewidth=1.2, capsize=2.5,
                                 alpha=0.8, zorder=4)
-        title = CURVE_TITLES.get(curve, curve)
-        if curve.startswith("geodesic") and normalization:
-            title += f" (÷ {_NORM_TEXT.get(normalization, normalization)})"
-        ax.set_title(f"{title}: {dataset}", fontsize=10)
+        ax.set_title(f"{heading}: {dataset}" + (f"\n{title}" if title else ""), fontsize=FONT["title"])
         ax.grid(alpha=0.3)
-        ax.set_ylim(0, 101)
-        if curve == "cmc":
-            ax.set_xlabel("k (number of nearest neighbours in descriptor space)")
-            ax.set_ylabel("hit rate (%)")
-            ax.set_xlim(left=0)
-        elif curve == "roc":
-            positive = sub.loc[sub["x"] > 0, "x"]
-            low = 10 ** math.floor(math.log10(positive.min())) if len(positive) else 1e-4
-            ax.set_xscale("log")
-            ax.set_xlim(low, 1)
+        ax.tick_params(labelsize=FONT["tick"])
+        if curve == "roc":
             grid = np.logspace(math.log10(low), 0, 50)
             ax.plot(grid, 100 * grid, color="0.6", linestyle=":", linewidth=1, label="chance")
-            ax.set_xlabel("false positive rate (log scale)")
-            ax.set_ylabel("true positive rate (%)")
-        else:
-            norm = (normalization or "?").replace("_", " ").replace("sqrt area", "√area")
-            ax.set_xlabel(f"geodesic error radius (÷ {norm})")
-            ax.set_ylabel("% correct correspondences")
-            ax.set_xlim(0, float(sub["x"].max()))
-    _shared_legend(fig, axes[0])
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
+    ax0 = axes.flat[0]
+    ax0.set_ylim(0, 101)
+    if curve == "cmc":
+        xlabel, ylabel = "k (nearest neighbours in descriptor space)", "hit rate (%)"
+        ax0.set_xlim(left=0)
+    elif curve == "roc":
+        ax0.set_xscale("log")
+        ax0.set_xlim(low, 1)
+        xlabel, ylabel = "false positive rate (log scale)", "true positive rate (%)"
+    else:
+        norm = (normalization or "?").replace("_", " ").replace("sqrt area", "√area")
+        xlabel, ylabel = f"geodesic error radius (÷ {norm})", "% correct correspondences"
+        ax0.set_xlim(0, x_max)
+    for i in range(len(panels)):
+        ax = axes.flat[i]
+        r, c = divmod(i, ncols)
+        below_empty = r + 1 < nrows and (r + 1) * ncols + c >= len(panels)
+        if r == nrows - 1 or below_empty:
+            ax.set_xlabel(xlabel, fontsize=FONT["label"])
+            ax.xaxis.set_tick_params(labelbottom=True)
+        if c == 0:
+            ax.set_ylabel(ylabel, fontsize=FONT["label"])
     # no tight_layout (a layout pass over every text): the saved area is the figure's
     # tight box anyway (see _save), and this spacing keeps panels' labels apart
-    fig.subplots_adjust(wspace=0.32)
+    fig.subplots_adjust(wspace=0.12, hspace=0.55 if multiples else 0.4)
+    _shared_legend(fig, list(axes.flat[:len(panels)]), below=len(panels) > 1)
     stem = curve if curve in ("cmc", "roc") else f"{curve}_{normalization}"
+    plain_text(fig)  # user text literal before anything draws it
     return _save(fig, out_dir, stem)
 
 
@@ -376,7 +502,7 @@ def similarity_figure(artifacts: Sequence[tuple[str, Mapping[str, np.ndarray]]],
     panel_h = 2.3
     widths = [aspect] * (2 * n_shapes) + [0.08]
     fig_w = panel_h * aspect * 2 * n_shapes + 1.6
-    fig = plt.figure(figsize=(fig_w, panel_h * len(rows) + 1.1))
+    fig = new_figure(figsize=(fig_w, panel_h * len(rows) + 1.1))
     fig_h = panel_h * len(rows) + 1.1
     grid = fig.add_gridspec(len(rows), 2 * n_shapes + 1, width_ratios=widths, wspace=0.04,
                             hspace=0.22, top=1 - 0.75 / fig_h, bottom=0.3 / fig_h,
@@ -415,13 +541,14 @@ def similarity_figure(artifacts: Sequence[tuple[str, Mapping[str, np.ndarray]]],
                          _short(f"{role}: {item['name']}", chars), ha="center", va="bottom",
                          fontsize=8, gid=f"shape-title-{s}")
         cax = fig.add_subplot(grid[r, -1])
-        bar = fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), cax=cax)
+        bar = fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), cax=cax)
         bar.set_ticks([0.0, norm.vmax])
         bar.set_ticklabels(["0", f"{norm.vmax:.3g}"])
         bar.set_label(f"distance (0 to {percentile:g}th pct.)", fontsize=7)
         bar.ax.tick_params(labelsize=7)
     fig.suptitle(f"Similarity maps on {dataset}: descriptor distance to the reference point "
                  "(yellow dot); blue = similar", fontsize=10)
+    plain_text(fig)  # user text literal before anything draws it
     return _save(fig, out_dir, stem or f"similarity_{dataset}", svg=False)
 
 
@@ -471,7 +598,7 @@ def _pair_layout(item: Mapping[str, Any], dataset: str | None) -> dict[str, Any]
 MAX_DRAWN_MATCHES = 150  # lines per pair in a matches figure (more are an unreadable mass)
 
 
-def _draw_pair(ax: plt.Axes, item: Mapping[str, Any], layout: Mapping[str, Any], threshold: float,
+def _draw_pair(ax: matplotlib.axes.Axes, item: Mapping[str, Any], layout: Mapping[str, Any], threshold: float,
                y: float = 0.0) -> tuple[int, np.ndarray]:
     """Source and target of one pair side by side on ``ax`` (shifted by ``y``), a line
     per match (see :func:`matches_figure`); returns the number of good matches and the
@@ -540,7 +667,8 @@ def matches_figure(art: Mapping[str, np.ndarray], title: str, out_dir: Path, ste
     # all rows on one axes (an axes per row costs more than its meshes), each row's
     # title (two lines) in a band above it, in data units of the tallest pair
     band = 0.3 * max(lay["height"] for lay in layouts)
-    fig, ax = plt.subplots()
+    fig = new_figure()
+    ax = fig.subplots()
     boxes, y = [], 0.0
     for item, layout in zip(items, layouts, strict=True):
         good, box = _draw_pair(ax, item, layout, threshold, y=y - layout["height"] / 2)
@@ -574,263 +702,18 @@ def matches_figure(art: Mapping[str, np.ndarray], title: str, out_dir: Path, ste
     fig.subplots_adjust(left=0.0, right=1.0, bottom=0.0, top=1 - head / fig_h)
     fig.suptitle(f"{title}\ngreen: geodesic error < {threshold:g}; hollow: endpoint hidden in "
                  "this view", fontsize=9, y=1 - 0.05 / fig_h, va="top")
+    plain_text(fig)  # user text literal before anything draws it
     return _save(fig, out_dir, stem, svg=False)
 
 
-# -- training convergence (Fig. 4) -----------------------------------------------------------
-X_KEYS = ("step", "iteration", "epoch", "triplets_seen")
-NOT_CURVES = frozenset(X_KEYS) | {"elapsed_s", "time", "seconds", "lr_step"}
-
-
-def _number(value: Any) -> float | None:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        return None
-    value = float(value)
-    return value if math.isfinite(value) else None
-
-
-def _numeric_list(values: Any) -> list[float | None] | None:
-    if not isinstance(values, (list, tuple)) or not values:
-        return None
-    out = [_number(v) for v in values]
-    return out if any(v is not None for v in out) else None
-
-
-def history_curves(history: Any) -> dict[str, tuple[np.ndarray, np.ndarray, str]]:
-    """Training curves from a fit's ``history``, whatever its shape.
-
-    Accepted: a list of per-validation rows (dicts with ``step``/``epoch`` and metric
-    values, as the triplet CNN writes), a dict of number lists (nested dicts flattened
-    as ``outer/inner``), or a bare list of numbers (a loss). Non-numeric and non-finite
-    entries are skipped.
-
-    Returns
-    -------
-    dict
-        ``key -> (x (n,) float, y (n,) float, x label)``, only curves with two or more points.
-    """
-    out: dict[str, tuple[np.ndarray, np.ndarray, str]] = {}
-
-    def add(key: str, x: Sequence, y: Sequence[float | None], xlabel: str) -> None:
-        pairs = [(float(a), b) for a, b in zip(x, y, strict=True) if b is not None and a is not None]
-        if len(pairs) >= 2:
-            xs, ys = zip(*pairs, strict=True)
-            out[key] = (np.asarray(xs), np.asarray(ys, dtype=float), xlabel)
-
-    def walk(node: Any, prefix: str) -> None:
-        if isinstance(node, Mapping):
-            lists = {k: _numeric_list(v) for k, v in node.items()}
-            xkey = next((k for k in X_KEYS if lists.get(k)), None)
-            for key, value in node.items():
-                name = f"{prefix}{key}"
-                if isinstance(value, (Mapping, list)) and lists.get(key) is None:
-                    walk(value, f"{name}/")
-                elif lists.get(key) is not None and key not in NOT_CURVES:
-                    y = lists[key]
-                    x = lists[xkey] if xkey and len(lists[xkey]) == len(y) else None
-                    add(name, x if x is not None else range(1, len(y) + 1), y,
-                        xkey if x is not None else "epoch")
-        elif isinstance(node, list) and node and all(isinstance(r, Mapping) for r in node):
-            keys = [k for k in dict.fromkeys(k for r in node for k in r)]
-            xkey = None
-            for k in X_KEYS:
-                xs = [_number(r.get(k)) for r in node]
-                if all(v is not None for v in xs) and all(b > a for a, b in zip(xs, xs[1:], strict=False)):
-                    xkey = k
-                    break
-            x = [_number(r.get(xkey)) for r in node] if xkey else list(range(1, len(node) + 1))
-            for key in keys:
-                if key in NOT_CURVES:
-                    continue
-                add(f"{prefix}{key}", x, [_number(r.get(key)) for r in node], xkey or "validation round")
-        else:
-            values = _numeric_list(node)
-            if values is not None:
-                add(prefix.rstrip("/") or "loss", range(1, len(values) + 1), values, "epoch")
-
-    walk(history, "")
-    return out
-
-
-def _panel_of(key: str) -> str:
-    """Losses share a panel (train and validation together), other metrics get their own."""
-    leaf = key.split("/")[-1].lower()
-    return "loss" if "loss" in leaf else key
-
-
-def convergence_figure(fits: Sequence[tuple[str, Mapping]], out_dir: Path,
-                       colours: Mapping[str, Any] | None = None) -> Path | None:
-    """Training curves of learned descriptors (the paper's Fig. 4) from ``models/*/fit.json``.
-
-    One row per fitted model (each with its own x axis: step, epoch, ...): a panel for
-    the losses (training solid, validation dotted), then one per other recorded metric.
-    ``colours`` maps a model name to its colour (its descriptor's colour elsewhere).
-    """
-    models = []
-    for name, info in fits:
-        curves = history_curves(info.get("history") if isinstance(info, Mapping) else None)
-        if curves:
-            panels = sorted({_panel_of(k) for k in curves}, key=lambda p: (p != "loss", p))
-            models.append((name, curves, panels))
-    if not models:
-        return None
-    ncols = max(len(panels) for *_, panels in models)
-    fig, axes = plt.subplots(len(models), ncols, figsize=(4.4 * ncols, 3.0 * len(models) + 0.4),
-                             squeeze=False)
-    fallback = plt.get_cmap("tab10").colors
-    for r, (name, curves, panels) in enumerate(models):
-        colour = (colours or {}).get(name) or fallback[r % len(fallback)]
-        for c, panel in enumerate(panels):
-            ax = axes[r, c]
-            xlabels = set()
-            for key, (x, y, xlabel) in curves.items():
-                if _panel_of(key) != panel:
-                    continue
-                xlabels.add(xlabel)
-                validation = "val" in key.lower()
-                ax.plot(x, y, color=colour, linestyle=":" if validation else "-", linewidth=1.6,
-                        marker="." if len(x) < 30 else None, label=key.replace("_", " "))
-            ax.set_title(f"{name}: {panel.replace('_', ' ')}", fontsize=9)
-            ax.set_xlabel(" / ".join(sorted(xlabels)).replace("_", " "), fontsize=8)
-            ax.tick_params(labelsize=8)
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize=7, loc="best")
-        for c in range(len(panels), ncols):
-            axes[r, c].set_visible(False)
-    fig.suptitle("Training convergence of learned descriptors", fontsize=10)
-    fig.tight_layout()
-    return _save(fig, out_dir, "convergence")
-
-
-# -- timings --------------------------------------------------------------------------------
-STAGE_TITLES = {"cell_total": "whole cell (wall clock)", "geodesic_rows": "geodesic rows",
-                "descriptor_fit": "fit (training)",
-                "descriptor_compute": "descriptor computation", "spectrum": "Laplacian spectrum",
-                "geodesics": "geodesic distances", "matching": "matching", "metrics": "metrics"}
-STAGE_ORDER = ("descriptor_fit", "spectrum", "descriptor_compute", "matching", "geodesics",
-               "metrics", "cell_total")
-
-
-SHARED_SERIES = "shared (once per shape)"
-
-
-def timing_table(timings: pd.DataFrame) -> pd.DataFrame:
-    """Seconds per (dataset, series, stage, device).
-
-    A cell's own stages are summed over its pairs. Shared per-shape work (stages
-    ``shared:<kind>`` with a ``shape`` column, e.g. the Laplacian spectrum or geodesic
-    rows) is counted once per shape and run, under the series :data:`SHARED_SERIES`, not
-    charged to whichever cell computed it first. A fit (``descriptor_fit``) is counted
-    once per (run, dataset, descriptor), however many cells reuse it.
-    """
-    frame = timings.assign(series=timings.apply(series_name, axis=1))
-    if "run" not in frame:
-        frame["run"] = ""
-    shared = frame["stage"].astype(str).str.startswith("shared:")
-    if "shape" in frame:
-        shared &= frame["shape"].notna()
-        per_shape = frame[shared].drop_duplicates(["run", "dataset", "stage", "shape", "device"])
-        per_shape = per_shape.assign(series=(per_shape["run"].where(per_shape["run"] == "",
-                                                                    per_shape["run"] + ": ")
-                                             + SHARED_SERIES),
-                                     stage=per_shape["stage"].str.slice(len("shared:")))
-    else:
-        shared &= False
-        per_shape = frame.iloc[:0]
-    fit = frame["stage"] == "descriptor_fit"
-    fits = frame[fit & ~shared].groupby(["run", "dataset", "descriptor", "device"], as_index=False
-                                        ).agg(seconds=("seconds", "max"), series=("series", "first"),
-                                              stage=("stage", "first"))
-    fits["series"] = fits["series"].str.split(" + ", regex=False).str[0]  # the fit belongs to the descriptor
-    rest = frame[~fit & ~shared]
-    parts = [p for p in (rest, per_shape, fits) if len(p)]
-    if not parts:
-        return pd.DataFrame(columns=["dataset", "series", "stage", "device", "seconds"])
-    whole = pd.concat(parts, ignore_index=True)
-    return whole.groupby(["dataset", "series", "stage", "device"], as_index=False)["seconds"].sum()
-
-
-def timings_figure(timings: pd.DataFrame, out_dir: Path, palette: Palette | None = None
-                   ) -> Path | None:
-    """Seconds per series as one horizontal bar per series, stacked by stage.
-
-    One axes for all series (cheap to draw and easy to compare): a bar's segments are
-    its stages (colour by stage, legend below); the whole cell's wall clock
-    (``cell_total``) is a black tick. GPU time (CUDA events) is a second, hatched bar
-    under the series' CPU bar. Series labels are in the descriptor's colour.
-    """
-    if timings.empty:
-        return None
-    table = timing_table(timings)
-    several = table["dataset"].nunique() > 1
-    table["label"] = table["series"] + (" [" + table["dataset"] + "]" if several else "")
-    stages = sorted((s for s in table["stage"].unique() if s != "cell_total"),
-                    key=lambda s: (STAGE_ORDER.index(s) if s in STAGE_ORDER else 99, s))
-    stage_colours = dict(zip(stages, plt.get_cmap("tab10").colors * 3, strict=False))
-    labels = sorted(table["label"].unique(), reverse=True)
-    gpu = any(str(d).startswith("cuda") for d in table["device"])
-    fig, ax = plt.subplots(figsize=(8.5, 1.4 + 0.26 * len(labels) * (2 if gpu else 1)))
-    height = 0.4 if gpu else 0.75
-    cuda = table["device"].astype(str).str.startswith("cuda")
-    for d, (rows, hatch) in enumerate(((table[table["device"] == "cpu-wall"], None),
-                                       (table[cuda], "///"))):
-        if not len(rows):
-            continue
-        # seconds (label x stage), one stacked bar per label: one barh call per stage
-        wide = rows.pivot_table(index="label", columns="stage", values="seconds", aggfunc="sum"
-                                ).reindex(labels).fillna(0.0)
-        y = np.arange(len(labels)) + (0.22 - 0.44 * d if gpu else 0.0)
-        left = np.zeros(len(labels))
-        for stage in stages:
-            sec = wide[stage].to_numpy(float) if stage in wide else np.zeros(len(labels))
-            if (sec > 0).any():
-                ax.barh(y[sec > 0], sec[sec > 0], left=left[sec > 0], height=height,
-                        color=stage_colours[stage], hatch=hatch, edgecolor="white", linewidth=0.4)
-                left += np.where(sec > 0, sec, 0.0)
-        if "cell_total" in wide:
-            total = wide["cell_total"].to_numpy(float)
-            keep = total > 0
-            ax.vlines(total[keep], y[keep] - height / 2, y[keep] + height / 2, color="black",
-                      linewidth=1.4)
-    ax.set_yticks(np.arange(len(labels)), labels, fontsize=7)
-    if palette is not None:
-        for tick, label in zip(ax.get_yticklabels(), labels, strict=True):
-            tick.set_color(palette.colour(label.split(" [")[0]))
-    ax.set_ylim(-0.6, max(len(labels), 3) - 0.4)
-    ax.set_xlabel("seconds (a cell's stages summed over its pairs; a fit once; shared work once "
-                  "per shape)", fontsize=8)
-    ax.xaxis.set_major_locator(MaxNLocator(6))
-    ax.tick_params(axis="x", labelsize=8)
-    ax.grid(axis="x", alpha=0.3)
-    handles = [plt.Rectangle((0, 0), 1, 1, color=stage_colours[s]) for s in stages]
-    names = [STAGE_TITLES.get(s, s.replace("_", " ")) for s in stages]
-    handles.append(plt.Line2D([0], [0], color="black", linewidth=1.4))
-    names.append("whole cell (wall clock)")
-    if gpu:
-        handles.append(plt.Rectangle((0, 0), 1, 1, facecolor="0.6", hatch="///", edgecolor="white"))
-        names.append("GPU (CUDA events)")
-    ax.legend(handles, names, loc="upper center", bbox_to_anchor=(0.5, -0.12 - 2.0 / fig.get_figheight()
-                                                                  * 0.1), ncol=4, fontsize=7,
-              frameon=False)
-    fig.tight_layout()
-    return _save(fig, out_dir, "timings")
-
-
-def load_fits(run_dir: Path) -> list[tuple[str, dict]]:
-    """``(descriptor label, fit.json)`` of every fitted learned descriptor of a run."""
-    out = []
-    for path in sorted((Path(run_dir) / "models").glob("*/fit.json")):
-        try:
-            info = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError):
-            logger.warning("unreadable %s", path)
-            continue
-        if not isinstance(info, dict):
-            logger.warning("%s: not a JSON object", path)
-            continue
-        out.append((f"{info.get('descriptor')} ({info.get('dataset')})", info))
-    return out
-
+from shapebench.reports.run_figures import (  # noqa: E402 - they draw with the helpers above
+    SHARED_SERIES,
+    convergence_figure,
+    history_curves,
+    load_fits,
+    timing_table,
+    timings_figure,
+)
 
 __all__ = ["Palette", "match_pairs", "similarity_scale", "convergence_figure", "curve_figure",
            "history_curves", "is_baseline", "load_fits", "matches_figure", "series_name",

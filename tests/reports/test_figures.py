@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import matplotlib.text
 import numpy as np
 import pandas as pd
 from PIL import Image
@@ -55,7 +56,7 @@ def test_convergence_figure(tmp_path):
     assert convergence_figure([("none", {"history": None}), ("bad", {"history": "x"})], tmp_path) is None
 
 
-def test_curve_figure_one_panel_per_dataset(tmp_path):
+def test_curve_figure_one_panel_per_dataset(tmp_path, monkeypatch):
     rows = []
     for dataset in ("a", "b"):
         for descriptor in ("hks", "xyz"):
@@ -64,23 +65,10 @@ def test_curve_figure_one_panel_per_dataset(tmp_path):
                              "x": x, "y": x / 10, "normalization": "", "run": ""})
     curves = pd.DataFrame(rows)
     palette = Palette([series_name(r) for _, r in curves.iterrows()], baselines={"xyz"})
-    import matplotlib.pyplot as plt
-
-    calls = []
-    original = plt.subplots
-
-    def spy(*args, **kwargs):
-        fig, axes = original(*args, **kwargs)
-        calls.append(axes)
-        return fig, axes
-
-    plt.subplots, saved = spy, plt.subplots
-    try:
-        path = curve_figure(curves, "cmc", tmp_path, palette, normalization=None)
-    finally:
-        plt.subplots = saved
+    kept = _capture(monkeypatch)
+    path = curve_figure(curves, "cmc", tmp_path, palette, normalization=None)
     assert path.name == "cmc.png" and path.is_file()
-    axes = calls[0][0]
+    axes = [ax for ax in kept[0].axes if ax.get_visible()]
     assert len(axes) == 2
     for ax in axes:
         styles = {line.get_label(): line.get_linestyle() for line in ax.get_lines()}
@@ -140,19 +128,27 @@ def test_user_labels_are_plain_text_in_every_figure(tmp_path):
     assert convergence_figure(fits, tmp_path).is_file()
 
 
-def test_plain_text_turns_mathtext_off():
-    import matplotlib.pyplot as plt
+def test_plain_text_makes_user_text_literal_once_and_leaves_axis_numbers_to_mathtext():
+    from shapebench.reports.figures import new_figure, plain_text
 
-    from shapebench.reports.figures import plain_text
-
-    fig, ax = plt.subplots()
+    fig = new_figure()
+    ax = fig.subplots()
     ax.set_title(HOSTILE_LABEL)
-    ax.plot([0, 1], label="$x^2$")
+    ax.plot([1e-3, 1], [0, 1], label="$x^2$ costs \\$5")
+    ax.set_xscale("log")
+    ax.set_yticks([0, 1], [HOSTILE_LABEL, "plain"])
     ax.legend()
     plain_text(fig)
-    texts = fig.findobj(lambda a: hasattr(a, "get_parse_math"))
-    assert texts and not any(t.get_parse_math() for t in texts)
-    plt.close(fig)
+    plain_text(fig)  # escaping is done once per text
+    fig.canvas.draw()
+    texts = [t for t in fig.findobj(matplotlib.text.Text) if t.get_visible() and t.get_text()]
+    shown = {t._preprocess_math(t.get_text()) for t in texts}
+    assert (HOSTILE_LABEL, False) in shown and ("$x^2$ costs \\$5", False) in shown
+    assert sum(text == HOSTILE_LABEL for text, _ in shown) == 1  # title; tick label below
+    assert HOSTILE_LABEL in [t._preprocess_math(t.get_text())[0] for t in ax.get_yticklabels()]
+    # the log axis's own tick labels still render as math (10^-3), not as raw source
+    xticks = [t._preprocess_math(t.get_text()) for t in ax.get_xticklabels() if t.get_text()]
+    assert xticks and all(ismath for _, ismath in xticks)
 
 
 # -- mesh figures -------------------------------------------------------------------------------
@@ -338,9 +334,9 @@ def test_user_labels_are_plain_text_in_mesh_figures(tmp_path, monkeypatch):
             "source_name": HOSTILE_LABEL, "target_name": "$x^2$"}
     assert matches_figure(pair, HOSTILE_LABEL, tmp_path, "m", dataset="synthetic").is_file()
     for fig in kept:
-        texts = fig.findobj(lambda a: hasattr(a, "get_parse_math"))
-        assert any(HOSTILE_LABEL in t.get_text() for t in texts)
-        assert not any(t.get_parse_math() for t in texts)
+        shown = [t._preprocess_math(t.get_text()) for t in fig.findobj(matplotlib.text.Text)]
+        assert any(HOSTILE_LABEL in text for text, _ in shown)
+        assert not any(ismath for _, ismath in shown)
 
 
 def test_curves_of_two_runs_share_the_descriptor_colour_and_differ_in_style(tmp_path, monkeypatch):
