@@ -43,6 +43,9 @@ MARKER_TEXT = {None: "none", "o": "●", "s": "■", "^": "▲", "D": "◆", "v"
 RUN_STYLES = ("-", "--", ":", "-.", (0, (5, 1, 1, 1)), (0, (1, 3)))
 SIMILARITY_CMAP = "RdBu_r"
 DPI = 110
+#: Width (CSS px) of the report page's content at 1400 px window width (templates/report.html:
+#: body max-width 1240 px less its padding); a wider PNG is shown scaled down to it.
+PAGE_WIDTH_PX = 1200
 
 
 # -- series names and colours -----------------------------------------------------------
