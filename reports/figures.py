@@ -710,7 +710,6 @@ def matches_figure(art: Mapping[str, np.ndarray], title: str, out_dir: Path, ste
 
 
 from shapebench.reports.run_figures import (  # noqa: E402 - they draw with the helpers above
-    SHARED_SERIES,
     convergence_figure,
     history_curves,
     load_fits,

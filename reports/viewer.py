@@ -148,6 +148,9 @@ def viewer_block(key: str, caption: str) -> str:
 def viewer_data_script(data: Mapping[str, Any]) -> str:
     """The scenes (JSON, ``</`` escaped) and the viewer's code, to be placed once after
     every :func:`viewer_block`."""
-    payload = json.dumps(data, separators=(",", ":")).replace("</", "<\\/")
+    # no "<", ">" or "&" in the script element: nothing in a label (``</script>``,
+    # ``<!--<script>``, ``]]>``) can end it or switch the HTML parser's script state
+    payload = (json.dumps(data, separators=(",", ":")).replace("<", "\\u003c")
+               .replace(">", "\\u003e").replace("&", "\\u0026"))
     return (f'<script type="application/json" id="sb-viewer-data">{payload}</script>\n'
             f"<script>{viewer_js()}</script>")
