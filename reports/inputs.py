@@ -238,8 +238,9 @@ def omissions(inputs: ReportInputs) -> pd.DataFrame:
             done = finished_cells(run_dir)
             state = ("the run is not finished (stopped, or still running)" if not res.meta.get("finished")
                      else "the run finished without it")
+            tabled = set(res.scores.get("cell_id", ())) | set(res.errors.get("cell_id", ()))
             for cell_id in planned:
-                if cell_id not in done and cell_id not in res.skipped:
+                if cell_id not in done and cell_id not in res.skipped and cell_id not in tabled:
                     rows.append({"run": run_name, "dataset": "?", "series": "?", "reason": "unfinished",
                                  "detail": f"planned in run.json, no finished cell folder: {state}",
                                  "cell": cell_id})
