@@ -118,7 +118,8 @@ def test_marks_name_the_facts_that_differ():
     ulrssm = _row(table, method="ULRSSM", benchmark="faust_r", train="faust_r")
     assert protocol_mark(ulrssm, "ulrssm") == "same protocol"
     mark = protocol_mark(ulrssm, "attentivefmaps")
-    expected = [f for f in FACTS if get_protocol("ulrssm").facts()[f] != get_protocol("attentivefmaps").facts()[f]]
+    a, b = get_protocol("ulrssm").facts(), get_protocol("attentivefmaps").facts()
+    expected = [f for f in FACTS if a[f] != b[f]]
     assert mark == "differs: " + ", ".join(expected) and "pairs" in expected
     assert protocol_mark(_row(table, method="ULRSSM", benchmark="scape_r", train="faust_r"),
                          "ulrssm") == "differs: test-time adaptation"
