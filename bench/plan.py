@@ -28,7 +28,8 @@ from shapebench.config import BenchmarkConfig, ComponentSpec, ConfigError
 from shapebench.datasets.registry import dataset_names, get_entry
 from shapebench.descriptors.registry import get_descriptor_class, resolve
 from shapebench.geometry.jsonable import jsonable
-from shapebench.matching.registry import resolve_matcher
+from shapebench.matching.registry import REGISTRY as MATCHER_REGISTRY
+from shapebench.matching.registry import resolve_matcher, split_chain
 from shapebench.methods import REGISTRY as METHOD_REGISTRY
 from shapebench.methods import get_method_class
 from shapebench.metrics import REGISTRY as METRIC_REGISTRY
@@ -198,6 +199,29 @@ def _method_facts(spec: ComponentSpec) -> dict:
             "distribution": distribution_version(cls)}
 
 
+def component_version(cls: Any) -> dict:
+    """What versions a component: its ``info.name`` and ``info.version``, and its
+    distribution's version (for a ``.py`` file plugin, the file's content hash)."""
+    return {"name": cls.info.name, "version": str(cls.info.version),
+            "distribution": distribution_version(cls)}
+
+
+def _matcher_facts(spec: ComponentSpec) -> dict:
+    """What a match cell's id records of its matcher (a name or a chain).
+
+    Built-in matchers are versioned by shapebench's own version (as they always were, so
+    their cell ids are unchanged); a chain with a plugin step also records every step's
+    :func:`component_version`, so a new plugin version or an edited plugin file is a new
+    cell, never a stale one.
+    """
+    facts = {"name": spec.name, "params": spec.params, "version": __version__}
+    steps = [MATCHER_REGISTRY.resolve(part) for part in split_chain(spec.name)]
+    if any(origin != "builtin" for _, _, origin in steps):
+        facts["steps"] = [component_version(MATCHER_REGISTRY.get_class(part))
+                          for part in split_chain(spec.name)]
+    return facts
+
+
 def _plugin_targets(registry, names: list[str]) -> dict[str, str]:
     """``name -> "module:Class"`` of the named plugins that are not built-ins (for workers)."""
     out = {}
@@ -346,7 +370,10 @@ def make_plan(config: BenchmarkConfig) -> Plan:
     versions = {"shapebench": __version__, "protocol": PROTOCOL_VERSION}
     metrics = _metric_facts(config)
     plugins = {"metrics": _plugin_targets(METRIC_REGISTRY, config.metrics),
-               "methods": _plugin_targets(METHOD_REGISTRY, [m.name for m in config.methods])}
+               "methods": _plugin_targets(METHOD_REGISTRY, [m.name for m in config.methods]),
+               "matchers": _plugin_targets(MATCHER_REGISTRY, [part for m in config.matchers
+                                                              for part in split_chain(m.name)])}
+    matchers = {m.label: _matcher_facts(m) for m in config.matchers}
     descriptors = {d.label: _descriptor_facts(d) for d in config.descriptors}
     weights = {d.label: weights_facts(d) for d in config.descriptors if d.weights}
     fits: dict[str, FitSpec] = {}
@@ -382,8 +409,7 @@ def make_plan(config: BenchmarkConfig) -> Plan:
             for matcher in config.matchers:
                 if ds.matchers is not None and matcher.label not in ds.matchers:
                     continue
-                payload = {**base, "matcher": {"name": matcher.name, "params": matcher.params,
-                                               "version": __version__}}
+                payload = {**base, "matcher": matchers[matcher.label]}
                 cid = f"{_slug(ds.label)}__{_slug(desc.label)}__{_slug(matcher.label)}__{_digest(payload)}"
                 cells.append(CellSpec("match", ds.label, desc.label, matcher.label, cid, payload,
                                       fit_id, cell_regs, source.label, fit, seed))

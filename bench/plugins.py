@@ -19,11 +19,13 @@ accepted too. Nothing is imported until a class is asked for.
 from __future__ import annotations
 
 import difflib
+import hashlib
 import importlib
 import importlib.metadata
 import importlib.util
 import inspect
 import logging
+import re
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -137,6 +139,15 @@ def split_target(target: str, kind: str = "plugin",
     return module, qualname
 
 
+def absolute_target(target: str) -> str:
+    """``target`` with a ``.py`` file's path made absolute (a worker in another folder, or
+    another process, then imports the same file); other targets unchanged."""
+    module, sep, qualname = target.rpartition(":")
+    if sep and is_file_target(module):
+        return f"{Path(module).expanduser().resolve()}:{qualname}"
+    return target
+
+
 def import_module(module: str, label: str, kind: str = "plugin",
                   error: type[Exception] = PluginLoadError,
                   missing_error: Callable[[str, tuple[str, ...]], Exception] | None = None):
@@ -153,7 +164,7 @@ def import_module(module: str, label: str, kind: str = "plugin",
         path = Path(module).expanduser().resolve()
         if not path.is_file():
             raise error(f"{kind} {label!r}: no such file {path}")
-        mod_name = f"_shapebench_plugin_{path.stem}_{abs(hash(str(path))):x}"
+        mod_name = file_module_name(path)
         if mod_name in sys.modules:
             return sys.modules[mod_name]
         spec = importlib.util.spec_from_file_location(mod_name, path)
@@ -175,6 +186,18 @@ def import_module(module: str, label: str, kind: str = "plugin",
         if missing and (module == missing or module.startswith(missing + ".")):
             raise error(f"{kind} {label!r}: module {module!r} not found ({exc})") from exc
         raise missing_error(label, (missing or str(exc),)) from exc
+
+
+def file_module_name(path: Path) -> str:
+    """The module name a ``.py`` plugin file is imported under: the same in every process.
+
+    It is made of the file's stem and the sha1 of its resolved path and contents, so a
+    class defined there has the same ``module:Class`` (and the same descriptor cache
+    key) in every process and every run, and an edited file is a new module.
+    """
+    digest = hashlib.sha1(str(path).encode() + b"\0" + path.read_bytes()).hexdigest()[:12]
+    stem = re.sub(r"\W", "_", path.stem)
+    return f"_shapebench_plugin_{stem}_{digest}"
 
 
 def entry_points(group: str) -> list[tuple[str, str, str]]:
@@ -251,6 +274,7 @@ class PluginRegistry:
             raise ValueError(f"{self.kind} name must not be empty")
         if isinstance(target, str):
             split_target(target, self.kind)
+            target = absolute_target(target)
         elif not (isinstance(target, type) and issubclass(target, self.base)):
             raise TypeError(f"target must be 'module:Class' or a {self.base.__name__} subclass, "
                             f"got {target!r}")
@@ -327,6 +351,7 @@ class PluginRegistry:
 
 
 def target_string(target: str | type) -> str:
+    """``"module:Class"`` of a target or class (a ``.py`` file's path made absolute)."""
     if isinstance(target, str):
-        return target
+        return absolute_target(target)
     return f"{target.__module__}:{target.__qualname__}"

@@ -41,6 +41,7 @@ from shapebench.descriptors.registry import (
 )
 from shapebench.geometry.cache import default_cache_dir
 from shapebench.geometry.jsonable import jsonable
+from shapebench.matching.registry import REGISTRY as MATCHER_REGISTRY
 from shapebench.methods import REGISTRY as METHOD_REGISTRY
 from shapebench.metrics import REGISTRY as METRIC_REGISTRY
 from shapebench.pair import load_dataset_spec
@@ -115,7 +116,8 @@ def install_registrations(registrations: dict | None) -> None:
             resolve(name)
         except UnknownDescriptorError:
             register_descriptor(name, target)
-    for kind, registry in (("metrics", METRIC_REGISTRY), ("methods", METHOD_REGISTRY)):
+    for kind, registry in (("metrics", METRIC_REGISTRY), ("methods", METHOD_REGISTRY),
+                           ("matchers", MATCHER_REGISTRY)):
         for name, target in registrations.get(kind, {}).items():
             try:
                 registry.resolve(name)
