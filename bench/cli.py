@@ -23,6 +23,7 @@ SUBCOMMAND_MODULES = (
     "shapebench.descriptors.cli",
     "shapebench.matching.cli",
     "shapebench.runner_cli",
+    "shapebench.components_cli",
     "shapebench.reports.cli",
 )
 

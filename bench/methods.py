@@ -2,9 +2,10 @@
 
 A method needs no descriptor: it is fitted on a dataset's training split and maps query
 vertices of a source shape to a target shape. It follows scikit-learn's estimator
-contract (:class:`Method`). Names resolve through a :class:`shapebench.plugins.PluginRegistry`:
-ad hoc registrations, :data:`BUILTINS`, then entry points of the group
-``shapebench.methods``::
+contract (:class:`~shapebench.matching.base.Method`, defined beside the matchers so that
+the built-ins in :mod:`shapebench.matching` need nothing above them). Names resolve
+through a :class:`shapebench.plugins.PluginRegistry`: ad hoc registrations,
+:data:`BUILTINS`, then entry points of the group ``shapebench.methods``::
 
     [project.entry-points."shapebench.methods"]
     my_method = "my_pkg.method:MyMethod"
@@ -12,13 +13,10 @@ ad hoc registrations, :data:`BUILTINS`, then entry points of the group
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
-from shapebench.plugins import Parametrized, PluginRegistry, UnknownPluginError
+from shapebench.matching.base import Method, MethodInfo  # noqa: F401  (the kind's base, public here)
+from shapebench.plugins import PluginRegistry, UnknownPluginError
 
 ENTRY_POINT_GROUP = "shapebench.methods"
 
@@ -27,35 +25,6 @@ BUILTINS: dict[str, str] = {
     "rf": "shapebench.matching.template_classifiers:RandomForestMatcher",
     "cn": "shapebench.matching.template_classifiers:ClassifierNetworkMatcher",
 }
-
-
-@dataclass(frozen=True)
-class MethodInfo:
-    """Name, one-line summary, reference and version of a method (the version enters cell ids)."""
-
-    name: str
-    summary: str = ""
-    reference: str = ""
-    version: str = "1"
-
-
-class Method(Parametrized):
-    """An end-to-end correspondence method on scikit-learn's estimator contract.
-
-    ``__init__`` only stores its keyword parameters (one of them may be ``seed``, which
-    the benchmark sets to the run's seed unless the configuration gives one); :meth:`fit`
-    returns ``self`` and leaves fitted state in attributes ending in ``_``.
-    """
-
-    info: MethodInfo
-
-    def fit(self, shapes: Sequence[Any], correspondences: Sequence[np.ndarray]) -> Method:
-        """Fit on training shapes and their ``template_to_vertex`` ground truth ``(n_template,)``."""
-        raise NotImplementedError
-
-    def match(self, source: Any, target: Any, queries: np.ndarray) -> np.ndarray:
-        """Target vertex ``(n_queries,) int64`` of each query vertex of ``source`` (``-1``: none)."""
-        raise NotImplementedError
 
 
 REGISTRY = PluginRegistry("method", ENTRY_POINT_GROUP, BUILTINS, Method)

@@ -35,7 +35,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-from shapebench.plugins import Parametrized, PluginRegistry, UnknownPluginError
+from shapebench.plugins import Info, Parametrized, PluginRegistry, UnknownPluginError
 from shapebench.schema import Key
 
 ENTRY_POINT_GROUP = "shapebench.metrics"
@@ -70,15 +70,13 @@ class Column(NamedTuple):
     unit: str = ""
 
 
-@dataclass(frozen=True)
-class MetricInfo:
-    """What a metric is: its name, the cells it runs in, its report columns and version."""
+@dataclass(frozen=True, kw_only=True)
+class MetricInfo(Info):
+    """What a metric is: the shared :class:`~shapebench.plugins.Info` (name, version,
+    citation, summary, requires), the cells it runs in and its report columns."""
 
-    name: str
     cells: str  # one of CELL_KINDS
     columns: tuple[Column, ...] = ()
-    summary: str = ""
-    version: str = "1"
 
     def __post_init__(self) -> None:
         if self.cells not in CELL_KINDS:
@@ -97,7 +95,8 @@ class Metric(Parametrized):
 
     info: MetricInfo
     #: Types of the parameters a configuration's ``metric_params`` may set, checked when
-    #: it loads (:class:`~shapebench.schema.Key` per constructor parameter).
+    #: it loads (:class:`~shapebench.schema.Key` per constructor parameter; the shared
+    #: :attr:`~shapebench.plugins.Parametrized.param_schema`).
     param_schema: dict[str, Key] = {}
 
     def update(self, pair, correspondence) -> list[dict[str, Any]]:
@@ -185,11 +184,39 @@ def metrics_of_kind(names: list[str], cells: str) -> list[str]:
     return chosen
 
 
+#: Report columns of plugin metrics read from runs (``run.json``'s ``metric_columns``), by
+#: cell kind: a metric given as ``path.py:Class`` is ranked by a later ``shapebench
+#: report`` that never imported it.
+_RUN_COLUMNS: dict[str, list[Column]] = {kind: [] for kind in CELL_KINDS}
+
+
+def plugin_columns(names: list[str]) -> dict[str, list[list[Any]]]:
+    """``cells -> columns`` (as lists) of the non-built-in metrics among ``names``, for
+    ``run.json``."""
+    out: dict[str, list[list[Any]]] = {}
+    for name in names:
+        if name in BUILTINS:
+            continue
+        info = get_metric_class(name).info
+        out.setdefault(info.cells, []).extend(list(c) for c in info.columns)
+    return out
+
+
+def remember_columns(recorded: dict[str, list[list[Any]]] | None) -> None:
+    """Make the columns a run recorded (:func:`plugin_columns`) known to :func:`report_columns`."""
+    for cells, columns in (recorded or {}).items():
+        for column in columns:
+            col = Column(*column)
+            if cells in _RUN_COLUMNS and col not in _RUN_COLUMNS[cells]:
+                _RUN_COLUMNS[cells].append(col)
+
+
 def report_columns(cells: str, names: list[str] | None = None) -> tuple[Column, ...]:
     """The report columns of the metrics of one cell kind, built-ins first.
 
     ``names`` limits them to those metrics; by default every registered metric that can
-    be loaded (a broken plugin is left out rather than breaking the report).
+    be loaded (a broken plugin is left out rather than breaking the report), then those
+    recorded by the runs read so far (:func:`remember_columns`).
     """
     columns: list[Column] = []
     for name in names if names is not None else list(BUILTINS) + [
@@ -200,4 +227,6 @@ def report_columns(cells: str, names: list[str] | None = None) -> tuple[Column, 
             continue
         if info.cells == cells:
             columns += [c for c in info.columns if c not in columns]
+    if names is None:
+        columns += [c for c in _RUN_COLUMNS.get(cells, []) if c not in columns]
     return tuple(columns)

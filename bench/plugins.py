@@ -1,24 +1,33 @@
-"""Name -> class registries with lazy ``"module:attr"`` targets, entry points and did-you-mean.
+"""The component model every plugin kind shares: one ``Info``, one parameter contract, one
+registry class.
 
-The one implementation behind :mod:`shapebench.descriptors.registry` and
-:mod:`shapebench.matching.registry` (standard library only, so importing it is free).
+Five kinds of component plug into shapebench: descriptors, matchers, metrics, methods and
+datasets. Each kind has a base (:class:`~shapebench.descriptors.base.Descriptor`,
+:class:`~shapebench.matching.base.Matcher`, :class:`~shapebench.metrics.Metric`,
+:class:`~shapebench.matching.base.Method`, a dataset loader function carrying a
+:class:`DatasetInfo`), an :class:`Info` subclass for its metadata, and one
+:class:`PluginRegistry` instance (in :mod:`shapebench.descriptors.registry`,
+:mod:`shapebench.matching.registry`, :mod:`shapebench.metrics`, :mod:`shapebench.methods`,
+:mod:`shapebench.datasets.registry`; the table of kinds is :mod:`shapebench.components`).
+This module is the lowest layer: standard library only, so importing it is free.
 
 A :class:`PluginRegistry` looks a name up in three sources, in this order:
 
-1. ad hoc registrations (:meth:`PluginRegistry.register`, a CLI's ``--plugin``);
-2. the built-ins, ``name -> "module:Class"``;
+1. ad hoc registrations (:meth:`PluginRegistry.register`, ``--plugin``, a config's
+   ``plugins``);
+2. the built-ins, ``name -> "module:attr"``;
 3. installed plugins: entry points of the registry's group, e.g.::
 
        [project.entry-points."shapebench.matchers"]
        my_matcher = "my_pkg.matcher:MyMatcher"
 
 Anywhere a name is accepted a target ``"module:Class"`` (or ``"path/to/file.py:Class"``) is
-accepted too. Nothing is imported until a class is asked for.
+accepted too. Nothing is imported until a class is asked for; an unknown name gets
+did-you-mean suggestions.
 """
 
 from __future__ import annotations
 
-import difflib
 import hashlib
 import importlib
 import importlib.metadata
@@ -27,9 +36,12 @@ import inspect
 import logging
 import re
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
+
+from shapebench.schema import ConfigError, Key, check_value, did_you_mean  # noqa: F401
 
 logger = logging.getLogger(__name__)
 
@@ -67,12 +79,50 @@ class PluginMissingRequirementError(PluginLoadError):
                          f"installed: pip install {install}")
 
 
+@dataclass(frozen=True)
+class Info:
+    """What every component says of itself (a class attribute ``info``).
+
+    ``version`` enters the id of every cell and fit the component takes part in (with its
+    distribution's version and, for a ``.py`` file plugin, the file's hash), so bumping
+    it recomputes them. ``requires`` are import names (``"torch"``) checked before the
+    component is used. Each kind adds its own needs in a subclass
+    (:class:`~shapebench.descriptors.base.DescriptorInfo`,
+    :class:`~shapebench.matching.base.MatcherInfo`, :class:`~shapebench.metrics.MetricInfo`,
+    :class:`~shapebench.matching.base.MethodInfo`, :class:`DatasetInfo`), as keyword-only
+    fields.
+    """
+
+    name: str
+    version: str = "1"
+    citation: str = ""
+    summary: str = ""
+    requires: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, kw_only=True)
+class DatasetInfo(Info):
+    """A dataset loader's :class:`Info`; ``files``: whether it reads files (else generated)."""
+
+    files: bool = True
+
+
+class ParameterError(ConfigError, TypeError):
+    """A component's parameter is unknown or has a value its ``param_schema`` refuses."""
+
+
 class Parametrized:
-    """scikit-learn's parameter contract, shared by descriptors and matchers.
+    """scikit-learn's parameter contract, shared by every component kind.
 
     Subclasses declare every parameter as a keyword argument of ``__init__`` and store it
     unchanged under the same attribute name (what :meth:`get_params` reads).
+    :attr:`param_schema` may declare what each value must be (a
+    :class:`~shapebench.schema.Key`: type, range, choices); :meth:`check_params` checks a
+    configuration's values against it at plan time, before any work.
     """
+
+    #: ``parameter -> Key``; parameters left out are not type-checked (only their names).
+    param_schema: ClassVar[dict[str, Key]] = {}
 
     @classmethod
     def _param_names(cls) -> list[str]:
@@ -93,6 +143,29 @@ class Parametrized:
                                  f"valid: {sorted(valid)}")
             setattr(self, key, value)
         return self
+
+    @classmethod
+    def check_params(cls, params: Mapping[str, Any], where: str = "") -> None:
+        """Check parameter names (did-you-mean) and values against :attr:`param_schema`.
+
+        Raises
+        ------
+        ParameterError
+            Naming ``where`` (e.g. ``"matcher 'nn'"``), the parameter and the rule.
+        """
+        where = where or f"{cls.__name__}"
+        names = cls._param_names()
+        takes_kwargs = any(p.kind == p.VAR_KEYWORD
+                           for p in inspect.signature(cls.__init__).parameters.values())
+        for key, value in params.items():
+            if key not in names and not takes_kwargs:
+                raise ParameterError(f"{where}: unknown parameter {key!r}."
+                                     f"{did_you_mean(key, names)} (valid: {sorted(names)})")
+            if key in cls.param_schema:
+                try:
+                    check_value(value, cls.param_schema[key], f"parameter {key}", where)
+                except ConfigError as exc:
+                    raise ParameterError(str(exc)) from None
 
 
 # -- helpers ---------------------------------------------------------------------------
@@ -210,15 +283,40 @@ def entry_points(group: str) -> list[tuple[str, str, str]]:
     return found
 
 
-def did_you_mean(name: str, names: list[str]) -> str:
-    """``" Did you mean 'a' or 'b'?"`` for close matches of ``name`` (empty if none)."""
-    close = difflib.get_close_matches(name.lower(), names, n=3, cutoff=0.5)
-    return f" Did you mean {' or '.join(repr(c) for c in close)}?" if close else ""
-
-
 # -- a registry ------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RegistryEntry:
+    """One registered component, as :meth:`PluginRegistry.entries` sees it.
+
+    Attributes
+    ----------
+    name : str
+        The registry name.
+    target : str
+        ``"module:attr"``.
+    origin : str
+        ``"builtin"``, ``"entry-point:<distribution>"`` or ``"ad hoc"``.
+    available : bool
+        The module exists and every known requirement is importable.
+    missing : tuple of str
+        Requirements (import names) that are not installed.
+    problem : str
+        Why it is unavailable (empty when available).
+    info : Info or None
+        Filled only with ``load=True``.
+    """
+
+    name: str
+    target: str
+    origin: str
+    available: bool
+    missing: tuple[str, ...] = ()
+    problem: str = ""
+    info: Any = None
+
+
 class PluginRegistry:
-    """Classes of one kind (``"matcher"``, ...) by name: built-ins, entry points, ad hoc.
+    """Components of one kind (``"matcher"``, ...) by name: built-ins, entry points, ad hoc.
 
     Parameters
     ----------
@@ -227,21 +325,46 @@ class PluginRegistry:
     group : str
         Entry-point group of third-party plugins.
     builtins : dict
-        ``name -> "module:Class"``.
-    base : type
-        Every class must subclass it.
+        ``name -> "module:attr"`` (the registry reads this very dict, so later additions
+        count).
+    base : type or None
+        Every class must subclass it; ``None`` for kinds whose components are functions
+        (dataset loaders), which ``accepts`` then checks.
     builtin_requires : dict, optional
         ``name -> import names`` a built-in needs, known without importing it.
+    unknown_error, load_error : exception classes, optional
+        What an unknown name and an unloadable target raise (subclasses of
+        :class:`UnknownPluginError` and :class:`PluginLoadError`, for kinds that name
+        their own).
+    missing_error : callable, optional
+        ``missing_error(label, missing) -> Exception`` for a missing requirement.
+    accepts : callable, optional
+        ``accepts(obj) -> bool``: whether a loaded object is a component of this kind
+        (default: a subclass of ``base``).
     """
 
-    def __init__(self, kind: str, group: str, builtins: dict[str, str], base: type,
-                 builtin_requires: dict[str, tuple[str, ...]] | None = None) -> None:
+    def __init__(self, kind: str, group: str, builtins: dict[str, str], base: type | None,
+                 builtin_requires: dict[str, tuple[str, ...]] | None = None, *,
+                 unknown_error: type[UnknownPluginError] = UnknownPluginError,
+                 load_error: type[PluginLoadError] = PluginLoadError,
+                 missing_error: Callable[[str, tuple[str, ...]], Exception] | None = None,
+                 accepts: Callable[[Any], bool] | None = None) -> None:
         self.kind = kind
         self.group = group
         self.builtins = builtins
         self.base = base
-        self.builtin_requires = builtin_requires or {}
+        self.builtin_requires = builtin_requires if builtin_requires is not None else {}
         self.ad_hoc: dict[str, str | type] = {}
+        self.unknown_error = unknown_error
+        self.load_error = load_error
+        self.missing_error = missing_error or (
+            lambda label, missing: PluginMissingRequirementError(kind, label, missing))
+        self.accepts = accepts or (lambda obj: isinstance(obj, type) and base is not None
+                                   and issubclass(obj, base))
+
+    @property
+    def base_name(self) -> str:
+        return f"{self.base.__module__}.{self.base.__qualname__}" if self.base else "callable"
 
     # -- sources ---------------------------------------------------------------------
     def sources(self) -> dict[str, tuple[str | type, str]]:
@@ -273,10 +396,10 @@ class PluginRegistry:
         if not key:
             raise ValueError(f"{self.kind} name must not be empty")
         if isinstance(target, str):
-            split_target(target, self.kind)
+            split_target(target, self.kind, self.load_error)
             target = absolute_target(target)
-        elif not (isinstance(target, type) and issubclass(target, self.base)):
-            raise TypeError(f"target must be 'module:Class' or a {self.base.__name__} subclass, "
+        elif not self.accepts(target):
+            raise TypeError(f"target must be 'module:Class' or a {self.base_name} subclass, "
                             f"got {target!r}")
         old = self.ad_hoc.get(key)
         if old is not None and not overwrite and target_string(old) != target_string(target):
@@ -289,9 +412,10 @@ class PluginRegistry:
 
     def unknown(self, name: str) -> UnknownPluginError:
         names = self.names()
-        return UnknownPluginError(
+        return self.unknown_error(
             f"unknown {self.kind} {name!r}.{did_you_mean(name, names)} Registered: "
-            f"{', '.join(names)}. A plugin class can also be given as 'module:Class'.")
+            f"{', '.join(names)}. A plugin can also be given as 'module:Class' or "
+            "'path/to/file.py:Class'.")
 
     def resolve(self, name_or_target: str) -> tuple[str, str | type, str]:
         """``(name, target or class, origin)`` for a registry name or a target."""
@@ -305,49 +429,96 @@ class PluginRegistry:
         return key, target, origin
 
     # -- loading ---------------------------------------------------------------------
-    def load_target(self, target: str, label: str | None = None) -> type:
-        """Import ``"module:Class"`` and check that it subclasses the registry's base."""
+    def load_target(self, target: str, label: str | None = None) -> Any:
+        """Import ``"module:attr"`` and check that it is a component of this kind."""
         label = label or target
-        module, qualname = split_target(target, self.kind)
-        obj: Any = import_module(module, label, self.kind)
+        module, qualname = split_target(target, self.kind, self.load_error)
+        obj: Any = import_module(module, label, self.kind, self.load_error, self.missing_error)
         for part in qualname.split("."):
             try:
                 obj = getattr(obj, part)
             except AttributeError as exc:
-                raise PluginLoadError(f"{self.kind} {label!r}: {module!r} has no attribute "
+                raise self.load_error(f"{self.kind} {label!r}: {module!r} has no attribute "
                                       f"{qualname!r}") from exc
-        if not (isinstance(obj, type) and issubclass(obj, self.base)):
-            raise PluginLoadError(f"{self.kind} {label!r}: {target} is {obj!r}, not a subclass "
-                                  f"of {self.base.__module__}.{self.base.__qualname__}")
+        if not self.accepts(obj):
+            raise self.load_error(f"{self.kind} {label!r}: {target} is {obj!r}, not a "
+                                  f"{'subclass of ' if self.base else ''}{self.base_name}")
         return obj
 
-    def get_class(self, name_or_target: str | type) -> type:
-        """The class for a name, a target or a class; raises the errors above."""
-        if isinstance(name_or_target, type):
-            if not issubclass(name_or_target, self.base):
-                raise TypeError(f"{name_or_target!r} is not a {self.base.__name__} subclass")
-            return name_or_target
-        label, target, _ = self.resolve(name_or_target)
-        if isinstance(target, type):
-            return target
-        missing = missing_requirements(self.builtin_requires.get(label, ()))
-        if missing:
-            raise PluginMissingRequirementError(self.kind, label, missing)
-        return self.load_target(target, label)
+    def get_class(self, name_or_target: str | type, *, check_requirements: bool = True) -> Any:
+        """The class for a name, a target or a class; raises the errors above.
 
-    def describe(self, name: str, target: str | type, origin: str) -> dict[str, Any]:
-        """``{name, target, origin, available, problem}`` without importing anything."""
+        With ``check_requirements``, a built-in's known requirements and the class's
+        ``info.requires`` must be importable (else the kind's missing-requirement error,
+        saying what to ``pip install``).
+        """
+        if isinstance(name_or_target, type):
+            if not self.accepts(name_or_target):
+                raise TypeError(f"{name_or_target!r} is not a {self.base_name} subclass")
+            cls, label = name_or_target, name_or_target.info.name
+        else:
+            label, target, origin = self.resolve(name_or_target)
+            if isinstance(target, type):
+                cls = target
+            else:
+                known = self.builtin_requires.get(label, ()) if origin == "builtin" else ()
+                missing = missing_requirements(known)
+                if missing and check_requirements:
+                    raise self.missing_error(label, missing)
+                cls = self.load_target(target, label)
+        info = getattr(cls, "info", None)
+        if check_requirements and info is not None:
+            missing = missing_requirements(tuple(getattr(info, "requires", ()) or ()))
+            if missing:
+                raise self.missing_error(label, missing)
+        return cls
+
+    def make(self, name_or_target: str | type, **params: Any) -> Any:
+        """An instance of the named component with the given keyword parameters."""
+        cls = self.get_class(name_or_target)
+        try:
+            return cls(**params)
+        except TypeError as exc:
+            valid = cls._param_names() if hasattr(cls, "_param_names") else "?"
+            raise TypeError(f"{cls.__name__}: bad parameters {sorted(params)} ({exc}); "
+                            f"valid parameters: {valid}") from exc
+
+    def register_plugin(self, target: str) -> str:
+        """Import ``"module:attr"``, register it under its ``info.name``; return that name."""
+        obj = self.load_target(target)
+        self.register(obj.info.name, target, overwrite=True)
+        return obj.info.name.lower()
+
+    def describe(self, name: str, target: str | type, origin: str, *,
+                 load: bool = False) -> RegistryEntry:
+        """A :class:`RegistryEntry`; with ``load``, imports the target to read its ``info``."""
+        missing = missing_requirements(self.builtin_requires.get(name, ())
+                                       if origin == "builtin" else ())
         problem = ""
+        info = None
         if isinstance(target, str):
             module = target.rpartition(":")[0]
             if not module or not module_exists(module, namespace_ok=False):
                 problem = f"module {module or target!r} not found"
-        missing = missing_requirements(self.builtin_requires.get(name, ()))
+        if not problem and load:
+            try:
+                info = getattr(self.get_class(target, check_requirements=False), "info", None)
+                missing = tuple(dict.fromkeys(missing + missing_requirements(
+                    tuple(getattr(info, "requires", ()) or ()))))
+            except PluginMissingRequirementError as exc:
+                missing = tuple(dict.fromkeys(missing + exc.missing))
+            except Exception as exc:  # noqa: BLE001 - a broken plugin must not break the listing
+                problem = f"{type(exc).__name__}: {exc}"
         if missing and not problem:
             problem = f"missing {', '.join(missing)} (pip install " \
                       f"{' '.join(pip_name(m) for m in missing)})"
-        return {"name": name, "target": target_string(target), "origin": origin,
-                "available": not problem, "problem": problem}
+        return RegistryEntry(name, target_string(target), origin, not problem, missing,
+                             problem, info)
+
+    def entries(self, load: bool = False) -> list[RegistryEntry]:
+        """Every registered component, sorted by name (see :meth:`describe`)."""
+        return [self.describe(name, target, origin, load=load)
+                for name, (target, origin) in sorted(self.sources().items())]
 
 
 def target_string(target: str | type) -> str:

@@ -310,6 +310,9 @@ def load_run(run_dir: str | os.PathLike) -> RunResults:
         meta = json.loads(meta_path.read_text())
     except json.JSONDecodeError as exc:
         raise RunDirError(f"{meta_path}: corrupt run.json ({exc})") from exc
+    from shapebench.metrics import remember_columns
+
+    remember_columns(meta.get("metric_columns"))  # plugin metrics' report columns
     skipped: dict[str, str] = {}
     planned = None if meta.get("cells") is None else set(meta["cells"])
     tables = None

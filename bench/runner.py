@@ -38,10 +38,11 @@ from tqdm.auto import tqdm
 
 from shapebench import worker
 from shapebench._version import __version__
+from shapebench.components import register_plugin
 from shapebench.config import BenchmarkConfig, ComponentSpec, DatasetSpec, config_from_dict
-from shapebench.descriptors.registry import register_plugin
 from shapebench.geometry.jsonable import jsonable
 from shapebench.info import package_versions
+from shapebench.metrics import plugin_columns
 from shapebench.pair import clear_dataset_cache
 from shapebench.parallel import available_cores, run_tasks, threads_per_job
 from shapebench.plan import (
@@ -228,11 +229,12 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
         "git_commit": git_commit(), "machine": machine_info(),
         "jobs": jobs, "threads_per_job": threads_per_job(jobs), "scheduler": scheduler,
     }
-    write_json_atomic(meta_path, meta)
-
+    # run.json is written only once the plan (and so every dataset) has loaded: a re-run
+    # that fails there leaves the finished run's run.json as it was
     plan = make_plan(config)
     cells = plan.cells
     meta["cells"] = [c.cell_id for c in cells]
+    meta["metric_columns"] = plugin_columns(config.metrics)  # the report ranks plugin metrics
     write_json_atomic(meta_path, meta)
     done = {} if overwrite else finished_cells(run_dir)
     todo = [c for c in cells if _reusable(run_dir, c, done.get(c.cell_id)) is not True]

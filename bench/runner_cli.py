@@ -70,7 +70,7 @@ def _seed_list(text: str) -> list[int]:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from shapebench.descriptors.registry import register_plugin
+    from shapebench.components import register_plugin
     from shapebench.runner import RunDirLocked, run_benchmark
 
     try:
@@ -86,7 +86,7 @@ def _run(args: argparse.Namespace) -> int:
     try:
         for target in config.plugins:
             register_plugin(target)
-    except (ImportError, ValueError, TypeError) as exc:  # DescriptorLoadError is an ImportError
+    except (ImportError, ValueError, TypeError) as exc:  # PluginLoadError is an ImportError
         sys.stderr.write(f"shapebench run: plugin: {exc}\n")
         return 2
     out = Path(args.out) if args.out else Path("runs") / name
@@ -155,8 +155,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="replace the config's end-to-end methods (rf, cn; repeatable); "
                              "'none' for no method")
     parser.add_argument("--plugin", action="append",
-                        help="module:Class or path/to/file.py:Class descriptor plugin, registered "
-                             "under its info.name (also in the worker processes)")
+                        help="module:Class or path/to/file.py:Class plugin of any kind "
+                             "(descriptor, matcher, metric, method, dataset loader: read from "
+                             "its base class), registered under its info.name (also in the "
+                             "worker processes)")
     parser.add_argument("--n-pairs", type=int, help="evaluate at most this many pairs")
     parser.add_argument("--seed", type=int, help="the configuration's seed (it also draws "
                         "the evaluation pairs)")

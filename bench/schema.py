@@ -1,17 +1,22 @@
 """What one configuration value must be (:class:`Key`), and the checks that say so.
 
-The lowest layer of the configuration: :mod:`shapebench.config` builds its tables from
-it, and components (metrics) declare the types of their parameters with it, so that a
-configuration is checked when it loads.
+The lowest layer of the configuration (standard library only): :mod:`shapebench.config`
+builds its tables from it, and components declare the types of their parameters with it
+(``param_schema``), so that a configuration is checked when it loads or is planned.
 """
 
 from __future__ import annotations
 
+import difflib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from shapebench.plugins import did_you_mean
+
+def did_you_mean(name: str, names: list[str]) -> str:
+    """``" Did you mean 'a' or 'b'?"`` for close matches of ``name`` (empty if none)."""
+    close = difflib.get_close_matches(name.lower(), names, n=3, cutoff=0.5)
+    return f" Did you mean {' or '.join(repr(c) for c in close)}?" if close else ""
 
 
 class ConfigError(ValueError):

@@ -72,7 +72,6 @@ import logging
 import pickle
 import tempfile
 import time
-import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -80,6 +79,12 @@ from typing import Any
 
 import numpy as np
 
+from shapebench.checks import (  # noqa: F401  (public here: the descriptor suite's results)
+    CheckResult,
+    ConformanceReport,
+    Skip,
+    crash_message,
+)
 from shapebench.descriptors.base import Descriptor, DescriptorInfo, NotFittedError
 from shapebench.geometry.cache import Cache
 from shapebench.geometry.primitives import icosphere
@@ -95,57 +100,7 @@ NN_FRACTION = 0.01
 NN_MAX_PAIRS = 2000
 
 
-# -- results ---------------------------------------------------------------------------
-@dataclass(frozen=True)
-class CheckResult:
-    """Outcome of one check. A skipped check (not applicable) counts as passed."""
-
-    name: str
-    passed: bool
-    message: str = ""
-    skipped: bool = False
-    seconds: float = 0.0
-
-    @property
-    def status(self) -> str:
-        return "skip" if self.skipped else ("pass" if self.passed else "FAIL")
-
-
-@dataclass
-class ConformanceReport:
-    """All check results for one descriptor."""
-
-    target: str
-    params: dict[str, Any] = field(default_factory=dict)
-    results: list[CheckResult] = field(default_factory=list)
-
-    @property
-    def passed(self) -> bool:
-        return all(r.passed for r in self.results)
-
-    @property
-    def failures(self) -> list[CheckResult]:
-        return [r for r in self.results if not r.passed]
-
-    def __getitem__(self, name: str) -> CheckResult:
-        for result in self.results:
-            if result.name == name:
-                return result
-        raise KeyError(f"no check named {name!r}; checks: {[r.name for r in self.results]}")
-
-    def format_table(self) -> str:
-        """A plain-text table: check, status, seconds, message."""
-        width = max([len(r.name) for r in self.results] + [5])
-        lines = [f"conformance of {self.target}",
-                 f"{'check':<{width}}  status  {'time':>6}  message",
-                 f"{'-' * width}  ------  {'-' * 6}  -------"]
-        for r in self.results:
-            lines.append(f"{r.name:<{width}}  {r.status:<6}  {r.seconds:5.2f}s  {r.message}")
-        n_fail = len(self.failures)
-        n_skip = sum(r.skipped for r in self.results)
-        verdict = "PASSED" if self.passed else f"FAILED ({n_fail} of {len(self.results)})"
-        lines.append(f"{verdict}; {n_skip} not applicable")
-        return "\n".join(lines)
+# -- results: CheckResult and ConformanceReport are shapebench.checks' (every kind's suite) --
 
 
 # -- test data -------------------------------------------------------------------------
@@ -277,8 +232,7 @@ def _same_params(p: dict, q: dict) -> bool:
 
 
 # -- the checks ------------------------------------------------------------------------
-class _Skip(Exception):
-    """Raised by a check that does not apply."""
+_Skip = Skip  # raised by a check that does not apply
 
 
 @dataclass
@@ -650,7 +604,7 @@ def check_descriptor(descriptor: Descriptor | type[Descriptor] | str, *,
             shapes, corr = fit_data
         data = CheckData(data.shape, data.pose_pair, list(shapes),
                         None if corr is None else list(corr))
-    report = ConformanceReport(label, params)
+    report = ConformanceReport(label, params, kind="descriptor")
     names = list(CHECKS) if checks is None else list(checks)
     unknown = [n for n in names if n not in CHECKS]
     if unknown:
@@ -666,42 +620,8 @@ def check_descriptor(descriptor: Descriptor | type[Descriptor] | str, *,
     if cls.info.learned and "fit" not in names:
         names.insert(0, "fit")
     for name in (n for n in CHECKS if n in names):  # canonical order
-        t0 = time.perf_counter()
-        try:
-            message = CHECKS[name](ctx)
-            result = CheckResult(name, True, message)
-        except _Skip as skip:
-            result = CheckResult(name, True, str(skip), skipped=True)
-        except AssertionError as exc:
-            result = CheckResult(name, False, str(exc))
-        except Exception as exc:  # a crash inside the descriptor is a failure, not a crash here
-            logger.debug("check %s of %s raised", name, label, exc_info=True)
-            result = CheckResult(name, False, crash_message(exc))
-        result = CheckResult(result.name, result.passed, result.message, result.skipped,
-                             time.perf_counter() - t0)
-        logger.info("%s %s: %s %s", label, name, result.status, result.message)
-        report.results.append(result)
+        report.run(name, lambda name=name: CHECKS[name](ctx))
     return report
-
-
-def crash_message(exc: BaseException) -> str:
-    """What a check that raised reports: the exception, its last frame, and hints.
-
-    The last frame (file, line, function, source line) says where in the plugin it broke;
-    ``shapebench -vv descriptors check`` logs the whole traceback. An ``array is not
-    writeable`` error gets the reason: :class:`Shape` arrays are read-only.
-    """
-    message = f"raised {type(exc).__name__}: {exc}"
-    frames = traceback.extract_tb(exc.__traceback__)
-    if frames:
-        last = frames[-1]
-        code = f": {last.line.strip()}" if last.line else ""
-        message += f" [at {last.filename}:{last.lineno} in {last.name}{code}]"
-    text = str(exc).lower()
-    if "not writeable" in text or "read-only" in text or "readonly" in text:
-        message += (" (Shape.vertices and Shape.faces are read-only: pass np.array(...) "
-                    "copies to native code that writes or wants writeable buffers)")
-    return message + " (-vv shows the whole traceback)"
 
 
 def assert_conforms(descriptor: Descriptor | type[Descriptor] | str, **kwargs: Any

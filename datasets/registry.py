@@ -34,7 +34,6 @@ run-time registration of the same name wins.
 
 from __future__ import annotations
 
-import importlib
 import logging
 import os
 from collections.abc import Callable, Mapping
@@ -43,7 +42,13 @@ from pathlib import Path
 from typing import Any
 
 from shapebench.datasets.base import Dataset, DatasetError
-from shapebench.plugins import did_you_mean, entry_points
+from shapebench.plugins import (
+    DatasetInfo,
+    PluginLoadError,
+    PluginRegistry,
+    UnknownPluginError,
+    absolute_target,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -77,7 +82,48 @@ class DatasetEntry:
     defaults: Mapping[str, Any] = field(default_factory=dict)
 
 
+    @property
+    def info(self) -> DatasetInfo:
+        """The shared :class:`~shapebench.plugins.Info` of this dataset."""
+        return DatasetInfo(name=self.name, summary=self.summary, files=self.locate is not None)
+
+
+class UnknownDatasetError(UnknownPluginError):
+    """No dataset of that name is registered."""
+
+
+def dataset_loader(name: str, *, version: str = "1", summary: str = "", citation: str = "",
+                   files: bool = True) -> Callable[[Callable[..., Dataset]], Callable[..., Dataset]]:
+    """Mark a function ``loader(root=None, **options) -> Dataset`` as a dataset plugin.
+
+    It gets an ``info`` (:class:`~shapebench.plugins.DatasetInfo`), which is how
+    ``--plugin path.py:load_mine`` and a configuration's ``plugins`` tell a dataset
+    loader from the other kinds, and under which name it is registered::
+
+        @dataset_loader("my_scans", summary="my scans")
+        def load_my_scans(root=None, split_ratio=0.8) -> Dataset: ...
+    """
+    def mark(fn: Callable[..., Dataset]) -> Callable[..., Dataset]:
+        fn.info = DatasetInfo(name=name, version=version, summary=summary, citation=citation,
+                              files=files)
+        return fn
+
+    return mark
+
+
+def is_dataset_loader(obj: Any) -> bool:
+    """A callable that is not a class (a loader function), or one marked by :func:`dataset_loader`."""
+    return callable(obj) and (not isinstance(obj, type)
+                              or isinstance(getattr(obj, "info", None), DatasetInfo))
+
+
 _REGISTRY: dict[str, DatasetEntry] = {}
+_TARGETS: dict[str, str] = {}  # name -> loader target: the registry's built-ins (live)
+
+#: The dataset registry (the one :class:`~shapebench.plugins.PluginRegistry` class): the
+#: entries registered here plus installed loaders of the ``shapebench.datasets`` group.
+REGISTRY = PluginRegistry("dataset", ENTRY_POINT_GROUP, _TARGETS, None,
+                          unknown_error=UnknownDatasetError, accepts=is_dataset_loader)
 
 _PKG = "shapebench.datasets"
 
@@ -107,44 +153,37 @@ def register_dataset(name: str, loader: str, /, summary: str = "", locate: str |
         loader, locate = base.loader, locate or base.locate
         defaults = {**base.defaults, **defaults}
         summary = summary or base.summary
+    if ":" in loader:
+        loader = absolute_target(loader)
     entry = DatasetEntry(name=name, loader=loader, summary=summary, locate=locate,
                          defaults=dict(defaults))
     _REGISTRY[name] = entry
+    _TARGETS[name] = loader
     return entry
 
 
+def register_plugin(target: str) -> str:
+    """Register the loader ``"module:function"`` (or ``"path.py:function"``) under its
+    ``info.name`` (:func:`dataset_loader`); return that name."""
+    loader = REGISTRY.load_target(target)
+    info = getattr(loader, "info", None)
+    if not isinstance(info, DatasetInfo):
+        raise PluginLoadError(f"dataset plugin {target!r} has no DatasetInfo: mark the loader "
+                              "with @shapebench.datasets.registry.dataset_loader(name)")
+    register_dataset(info.name, target, info.summary, replace=True)
+    return info.name
+
+
 def _import(target: str) -> Callable[..., Any]:
-    module_name, _, attr = target.partition(":")
-    module = importlib.import_module(module_name)
-    try:
-        return getattr(module, attr)
-    except AttributeError:
-        raise ImportError(f"{module_name} has no attribute {attr!r} (registry target "
-                          f"{target!r})") from None
-
-
-def _entry_point_entries() -> dict[str, DatasetEntry]:
-    """Datasets of installed distributions (entry-point group ``shapebench.datasets``)."""
-    found: dict[str, DatasetEntry] = {}
-    for name, target, origin in entry_points(ENTRY_POINT_GROUP):
-        if name in found:
-            logger.warning("dataset %r is provided twice (%s and %s); using the first", name,
-                           found[name].summary, origin)
-            continue
-        found[name] = DatasetEntry(name=name, loader=target, summary=f"plugin dataset ({origin})")
-    return found
+    return REGISTRY.load_target(target)
 
 
 def get_entry(name: str) -> DatasetEntry:
     """The entry for ``name``; an unknown name raises ``KeyError`` with suggestions."""
     if name in _REGISTRY:
         return _REGISTRY[name]
-    plugins = _entry_point_entries()
-    if name in plugins:
-        return plugins[name]
-    known = dataset_names()
-    hint = did_you_mean(name, known)
-    raise KeyError(f"unknown dataset {name!r}.{hint} (known: {', '.join(known)})")
+    key, target, origin = REGISTRY.resolve(name)  # entry points; UnknownDatasetError else
+    return DatasetEntry(name=key, loader=str(target), summary=f"plugin dataset ({origin})")
 
 
 def data_root(root: str | os.PathLike | None = None) -> Path | None:
@@ -221,7 +260,7 @@ def list_datasets(root: str | os.PathLike | None = None) -> list[DatasetListing]
 
 def dataset_names() -> list[str]:
     """Registered and installed (entry-point) dataset names, sorted."""
-    return sorted(set(_REGISTRY) | set(_entry_point_entries()))
+    return REGISTRY.names()
 
 
 # -- built-in datasets ------------------------------------------------------------------

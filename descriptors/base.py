@@ -32,23 +32,19 @@ import numpy as np
 
 from shapebench.geometry.cache import Cache, resolve_cache
 from shapebench.geometry.shape import Shape
-from shapebench.plugins import Parametrized
+from shapebench.plugins import Info, Parametrized
 
 logger = logging.getLogger(__name__)
 
 
-@dataclass(frozen=True)
-class DescriptorInfo:
-    """Metadata of a descriptor class."""
+@dataclass(frozen=True, kw_only=True)
+class DescriptorInfo(Info):
+    """Metadata of a descriptor class: the shared :class:`~shapebench.plugins.Info` (name,
+    version, citation, summary, requires) and what a descriptor adds."""
 
-    name: str
-    version: str = "1"
     learned: bool = False
     kind: str = "spectral"  # "spectral", "extrinsic", "learned", "baseline", ...
     invariances: tuple[str, ...] = ()  # e.g. ("rigid", "isometry", "scale")
-    requires: tuple[str, ...] = ()  # importable module names, e.g. ("torch",)
-    citation: str = ""
-    summary: str = ""
     extra: dict = field(default_factory=dict)
 
 

@@ -21,12 +21,17 @@ from __future__ import annotations
 
 import argparse
 import inspect
-import json
 import logging
 import sys
 from pathlib import Path
 
-from shapebench.config import parse_params  # the one --param grammar (TOML values)
+from shapebench.components_cli import (
+    add_check_arguments,
+    add_new_arguments,
+    guarded,
+    plugin_parent,
+)
+from shapebench.config import parse_params  # noqa: F401  (the one --param grammar, public here)
 from shapebench.descriptors import registry
 
 logger = logging.getLogger(__name__)
@@ -40,40 +45,11 @@ def _err(text: str) -> None:
     sys.stderr.write(text + "\n")
 
 
-def _register_plugins(args: argparse.Namespace) -> None:
-    for target in getattr(args, "plugin", None) or []:
-        name = registry.register_plugin(target)
-        logger.info("registered %s as %r", target, name)
-
-
-def _table(rows: list[list[str]], header: list[str]) -> str:
-    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
-
-    def line(cells: list[str]) -> str:
-        return "  ".join(f"{str(c):<{w}}" for c, w in zip(cells, widths, strict=True)).rstrip()
-
-    return "\n".join([line(header), "  ".join("-" * w for w in widths), *map(line, rows)])
-
-
 # -- subcommands -----------------------------------------------------------------------
 def _list(args: argparse.Namespace) -> int:
-    entries = registry.list_descriptors(load=True)
-    if args.json:
-        payload = [{"name": e.name, "target": e.target, "origin": e.origin,
-                    "available": e.available, "missing": list(e.missing), "problem": e.problem,
-                    "kind": e.info.kind if e.info else None,
-                    "learned": e.info.learned if e.info else None,
-                    "version": e.info.version if e.info else None} for e in entries]
-        _out(json.dumps(payload, indent=2))
-        return 0
-    rows = []
-    for e in entries:
-        info = e.info
-        rows.append([e.name, info.kind if info else "?", ("yes" if info.learned else "no")
-                     if info else "?", info.version if info else "?", e.origin,
-                     "ok" if e.available else e.problem])
-    _out(_table(rows, ["name", "kind", "learned", "version", "origin", "status"]))
-    return 0
+    from shapebench.components_cli import print_components
+
+    return print_components("descriptor", args.json)
 
 
 def _parameters(cls: type) -> list[str]:
@@ -114,29 +90,15 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from shapebench.testing import check_descriptor
+    from shapebench.components_cli import check
 
-    report = check_descriptor(args.target, params=parse_params(args.param), quick=args.quick,
-                              seed=args.seed, use_conformance_params=not args.defaults)
-    if args.json:
-        _out(json.dumps({"target": report.target, "passed": report.passed, "results": [
-            {"name": r.name, "status": r.status, "message": r.message,
-             "seconds": round(r.seconds, 3)} for r in report.results]}, indent=2))
-    else:
-        _out(report.format_table())
-    return 0 if report.passed else 1
+    return check("descriptor", args)
 
 
 def _new(args: argparse.Namespace) -> int:
-    from shapebench.descriptors.scaffold import scaffold_plugin
+    from shapebench.components_cli import new_component
 
-    root = scaffold_plugin(args.name, args.dir, learned=args.learned, force=args.force)
-    _out(f"wrote {root}")
-    _out("next:")
-    _out(f"  pip install -e {root}")
-    _out(f"  shapebench descriptors check {args.name}")
-    _out(f"  pytest {root / 'tests'}")
-    return 0
+    return new_component("descriptor", args)
 
 
 def _compute(args: argparse.Namespace) -> int:
@@ -165,59 +127,32 @@ def _compute(args: argparse.Namespace) -> int:
     return 0
 
 
-def _guarded(func):
-    """Turn the registry's and readers' errors into a message and exit code 2."""
-
-    def run(args: argparse.Namespace) -> int:
-        try:
-            _register_plugins(args)
-            return func(args)
-        except (registry.UnknownDescriptorError, registry.DescriptorLoadError, ValueError,
-                TypeError, OSError) as exc:
-            logger.debug("descriptors %s failed", args.descriptors_command, exc_info=True)
-            _err(f"error: {exc}")
-            return 2
-
-    return run
-
-
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "descriptors", help="list, inspect, check, scaffold and compute descriptors",
         description="Descriptors registered as built-ins, as installed plugins (entry point "
                     "group 'shapebench.descriptors') or ad hoc with --plugin module:Class.")
     sub = parser.add_subparsers(dest="descriptors_command", metavar="ACTION")
-    common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--plugin", action="append", metavar="MODULE:CLASS",
-                        help="register a descriptor class for this run (repeatable); "
-                             "MODULE may also be a path/to/file.py")
+    common = plugin_parent()
 
-    p = sub.add_parser("list", parents=[common], help="registered descriptors")
+    p = sub.add_parser("list", parents=[common], help="registered descriptors "
+                       "(= shapebench list descriptor)")
     p.add_argument("--json", action="store_true", help="print JSON")
-    p.set_defaults(func=_guarded(_list))
+    p.set_defaults(func=guarded(_list))
 
     p = sub.add_parser("info", parents=[common], help="metadata and parameters of one")
     p.add_argument("name", help="registry name or module:Class")
-    p.set_defaults(func=_guarded(_info))
+    p.set_defaults(func=guarded(_info))
 
-    p = sub.add_parser("check", parents=[common], help="run the conformance suite")
-    p.add_argument("target", help="registry name or module:Class")
-    p.add_argument("--param", action="append", metavar="NAME=VALUE",
-                   help="constructor parameter (repeatable)")
-    p.add_argument("--quick", action="store_true", help="smaller test mesh")
-    p.add_argument("--defaults", action="store_true",
-                   help="start from the constructor defaults, not the class's "
-                        "conformance_params() (small training budgets)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--json", action="store_true", help="print JSON")
-    p.set_defaults(func=_guarded(_check))
+    p = sub.add_parser("check", parents=[common], help="run the conformance suite "
+                       "(= shapebench check descriptor)")
+    add_check_arguments(p)
+    p.set_defaults(func=guarded(_check))
 
-    p = sub.add_parser("new", parents=[common], help="write a descriptor plugin package")
-    p.add_argument("name", help="descriptor name (lower case, digits, underscores)")
-    p.add_argument("--learned", action="store_true", help="a learned descriptor (fit/save/load)")
-    p.add_argument("--dir", default=".", help="parent folder (default: the current one)")
-    p.add_argument("--force", action="store_true", help="overwrite an existing folder")
-    p.set_defaults(func=_guarded(_new))
+    p = sub.add_parser("new", parents=[common], help="write a descriptor plugin package "
+                       "(= shapebench new descriptor)")
+    add_new_arguments(p)
+    p.set_defaults(func=guarded(_new))
 
     p = sub.add_parser("compute", parents=[common], help="compute a descriptor for one mesh")
     p.add_argument("name", help="registry name or module:Class")
@@ -227,6 +162,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="constructor parameter (repeatable)")
     p.add_argument("--weights", help="learned descriptors: file written by save()")
     p.add_argument("--no-cache", action="store_true", help="do not read or write the cache")
-    p.set_defaults(func=_guarded(_compute))
+    p.set_defaults(func=guarded(_compute))
 
     parser.set_defaults(func=lambda args: (parser.print_help(), 0)[1])

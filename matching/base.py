@@ -28,19 +28,18 @@ from typing import Any, ClassVar
 import numpy as np
 
 from shapebench.matching.nn import Correspondence
-from shapebench.plugins import Parametrized
+from shapebench.plugins import Info, Parametrized
 
 NEEDS = ("descriptors", "spectra", "geodesics")
 
 
-@dataclass(frozen=True)
-class MatcherInfo:
-    """Metadata of a matcher class.
+@dataclass(frozen=True, kw_only=True)
+class MatcherInfo(Info):
+    """Metadata of a matcher class: the shared :class:`~shapebench.plugins.Info` (name,
+    version, citation, summary, requires) and what a matcher adds.
 
     Attributes
     ----------
-    name : str
-        Registry name.
     needs : tuple of str
         Among :data:`NEEDS`.
     refiner : bool
@@ -49,14 +48,9 @@ class MatcherInfo:
         ``match`` returns a target for every source vertex (not only for the queries).
     """
 
-    name: str
-    version: str = "1"
-    citation: str = ""
-    summary: str = ""
     needs: tuple[str, ...] = ("descriptors",)
     refiner: bool = False
     dense: bool = False
-    requires: tuple[str, ...] = ()
 
 
 class MatchInput:
@@ -174,3 +168,34 @@ class ChainedMatcher(Matcher):
             corr = step.refine(source, target, corr, seed)
         return Correspondence(corr.source, corr.target, corr.confidence, self.info.name,
                               self.get_params())
+
+
+# -- end-to-end methods ----------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class MethodInfo(Info):
+    """Metadata of an end-to-end method: the shared :class:`~shapebench.plugins.Info`;
+    ``reference`` is the method's paper (kept for older plugins; ``citation`` is the
+    shared field and is used when ``reference`` is empty)."""
+
+    reference: str = ""
+
+
+class Method(Parametrized):
+    """An end-to-end correspondence method on scikit-learn's estimator contract.
+
+    It needs no descriptor: ``__init__`` only stores its keyword parameters (one of them
+    may be ``seed``, which the benchmark sets to the component seed unless the
+    configuration gives one, :mod:`shapebench.seeds`); :meth:`fit` returns ``self`` and
+    leaves fitted state in attributes ending in ``_``. Registered in
+    :mod:`shapebench.methods`.
+    """
+
+    info: ClassVar[MethodInfo]
+
+    def fit(self, shapes, correspondences) -> Method:
+        """Fit on training shapes and their ``template_to_vertex`` ground truth ``(n_template,)``."""
+        raise NotImplementedError
+
+    def match(self, source, target, queries: np.ndarray) -> np.ndarray:
+        """Target vertex ``(n_queries,) int64`` of each query vertex of ``source`` (``-1``: none)."""
+        raise NotImplementedError

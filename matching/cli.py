@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import inspect
-import json
 import logging
 import sys
 from pathlib import Path
@@ -44,38 +43,19 @@ def _err(text: str) -> None:
 
 
 def _parse_params(items: list[str] | None) -> dict:
-    from shapebench.descriptors.cli import parse_params
+    from shapebench.config import parse_params
 
     return parse_params(items)
 
 
-def _register_plugins(args: argparse.Namespace) -> None:
-    for target in getattr(args, "plugin", None) or []:
-        name = registry.register_plugin(target)
-        logger.info("registered matcher %s as %r", target, name)
-
-
 # -- matchers ------------------------------------------------------------------------
 def _list(args: argparse.Namespace) -> int:
-    entries = registry.list_matchers(load=True)
-    if args.json:
-        _out(json.dumps([{k: v for k, v in e.items() if k != "info"}
-                         | {"needs": list(e["info"].needs) if e["info"] else None,
-                            "refiner": bool(e["info"].refiner) if e["info"] else None}
-                         for e in entries], indent=2))
-        return 0
-    rows = []
-    for e in entries:
-        info = e["info"]
-        rows.append([e["name"], e["origin"], "yes" if e["available"] else f"no ({e['problem']})",
-                     ", ".join(info.needs) if info else "?",
-                     "yes" if info and info.refiner else "no", info.summary if info else ""])
-    header = ["name", "origin", "available", "needs", "refiner", "summary"]
-    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
-    for r in [header, ["-" * w for w in widths], *rows]:
-        _out("  ".join(f"{str(c):<{w}}" for c, w in zip(r, widths, strict=True)).rstrip())
-    _out("chain a matcher with refiners as 'a+zoomout'; plugins: 'module:Class'")
-    return 0
+    from shapebench.components_cli import print_components
+
+    code = print_components("matcher", args.json)
+    if not args.json:
+        _out("chain a matcher with refiners as 'a+zoomout'; plugins: 'module:Class'")
+    return code
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -107,16 +87,9 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from shapebench.matching.conformance import check_matcher
+    from shapebench.components_cli import check
 
-    report = check_matcher(args.target, params=_parse_params(args.param), seed=args.seed)
-    if args.json:
-        _out(json.dumps({"target": report.target, "passed": report.passed, "results": [
-            {"name": r.name, "status": r.status, "message": r.message,
-             "seconds": round(r.seconds, 3)} for r in report.results]}, indent=2))
-    else:
-        _out(report.format_table())
-    return 0 if report.passed else 1
+    return check("matcher", args)
 
 
 # -- match ---------------------------------------------------------------------------
@@ -182,43 +155,25 @@ def _match(args: argparse.Namespace) -> int:
     return 0
 
 
-def _guarded(func):
-    """Turn registry, reader and parameter errors into a message and exit code 2."""
-    from shapebench.plugins import PluginLoadError, UnknownPluginError
-
-    def run(args: argparse.Namespace) -> int:
-        try:
-            _register_plugins(args)
-            return func(args)
-        except (UnknownPluginError, PluginLoadError, ImportError, KeyError, ValueError,
-                TypeError, OSError) as exc:
-            logger.debug("%s failed", func.__name__, exc_info=True)
-            _err(f"error: {exc}")
-            return 2
-
-    return run
-
-
 def register(subparsers: argparse._SubParsersAction) -> None:
-    common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--plugin", action="append", metavar="MODULE:CLASS",
-                        help="register a matcher class for this run (repeatable)")
+    from shapebench.components_cli import add_check_arguments, guarded, plugin_parent
+
+    common = plugin_parent()
 
     parser = subparsers.add_parser("matchers", help="list, inspect and check matchers",
                                    description="List, inspect and check matchers.")
     sub = parser.add_subparsers(dest="matchers_command", metavar="SUBCOMMAND", required=True)
-    p = sub.add_parser("list", parents=[common], help="registered matchers")
+    p = sub.add_parser("list", parents=[common], help="registered matchers "
+                       "(= shapebench list matcher)")
     p.add_argument("--json", action="store_true", help="print JSON")
-    p.set_defaults(func=_guarded(_list))
+    p.set_defaults(func=guarded(_list))
     p = sub.add_parser("info", parents=[common], help="metadata and parameters of one (or a chain)")
     p.add_argument("name", help="registry name, chain (a+zoomout) or module:Class")
-    p.set_defaults(func=_guarded(_info))
-    p = sub.add_parser("check", parents=[common], help="run the conformance suite")
-    p.add_argument("target", help="registry name, chain or module:Class")
-    p.add_argument("--param", action="append", metavar="NAME=VALUE", help="matcher parameter")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--json", action="store_true", help="print JSON")
-    p.set_defaults(func=_guarded(_check))
+    p.set_defaults(func=guarded(_info))
+    p = sub.add_parser("check", parents=[common], help="run the conformance suite "
+                       "(= shapebench check matcher)")
+    add_check_arguments(p, descriptor=False)
+    p.set_defaults(func=guarded(_check))
 
     p = subparsers.add_parser("match", parents=[common], help="match one pair of meshes",
                               description="Match mesh A to mesh B; write A's point map (.npy).")
@@ -238,4 +193,4 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--index-base", type=int, default=1, help="0 or 1: how the .vts files count")
     p.add_argument("--geodesic-method", default="fmm", help="geodesic solver for the errors")
     p.add_argument("--seed", type=int, default=0)
-    p.set_defaults(func=_guarded(_match))
+    p.set_defaults(func=guarded(_match))

@@ -24,44 +24,17 @@ A matcher that matches fewer than 10 points fails ``output``. Use
 
 from __future__ import annotations
 
-import time
-import traceback
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from shapebench.checks import CheckResult, ConformanceReport  # noqa: F401  (public here too)
 from shapebench.matching.base import Matcher, MatcherInfo, MatchInput
 from shapebench.matching.nn import Correspondence
 
 IDENTITY_MIN = 0.95
 PERMUTATION_MIN = 0.90
 MIN_MATCHED = 10
-
-
-@dataclass(frozen=True)
-class CheckResult:
-    name: str
-    status: str  # "pass" or "fail"
-    message: str = ""
-    seconds: float = 0.0
-
-
-@dataclass
-class ConformanceReport:
-    target: str
-    results: list[CheckResult] = field(default_factory=list)
-
-    @property
-    def passed(self) -> bool:
-        return all(r.status == "pass" for r in self.results)
-
-    def format_table(self) -> str:
-        lines = [f"matcher {self.target}: {'PASSED' if self.passed else 'FAILED'}"]
-        for r in self.results:
-            lines.append(f"  {r.status.upper():4}  {r.name:<14} {r.seconds:6.2f} s  {r.message}")
-        return "\n".join(lines)
 
 
 def conformance_surface():
@@ -119,23 +92,13 @@ def check_matcher(target: str | type[Matcher], params: dict[str, Any] | None = N
     from shapebench.matching.registry import make_matcher
 
     label = target if isinstance(target, str) else f"{target.__module__}:{target.__qualname__}"
-    report = ConformanceReport(label)
+    report = ConformanceReport(label, dict(params or {}), kind="matcher")
     shape = conformance_surface()
     perm = np.random.default_rng(seed).permutation(shape.n_vertices)
     permuted = shape.permuted(perm)  # vertex i of `permuted` is vertex perm[i] of `shape`
     truth = np.argsort(perm)  # shape vertex j -> permuted vertex truth[j]
     state: dict[str, Any] = {}
-
-    def run(name: str, body: Callable[[], str]) -> None:
-        t0 = time.perf_counter()
-        try:
-            message = body() or ""
-            report.results.append(CheckResult(name, "pass", message, time.perf_counter() - t0))
-        except Exception as exc:  # a check that raises fails, with the reason
-            detail = f"{type(exc).__name__}: {exc}"
-            if not isinstance(exc, AssertionError):
-                detail += " | " + traceback.format_exc(limit=-1).strip().splitlines()[-1]
-            report.results.append(CheckResult(name, "fail", detail, time.perf_counter() - t0))
+    run = report.run
 
     def contract() -> str:
         matcher = make_matcher(target, **(params or {}))

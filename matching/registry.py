@@ -52,9 +52,7 @@ def unregister_matcher(name: str) -> None:
 
 def register_plugin(target: str) -> str:
     """Import ``"module:Class"``, register it under its ``info.name``; return that name."""
-    cls = REGISTRY.load_target(target)
-    register_matcher(cls.info.name, target, overwrite=True)
-    return cls.info.name.lower()
+    return REGISTRY.register_plugin(target)
 
 
 def registered_names() -> list[str]:
@@ -137,15 +135,5 @@ def list_matchers(load: bool = False) -> list[dict[str, Any]]:
 
     With ``load``, each available class is imported to fill ``info``.
     """
-    out = []
-    for name, (target, origin) in sorted(REGISTRY.sources().items()):
-        entry = REGISTRY.describe(name, target, origin)
-        entry["info"] = None
-        if load and entry["available"]:
-            try:
-                entry["info"] = REGISTRY.get_class(target).info
-            except Exception as exc:  # a broken plugin must not break the listing
-                entry["available"] = False
-                entry["problem"] = f"{type(exc).__name__}: {exc}"
-        out.append(entry)
-    return out
+    return [{"name": e.name, "target": e.target, "origin": e.origin, "available": e.available,
+             "problem": e.problem, "info": e.info} for e in REGISTRY.entries(load=load)]

@@ -39,7 +39,7 @@ import scipy.sparse as sp
 
 from shapebench.geometry.sampling import farthest_points
 from shapebench.geometry.shape import Shape
-from shapebench.methods import Method, MethodInfo
+from shapebench.matching.base import Method, MethodInfo
 
 logger = logging.getLogger(__name__)
 
@@ -175,8 +175,8 @@ class RandomForestMatcher(TemplateClassifierMatcher):
         Threads for the forest; keep it at 1 inside parallel benchmark workers.
     """
 
-    info = MethodInfo("rf", "random-forest vertex classification into template points",
-                      "Rodola et al., Dense non-rigid shape correspondence using random forests, "
+    info = MethodInfo(name="rf", summary="random-forest vertex classification into template points",
+                      reference="Rodola et al., Dense non-rigid shape correspondence using random forests, "
                       "CVPR 2014")
 
     def __init__(self, feature: str = "wks", feature_params: dict | None = None,
@@ -224,8 +224,9 @@ class ClassifierNetworkMatcher(TemplateClassifierMatcher):
         ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
     """
 
-    info = MethodInfo("cn", "network classification of per-vertex descriptors into template points",
-                      "after Wei et al., Dense human body correspondences using convolutional "
+    info = MethodInfo(name="cn",
+                      summary="network classification of per-vertex descriptors into template points",
+                      reference="after Wei et al., Dense human body correspondences using convolutional "
                       "networks, CVPR 2016")
 
     def __init__(self, feature: str = "wks", feature_params: dict | None = None,

@@ -25,9 +25,14 @@ import pytest
 
 from shapebench.cli import main
 from shapebench.descriptors.registry import registered_names
-from shapebench.descriptors.scaffold import class_name_for, scaffold_plugin
 from shapebench.geometry.primitives import icosphere
+from shapebench.scaffold import class_name_for, scaffold_component
 from shapebench.testing import assert_conforms
+
+
+def scaffold_plugin(name, directory, **kwargs):
+    """The descriptor case of ``shapebench new`` (what ``descriptors new`` runs)."""
+    return scaffold_component("descriptor", name, directory, **kwargs)
 
 
 def test_scaffold_writes_the_package(tmp_path):
@@ -35,8 +40,8 @@ def test_scaffold_writes_the_package(tmp_path):
     root = scaffold_plugin("my_desc", tmp_path)
     assert root == tmp_path / "my_desc"
     files = sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file())
-    assert files == ["README.md", "my_desc_pkg/__init__.py", "my_desc_pkg/descriptor.py",
-                     "pyproject.toml", "tests/test_conformance.py"]
+    assert files == ["README.md", "example.toml", "my_desc_pkg/__init__.py",
+                     "my_desc_pkg/descriptor.py", "pyproject.toml", "tests/test_conformance.py"]
     pyproject = tomllib.loads((root / "pyproject.toml").read_text())
     assert pyproject["project"]["name"] == "shapebench-my-desc"
     assert pyproject["project"]["entry-points"]["shapebench.descriptors"] == {

@@ -119,7 +119,7 @@ def test_missing_requirement_is_named(monkeypatch):
     with pytest.raises(plugins.PluginMissingRequirementError,
                        match="pip install surely_not_installed_pkg"):
         reg.get_class("needy")
-    assert not reg.describe("needy", "shapebench.matching.matchers:ZoomOut", "builtin")["available"]
+    assert not reg.describe("needy", "shapebench.matching.matchers:ZoomOut", "builtin").available
 
 
 def test_nn_matches_only_the_queries():
