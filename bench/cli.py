@@ -25,6 +25,7 @@ SUBCOMMAND_MODULES = (
     "shapebench.match_cli",
     "shapebench.runner_cli",
     "shapebench.score_cli",
+    "shapebench.components_cli",
     "shapebench.reports.cli",
 )
 
