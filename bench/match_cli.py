@@ -194,16 +194,14 @@ def _match(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    from shapebench.components_cli import guarded, plugin_parent
     from shapebench.config import BenchmarkConfig
-    from shapebench.matching.cli import _guarded
 
     defaults = argparse.Namespace(**{f.name: f.default for f in dataclasses.fields(BenchmarkConfig)
                                      if f.name in ("geodesic_method", "max_queries")})
-    p = subparsers.add_parser("match", help="match one pair of meshes",
+    p = subparsers.add_parser("match", parents=[plugin_parent()], help="match one pair of meshes",
                               description="Match mesh A to mesh B; write A's point map (.npy). "
                                           "With ground truth, score it as a run's cell would.")
-    p.add_argument("--plugin", action="append", metavar="MODULE:CLASS",
-                   help="register a matcher class for this run (repeatable)")
     p.add_argument("a", help="source mesh (.off, .obj, .ply, ...)")
     p.add_argument("b", help="target mesh")
     p.add_argument("--descriptor", default="wks", help="registry name or module:Class (default wks)")
@@ -228,4 +226,4 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--no-map-cache", action="store_true",
                    help="recompute the point map even when the cache holds it (spectra, "
                         "descriptors and geodesics still come from the cache)")
-    p.set_defaults(func=_guarded(_match))
+    p.set_defaults(func=guarded(_match))
