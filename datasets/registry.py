@@ -22,6 +22,13 @@ with its options bound::
     register_dataset("my_scans", "folder", summary="my scans",
                      root="/data/my_scans", index_base=0)
 
+Options
+-------
+:func:`load_dataset` refuses an option the loader does not take (its signature has no
+``**options``) before calling it: a :class:`DatasetOptionError` (a ``ValueError``) of
+one line naming the loader's options, a did-you-mean, and the benchmark the folder is
+the release of when that is another one (:mod:`~shapebench.datasets.recognise`).
+
 Installed plugins
 -----------------
 A distribution declares its loaders in the entry-point group ``shapebench.datasets``
@@ -166,8 +173,7 @@ def loader_options(loader: Callable[..., Any]) -> tuple[str, ...] | None:
                                inspect.Parameter.KEYWORD_ONLY))
 
 
-def check_options(name: str, loader: Callable[..., Any], options: Mapping[str, Any],
-                  root: str | os.PathLike | None = None) -> None:
+def check_options(name: str, loader: Callable[..., Any], options: Mapping[str, Any]) -> None:
     """Refuse options the loader does not take, before it is called.
 
     Raises
@@ -186,7 +192,7 @@ def check_options(name: str, loader: Callable[..., Any], options: Mapping[str, A
     hints = "".join(did_you_mean(k, list(accepted)) for k in unknown)
     message = (f"dataset {name!r}: unknown option{'s' if len(unknown) > 1 else ''} {shown}; "
                f"its options are {', '.join(accepted)}.{hints}")
-    base = data_root(root if root is not None else options.get("root"))
+    base = data_root(options.get("root"))
     if base is not None:
         from shapebench.datasets.recognise import recognise_benchmark
 
@@ -305,8 +311,8 @@ for _name, _summary in (
         ("scape_a", "SCAPE_a, anisotropic remeshing (release layout): every shape a test shape"),
         ("shrec19_r", "SHREC'19_r: 44 humans, .map pair ground truth; partial shape 40 excluded "
                       "(407 of 430 pairs)"),
-        ("smal_r", "SMAL_r animals: split files train_cat/test_cat (split='cat', 29/20) or "
-                   "train/test (split='plain', 32/17)"),
+        ("smal_r", "SMAL_r animals: split files train_cat/test_cat (split='cat', 29/20), "
+                   "train/test (split='plain', 32/17), or folders (split='folders', DUO-FM)"),
         ("dt4d_h", "DT4D-H humanoids: per-class folders, intra-class (pairs='intra') or "
                    "inter-class (pairs='inter') pairs"),
         ("topkids", "TOPKIDS: 26 kids with topological noise, 25 pairs kid00 -> kidXX")):
