@@ -153,11 +153,15 @@ def test_diffusionnet_does_not_reach_into_the_triplet_cnn_training():
 # the floating-point kernels: on another platform or torch version the test is skipped,
 # and new references come from running this test's fits with 558b734's code.
 REFERENCE_PLATFORM = ("2.13.0", "x86_64")
-TRIPLET_CNN = {  # 2 epochs of 3 (grouped) or 5 batches, validations every 3 steps
-    "oriented": (dict(n_triplets=320, n_val_triplets=64, n_feature_points=100, epochs=2,
-                      eval_every=3),
-                 ("f7bdfe9685a8ccb4a6390ffb96444fd79d0b6885", "e7126e02881d9496",
-                  "eddeedcb6d850900")),
+TRIPLET_CNN = {
+    # the default recipe (cosine rate, grouped batches, batch negatives, signature skip,
+    # selection by the validation hit rates): one epoch of 3 batches
+    "oriented": (dict(n_triplets=320, n_val_triplets=64, n_feature_points=100, epochs=1,
+                      eval_every=0),
+                 ("9e39fe85450b3a201c92a74947e000e096f84c3a", "9334d9ae41f60d01",
+                  "7dee56ccd5d2295a")),
+    # the paper's (constant rate, eq. 10, selection by the validation triplet loss): two
+    # epochs of 5 batches, validations every 3 steps and at epoch ends
     "paper": (dict(recipe="paper", select_by="val_loss", n_triplets=320, n_val_triplets=64,
                    n_feature_points=100, epochs=2, eval_every=3),
               ("c32e65cf792f524974ba8731fbff038dbe4ca3c3", "abaf3aa3ac2246a3",
