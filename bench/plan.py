@@ -293,6 +293,8 @@ def validate_config(config: BenchmarkConfig) -> None:
         Naming the component, the bad name or key, close matches and the valid ones.
     """
     for spec in config.datasets:
+        if spec.optional and spec.name not in dataset_names():
+            continue  # absent, not an error: the runner drops it (shapebench.availability)
         if spec.name not in dataset_names():
             raise PlanError(f"dataset {spec.label!r}: unknown dataset {spec.name!r}"
                             f".{did_you_mean(spec.name, dataset_names())} "
