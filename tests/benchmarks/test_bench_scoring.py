@@ -13,6 +13,13 @@ loading, the run directory, the tables) in
   matrices computed, ``--jobs`` = the available cores);
 * at most 3 minutes with the geodesics cached (the same command again, same cache).
 
+``test_score_with_a_warm_cache`` times the cached case alone, for any protocol, with the
+cache named by ``SHAPEBENCH_BENCH_CACHE`` (skipped without it), e.g. the user's cache
+after a run has computed the matrices::
+
+    SHAPEBENCH_BENCH_CACHE=~/.cache/shapebench SHAPEBENCH_DATA=../shared/data \
+        python -m pytest tests/benchmarks/test_bench_scoring.py -k warm --benchmark-only -s
+
 The maps are the ground truth with 30% of the vertices sent to random vertices (the
 time does not depend on the maps). Wall times are printed; the machine may be shared, so
 say how loaded it was beside any number quoted.
@@ -33,16 +40,13 @@ COLD_GOAL_S = 600.0
 WARM_GOAL_S = 180.0
 
 
-@pytest.fixture(scope="module")
-def maps_dir(tmp_path_factory, data_root):
+def _maps(folder: Path, data_root: Path, protocol: str) -> Path:
     from shapebench.datasets.registry import load_dataset
     from shapebench.scoring import protocol_pairs
 
     dataset = load_dataset("faust_r", root=str(data_root), progress=False)
-    folder = tmp_path_factory.mktemp("maps")
     rng = np.random.default_rng(0)
-    pairs = protocol_pairs("attentivefmaps", dataset)
-    assert len(pairs) == 190
+    pairs = protocol_pairs(protocol, dataset)
     for s, t in pairs:
         a, b = dataset[s], dataset[t]
         m = rng.integers(0, b.shape.n_vertices, a.shape.n_vertices)
@@ -55,16 +59,24 @@ def maps_dir(tmp_path_factory, data_root):
     return folder
 
 
-def _score(maps: Path, out: Path, data_root: Path, cache: Path) -> float:
+@pytest.fixture(scope="module")
+def maps_dir(tmp_path_factory, data_root):
+    folder = _maps(tmp_path_factory.mktemp("maps"), data_root, "attentivefmaps")
+    assert len(list(folder.glob("*.npy"))) == 190
+    return folder
+
+
+def _score(maps: Path, out: Path, data_root: Path, cache: Path,
+           protocol: str = "attentivefmaps") -> float:
     env = {**os.environ, "SHAPEBENCH_CACHE": str(cache), "OMP_NUM_THREADS": "1"}
     t0 = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "shapebench", "score", str(maps),
                            "--dataset", "faust_r", "--data-root", str(data_root),
-                           "--protocol", "attentivefmaps", "--out", str(out), "--quiet"],
+                           "--protocol", protocol, "--out", str(out), "--quiet"],
                           env=env, capture_output=True, text=True)
     seconds = time.perf_counter() - t0
     assert done.returncode == 0, done.stdout + done.stderr
-    assert "attentivefmaps: mean geodesic error" in done.stdout
+    assert f"{protocol}: mean geodesic error" in done.stdout
     print(done.stdout.strip())
     return seconds
 
@@ -79,3 +91,19 @@ def test_score_190_faust_r_pairs_cold_then_cached(benchmark, maps_dir, data_root
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
     assert warm <= WARM_GOAL_S
     assert cold <= COLD_GOAL_S
+
+
+@pytest.mark.parametrize("protocol", ["attentivefmaps", "ulrssm"])
+def test_score_with_a_warm_cache(benchmark, data_root, tmp_path, protocol):
+    cache = os.environ.get("SHAPEBENCH_BENCH_CACHE")
+    if not cache:
+        pytest.skip("set SHAPEBENCH_BENCH_CACHE to a cache holding the geodesic matrices")
+    (tmp_path / "maps").mkdir()
+    maps = _maps(tmp_path / "maps", data_root, protocol)
+    seconds = benchmark.pedantic(_score, args=(maps, tmp_path / "out", data_root,
+                                               Path(cache).expanduser(), protocol),
+                                 rounds=1, iterations=1)
+    n = len(list(maps.glob("*.npy")))
+    print(f"shapebench score, {n} FAUST_r pairs, {protocol}, warm cache: {seconds:.0f} s "
+          f"(goal {WARM_GOAL_S:.0f} for 190 pairs), load average {os.getloadavg()[0]:.1f}")
+    assert seconds <= WARM_GOAL_S * n / 190
