@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from shapebench import protocol as cell_protocol
+from shapebench.pair import Pair
 from shapebench.protocols import get_protocol
 from shapebench.scoring import ScoringOptions, protocol_pairs, score_maps, score_rows
 
@@ -161,7 +162,9 @@ def evaluate_cell(state, dataset, config_pairs: list[tuple[str, str]], maps_dir:
     for i, (s, t) in enumerate(union):
         a, b = dataset[s], dataset[t]
         try:
-            pair = state.pair(a, b)
+            # every ground-truth point is scored: no farthest-point sampling to draw here
+            pair = Pair(a, b, state.geodesic_method, state.timings, max_queries=2**62,
+                        seed=seed, descriptor=state.descriptor, cuda=state.cuda)
             if state.kind == "method":
                 queries = np.arange(a.shape.n_vertices)
             else:
