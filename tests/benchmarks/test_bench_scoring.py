@@ -21,13 +21,15 @@ after a run has computed the matrices::
         python -m pytest tests/benchmarks/test_bench_scoring.py -k warm --benchmark-only -s
 
 The maps are the ground truth with 30% of the vertices sent to random vertices (the
-time does not depend on the maps). Wall times are printed; the machine may be shared, so
-say how loaded it was beside any number quoted.
+time does not depend on the maps). Wall and CPU times are printed (the goals are wall
+times on 2 cores; on a shared machine the CPU time says what the command itself cost), with
+the load average: quote it beside any number.
 """
 
 from __future__ import annotations
 
 import os
+import resource
 import subprocess
 import sys
 import time
@@ -69,15 +71,19 @@ def maps_dir(tmp_path_factory, data_root):
 def _score(maps: Path, out: Path, data_root: Path, cache: Path,
            protocol: str = "attentivefmaps") -> float:
     env = {**os.environ, "SHAPEBENCH_CACHE": str(cache), "OMP_NUM_THREADS": "1"}
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "shapebench", "score", str(maps),
                            "--dataset", "faust_r", "--data-root", str(data_root),
                            "--protocol", protocol, "--out", str(out), "--quiet"],
                           env=env, capture_output=True, text=True)
     seconds = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     assert done.returncode == 0, done.stdout + done.stderr
     assert f"{protocol}: mean geodesic error" in done.stdout
     print(done.stdout.strip())
+    print(f"wall {seconds:.1f} s, CPU {cpu:.1f} s (the command and its workers)")
     return seconds
 
 
