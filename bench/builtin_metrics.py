@@ -27,7 +27,7 @@ from shapebench.matching.geodesic_error import (
 )
 from shapebench.matching.nn import paired_distances
 from shapebench.matching.roc import roc, roc_pairs
-from shapebench.metrics import Column, Metric, MetricInfo
+from shapebench.metrics import Column, Curve, Metric, MetricInfo
 from shapebench.schema import Key
 
 CMC_KS = (1, 10, 50)
@@ -61,7 +61,13 @@ class CMC(Metric):
     """
 
     info = MetricInfo("cmc", cells="descriptor", summary="CMC at ranks 1, 10, 50 and its curve",
-                      columns=tuple(Column(f"cmc@{k}", f"CMC@{k}", True, None, "%") for k in CMC_KS))
+                      columns=tuple(Column(f"cmc@{k}", f"CMC@{k}", True, None, "%") for k in CMC_KS),
+                      curves=(Curve("cmc", "CMC", "k (nearest neighbours in descriptor space)",
+                                    "hit rate (%)", caption=(
+                                        "CMC curves: % of ground-truth points whose true match is "
+                                        "among the k nearest target vertices in descriptor space "
+                                        "(the paper's Fig. 6)."), pair_points="cmc@"),),
+                      pair_sort=("cmc@10", True))
     param_schema = {"cmc_max_rank": Key("int", low=1)}
 
     def __init__(self, cmc_max_rank: int = 100) -> None:
@@ -103,7 +109,11 @@ class ROC(Metric):
 
     info = MetricInfo("roc", cells="descriptor", summary="ROC AUC and equal-error rate, and the curve",
                       columns=(Column("roc_auc", "ROC AUC", True, None, ""),
-                               Column("roc_eer", "EER", False, None, "")))
+                               Column("roc_eer", "EER", False, None, "")),
+                      curves=(Curve("roc", "ROC", "false positive rate (log scale)",
+                                    "true positive rate (%)", caption=(
+                                        "ROC curves of descriptor distances, log false positive "
+                                        "axis (chance dotted)."), log_x=True, chance=True),))
     param_schema = {"roc_positive_radius": Key("float", above=0, none=True),
                     "roc_negative_radius": Key("float", above=0),
                     "roc_negatives": Key("int", low=1)}
@@ -164,7 +174,25 @@ class GeodesicError(Metric):
                       columns=tuple(Column(f"correct@{t:g}", f"≤{t:g}", True, _GD, "%")
                                     for t in (0.05, 0.1, 0.25, 0.3))
                       + (Column("mean_error", "mean error", False, _GD, ""),
-                         Column("sym_correct@0.25", "sym ≤0.25", True, _GD, "%")))
+                         Column("sym_correct@0.25", "sym ≤0.25", True, _GD, "%")),
+                      curves=(
+                          Curve("geodesic_error", "Correspondence (÷ geodesic diameter)",
+                                "geodesic error radius (÷ geodesic diameter)",
+                                "% correct correspondences", _GD, caption=(
+                                    "Correspondence quality: % of matches within a geodesic "
+                                    "radius, errors ÷ the target's geodesic diameter (the paper's "
+                                    "Figs. 7-8)."), pair_points="correct@"),
+                          Curve("geodesic_error", "Correspondence (÷ √area)",
+                                "geodesic error radius (÷ √area)", "% correct correspondences",
+                                "sqrt_area", caption=(
+                                    "Correspondence quality with errors ÷ √area of the target."),
+                                pair_points="correct@"),
+                          Curve("geodesic_error_sym", "Correspondence (symmetry-aware, ÷ geodesic "
+                                "diameter)", "geodesic error radius (÷ geodesic diameter)",
+                                "% correct correspondences", _GD, caption=(
+                                    "Symmetry-aware correspondence quality (the better of the map "
+                                    "and its left-right flip per pair), ÷ geodesic diameter."))),
+                      pair_sort=("mean_error/geodesic_diameter", False))
 
     def update(self, pair, correspondence) -> list[dict[str, Any]]:
         errors_ = self.__dict__.setdefault("errors_", {})

@@ -70,15 +70,43 @@ class Column(NamedTuple):
     unit: str = ""
 
 
+class Curve(NamedTuple):
+    """One figure of the report: the ``curves`` rows named ``curve`` (and ``normalization``).
+
+    ``title``, ``xlabel``, ``ylabel`` and ``caption`` label it (``y`` is drawn in %);
+    ``log_x`` draws x on a log axis, ``chance`` the diagonal ``y = x``; ``pair_points`` is
+    the prefix of per-pair metrics that give the curve's value at ``x`` (``"cmc@"``:
+    ``cmc@10`` is the curve at 10; ``correct@0.25/<normalization>``), drawn as bootstrap
+    confidence bars.
+    """
+
+    curve: str
+    title: str
+    xlabel: str
+    ylabel: str
+    normalization: str | None = None
+    caption: str = ""
+    log_x: bool = False
+    chance: bool = False
+    pair_points: str = ""
+
+
 @dataclass(frozen=True)
 class MetricInfo:
-    """What a metric is: its name, the cells it runs in, its report columns and version."""
+    """What a metric is: its name, the cells it runs in, its report columns and version.
+
+    ``curves`` are the report's figures of its curve rows; ``pair_sort`` names the per-pair
+    metric that orders the report's per-pair table (worst pair first) and whether higher
+    is better.
+    """
 
     name: str
     cells: str  # one of CELL_KINDS
     columns: tuple[Column, ...] = ()
     summary: str = ""
     version: str = "1"
+    curves: tuple[Curve, ...] = ()
+    pair_sort: tuple[str, bool] | None = None
 
     def __post_init__(self) -> None:
         if self.cells not in CELL_KINDS:
@@ -201,3 +229,31 @@ def report_columns(cells: str, names: list[str] | None = None) -> tuple[Column, 
         if info.cells == cells:
             columns += [c for c in info.columns if c not in columns]
     return tuple(columns)
+
+
+def _report_infos(names: list[str] | None) -> list[MetricInfo]:
+    infos = []
+    for name in names if names is not None else list(BUILTINS) + [
+            n for n in metric_names() if n not in BUILTINS]:
+        try:
+            infos.append(get_metric_class(name).info)
+        except Exception:  # noqa: BLE001 - a broken plugin must not break the report
+            continue
+    return infos
+
+
+def report_curves(names: list[str] | None = None) -> tuple[Curve, ...]:
+    """The report's curve figures of the metrics (default every registered one), built-ins
+    first, each once."""
+    out: list[Curve] = []
+    for info in _report_infos(names):
+        out += [c for c in info.curves if c not in out]
+    return tuple(out)
+
+
+def report_pair_sorts(cells: str, names: list[str] | None = None) -> tuple[tuple[str, bool], ...]:
+    """The per-pair sort keys ``(metric, higher is better)`` of the metrics of one cell
+    kind, built-ins first: the report orders its per-pair table by the first one present."""
+    return tuple(info.pair_sort for info in _report_infos(names)
+                 if info.cells == cells and info.pair_sort is not None)
+

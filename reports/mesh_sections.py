@@ -52,7 +52,8 @@ def _similarity_scene(viewer: Any, dataset: str, name: str, art: Mapping[str, An
     import matplotlib
     from matplotlib.colors import Normalize
 
-    from shapebench.reports.figures import SIMILARITY_CMAP, similarity_scale, similarity_targets
+    from shapebench.reports.figures import SIMILARITY_CMAP
+    from shapebench.reports.mesh_figures import similarity_scale, similarity_targets
 
     items = similarity_targets(art)[:2]
     norm = Normalize(0.0, similarity_scale(similarity_targets(art)))
@@ -103,12 +104,12 @@ def mesh_figures(inputs: ReportInputs, fig_dir: Path, palette: Any,
     geodesic error, labelled with its rank in ``pairs.parquet``; the 3D view gets the
     median pair.
     """
-    from shapebench.reports.figures import (
+    from shapebench.reports.figures import series_name
+    from shapebench.reports.mesh_figures import (
         MAX_DRAWN_MATCHES,
         SIMILARITY_PERCENTILE,
         match_pairs,
         matches_figure,
-        series_name,
         similarity_figure,
     )
 

@@ -68,40 +68,30 @@ __all__ = ["DESCRIPTOR_COLUMNS", "MATCH_COLUMNS", "ReportInputs", "attach_cis", 
            "pairs_table", "paper_comparison", "paper_key", "paper_warnings", "run_names",
            "summary_table", "table_html", "table_markdown", "write_report"]
 
-_GD = "geodesic_diameter"
-
-#: The curve figures: (curve, normalisation, caption).
-CURVES = (
-    ("cmc", None, "CMC curves: % of ground-truth points whose true match is among the k "
-                  "nearest target vertices in descriptor space (the paper's Fig. 6)."),
-    ("roc", None, "ROC curves of descriptor distances, log false positive axis (chance dotted)."),
-    ("geodesic_error", _GD, "Correspondence quality: % of matches within a geodesic radius, "
-                            "errors ÷ the target's geodesic diameter (the paper's Figs. 7-8)."),
-    ("geodesic_error", "sqrt_area", "Correspondence quality with errors ÷ √area of the target."),
-    ("geodesic_error_sym", _GD, "Symmetry-aware correspondence quality (the better of the map "
-                                "and its left-right flip per pair), ÷ geodesic diameter."),
-)
-
-
 def _curve_figures(inputs: ReportInputs, curves: pd.DataFrame, pairs: pd.DataFrame, fig_dir: Path,
                    palette, progress) -> list[Figure]:
+    """The curve figures every registered metric declares (``MetricInfo.curves``, plugins
+    included), in declaration order, those the runs have rows of."""
+    from shapebench.metrics import report_curves
     from shapebench.reports import figures
 
     out = []
-    for curve, normalization, caption in CURVES:
+    for spec in report_curves():
         progress.update(1)
-        path = figures.curve_figure(curves, curve, fig_dir, palette, normalization=normalization,
-                                    pairs=pairs)
+        path = figures.curve_figure(curves, spec.curve, fig_dir, palette,
+                                    normalization=spec.normalization, pairs=pairs)
         if not path:
             continue
-        if curve in ("cmc", "geodesic_error"):
+        caption = spec.caption or f"{spec.title} curves."
+        if spec.pair_points:
             caption += (" Error bars: 95% bootstrap CI over pairs where per-pair values are "
-                        "stored (CMC@1/10/50, ≤0.25), side by side.")
+                        f"stored ({spec.pair_points}...), side by side.")
         styles = (" Colour: descriptor; line style: run (" + ", ".join(
             f"{RUN_STYLE_TEXT.get(str(st), 'custom')}: {r}" for r, st in palette.runs.items())
             + "); baselines thinner." if palette.runs else " Baselines dashed.")
         markers = (f" Markers: matcher ({palette.marker_legend()})."
-                   if curve.startswith("geodesic") and palette.markers else "")
+                   if palette.markers and curves.loc[curves["curve"] == spec.curve, "matcher"].ne("-").any()
+                   else "")
         panels = (" One panel per dataset; above "
                   f"{figures.MAX_SERIES_PER_PANEL} series, one per matcher (end-to-end methods "
                   "together) or per descriptor, the legend once.")
@@ -360,7 +350,9 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
 
     n_cells = sum(min(40, int((g["matcher"] != "-").sum())) + 1 for _, res in inputs.runs
                   for _, g in res.scores.drop_duplicates("cell_id").groupby("dataset"))
-    progress = tqdm(total=len(CURVES) + n_cells + 2, desc="report", unit="figure", leave=False,
+    from shapebench.metrics import report_curves
+
+    progress = tqdm(total=len(report_curves()) + n_cells + 2, desc="report", unit="figure", leave=False,
                     disable=None)
     curve_figs = _curve_figures(inputs, curves, pairs, fig_dir, palette, progress)
     viewer = ViewerData()

@@ -86,8 +86,10 @@ def attach_cis(table: pd.DataFrame, pairs: pd.DataFrame, dataset: str, columns: 
 def pairs_table(pairs: pd.DataFrame, dataset: str, kind: str) -> pd.DataFrame:
     """Per-pair values of one dataset, one row per series and pair, worst pair first.
 
-    Matching rows are sorted by mean geodesic error (descending), descriptor rows by
-    CMC (ascending); the columns are the stored per-pair metrics.
+    Sorted by the first per-pair key the registered metrics of that kind declare
+    (``MetricInfo.pair_sort``: mean geodesic error ÷ geodesic diameter descending for
+    matches, CMC@10 ascending for descriptors, a plugin's after the built-ins); the
+    columns are the stored per-pair metrics.
     """
     from shapebench.reports.figures import series_name
 
@@ -99,14 +101,12 @@ def pairs_table(pairs: pd.DataFrame, dataset: str, kind: str) -> pd.DataFrame:
     wide = frame.pivot_table(index=["series", "source", "target"], columns="metric", values="value",
                              aggfunc="mean").reset_index()
     wide.columns.name = None
-    metrics = [c for c in wide.columns if c not in ("series", "source", "target")]
-    errors = sorted(c for c in metrics if c.startswith("mean_error"))
-    hits = sorted((c for c in metrics if c.startswith(("cmc@", "correct@"))),
-                  key=lambda c: (not c.startswith("cmc@10"), c))
-    if errors:
-        wide = wide.sort_values(errors[0], ascending=False, kind="stable")
-    elif hits:
-        wide = wide.sort_values(hits[0], ascending=True, kind="stable")
+    from shapebench.metrics import report_pair_sorts
+
+    for metric, higher in report_pair_sorts(kind):  # the registered metrics' declarations
+        if metric in wide:
+            wide = wide.sort_values(metric, ascending=higher, kind="stable")
+            break
     return wide.reset_index(drop=True)
 
 

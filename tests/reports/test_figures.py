@@ -248,13 +248,15 @@ def test_matches_use_one_view_and_draw_hidden_endpoints_hollow(tmp_path, monkeyp
 
     kept = _capture(monkeypatch)
     views = []
-    real_draw = figures_mod.draw_mesh
+    from shapebench.reports import mesh_figures
+
+    real_draw = mesh_figures.draw_mesh
 
     def draw(*args, **kwargs):
         views.append((kwargs["azimuth"], kwargs["up"]))
         return real_draw(*args, **kwargs)
 
-    monkeypatch.setattr(figures_mod, "draw_mesh", draw)
+    monkeypatch.setattr(mesh_figures, "draw_mesh", draw)
     v, f = _blob()
     # the target lies rotated by 90 degrees: on its own it would be seen along another axis
     rot = np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]])
