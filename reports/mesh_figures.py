@@ -64,78 +64,116 @@ def _short(text: str, n: int) -> str:
     return text if len(text) <= n else text[: max(n - 1, 1)] + "…"
 
 
+#: Mesh views per row of a similarity figure (each shape is drawn front and back).
+VIEWS_PER_ROW = 4
+#: Percentiles marked on a similarity row's colourbar (with the distance at each).
+RANK_TICKS = (0, 25, 50, 75, 100)
+
+
+def similarity_ranks(items: Sequence[Mapping[str, Any]]) -> list[np.ndarray]:
+    """Each shape's distances as their rank among all distances of the row, in (0, 1].
+
+    A rank scale spreads the colours evenly over the row's distances, so the structure of
+    the similar region shows: with a linear scale saturated at a low percentile most of a
+    real human is one colour and the similar regions are specks. Ties get the same rank
+    (``searchsorted`` on the pooled sorted distances, right side).
+    """
+    pooled = np.sort(np.concatenate([np.asarray(i["distances"], dtype=np.float64).ravel()
+                                     for i in items]))
+    n = max(len(pooled), 1)
+    return [np.searchsorted(pooled, np.asarray(i["distances"], dtype=np.float64), side="right") / n
+            for i in items]
+
+
 def similarity_figure(artifacts: Sequence[tuple[str, Mapping[str, np.ndarray]]], dataset: str,
                       out_dir: Path, stem: str | None = None, palette: Palette | None = None,
                       view_hint: str | None = None,
                       percentile: float = SIMILARITY_PERCENTILE) -> Path | None:
-    """Similarity maps on the mesh (the paper's Fig. 5): one row per descriptor.
+    """Similarity maps on the mesh (the paper's Fig. 5): a block of rows per descriptor.
 
-    Columns: the reference shape with the reference point, then the other poses with
-    the ground-truth match of that point, each in two views (front and back). Colour:
-    distance in descriptor space to the reference point's descriptor, from 0 (blue) to
-    the ``percentile`` of the row's distances (red; farther is saturated red), one
-    scale per row, stated on its colourbar. The point is a small marker at the vertex's
+    Each shape (the reference with the reference point, then the other poses with the
+    ground-truth match of that point) is drawn in two views, front and back, at most
+    :data:`VIEWS_PER_ROW` views a row (a descriptor's shapes wrap onto more rows), sized
+    so that the figure fits the report's page width with its text at least 9 px high.
+    Colour: the rank of the distance in descriptor space to the reference point's
+    descriptor among all of the descriptor's distances on these shapes (blue: the most
+    similar; :func:`similarity_ranks`), one colourbar per row stating the scale in % with
+    the distance at each marked rank. The point is a small marker at the vertex's
     projected position, drawn only in the views where that vertex is visible. One title
-    per shape, centred over its two views and shortened to the width it has.
-    ``view_hint`` (default ``dataset``) is the name
-    :func:`~shapebench.reports.meshplot.choose_view` keys the up axis on.
+    per shape (over its two views, in the first descriptor's rows; every descriptor's
+    rows repeat that layout). ``view_hint`` (default ``dataset``) is the name
+    :func:`~shapebench.reports.meshplot.choose_view` keys the up axis on. ``percentile``
+    is kept for callers of the former linear scale and ignored.
     """
     if not artifacts:
         return None
     rows = [(name, similarity_targets(art)) for name, art in artifacts]
     n_shapes = max(len(items) for _, items in rows)
+    per_row = VIEWS_PER_ROW // 2  # shapes per row
+    lines = math.ceil(n_shapes / per_row)  # rows per descriptor
     up, azimuth = choose_view(rows[0][1][0]["vertices"], view_hint or dataset)
     p = project(rows[0][1][0]["vertices"], azimuth, 0.0, up)
     aspect = float(np.clip(np.ptp(p[:, 0]) / max(np.ptp(p[:, 1]), 1e-12), 0.35, 2.5))
-    panel_h = 2.3
-    widths = [aspect] * (2 * n_shapes) + [0.08]
-    fig_w = panel_h * aspect * 2 * n_shapes + 1.6
-    fig = new_figure(figsize=(fig_w, panel_h * len(rows) + 1.1))
-    fig_h = panel_h * len(rows) + 1.1
-    grid = fig.add_gridspec(len(rows), 2 * n_shapes + 1, width_ratios=widths, wspace=0.04,
-                            hspace=0.22, top=1 - 0.75 / fig_h, bottom=0.3 / fig_h,
-                            left=0.5 / fig_w, right=1 - 0.7 / fig_w)
+    n_cols = 2 * min(per_row, n_shapes)
+    # views as large as the page allows (10.6 in at 110 dpi ~ the page's 1200 px), at most
+    # 3.2 in high; margins: row labels left, colourbar and its labels right
+    view_w = min(3.2 * aspect, (10.6 - 2.4) / n_cols)
+    view_h = view_w / aspect
+    fig_w = view_w * n_cols + 2.4
+    title_h = 0.45  # a shape title above each of the first descriptor's rows
+    fig_h = len(rows) * lines * (view_h + title_h) + 1.0
+    fig = new_figure(figsize=(fig_w, fig_h))
+    grid = fig.add_gridspec(len(rows) * lines, n_cols + 1, width_ratios=[aspect] * n_cols + [0.07],
+                            wspace=0.04, hspace=title_h / view_h + 0.05, top=1 - 0.65 / fig_h,
+                            bottom=0.35 / fig_h, left=0.55 / fig_w, right=1 - 1.45 / fig_w)
     cmap = matplotlib.colormaps[SIMILARITY_CMAP]
-    # characters that fit over a shape's two views at fontsize 8 (~0.075 in per character)
-    chars = max(int(2 * panel_h * aspect / 0.075), 8)
+    norm = Normalize(0.0, 1.0)
+    # characters that fit over a shape's two views at fontsize 9 (~0.085 in per character)
+    chars = max(int(2 * view_w / 0.085), 8)
     for r, (name, items) in enumerate(rows):
-        norm = Normalize(0.0, similarity_scale(items, percentile))
-        for s, item in enumerate(items):
+        ranks = similarity_ranks(items)
+        pooled = np.concatenate([np.asarray(i["distances"], dtype=np.float64).ravel() for i in items])
+        for s, (item, rank) in enumerate(zip(items, ranks, strict=True)):
+            line, col = divmod(s, per_row)
+            g = r * lines + line
             # each shape seen along its own thinnest axis (TOSCA poses are not aligned)
             item_azimuth = choose_view(item["vertices"], view_hint or dataset)[1]
             pair_axes = []
             for c, view in enumerate((item_azimuth, item_azimuth + 180.0)):
-                ax = fig.add_subplot(grid[r, 2 * s + c])
+                ax = fig.add_subplot(grid[g, 2 * col + c])
                 pair_axes.append(ax)
-                proj = draw_mesh(ax, item["vertices"], item["faces"], item["distances"], cmap=cmap,
+                proj = draw_mesh(ax, item["vertices"], item["faces"], rank, cmap=cmap,
                                  norm=norm, azimuth=view, up=up)
                 seen = visible_vertices(item["vertices"], item["faces"], [item["point"]],
                                         azimuth=view, up=up)[0]
                 if seen:
-                    ax.plot(*proj[item["point"]], linestyle="none", marker="o", markersize=4.5,
+                    ax.plot(*proj[item["point"]], linestyle="none", marker="o", markersize=5,
                             markerfacecolor="yellow", markeredgecolor="black",
                             markeredgewidth=0.8, zorder=5)
-                if r == len(rows) - 1:
+                if g == len(rows) * lines - 1 or (r == len(rows) - 1 and s + per_row >= len(items)):
                     ax.text(0.5, -0.02, "front" if c == 0 else "back", transform=ax.transAxes,
-                            ha="center", va="top", fontsize=7, color="0.35")
-                if s == 0 and c == 0:
+                            ha="center", va="top", fontsize=9, color="0.35")
+                if col == 0 and c == 0:
                     colour = palette.colour(name) if palette else "black"
-                    ax.text(-0.08, 0.5, _short(name, 40), transform=ax.transAxes, rotation=90,
-                            ha="right", va="center", fontsize=9, color=colour, fontweight="bold")
+                    ax.text(-0.06, 0.5, _short(name, 28), transform=ax.transAxes, rotation=90,
+                            ha="right", va="center", fontsize=10, color=colour, fontweight="bold")
             if r == 0:
                 left, right = pair_axes[0].get_position(), pair_axes[1].get_position()
                 role = "reference" if s == 0 else "ground truth on"
-                fig.text((left.x0 + right.x1) / 2, grid.top + 0.01,
+                fig.text((left.x0 + right.x1) / 2, left.y1 + 0.06 / fig_h,
                          _short(f"{role}: {item['name']}", chars), ha="center", va="bottom",
-                         fontsize=8, gid=f"shape-title-{s}")
-        cax = fig.add_subplot(grid[r, -1])
-        bar = fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), cax=cax)
-        bar.set_ticks([0.0, norm.vmax])
-        bar.set_ticklabels(["0", f"{norm.vmax:.3g}"])
-        bar.set_label(f"distance (0 to {percentile:g}th pct.)", fontsize=7)
-        bar.ax.tick_params(labelsize=7)
-    fig.suptitle(f"Similarity maps on {dataset}: descriptor distance to the reference point "
-                 "(yellow dot); blue = similar", fontsize=10)
+                         fontsize=9, gid=f"shape-title-{s}")
+        for line in range(lines):
+            cax = fig.add_subplot(grid[r * lines + line, -1])
+            bar = fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), cax=cax)
+            bar.set_ticks([q / 100 for q in RANK_TICKS])
+            values = np.quantile(pooled, [q / 100 for q in RANK_TICKS]) if pooled.size else \
+                np.zeros(len(RANK_TICKS))
+            bar.set_ticklabels([f"{q}% ({v:.2g})" for q, v in zip(RANK_TICKS, values, strict=True)])
+            bar.set_label("rank of distance (%), (distance)", fontsize=9)
+            bar.ax.tick_params(labelsize=9)
+    fig.suptitle(f"Similarity maps on {dataset}: rank of the descriptor distance to the reference "
+                 "point (yellow dot); blue = most similar", fontsize=10)
     plain_text(fig)  # user text literal before anything draws it
     return figures._save(fig, out_dir, stem or f"similarity_{dataset}", svg=False)
 

@@ -50,18 +50,18 @@ def _side_by_side(vertices: Sequence[np.ndarray], hint: str) -> tuple[str, float
 def _similarity_scene(viewer: Any, dataset: str, name: str, art: Mapping[str, Any], hint: str) -> None:
     """A similarity map in the 3D view: the reference and the first other shape."""
     import matplotlib
-    from matplotlib.colors import Normalize
 
     from shapebench.reports.figures import SIMILARITY_CMAP
-    from shapebench.reports.mesh_figures import similarity_scale, similarity_targets
+    from shapebench.reports.mesh_figures import similarity_ranks, similarity_targets
 
-    items = similarity_targets(art)[:2]
-    norm = Normalize(0.0, similarity_scale(similarity_targets(art)))
+    everything = similarity_targets(art)
+    items = everything[:2]
+    ranks = similarity_ranks(everything)[:2]  # the figure's scale: ranks over the whole row
     cmap = matplotlib.colormaps[SIMILARITY_CMAP]
     up, azimuth, offsets = _side_by_side([i["vertices"] for i in items], hint)
     meshes = []
-    for item, offset in zip(items, offsets, strict=True):
-        colours = cmap(norm(np.asarray(item["distances"], dtype=np.float64)))[:, :3]
+    for item, rank, offset in zip(items, ranks, offsets, strict=True):
+        colours = cmap(rank)[:, :3]
         point = int(item["point"])  # mark the reference point (and its match) in yellow
         near = np.linalg.norm(item["vertices"] - item["vertices"][point], axis=1)
         colours[near <= np.partition(near, min(6, len(near) - 1))[min(6, len(near) - 1)]] = (1.0, 0.85, 0.0)
@@ -107,7 +107,6 @@ def mesh_figures(inputs: ReportInputs, fig_dir: Path, palette: Any,
     from shapebench.reports.figures import series_name
     from shapebench.reports.mesh_figures import (
         MAX_DRAWN_MATCHES,
-        SIMILARITY_PERCENTILE,
         match_pairs,
         matches_figure,
         similarity_figure,
@@ -143,10 +142,12 @@ def mesh_figures(inputs: ReportInputs, fig_dir: Path, palette: Any,
                     out.setdefault(dataset, []).append(Figure(path, (
                         f"Similarity maps on {dataset}{where}: distance in descriptor space to the "
                         "reference point (yellow dot; on other shapes its ground-truth match, drawn "
-                        "only where that vertex is visible), from 0 (blue) to the "
-                        f"{SIMILARITY_PERCENTILE:g}th percentile of the row's distances (red, "
-                        "saturated beyond; the value is on each row's colourbar); front and back "
-                        "view of each shape. The paper's Fig. 5.")))
+                        "only where that vertex is visible), on a rank scale: each vertex coloured "
+                        "by the rank of its distance among all of that descriptor's distances on "
+                        "these shapes, from the most similar (blue, 0%) to the least (red, 100%), "
+                        "so that equal areas of colour are equal shares of the surface; each "
+                        "row's colourbar gives the distance at 0, 25, 50, 75 and 100%. Front and "
+                        "back view of each shape, at most four views a row. The paper's Fig. 5.")))
             matched = group[group["matcher"] != "-"]  # every matcher and method
             for _, row in matched.sort_values(["descriptor", "matcher"]).head(max_matches).iterrows():
                 if progress is not None:

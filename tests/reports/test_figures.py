@@ -199,7 +199,7 @@ def test_similarity_scale_is_a_low_percentile_of_the_row():
 
 
 def test_similarity_titles_never_overlap_and_the_scale_is_stated(tmp_path, monkeypatch):
-    from shapebench.reports.figures import similarity_figure, similarity_scale
+    from shapebench.reports.figures import similarity_figure
 
     kept = _capture(monkeypatch)
     art = _similarity_art(long_names=True)
@@ -216,10 +216,12 @@ def test_similarity_titles_never_overlap_and_the_scale_is_stated(tmp_path, monke
     for i, a in enumerate(boxes):
         for b in boxes[i + 1:]:
             assert not a.overlaps(b), (titles[boxes.index(a)].get_text(), titles[boxes.index(b)].get_text())
-    bars = [ax for ax in fig.axes if ax.get_ylabel().startswith("distance (0 to 20th pct.)")]
-    assert len(bars) == 2
-    top = similarity_scale(similarity_targets(art))
-    assert [t.get_text() for t in bars[0].get_yticklabels()] == ["0", f"{top:.3g}"]
+    bars = [ax for ax in fig.axes if ax.get_ylabel().startswith("rank of distance (%)")]
+    assert len(bars) == 4  # one per row: 2 descriptors x 2 rows of 2 shapes (4 views)
+    pooled = np.concatenate([i["distances"] for i in similarity_targets(art)])
+    expected = [f"{q}% ({v:.2g})" for q, v in zip((0, 25, 50, 75, 100),
+                                                  np.quantile(pooled, [0, .25, .5, .75, 1]), strict=True)]
+    assert [t.get_text() for t in bars[0].get_yticklabels()] == expected
     assert "$" not in "".join(t.get_text() for t in fig.texts)
 
 

@@ -70,11 +70,11 @@ def _quick_like_curves(runs=("",)) -> tuple[pd.DataFrame, pd.DataFrame]:
     return pd.DataFrame(curves), pd.DataFrame(pairs)
 
 
-def _mesh_arts():
+def _mesh_arts(stretch=(0.4, 1.0, 0.25)):
     from shapebench.geometry.primitives import icosphere
 
     mesh = icosphere(3)
-    v = np.asarray(mesh.vertices) * np.array([0.4, 1.0, 0.25]) / 2
+    v = np.asarray(mesh.vertices) * np.array(stretch) / 2
     f = np.asarray(mesh.faces)
     ref = int(np.argmax(v[:, 2]))
     dist = np.linalg.norm(v - v[ref], axis=1).astype(np.float32)
@@ -108,6 +108,9 @@ def _every_figure_kind(tmp_path) -> None:
         assert curve_figure(curves, curve, tmp_path, palette, normalization=norm, pairs=pairs)
     sim, match = _mesh_arts()
     assert similarity_figure([(d, sim) for d in DESCRIPTORS], "synthetic", tmp_path, palette=palette)
+    wide, _ = _mesh_arts((1.0, 0.4, 0.25))  # a quadruped's proportions: wide views
+    assert similarity_figure([(d, wide) for d in DESCRIPTORS[:2]], "synthetic", tmp_path,
+                             stem="similarity_wide", palette=palette)
     assert matches_figure(match, "hks + nn on synthetic", tmp_path, "m", dataset="synthetic")
     history = [{"step": s, "loss": 1 / s, "val_loss": 1.2 / s, "val_cmc@1": 0.1 * s} for s in range(1, 9)]
     assert convergence_figure([(f"{d} (synthetic)", {"history": history}) for d in DESCRIPTORS[3:]],
@@ -121,7 +124,7 @@ def _every_figure_kind(tmp_path) -> None:
 
 def test_every_figure_reads_back_no_raw_mathtext_and_text_at_least_9px(tmp_path, saved):
     _every_figure_kind(tmp_path)
-    assert len(saved) == 9  # 5 curve figures, similarity, matches, training, timings
+    assert len(saved) == 10  # 5 curve figures, 2 similarity, matches, training, timings
     problems = []
     for fig, path in saved:
         with Image.open(path) as image:
@@ -199,3 +202,30 @@ def test_importing_the_report_changes_no_matplotlib_setting():
         "import sys; assert 'matplotlib.pyplot' not in sys.modules, 'pyplot imported'\n")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr[-2000:]
+
+
+def test_similarity_maps_wrap_at_four_views_and_use_a_rank_scale(tmp_path, saved):
+    from shapebench.reports.figures import similarity_figure
+    from shapebench.reports.mesh_figures import similarity_ranks
+
+    sim, _ = _mesh_arts()
+    similarity_figure([("hks", sim), ("wks", sim)], "synthetic", tmp_path)
+    fig, path = saved[0]
+    meshes = [ax for ax in fig.axes if ax.collections and not ax.get_ylabel()]
+    assert len(meshes) == 2 * 5 * 2  # 2 descriptors x 5 shapes x front, back
+    rows: dict[float, int] = {}
+    for ax in meshes:
+        y = round(ax.get_position().y0, 6)
+        rows[y] = rows.get(y, 0) + 1
+    assert max(rows.values()) <= 4 and len(rows) == 2 * 3  # 5 shapes wrap onto 3 rows each
+    bars = [ax for ax in fig.axes if ax.get_ylabel().startswith("rank of distance")]
+    assert len(bars) == len(rows)  # one colourbar per row, with its unit
+    # a heavy-tailed row of distances (as on real humans): the rank scale spreads the colours
+    # evenly, where the former scale (0 to the 20th percentile) painted 80% one saturated red
+    rng = np.random.default_rng(1)
+    items = [{"distances": rng.exponential(size=4000) ** 3} for _ in range(3)]
+    ranks = np.concatenate(similarity_ranks(items))
+    deciles = np.histogram(ranks, bins=10, range=(0, 1))[0] / ranks.size
+    assert np.all(np.abs(deciles - 0.1) < 0.01)
+    pooled = np.concatenate([i["distances"] for i in items])
+    assert np.mean(pooled >= np.percentile(pooled, 20)) > 0.79  # what the old scale saturated
