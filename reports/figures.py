@@ -413,7 +413,10 @@ def curve_figure(curves: pd.DataFrame, curve: str, out_dir: Path, palette: Palet
                                 yerr=[mid - 100 * b["low"].to_numpy(), 100 * b["high"].to_numpy() - mid],
                                 fmt="none", ecolor=style["color"], elinewidth=1.2, capsize=2.5,
                                 alpha=0.8, zorder=4)
-        ax.set_title(f"{heading}: {dataset}" + (f"\n{title}" if title else ""), fontsize=FONT["title"])
+        # the curve's name once, over the figure; a panel names its dataset and group
+        ax.set_title(f"{dataset}, {title}" if title else (dataset if len(panels) > 1 else
+                                                          f"{heading}: {dataset}"),
+                     fontsize=FONT["title"])
         ax.grid(alpha=0.3)
         ax.tick_params(labelsize=FONT["tick"])
         if spec.chance:
@@ -441,6 +444,10 @@ def curve_figure(curves: pd.DataFrame, curve: str, out_dir: Path, palette: Palet
     # no tight_layout (a layout pass over every text): the saved area is the figure's
     # tight box anyway (see _save), and this spacing keeps panels' labels apart
     fig.subplots_adjust(wspace=0.12, hspace=0.55 if multiples else 0.4)
+    if len(panels) > 1:
+        top = max(ax.get_position().y1 for ax in axes.flat[:len(panels)])
+        fig.suptitle(heading, fontsize=FONT["title"] + 1, y=top + 0.55 / fig.get_figheight(),
+                     va="bottom")
     _shared_legend(fig, list(axes.flat[:len(panels)]), below=len(panels) > 1)
     stem = curve if normalization is None else f"{curve}_{normalization}"
     plain_text(fig)  # user text literal before anything draws it

@@ -120,12 +120,13 @@ def similarity_figure(artifacts: Sequence[tuple[str, Mapping[str, np.ndarray]]],
     view_w = min(3.2 * aspect, (10.6 - 2.4) / n_cols)
     view_h = view_w / aspect
     fig_w = view_w * n_cols + 2.4
-    title_h = 0.45  # a shape title above each of the first descriptor's rows
-    fig_h = len(rows) * lines * (view_h + title_h) + 1.0
+    gap = 0.32  # inches between rows: a shape title above each of the first descriptor's rows
+    n_lines = len(rows) * lines
+    fig_h = n_lines * view_h + (n_lines - 1) * gap + 1.25
     fig = new_figure(figsize=(fig_w, fig_h))
-    grid = fig.add_gridspec(len(rows) * lines, n_cols + 1, width_ratios=[aspect] * n_cols + [0.07],
-                            wspace=0.04, hspace=title_h / view_h + 0.05, top=1 - 0.65 / fig_h,
-                            bottom=0.35 / fig_h, left=0.55 / fig_w, right=1 - 1.45 / fig_w)
+    grid = fig.add_gridspec(n_lines, n_cols + 1, width_ratios=[aspect] * n_cols + [0.07],
+                            wspace=0.04, hspace=gap / view_h, top=1 - 0.85 / fig_h,
+                            bottom=0.4 / fig_h, left=0.55 / fig_w, right=1 - 1.45 / fig_w)
     cmap = matplotlib.colormaps[SIMILARITY_CMAP]
     norm = Normalize(0.0, 1.0)
     # characters that fit over a shape's two views at fontsize 9 (~0.085 in per character)
@@ -173,7 +174,7 @@ def similarity_figure(artifacts: Sequence[tuple[str, Mapping[str, np.ndarray]]],
             bar.set_label("rank of distance (%), (distance)", fontsize=9)
             bar.ax.tick_params(labelsize=9)
     fig.suptitle(f"Similarity maps on {dataset}: rank of the descriptor distance to the reference "
-                 "point (yellow dot); blue = most similar", fontsize=10)
+                 "point (yellow dot); blue = most similar", fontsize=10, y=1 - 0.12 / fig_h, va="top")
     plain_text(fig)  # user text literal before anything draws it
     return figures._save(fig, out_dir, stem or f"similarity_{dataset}", svg=False)
 
