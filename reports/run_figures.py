@@ -123,14 +123,19 @@ def convergence_figure(fits: Sequence[tuple[str, Mapping]], out_dir: Path,
             models.append((name, curves, panels))
     if not models:
         return None
-    ncols = max(len(panels) for *_, panels in models)
-    fig = new_figure(figsize=(4.4 * ncols, 3.0 * len(models) + 0.4))
-    axes = fig.subplots(len(models), ncols, squeeze=False)
+    # at most PANEL_COLUMNS panels a row (a model's metrics wrap), so that the figure fits
+    # the page width with its text at least 9 px high
+    ncols = min(figures.PANEL_COLUMNS, max(len(panels) for *_, panels in models))
+    nrows = sum(math.ceil(len(panels) / ncols) for *_, panels in models)
+    fig = new_figure(figsize=(3.6 * ncols, 2.9 * nrows + 0.4))
+    axes = fig.subplots(nrows, ncols, squeeze=False)
     fallback = matplotlib.colormaps["tab10"].colors
-    for r, (name, curves, panels) in enumerate(models):
-        colour = (colours or {}).get(name) or fallback[r % len(fallback)]
-        for c, panel in enumerate(panels):
-            ax = axes[r, c]
+    font = figures.FONT
+    row = 0
+    for m, (name, curves, panels) in enumerate(models):
+        colour = (colours or {}).get(name) or fallback[m % len(fallback)]
+        for i, panel in enumerate(panels):
+            ax = axes[row + i // ncols, i % ncols]
             xlabels = set()
             for key, (x, y, xlabel) in curves.items():
                 if _panel_of(key) != panel:
@@ -139,14 +144,16 @@ def convergence_figure(fits: Sequence[tuple[str, Mapping]], out_dir: Path,
                 validation = "val" in key.lower()
                 ax.plot(x, y, color=colour, linestyle=":" if validation else "-", linewidth=1.6,
                         marker="." if len(x) < 30 else None, label=key.replace("_", " "))
-            ax.set_title(f"{name}: {panel.replace('_', ' ')}", fontsize=9)
-            ax.set_xlabel(" / ".join(sorted(xlabels)).replace("_", " "), fontsize=8)
-            ax.tick_params(labelsize=8)
+            ax.set_title(f"{name}:\n{panel.replace('_', ' ')}", fontsize=font["label"])
+            ax.set_xlabel(" / ".join(sorted(xlabels)).replace("_", " "), fontsize=font["label"])
+            ax.tick_params(labelsize=font["tick"])
             ax.grid(alpha=0.3)
-            ax.legend(fontsize=7, loc="best")
-        for c in range(len(panels), ncols):
-            axes[r, c].set_visible(False)
-    fig.suptitle("Training convergence of learned descriptors", fontsize=10)
+            ax.legend(fontsize=font["legend"], loc="best")
+        used = math.ceil(len(panels) / ncols)
+        for i in range(len(panels), used * ncols):
+            axes[row + i // ncols, i % ncols].set_visible(False)
+        row += used
+    fig.suptitle("Training convergence of learned descriptors", fontsize=font["title"] + 1)
     figures.plain_text(fig)  # before the layout draws any text
     fig.tight_layout()
     return figures._save(fig, out_dir, "convergence")

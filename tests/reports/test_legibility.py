@@ -112,7 +112,9 @@ def _every_figure_kind(tmp_path) -> None:
     assert similarity_figure([(d, wide) for d in DESCRIPTORS[:2]], "synthetic", tmp_path,
                              stem="similarity_wide", palette=palette)
     assert matches_figure(match, "hks + nn on synthetic", tmp_path, "m", dataset="synthetic")
-    history = [{"step": s, "loss": 1 / s, "val_loss": 1.2 / s, "val_cmc@1": 0.1 * s} for s in range(1, 9)]
+    # as the triplet CNN records it: a loss, the learning rate and four validation metrics
+    history = [{"step": s, "loss": 1 / s, "val_loss": 1.2 / s, "lr": 0.01 / s, "val_accuracy": 0.1 * s,
+                "val_top1": 0.01 * s, "val_top10": 0.02 * s, "val_top50": 0.05 * s} for s in range(1, 9)]
     assert convergence_figure([(f"{d} (synthetic)", {"history": history}) for d in DESCRIPTORS[3:]],
                               tmp_path)
     timings = pd.DataFrame([{"dataset": "synthetic", "descriptor": d, "matcher": m, "run": "",
