@@ -62,6 +62,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         sys.stderr.write("interrupted\n")
         return 130
+    except Exception as exc:  # noqa: BLE001 - one or two lines; the traceback with -vv
+        from shapebench.failures import report
+
+        message, status = report(exc, f"shapebench {args.command}", args.verbose)
+        if args.verbose >= 2:
+            logging.getLogger("shapebench").exception("shapebench %s failed", args.command)
+        sys.stderr.write(message + "\n")
+        return status
 
 
 def _terminate_like_interrupt() -> None:

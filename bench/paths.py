@@ -8,7 +8,27 @@ the benchmark read (and then quote) an arbitrary file of the machine.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path, PurePath
+
+
+def _umask() -> int:
+    try:  # Linux says it without changing it
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)  # elsewhere, reading the umask sets it: put it back at once
+    os.umask(mask)
+    return mask
+
+
+def follow_umask(path: str | Path, directory: bool = False) -> None:
+    """Give a file or folder made by ``tempfile`` (``0600`` / ``0700``) the permissions
+    the user's umask gives new files (``0666 & ~umask``, folders ``0777 & ~umask``), so
+    that a run shared with colleagues (``umask 022`` or ``002``) can be read by them."""
+    os.chmod(path, (0o777 if directory else 0o666) & ~_umask())
 
 
 def confined_path(root: str | Path, name: str, what: str,

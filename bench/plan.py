@@ -35,7 +35,7 @@ from shapebench.methods import get_method_class
 from shapebench.metrics import REGISTRY as METRIC_REGISTRY
 from shapebench.metrics import get_metric_class, metric_param_names
 from shapebench.pair import load_dataset_spec
-from shapebench.plugins import did_you_mean, target_string
+from shapebench.plugins import ParameterError, did_you_mean, target_string
 from shapebench.results import file_sha256, folder_checksums
 
 #: Bump when what a cell computes from its inputs changes (worker.py / protocol.py /
@@ -293,6 +293,16 @@ def _matcher_params(name: str) -> tuple[list[str], bool]:
     return allowed, open_ended
 
 
+def _check_schema(cls: Any, params: dict, where: str) -> None:
+    """The values of ``params`` against the class's declared ``param_schema`` (types,
+    ranges, choices); :class:`PlanError` naming the entry and the parameter."""
+    schema = getattr(cls, "param_schema", {}) or {}
+    try:
+        cls.check_params({k: v for k, v in params.items() if k in schema}, where)
+    except ParameterError as exc:
+        raise PlanError(str(exc)) from None
+
+
 def _check_component(kind: str, spec: ComponentSpec, get_class) -> None:
     """Load a descriptor or method class by name and check the spec's parameters against it."""
     try:
@@ -301,6 +311,7 @@ def _check_component(kind: str, spec: ComponentSpec, get_class) -> None:
         raise PlanError(f"{kind} {spec.label!r}: {exc}") from exc
     names, open_ended = _keyword_names(cls)
     _check_params(f"{kind} {spec.label!r} ({spec.name})", spec.params, names, open_ended)
+    _check_schema(cls, spec.params, f"{kind} {spec.label!r} ({spec.name})")
 
 
 def validate_config(config: BenchmarkConfig) -> None:
@@ -333,6 +344,10 @@ def validate_config(config: BenchmarkConfig) -> None:
     for spec in config.matchers:
         names, open_ended = _matcher_params(spec.name)
         _check_params(f"matcher {spec.label!r} ({spec.name})", spec.params, names, open_ended)
+        for cls in resolve_matcher(spec.name):  # each step's values, plain or "step.param"
+            step = {k.rpartition(".")[2]: v for k, v in spec.params.items()
+                    if "." not in k or k.rpartition(".")[0] == cls.info.name}
+            _check_schema(cls, step, f"matcher {spec.label!r} ({spec.name})")
     for spec in config.methods:
         _check_component("method", spec, get_method_class)
     for metric in config.metrics:

@@ -53,6 +53,7 @@ import numpy as np
 import pandas as pd
 
 from shapebench.geometry.jsonable import jsonable
+from shapebench.paths import follow_umask
 
 logger = logging.getLogger(__name__)
 
@@ -85,6 +86,7 @@ def write_json_atomic(path: Path, payload: Mapping[str, Any]) -> None:
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=path.parent)
     with os.fdopen(fd, "w") as handle:
         json.dump(jsonable(payload), handle, indent=2, sort_keys=True)
+    follow_umask(tmp)
     os.replace(tmp, path)
 
 
@@ -151,6 +153,7 @@ def write_cell(run_dir: Path, cell_id: str, info: Mapping[str, Any],
     cells.mkdir(parents=True, exist_ok=True)
     final = cells / cell_id
     tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{cell_id}-", dir=cells))
+    follow_umask(tmp, directory=True)
     try:
         for name, frame in tables.items():
             if name not in COLUMNS:
@@ -257,6 +260,7 @@ def consolidate(run_dir: Path, skipped: dict[str, str] | None = None,
         fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".parquet", dir=run_dir)
         os.close(fd)
         frame.to_parquet(tmp, index=False)
+        follow_umask(tmp)
         os.replace(tmp, path)
     return tables
 

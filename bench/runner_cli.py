@@ -98,6 +98,14 @@ def _run(args: argparse.Namespace) -> int:
     except (RunDirLocked, ConfigError) as exc:  # PlanError: unknown name, found before any work
         sys.stderr.write(f"shapebench run: {exc}\n")
         return 2
+    except Exception as exc:  # a dataset, mesh or --out problem: cells never raise, so
+        from shapebench.failures import explain  # it came before any cell ran
+
+        if explain(exc) is None:
+            raise
+        logger.debug("shapebench run stopped before any cell ran", exc_info=True)
+        sys.stderr.write(f"shapebench run: {explain(exc)}\n")
+        return 2
     sys.stdout.write(f"results in {out}\n")
     from shapebench.reports.report import console_summary
 

@@ -45,7 +45,7 @@ from shapebench.matching.registry import REGISTRY as MATCHER_REGISTRY
 from shapebench.methods import REGISTRY as METHOD_REGISTRY
 from shapebench.metrics import REGISTRY as METRIC_REGISTRY
 from shapebench.pair import load_dataset_spec
-from shapebench.paths import confined_path
+from shapebench.paths import confined_path, follow_umask
 from shapebench.plugins import UnknownPluginError
 from shapebench.results import (
     checksum_problem,
@@ -151,6 +151,7 @@ def _copy_fit(source: Path, destination: Path) -> None:
     """Copy a fit folder atomically (a temp copy beside ``destination``, then a rename)."""
     destination.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{destination.name}-", dir=destination.parent))
+    follow_umask(tmp, directory=True)
     try:
         shutil.copytree(source, tmp, dirs_exist_ok=True)
         replace_dir(tmp, destination)
@@ -207,6 +208,7 @@ def execute_fit(config_dict: dict, fit: dict, run_dir: str, overwrite: bool = Fa
         seconds = time.perf_counter() - t0
         folder.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{fit_id}-", dir=folder.parent))
+        follow_umask(tmp, directory=True)
         try:
             saved = descriptor.save(tmp / "model")  # may add a suffix; returns what it wrote
             model_file = Path(saved).name if saved is not None else "model"

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from shapebench.geometry.jsonable import jsonable
+from shapebench.paths import follow_umask
 
 logger = logging.getLogger(__name__)
 
@@ -174,6 +175,7 @@ class Cache:
         try:
             with os.fdopen(fd, "wb") as handle:
                 np.savez(handle, **payload)
+            follow_umask(tmp)
             os.replace(tmp, path)
         except BaseException:
             try:

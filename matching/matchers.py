@@ -21,7 +21,8 @@ import numpy as np
 
 from shapebench.geometry.sampling import farthest_points
 from shapebench.matching.base import Matcher, MatcherInfo, MatchInput
-from shapebench.matching.nn import Correspondence, nearest_neighbor_match
+from shapebench.matching.nn import METRICS, Correspondence, nearest_neighbor_match
+from shapebench.schema import Key
 
 FMAP_CITATION = ("M. Ovsjanikov et al. Functional maps: a flexible representation of maps between "
                  "shapes. SIGGRAPH 2012; D. Nogneng, M. Ovsjanikov. Informative descriptor "
@@ -46,6 +47,8 @@ class NearestNeighbor(Matcher):
 
     info = MatcherInfo(name="nn", summary="nearest neighbour in descriptor space",
                        needs=("descriptors",))
+
+    param_schema = {"metric": Key("str", choices=METRICS), "mutual": Key("bool")}
 
     def __init__(self, metric: str = "euclidean", mutual: bool = False) -> None:
         self.metric = metric
@@ -199,6 +202,10 @@ class ZoomOut(Matcher):
                  "spectral upsampling for efficient shape correspondence. SIGGRAPH Asia 2019",
         summary="alternate point map and functional map while growing the basis; alone, "
                 "starts from fmap")
+
+    param_schema = {"k_start": Key("int", low=1), "k_end": Key("int", low=1),
+                    "step": Key("int", low=1), "n_samples": Key("int", low=1, none=True),
+                    "bijective": Key("bool"), "descriptor_weight": Key("float", low=0.0)}
 
     def __init__(self, k_start: int = 30, k_end: int = 140, step: int = 5,
                  n_samples: int | None = None, fmap_params: dict | None = None,
