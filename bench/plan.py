@@ -37,6 +37,7 @@ from shapebench.metrics import get_metric_class, metric_param_names
 from shapebench.pair import load_dataset_spec
 from shapebench.plugins import ParameterError, did_you_mean, target_string
 from shapebench.results import file_sha256, folder_checksums
+from shapebench.seeds import pair_seed, replicate_seeds
 
 #: Bump when what a cell computes from its inputs changes (worker.py / protocol.py /
 #: pair.py): it enters every cell id, so old cells are recomputed instead of reused.
@@ -150,7 +151,8 @@ def _dataset_facts(config: BenchmarkConfig) -> dict[str, _DatasetFacts]:
     facts = {}
     for spec in config.datasets:
         dataset = load_dataset_spec(spec)
-        pairs = dataset.pairs(split=spec.split, mode=spec.pairs, n=spec.n_pairs, seed=config.seed)
+        pairs = dataset.pairs(split=spec.split, mode=spec.pairs, n=spec.n_pairs,
+                              seed=pair_seed(config))
         names = sorted({name for pair in pairs for name in pair})
         eval_hash = _digest({"pairs": pairs, "records": records_hash([dataset[n] for n in names])}, 16)
         # an empty split is an error only where a fit uses it (Dataset.split says why)
@@ -400,7 +402,7 @@ def make_plan(config: BenchmarkConfig) -> Plan:
                 **plugins}
         dataset_facts = {k: v for k, v in asdict(ds).items() if k != "matchers"}
         eval_facts = {"dataset": dataset_facts, "data": data[ds.label].eval_hash,
-                      "seed": seed, "pair_seed": config.seed,
+                      "seed": seed, "pair_seed": pair_seed(config),
                       "geodesic_method": config.geodesic_method,
                       "max_queries": config.max_queries, **versions}
         for desc in config.descriptors:
@@ -436,14 +438,6 @@ def make_plan(config: BenchmarkConfig) -> Plan:
             cells.append(CellSpec("method", ds.label, "-", method.label, cid, payload, None, regs,
                                   source.label, seed=seed))
     return Plan(cells, list(fits.values()))
-
-
-def replicate_seeds(config: BenchmarkConfig) -> list[int]:
-    """The seeds the matrix is run with: ``seeds`` (an axis: every cell and fit once per
-    seed), else ``[seed]``. The evaluation pairs and their query points are drawn with
-    ``seed`` in every replicate, so that replicates differ only in what their seed drives
-    (fits, methods, metrics' own sampling)."""
-    return list(dict.fromkeys(config.seeds)) if config.seeds else [config.seed]
 
 
 def plan_cells(config: BenchmarkConfig) -> list[CellSpec]:

@@ -40,9 +40,10 @@ from shapebench.config import BenchmarkConfig, ComponentSpec, DatasetSpec
 from shapebench.matching.base import MatchInput
 from shapebench.matching.registry import make_matcher
 from shapebench.matching.similarity import similarity_maps
-from shapebench.methods import make_method
+from shapebench.methods import get_method_class, make_method
 from shapebench.metrics import Metric, make_metric, metrics_of_kind
 from shapebench.pair import Pair, PairCorrespondence, geodesic_rows
+from shapebench.seeds import component_params
 from shapebench.timings import Timings
 
 logger = logging.getLogger(__name__)
@@ -51,15 +52,17 @@ MATCH_DRAW_THRESHOLD = 0.15  # the paper's Fig. 9
 MAX_SIMILARITY_TARGETS = 3  # other poses kept for the similarity maps (Fig. 5)
 
 
-def metrics_for(config: BenchmarkConfig, kind: str) -> dict[str, Metric]:
+def metrics_for(config: BenchmarkConfig, kind: str, seed: int | None = None) -> dict[str, Metric]:
     """Fresh instances of the configured metrics that run in cells of ``kind``.
 
     ``kind`` is the cell's kind (``descriptor``, ``match`` or ``method``; method cells
     run the ``match`` metrics, see :func:`~shapebench.metrics.metrics_of_kind`). Each gets
-    the ``metric_params`` its constructor takes, and ``seed`` (the run's) when it takes one.
+    the ``metric_params`` its constructor takes, and the component seed ``seed`` (the
+    cell's replicate seed, :mod:`shapebench.seeds`; default the configuration's) when it
+    takes one.
     """
     cells = "descriptor" if kind == "descriptor" else "match"
-    params = {"seed": config.seed, **config.metric_params}
+    params = {"seed": config.seed if seed is None else seed, **config.metric_params}
     return {name: make_metric(name, params) for name in metrics_of_kind(config.metrics, cells)}
 
 
@@ -90,6 +93,9 @@ class CellState:
     #: replicate of a seeds axis scores the same points, so the spread over seeds is
     #: that of what the seed drives (fits, methods), not of the sampling of queries.
     query_seed: int | None = None
+    #: The component seed of the cell's matcher (its replicate seed, :mod:`shapebench.seeds`;
+    #: ``None``: the configuration's ``seed``).
+    seed: int | None = None
 
     @property
     def geodesic_method(self) -> str:
@@ -166,7 +172,7 @@ def match_pair(state: CellState, pair: Pair) -> PairCorrespondence:
 
         with state.timings.stage("matching"):
             corr = matcher.match(side(a, da, sa), side(b, db, sb), queries=gt[q, 0],
-                                 seed=state.config.seed)
+                                 seed=state.config.seed if state.seed is None else state.seed)
         predicted = corr.as_point_map(a.shape.n_vertices)[gt[q, 0]]
     keep = predicted >= 0  # sparse matchers (spectral, mutual nn) leave points unmatched
     return PairCorrespondence(q[keep], predicted[keep], float(keep.mean()) if len(keep) else 0.0)
@@ -318,16 +324,16 @@ def fit_method(spec: ComponentSpec, train, seed: int, timings: Timings) -> dict[
     """Fit an end-to-end method on training records, one per template (class).
 
     The baselines classify vertices into template points, so each template (one per
-    TOSCA class) gets its own estimator. ``seed`` is passed when the method takes one
-    and the configuration gives none. Returns ``template -> fitted method``.
+    TOSCA class) gets its own estimator. ``seed`` (the component seed,
+    :mod:`shapebench.seeds`) is passed when the method takes one and the configuration
+    gives none. Returns ``template -> fitted method``.
     """
     fitted = {}
     with timings.stage("descriptor_fit"):
         for template in sorted({r.template for r in train}):
             members = [r for r in train if r.template == template]
-            method = make_method(spec.name, **spec.params)
-            if "seed" in method._param_names() and "seed" not in spec.params:
-                method.set_params(seed=seed)
+            method = make_method(spec.name, **component_params(
+                get_method_class(spec.name), spec.params, seed))
             fitted[template] = method.fit([r.shape for r in members],
                                           [r.template_to_vertex for r in members])
     return fitted

@@ -13,7 +13,6 @@ for earlier pairs are kept.
 
 from __future__ import annotations
 
-import dataclasses
 import inspect
 import json
 import logging
@@ -54,6 +53,7 @@ from shapebench.results import (
     write_cell,
     write_json_atomic,
 )
+from shapebench.seeds import component_params, pair_seed
 from shapebench.timings import Timings, fit_timing_rows, uses_cuda
 
 logger = logging.getLogger(__name__)
@@ -235,13 +235,8 @@ def execute_fit(config_dict: dict, fit: dict, run_dir: str, overwrite: bool = Fa
 
 
 def seeded(spec: ComponentSpec, seed: int) -> dict[str, Any]:
-    """``spec.params`` with ``seed`` added when the component takes one and the params do
-    not set it (so a replicate seed reaches the fit)."""
-    params = dict(spec.params)
-    cls = get_descriptor_class(spec.name)
-    if "seed" not in params and "seed" in inspect.signature(cls.__init__).parameters:
-        params["seed"] = int(seed)
-    return params
+    """``spec.params`` with the component seed (:mod:`shapebench.seeds`) of a descriptor."""
+    return component_params(get_descriptor_class(spec.name), spec.params, seed)
 
 
 def build_descriptor(config: BenchmarkConfig, dataset_spec: DatasetSpec, desc_spec: ComponentSpec,
@@ -267,8 +262,8 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
     """Run one cell and write it to ``RUN_DIR/cells/<cell_id>``; never raises."""
     install_registrations(cell.get("registrations"))
     config = config_from_dict(config_dict)
-    pair_seed = config.seed  # the evaluation pairs are the same in every replicate
-    config = dataclasses.replace(config, seed=int(cell.get("seed", config.seed)))
+    pairs_seed = pair_seed(config)  # the evaluation pairs are the same in every replicate
+    seed = int(cell.get("seed", config.seed))  # the replicate seed: what components get
     run_dir = Path(run_dir)
     dataset_spec = config.dataset(cell["dataset"])
     rows: dict[str, list[dict]] = {"scores": [], "curves": [], "pairs": [], "timings": [],
@@ -283,7 +278,7 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
         stage = "dataset"
         dataset = load_dataset_spec(dataset_spec)
         pairs = dataset.pairs(split=dataset_spec.split, mode=dataset_spec.pairs,
-                              n=dataset_spec.n_pairs, seed=pair_seed)
+                              n=dataset_spec.n_pairs, seed=pairs_seed)
         if not pairs:
             raise ValueError(f"dataset {dataset_spec.label}: no evaluation pairs in split "
                              f"{dataset_spec.split!r}")
@@ -294,7 +289,7 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
             method_spec = config.component("methods", cell["matcher"])
             train_spec = config.dataset(cell["train_dataset"])
             train = load_dataset_spec(train_spec).split(train_spec.train_split)
-            method = protocol.fit_method(method_spec, train, config.seed, timings)
+            method = protocol.fit_method(method_spec, train, seed, timings)
             params = method_spec.params
         else:
             desc_spec = config.component("descriptors", cell["descriptor"])
@@ -310,9 +305,9 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
         stage = "metrics"
         context = protocol.CellState(
             config=config, dataset_spec=dataset_spec, kind=cell["kind"], label=cell["matcher"],
-            timings=timings, rows=rows, metrics=protocol.metrics_for(config, cell["kind"]),
+            timings=timings, rows=rows, metrics=protocol.metrics_for(config, cell["kind"], seed),
             descriptor=descriptor, cuda=cuda, matcher=matcher, method=method,
-            query_seed=pair_seed)
+            query_seed=pairs_seed, seed=seed)
         descriptor_params = json.dumps(jsonable(params), sort_keys=True)
         for source_name, target_name in pairs:
             stage = f"pair {source_name}->{target_name}"
@@ -332,7 +327,7 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
                          "device": "cpu-wall"})
     rows["timings"] = timings.rows
     artifacts = context.artifacts if context is not None else {}
-    return _write_cell_tables(run_dir, cell, config.seed, rows, status, extra, artifacts)
+    return _write_cell_tables(run_dir, cell, seed, rows, status, extra, artifacts)
 
 
 def _write_cell_tables(run_dir: Path, cell: dict, seed: int, rows: dict[str, list[dict]],

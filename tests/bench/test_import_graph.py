@@ -1,4 +1,6 @@
-"""The shapebench modules import one way: no cycle, at module level or inside functions (issue 14).
+"""The shapebench modules import one way: no cycle, at module level or inside functions (issue 14),
+and in layers (issue 26): infrastructure -> geometry -> {datasets, descriptors, matching}
+-> bench -> reports, with the command-line modules above them all.
 
 The graph is read from the sources with :mod:`ast` (nothing is imported): an edge
 ``a -> b`` for every ``import b`` / ``from b import x`` in ``a``, wherever it is written
@@ -46,7 +48,12 @@ def _resolve(name: str, modules: dict[str, Path]) -> str | None:
 
 
 def import_edges(module: str, path: Path, modules: dict[str, Path]) -> set[str]:
-    """The shapebench modules that ``module`` imports anywhere in its source."""
+    """The shapebench modules that ``module`` imports anywhere in its source.
+
+    ``import a.b, c`` is an edge to each of ``a.b`` and ``c``; ``from a import b, c`` to
+    the submodule ``a.b`` where ``b`` is one (else to ``a``), and likewise for every
+    other imported name (``c``): every name counts, not only the first.
+    """
     tree = ast.parse(path.read_text(), filename=str(path))
     is_package = path.stem == "__init__"
     edges: set[str] = set()
@@ -61,14 +68,13 @@ def import_edges(module: str, path: Path, modules: dict[str, Path]) -> set[str]:
                 source = ".".join(base + ([node.module] if node.module else []))
             else:
                 source = node.module or ""
-            targets = [f"{source}.{alias.name}" for alias in node.names] + [source]
+            targets = [f"{source}.{alias.name}" for alias in node.names]
         for target in targets:
             if not target.startswith("shapebench"):
                 continue
-            resolved = _resolve(target, modules)
+            resolved = _resolve(target, modules)  # a.b if a submodule, else a
             if resolved is not None and resolved != module:
                 edges.add(resolved)
-                break  # ``from a import b``: the submodule a.b if it is one, else a
     return edges
 
 
@@ -126,6 +132,89 @@ def test_the_graph_reader_sees_function_level_imports_and_cycles(tmp_path):
     assert graph == {"shapebench.a": {"shapebench.b"}, "shapebench.b": {"shapebench.a"}}
     assert find_cycles(graph) == [["shapebench.a", "shapebench.b"]]
     assert find_cycles({"shapebench.a": {"shapebench.b"}, "shapebench.b": set()}) == []
+
+
+def test_every_name_of_a_from_import_is_an_edge(tmp_path):
+    """The checker itself: a cycle through the second name of ``from X import a, b``."""
+    files = {"shapebench.pkg": tmp_path / "pkg" / "__init__.py",
+             "shapebench.pkg.a": tmp_path / "pkg" / "a.py",
+             "shapebench.pkg.b": tmp_path / "pkg" / "b.py",
+             "shapebench.pkg.c": tmp_path / "pkg" / "c.py"}
+    files["shapebench.pkg"].parent.mkdir()
+    files["shapebench.pkg"].write_text("")
+    files["shapebench.pkg.a"].write_text("from shapebench.pkg import c, b\n")
+    files["shapebench.pkg.b"].write_text("from shapebench.pkg.c import f, g\n")
+    files["shapebench.pkg.c"].write_text("def f():\n    from .a import x, y\n")
+    graph = {name: import_edges(name, path, files) for name, path in files.items()}
+    assert graph["shapebench.pkg.a"] == {"shapebench.pkg.b", "shapebench.pkg.c"}
+    assert graph["shapebench.pkg.b"] == {"shapebench.pkg.c"}
+    assert graph["shapebench.pkg.c"] == {"shapebench.pkg.a"}
+    assert find_cycles(graph) == [["shapebench.pkg.a", "shapebench.pkg.b", "shapebench.pkg.c"]]
+
+
+# -- layers ----------------------------------------------------------------------------
+#: The plugin infrastructure, below every package (standard library only).
+INFRASTRUCTURE = {"shapebench._version", "shapebench.schema", "shapebench.plugins",
+                  "shapebench.checks", "shapebench.paths"}
+#: Bottom to top; a module may import its own layer and those below it.
+LAYERS = ["infrastructure", "geometry", "datasets, descriptors, matching", "bench", "reports"]
+
+
+def layer_of(module: str) -> int:
+    """The index in :data:`LAYERS` of a module; ``None`` for the command-line shell."""
+    parts = module.split(".")
+    if module in INFRASTRUCTURE:
+        return 0
+    if len(parts) > 1 and parts[1] == "geometry":
+        return 1
+    if len(parts) > 1 and parts[1] in ("datasets", "descriptors", "matching"):
+        return 2
+    if len(parts) > 1 and parts[1] == "reports":
+        return 4
+    return 3  # shapebench's top-level modules: runner, plan, worker, metrics, ...
+
+
+def is_shell(module: str) -> bool:
+    """Command-line modules: the application shell, above every layer (they may import
+    anything; only the shell imports them)."""
+    last = module.rsplit(".", 1)[-1]
+    return last in ("cli", "__main__") or last.endswith("_cli")
+
+
+def layer_violations(graph: dict[str, set[str]]) -> list[str]:
+    out = []
+    for module, targets in sorted(graph.items()):
+        for target in sorted(targets):
+            if is_shell(target) and not is_shell(module):
+                out.append(f"{module} -> {target} (a command-line module)")
+            elif not is_shell(module) and layer_of(target) > layer_of(module):
+                out.append(f"{module} ({LAYERS[layer_of(module)]}) -> {target} "
+                           f"({LAYERS[layer_of(target)]})")
+    return out
+
+
+def test_the_layering_checker_finds_an_upward_import():
+    graph = {"shapebench.geometry.shape": {"shapebench.runner"},
+             "shapebench.runner": {"shapebench.geometry.shape", "shapebench.plugins"},
+             "shapebench.plugins": {"shapebench.descriptors.base"},
+             "shapebench.descriptors.cli": {"shapebench.runner"},
+             "shapebench.plan": {"shapebench.descriptors.cli"}}
+    assert layer_violations(graph) == [
+        "shapebench.geometry.shape (geometry) -> shapebench.runner (bench)",
+        "shapebench.plan -> shapebench.descriptors.cli (a command-line module)",
+        "shapebench.plugins (infrastructure) -> shapebench.descriptors.base "
+        "(datasets, descriptors, matching)"]
+
+
+def test_layers_geometry_then_components_then_bench_then_reports():
+    """geometry -> {datasets, descriptors, matching} -> bench -> reports, the plugin
+    infrastructure below them all (ARCHITECTURE.md); the CLI modules above."""
+    graph = import_graph()
+    for module in INFRASTRUCTURE:
+        assert module in graph, module
+        outside = {t for t in graph[module] if t not in INFRASTRUCTURE}
+        assert not outside, f"{module} imports {outside}"
+    assert layer_violations(graph) == []
 
 
 def test_the_bench_pipeline_is_one_way():
