@@ -1,7 +1,7 @@
 """Datasets of deformable shapes with ground-truth correspondence.
 
 >>> from shapebench.datasets import load_dataset, list_datasets
->>> dataset = load_dataset("faust_r", root="/work/shared/data")     # doctest: +SKIP
+>>> dataset = load_dataset("faust_r", root="../shared/data")     # doctest: +SKIP
 >>> a, b = dataset.test_pairs[0]                                    # doctest: +SKIP
 >>> pairs = dataset.ground_truth(a, b)            # (n, 2) vertex pairs  # doctest: +SKIP
 

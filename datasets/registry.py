@@ -10,8 +10,8 @@ Where the files are
 Every file-backed loader takes ``root``: the dataset's own folder, or any folder above
 it that holds it under its usual name. Without ``root`` it uses ``$SHAPEBENCH_DATA``,
 which may point at the folder holding ``SGA18/`` and ``TOSCA_hires/`` (such as
-``/work/shared/data``). Each loader's docstring lists the sub-folders it tries, in
-order; the error for a missing dataset lists them too.
+``../shared/data`` beside a checkout). Each loader's docstring lists the sub-folders it
+tries, in order; the error for a missing dataset lists them too.
 
 Your own data
 -------------
