@@ -79,6 +79,39 @@ def table(rows: list[list[Any]], header: list[str]) -> str:
     return "\n".join([line(header), "  ".join("-" * w for w in widths), *map(line, rows)])
 
 
+# -- info ------------------------------------------------------------------------------
+def parameters(cls: type) -> list[str]:
+    """``name=default`` of each constructor parameter (``(required)`` without a default)."""
+    import inspect
+
+    out = []
+    for p in inspect.signature(cls.__init__).parameters.values():
+        if p.name == "self" or p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
+            continue
+        out.append(f"{p.name}={'(required)' if p.default is p.empty else repr(p.default)}")
+    return out
+
+
+def print_component(cls: type, header: str, fields: list[tuple[str, Any]]) -> None:
+    """What ``descriptors info`` / ``matchers info`` print: a header, the shared ``Info``
+    fields around the kind's own ``fields``, the parameters and the class docstring."""
+    import inspect
+
+    info = cls.info
+    rows = [("version", info.version), *fields,
+            ("requires", ", ".join(info.requires) or "(nothing extra)"),
+            ("parameters", ", ".join(parameters(cls)) or "(none)")]
+    rows += [(label, value) for label, value in (("summary", info.summary),
+                                                 ("citation", info.citation)) if value]
+    _out(header)
+    for label, value in rows:
+        _out(f"  {label:<11} {value}")
+    doc = inspect.getdoc(cls)
+    if doc:
+        _out("")
+        _out(doc)
+
+
 # -- list ------------------------------------------------------------------------------
 def _extras(kind: str, name: str, info: Any) -> dict[str, Any]:
     """The kind-specific columns of a listing row (``None`` where ``info`` is unknown)."""

@@ -20,7 +20,6 @@ descriptor, missing package, unreadable mesh).
 from __future__ import annotations
 
 import argparse
-import inspect
 import logging
 import sys
 from pathlib import Path
@@ -30,6 +29,7 @@ from shapebench.components_cli import (
     add_new_arguments,
     guarded,
     plugin_parent,
+    print_component,
 )
 from shapebench.config import parse_params  # noqa: F401  (the one --param grammar, public here)
 from shapebench.descriptors import registry
@@ -52,40 +52,19 @@ def _list(args: argparse.Namespace) -> int:
     return print_components("descriptor", args.json)
 
 
-def _parameters(cls: type) -> list[str]:
-    sig = inspect.signature(cls.__init__)
-    out = []
-    for p in sig.parameters.values():
-        if p.name == "self" or p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
-            continue
-        default = "(required)" if p.default is p.empty else repr(p.default)
-        out.append(f"{p.name}={default}")
-    return out
-
-
 def _info(args: argparse.Namespace) -> int:
     name, target, origin = registry.resolve(args.name)
     entry = registry.describe(name, target, origin, load=True)
-    _out(f"{entry.name}: {entry.target} ({entry.origin})")
-    _out(f"  status      {'ok' if entry.available else entry.problem}")
     if entry.info is None:
+        _out(f"{entry.name}: {entry.target} ({entry.origin})")
+        _out(f"  status      {'ok' if entry.available else entry.problem}")
         return 0 if entry.available else 2
-    cls = registry.get_descriptor_class(target, check_requirements=False)
     info = entry.info
-    _out(f"  kind        {info.kind}")
-    _out(f"  version     {info.version}")
-    _out(f"  learned     {'yes' if info.learned else 'no'}")
-    _out(f"  invariances {', '.join(info.invariances) or '(none)'}")
-    _out(f"  requires    {', '.join(info.requires) or '(nothing extra)'}")
-    _out(f"  parameters  {', '.join(_parameters(cls)) or '(none)'}")
-    if info.summary:
-        _out(f"  summary     {info.summary}")
-    if info.citation:
-        _out(f"  citation    {info.citation}")
-    doc = inspect.getdoc(cls)
-    if doc:
-        _out("")
-        _out(doc)
+    print_component(registry.get_descriptor_class(target, check_requirements=False),
+                    f"{entry.name}: {entry.target} ({entry.origin})",
+                    [("status", "ok" if entry.available else entry.problem),
+                     ("kind", info.kind), ("learned", "yes" if info.learned else "no"),
+                     ("invariances", ", ".join(info.invariances) or "(none)")])
     return 0
 
 

@@ -22,7 +22,6 @@ for that run. Exit codes: 0 success, 1 a conformance check failed, 2 bad input.
 from __future__ import annotations
 
 import argparse
-import inspect
 import logging
 import sys
 from pathlib import Path
@@ -59,26 +58,16 @@ def _list(args: argparse.Namespace) -> int:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from shapebench.descriptors.cli import _parameters as parameters
+    from shapebench.components_cli import print_component
 
     classes = registry.resolve_matcher(args.name)
     for cls in classes:
         info = cls.info
-        _out(f"{info.name}: {cls.__module__}:{cls.__qualname__}")
-        _out(f"  version     {info.version}")
-        _out(f"  needs       {', '.join(info.needs) or '(nothing)'}")
         chain = f"yes (may follow another matcher: a+{info.name})"
-        _out(f"  refiner     {chain if info.refiner else 'no'}")
-        _out(f"  dense       {'yes' if info.dense else 'no (matches a subset of points)'}")
-        _out(f"  parameters  {', '.join(parameters(cls)) or '(none)'}")
-        if info.summary:
-            _out(f"  summary     {info.summary}")
-        if info.citation:
-            _out(f"  citation    {info.citation}")
-        doc = inspect.getdoc(cls)
-        if doc:
-            _out("")
-            _out(doc)
+        print_component(cls, f"{info.name}: {cls.__module__}:{cls.__qualname__}",
+                        [("needs", ", ".join(info.needs) or "(nothing)"),
+                         ("refiner", chain if info.refiner else "no"),
+                         ("dense", "yes" if info.dense else "no (matches a subset of points)")])
     if len(classes) > 1:
         _out("")
         _out("chain parameters: 'step.param=value' (e.g. zoomout.k_end=100); a plain name goes "

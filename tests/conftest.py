@@ -114,3 +114,19 @@ def kill_at_call(monkeypatch):
 
     arm.error = KilledInTraining
     return arm
+
+
+@pytest.fixture
+def tiny_config():
+    """``make(**overrides) -> dict``: a run configuration of seconds (the tiny synthetic
+    preset, one pair, 30 queries, xyz + nn, geodesic error by the heat method, no report)."""
+    def make(**extra) -> dict:
+        config = {"name": "tiny", "seed": 0, "max_queries": 30, "metrics": ["geodesic_error"],
+                  "geodesic_method": "heat", "report": False,
+                  "datasets": [{"name": "synthetic", "options": {"preset": "tiny"},
+                                "n_pairs": 1}],
+                  "descriptors": [{"name": "xyz"}], "matchers": [{"name": "nn"}]}
+        config.update(extra)
+        return config
+
+    return make

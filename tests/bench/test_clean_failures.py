@@ -79,19 +79,10 @@ def test_an_unknown_kind_or_plugin_is_one_line(tmp_path):
                  "nope.py")
 
 
-def tiny(**extra) -> dict:
-    config = {"name": "tiny", "max_queries": 30, "metrics": ["geodesic_error"],
-              "geodesic_method": "heat", "report": False,
-              "datasets": [{"name": "synthetic", "options": {"preset": "tiny"}, "n_pairs": 1}],
-              "descriptors": [{"name": "xyz"}], "matchers": [{"name": "nn"}]}
-    config.update(extra)
-    return config
-
-
 @pytest.mark.slow
-def test_a_rerun_that_fails_loading_data_keeps_the_finished_run_json(tmp_path):
+def test_a_rerun_that_fails_loading_data_keeps_the_finished_run_json(tmp_path, tiny_config):
     out = tmp_path / "run"
-    run_benchmark(config_from_dict(tiny()), out, progress=False)
+    run_benchmark(config_from_dict(tiny_config()), out, progress=False)
     before = json.loads((out / "run.json").read_text())
     assert before["finished"]
     bad = tmp_path / "bad.toml"

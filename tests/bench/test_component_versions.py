@@ -43,15 +43,6 @@ NEAREST = ("from shapebench.matching.nn import nearest_target; "
 RANDOM = "tgt = np.random.default_rng(seed).integers(0, target.n_vertices, len(src))"
 
 
-def tiny_config(**extra) -> dict:
-    config = {"name": "tiny", "seed": 0, "max_queries": 40, "metrics": ["geodesic_error"],
-              "geodesic_method": "heat", "report": False,
-              "datasets": [{"name": "synthetic", "options": {"preset": "tiny"}, "n_pairs": 2}],
-              "descriptors": [{"name": "xyz"}], "matchers": [{"name": "nn"}]}
-    config.update(extra)
-    return config
-
-
 def write_matcher(path: Path, version: str, body: str) -> None:
     path.write_text(V1.format(version=version, body=body))
 
@@ -62,7 +53,7 @@ def _score(results) -> float:
     return float(row["value"].iloc[0])
 
 
-def test_a_new_matcher_plugin_version_recomputes_its_cells(tmp_path):
+def test_a_new_matcher_plugin_version_recomputes_its_cells(tmp_path, tiny_config):
     plugin = tmp_path / "plug_matcher.py"
     write_matcher(plugin, "1", NEAREST)
     out = tmp_path / "run"
@@ -77,7 +68,7 @@ def test_a_new_matcher_plugin_version_recomputes_its_cells(tmp_path):
     assert _score(second) == _score(fresh)
 
 
-def test_an_edited_plugin_file_is_a_new_cell_even_without_a_version_bump(tmp_path):
+def test_an_edited_plugin_file_is_a_new_cell_even_without_a_version_bump(tmp_path, tiny_config):
     plugin = tmp_path / "plug_matcher.py"
     write_matcher(plugin, "1", NEAREST)
     config = config_from_dict(tiny_config(matchers=[{"name": f"{plugin}:PlugMatcher"}]))

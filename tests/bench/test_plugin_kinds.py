@@ -73,15 +73,6 @@ def load_tiny_copy(root=None):
 '''
 
 
-def tiny(**extra) -> dict:
-    config = {"name": "tiny", "max_queries": 30, "metrics": ["geodesic_error"],
-              "geodesic_method": "heat", "report": False,
-              "datasets": [{"name": "synthetic", "options": {"preset": "tiny"}, "n_pairs": 1}],
-              "descriptors": [{"name": "xyz"}], "matchers": [{"name": "nn"}]}
-    config.update(extra)
-    return config
-
-
 @pytest.fixture
 def plugins(tmp_path):
     files = {}
@@ -104,9 +95,11 @@ def test_the_kind_is_read_from_the_base_class(plugins):
     assert register_plugin(f"{plugins['adhoc_matcher']}:AdHocMatcher") == ("matcher", "adhoc_nn")
     assert register_plugin(f"{plugins['exact_hits']}:ExactHits") == ("metric", "exact_hits")
     assert register_plugin(f"{plugins['tiny_copy']}:load_tiny_copy") == ("dataset", "tiny_copy")
-    assert register_plugin("shapebench.descriptors.baselines:XYZ") == ("descriptor", "xyz")
-    assert register_plugin("shapebench.matching.template_classifiers:RandomForestMatcher") == (
-        "method", "rf")
+    from shapebench.descriptors.baselines import XYZ
+    from shapebench.matching.template_classifiers import RandomForestMatcher
+
+    assert kind_of(XYZ).name == "descriptor"  # (registering them would shadow the built-ins)
+    assert kind_of(RandomForestMatcher).name == "method"
     with pytest.raises(ImportError, match="no shapebench component"):
         kind_of(dict)
 
@@ -127,8 +120,8 @@ def test_plugin_option_takes_a_matcher(plugins, tmp_path):
     assert "xyz + adhoc_nn" in done.stdout
 
 
-def test_config_plugins_of_every_kind_are_planned_with_their_targets(plugins):
-    config = config_from_dict(tiny(
+def test_config_plugins_of_every_kind_are_planned_with_their_targets(plugins, tiny_config):
+    config = config_from_dict(tiny_config(
         plugins=[f"{plugins[n]}:{c}" for n, c in (("adhoc_matcher", "AdHocMatcher"),
                                                    ("exact_hits", "ExactHits"),
                                                    ("tiny_copy", "load_tiny_copy"))],
@@ -143,14 +136,14 @@ def test_config_plugins_of_every_kind_are_planned_with_their_targets(plugins):
     assert regs["datasets"]["tiny_copy"]["loader"] == f"{plugins['tiny_copy']}:load_tiny_copy"
 
 
-def test_ad_hoc_matcher_and_metric_reach_jobs_2_workers(plugins, tmp_path):
+def test_ad_hoc_matcher_and_metric_reach_jobs_2_workers(plugins, tmp_path, tiny_config):
     """Registered at run time in this process only; the spawned workers get the targets."""
     from shapebench.matching.registry import register_matcher
     from shapebench.metrics import register_metric
 
     register_matcher("adhoc_nn", f"{plugins['adhoc_matcher']}:AdHocMatcher")
     register_metric("exact_hits", f"{plugins['exact_hits']}:ExactHits")
-    config = config_from_dict(tiny(descriptors=[{"name": "xyz"}, {"name": "random"}],
+    config = config_from_dict(tiny_config(descriptors=[{"name": "xyz"}, {"name": "random"}],
                                    matchers=[{"name": "adhoc_nn"}],
                                    metrics=["geodesic_error", "exact_hits"]))
     results = run_benchmark(config, tmp_path / "run", jobs=2, progress=False)
@@ -159,14 +152,14 @@ def test_ad_hoc_matcher_and_metric_reach_jobs_2_workers(plugins, tmp_path):
     assert set(hits.descriptor) == {"xyz", "random"} and set(hits.matcher) == {"adhoc_nn"}
 
 
-def test_a_file_metric_is_ranked_in_the_tables(plugins, tmp_path):
+def test_a_file_metric_is_ranked_in_the_tables(plugins, tmp_path, tiny_config):
     """A metric named as ``file.py:Class`` in ``metrics`` gets its report column, in this
     process and in another one that reads the run (``shapebench report``)."""
     from shapebench.metrics import report_columns
     from shapebench.reports.report import console_summary
 
     target = f"{plugins['exact_hits']}:ExactHits"
-    results = run_benchmark(config_from_dict(tiny(metrics=["geodesic_error", target])),
+    results = run_benchmark(config_from_dict(tiny_config(metrics=["geodesic_error", target])),
                             tmp_path / "run", progress=False)
     assert "exact hits" in [c.label for c in report_columns("match")]
     assert "exact hits" in console_summary(results)
@@ -181,13 +174,13 @@ def test_a_file_metric_is_ranked_in_the_tables(plugins, tmp_path):
     assert "exact hits" in other
 
 
-def test_a_bad_parameter_value_stops_the_plan(tmp_path):
+def test_a_bad_parameter_value_stops_the_plan(tmp_path, tiny_config):
     from shapebench.plan import PlanError, validate_config
 
-    config = config_from_dict(tiny(matchers=[{"name": "nn", "params": {"metric": "manhattan"}}]))
+    config = config_from_dict(tiny_config(matchers=[{"name": "nn", "params": {"metric": "manhattan"}}]))
     with pytest.raises(PlanError, match="metric must be one of"):
         validate_config(config)
-    config = config_from_dict(tiny(matchers=[{"name": "fmap+zoomout",
+    config = config_from_dict(tiny_config(matchers=[{"name": "fmap+zoomout",
                                               "params": {"zoomout.k_end": 0}}]))
     with pytest.raises(PlanError, match="k_end must be an integer >= 1"):
         validate_config(config)
