@@ -64,66 +64,27 @@ NOTES = {
                "(shape and `template_to_vertex` ground truth), splits and test pairs.",
 }
 
-_SYNTHETIC = '''[[datasets]]
-name = "synthetic"
-options = { preset = "tiny" }
-n_pairs = 2
-'''
-
-#: The example configuration of each kind: the plugin beside a built-in, on the tiny
-#: synthetic dataset (seconds), so that the report ranks the two.
-EXAMPLES = {
-    "descriptor": _SYNTHETIC + '''
-[[descriptors]]
-name = "$name"
-
-[[descriptors]]
-name = "hks"
-
-[[matchers]]
-name = "nn"
-''',
-    "matcher": _SYNTHETIC + '''
-[[descriptors]]
-name = "wks"
-
-[[matchers]]
-name = "nn"
-
-[[matchers]]
-name = "$name"
-''',
-    "metric": _SYNTHETIC + '''
-[[descriptors]]
-name = "wks"
-
-[[matchers]]
-name = "nn"
-''',
-    "method": _SYNTHETIC + '''
-[[descriptors]]
-name = "wks"
-
-[[matchers]]
-name = "nn"
-
-[[methods]]
-name = "$name"
-''',
-    "dataset": '''[[datasets]]
-name = "$name"
-n_pairs = 2
-
-[[descriptors]]
-name = "wks"
-
-[[descriptors]]
-name = "xyz"
-
-[[matchers]]
-name = "nn"
-''',
-}
+def example_config(kind: str, name: str) -> str:
+    """The ``example.toml`` of a new ``kind``: the plugin beside built-ins on the tiny
+    synthetic dataset (seconds), so that the report ranks them."""
+    datasets = [name] if kind == "dataset" else ["synthetic"]
+    sections = {"datasets": datasets,
+                "descriptors": {"descriptor": [name, "hks"], "dataset": ["wks", "xyz"]}.get(
+                    kind, ["wks"]),
+                "matchers": ["nn", name] if kind == "matcher" else ["nn"],
+                "methods": [name] if kind == "method" else []}
+    lines = [f"# `shapebench run --config example.toml`: {name} beside built-ins",
+             f'name = "{name}"', "max_queries = 200"]
+    if kind == "metric":
+        lines.append(f'metrics = ["geodesic_error", "{name}"]')
+    for section, names in sections.items():
+        for entry in names:
+            lines += ["", f"[[{section}]]", f'name = "{entry}"']
+            if section == "datasets":
+                if entry == "synthetic":
+                    lines.append('options = { preset = "tiny" }')
+                lines.append("n_pairs = 2")
+    return "\n".join(lines) + "\n"
 
 
 def class_name_for(name: str, kind: str = "descriptor") -> str:
@@ -190,10 +151,7 @@ def scaffold_component(kind: str, name: str, directory: str | Path = ".", *,
     files = {
         "pyproject.toml": _template("pyproject.toml.tmpl"),
         "README.md": _template("README.md.tmpl"),
-        "example.toml": Template(f'# `shapebench run --config example.toml`: {name} beside '
-                                 f'built-ins\nname = "{name}"\nmax_queries = 200\n'
-                                 + ('metrics = ["geodesic_error", "$name"]\n'
-                                    if kind == "metric" else "") + "\n" + EXAMPLES[kind]),
+        "example.toml": Template(example_config(kind, name)),
         f"{package}/__init__.py": _template("__init__.py.tmpl"),
         f"{package}/{kind}.py": _template("descriptor_learned.py.tmpl" if learned
                                           else f"{kind}.py.tmpl"),
