@@ -219,6 +219,7 @@ def check(kind: str, args: argparse.Namespace) -> int:
     from shapebench.config import parse_params
     from shapebench.conformance import check_component
 
+    resolve_target(kind, args.target)  # an unknown name is bad input (exit 2), not a failed check
     options: dict[str, Any] = {}
     if kind == "descriptor":
         options = {"quick": getattr(args, "quick", False),
@@ -230,6 +231,23 @@ def check(kind: str, args: argparse.Namespace) -> int:
     else:
         _out(report.format_table())
     return 0 if report.passed else 1
+
+
+def resolve_target(kind: str, target: str) -> None:
+    """Raise the registry's error (did-you-mean) when ``target`` names no ``kind``."""
+    from shapebench.components import get_kind
+
+    if kind == "matcher":
+        from shapebench.matching.registry import resolve_matcher
+
+        resolve_matcher(target)
+    elif kind == "dataset":
+        from shapebench.datasets.registry import get_entry
+
+        if ":" not in target:
+            get_entry(target)
+    else:
+        get_kind(kind).registry.resolve(target)
 
 
 def _check(args: argparse.Namespace) -> int:

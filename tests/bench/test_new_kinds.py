@@ -77,3 +77,15 @@ def test_scaffold_install_run_report(kind, venv_python, tmp_path):
     assert (name if kind != "metric" else "near hits") in report.read_text()
     listing = _run([venv_python, "-m", "shapebench", "list", kind]).stdout
     assert f"entry-point:shapebench-{name.replace('_', '-')}" in listing
+
+
+def test_check_and_list_every_kind_by_name(capsys):
+    assert main(["check", "metric", "cmc"]) == 0
+    assert main(["check", "dataset", "synthetic", "--param", "preset='tiny'"]) == 0
+    assert "PASSED" in capsys.readouterr().out
+    assert main(["check", "metric", "cmcc"]) == 2  # an unknown name is bad input
+    assert "Did you mean 'cmc'" in capsys.readouterr().err
+    assert main(["check", "matcher", "nn+zoomot"]) == 2
+    assert main(["list", "methods"]) == 0
+    out = capsys.readouterr().out
+    assert "rf" in out and "cn" in out
