@@ -79,6 +79,39 @@ def table(rows: list[list[Any]], header: list[str]) -> str:
     return "\n".join([line(header), "  ".join("-" * w for w in widths), *map(line, rows)])
 
 
+# -- info ------------------------------------------------------------------------------
+def parameters(cls: type) -> list[str]:
+    """``name=default`` of each constructor parameter (``(required)`` without a default)."""
+    import inspect
+
+    out = []
+    for p in inspect.signature(cls.__init__).parameters.values():
+        if p.name == "self" or p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD):
+            continue
+        out.append(f"{p.name}={'(required)' if p.default is p.empty else repr(p.default)}")
+    return out
+
+
+def print_component(cls: type, header: str, fields: list[tuple[str, Any]]) -> None:
+    """What ``descriptors info`` / ``matchers info`` print: a header, the shared ``Info``
+    fields around the kind's own ``fields``, the parameters and the class docstring."""
+    import inspect
+
+    info = cls.info
+    rows = [("version", info.version), *fields,
+            ("requires", ", ".join(info.requires) or "(nothing extra)"),
+            ("parameters", ", ".join(parameters(cls)) or "(none)")]
+    rows += [(label, value) for label, value in (("summary", info.summary),
+                                                 ("citation", info.citation)) if value]
+    _out(header)
+    for label, value in rows:
+        _out(f"  {label:<11} {value}")
+    doc = inspect.getdoc(cls)
+    if doc:
+        _out("")
+        _out(doc)
+
+
 # -- list ------------------------------------------------------------------------------
 def _extras(kind: str, name: str, info: Any) -> dict[str, Any]:
     """The kind-specific columns of a listing row (``None`` where ``info`` is unknown)."""
@@ -186,6 +219,7 @@ def check(kind: str, args: argparse.Namespace) -> int:
     from shapebench.config import parse_params
     from shapebench.conformance import check_component
 
+    resolve_target(kind, args.target)  # an unknown name is bad input (exit 2), not a failed check
     options: dict[str, Any] = {}
     if kind == "descriptor":
         options = {"quick": getattr(args, "quick", False),
@@ -197,6 +231,23 @@ def check(kind: str, args: argparse.Namespace) -> int:
     else:
         _out(report.format_table())
     return 0 if report.passed else 1
+
+
+def resolve_target(kind: str, target: str) -> None:
+    """Raise the registry's error (did-you-mean) when ``target`` names no ``kind``."""
+    from shapebench.components import get_kind
+
+    if kind == "matcher":
+        from shapebench.matching.registry import resolve_matcher
+
+        resolve_matcher(target)
+    elif kind == "dataset":
+        from shapebench.datasets.registry import get_entry
+
+        if ":" not in target:
+            get_entry(target)
+    else:
+        get_kind(kind).registry.resolve(target)
 
 
 def _check(args: argparse.Namespace) -> int:

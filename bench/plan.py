@@ -35,9 +35,10 @@ from shapebench.methods import get_method_class
 from shapebench.metrics import REGISTRY as METRIC_REGISTRY
 from shapebench.metrics import get_metric_class, metric_param_names
 from shapebench.pair import load_dataset_spec
-from shapebench.plugins import did_you_mean, target_string
+from shapebench.plugins import ParameterError, did_you_mean, target_string
 from shapebench.protocol_runs import protocol_facts
 from shapebench.results import file_sha256, folder_checksums
+from shapebench.seeds import pair_seed, replicate_seeds
 
 #: Bump when what a cell computes from its inputs changes (worker.py / protocol.py /
 #: pair.py): it enters every cell id, so old cells are recomputed instead of reused.
@@ -162,7 +163,8 @@ def _dataset_facts(config: BenchmarkConfig) -> dict[str, _DatasetFacts]:
     facts = {}
     for spec in config.datasets:
         dataset = load_dataset_spec(spec)
-        pairs = dataset.pairs(split=spec.split, mode=spec.pairs, n=spec.n_pairs, seed=config.seed)
+        pairs = dataset.pairs(split=spec.split, mode=spec.pairs, n=spec.n_pairs,
+                              seed=pair_seed(config))
         names = sorted({name for pair in pairs for name in pair})
         evaluated = {"pairs": pairs, "records": records_hash([dataset[n] for n in names])}
         if dataset.template_links:  # cross-template ground truth (absent: ids as before)
@@ -308,6 +310,16 @@ def _matcher_params(name: str) -> tuple[list[str], bool]:
     return allowed, open_ended
 
 
+def _check_schema(cls: Any, params: dict, where: str) -> None:
+    """The values of ``params`` against the class's declared ``param_schema`` (types,
+    ranges, choices); :class:`PlanError` naming the entry and the parameter."""
+    schema = getattr(cls, "param_schema", {}) or {}
+    try:
+        cls.check_params({k: v for k, v in params.items() if k in schema}, where)
+    except ParameterError as exc:
+        raise PlanError(str(exc)) from None
+
+
 def _check_component(kind: str, spec: ComponentSpec, get_class) -> None:
     """Load a descriptor or method class by name and check the spec's parameters against it."""
     try:
@@ -316,6 +328,7 @@ def _check_component(kind: str, spec: ComponentSpec, get_class) -> None:
         raise PlanError(f"{kind} {spec.label!r}: {exc}") from exc
     names, open_ended = _keyword_names(cls)
     _check_params(f"{kind} {spec.label!r} ({spec.name})", spec.params, names, open_ended)
+    _check_schema(cls, spec.params, f"{kind} {spec.label!r} ({spec.name})")
 
 
 def validate_config(config: BenchmarkConfig) -> None:
@@ -350,6 +363,10 @@ def validate_config(config: BenchmarkConfig) -> None:
     for spec in config.matchers:
         names, open_ended = _matcher_params(spec.name)
         _check_params(f"matcher {spec.label!r} ({spec.name})", spec.params, names, open_ended)
+        for cls in resolve_matcher(spec.name):  # each step's values, plain or "step.param"
+            step = {k.rpartition(".")[2]: v for k, v in spec.params.items()
+                    if "." not in k or k.rpartition(".")[0] == cls.info.name}
+            _check_schema(cls, step, f"matcher {spec.label!r} ({spec.name})")
     for spec in config.methods:
         _check_component("method", spec, get_method_class)
     for metric in config.metrics:
@@ -402,7 +419,7 @@ def make_plan(config: BenchmarkConfig) -> Plan:
                 **plugins}
         dataset_facts = {k: v for k, v in asdict(ds).items() if k not in ("matchers", "optional")}
         eval_facts = {"dataset": dataset_facts, "data": data[ds.label].eval_hash,
-                      "seed": seed, "pair_seed": config.seed,
+                      "seed": seed, "pair_seed": pair_seed(config),
                       "geodesic_method": config.geodesic_method,
                       "max_queries": config.max_queries, **versions}
         protocols = protocol_facts(config, ds)  # {} by default: the ids stay as they were
@@ -439,14 +456,6 @@ def make_plan(config: BenchmarkConfig) -> Plan:
             cells.append(CellSpec("method", ds.label, "-", method.label, cid, payload, None, regs,
                                   source.label, seed=seed))
     return Plan(cells, list(fits.values()))
-
-
-def replicate_seeds(config: BenchmarkConfig) -> list[int]:
-    """The seeds the matrix is run with: ``seeds`` (an axis: every cell and fit once per
-    seed), else ``[seed]``. The evaluation pairs and their query points are drawn with
-    ``seed`` in every replicate, so that replicates differ only in what their seed drives
-    (fits, methods, metrics' own sampling)."""
-    return list(dict.fromkeys(config.seeds)) if config.seeds else [config.seed]
 
 
 def plan_cells(config: BenchmarkConfig) -> list[CellSpec]:
