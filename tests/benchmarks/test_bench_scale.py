@@ -1,0 +1,303 @@
+"""How cost grows: meshes to 100K vertices, the full FAUST_r test set, workers (issue 27, item 5).
+
+Run by name (each part alone; they take minutes to hours)::
+
+    python -m pytest tests/benchmarks/test_bench_scale.py -s -k curves       # (a)
+    SHAPEBENCH_DATA=../shared/data python -m pytest tests/benchmarks/test_bench_scale.py -s -k faust_r   # (b)
+    python -m pytest tests/benchmarks/test_bench_scale.py -s -k workers      # (c)
+
+(a) **Cost curves.** For meshes of 5K, 12.5K, 50K and 100K vertices (the synthetic human,
+subject 0, poses 0 and 1, remeshed to that size; ``SHAPEBENCH_SCALE_SIZES=5000,12500``
+picks sizes) every stage of a cell runs alone in a fresh process: per mesh the spectrum
+(200 eigenpairs), HKS, WKS and the geodesic rows of 1,000 farthest-point queries (fast
+marching, the runner's default); per pair exact CMC (WKS) and each matcher (nn, mutual_nn,
+spectral, fmap, fmap+zoomout, nn+zoomout) at the 1,000 queries, as a run's cell calls
+them. Each records wall and CPU seconds and its peak memory (the process's high-water
+RSS, reset before the stage, minus its RSS before it). The growth exponent of each stage
+(least-squares slope of log seconds and of log peak memory on log n) is fitted, and the
+table and a figure are written to ``docs/scale_curves.md`` / ``docs/scale_curves.png``
+(``SHAPEBENCH_SCALE_DOCS`` moves them). Goal: the whole 100K cell within 4 GB peak; the
+CMC and geodesic stages not quadratic in memory (exponent well below 2, asserted < 1.5).
+
+(b) **The full FAUST_r test set**: all 190 unordered pairs of shapes 80-99, WKS and
+DiffusionNet (``learned_faust_r``'s parameters, so its cached fit is reused) with ``nn``
+and ``fmap+zoomout-desc``, run twice through the runner into fresh run directories:
+cold (derived data computed where the cache lacks it) and warm (all cached). Wall and CPU
+seconds by stage from ``timings.parquet``. ``SHAPEBENCH_BENCH_PAIRS=N`` runs N pairs
+instead and extrapolates to 190 by the per-pair cost, labelled as such. Goal: <= 15 min
+warm (geodesics cached) on 2 cores for one descriptor + ``fmap+zoomout-desc``.
+
+(c) **Workers.** One matrix (synthetic ``default``, HKS and WKS, nn and fmap+zoomout, 4
+pairs), caches warm, cells recomputed (``overwrite``) with ``--jobs 1``, ``--jobs 2``, and
+a Dask ``LocalCluster`` of 1 and of 2 worker processes (one thread each); speed-ups
+against ``--jobs 1``. Goal: 2 Dask workers >= 1.8x faster than 1.
+
+On a loaded machine the wall clock grows with the load; the CPU seconds do not, and are
+printed beside it (the docs' table states the load average during the run).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+SIZES = (5000, 12500, 50000, 100000)
+MESH_STAGES = ("spectrum", "hks", "wks", "geodesic_rows")
+PAIR_STAGES = ("cmc_exact", "nn", "mutual_nn", "spectral", "fmap", "fmap+zoomout", "nn+zoomout")
+N_QUERIES = 1000
+GOAL_PEAK_GB = 4.0
+
+
+# -- (a) one stage in this process (the child side) ----------------------------------------
+def _rss_mib() -> float:
+    with open("/proc/self/statm") as handle:
+        return int(handle.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def _hwm_mib() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def _reset_hwm() -> None:
+    try:
+        Path("/proc/self/clear_refs").write_text("5")  # resets VmHWM (Linux >= 4.0)
+    except OSError:
+        pass
+
+
+def _records(n: int):
+    from shapebench.datasets.synthetic import generate_record
+
+    return (generate_record("human", 0, 0, n_vertices=n, remesh=True),
+            generate_record("human", 0, 1, n_vertices=n, remesh=True))
+
+
+def _queries(a, b) -> tuple[np.ndarray, np.ndarray]:
+    from shapebench.datasets.base import ground_truth_pairs
+    from shapebench.pair import query_points
+
+    gt = ground_truth_pairs(a, b)
+    return gt, gt[query_points(gt[:, 0], a.shape, N_QUERIES, seed=0)]
+
+
+def run_stage(stage: str, n: int) -> dict:
+    """Run one stage on the n-vertex pair; its inputs are loaded (from the cache) first."""
+    from shapebench.descriptors import make_descriptor
+    from shapebench.geometry.geodesics import GeodesicSolver
+    from shapebench.geometry.spectrum import compute_spectrum
+    from shapebench.matching.base import MatchInput
+    from shapebench.matching.cmc import cmc_exact
+    from shapebench.matching.registry import make_matcher
+
+    a, b = _records(n)
+    gt, q = _queries(a, b)
+    wks = make_descriptor("wks")
+    if stage not in ("spectrum", "geodesic_rows"):
+        sa, sb = compute_spectrum(a.shape), compute_spectrum(b.shape)
+    if stage in PAIR_STAGES:
+        da, db = wks.compute_cached(a.shape), wks.compute_cached(b.shape)
+    work = {
+        "spectrum": lambda: compute_spectrum(a.shape, cache=False),
+        "hks": lambda: make_descriptor("hks").compute_from_spectrum(sa),
+        "wks": lambda: wks.compute_from_spectrum(sa),
+        "geodesic_rows": lambda: GeodesicSolver(b.shape, "fmm").distances(q[:, 1]),
+        "cmc_exact": lambda: cmc_exact(da, db, gt, max_rank=100),
+    }.get(stage)
+    if work is None:
+        matcher = make_matcher(stage)
+        work = lambda: matcher.match(MatchInput(a.shape, da, lambda: sa),  # noqa: E731
+                                     MatchInput(b.shape, db, lambda: sb), queries=q[:, 0])
+    before = _rss_mib()
+    _reset_hwm()
+    t0, c0 = time.perf_counter(), time.process_time()
+    work()
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return {"stage": stage, "n": a.shape.n_vertices, "wall_s": wall, "cpu_s": cpu,
+            "peak_mib": max(0.0, _hwm_mib() - before)}
+
+
+def _child(stage: str, n: int) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.run([sys.executable, __file__, stage, str(n)], env=env,
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def growth_exponent(n: list[float], values: list[float]) -> float:
+    """Least-squares slope of log(values) on log(n) (values <= 0 left out)."""
+    n, values = np.asarray(n, float), np.asarray(values, float)
+    keep = values > 0
+    if keep.sum() < 2:
+        return float("nan")
+    return float(np.polyfit(np.log(n[keep]), np.log(values[keep]), 1)[0])
+
+
+def write_docs(rows: list[dict], folder: Path, load: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    frame = pd.DataFrame(rows)
+    folder.mkdir(parents=True, exist_ok=True)
+    stages = [s for s in (*MESH_STAGES, *PAIR_STAGES) if s in set(frame["stage"])]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    lines = ["# Cost curves (issue 27, item 5a)", "",
+             "Produced by `python -m pytest tests/benchmarks/test_bench_scale.py -s -k curves`: "
+             "each stage alone in a fresh process on the synthetic human (subject 0, poses 0 "
+             f"and 1) remeshed to n vertices; geodesic rows, CMC and matchers at {N_QUERIES} "
+             f"farthest-point queries. Machine: {os.cpu_count()} cores; {load}. CPU seconds "
+             "are this process's (all threads); on a loaded machine compare those, not the "
+             "wall clock. Peak = high-water RSS during the stage minus RSS before it.", "",
+             "| stage | " + " | ".join(f"n={n:,} CPU s / wall s / peak MiB" for n in
+                                         sorted(frame["n"].unique()))
+             + " | exponent (CPU) | exponent (peak) |",
+             "|---|" + "---|" * (frame["n"].nunique() + 2)]
+    for stage in stages:
+        part = frame[frame["stage"] == stage].sort_values("n")
+        cells = [f"{r.cpu_s:.2f} / {r.wall_s:.2f} / {r.peak_mib:.0f}" for r in part.itertuples()]
+        cells += ["—"] * (frame["n"].nunique() - len(cells))
+        e_t = growth_exponent(part["n"].tolist(), part["cpu_s"].tolist())
+        e_m = growth_exponent(part["n"].tolist(), part["peak_mib"].tolist())
+        lines.append(f"| {stage} | " + " | ".join(cells) + f" | {e_t:.2f} | {e_m:.2f} |")
+        axes[0].loglog(part["n"], part["cpu_s"], "o-", label=stage)
+        axes[1].loglog(part["n"], np.maximum(part["peak_mib"], 0.1), "o-", label=stage)
+    axes[0].set(xlabel="vertices", ylabel="CPU seconds", title="time")
+    axes[1].set(xlabel="vertices", ylabel="peak MiB (stage)", title="memory")
+    axes[1].legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(folder / "scale_curves.png", dpi=110)
+    plt.close(fig)
+    (folder / "scale_curves.md").write_text("\n".join(lines) + "\n\n![cost curves](scale_curves.png)\n")
+    (folder / "scale_curves.json").write_text(json.dumps(rows, indent=1))
+    return folder / "scale_curves.md"
+
+
+@pytest.mark.slow
+def test_bench_scale_curves():
+    sizes = [int(s) for s in os.environ.get("SHAPEBENCH_SCALE_SIZES", "").split(",") if s] or SIZES
+    rows = []
+    load0 = os.getloadavg()[0]
+    for n in sizes:
+        for stage in (*MESH_STAGES, *PAIR_STAGES):
+            row = _child(stage, n)
+            rows.append(row)
+            print(f"\nn={row['n']:>6} {stage:<13} {row['cpu_s']:8.2f} s CPU {row['wall_s']:8.2f} s "
+                  f"wall {row['peak_mib']:8.1f} MiB", flush=True)
+    load = f"load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end"
+    folder = Path(os.environ.get("SHAPEBENCH_SCALE_DOCS", REPO / "docs"))
+    print(f"\nwrote {write_docs(rows, folder, load)}")
+    by_stage: dict[str, list[dict]] = {}
+    for row in rows:
+        by_stage.setdefault(row["stage"], []).append(row)
+    if len(sizes) >= 2:
+        for stage in ("cmc_exact", "geodesic_rows"):
+            part = by_stage[stage]
+            exponent = growth_exponent([r["n"] for r in part], [r["peak_mib"] for r in part])
+            assert not exponent >= 1.5, f"{stage}: peak memory grows as n^{exponent:.2f}"
+    biggest = max(r["n"] for r in rows)
+    cell = [r for r in rows if r["n"] == biggest and r["stage"] in
+            ("spectrum", "wks", "geodesic_rows", "cmc_exact", "fmap+zoomout")]
+    assert max(r["peak_mib"] for r in cell) / 1024 <= GOAL_PEAK_GB
+
+
+# -- (b) the full FAUST_r test set --------------------------------------------------------
+def _faust_r_config(n_pairs: int | None) -> dict:
+    dn = {"width": 64, "n_blocks": 4, "out_dim": 128, "k_eig": 128, "loss": "contrastive",
+          "max_minutes": 22.0, "max_steps": 100000, "eval_every": 100, "n_val_shapes": 4,
+          "num_threads": 1}  # learned_faust_r's: its cached fit is reused
+    return {"name": "faust_r_190", "seed": 0, "metrics": ["geodesic_error"],
+            "max_queries": 1000, "geodesic_method": "heat", "report": False,
+            "datasets": [{"name": "faust_r", "label": "FAUST_r", "options": {"split": "paper"},
+                          "pairs": "unordered", "n_pairs": n_pairs}],
+            "descriptors": [{"name": "wks"}, {"name": "diffusionnet", "params": dn}],
+            "matchers": [{"name": "nn"}, {"name": "fmap+zoomout", "label": "fmap+zoomout-desc",
+                                          "params": {"zoomout.descriptor_weight": 1.0}}]}
+
+
+def _stage_seconds(run_dir: Path) -> dict[str, dict[str, float]]:
+    import pandas as pd
+
+    timings = pd.read_parquet(run_dir / "timings.parquet")
+    shared = timings["stage"].str.startswith("shared:")
+    per_shape = timings[shared].drop_duplicates(["stage", "shape", "device"])
+    whole = pd.concat([timings[~shared], per_shape])
+    table = whole.groupby(["stage", "device"])["seconds"].sum()
+    return {f"{stage} [{device}]": round(float(s), 1) for (stage, device), s in table.items()}
+
+
+@pytest.mark.slow
+def test_bench_faust_r_full_test_set(data_root, tmp_path):
+    from shapebench.config import config_from_dict
+    from shapebench.runner import run_benchmark
+
+    n_pairs = int(os.environ["SHAPEBENCH_BENCH_PAIRS"]) if os.environ.get("SHAPEBENCH_BENCH_PAIRS") else None
+    config = _faust_r_config(n_pairs)
+    config["datasets"][0]["root"] = str(data_root)
+    walls = {}
+    for name in ("cold", "warm"):
+        t0 = time.perf_counter()
+        results = run_benchmark(config_from_dict(config), tmp_path / name, progress="cells")
+        walls[name] = time.perf_counter() - t0
+        assert not results.meta.get("failed_cells")
+        pairs = results.pairs[["source", "target"]].drop_duplicates()
+        print(f"\nFAUST_r {name}: {len(pairs)} pairs, {walls[name]:.0f} s wall (load "
+              f"{os.getloadavg()[0]:.1f}); by stage: {_stage_seconds(tmp_path / name)}", flush=True)
+    if n_pairs:
+        print(f"\nEXTRAPOLATED to 190 pairs from {n_pairs}: warm {walls['warm'] * 190 / n_pairs:.0f} s "
+              "(per-pair cost x 190; fits and per-shape work not scaled separately)")
+
+
+# -- (c) workers ------------------------------------------------------------------------
+@pytest.mark.slow
+def test_bench_workers(tmp_path):
+    from distributed import LocalCluster
+
+    from shapebench.config import config_from_dict
+    from shapebench.runner import run_benchmark
+
+    config = config_from_dict({
+        "name": "workers", "seed": 0, "max_queries": 200, "metrics": ["cmc", "geodesic_error"],
+        "report": False, "datasets": [{"name": "synthetic", "options": {"preset": "default"},
+                                       "n_pairs": 4}],
+        "descriptors": [{"name": "hks"}, {"name": "wks"}],
+        "matchers": [{"name": "nn"}, {"name": "fmap+zoomout"}]})
+    run_benchmark(config, tmp_path / "warmup", progress=False)  # caches warm for every run
+    walls = {}
+
+    def timed(name: str, **kwargs) -> None:
+        resources = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        run_benchmark(config, tmp_path / name, overwrite=True, progress=False, **kwargs)
+        walls[name] = time.perf_counter() - t0
+        cpu = resource.getrusage(resource.RUSAGE_CHILDREN).ru_utime - resources.ru_utime
+        print(f"\n{name}: {walls[name]:.1f} s wall (children CPU {cpu:.1f} s, load "
+              f"{os.getloadavg()[0]:.1f})", flush=True)
+
+    timed("jobs1", jobs=1)
+    timed("jobs2", jobs=2)
+    for n_workers in (1, 2):
+        with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                          dashboard_address=None) as cluster:
+            timed(f"dask{n_workers}", scheduler=cluster.scheduler_address)
+    base = walls["jobs1"]
+    print("\nspeed-ups against --jobs 1: " + ", ".join(f"{k} {base / v:.2f}x" for k, v in walls.items())
+          + f"; 2 Dask workers against 1: {walls['dask1'] / walls['dask2']:.2f}x (goal >= 1.8x)")
+
+
+if __name__ == "__main__":  # one stage of (a), in a fresh process
+    print(json.dumps(run_stage(sys.argv[1], int(sys.argv[2]))))
