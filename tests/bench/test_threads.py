@@ -109,3 +109,21 @@ def test_thread_state_names_the_pools():
     state = thread_state()
     assert isinstance(state["pools"], list)
     assert "OMP_NUM_THREADS" in state["env"]
+
+
+def _worker_env(_):
+    import os
+
+    return os.environ.get("OMP_NUM_THREADS")
+
+
+@pytest.mark.slow
+def test_dask_worker_processes_divide_their_hosts_cores():
+    distributed = pytest.importorskip("distributed")
+    from shapebench.parallel import available_cores, run_tasks
+
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        out = [r for _, r, _ in run_tasks(_worker_env, [(0,), (1,), (2,)],
+                                          scheduler=cluster.scheduler_address)]
+    assert set(out) == {str(max(1, available_cores() // 2))}
