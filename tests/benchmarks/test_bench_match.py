@@ -39,13 +39,14 @@ def _call(args: list[str], cache: Path) -> tuple[float, float, str]:
     env = {**os.environ, "SHAPEBENCH_CACHE": str(cache)}
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "shapebench", "match", *args], env=env,
+    proc = subprocess.run([sys.executable, "-m", "shapebench", "-v", "match", *args], env=env,
                           capture_output=True, text=True)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    return wall, cpu, proc.stdout
+    took = [line for line in proc.stderr.splitlines() if "shapebench.match_cli" in line]
+    return wall, cpu, proc.stdout + "\n".join(took)
 
 
 @pytest.mark.slow
@@ -62,7 +63,8 @@ def test_bench_match_faust_r_pair_cold_and_warm(data_root, tmp_path):
     for name, (wall, cpu, stdout) in runs.items():
         print(f"\nmatch {name}: {wall:.2f} s wall, {cpu:.2f} s CPU (load {os.getloadavg()[0]:.1f})"
               f"\n{stdout.strip()}", flush=True)
-    assert runs["cold"][2].splitlines()[-2:] == runs["warm"][2].splitlines()[-2:]  # same scores
+    scores = [[line for line in r[2].splitlines() if "mean error" in line] for r in runs.values()]
+    assert scores[0] == scores[1] == scores[2] and len(scores[0]) == 2  # the same scores
     use_cpu = os.environ.get("SHAPEBENCH_BENCH_CPU") == "1"
     pick = 1 if use_cpu else 0
     what = "CPU" if use_cpu else "wall"

@@ -8,16 +8,18 @@ Run by name (each part alone; they take minutes to hours)::
 
 (a) **Cost curves.** For meshes of 5K, 12.5K, 50K and 100K vertices (the synthetic human,
 subject 0, poses 0 and 1, remeshed to that size; ``SHAPEBENCH_SCALE_SIZES=5000,12500``
-picks sizes) every stage of a cell runs alone in a fresh process: per mesh the spectrum
-(200 eigenpairs), HKS, WKS and the geodesic rows of 1,000 farthest-point queries (fast
-marching, the runner's default); per pair exact CMC (WKS) and each matcher (nn, mutual_nn,
-spectral, fmap, fmap+zoomout, nn+zoomout) at the 1,000 queries, as a run's cell calls
-them. Each records wall and CPU seconds and its peak memory (the process's high-water
-RSS, reset before the stage, minus its RSS before it). The growth exponent of each stage
-(least-squares slope of log seconds and of log peak memory on log n) is fitted, and the
-table and a figure are written to ``docs/scale_curves.md`` / ``docs/scale_curves.png``
-(``SHAPEBENCH_SCALE_DOCS`` moves them). Goal: the whole 100K cell within 4 GB peak; the
-CMC and geodesic stages not quadratic in memory (exponent well below 2, asserted < 1.5).
+picks sizes, ``SHAPEBENCH_SCALE_STAGES=spectrum,wks`` stages; a partial run adds its rows
+to those already in the docs' ``scale_curves.json``) every stage of a cell runs alone in a
+fresh process: per mesh the spectrum (200 eigenpairs), HKS, WKS and the geodesic rows of
+1,000 farthest-point queries (fast marching, the runner's default); per pair exact CMC
+(WKS) and each matcher (nn, mutual_nn, spectral, fmap, fmap+zoomout, nn+zoomout) at the
+1,000 queries, as a run's cell calls them. Each records wall and CPU seconds and its peak
+memory (the process's high-water RSS, reset before the stage, minus its RSS before it).
+The growth exponent of each stage (least-squares slope of log seconds and of log peak
+memory on log n) is fitted, and the table and a figure are written to
+``docs/scale_curves.md`` / ``docs/scale_curves.png`` (``SHAPEBENCH_SCALE_DOCS`` moves
+them). Goal: the whole 100K cell within 4 GB peak; the CMC and geodesic stages not
+quadratic in memory (exponent well below 2, asserted < 1.5).
 
 (b) **The full FAUST_r test set**: all 190 unordered pairs of shapes 80-99, WKS and
 DiffusionNet (``learned_faust_r``'s parameters, so its cached fit is reused) with ``nn``
@@ -190,29 +192,39 @@ def write_docs(rows: list[dict], folder: Path, load: str) -> Path:
 @pytest.mark.slow
 def test_bench_scale_curves():
     sizes = [int(s) for s in os.environ.get("SHAPEBENCH_SCALE_SIZES", "").split(",") if s] or SIZES
+    stages = [s for s in os.environ.get("SHAPEBENCH_SCALE_STAGES", "").split(",") if s] \
+        or [*MESH_STAGES, *PAIR_STAGES]
+    folder = Path(os.environ.get("SHAPEBENCH_SCALE_DOCS", REPO / "docs"))
     rows = []
     load0 = os.getloadavg()[0]
     for n in sizes:
-        for stage in (*MESH_STAGES, *PAIR_STAGES):
+        for stage in stages:
             row = _child(stage, n)
             rows.append(row)
             print(f"\nn={row['n']:>6} {stage:<13} {row['cpu_s']:8.2f} s CPU {row['wall_s']:8.2f} s "
                   f"wall {row['peak_mib']:8.1f} MiB", flush=True)
     load = f"load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end"
-    folder = Path(os.environ.get("SHAPEBENCH_SCALE_DOCS", REPO / "docs"))
+    earlier = folder / "scale_curves.json"  # a run of some sizes or stages adds to the others
+    if earlier.is_file():
+        new = {(r["stage"], r["n"]) for r in rows}
+        rows = [r for r in json.loads(earlier.read_text()) if (r["stage"], r["n"]) not in new] + rows
+        load += " (for the rows of this run; see scale_curves.json for each row's load)"
+    for row in rows:
+        row.setdefault("load", round(load0, 1))
     print(f"\nwrote {write_docs(rows, folder, load)}")
     by_stage: dict[str, list[dict]] = {}
     for row in rows:
         by_stage.setdefault(row["stage"], []).append(row)
-    if len(sizes) >= 2:
-        for stage in ("cmc_exact", "geodesic_rows"):
-            part = by_stage[stage]
+    for stage in ("cmc_exact", "geodesic_rows"):
+        part = by_stage.get(stage, [])
+        if len({r["n"] for r in part}) >= 2:
             exponent = growth_exponent([r["n"] for r in part], [r["peak_mib"] for r in part])
             assert not exponent >= 1.5, f"{stage}: peak memory grows as n^{exponent:.2f}"
     biggest = max(r["n"] for r in rows)
     cell = [r for r in rows if r["n"] == biggest and r["stage"] in
             ("spectrum", "wks", "geodesic_rows", "cmc_exact", "fmap+zoomout")]
-    assert max(r["peak_mib"] for r in cell) / 1024 <= GOAL_PEAK_GB
+    if cell:
+        assert max(r["peak_mib"] for r in cell) / 1024 <= GOAL_PEAK_GB
 
 
 # -- (b) the full FAUST_r test set --------------------------------------------------------
