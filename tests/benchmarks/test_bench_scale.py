@@ -253,9 +253,15 @@ def _stage_seconds(run_dir: Path) -> dict[str, dict[str, float]]:
 
 
 @pytest.mark.slow
-def test_bench_faust_r_full_test_set(data_root, tmp_path):
+def test_bench_faust_r_full_test_set(data_root, tmp_path, monkeypatch):
+    """``SHAPEBENCH_BENCH_CACHE=DIR`` runs on that cache instead of the session's fresh one
+    (e.g. a fresh folder holding only a copy of the DiffusionNet fit, ``fits/<fit_id>``, so
+    that "cold" computes all derived data but does not refit for 22 minutes)."""
     from shapebench.config import config_from_dict
     from shapebench.runner import run_benchmark
+
+    if os.environ.get("SHAPEBENCH_BENCH_CACHE"):
+        monkeypatch.setenv("SHAPEBENCH_CACHE", os.environ["SHAPEBENCH_BENCH_CACHE"])
 
     n_pairs = int(os.environ["SHAPEBENCH_BENCH_PAIRS"]) if os.environ.get("SHAPEBENCH_BENCH_PAIRS") else None
     config = _faust_r_config(n_pairs)
