@@ -253,3 +253,27 @@ def test_aggregates_differ_when_pairs_score_different_counts(data):
     assert m == pytest.approx(per.mean(), rel=1e-12)
     allp = np.concatenate([e[np.isfinite(e)] for e in r.errors.values()]).mean()
     assert r.value == pytest.approx(allp, rel=1e-12) and r.value != pytest.approx(m, rel=1e-9)
+
+
+def test_warm_distances_fills_the_cache_in_worker_processes(data, tmp_path, monkeypatch):
+    """The matrices are computed by ``jobs`` worker processes into the disk cache; the
+    scoring then computes none itself."""
+    from shapebench.geometry.cache import computed_log
+    from shapebench.scoring import warm_distances
+
+    monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path / "cache"))
+    assert warm_distances(["attentivefmaps", "ulrssm", "shapebench"], data, jobs=2) == []
+    from shapebench.geometry.geodesics import unit_area_shape
+
+    entries = list((tmp_path / "cache").rglob("*.npz"))
+    # one matrix per target of each protocol's pairs: attentivefmaps maps onto the earlier
+    # shape of each pair (never onto the last one), ulrssm onto every shape
+    afm = {data[t].shape.hash for _, t in protocol_pairs("attentivefmaps", data)}
+    ulr = {unit_area_shape(data[t].shape).hash for _, t in protocol_pairs("ulrssm", data)}
+    assert len(afm) == len(data.split("test")) - 1
+    assert len(entries) == len(afm | ulr)
+    before = len(computed_log())
+    pairs = protocol_pairs("ulrssm", data)
+    result = score_maps("ulrssm", data, _noisy_maps(data, pairs))
+    assert np.isfinite(result.value)
+    assert [e["kind"] for e in computed_log()[before:]] == []
