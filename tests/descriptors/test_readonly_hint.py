@@ -9,7 +9,7 @@ import numpy as np
 from shapebench.descriptors.base import Descriptor, DescriptorInfo
 from shapebench.testing import check_descriptor
 
-TEMPLATES = Path(__file__).resolve().parents[2] / "descriptors" / "templates"
+TEMPLATES = Path(__file__).resolve().parents[2] / "bench" / "templates"  # shapebench new
 
 
 class WritesItsInput(Descriptor):
