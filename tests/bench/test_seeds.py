@@ -17,7 +17,8 @@ class WithoutSeed:
 
 
 def test_pair_and_replicate_seeds():
-    config = config_from_dict({"datasets": [{"name": "synthetic"}], "seed": 7, "seeds": [2, 1, 2]})
+    config = config_from_dict({"datasets": [{"name": "synthetic"}], "descriptors": [{"name": "xyz"}],
+                               "seed": 7, "seeds": [2, 1, 2]})
     assert pair_seed(config) == 7  # the evaluation pairs: the same in every replicate
     assert replicate_seeds(config) == [2, 1]  # the axis, duplicates dropped, in order
     config.seeds = None
