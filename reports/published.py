@@ -187,10 +187,19 @@ def our_mean_errors(scores: pd.DataFrame, dataset: str, series: Any) -> pd.DataF
     frame = scores[(scores["dataset"] == dataset) & (scores["metric"] == "mean_error")
                    & (scores["matcher"] != "-")]
     frame = frame.assign(protocol=_our_protocols(frame))
-    norm = frame["normalization"].fillna("") if "normalization" in frame else ""
-    named = frame["protocol"] != "shapebench"
-    keep = (named & (norm != "geodesic_diameter")) | (~named & (norm == "sqrt_area"))
-    frame = frame[keep]
+    norm = frame["normalization"].fillna("") if "normalization" in frame else pd.Series("", frame.index)
+
+    def wanted(protocol: str) -> str:
+        """The normalisation of a protocol's mean_error rows (its fact, as the runner
+        writes it); the harness's own rows are the built-in metric's ``sqrt_area``."""
+        if protocol == "shapebench":
+            return "sqrt_area"
+        try:
+            return get_protocol(protocol).normalization
+        except UnknownProtocolError:
+            return ""
+    frame = frame[[n == wanted(p) or (wanted(p) == "" and n != "geodesic_diameter")
+                   for n, p in zip(norm, frame["protocol"], strict=True)]]
     if frame.empty:
         return pd.DataFrame(columns=["series", "protocol", "value", "seeds"])
     frame = frame.assign(series=frame.apply(series, axis=1))

@@ -54,6 +54,7 @@ from shapebench.reports.tables import (
     leaderboard,
     match_columns,
     pairs_table,
+    protocol_table,
     summary_table,
     table_html,
     table_markdown,
@@ -214,6 +215,13 @@ def _summary_section(doc: Doc, inputs: ReportInputs, scores: pd.DataFrame, pairs
             if len(per_pair):
                 doc.details(f"per-pair values ({heading.lower()}, {dataset}): {len(per_pair)} rows, "
                             "worst pair first", per_pair.round(4))
+        by_protocol = protocol_table(scores, dataset)
+        if len(by_protocol):
+            doc.heading(4, "Mean error by protocol (x100)", f"protocols-{slug(dataset)}")
+            doc.para("The same maps scored under each named protocol of the run "
+                     "(shapebench.protocols; the columns above are the harness's own protocol, "
+                     "shapebench): mean geodesic error x100, each protocol's normalisation.", "note")
+            doc.frame(by_protocol, text=True)
         all_tables["descriptor"][dataset], all_tables["match"][dataset] = dtab, mtab
         _paper_block(doc, inputs, dataset, dtab, mtab, len(n_pairs))
         _published_block(doc, inputs, scores, dataset, published)

@@ -39,6 +39,33 @@ DESCRIPTOR_COLUMNS = report_columns("descriptor", list(BUILTIN_METRICS))
 MATCH_COLUMNS = report_columns("match", list(BUILTIN_METRICS))
 
 
+def own_protocol(frame: pd.DataFrame) -> pd.DataFrame:
+    """The rows of the harness's own protocol: rows without a ``protocol`` column, or whose
+    protocol is empty or ``shapebench``. Rows scored under another named protocol are
+    tabled apart (:func:`protocol_table`), never mixed into these columns."""
+    if "protocol" not in frame:
+        return frame
+    protocol = frame["protocol"].fillna("")
+    return frame[(protocol == "") | (protocol == "shapebench")]
+
+
+def protocol_table(scores: pd.DataFrame, dataset: str) -> pd.DataFrame:
+    """Mean geodesic error x100 of each correspondence series under each protocol of the
+    run (one column per protocol; empty when the run names none but ``shapebench``)."""
+    from shapebench.reports.figures import series_name
+    from shapebench.reports.published import our_mean_errors
+
+    if "protocol" not in scores or not (scores["protocol"].fillna("shapebench")
+                                        .replace("", "shapebench") != "shapebench").any():
+        return pd.DataFrame()
+    ours = our_mean_errors(scores, dataset, series_name)
+    if ours.empty:
+        return pd.DataFrame()
+    table = ours.pivot_table(index="series", columns="protocol", values="value", aggfunc="mean")
+    table.columns.name = None
+    return table.round(3).reset_index()
+
+
 def summary_table(scores: pd.DataFrame, dataset: str, columns: tuple, kind: str) -> pd.DataFrame:
     """One row per series, one column per metric (as stored in ``scores``).
 
@@ -49,7 +76,7 @@ def summary_table(scores: pd.DataFrame, dataset: str, columns: tuple, kind: str)
     from shapebench.reports.figures import series_name
     from shapebench.reports.stats import seed_spread
 
-    frame = scores[scores["dataset"] == dataset]
+    frame = own_protocol(scores[scores["dataset"] == dataset])
     frame = frame[frame["matcher"] == "-"] if kind == "descriptor" else frame[frame["matcher"] != "-"]
     cells: dict[str, dict[str, dict[Any, list[float]]]] = {}
     for metric, label, _, normalization, _ in columns:
@@ -93,7 +120,7 @@ def pairs_table(pairs: pd.DataFrame, dataset: str, kind: str) -> pd.DataFrame:
     """
     from shapebench.reports.figures import series_name
 
-    frame = pairs[pairs["dataset"] == dataset]
+    frame = own_protocol(pairs[pairs["dataset"] == dataset])
     frame = frame[frame["matcher"] == "-"] if kind == "descriptor" else frame[frame["matcher"] != "-"]
     if frame.empty:
         return pd.DataFrame()

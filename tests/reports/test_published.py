@@ -197,7 +197,10 @@ def test_the_report_shows_the_published_rows_beside_a_benchmarks_rows(tmp_path, 
         if name == "scores":  # the same maps scored under ulrssm too (as the runner writes them)
             extra = frame[(frame["metric"] == "mean_error") & (frame["normalization"] == "sqrt_area")]
             extra = extra.assign(protocol="ulrssm", normalization="none", value=extra["value"] * 0.9)
-            frame = pd.concat([frame, extra], ignore_index=True)
+            # and under chen2018, whose normalisation is the built-in column's (never mixed in)
+            chen = frame[(frame["metric"] == "mean_error") & (frame["normalization"] == "geodesic_diameter")]
+            chen = chen.assign(protocol="chen2018", value=chen["value"] * 3)
+            frame = pd.concat([frame, extra, chen], ignore_index=True)
         frame.to_parquet(fake / f"{name}.parquet", index=False)
     for name in ("curve_figure", "timings_figure"):
         monkeypatch.setattr(figures_mod, name, lambda *a, **k: None)
@@ -208,10 +211,10 @@ def test_the_report_shows_the_published_rows_beside_a_benchmarks_rows(tmp_path, 
     lines = [ln for ln in block.splitlines() if ln.startswith("| ") and "---" not in ln]
     header = [c.strip() for c in lines[0].strip("|").split("|")]
     rows = [dict(zip(header, [c.strip() for c in ln.strip("|").split("|")], strict=True)) for ln in lines[1:]]
-    assert {"vs shapebench", "vs ulrssm", "supervision", "TTA", "source"} <= set(header)
+    assert {"vs shapebench", "vs ulrssm", "vs chen2018", "supervision", "TTA", "source"} <= set(header)
     ours = [r for r in rows if r["source"].startswith("this report")]
     assert {(r["method / series"], r["protocol"]) for r in ours} == {
-        ("hks + nn", "shapebench"), ("hks + nn", "ulrssm"), ("rf", "shapebench"), ("rf", "ulrssm")}
+        (s, p) for s in ("hks + nn", "rf") for p in ("shapebench", "ulrssm", "chen2018")}
     assert {r["method / series"]: r["supervision"] for r in ours} == {"hks + nn": "axiomatic",
                                                                      "rf": "supervised"}
     scores = pd.read_parquet(fake / "scores.parquet")
@@ -226,3 +229,12 @@ def test_the_report_shows_the_published_rows_beside_a_benchmarks_rows(tmp_path, 
     assert [float(r["value (x100)"]) for r in rows] == sorted(float(r["value (x100)"]) for r in rows)
     # the seed paper's block is there too (FAUST), from the same table
     assert "Beside the paper (FAUST)" in md
+    # protocol rows are tabled apart, never mixed into the harness's own columns
+    gd = scores[(scores["descriptor"] == "hks") & (scores["metric"] == "mean_error")
+                & (scores["normalization"] == "geodesic_diameter")]
+    own = gd[gd["protocol"].isna()]["value"].item()
+    corr = md[md.index("#### Correspondence"):]
+    hks_row = next(ln for ln in corr.splitlines() if ln.startswith("| hks + nn |"))
+    assert f"{own:.3f}" in hks_row and f"{3 * own:.3f}" not in hks_row
+    by_protocol = md[md.index("#### Mean error by protocol (x100)"):]
+    assert "| series | chen2018 | shapebench | ulrssm |" in by_protocol
