@@ -16,7 +16,8 @@ Example (``configs/quick.toml`` is the built-in quick matrix)::
     [[datasets]]
     name = "synthetic"
     options = { preset = "default" }
-    pairs = "published"       # "published" | "all" | "sampled" | "unordered"
+    pairs = "published"       # "published" | "all" | "sampled" | "unordered" | "ordered" | ...
+                              # "ordered_with_self" (the protocols' pair rules)
     n_pairs = 6
 
     [[descriptors]]
@@ -147,7 +148,8 @@ class BenchmarkConfig:
         return self.dataset(dataset.fit_on) if dataset.fit_on else dataset
 
 
-PAIR_MODES = ("published", "all", "sampled", "unordered")
+#: Dataset.pairs modes; "ordered" and "ordered_with_self" are the protocols' pair rules
+PAIR_MODES = ("published", "all", "sampled", "unordered", "ordered", "ordered_with_self")
 
 
 # -- the schema: one table per section, one line per key --------------------------------

@@ -23,6 +23,13 @@ One file per pair in a folder, named ``SOURCE-TARGET.EXT`` (the dataset's shape 
     is :func:`shapebench.matching.zoomout.pointmap_from_fmap` (each source vertex to the
     target vertex whose ``Phi_T[y] C^T`` is nearest to ``Phi_S[x]``).
 
+A shape name with ``/`` (DT4D-H's ``CLASS/SHAPE``) is written with ``__`` in its
+place: the map ``crypto/c1 -> mousey/m2`` is the file ``crypto__c1-mousey__m2.npy``
+(:func:`pair_stem`; one flat folder, the same in ``--export-maps`` output and in what
+``shapebench score`` reads). A file name is read back against the dataset's names, so a
+name may hold ``-`` too; two shape names that differ only by ``/`` against ``__`` would
+share a file name.
+
 Options: ``index_base = 1`` for 1-based files (MATLAB, ULRSSM's ``p2p + 1``);
 ``direction = "reverse"`` when the file ``A-B`` holds, for each vertex of ``B``, the
 matched vertex of ``A`` (ULRSSM's ``p2p``, AttentiveFMaps' ``pmap10``): it is then read
@@ -33,6 +40,7 @@ wrong number of rows, an index out of range, a non-integer entry.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 from pathlib import Path
 from typing import Any
@@ -40,10 +48,12 @@ from typing import Any
 import numpy as np
 
 from shapebench.methods import Method, MethodInfo
+from shapebench.results import file_sha256
 
 logger = logging.getLogger(__name__)
 
 MAP_FORMATS = ("auto", "txt", "npy", "mat", "fmap")
+NAME_SEPARATOR = "__"  # a "/" of a shape name, in a file name (:func:`file_name`)
 DIRECTIONS = ("forward", "reverse")
 _EXTENSIONS = (".npy", ".txt", ".mat")
 
@@ -52,10 +62,22 @@ class MapFileError(ValueError):
     """A map file is missing or malformed (the message names the file)."""
 
 
+def file_name(name: str) -> str:
+    """A shape name as it appears in a map file's name: ``"/"`` written ``"__"``
+    (DT4D-H's ``CLASS/SHAPE`` names: ``crypto/c1`` -> ``crypto__c1``)."""
+    return name.replace("/", NAME_SEPARATOR)
+
+
+def pair_stem(source: str, target: str) -> str:
+    """The file name, less its extension, of the map ``source -> target``: ``SOURCE-TARGET``
+    with each name through :func:`file_name`."""
+    return f"{file_name(source)}-{file_name(target)}"
+
+
 def map_file(folder: Path, source: str, target: str, fmt: str = "auto",
              direction: str = "forward") -> Path:
     """The file holding the map ``source -> target`` (``MapFileError`` when there is none)."""
-    stem = f"{source}-{target}" if direction == "forward" else f"{target}-{source}"
+    stem = pair_stem(source, target) if direction == "forward" else pair_stem(target, source)
     candidates = [folder / f"{stem}{ext}" for ext in _EXTENSIONS
                   if fmt in ("auto", "fmap") or ext == f".{fmt}"]
     for path in candidates:
@@ -158,11 +180,13 @@ def read_map(folder: Path, source, target, fmt: str = "auto", index_base: int = 
 
 
 def pair_of_file(path: Path, names: set[str]) -> tuple[str, str] | None:
-    """``(A, B)`` for a file ``A-B.ext`` whose halves are both shape names, else ``None``."""
+    """``(A, B)`` for a file ``A-B.ext`` whose halves are both shape names (as
+    :func:`file_name` writes them), else ``None``."""
     stem = path.stem
+    by_file = {file_name(name): name for name in names}
     for i, char in enumerate(stem):
-        if char == "-" and stem[:i] in names and stem[i + 1:] in names:
-            return stem[:i], stem[i + 1:]
+        if char == "-" and stem[:i] in by_file and stem[i + 1:] in by_file:
+            return by_file[stem[:i]], by_file[stem[i + 1:]]
     return None
 
 
@@ -172,7 +196,7 @@ class MapFiles(Method):
     Parameters
     ----------
     folder : str
-        The folder of ``SOURCE-TARGET.EXT`` files.
+        The folder of ``SOURCE-TARGET.EXT`` files (``/`` of a name written ``__``).
     format : {"auto", "txt", "npy", "mat", "fmap"}
     index_base : {0, 1}
     direction : {"forward", "reverse"}
@@ -195,6 +219,28 @@ class MapFiles(Method):
         self.direction = direction
         self.mat_key = mat_key
         self.spectra = spectra
+
+    @classmethod
+    def content_digest(cls, params: dict) -> str:
+        """sha1 over the names and bytes of the folder's map files (and of the ``spectra``
+        folder's ``.npy`` files): it enters the cell id (:func:`shapebench.plan.make_plan`),
+        so a changed, added or removed map file makes a new cell, never a stale one. Sizes
+        and modification times are not enough (a file rewritten in the same second with
+        the same length); a missing folder hashes as ``"missing"`` (``fit`` names it)."""
+        digest = hashlib.sha1()
+        for key in ("folder", "spectra"):
+            if not params.get(key):
+                continue
+            folder = Path(str(params[key])).expanduser()
+            digest.update(f"{key}\0".encode())
+            if not folder.is_dir():
+                digest.update(b"missing\0")
+                continue
+            for path in sorted(folder.iterdir()):
+                if (path.is_file() and path.suffix in _EXTENSIONS
+                        and not path.name.startswith(".")):
+                    digest.update(f"{path.name}\0{file_sha256(path)}\0".encode())
+        return digest.hexdigest()[:16]
 
     def _check(self) -> Path:
         if self.format not in MAP_FORMATS:

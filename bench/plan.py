@@ -211,9 +211,15 @@ def weights_facts(spec: ComponentSpec) -> dict:
 
 
 def _method_facts(spec: ComponentSpec) -> dict:
+    """Name, params and versions of a method; and, for a method that reads files named by
+    its params (``maps``: a class with ``content_digest(params)``), a hash of their bytes,
+    so that changed files make a new cell, never a stale one."""
     cls = get_method_class(spec.name)
-    return {"name": spec.name, "params": spec.params, "version": str(cls.info.version),
-            "distribution": distribution_version(cls)}
+    facts = {"name": spec.name, "params": spec.params, "version": str(cls.info.version),
+             "distribution": distribution_version(cls)}
+    if hasattr(cls, "content_digest"):
+        facts["content"] = cls.content_digest(spec.params)
+    return facts
 
 
 def component_version(cls: Any) -> dict:
@@ -410,6 +416,7 @@ def make_plan(config: BenchmarkConfig) -> Plan:
     matchers = {m.label: _matcher_facts(m) for m in config.matchers}
     descriptors = {d.label: _descriptor_facts(d) for d in config.descriptors}
     weights = {d.label: weights_facts(d) for d in config.descriptors if d.weights}
+    methods = {m.label: _method_facts(m) for m in config.methods}  # files hashed once
     fits: dict[str, FitSpec] = {}
     cells = []
     for ds, seed in ((ds, seed) for ds in config.datasets for seed in replicate_seeds(config)):
@@ -450,7 +457,7 @@ def make_plan(config: BenchmarkConfig) -> Plan:
                                       fit_id, cell_regs, source.label, fit, seed))
         for method in config.methods:
             payload = {**eval_facts, "train_data": data[source.label].train_hash,
-                       "method": _method_facts(method), "metrics": metrics,
+                       "method": methods[method.label], "metrics": metrics,
                        "metric_params": config.metric_params, **protocols}
             cid = f"{_slug(ds.label)}__{_slug(method.label)}__method__{_digest(payload)}"
             cells.append(CellSpec("method", ds.label, "-", method.label, cid, payload, None, regs,

@@ -12,6 +12,7 @@ ids and scores unchanged). Otherwise (or with ``export_maps = true``) a cell
    returns a target for every source vertex; a method is asked for every vertex), and
    keeps the point map ``(n_source,)`` (``-1`` unmatched), written to
    ``RUN_DIR/maps/<map id>/SOURCE-TARGET.npy`` with ``export_maps`` (:func:`maps_dir`;
+   a ``/`` of a shape name written ``__``: :func:`shapebench.map_files.pair_stem`;
    a later run of the same cell under other protocols, or a killed run resumed, reuses
    them);
 3. hands the maps of the entry's own pairs to the configured metrics exactly as a default
@@ -37,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from shapebench import protocol as cell_protocol
+from shapebench.map_files import pair_stem
 from shapebench.pair import Pair
 from shapebench.protocols import get_protocol
 from shapebench.scoring import ScoringOptions, protocol_pairs, score_maps, score_rows
@@ -99,7 +101,7 @@ def maps_dir(run_dir: Path, cell: dict) -> Path:
 
 
 def _load_map(folder: Path, source: str, target: str, n_source: int) -> np.ndarray | None:
-    path = folder / f"{source}-{target}.npy"
+    path = folder / f"{pair_stem(source, target)}.npy"
     if not path.is_file():
         return None
     try:
@@ -120,7 +122,7 @@ def _save_map(folder: Path, source: str, target: str, point_map: np.ndarray) -> 
     try:
         with os.fdopen(fd, "wb") as handle:
             np.save(handle, point_map.astype(np.int64))
-        os.replace(tmp, folder / f"{source}-{target}.npy")
+        os.replace(tmp, folder / f"{pair_stem(source, target)}.npy")
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

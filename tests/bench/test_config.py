@@ -168,3 +168,28 @@ def test_one_param_grammar_for_every_command():
     for bad in ("x=False", "x=None", "x=NaN", "x=(1, 2)", "x=a b"):
         with pytest.raises(ConfigError, match=r"--param x: .* is not a TOML value"):
             parse_params([bad])
+
+
+@pytest.mark.parametrize("mode", ["ordered", "ordered_with_self"])
+def test_the_protocols_pair_rules_are_dataset_pair_modes(mode):
+    """Dataset.pairs takes the protocols' pair rules; a config's ``pairs`` must too."""
+    from shapebench.pair import load_dataset_spec
+
+    config = config_from_dict(minimal(datasets=[
+        {"name": "synthetic", "options": {"preset": "tiny"}, "pairs": mode}]))
+    spec = config.datasets[0]
+    assert spec.pairs == mode
+    dataset = load_dataset_spec(spec)
+    members = [record.name for record in dataset.split(spec.split)]
+    pairs = dataset.pairs(split=spec.split, mode=spec.pairs)
+    ordered = dataset.pairs(split=spec.split, mode="all")
+    selves = {(a, a) for a in members}
+    if mode == "ordered":
+        assert pairs == ordered and not selves & set(pairs)
+    else:
+        assert set(pairs) == set(ordered) | selves and len(pairs) == len(ordered) + len(members)
+    from shapebench.runner import make_plan
+
+    assert make_plan(config).cells  # the plan pairs the entry by that rule
+    with pytest.raises(ConfigError, match="ordered_with_self"):  # the choices are listed
+        config_from_dict(minimal(datasets=[{"name": "synthetic", "pairs": "orderd"}]))

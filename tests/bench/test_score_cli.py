@@ -130,3 +130,30 @@ def test_functional_maps_in_the_harness_basis(exported, tmp_path):
     for name in ("attentivefmaps", "ulrssm"):
         assert got[name] == score_maps(name, dataset, converted).value
     assert got["ulrssm"] != _means(run)["ulrssm"]  # the point maps were not read instead
+
+
+def test_a_maps_cell_recomputes_when_a_map_file_changes(exported, tmp_path):
+    """The ``maps`` method's cell id hashes the files' bytes: a run into the same folder
+    after one map file changed (same size, same name) recomputes, and the score moves."""
+    import os
+
+    _, folder = exported
+    maps = tmp_path / "maps"
+    shutil.copytree(folder, maps)
+    config = config_from_dict({"datasets": [dict(TINY)], "max_queries": 100,
+                               "methods": [{"name": "maps", "params": {"folder": str(maps)}}],
+                               "metrics": ["geodesic_error"], "protocols": PROTOCOLS})
+    out = tmp_path / "run"
+    first = _means(run_benchmark(config, out, progress=False))
+    before = [c.cell_id for c in make_plan(config).cells]
+    path = next(p for p in sorted(maps.glob("*.npy")) if len(set(p.stem.split("-"))) == 2)
+    stat = path.stat()
+    point_map = np.load(path)
+    np.save(path, np.roll(point_map, 1))  # same length, same size on disk, another map
+    os.utime(path, ns=(stat.st_atime_ns, stat.st_mtime_ns))  # and the same mtime
+    assert path.stat().st_size == stat.st_size
+    after = [c.cell_id for c in make_plan(config).cells]
+    assert after != before
+    second = _means(run_benchmark(config, out, progress=False))
+    assert set(second) == set(PROTOCOLS)
+    assert second["ulrssm"] != first["ulrssm"]  # ulrssm scores every ordered pair
