@@ -170,6 +170,15 @@ def match_pair(state: CellState, pair: Pair, point_map: np.ndarray | None = None
     return PairCorrespondence(q[keep], predicted[keep], float(keep.mean()) if len(keep) else 0.0)
 
 
+def _named(record) -> Any:
+    """The record's shape under the record's name (DT4D-H's ``CLASS/SHAPE``, where the
+    mesh file's name is ``SHAPE``): what a method that finds files by name (``maps``)
+    reads; the same arrays and hash."""
+    shape = record.shape
+    return shape if shape.name == record.name else shape.with_vertices(shape.vertices,
+                                                                       name=record.name)
+
+
 def pair_point_map(state: CellState, pair: Pair, queries: np.ndarray) -> np.ndarray:
     """The cell's matcher or method on one pair: ``(n_source,) int64``, the target vertex
     of each source vertex (``-1`` where it gave none). ``queries`` are the source vertices
@@ -180,7 +189,8 @@ def pair_point_map(state: CellState, pair: Pair, queries: np.ndarray) -> np.ndar
         if a.template not in state.method:
             raise ValueError(f"{state.label}: no training shapes of template {a.template!r}")
         with state.timings.stage("matching"):
-            out[queries] = np.asarray(state.method[a.template].match(a.shape, b.shape, queries))
+            out[queries] = np.asarray(state.method[a.template].match(
+                _named(a), _named(b), queries))
         return out
     matcher = make_matcher(state.matcher.name, **state.matcher.params)
     needs = matcher.info.needs

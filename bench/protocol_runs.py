@@ -165,8 +165,9 @@ def evaluate_cell(state, dataset, config_pairs: list[tuple[str, str]], maps_dir:
         a, b = dataset[s], dataset[t]
         try:
             # every ground-truth point is scored: no farthest-point sampling to draw here
+            link = dataset.link(s, t) if a.template != b.template else None  # DT4D-H inter
             pair = Pair(a, b, state.geodesic_method, state.timings, max_queries=2**62,
-                        seed=seed, descriptor=state.descriptor, cuda=state.cuda)
+                        seed=seed, descriptor=state.descriptor, cuda=state.cuda, link=link)
             if state.kind == "method":
                 queries = np.arange(a.shape.n_vertices)
             else:

@@ -499,3 +499,49 @@ def test_sga18_faust_r_is_recognised_and_refuses_layout_options(data_root):
     dataset = load_dataset("faust_r", root=data_root, progress=False)
     assert len(dataset) == 100 and len(dataset.test_pairs) == 300
     assert dataset.test_shapes == FAUST[80:] and "layout" not in dataset.info
+
+
+# -- DT4D-H maps out and in: CLASS/SHAPE names in map file names -------------------------------
+def test_dt4d_h_export_maps_round_trip_through_score(tmp_path, rng):
+    """``--export-maps`` writes ``crypto/c1 -> crypto/c2`` as ``crypto__c1-crypto__c2.npy``
+    (:func:`shapebench.map_files.pair_stem`) and ``shapebench score`` reads those files back
+    to the same numbers, for intra- and inter-class pairs."""
+    from dataclasses import asdict
+
+    from shapebench.config import config_from_dict
+    from shapebench.protocol_runs import maps_dir
+    from shapebench.results import load_run
+    from shapebench.runner import make_plan, run_benchmark
+
+    folder, _ = dt4d_h(tmp_path, rng)
+    protocols = ["shapebench", "ulrssm", "attentivefmaps"]  # shapebench: the published pairs
+    for pairs in ("intra", "inter"):
+        config = config_from_dict({
+            "datasets": [{"name": "dt4d_h", "root": str(folder), "options": {"pairs": pairs},
+                          "pairs": "published"}],
+            "descriptors": ["xyz"], "matchers": ["nn"], "metrics": ["geodesic_error"],
+            "max_queries": 100, "protocols": protocols, "export_maps": True})
+        run = run_benchmark(config, tmp_path / f"run-{pairs}", progress=False)
+        assert run.errors.empty, run.errors["message"].tolist()
+        cell = next(c for c in make_plan(config).cells if c.kind == "match")
+        maps = maps_dir(run.path, asdict(cell))
+        names = sorted(p.name for p in maps.glob("*.npy"))
+        if pairs == "intra":
+            assert "crypto__c1-crypto__c2.npy" in names
+        else:
+            assert "crypto__c1-mousey__m2.npy" in names
+        assert not [p for p in maps.rglob("*") if p.is_dir()]  # one flat folder
+        out = tmp_path / f"score-{pairs}"
+        code = main(["score", str(maps), "--dataset", "dt4d_h", "--data-root", str(folder),
+                     "--option", f"pairs={pairs}", "--pairs", "published",
+                     "--max-queries", "100", *[a for p in protocols for a in ("--protocol", p)],
+                     "--out", str(out), "--quiet"])
+        assert code == 0
+        mine, theirs = run.scores, load_run(out).scores
+
+        def means(s):
+            s = s[(s["metric"] == "mean_error") & (s["normalization"] != "geodesic_diameter")]
+            return dict(zip(s["protocol"], s["value"], strict=True))
+
+        assert set(means(mine)) == set(protocols)
+        assert means(theirs) == means(mine)
