@@ -264,12 +264,23 @@ def published_beside(benchmark: str, ours: pd.DataFrame, supervision: Mapping[st
     return frame
 
 
-def series_supervision(series: Sequence[str], learned: set[str], methods: set[str]) -> dict[str, str]:
+#: Methods that read another codebase's output (``shapebench score``, ``[[methods]] name =
+#: "maps"``): how those maps were trained is not known to the run.
+FILE_METHODS = ("maps",)
+UNKNOWN_SUPERVISION = "unknown (maps read from files)"
+
+
+def series_supervision(series: Sequence[str], learned: set[str], methods: set[str],
+                       external: set[str] = frozenset()) -> dict[str, str]:
     """``supervised`` for a series whose descriptor learns from ground-truth correspondences
     (its class declares ``info.learned``: OSD, triplet CNN, DiffusionNet) or that is an
-    end-to-end method (RF, CN), ``axiomatic`` otherwise (labels in ``learned`` and
-    ``methods``)."""
+    end-to-end method (RF, CN), :data:`UNKNOWN_SUPERVISION` for a method in ``external``
+    (maps read from files: :data:`FILE_METHODS`), ``axiomatic`` otherwise (labels in
+    ``learned``, ``methods`` and ``external``)."""
     from shapebench.reports.figures import _base
 
-    return {name: "supervised" if _base(name) in learned | methods else "axiomatic"
-            for name in series}
+    def kind(name: str) -> str:
+        if _base(name) in external:
+            return UNKNOWN_SUPERVISION
+        return "supervised" if _base(name) in learned | methods else "axiomatic"
+    return {name: kind(name) for name in series}

@@ -146,6 +146,7 @@ def _published_block(doc: Doc, inputs: ReportInputs, scores: pd.DataFrame, datas
     from shapebench.reports.figures import series_name
     from shapebench.reports.published import (
         FIELD_BENCHMARKS,
+        FILE_METHODS,
         benchmarks_of,
         our_mean_errors,
         published_beside,
@@ -157,8 +158,10 @@ def _published_block(doc: Doc, inputs: ReportInputs, scores: pd.DataFrame, datas
         if not (table["benchmark"] == benchmark).any():
             continue
         ours = our_mean_errors(scores, dataset, series_name)
+        external = {label for label, method in inputs.method_names.items()
+                    if method in FILE_METHODS}
         supervision = series_supervision(list(ours["series"]), inputs.learned,
-                                         set(inputs.method_names))
+                                         set(inputs.method_names), external)
         beside = published_beside(benchmark, ours, supervision, table)
         doc.heading(4, f"Beside the field's published results ({benchmark})",
                     f"published-{slug(dataset)}-{benchmark}")
@@ -170,7 +173,8 @@ def _published_block(doc: Doc, inputs: ReportInputs, scores: pd.DataFrame, datas
                  "facts that differ (an unknown fact differs; test-time adaptation is named); its "
                  "grade: [P] the method's own code, log or paper, [Q] a later paper quoting it, "
                  "[N] unverified. Supervision: ours are supervised where the descriptor learns "
-                 "from ground truth or the method is end-to-end.", "note")
+                 "from ground truth or the method is end-to-end; unknown for maps read from "
+                 "files (another codebase's).", "note")
         shown = beside.assign(**{"value (x100)": beside["value (x100)"].map(lambda v: f"{v:.2f}"),
                                  "±": beside["±"].map(lambda v: "" if pd.isna(v) else f"{v:g}")})
         doc.frame(shown, text=True)

@@ -238,3 +238,75 @@ def test_the_report_shows_the_published_rows_beside_a_benchmarks_rows(tmp_path, 
     assert f"{own:.3f}" in hks_row and f"{3 * own:.3f}" not in hks_row
     by_protocol = md[md.index("#### Mean error by protocol (x100)"):]
     assert "| series | chen2018 | shapebench | ulrssm |" in by_protocol
+
+
+def _release_writers():
+    """tests/datasets/test_benchmarks.py's release-layout writers (one copy of them)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "datasets" / "test_benchmarks.py"
+    spec = importlib.util.spec_from_file_location("_benchmark_layouts", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_score_then_report_sets_faust_r_maps_beside_the_published_rows(tmp_path, monkeypatch):
+    """End to end: ``shapebench score`` on a FAUST_r release (the ULRSSM layout fixture)
+    under attentivefmaps and ulrssm, then ``shapebench report OUT``: the published faust_r
+    rows beside ours, AttentiveFMaps' rows 'same protocol' under attentivefmaps, ULRSSM's
+    under ulrssm, the others 'differs: ...', our value the one the score rows hold, and our
+    maps' supervision unknown (another codebase's maps), never 'supervised'."""
+    from shapebench.cli import main
+    from shapebench.reports import figures as figures_mod
+
+    layouts = _release_writers()
+    rng = np.random.default_rng(3)
+    folder, perms = layouts.faust_r_off(tmp_path, rng)
+    maps = tmp_path / "maps"
+    maps.mkdir()
+    test = layouts.FAUST[80:]
+    for a in test:  # the true map, a third of it wrong
+        for b in test:
+            point_map = np.argsort(perms[b])[perms[a]]
+            wrong = rng.random(point_map.size) < 0.3
+            point_map[wrong] = rng.integers(0, point_map.size, int(wrong.sum()))
+            np.save(maps / f"{a}-{b}.npy", point_map)
+    monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path / "cache"))
+    for name in ("curve_figure", "timings_figure"):
+        monkeypatch.setattr(figures_mod, name, lambda *a, **k: None)
+    out = tmp_path / "out"
+    assert main(["score", str(maps), "--dataset", "faust_r", "--data-root", str(folder),
+                 "--protocol", "attentivefmaps", "--protocol", "ulrssm", "--out", str(out),
+                 "--quiet", "--jobs", "1"]) == 0
+    assert main(["report", str(out)]) == 0
+    md = (out / "report" / "report.md").read_text()
+    block = md[md.index("#### Beside the field's published results (faust_r)"):]
+    block = block[:block.index("\n#")] if "\n#" in block else block
+    lines = [ln for ln in block.splitlines() if ln.startswith("| ") and "---" not in ln]
+    header = [c.strip() for c in lines[0].strip("|").split("|")]
+    rows = [dict(zip(header, [c.strip() for c in ln.strip("|").split("|")], strict=True))
+            for ln in lines[1:]]
+    assert {"vs attentivefmaps", "vs ulrssm"} <= set(header) and "vs shapebench" not in header
+    scores = pd.read_parquet(out / "scores.parquet")
+    ours = {r["protocol"]: r for r in rows if r["source"].startswith("this report")}
+    assert set(ours) == {"attentivefmaps", "ulrssm"}
+    for protocol, row in ours.items():
+        value = scores[(scores["metric"] == "mean_error") & (scores["protocol"] == protocol)]
+        assert row["value (x100)"] == f"{100 * value['value'].item():.2f}"
+        assert row["method / series"] == "maps" and row["supervision"].startswith("unknown")
+    published = [r for r in rows if r["source"].startswith("published")]
+    assert len(published) == len(load_published().query(
+        "benchmark == 'faust_r' and metric == 'mean_error'"))
+    for r in published:
+        if r["method / series"] == "AttentiveFMaps":
+            assert r["vs attentivefmaps"] == "same protocol"
+            assert r["vs ulrssm"].startswith("differs: pairs")
+        elif r["method / series"] == "ULRSSM" and r["TTA"] == "no":
+            assert r["vs ulrssm"] == "same protocol"
+            assert r["vs attentivefmaps"].startswith("differs: pairs")
+        elif r["protocol"] == "?":
+            assert r["vs attentivefmaps"].startswith("differs: ")
+            assert r["vs ulrssm"].startswith("differs: ")
+    assert any(r["method / series"] == "AttentiveFMaps" for r in published)
