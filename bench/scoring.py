@@ -251,9 +251,11 @@ def check_point_map(point_map: Any, n_source: int, n_target: int, where: str) ->
 
 
 def pair_errors(protocol: Protocol, source_record, target_record, point_map: np.ndarray,
-                options: ScoringOptions, distances: _Distances) -> tuple[np.ndarray, str]:
-    """Normalised errors ``(n,) float64`` of one map under ``protocol``, and the solver."""
-    gt, sym_targets = aligned_ground_truth(source_record, target_record)
+                options: ScoringOptions, distances: _Distances,
+                link: np.ndarray | None = None) -> tuple[np.ndarray, str]:
+    """Normalised errors ``(n,) float64`` of one map under ``protocol``, and the solver
+    (``link``: the dataset's template link of a cross-template pair, DT4D-H inter)."""
+    gt, sym_targets = aligned_ground_truth(source_record, target_record, link)
     if protocol.queries == "fps":
         q = query_points(gt[:, 0], source_record.shape, options.max_queries, options.seed)
     else:
@@ -312,7 +314,8 @@ def score_maps(protocol: Protocol | str, dataset, maps: MapSource,
             a, b = dataset[s], dataset[t]
             point_map = check_point_map(point_map, a.shape.n_vertices, b.shape.n_vertices,
                                         f"map {s} -> {t}")
-            errors, solver = pair_errors(protocol, a, b, point_map, options, distances)
+            link = dataset.link(s, t) if a.template != b.template else None
+            errors, solver = pair_errors(protocol, a, b, point_map, options, distances, link)
         except Exception as exc:  # noqa: BLE001 - reported per pair, the others are scored
             result.problems.append({"source": s, "target": t, "error_type": type(exc).__name__,
                                     "message": str(exc)})

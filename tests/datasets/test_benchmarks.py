@@ -514,7 +514,8 @@ def test_dt4d_h_export_maps_round_trip_through_score(tmp_path, rng):
     from shapebench.runner import make_plan, run_benchmark
 
     folder, _ = dt4d_h(tmp_path, rng)
-    protocols = ["shapebench", "ulrssm", "attentivefmaps"]  # shapebench: the published pairs
+    # shapebench and chen2018 score the entry's pairs (inter: across classes, by the link)
+    protocols = ["shapebench", "ulrssm", "attentivefmaps", "chen2018"]
     for pairs in ("intra", "inter"):
         config = config_from_dict({
             "datasets": [{"name": "dt4d_h", "root": str(folder), "options": {"pairs": pairs},
@@ -540,7 +541,8 @@ def test_dt4d_h_export_maps_round_trip_through_score(tmp_path, rng):
         mine, theirs = run.scores, load_run(out).scores
 
         def means(s):
-            s = s[(s["metric"] == "mean_error") & (s["normalization"] != "geodesic_diameter")]
+            s = s[(s["metric"] == "mean_error") & ((s["protocol"] != "shapebench")
+                                                  | (s["normalization"] == "sqrt_area"))]
             return dict(zip(s["protocol"], s["value"], strict=True))
 
         assert set(means(mine)) == set(protocols)
