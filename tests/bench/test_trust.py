@@ -510,7 +510,7 @@ def test_shared_work_reported_per_shape_once(tmp_path, monkeypatch):
                                "matchers": [], "metrics": ["cmc"], "max_queries": 100})
     results = run_benchmark(config, tmp_path / "run", progress=False)
     assert results.errors.empty
-    timings = results.timings
+    timings = results.timings[results.timings["device"] == "cpu-wall"]  # a row per computation
     shared = timings[timings["stage"].str.startswith("shared:")]
     spectra = shared[shared["stage"] == "shared:spectrum"]
     assert len(spectra) >= 2 and spectra["shape"].is_unique  # each shape's spectrum once
@@ -532,7 +532,7 @@ def test_two_workers_compute_each_descriptor_once(tmp_path, monkeypatch):
                                "max_queries": 100})
     results = run_benchmark(config, tmp_path / "run", jobs=2, progress=False)
     assert results.errors.empty
-    timings = results.timings
+    timings = results.timings[results.timings["device"] == "cpu-wall"]  # a row per computation
     desc = timings[timings["stage"] == "shared:descriptor"]
     assert len(desc) >= 2 and desc["shape"].is_unique
     spectra = timings[timings["stage"] == "shared:spectrum"]
