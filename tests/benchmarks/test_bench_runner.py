@@ -45,8 +45,9 @@ def _cpu() -> str:
 
 
 def stage_cpu_seconds(run_dir: Path) -> dict[str, float]:
-    """CPU seconds by stage of a run (``cpu-time`` rows of ``timings.parquet``; shared
-    per-shape work once per shape, a fit once): where the time goes, load or not."""
+    """CPU seconds by stage of a run (``cpu-time`` rows of ``timings.parquet``; every
+    shared row is one computation, a cache miss, so all count; a fit once): where the
+    time goes, load or not."""
     import pandas as pd
 
     timings = pd.read_parquet(run_dir / "timings.parquet")
@@ -54,11 +55,13 @@ def stage_cpu_seconds(run_dir: Path) -> dict[str, float]:
     shared = timings["stage"].str.startswith("shared:")
     fits = timings["stage"] == "descriptor_fit"
     parts = [timings[~shared & ~fits & (timings["stage"] != "cell_total")],
-             timings[shared].drop_duplicates(["stage", "shape"]),
-             timings[fits].drop_duplicates(["descriptor"])]
+             timings[shared],
+             timings[fits & (timings["descriptor"] != "-")].drop_duplicates(["descriptor"]),
+             timings[fits & (timings["descriptor"] == "-")]]  # methods: a fit in each cell
     whole = pd.concat(parts)
-    whole = whole.assign(stage=whole["stage"].where(~whole["stage"].isin(["descriptor_fit"]),
-                                                    "fit:" + whole["descriptor"].astype(str)))
+    fit_of = whole["descriptor"].where(whole["descriptor"] != "-", whole["matcher"]).astype(str)
+    whole = whole.assign(stage=whole["stage"].where(whole["stage"] != "descriptor_fit",
+                                                    "fit:" + fit_of))
     return whole.groupby("stage")["seconds"].sum().round(1).sort_values(ascending=False).to_dict()
 
 

@@ -247,7 +247,7 @@ def _stage_seconds(run_dir: Path) -> dict[str, dict[str, float]]:
     timings = pd.read_parquet(run_dir / "timings.parquet")
     shared = timings["stage"].str.startswith("shared:")
     fits = timings["stage"] == "descriptor_fit"  # each cell repeats its fit's row: once
-    per_shape = timings[shared].drop_duplicates(["stage", "shape", "device"])
+    per_shape = timings[shared]  # each row one computation (a cache miss)
     per_fit = timings[fits].drop_duplicates(["descriptor", "device"])
     whole = pd.concat([timings[~shared & ~fits], per_shape, per_fit])
     table = whole.groupby(["stage", "device"])["seconds"].sum()
