@@ -204,13 +204,13 @@ def test_bench_scale_curves():
             print(f"\nn={row['n']:>6} {stage:<13} {row['cpu_s']:8.2f} s CPU {row['wall_s']:8.2f} s "
                   f"wall {row['peak_mib']:8.1f} MiB", flush=True)
     load = f"load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end"
+    for row in rows:
+        row["load"] = round(load0, 1)  # this run's; earlier rows keep theirs
     earlier = folder / "scale_curves.json"  # a run of some sizes or stages adds to the others
     if earlier.is_file():
         new = {(r["stage"], r["n"]) for r in rows}
         rows = [r for r in json.loads(earlier.read_text()) if (r["stage"], r["n"]) not in new] + rows
         load += " (for the rows of this run; see scale_curves.json for each row's load)"
-    for row in rows:
-        row.setdefault("load", round(load0, 1))
     print(f"\nwrote {write_docs(rows, folder, load)}")
     by_stage: dict[str, list[dict]] = {}
     for row in rows:
