@@ -158,6 +158,8 @@ def write_docs(rows: list[dict], folder: Path, load: str) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     stages = [s for s in (*MESH_STAGES, *PAIR_STAGES) if s in set(frame["stage"])]
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax in axes:
+        ax.set_prop_cycle(color=plt.get_cmap("tab20").colors[::2] + plt.get_cmap("tab20").colors[1::2])
     lines = ["# Cost curves (issue 27, item 5a)", "",
              "Produced by `python -m pytest tests/benchmarks/test_bench_scale.py -s -k curves`: "
              "each stage alone in a fresh process on the synthetic human (subject 0, poses 0 "
