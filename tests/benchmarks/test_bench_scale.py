@@ -158,6 +158,8 @@ def write_docs(rows: list[dict], folder: Path, load: str) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     stages = [s for s in (*MESH_STAGES, *PAIR_STAGES) if s in set(frame["stage"])]
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax in axes:
+        ax.set_prop_cycle(color=plt.get_cmap("tab20").colors[::2] + plt.get_cmap("tab20").colors[1::2])
     lines = ["# Cost curves (issue 27, item 5a)", "",
              "Produced by `python -m pytest tests/benchmarks/test_bench_scale.py -s -k curves`: "
              "each stage alone in a fresh process on the synthetic human (subject 0, poses 0 "
@@ -204,13 +206,13 @@ def test_bench_scale_curves():
             print(f"\nn={row['n']:>6} {stage:<13} {row['cpu_s']:8.2f} s CPU {row['wall_s']:8.2f} s "
                   f"wall {row['peak_mib']:8.1f} MiB", flush=True)
     load = f"load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end"
+    for row in rows:
+        row["load"] = round(load0, 1)  # this run's; earlier rows keep theirs
     earlier = folder / "scale_curves.json"  # a run of some sizes or stages adds to the others
     if earlier.is_file():
         new = {(r["stage"], r["n"]) for r in rows}
         rows = [r for r in json.loads(earlier.read_text()) if (r["stage"], r["n"]) not in new] + rows
         load += " (for the rows of this run; see scale_curves.json for each row's load)"
-    for row in rows:
-        row.setdefault("load", round(load0, 1))
     print(f"\nwrote {write_docs(rows, folder, load)}")
     by_stage: dict[str, list[dict]] = {}
     for row in rows:
@@ -247,7 +249,7 @@ def _stage_seconds(run_dir: Path) -> dict[str, dict[str, float]]:
     timings = pd.read_parquet(run_dir / "timings.parquet")
     shared = timings["stage"].str.startswith("shared:")
     fits = timings["stage"] == "descriptor_fit"  # each cell repeats its fit's row: once
-    per_shape = timings[shared].drop_duplicates(["stage", "shape", "device"])
+    per_shape = timings[shared]  # each row one computation (a cache miss)
     per_fit = timings[fits].drop_duplicates(["descriptor", "device"])
     whole = pd.concat([timings[~shared & ~fits], per_shape, per_fit])
     table = whole.groupby(["stage", "device"])["seconds"].sum()
