@@ -21,6 +21,7 @@ import argparse
 import json
 import logging
 import sys
+from pathlib import Path
 from typing import Any
 
 logger = logging.getLogger(__name__)
@@ -269,6 +270,35 @@ def add_check_arguments(parser: argparse.ArgumentParser, descriptor: bool = True
                                  "class's conformance_params() (small training budgets)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true", help="print JSON")
+
+
+def add_alias_commands(sub: argparse._SubParsersAction, kind: str, common: argparse.ArgumentParser,
+                       list_func, info_func, check_func, name_help: str) -> None:
+    """The ``list``, ``info`` and ``check`` subcommands of a kind's own command group
+    (``shapebench descriptors ...``, ``shapebench matchers ...``), aliases of
+    ``shapebench list/check KIND``."""
+    p = sub.add_parser("list", parents=[common], help=f"registered {kind}s (= shapebench list {kind})")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=guarded(list_func))
+    p = sub.add_parser("info", parents=[common], help="metadata and parameters of one")
+    p.add_argument("name", help=name_help)
+    p.set_defaults(func=guarded(info_func))
+    p = sub.add_parser("check", parents=[common],
+                       help=f"run the conformance suite (= shapebench check {kind})")
+    add_check_arguments(p, descriptor=kind == "descriptor")
+    p.set_defaults(func=guarded(check_func))
+
+
+def save_npy(path: str, array: Any) -> Path:
+    """Write ``array`` to ``path`` as ``.npy`` exactly there (``np.save(path)`` would append
+    ``.npy`` to another suffix), creating the folder; returns the path."""
+    import numpy as np
+
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(out, "wb") as handle:
+        np.save(handle, array)
+    return out
 
 
 def add_new_arguments(parser: argparse.ArgumentParser, learned: bool = True) -> None:

@@ -145,6 +145,7 @@ def point_map_cached(matcher, shape_a, shape_b, da, db, seed: int, use_cache: bo
 
 
 def _match(args: argparse.Namespace) -> int:
+    from shapebench.components_cli import save_npy
     from shapebench.descriptors.registry import make_descriptor
     from shapebench.geometry.io import read_mesh
     from shapebench.matching import registry
@@ -169,10 +170,7 @@ def _match(args: argparse.Namespace) -> int:
         da, db = descriptor.compute_cached(shape_a), descriptor.compute_cached(shape_b)
     point_map = point_map_cached(matcher, shape_a, shape_b, da, db, args.seed,
                                  use_cache=not args.no_map_cache)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with open(out, "wb") as handle:  # np.save(path) would append ".npy" to other names
-        np.save(handle, point_map)
+    out = save_npy(args.out, point_map)
     _out(f"{matcher.info.name}: {shape_a.name} ({shape_a.n_vertices} vertices) -> {shape_b.name} "
          f"({shape_b.n_vertices}); {int((point_map >= 0).sum())} matched; wrote {out}")
     if records is not None:

@@ -22,14 +22,14 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-from pathlib import Path
 
 from shapebench.components_cli import (
-    add_check_arguments,
+    add_alias_commands,
     add_new_arguments,
     guarded,
     plugin_parent,
     print_component,
+    save_npy,
 )
 from shapebench.config import parse_params  # noqa: F401  (the one --param grammar, public here)
 from shapebench.descriptors import registry
@@ -81,7 +81,6 @@ def _new(args: argparse.Namespace) -> int:
 
 
 def _compute(args: argparse.Namespace) -> int:
-    import numpy as np
 
     from shapebench.geometry.io import read_mesh
 
@@ -97,10 +96,7 @@ def _compute(args: argparse.Namespace) -> int:
         X = descriptor.compute(shape)
     else:
         X = descriptor.compute_cached(shape)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with open(out, "wb") as handle:  # np.save(path) would append ".npy" to other names
-        np.save(handle, X)
+    out = save_npy(args.out, X)
     _out(f"{args.name}: {shape.name} ({shape.n_vertices} vertices) -> {out} "
          f"{X.shape} {X.dtype}")
     return 0
@@ -114,19 +110,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sub = parser.add_subparsers(dest="descriptors_command", metavar="ACTION")
     common = plugin_parent()
 
-    p = sub.add_parser("list", parents=[common], help="registered descriptors "
-                       "(= shapebench list descriptor)")
-    p.add_argument("--json", action="store_true", help="print JSON")
-    p.set_defaults(func=guarded(_list))
-
-    p = sub.add_parser("info", parents=[common], help="metadata and parameters of one")
-    p.add_argument("name", help="registry name or module:Class")
-    p.set_defaults(func=guarded(_info))
-
-    p = sub.add_parser("check", parents=[common], help="run the conformance suite "
-                       "(= shapebench check descriptor)")
-    add_check_arguments(p)
-    p.set_defaults(func=guarded(_check))
+    add_alias_commands(sub, "descriptor", common, _list, _info, _check,
+                       name_help="registry name or module:Class")
 
     p = sub.add_parser("new", parents=[common], help="write a descriptor plugin package "
                        "(= shapebench new descriptor)")

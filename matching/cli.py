@@ -74,22 +74,13 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from shapebench.components_cli import add_check_arguments, guarded, plugin_parent
+    from shapebench.components_cli import add_alias_commands, plugin_parent
 
     common = plugin_parent()
 
     parser = subparsers.add_parser("matchers", help="list, inspect and check matchers",
                                    description="List, inspect and check matchers.")
     sub = parser.add_subparsers(dest="matchers_command", metavar="SUBCOMMAND", required=True)
-    p = sub.add_parser("list", parents=[common], help="registered matchers "
-                       "(= shapebench list matcher)")
-    p.add_argument("--json", action="store_true", help="print JSON")
-    p.set_defaults(func=guarded(_list))
-    p = sub.add_parser("info", parents=[common], help="metadata and parameters of one (or a chain)")
-    p.add_argument("name", help="registry name, chain (a+zoomout) or module:Class")
-    p.set_defaults(func=guarded(_info))
-    p = sub.add_parser("check", parents=[common], help="run the conformance suite "
-                       "(= shapebench check matcher)")
-    add_check_arguments(p, descriptor=False)
-    p.set_defaults(func=guarded(_check))
+    add_alias_commands(sub, "matcher", common, _list, _info, _check,
+                       name_help="registry name, chain (a+zoomout) or module:Class")
 
