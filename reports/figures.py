@@ -23,9 +23,10 @@ import numpy as np
 import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure as MplFigure
-from matplotlib.ticker import FixedFormatter, FuncFormatter
+from matplotlib.ticker import FixedFormatter, Formatter, FuncFormatter
 
 from shapebench.metrics import Curve
+from shapebench.reports import render
 
 logger = logging.getLogger(__name__)
 
@@ -153,6 +154,26 @@ def literal(text: str) -> str:
     return str(text).replace("$", r"\$")
 
 
+class LiteralFormatter(Formatter):
+    """Tick labels of ``inner`` (a fixed or function formatter), written literally
+    (:func:`literal`). A class, not a closure, so that a figure still pickles
+    (:mod:`shapebench.reports.render` draws pickled figures in worker processes)."""
+
+    _sb_literal = True
+
+    def __init__(self, inner: Formatter) -> None:
+        self.inner = inner
+
+    def __call__(self, x: float, pos: int | None = None) -> str:
+        return literal(self.inner(x, pos))
+
+    def set_locs(self, locs: Sequence[float]) -> None:
+        self.inner.set_locs(locs)
+
+    def get_offset(self) -> str:
+        return literal(self.inner.get_offset())
+
+
 def plain_text(fig: MplFigure) -> None:
     """Make every text of ``fig`` literal: labels come from users, never mathtext.
 
@@ -180,9 +201,7 @@ def plain_text(fig: MplFigure) -> None:
                 # the formatter writes them; numeric formatters are the axis's own
                 if isinstance(formatter, (FixedFormatter, FuncFormatter)) and not getattr(
                         formatter, "_sb_literal", False):
-                    escaped = FuncFormatter(lambda x, pos=None, f=formatter: literal(f(x, pos)))
-                    escaped._sb_literal = True
-                    getattr(artist, f"set_{which}_formatter")(escaped)
+                    getattr(artist, f"set_{which}_formatter")(LiteralFormatter(formatter))
                     # and the tick labels already written from it (a layout reads them)
                     stack.extend(t for tick in getattr(artist, ticks) for t in (tick.label1, tick.label2))
             stack.extend([artist.label, artist.offsetText])
@@ -202,8 +221,14 @@ def _save(fig: MplFigure, out_dir: Path, stem: str, svg: bool = True) -> Path:
     from the RGBA image for shaded meshes, a third of its size and faster to encode).
     """
     out_dir.mkdir(parents=True, exist_ok=True)
-    png = out_dir / f"{stem}.png"
     plain_text(fig)
+    render.save(fig, _draw_files, out_dir, stem, svg)  # now, or in a render pool's worker
+    return out_dir / f"{stem}.png"
+
+
+def _draw_files(fig: MplFigure, out_dir: Path, stem: str, svg: bool) -> None:
+    """Draw ``fig`` into its files (see :func:`_save`)."""
+    png = out_dir / f"{stem}.png"
     # bbox_inches="tight" would lay out and draw the figure twice per file: compute the
     # tight box once and give it to both files; mesh figures lay themselves out instead
     if svg:
@@ -218,7 +243,6 @@ def _save(fig: MplFigure, out_dir: Path, stem: str, svg: bool = True) -> Path:
         canvas.draw()
         image = Image.fromarray(np.asarray(canvas.buffer_rgba())).convert("RGB")
         image.quantize(256, method=Image.Quantize.FASTOCTREE).save(png, dpi=(DPI, DPI))
-    return png
 
 
 #: Text sizes (points) of the curve and run figures: at :data:`DPI` and the page width the

@@ -344,6 +344,7 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
     from shapebench import __version__
     from shapebench.reports import figures
     from shapebench.reports.mesh_sections import mesh_figures
+    from shapebench.reports.render import render_pool
     from shapebench.reports.viewer import VIEWER_CSS, ViewerData, viewer_data_script
 
     out_dir = Path(out_dir)
@@ -366,20 +367,22 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
 
     progress = tqdm(total=len(report_curves()) + n_cells + 2, desc="report", unit="figure", leave=False,
                     disable=None)
-    curve_figs = _curve_figures(inputs, curves, pairs, fig_dir, palette, progress)
-    viewer = ViewerData()
-    per_dataset = mesh_figures(inputs, fig_dir, palette, progress=progress, viewer=viewer)
-    fits: list[tuple[str, dict]] = []
-    for run_name, res in inputs.runs:
-        for label, info in figures.load_fits(res.path):
-            fits.append((f"{run_name}: {label}" if inputs.several else label, info))
-    fit_colours = {name: palette.colour((f"{name.split(': ')[0]}: " if inputs.several else "")
-                                        + str(info.get("descriptor"))) for name, info in fits}
-    conv = figures.convergence_figure(fits, fig_dir, colours=fit_colours) if fits else None
-    progress.update(1)
-    tim = figures.timings_figure(timings, fig_dir, palette) if len(timings) else None
-    progress.update(1)
-    progress.close()
+    # figures are drawn to files in worker processes (render_pool) while the next is built
+    with render_pool():
+        curve_figs = _curve_figures(inputs, curves, pairs, fig_dir, palette, progress)
+        viewer = ViewerData()
+        per_dataset = mesh_figures(inputs, fig_dir, palette, progress=progress, viewer=viewer)
+        fits: list[tuple[str, dict]] = []
+        for run_name, res in inputs.runs:
+            for label, info in figures.load_fits(res.path):
+                fits.append((f"{run_name}: {label}" if inputs.several else label, info))
+        fit_colours = {name: palette.colour((f"{name.split(': ')[0]}: " if inputs.several else "")
+                                            + str(info.get("descriptor"))) for name, info in fits}
+        conv = figures.convergence_figure(fits, fig_dir, colours=fit_colours) if fits else None
+        progress.update(1)
+        tim = figures.timings_figure(timings, fig_dir, palette) if len(timings) else None
+        progress.update(1)
+        progress.close()
 
     doc = Doc()
     _runs_section(doc, inputs)

@@ -655,3 +655,25 @@ def test_every_matcher_shows_its_best_median_and_worst_pair(run_dir, tmp_path, m
             assert text.startswith(f"{role} pair (rank {rank} of {n} by mean error)\n"
                                    f"{row['source']} → {row['target']}, mean error {row['value']:.3f}")
             assert len(item["source_idx"]) == len(item["target_idx"]) == len(item["errors"]) > 0
+
+
+def _pngs(out: Path) -> dict[str, bytes]:
+    return {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("*.png"))}
+
+
+@pytest.mark.skipif("fork" not in __import__("multiprocessing").get_all_start_methods(),
+                    reason="figure workers are forked")
+def test_figure_workers_draw_the_same_files_as_this_process(run_dir, tmp_path, monkeypatch):
+    """Two figure-drawing processes (reports/render.py) write the same PNGs byte for byte."""
+    from shapebench.reports import render
+
+    monkeypatch.setenv(render.WORKERS_ENV, "0")
+    serial = write_report([run_dir], tmp_path / "serial")
+    monkeypatch.setenv(render.WORKERS_ENV, "2")
+    pooled = write_report([run_dir], tmp_path / "pooled")
+    a, b = _pngs(serial.parent), _pngs(pooled.parent)
+    assert len(a) >= 8 and a.keys() == b.keys()
+    assert [k for k in a if a[k] != b[k]] == []
+    stamp = re.compile(r"on \d{4}-\d\d-\d\dT[\d:]+\+00:00")
+    assert stamp.sub("", serial.read_text()) == stamp.sub("", pooled.read_text())
+    assert render._pool is None and render._futures == []  # the pool is closed afterwards
