@@ -16,16 +16,12 @@ from __future__ import annotations
 from typing import Any
 
 from shapebench.matching.base import Method, MethodInfo  # noqa: F401  (the kind's base, public here)
-from shapebench.plugins import PluginRegistry, UnknownPluginError
+from shapebench.plugins import PluginRegistry, UnknownPluginError, builtin_targets
 
 ENTRY_POINT_GROUP = "shapebench.methods"
 
-#: Built-in methods: name -> "module:Class" (imported on first use).
-BUILTINS: dict[str, str] = {
-    "rf": "shapebench.matching.template_classifiers:RandomForestMatcher",
-    "cn": "shapebench.matching.template_classifiers:ClassifierNetworkMatcher",
-    "maps": "shapebench.map_files:MapFiles",  # another codebase's maps, read from files
-}
+#: Built-in methods: name -> "module:Class" (from ``builtins.toml``, imported on first use).
+BUILTINS: dict[str, str] = builtin_targets("method")
 
 
 REGISTRY = PluginRegistry("method", ENTRY_POINT_GROUP, BUILTINS, Method)

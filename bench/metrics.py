@@ -35,17 +35,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-from shapebench.plugins import Info, Parametrized, PluginRegistry, UnknownPluginError
+from shapebench.plugins import Info, Parametrized, PluginRegistry, UnknownPluginError, builtin_targets
 from shapebench.schema import Key
 
 ENTRY_POINT_GROUP = "shapebench.metrics"
 
-#: Built-in metrics: name -> "module:Class" (imported on first use).
-BUILTINS: dict[str, str] = {
-    "cmc": "shapebench.builtin_metrics:CMC",
-    "roc": "shapebench.builtin_metrics:ROC",
-    "geodesic_error": "shapebench.builtin_metrics:GeodesicError",
-}
+#: Built-in metrics: name -> "module:Class" (from ``builtins.toml``, imported on first use).
+BUILTINS: dict[str, str] = builtin_targets("metric")
 
 #: What a configuration computes when it names no ``metrics``.
 DEFAULT_METRICS: tuple[str, ...] = tuple(BUILTINS)

@@ -28,6 +28,7 @@ did-you-mean suggestions.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib
 import importlib.metadata
@@ -271,6 +272,25 @@ def file_module_name(path: Path) -> str:
     digest = hashlib.sha1(str(path).encode() + b"\0" + path.read_bytes()).hexdigest()[:12]
     stem = re.sub(r"\W", "_", path.stem)
     return f"_shapebench_plugin_{stem}_{digest}"
+
+
+def builtin_targets(kind: str) -> dict[str, str]:
+    """The built-in components of ``kind`` (``"descriptor"``, ``"matcher"``, ``"metric"``,
+    ``"method"``): name -> ``"module:Class"``, in the order of ``builtins.toml`` (the one
+    table of every kind's built-ins, read here; nothing is imported)."""
+    table = _builtins_table()
+    if kind not in table:
+        raise KeyError(f"builtins.toml has no [{kind}] section (sections: {', '.join(table)})")
+    return dict(table[kind])
+
+
+@functools.lru_cache(maxsize=1)
+def _builtins_table() -> dict[str, dict[str, str]]:
+    import tomllib
+    from importlib import resources
+
+    text = resources.files("shapebench").joinpath("builtins.toml").read_text(encoding="utf-8")
+    return tomllib.loads(text)
 
 
 def entry_points(group: str) -> list[tuple[str, str, str]]:

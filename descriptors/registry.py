@@ -38,6 +38,7 @@ from shapebench.plugins import (  # noqa: F401  (PIP_NAMES, pip_name, is_target:
     PluginRegistry,
     RegistryEntry,
     UnknownPluginError,
+    builtin_targets,
     did_you_mean,
     is_target,
     missing_requirements,
@@ -48,17 +49,8 @@ logger = logging.getLogger(__name__)
 
 ENTRY_POINT_GROUP = "shapebench.descriptors"
 
-#: Built-in descriptors: name -> "module:Class". Modules are imported on first use.
-BUILTINS: dict[str, str] = {
-    "hks": "shapebench.descriptors.spectral:HKS",
-    "wks": "shapebench.descriptors.spectral:WKS",
-    "gps": "shapebench.descriptors.spectral:GPS",
-    "osd": "shapebench.descriptors.osd:OSD",
-    "xyz": "shapebench.descriptors.baselines:XYZ",
-    "random": "shapebench.descriptors.baselines:RandomDescriptor",
-    "triplet_cnn": "shapebench.descriptors.triplet_cnn:TripletCNNDescriptor",
-    "diffusionnet": "shapebench.descriptors.diffusionnet:DiffusionNetDescriptor",
-}
+#: Built-in descriptors: name -> "module:Class" (from ``builtins.toml``, imported on first use).
+BUILTINS: dict[str, str] = builtin_targets("descriptor")
 
 #: Third-party modules a built-in needs, known without importing it (for ``list``).
 BUILTIN_REQUIRES: dict[str, tuple[str, ...]] = {

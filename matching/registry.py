@@ -22,18 +22,12 @@ from __future__ import annotations
 from typing import Any
 
 from shapebench.matching.base import ChainedMatcher, Matcher
-from shapebench.plugins import PluginLoadError, PluginRegistry, UnknownPluginError
+from shapebench.plugins import PluginLoadError, PluginRegistry, UnknownPluginError, builtin_targets
 
 ENTRY_POINT_GROUP = "shapebench.matchers"
 
-#: Built-in matchers: name -> "module:Class". Modules are imported on first use.
-BUILTINS: dict[str, str] = {
-    "nn": "shapebench.matching.matchers:NearestNeighbor",
-    "mutual_nn": "shapebench.matching.matchers:MutualNearestNeighbor",
-    "spectral": "shapebench.matching.matchers:Spectral",
-    "fmap": "shapebench.matching.matchers:FunctionalMap",
-    "zoomout": "shapebench.matching.matchers:ZoomOut",
-}
+#: Built-in matchers: name -> "module:Class" (from ``builtins.toml``, imported on first use).
+BUILTINS: dict[str, str] = builtin_targets("matcher")
 
 REGISTRY = PluginRegistry("matcher", ENTRY_POINT_GROUP, BUILTINS, Matcher)
 
