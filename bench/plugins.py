@@ -131,6 +131,16 @@ class Parametrized:
         return [p.name for p in sig.parameters.values()
                 if p.name != "self" and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
 
+    def _store_params(self, values: Mapping[str, Any]) -> None:
+        """Store every ``__init__`` parameter unchanged under its own name.
+
+        ``self._store_params(locals())`` as the whole body of an ``__init__`` with many
+        parameters (the learned descriptors') does what one ``self.name = name`` line per
+        parameter does, and nothing else.
+        """
+        for name in self._param_names():
+            setattr(self, name, values[name])
+
     def get_params(self) -> dict[str, Any]:
         """The constructor parameters, as passed."""
         return {name: getattr(self, name) for name in self._param_names()}

@@ -153,37 +153,7 @@ class DiffusionNetDescriptor(LearnedDescriptor):
                  device: str = "auto",
                  amp: str = "auto", num_threads: int | None = None, progress: bool = True
                  ) -> None:
-        self.input_features = input_features
-        self.n_wks = n_wks
-        self.k_eig = k_eig
-        self.width = width
-        self.n_blocks = n_blocks
-        self.out_dim = out_dim
-        self.dropout = dropout
-        self.loss = loss
-        self.n_triplets = n_triplets
-        self.across_fraction = across_fraction
-        self.n_feature_points = n_feature_points
-        self.across_negatives = across_negatives
-        self.batch_triplets = batch_triplets
-        self.n_contrastive = n_contrastive
-        self.tau = tau
-        self.lr = lr
-        self.weight_decay = weight_decay
-        self.max_steps = max_steps
-        self.max_minutes = max_minutes
-        self.eval_every = eval_every
-        self.n_val_shapes = n_val_shapes
-        self.val_fraction = val_fraction
-        self.random_rotations = random_rotations
-        self.n_stretched = n_stretched
-        self.stretch = stretch
-        self.select_by = select_by
-        self.seed = seed
-        self.device = device
-        self.amp = amp
-        self.num_threads = num_threads
-        self.progress = progress
+        self._store_params(locals())  # __init__ only stores its parameters
 
     @classmethod
     def conformance_params(cls) -> dict[str, Any]:

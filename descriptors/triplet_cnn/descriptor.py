@@ -185,38 +185,7 @@ class TripletCNNDescriptor(LearnedDescriptor):
                  eval_every: int = 300, amp: str = "auto", channels_last: bool = True,
                  compile: bool = False, device: str = "auto", seed: int = 0,
                  num_threads: int = 0, block_size: int = 512, progress: bool = True) -> None:
-        self.recipe = recipe
-        self.n_triplets = n_triplets
-        self.across_fraction = across_fraction
-        self.n_feature_points = n_feature_points
-        self.r_pos = r_pos
-        self.r_neg = r_neg
-        self.across_negatives = across_negatives
-        self.n_val_triplets = n_val_triplets
-        self.val_fraction = val_fraction
-        self.epochs = epochs
-        self.max_minutes = max_minutes
-        self.lr = lr
-        self.lr_schedule = lr_schedule
-        self.momentum = momentum
-        self.weight_decay = weight_decay
-        self.batch_size = batch_size
-        self.alpha = alpha
-        self.dropout = dropout
-        self.l2_normalize = l2_normalize
-        self.signature_skip = signature_skip
-        self.batch_negatives = batch_negatives
-        self.loss_reduction = loss_reduction
-        self.select_by = select_by
-        self.eval_every = eval_every
-        self.amp = amp
-        self.channels_last = channels_last
-        self.compile = compile
-        self.device = device
-        self.seed = seed
-        self.num_threads = num_threads
-        self.block_size = block_size
-        self.progress = progress
+        self._store_params(locals())  # __init__ only stores its parameters
 
     @classmethod
     def conformance_params(cls) -> dict[str, Any]:
