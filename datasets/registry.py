@@ -344,7 +344,8 @@ register_dataset("scape", f"{_PKG}.scape:load_scape",
 register_dataset("folder", f"{_PKG}.folder:load_folder",
                  "any folder of meshes plus .vts files (index base and semantics as options)",
                  f"{_PKG}.folder:locate_folder")
-# the field's benchmarks in their published release layout (shapebench.datasets.release)
+# the field's benchmarks in their published release layout (shapebench.datasets.release and
+# .release_pairs)
 for _name, _summary in (
         ("faust_a", "FAUST_a, anisotropic remeshing (release layout): every shape a test shape"),
         ("scape_r", "SCAPE_r (release layout): 71 shapes, 51 train / 20 test by file order"),
@@ -356,7 +357,8 @@ for _name, _summary in (
         ("dt4d_h", "DT4D-H humanoids: per-class folders, intra-class (pairs='intra') or "
                    "inter-class (pairs='inter') pairs"),
         ("topkids", "TOPKIDS: 26 kids with topological noise, 25 pairs kid00 -> kidXX")):
-    register_dataset(_name, f"{_PKG}.release:load_{_name}", _summary,
-                     f"{_PKG}.release:locate_{_name}")
+    _module = "release" if _name in ("faust_a", "scape_r", "scape_a") else "release_pairs"
+    register_dataset(_name, f"{_PKG}.{_module}:load_{_name}", _summary,
+                     f"{_PKG}.{_module}:locate_{_name}")
 register_dataset("synthetic", "shapebench.datasets.synthetic:load_synthetic",
                  "generated deformable shapes with exact ground truth (no files needed)")
