@@ -152,6 +152,28 @@ def test_ad_hoc_matcher_and_metric_reach_jobs_2_workers(plugins, tmp_path, tiny_
     assert set(hits.descriptor) == {"xyz", "random"} and set(hits.matcher) == {"adhoc_nn"}
 
 
+@pytest.mark.slow
+def test_ad_hoc_matcher_and_metric_reach_dask_worker_processes(plugins, tmp_path, tiny_config):
+    """The same on a Dask cluster of two worker processes (``--scheduler ADDRESS``): the
+    cells carry the targets and each worker registers them before running one."""
+    distributed = pytest.importorskip("distributed")
+    from shapebench.matching.registry import register_matcher
+    from shapebench.metrics import register_metric
+
+    register_matcher("adhoc_nn", f"{plugins['adhoc_matcher']}:AdHocMatcher")
+    register_metric("exact_hits", f"{plugins['exact_hits']}:ExactHits")
+    config = config_from_dict(tiny_config(descriptors=[{"name": "xyz"}, {"name": "random"}],
+                                   matchers=[{"name": "adhoc_nn"}],
+                                   metrics=["geodesic_error", "exact_hits"]))
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        results = run_benchmark(config, tmp_path / "run", scheduler=cluster.scheduler_address,
+                                progress=False)
+    assert results.errors.empty, results.errors[["stage", "message"]].to_string()
+    hits = results.scores[results.scores.metric == "exact_hits"]
+    assert set(hits.descriptor) == {"xyz", "random"} and set(hits.matcher) == {"adhoc_nn"}
+
+
 def test_a_file_metric_is_ranked_in_the_tables(plugins, tmp_path, tiny_config):
     """A metric named as ``file.py:Class`` in ``metrics`` gets its report column, in this
     process and in another one that reads the run (``shapebench report``)."""
