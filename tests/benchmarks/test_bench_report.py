@@ -144,3 +144,41 @@ def test_bench_report_of_two_runs(benchmark, two_runs, tmp_path):
     assert "b: wks[k=60] + spectral" in html and 'class="sb-viewer"' in html
     print(f"report.html: {path.stat().st_size / 1e6:.1f} MB")
     _check(benchmark, 30.0)
+
+
+@pytest.mark.slow
+def test_bench_report_command_on_the_quick_run(tmp_path):
+    """Issue 28's goal: ``shapebench report runs/quick`` <= 15 s on 2 cores, end to end in a
+    fresh process (imports, tables, every figure drawn; the figures in worker processes when
+    cores are free: ``shapebench.reports.render``).
+
+    The quick run is ``SHAPEBENCH_BENCH_QUICK_RUN`` (a finished ``shapebench run``
+    directory), else one made here first with ``shapebench run --no-report`` (minutes,
+    not timed). Three reports are timed; the median is checked, every one printed with its
+    CPU seconds and the load average.
+    """
+    import resource
+    import subprocess
+    import sys
+    import time
+
+    run = os.environ.get("SHAPEBENCH_BENCH_QUICK_RUN")
+    if run is None:
+        run = tmp_path / "quick"
+        subprocess.run([sys.executable, "-m", "shapebench", "run", "--out", str(run), "--no-report",
+                        "--quiet"], check=True, env={**os.environ,
+                                                     "SHAPEBENCH_CACHE": str(tmp_path / "cache")})
+    walls = []
+    for i in range(3):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "shapebench", "report", str(run), "--out",
+                        str(tmp_path / f"report{i}")], check=True, capture_output=True)
+        walls.append(time.perf_counter() - t0)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime
+        print(f"\nshapebench report {run}: {walls[-1]:.1f} s wall, {cpu:.1f} s CPU (all processes), "
+              f"load {os.getloadavg()[0]:.1f}", flush=True)
+    median = sorted(walls)[1]
+    print(f"median {median:.1f} s (goal <= 15 s on 2 cores)")
+    assert median <= 15.0
