@@ -222,7 +222,7 @@ def _save(fig: MplFigure, out_dir: Path, stem: str, svg: bool = True) -> Path:
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     plain_text(fig)
-    render.save(fig, _draw_files, out_dir, stem, svg)  # now, or in a render pool's worker
+    render.save(fig, _draw_files, out_dir, stem, svg)  # now, or in a render pool's child
     return out_dir / f"{stem}.png"
 
 

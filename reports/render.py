@@ -1,27 +1,31 @@
-"""Figures drawn to files in worker processes while the report goes on building the next.
+"""Figures drawn to files in child processes while the report goes on building the next.
 
 Drawing a figure to PNG/SVG (matplotlib's Agg and SVG renderers) is most of a report's
-time, and it is independent per figure. Inside :func:`render_pool`, a figure handed to
-:func:`save` is pickled (matplotlib figures pickle with their data) and drawn by one of
-``workers`` forked processes; the caller gets the file's path at once and the pool waits
-for every file when the ``with`` block ends (the first worker error is raised there).
-Outside a pool, or where ``fork`` is unavailable, :func:`save` draws in this process:
-the files are the same either way (a test compares them).
+time, and it is independent per figure. Inside :func:`render_pool`, :func:`save` forks a
+child process that draws the figure (inherited as it is in memory: nothing is pickled)
+and exits; the caller gets on with the next figure at once. At most ``workers`` children
+run at a time (the next :func:`save` waits for one to finish), and leaving the ``with``
+block waits for all of them; a child that failed is raised there as
+:class:`FigureDrawError` with its traceback. Outside a pool, where ``fork`` is missing
+(Windows) or not Linux's, :func:`save` draws in this process: the files are the same
+either way (a test compares them byte for byte).
 
-Workers are forked, so they inherit the imported matplotlib and its font cache (no
-start-up cost) and draw with one BLAS/OpenMP thread each; their number is the free
-cores (:func:`shapebench.parallel.thread_plan`'s measurement), at most two by default.
+Children cap their BLAS/OpenMP threads to one; their number is the free cores
+(:func:`shapebench.parallel.busy_cores`), at most two by default, or
+``SHAPEBENCH_REPORT_WORKERS`` (0: draw in this process).
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
-import multiprocessing as mp
 import os
-import pickle
+import sys
+import tempfile
+import time
+import traceback
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ProcessPoolExecutor
+from pathlib import Path
 from typing import Any
 
 logger = logging.getLogger(__name__)
@@ -29,8 +33,61 @@ logger = logging.getLogger(__name__)
 #: Environment variable: the number of figure-drawing processes (0: draw in this process).
 WORKERS_ENV = "SHAPEBENCH_REPORT_WORKERS"
 
-_pool: ProcessPoolExecutor | None = None
-_futures: list[Future] = []
+
+class FigureDrawError(RuntimeError):
+    """A figure could not be drawn in its child process (the message holds its traceback)."""
+
+
+class _Pool:
+    def __init__(self, workers: int) -> None:
+        self.workers = workers
+        self.errors_dir = Path(tempfile.mkdtemp(prefix="shapebench-figures-"))
+        self.running: dict[int, Path] = {}  # pid -> where its traceback goes
+        self.failures: list[str] = []
+
+    def wait_one(self) -> None:
+        """Reap one of this pool's children (only ours: a process may have others)."""
+        while True:
+            for pid, error_file in list(self.running.items()):
+                done, status = os.waitpid(pid, os.WNOHANG)
+                if done:
+                    del self.running[pid]
+                    if status != 0:
+                        self.failures.append(error_file.read_text() if error_file.is_file()
+                                             else f"exit status {status}")
+                    return
+            time.sleep(0.005)
+
+    def submit(self, draw: Callable[..., Any], fig: Any, args: tuple) -> None:
+        while len(self.running) >= self.workers:
+            self.wait_one()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        pid = os.fork()
+        if pid == 0:  # the child: draw, then leave without running the parent's clean-up
+            code = 0
+            try:
+                _cap_threads()
+                draw(fig, *args)
+            except BaseException:  # noqa: BLE001 - reported to the parent
+                code = 1
+                try:
+                    (self.errors_dir / str(os.getpid())).write_text(traceback.format_exc())
+                except OSError:
+                    pass
+            finally:
+                os._exit(code)
+        self.running[pid] = self.errors_dir / str(pid)
+
+    def close(self) -> None:
+        while self.running:
+            self.wait_one()
+        for path in self.errors_dir.iterdir():
+            path.unlink(missing_ok=True)
+        self.errors_dir.rmdir()
+
+
+_pool: _Pool | None = None
 
 
 def default_workers() -> int:
@@ -48,7 +105,7 @@ def default_workers() -> int:
     return min(2, free) if free >= 2 else 0
 
 
-def _init_worker() -> None:
+def _cap_threads() -> None:
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
     try:
@@ -56,55 +113,48 @@ def _init_worker() -> None:
 
         threadpool_limits(1)
     except Exception:  # pragma: no cover - threadpoolctl missing or a pool it cannot cap
-        logger.debug("could not cap the figure worker's thread pools", exc_info=True)
+        logger.debug("could not cap the figure process's thread pools", exc_info=True)
 
 
-def _draw_pickled(payload: bytes, draw: Callable[..., Any], args: tuple) -> None:
-    draw(pickle.loads(payload), *args)
+def can_fork() -> bool:
+    """Children are forked only on Linux (macOS's fork is unsafe with system frameworks)."""
+    return hasattr(os, "fork") and sys.platform.startswith("linux")
 
 
 @contextlib.contextmanager
 def render_pool(workers: int | None = None) -> Iterator[int]:
-    """Draw the figures saved inside the block in ``workers`` processes (see module doc).
+    """Draw the figures saved inside the block in up to ``workers`` child processes.
 
-    Yields the number of processes used (0: this process draws them). Nested use keeps the
-    outer pool. On leaving, waits for every figure; a worker's exception is raised then.
+    Yields the number of processes used (0: this process draws them). Nested use keeps
+    the outer pool. On leaving, waits for every child; a failed figure raises
+    :class:`FigureDrawError` (the first, with the count of the others).
     """
     global _pool
     if _pool is not None:
-        yield _pool._max_workers
+        yield _pool.workers
         return
     n = default_workers() if workers is None else workers
-    if n < 1 or "fork" not in mp.get_all_start_methods():
+    if n < 1 or not can_fork():
         yield 0
         return
-    _pool = ProcessPoolExecutor(n, mp_context=mp.get_context("fork"), initializer=_init_worker)
+    _pool = _Pool(n)
     try:
         yield n
-        errors = []
-        for future in _futures:
-            try:
-                future.result()
-            except Exception as exc:  # collect all, raise the first
-                errors.append(exc)
-        if errors:
-            raise errors[0]
     finally:
-        _futures.clear()
         pool, _pool = _pool, None
-        pool.shutdown(wait=True, cancel_futures=True)
+        pool.close()
+    if pool.failures:
+        more = f" (and {len(pool.failures) - 1} more figures)" if len(pool.failures) > 1 else ""
+        raise FigureDrawError(f"a figure could not be drawn{more}:\n{pool.failures[0]}")
 
 
 def save(fig: Any, draw: Callable[..., Any], *args: Any) -> None:
-    """``draw(fig, *args)`` now, or in the active :func:`render_pool`'s workers.
-
-    ``draw`` must be a module-level function (it is pickled by name).
-    """
+    """``draw(fig, *args)`` now, or in a child process of the active :func:`render_pool`."""
     if _pool is None:
         draw(fig, *args)
-        return
-    _futures.append(_pool.submit(_draw_pickled, pickle.dumps(fig), draw, args))
+    else:
+        _pool.submit(draw, fig, args)
 
 
-__all__ = ["WORKERS_ENV", "default_workers", "render_pool", "save"]
-
+__all__ = ["WORKERS_ENV", "FigureDrawError", "can_fork", "default_workers", "render_pool",
+           "save"]

@@ -2,21 +2,22 @@
 
 Checks (the whole report drawn both ways: ``test_report.py``'s
 ``test_figure_workers_draw_the_same_files_as_this_process``): a figure whose
-drawing fails in a worker raises when the pool closes; literal tick labels survive the
-pickling (the formatter is a class, not a closure); the worker count's variable.
+drawing fails in a child process raises when the pool closes, with the child's traceback;
+at most ``workers`` children run at once; literal tick labels survive pickling (the
+formatter is a class, not a closure); the worker count's variable.
 """
 
 from __future__ import annotations
 
-import multiprocessing as mp
+import os
 import pickle
+import time
 
 import pytest
 
 from shapebench.reports import figures, render
 
-pytestmark = pytest.mark.skipif("fork" not in mp.get_all_start_methods(),
-                                reason="figure workers are forked")
+pytestmark = pytest.mark.skipif(not render.can_fork(), reason="figure processes are forked")
 
 
 def _fail(fig, path):
@@ -25,11 +26,28 @@ def _fail(fig, path):
 
 def test_a_worker_error_is_raised_when_the_pool_closes(tmp_path):
     fig = figures.new_figure()
-    with pytest.raises(RuntimeError, match="cannot draw"):
+    with pytest.raises(render.FigureDrawError, match=r"(?s)Traceback.*RuntimeError: cannot draw"):
         with render.render_pool(2) as n:
             assert n == 2
             render.save(fig, _fail, tmp_path / "x.png")
     assert render._pool is None
+
+
+def _note_running(fig, folder):
+    (folder / f"{os.getpid()}.start").write_text(str(len(list(folder.glob("*.start")))))
+    time.sleep(0.2)
+    (folder / f"{os.getpid()}.start").rename(folder / f"{os.getpid()}.done")
+
+
+def test_at_most_workers_children_draw_at_once(tmp_path):
+    fig = figures.new_figure()
+    with render.render_pool(2):
+        for _ in range(5):
+            render.save(fig, _note_running, tmp_path)
+    done = list(tmp_path.glob("*.done"))
+    assert len(done) == 5 and not list(tmp_path.glob("*.start"))
+    # each child saw at most one other child running when it started
+    assert max(int(p.read_text()) for p in done) <= 1
 
 
 def test_literal_tick_labels_survive_pickling():

@@ -22,6 +22,7 @@ from PIL import Image
 
 from shapebench.cli import main
 from shapebench.reports import figures as figures_mod
+from shapebench.reports import render
 from shapebench.reports.report import (
     DESCRIPTOR_COLUMNS,
     MATCH_COLUMNS,
@@ -661,12 +662,9 @@ def _pngs(out: Path) -> dict[str, bytes]:
     return {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("*.png"))}
 
 
-@pytest.mark.skipif("fork" not in __import__("multiprocessing").get_all_start_methods(),
-                    reason="figure workers are forked")
+@pytest.mark.skipif(not render.can_fork(), reason="figure processes are forked")
 def test_figure_workers_draw_the_same_files_as_this_process(run_dir, tmp_path, monkeypatch):
     """Two figure-drawing processes (reports/render.py) write the same PNGs byte for byte."""
-    from shapebench.reports import render
-
     monkeypatch.setenv(render.WORKERS_ENV, "0")
     serial = write_report([run_dir], tmp_path / "serial")
     monkeypatch.setenv(render.WORKERS_ENV, "2")
@@ -676,4 +674,4 @@ def test_figure_workers_draw_the_same_files_as_this_process(run_dir, tmp_path, m
     assert [k for k in a if a[k] != b[k]] == []
     stamp = re.compile(r"on \d{4}-\d\d-\d\dT[\d:]+\+00:00")
     assert stamp.sub("", serial.read_text()) == stamp.sub("", pooled.read_text())
-    assert render._pool is None and render._futures == []  # the pool is closed afterwards
+    assert render._pool is None  # the pool is closed afterwards
