@@ -156,8 +156,8 @@ def literal(text: str) -> str:
 
 class LiteralFormatter(Formatter):
     """Tick labels of ``inner`` (a fixed or function formatter), written literally
-    (:func:`literal`). A class, not a closure, so that a figure still pickles
-    (:mod:`shapebench.reports.render` draws pickled figures in worker processes)."""
+    (:func:`literal`). A class, not a closure, so that a figure still pickles (as
+    matplotlib figures do: a user may pickle one, e.g. to redraw it elsewhere)."""
 
     _sb_literal = True
 

@@ -367,7 +367,7 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
 
     progress = tqdm(total=len(report_curves()) + n_cells + 2, desc="report", unit="figure", leave=False,
                     disable=None)
-    # figures are drawn to files in worker processes (render_pool) while the next is built
+    # figures are drawn to files by forked child processes (render_pool) while the next is built
     with render_pool():
         curve_figs = _curve_figures(inputs, curves, pairs, fig_dir, palette, progress)
         viewer = ViewerData()
