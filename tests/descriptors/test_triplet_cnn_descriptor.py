@@ -157,6 +157,7 @@ def test_val_top50_callback_gives_the_hit_rates_of_both_directions(synthetic):
     assert 0 < got["val_top50"] < 1  # an untrained network: neither perfect nor useless
 
 
+@pytest.mark.slow  # ~30 s each quiet (three fits); the loop's own resume: test_learning.py
 @pytest.mark.parametrize("batch_negatives", [False, True])
 def test_a_killed_fit_resumes_where_it_stopped(synthetic, tmp_path, kill_at_call,
                                                batch_negatives):
@@ -170,21 +171,21 @@ def test_a_killed_fit_resumes_where_it_stopped(synthetic, tmp_path, kill_at_call
     data = ([r.shape for r in train], [r.template_to_vertex for r in train],
             [r.shape for r in val], [r.template_to_vertex for r in val])
     params = dict(recipe="improved", n_triplets=640, n_val_triplets=128, n_feature_points=200,
-                  epochs=3, eval_every=4, max_minutes=1e6, amp="off", device="cpu",
+                  epochs=2, eval_every=4, max_minutes=1e6, amp="off", device="cpu",
                   progress=False, seed=0, signature_skip=True, batch_negatives=batch_negatives)
     cache = tmp_path / "cache"
     whole = TripletCNNDescriptor(**params).fit(*data, cache=cache)
     assert whole.fit_metadata_["resumed_from_step"] is None
     assert whole.train_info_["train_config"]["batch_negatives"] is batch_negatives
     steps = whole.fit_metadata_["steps"]
-    per_epoch = steps // 3
+    per_epoch = steps // 2
     if not batch_negatives:
         assert per_epoch == 10  # 640 triplets in batches of 64
     else:  # full batches of one positive shape each: some rows sit each epoch out
         assert 5 <= per_epoch < 10
 
     loss = "batch_negative_loss" if batch_negatives else "triplet_loss"
-    kill = per_epoch + 9  # in the middle of epoch 2
+    kill = per_epoch + per_epoch // 2 + 1  # in the middle of epoch 2 (the last)
     restore = kill_at_call(training, loss, kill)
     with pytest.raises(kill_at_call.error):
         TripletCNNDescriptor(**params).fit(*data, cache=cache)
