@@ -18,7 +18,6 @@ Children cap their BLAS/OpenMP threads to one; their number is the free cores
 from __future__ import annotations
 
 import contextlib
-import logging
 import os
 import sys
 import tempfile
@@ -27,8 +26,6 @@ import traceback
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
-
-logger = logging.getLogger(__name__)
 
 #: Environment variable: the number of figure-drawing processes (0: draw in this process).
 WORKERS_ENV = "SHAPEBENCH_REPORT_WORKERS"
@@ -67,7 +64,9 @@ class _Pool:
         if pid == 0:  # the child: draw, then leave without running the parent's clean-up
             code = 0
             try:
-                _cap_threads()
+                from shapebench.parallel import limit_threads
+
+                limit_threads(1)  # the pools a worker process caps (BLAS, OpenMP, torch)
                 draw(fig, *args)
             except BaseException:  # noqa: BLE001 - reported to the parent
                 code = 1
@@ -103,17 +102,6 @@ def default_workers() -> int:
 
     free = int(round(available_cores() - busy_cores()))
     return min(2, free) if free >= 2 else 0
-
-
-def _cap_threads() -> None:
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = "1"
-    try:
-        from threadpoolctl import threadpool_limits
-
-        threadpool_limits(1)
-    except Exception:  # pragma: no cover - threadpoolctl missing or a pool it cannot cap
-        logger.debug("could not cap the figure process's thread pools", exc_info=True)
 
 
 def can_fork() -> bool:
