@@ -136,8 +136,9 @@ def test_config_plugins_of_every_kind_are_planned_with_their_targets(plugins, ti
     assert regs["datasets"]["tiny_copy"]["loader"] == f"{plugins['tiny_copy']}:load_tiny_copy"
 
 
-def test_ad_hoc_matcher_and_metric_reach_jobs_2_workers(plugins, tmp_path, tiny_config):
-    """Registered at run time in this process only; the spawned workers get the targets."""
+def _run_ad_hoc_matcher_and_metric(plugins, run_dir, tiny_config, **where):
+    """Register a matcher and a metric in this process only, run them where ``where`` says
+    (``jobs=2`` or ``scheduler=ADDRESS``): the workers get the targets from the cells."""
     from shapebench.matching.registry import register_matcher
     from shapebench.metrics import register_metric
 
@@ -146,32 +147,25 @@ def test_ad_hoc_matcher_and_metric_reach_jobs_2_workers(plugins, tmp_path, tiny_
     config = config_from_dict(tiny_config(descriptors=[{"name": "xyz"}, {"name": "random"}],
                                    matchers=[{"name": "adhoc_nn"}],
                                    metrics=["geodesic_error", "exact_hits"]))
-    results = run_benchmark(config, tmp_path / "run", jobs=2, progress=False)
+    results = run_benchmark(config, run_dir, progress=False, **where)
     assert results.errors.empty, results.errors[["stage", "message"]].to_string()
     hits = results.scores[results.scores.metric == "exact_hits"]
     assert set(hits.descriptor) == {"xyz", "random"} and set(hits.matcher) == {"adhoc_nn"}
+
+
+def test_ad_hoc_matcher_and_metric_reach_jobs_2_workers(plugins, tmp_path, tiny_config):
+    """Registered at run time in this process only; the spawned workers get the targets."""
+    _run_ad_hoc_matcher_and_metric(plugins, tmp_path / "run", tiny_config, jobs=2)
 
 
 @pytest.mark.slow
 def test_ad_hoc_matcher_and_metric_reach_dask_worker_processes(plugins, tmp_path, tiny_config):
-    """The same on a Dask cluster of two worker processes (``--scheduler ADDRESS``): the
-    cells carry the targets and each worker registers them before running one."""
+    """The same on a Dask cluster of two (spawned) worker processes, ``--scheduler ADDRESS``."""
     distributed = pytest.importorskip("distributed")
-    from shapebench.matching.registry import register_matcher
-    from shapebench.metrics import register_metric
-
-    register_matcher("adhoc_nn", f"{plugins['adhoc_matcher']}:AdHocMatcher")
-    register_metric("exact_hits", f"{plugins['exact_hits']}:ExactHits")
-    config = config_from_dict(tiny_config(descriptors=[{"name": "xyz"}, {"name": "random"}],
-                                   matchers=[{"name": "adhoc_nn"}],
-                                   metrics=["geodesic_error", "exact_hits"]))
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster:
-        results = run_benchmark(config, tmp_path / "run", scheduler=cluster.scheduler_address,
-                                progress=False)
-    assert results.errors.empty, results.errors[["stage", "message"]].to_string()
-    hits = results.scores[results.scores.metric == "exact_hits"]
-    assert set(hits.descriptor) == {"xyz", "random"} and set(hits.matcher) == {"adhoc_nn"}
+        _run_ad_hoc_matcher_and_metric(plugins, tmp_path / "run", tiny_config,
+                                       scheduler=cluster.scheduler_address)
 
 
 def test_a_file_metric_is_ranked_in_the_tables(plugins, tmp_path, tiny_config):
