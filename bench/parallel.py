@@ -371,6 +371,17 @@ def _cap_worker_share(workers_on_host: int, threads: int | None) -> int:
     return n
 
 
+def dask_worker_count(scheduler: str, jobs: int = 1) -> int:
+    """Worker processes a Dask scheduler has now (``jobs`` for ``"local"``/``"inproc"``,
+    the in-process cluster of ``jobs`` threads)."""
+    if scheduler in ("local", "inproc"):
+        return max(1, jobs)
+    from distributed import Client  # heavy optional dependency: only with a scheduler
+
+    with Client(scheduler) as client:
+        return max(1, len(client.scheduler_info().get("workers", {})))
+
+
 def _run_dask(fn: Callable[..., Any], tasks: list[tuple], scheduler: str, jobs: int,
               threads: int | None = None) -> Iterator[tuple[tuple, Any, BaseException | None]]:
     try:

@@ -83,7 +83,8 @@ def _clock(seconds: float) -> str:
 
 
 class RunProgress:
-    """Progress of one run: fits, then cells; one line, or one line per finished item.
+    """Progress of one run: fits, map shards, then cells; one line, or one line per
+    finished item.
 
     Parameters
     ----------
@@ -108,6 +109,7 @@ class RunProgress:
         self.n_cells, self.n_reused = len(cells), n_reused
         self.n_fits = len(fits)
         self.cells_done = self.fits_done = self.failed = 0
+        self.n_shards = self.shards_done = 0
         self.start = time.perf_counter()
         self.recorded: dict[str, dict[str, float]] = {"cells": {}, "fits": {}}
         self._estimates = {c["cell_id"]: self._cell_estimate(c) for c in cells}
@@ -150,6 +152,18 @@ class RunProgress:
             self._done_estimated += estimate
             self._done_actual += float(seconds)
 
+    def add_shards(self, n: int) -> None:
+        """``n`` shards of cells' pairs (matched before the cells) are to run."""
+        self.n_shards += int(n)
+
+    def shard_done(self, cell: dict, shard: int, n_shards: int, seconds: float | None,
+                   ok: bool = True) -> None:
+        self.shards_done += 1
+        self._account(None, seconds)
+        what = "/".join(str(cell.get(k)) for k in ("dataset", "descriptor", "matcher"))
+        self._show(f"maps {what} shard {shard + 1}/{n_shards} {'done' if ok else 'failed'}"
+                   + (f" in {seconds:.1f} s" if seconds is not None else ""))
+
     # -- the estimate ---------------------------------------------------------------------
     def remaining_seconds(self) -> float | None:
         """Seconds left: the history's estimates of what is left, scaled by this run's
@@ -171,6 +185,8 @@ class RunProgress:
         parts = []
         if self.n_fits:
             parts.append(f"fits {self.fits_done}/{self.n_fits}")
+        if self.n_shards:
+            parts.append(f"map shards {self.shards_done}/{self.n_shards}")
         cells = f"cells {self.cells_done}/{self.n_cells}"
         if self.n_reused:
             cells += f" (+{self.n_reused} reused)"

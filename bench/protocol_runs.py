@@ -42,6 +42,7 @@ from shapebench.map_files import pair_stem
 from shapebench.pair import Pair
 from shapebench.protocols import get_protocol
 from shapebench.scoring import ScoringOptions, protocol_pairs, score_maps, score_rows
+from shapebench.seeds import pair_seed
 
 logger = logging.getLogger(__name__)
 
@@ -133,12 +134,113 @@ def _tag(rows: list[dict], name: str) -> None:
         row.setdefault("protocol", name)
 
 
-def evaluate_cell(state, dataset, config_pairs: list[tuple[str, str]], maps_dir: Path) -> None:
+#: A cell is split into shards of at least this many pairs (:func:`n_shards`).
+MIN_PAIRS_PER_SHARD = 8
+
+
+def entry_pairs(config, dataset, dataset_spec) -> list[tuple[str, str]]:
+    """The dataset entry's own evaluation pairs (the same in every replicate)."""
+    return dataset.pairs(split=dataset_spec.split, mode=dataset_spec.pairs,
+                         n=dataset_spec.n_pairs, seed=pair_seed(config))
+
+
+def n_shards(config, kind: str, dataset_spec, workers: int) -> int:
+    """How many shards a cell's pairs are matched in before it runs: ``min(workers,
+    pairs // MIN_PAIRS_PER_SHARD)`` for a cell that runs through this module (its maps
+    are files), else 1 (a default cell, or a single worker).
+    """
+    if workers <= 1 or not active(config, kind):
+        return 1
+    from shapebench.pair import load_dataset_spec
+
+    dataset = load_dataset_spec(dataset_spec)
+    union, _ = cell_pairs(config, dataset, dataset_spec, entry_pairs(config, dataset, dataset_spec))
+    return max(1, min(workers, len(union) // MIN_PAIRS_PER_SHARD))
+
+
+def cell_pairs(config, dataset, dataset_spec, config_pairs: list[tuple[str, str]]
+               ) -> tuple[list[tuple[str, str]], dict[str, list[tuple[str, str]]]]:
+    """The pairs a cell matches: the union of its protocols' pairs, each once, in order.
+
+    Returns
+    -------
+    union : list of (source, target)
+        The entry's own pairs (``config_pairs``, when ``shapebench`` is one of the
+        protocols) first, then every other protocol's (:func:`protocol_pairs`).
+    scored : dict
+        ``protocol name -> its pairs`` for every protocol but ``shapebench``.
+    """
+    options = ScoringOptions(config_pairs=config_pairs, split=dataset_spec.split)
+    own = "shapebench" in config.protocols
+    scored = {name: protocol_pairs(get_protocol(name), dataset, options)
+              for name in config.protocols if name != "shapebench"}
+    union = list(dict.fromkeys([*(config_pairs if own else []),
+                                *(pair for pairs in scored.values() for pair in pairs)]))
+    return union, scored
+
+
+def shard_pairs(pairs: list[tuple[str, str]], shard: int, n_shards: int) -> list[tuple[str, str]]:
+    """The pairs of shard ``shard`` of ``n_shards``: every ``n_shards``-th pair from
+    ``shard`` on (pairs of one source spread over the shards alike)."""
+    if not 0 <= shard < n_shards:
+        raise ValueError(f"shard {shard} is not one of 0..{n_shards - 1}")
+    return pairs[shard::n_shards]
+
+
+def pair_map(state, dataset, source: str, target: str, folder: Path | None,
+             overwrite: bool = False) -> tuple[np.ndarray, bool]:
+    """The cell's point map of one pair, ``(n_source,) int64`` (``-1`` unmatched), and
+    whether it was read from ``folder`` (``None``: neither read nor written).
+
+    A map file in ``folder`` is reused unless ``overwrite`` (or it is unreadable, or of
+    the wrong length); a computed map is written there. Matching errors propagate.
+    """
+    a, b = dataset[source], dataset[target]
+    seed = state.config.seed if state.query_seed is None else state.query_seed
+    if folder is not None and not overwrite:
+        point_map = _load_map(folder, source, target, a.shape.n_vertices)
+        if point_map is not None:
+            return point_map, True
+    # every ground-truth point is scored: no farthest-point sampling to draw here
+    link = dataset.link(source, target) if a.template != b.template else None  # DT4D-H inter
+    pair = Pair(a, b, state.geodesic_method, state.timings, max_queries=2**62,
+                seed=seed, descriptor=state.descriptor, cuda=state.cuda, link=link)
+    queries = (np.arange(a.shape.n_vertices) if state.kind == "method"
+               else pair.ground_truth[:, 0])
+    point_map = cell_protocol.pair_point_map(state, pair, queries)
+    if folder is not None:
+        _save_map(folder, source, target, point_map)
+    return point_map, False
+
+
+def match_shard(state, dataset, pairs: list[tuple[str, str]], folder: Path,
+                overwrite: bool = False) -> dict[str, Any]:
+    """Match ``pairs`` (one shard of a cell's, :func:`shard_pairs`) into ``folder``.
+
+    A pair that fails is logged and left without a file: the cell matches it again
+    itself and records the error. Returns ``{"matched", "reused", "failed"}`` counts.
+    """
+    counts = {"matched": 0, "reused": 0, "failed": 0}
+    for s, t in pairs:
+        try:
+            _, reused = pair_map(state, dataset, s, t, folder, overwrite)
+        except Exception as exc:  # noqa: BLE001 - the cell records it when it meets the pair
+            counts["failed"] += 1
+            logger.warning("%s: matching %s->%s failed in a shard (%s)", state.label, s, t, exc)
+            continue
+        counts["reused" if reused else "matched"] += 1
+    return counts
+
+
+def evaluate_cell(state, dataset, config_pairs: list[tuple[str, str]], maps_dir: Path,
+                  keep_maps: bool | None = None) -> None:
     """Match the union of the protocols' pairs once each, score them, aggregate.
 
     Accumulates into ``state`` (a :class:`shapebench.protocol.CellState`) what
     :func:`shapebench.protocol.evaluate_pair` and :func:`~shapebench.protocol.aggregate`
-    would, plus the rows of every other protocol (see the module docstring).
+    would, plus the rows of every other protocol (see the module docstring). Maps are
+    read from and written to ``maps_dir`` when ``keep_maps`` (default: the
+    configuration's ``export_maps``; a sharded cell reads what its shards wrote).
     """
     config = state.config
     protocols = [get_protocol(name) for name in config.protocols]
@@ -146,12 +248,10 @@ def evaluate_cell(state, dataset, config_pairs: list[tuple[str, str]], maps_dir:
     options = ScoringOptions(config_pairs=config_pairs, geodesic_method=state.geodesic_method,
                              max_queries=config.max_queries, seed=seed,
                              split=state.dataset_spec.split)
-    own = "shapebench" in config.protocols
-    scored = {p.name: protocol_pairs(p, dataset, options) for p in protocols
-              if p.name != "shapebench"}
-    union = list(dict.fromkeys([*(config_pairs if own else []),
-                                *(pair for pairs in scored.values() for pair in pairs)]))
-    config_set = set(config_pairs) if own else set()
+    union, scored = cell_pairs(config, dataset, state.dataset_spec, config_pairs)
+    config_set = set(config_pairs) if "shapebench" in config.protocols else set()
+    keep = config.export_maps if keep_maps is None else keep_maps
+    folder = maps_dir if keep else None
     maps: dict[tuple[str, str], np.ndarray] = {}
     logger.info("cell %s: %d pairs for protocols %s", state.label, len(union), config.protocols)
     fitted = {id(m): m for m in (state.method or {}).values()}.values()
@@ -162,24 +262,9 @@ def evaluate_cell(state, dataset, config_pairs: list[tuple[str, str]], maps_dir:
                                      "traceback": ""})
     reused = 0
     for i, (s, t) in enumerate(union):
-        a, b = dataset[s], dataset[t]
         try:
-            # every ground-truth point is scored: no farthest-point sampling to draw here
-            link = dataset.link(s, t) if a.template != b.template else None  # DT4D-H inter
-            pair = Pair(a, b, state.geodesic_method, state.timings, max_queries=2**62,
-                        seed=seed, descriptor=state.descriptor, cuda=state.cuda, link=link)
-            if state.kind == "method":
-                queries = np.arange(a.shape.n_vertices)
-            else:
-                queries = pair.ground_truth[:, 0]
-            point_map = (_load_map(maps_dir, s, t, a.shape.n_vertices)
-                         if config.export_maps else None)
-            if point_map is None:
-                point_map = cell_protocol.pair_point_map(state, pair, queries)
-                if config.export_maps:
-                    _save_map(maps_dir, s, t, point_map)
-            else:
-                reused += 1
+            point_map, was_reused = pair_map(state, dataset, s, t, folder)
+            reused += was_reused
         except Exception as exc:  # noqa: BLE001 - recorded; the other pairs go on
             state.metric_failures += 1
             state.rows["errors"].append({"stage": f"pair {s}->{t}: matching",
@@ -189,7 +274,7 @@ def evaluate_cell(state, dataset, config_pairs: list[tuple[str, str]], maps_dir:
             continue
         maps[(s, t)] = point_map
         if (s, t) in config_set:
-            cell_protocol.evaluate_pair(state, a, b, point_map=point_map)
+            cell_protocol.evaluate_pair(state, dataset[s], dataset[t], point_map=point_map)
         if (i + 1) % 50 == 0:
             logger.info("cell %s: %d of %d pairs matched", state.label, i + 1, len(union))
     if reused:

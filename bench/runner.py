@@ -35,7 +35,7 @@ from typing import Any
 
 from filelock import FileLock, Timeout
 
-from shapebench import worker
+from shapebench import protocol_runs, worker
 from shapebench._version import __version__
 from shapebench.availability import drop_absent
 from shapebench.components import register_plugin
@@ -44,7 +44,14 @@ from shapebench.geometry.jsonable import jsonable
 from shapebench.info import package_versions
 from shapebench.metrics import plugin_columns
 from shapebench.pair import clear_dataset_cache
-from shapebench.parallel import available_cores, capped_threads, run_tasks, thread_plan, thread_state
+from shapebench.parallel import (
+    available_cores,
+    capped_threads,
+    dask_worker_count,
+    run_tasks,
+    thread_plan,
+    thread_state,
+)
 from shapebench.plan import (
     PROTOCOL_VERSION,
     CellSpec,
@@ -254,6 +261,15 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
     todo = [c for c in cells if _reusable(run_dir, c, done.get(c.cell_id)) is not True]
     logger.info("%d cells, %d finished, %d to run", len(cells), len(cells) - len(todo), len(todo))
 
+    # Local workers get this machine's share per job; Dask workers divide their own host's
+    # cores among the workers on it (parallel._cap_worker_share), unless SHAPEBENCH_THREADS
+    # fixes the count.
+    remote = bool(scheduler) and scheduler not in ("local", "inproc")
+    task_threads = None if remote and threads["source"] != "env" else threads["threads_per_job"]
+    if remote:
+        threads["dask_workers"] = ("threads_per_job" if task_threads else
+                                   "each worker process: its host's cores / the workers on that host")
+
     # Fit the learned descriptors that unfinished cells need (each once).
     wanted = {c.fit_id for c in todo if c.fit_id}
     fit_tasks = [(config_dict, asdict(f), str(run_dir), overwrite) for f in plan.fits
@@ -264,7 +280,7 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
     if fit_tasks:
         last = time.perf_counter()
         for task, _, exc in run_tasks(worker.execute_fit, fit_tasks, jobs=jobs, scheduler=scheduler,
-                                      threads=threads["threads_per_job"]):
+                                      threads=task_threads):
             if exc is not None:  # recorded by the cells that need the model
                 logger.error("fitting %s failed: %s", task[1]["fit_id"], exc)
             now = time.perf_counter()
@@ -274,11 +290,22 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
     meta["kernels"] = _fit_kernels(run_dir, [f.fit_id for f in plan.fits])
     write_json_atomic(meta_path, meta)
 
-    cell_tasks = [(config_dict, asdict(c), str(run_dir)) for c in todo]
+    # Cells of many pairs whose maps are files (named protocols, export_maps) have their
+    # pairs matched first in shards on all the workers; the cells then only score.
+    workers = dask_worker_count(scheduler, jobs) if scheduler else jobs
+    shards = {c.cell_id: n for c in todo
+              if (n := protocol_runs.n_shards(config, c.kind, config.dataset(c.dataset), workers)) > 1}
+    meta["map_shards"] = shards
+    shard_timings = _match_in_shards(config_dict, [c for c in todo if c.cell_id in shards], shards,
+                                     run_dir, overwrite, jobs, scheduler, cell_timeout,
+                                     task_threads, bar) if shards else {}
+    cell_tasks = [(config_dict, {**asdict(c), "map_shards": shards.get(c.cell_id, 1),
+                                 "shard_timings": shard_timings.get(c.cell_id, [])}, str(run_dir))
+                  for c in todo]
     to_run = {c.cell_id for c in todo}
     status = {c.cell_id: "ok" for c in cells if c.cell_id not in to_run}
     for task, result, exc in run_tasks(worker.execute_cell, cell_tasks, jobs=jobs, scheduler=scheduler,
-                                       timeout=cell_timeout, threads=threads["threads_per_job"]):
+                                       timeout=cell_timeout, threads=task_threads):
         cell_id = task[1]["cell_id"]
         if exc is not None:  # the worker died, timed out, or the cell crashed while writing
             result = worker.write_failed_cell(config_dict, task[1], str(run_dir), exc)
@@ -299,6 +326,30 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
     write_json_atomic(meta_path, meta)
     bar.close()
     return load_run(run_dir)
+
+
+def _match_in_shards(config_dict: dict, cells: list[CellSpec], shards: dict[str, int],
+                     run_dir: Path, overwrite: bool, jobs: int, scheduler: str | None,
+                     timeout: float | None, threads: int | None, bar: RunProgress
+                     ) -> dict[str, list[dict]]:
+    """Run every shard of ``cells`` (:func:`shapebench.worker.execute_map_shard`) on the
+    workers; returns each cell's shards' ``timings`` rows. A shard that fails or dies
+    only leaves its pairs to its cell, which matches them itself and records any error."""
+    tasks = [(config_dict, asdict(c), str(run_dir), i, shards[c.cell_id], overwrite)
+             for c in cells for i in range(shards[c.cell_id])]
+    logger.info("matching the pairs of %d cells in %d shards", len(cells), len(tasks))
+    bar.add_shards(len(tasks))
+    rows: dict[str, list[dict]] = {}
+    for task, result, exc in run_tasks(worker.execute_map_shard, tasks, jobs=jobs,
+                                       scheduler=scheduler, timeout=timeout, threads=threads):
+        cell_id, shard = task[1]["cell_id"], task[3]
+        if exc is not None:
+            logger.warning("shard %d of cell %s did not finish (%s): the cell matches its pairs",
+                           shard + 1, cell_id, exc)
+        rows.setdefault(cell_id, []).extend((result or {}).get("timings", []))
+        bar.shard_done(task[1], shard, task[4], (result or {}).get("wall_seconds"),
+                       ok=exc is None and "error" not in (result or {}))
+    return rows
 
 
 def _fit_kernels(run_dir: Path, fit_ids: list[str]) -> dict[str, Any]:

@@ -259,84 +259,159 @@ def build_descriptor(config: BenchmarkConfig, dataset_spec: DatasetSpec, desc_sp
 
 
 # -- the cell -------------------------------------------------------------------------
-def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
-    """Run one cell and write it to ``RUN_DIR/cells/<cell_id>``; never raises."""
-    install_registrations(cell.get("registrations"))
-    config = config_from_dict(config_dict)
+def _cell_state(config: BenchmarkConfig, cell: dict, run_dir: Path, rows: dict[str, list[dict]],
+                timings: Timings, extra: dict[str, Any], stage: list[str]):
+    """Load a cell's dataset and pairs and build what it evaluates with.
+
+    Returns ``(dataset, pairs, state, params)``: the dataset, the entry's evaluation pairs,
+    the :class:`~shapebench.protocol.CellState` and the descriptor's or method's
+    parameters. ``stage[0]`` follows the step being done (for the error row of a
+    failure); the fit's record, if any, goes into ``extra["fit"]``.
+    """
     pairs_seed = pair_seed(config)  # the evaluation pairs are the same in every replicate
     seed = int(cell.get("seed", config.seed))  # the replicate seed: what components get
-    run_dir = Path(run_dir)
     dataset_spec = config.dataset(cell["dataset"])
+    stage[0] = "dataset"
+    dataset = load_dataset_spec(dataset_spec)
+    pairs = protocol_runs.entry_pairs(config, dataset, dataset_spec)
+    if not pairs:
+        raise ValueError(f"dataset {dataset_spec.label}: no evaluation pairs in split "
+                         f"{dataset_spec.split!r}")
+    descriptor = matcher = method = None
+    cuda = False
+    stage[0] = "descriptor_fit"
+    if cell["kind"] == "method":
+        method_spec = config.component("methods", cell["matcher"])
+        train_spec = config.dataset(cell["train_dataset"])
+        train = load_dataset_spec(train_spec).split(train_spec.train_split)
+        method = protocol.fit_method(method_spec, train, seed, timings)
+        params = method_spec.params
+    else:
+        desc_spec = config.component("descriptors", cell["descriptor"])
+        descriptor, fit_info = build_descriptor(config, dataset_spec, desc_spec, run_dir,
+                                                cell.get("fit"))
+        params = desc_spec.params
+        cuda = uses_cuda(descriptor)
+        if fit_info:
+            timings.rows.extend(fit_timing_rows(fit_info))
+            extra["fit"] = fit_info
+        if cell["kind"] == "match":
+            matcher = config.component("matchers", cell["matcher"])
+    stage[0] = "metrics"
+    state = protocol.CellState(
+        config=config, dataset_spec=dataset_spec, kind=cell["kind"], label=cell["matcher"],
+        timings=timings, rows=rows, metrics=protocol.metrics_for(config, cell["kind"], seed),
+        descriptor=descriptor, cuda=cuda, matcher=matcher, method=method,
+        query_seed=pairs_seed, seed=seed)
+    return dataset, pairs, state, params
+
+
+def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
+    """Run one cell and write it to ``RUN_DIR/cells/<cell_id>``; never raises.
+
+    A cell whose pairs were matched by shards first (``cell["map_shards"]``, see
+    :func:`execute_map_shard`) reads their maps and adds their ``timings`` rows
+    (``cell["shard_timings"]``, each with its ``shard``) to its own; without
+    ``export_maps`` it then removes the shards' maps folder.
+    """
+    install_registrations(cell.get("registrations"))
+    config = config_from_dict(config_dict)
+    run_dir = Path(run_dir)
     rows: dict[str, list[dict]] = {"scores": [], "curves": [], "pairs": [], "timings": [],
                                    "errors": []}
     timings = Timings()
-    stage = "setup"
+    stage = ["setup"]
     status = "ok"
     extra: dict[str, Any] = {}
     context = None
+    sharded = int(cell.get("map_shards") or 0) > 1
     t_cell, c_cell = time.perf_counter(), time.process_time()
     try:
-        stage = "dataset"
-        dataset = load_dataset_spec(dataset_spec)
-        pairs = dataset.pairs(split=dataset_spec.split, mode=dataset_spec.pairs,
-                              n=dataset_spec.n_pairs, seed=pairs_seed)
-        if not pairs:
-            raise ValueError(f"dataset {dataset_spec.label}: no evaluation pairs in split "
-                             f"{dataset_spec.split!r}")
-        descriptor = matcher = method = None
-        cuda = False
-        stage = "descriptor_fit"
-        if cell["kind"] == "method":
-            method_spec = config.component("methods", cell["matcher"])
-            train_spec = config.dataset(cell["train_dataset"])
-            train = load_dataset_spec(train_spec).split(train_spec.train_split)
-            method = protocol.fit_method(method_spec, train, seed, timings)
-            params = method_spec.params
-        else:
-            desc_spec = config.component("descriptors", cell["descriptor"])
-            descriptor, fit_info = build_descriptor(config, dataset_spec, desc_spec, run_dir,
-                                                    cell.get("fit"))
-            params = desc_spec.params
-            cuda = uses_cuda(descriptor)
-            if fit_info:
-                timings.rows.extend(fit_timing_rows(fit_info))
-                extra["fit"] = fit_info
-            if cell["kind"] == "match":
-                matcher = config.component("matchers", cell["matcher"])
-        stage = "metrics"
-        context = protocol.CellState(
-            config=config, dataset_spec=dataset_spec, kind=cell["kind"], label=cell["matcher"],
-            timings=timings, rows=rows, metrics=protocol.metrics_for(config, cell["kind"], seed),
-            descriptor=descriptor, cuda=cuda, matcher=matcher, method=method,
-            query_seed=pairs_seed, seed=seed)
+        dataset, pairs, context, params = _cell_state(config, cell, run_dir, rows, timings,
+                                                      extra, stage)
         descriptor_params = json.dumps(jsonable(params), sort_keys=True)
         if protocol_runs.active(config, cell["kind"]):  # named protocols: one map per pair
-            stage = "pairs (protocols)"
+            stage[0] = "pairs (protocols)"
             protocol_runs.evaluate_cell(context, dataset, pairs,
-                                        protocol_runs.maps_dir(run_dir, cell))
+                                        protocol_runs.maps_dir(run_dir, cell),
+                                        keep_maps=config.export_maps or sharded)
         else:
             for source_name, target_name in pairs:
-                stage = f"pair {source_name}->{target_name}"
+                stage[0] = f"pair {source_name}->{target_name}"
                 protocol.evaluate_pair(context, dataset[source_name], dataset[target_name])
-            stage = "aggregate"
+            stage[0] = "aggregate"
             protocol.aggregate(context)
         rows["scores"] = [{"descriptor_params": descriptor_params, **row} for row in rows["scores"]]
         if context.metric_failures:
             status = "partial"  # the failed metrics are rows of errors; the rest is kept
     except Exception as exc:  # noqa: BLE001 - every failure becomes an error row
         status = "error"
-        rows["errors"].append({"stage": stage, "error_type": type(exc).__name__,
+        rows["errors"].append({"stage": stage[0], "error_type": type(exc).__name__,
                                "message": str(exc), "traceback": traceback.format_exc()})
-        logger.error("cell %s failed at %s: %s", cell["cell_id"], stage, exc)
+        logger.error("cell %s failed at %s: %s", cell["cell_id"], stage[0], exc)
     timings.rows.extend(timings.shared_rows())
+    timings.rows.extend(cell.get("shard_timings") or [])
     timings.rows.append({"stage": "cell_total", "seconds": time.perf_counter() - t_cell,
                          "device": "cpu-wall"})
     timings.rows.append({"stage": "cell_total", "seconds": time.process_time() - c_cell,
                          "device": CPU_TIME})
     rows["timings"] = timings.rows
     extra["wall_seconds"] = round(time.perf_counter() - t_cell, 3)  # the run's progress estimate
+    if sharded:
+        extra["map_shards"] = int(cell["map_shards"])
     artifacts = context.artifacts if context is not None else {}
-    return _write_cell_tables(run_dir, cell, seed, rows, status, extra, artifacts)
+    seed = int(cell.get("seed", config.seed))  # the replicate seed
+    info = _write_cell_tables(run_dir, cell, seed, rows, status, extra, artifacts)
+    if sharded and not config.export_maps and status != "error":
+        shutil.rmtree(protocol_runs.maps_dir(run_dir, cell), ignore_errors=True)
+    return info
+
+
+def execute_map_shard(config_dict: dict, cell: dict, run_dir: str, shard: int, n_shards: int,
+                      overwrite: bool = False) -> dict:
+    """Match one shard of a cell's pairs into its maps folder (before the cell runs).
+
+    A cell of many pairs is split into ``n_shards`` shards
+    (:func:`shapebench.protocol_runs.shard_pairs`) that run side by side on the run's
+    workers; each matches its pairs with the cell's descriptor and matcher or method and
+    writes the maps to ``RUN_DIR/maps/<map id>/`` (:func:`~shapebench.protocol_runs.maps_dir`).
+    The cell then reads them and only scores. The maps are those the cell itself would
+    compute (same components, seeds and queries). Never raises: a pair that fails is left
+    to the cell, which records it.
+
+    Returns
+    -------
+    dict
+        ``cell_id``, ``shard``, ``n_shards``, the counts of
+        :func:`~shapebench.protocol_runs.match_shard` (or ``error``), ``wall_seconds`` and
+        the shard's ``timings`` rows (each with its ``shard``).
+    """
+    install_registrations(cell.get("registrations"))
+    config = config_from_dict(config_dict)
+    timings = Timings()
+    out: dict[str, Any] = {"cell_id": cell["cell_id"], "shard": shard, "n_shards": n_shards}
+    t0, c0 = time.perf_counter(), time.process_time()
+    try:
+        rows: dict[str, list[dict]] = {t: [] for t in ("scores", "curves", "pairs", "errors")}
+        dataset, pairs, state, _ = _cell_state(config, cell, Path(run_dir), rows, timings, {},
+                                               ["setup"])
+        union, _ = protocol_runs.cell_pairs(config, dataset, state.dataset_spec, pairs)
+        mine = protocol_runs.shard_pairs(union, shard, n_shards)
+        out.update(protocol_runs.match_shard(state, dataset, mine,
+                                             protocol_runs.maps_dir(Path(run_dir), cell),
+                                             overwrite=overwrite))
+    except Exception as exc:  # noqa: BLE001 - the cell meets the same failure and records it
+        out["error"] = f"{type(exc).__name__}: {exc}"
+        logger.warning("shard %d/%d of cell %s failed: %s", shard + 1, n_shards, cell["cell_id"],
+                       exc)
+    timings.rows.extend(timings.shared_rows())
+    timings.rows.append({"stage": "map_shard_total", "seconds": time.perf_counter() - t0,
+                         "device": "cpu-wall"})
+    timings.rows.append({"stage": "map_shard_total", "seconds": time.process_time() - c0,
+                         "device": CPU_TIME})
+    out["timings"] = [{**row, "shard": shard} for row in jsonable(timings.rows)]
+    out["wall_seconds"] = round(time.perf_counter() - t0, 3)
+    return out
 
 
 def _write_cell_tables(run_dir: Path, cell: dict, seed: int, rows: dict[str, list[dict]],

@@ -1,0 +1,135 @@
+"""A cell of many pairs matched in shards on all the workers, then scored by the cell."""
+
+from __future__ import annotations
+
+import json
+import textwrap
+
+import pandas as pd
+import pytest
+
+from shapebench.config import config_from_dict
+from shapebench.protocol_runs import MIN_PAIRS_PER_SHARD, maps_dir, n_shards, shard_pairs
+from shapebench.runner import make_plan, run_benchmark
+
+# tiny synthetic test split: two templates of 4 shapes, so ulrssm's rule gives 2 x 16 pairs
+TINY = {"name": "synthetic", "options": {"preset": "tiny"}, "pairs": "all", "n_pairs": 4}
+
+
+def _config(**extra):
+    data = {"datasets": [dict(TINY)], "descriptors": [{"name": "wks"}],
+            "matchers": [{"name": "nn"}], "metrics": ["geodesic_error"], "max_queries": 100,
+            "protocols": ["shapebench", "ulrssm"], "report": False}
+    data.update(extra)
+    return config_from_dict(data)
+
+
+def test_shards_partition_the_pairs_in_order():
+    pairs = [(f"s{i}", f"t{i}") for i in range(11)]
+    shards = [shard_pairs(pairs, i, 3) for i in range(3)]
+    assert sorted(p for s in shards for p in s) == sorted(pairs)
+    assert sum(len(s) for s in shards) == len(pairs)  # disjoint
+    assert shards[1] == [pairs[1], pairs[4], pairs[7], pairs[10]]
+    with pytest.raises(ValueError, match="shard 3 is not one of 0..2"):
+        shard_pairs(pairs, 3, 3)
+
+
+def test_only_cells_whose_maps_are_files_and_have_enough_pairs_are_sharded():
+    config = _config()
+    spec = config.datasets[0]
+    assert n_shards(config, "match", spec, workers=2) == 2  # 32 pairs
+    assert n_shards(config, "match", spec, workers=8) == 32 // MIN_PAIRS_PER_SHARD
+    assert n_shards(config, "match", spec, workers=1) == 1
+    assert n_shards(config, "descriptor", spec, workers=2) == 1
+    default = _config(protocols=["shapebench"])  # a default cell: its maps are not files
+    assert n_shards(default, "match", default.datasets[0], workers=2) == 1
+    few = _config(protocols=["shapebench"], export_maps=True)  # 4 pairs: not worth a shard
+    assert n_shards(few, "match", few.datasets[0], workers=2) == 1
+
+
+@pytest.fixture(scope="module")
+def serial_and_sharded(tmp_path_factory):
+    serial = run_benchmark(_config(export_maps=True), tmp_path_factory.mktemp("serial"),
+                           progress=False, jobs=1)
+    sharded = run_benchmark(_config(), tmp_path_factory.mktemp("sharded"), progress=False, jobs=2)
+    return serial, sharded
+
+
+def _without_timing(frame: pd.DataFrame) -> pd.DataFrame:
+    drop = [c for c in ("cell_id",) if c in frame]
+    keys = [c for c in ("descriptor", "matcher", "protocol", "metric", "normalization", "source",
+                        "target", "threshold") if c in frame]
+    return frame.drop(columns=drop).sort_values(keys).reset_index(drop=True)
+
+
+def test_a_sharded_cell_scores_what_the_serial_cell_scores(serial_and_sharded):
+    serial, sharded = serial_and_sharded
+    assert serial.errors.empty and sharded.errors.empty
+    cell = next(c for c in make_plan(_config()).cells if c.kind == "match")
+    assert sharded.meta["map_shards"] == {cell.cell_id: 2}
+    assert serial.meta["map_shards"] == {}
+    match = {name: run.scores[run.scores.matcher == "nn"] for name, run in
+             (("serial", serial), ("sharded", sharded))}
+    assert set(match["sharded"]["protocol"]) == {"shapebench", "ulrssm"}
+    pd.testing.assert_frame_equal(_without_timing(match["serial"]), _without_timing(match["sharded"]))
+    for table in ("pairs", "curves"):
+        ours, theirs = getattr(serial, table), getattr(sharded, table)
+        pd.testing.assert_frame_equal(_without_timing(ours), _without_timing(theirs))
+
+
+def test_the_shards_timings_are_the_cells_and_their_maps_are_not_kept(serial_and_sharded):
+    _, sharded = serial_and_sharded
+    timings = sharded.timings[sharded.timings.matcher == "nn"]
+    by_shard = timings.dropna(subset=["shard"]).groupby("shard")["stage"].apply(set)
+    assert sorted(by_shard.index) == [0, 1]
+    assert all({"matching", "map_shard_total"} <= stages for stages in by_shard)
+    cell = next(c for c in make_plan(_config()).cells if c.kind == "match")
+    info = json.loads((sharded.path / "cells" / cell.cell_id / "cell.json").read_text())
+    assert info["map_shards"] == 2
+    assert not maps_dir(sharded.path, cell.__dict__).exists()  # export_maps is off
+
+
+METRIC = '''
+import os
+
+from shapebench.metrics import Metric, MetricInfo
+
+
+class WorkerThreads(Metric):
+    info = MetricInfo(name="worker_threads", cells="match")
+
+    def update(self, pair, correspondence):
+        return [{"metric": "worker_threads", "value": float(os.environ["OMP_NUM_THREADS"])}]
+
+    def compute(self):
+        from threadpoolctl import threadpool_info
+
+        most = max(p["num_threads"] for p in threadpool_info())
+        return {"scores": [{"metric": "worker_threads", "value": float(most)}]}
+'''
+
+
+@pytest.mark.slow
+def test_dask_worker_processes_run_cells_on_their_share_of_the_cores(tmp_path, monkeypatch):
+    """Two Dask worker processes on this machine run each cell with cores // 2 threads
+    (not with the count a single local job would get)."""
+    distributed = pytest.importorskip("distributed")
+    import shapebench.runner
+    from shapebench.metrics import register_metric
+    from shapebench.parallel import available_cores, thread_plan
+
+    monkeypatch.delenv("SHAPEBENCH_THREADS", raising=False)
+    # as on quiet cores: a local job would get them all, so a worker that ran on the
+    # local plan's count (not its share) would show it
+    monkeypatch.setattr(shapebench.runner, "thread_plan", lambda jobs: thread_plan(jobs, busy=0))
+    (tmp_path / "threads_metric.py").write_text(textwrap.dedent(METRIC))
+    register_metric("worker_threads", f"{tmp_path / 'threads_metric.py'}:WorkerThreads")
+    config = _config(protocols=["shapebench"], metrics=["geodesic_error", "worker_threads"],
+                     descriptors=[{"name": "xyz"}, {"name": "wks"}])
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        results = run_benchmark(config, tmp_path / "run", progress=False,
+                                scheduler=cluster.scheduler_address)
+    seen = results.scores[results.scores.metric == "worker_threads"]["value"]
+    assert len(seen) and set(seen) == {float(max(1, available_cores() // 2))}
+    assert "host's cores" in results.meta["threads"]["dask_workers"]
