@@ -23,11 +23,15 @@ quadratic in memory (exponent well below 2, asserted < 1.5).
 
 (b) **The full FAUST_r test set**: all 190 unordered pairs of shapes 80-99, WKS and
 DiffusionNet (``learned_faust_r``'s parameters, so its cached fit is reused) with ``nn``
-and ``fmap+zoomout-desc``, run twice through the runner into fresh run directories:
-cold (derived data computed where the cache lacks it) and warm (all cached). Wall and CPU
-seconds by stage from ``timings.parquet``. ``SHAPEBENCH_BENCH_PAIRS=N`` runs N pairs
-instead and extrapolates to 190 by the per-pair cost, labelled as such. Goal: <= 15 min
-warm (geodesics cached) on 2 cores for one descriptor + ``fmap+zoomout-desc``.
+and ``fmap+zoomout-desc``, run twice through the runner into fresh run directories with
+``--jobs 2``: cold (derived data computed where the cache lacks it) and warm (all
+cached). The maps are files (``export_maps``), so each cell's pairs are matched in shards
+on both workers. Wall and CPU seconds by stage from ``timings.parquet``.
+``SHAPEBENCH_BENCH_PAIRS=N`` runs N pairs instead and extrapolates to 190 by the per-pair
+cost, labelled as such; ``SHAPEBENCH_BENCH_DESCRIPTORS`` / ``_MATCHERS`` pick the matrix,
+``SHAPEBENCH_BENCH_DASK_PAIRS=N`` adds Dask clusters of 1 and 2 workers on N pairs. Goal:
+<= 15 min warm (geodesics cached) on 2 cores for one descriptor + ``fmap+zoomout-desc``;
+2 Dask workers >= 1.8x faster than 1.
 
 (c) **Workers.** One matrix (synthetic ``default``, HKS and WKS, nn and fmap+zoomout, 4
 pairs), caches warm, cells recomputed (``overwrite``) with ``--jobs 1``, ``--jobs 2``, and
@@ -230,17 +234,29 @@ def test_bench_scale_curves():
 
 
 # -- (b) the full FAUST_r test set --------------------------------------------------------
-def _faust_r_config(n_pairs: int | None) -> dict:
-    dn = {"width": 64, "n_blocks": 4, "out_dim": 128, "k_eig": 128, "loss": "contrastive",
-          "max_minutes": 22.0, "max_steps": 100000, "eval_every": 100, "n_val_shapes": 4,
-          "num_threads": 1}  # learned_faust_r's: its cached fit is reused
+DN = {"width": 64, "n_blocks": 4, "out_dim": 128, "k_eig": 128, "loss": "contrastive",
+      "max_minutes": 22.0, "max_steps": 100000, "eval_every": 100, "n_val_shapes": 4,
+      "num_threads": 1}  # learned_faust_r's: its cached fit is reused
+DESCRIPTORS = {"wks": {"name": "wks"}, "diffusionnet": {"name": "diffusionnet", "params": DN}}
+MATCHERS = {"nn": {"name": "nn"},
+            "fmap+zoomout-desc": {"name": "fmap+zoomout", "label": "fmap+zoomout-desc",
+                                  "params": {"zoomout.descriptor_weight": 1.0}}}
+
+
+def _env_list(name: str, default: list[str]) -> list[str]:
+    value = os.environ.get(name, "").strip()
+    return [v.strip() for v in value.split(",") if v.strip()] if value else default
+
+
+def _faust_r_config(n_pairs: int | None, descriptors: list[str], matchers: list[str]) -> dict:
     return {"name": "faust_r_190", "seed": 0, "metrics": ["geodesic_error"],
             "max_queries": 1000, "geodesic_method": "heat", "report": False,
+            # the maps are files, so each cell's pairs are matched in shards on all workers
+            "export_maps": True,
             "datasets": [{"name": "faust_r", "label": "FAUST_r", "options": {"split": "paper"},
                           "pairs": "unordered", "n_pairs": n_pairs}],
-            "descriptors": [{"name": "wks"}, {"name": "diffusionnet", "params": dn}],
-            "matchers": [{"name": "nn"}, {"name": "fmap+zoomout", "label": "fmap+zoomout-desc",
-                                          "params": {"zoomout.descriptor_weight": 1.0}}]}
+            "descriptors": [DESCRIPTORS[d] for d in descriptors],
+            "matchers": [MATCHERS[m] for m in matchers]}
 
 
 def _stage_seconds(run_dir: Path) -> dict[str, dict[str, float]]:
@@ -258,30 +274,63 @@ def _stage_seconds(run_dir: Path) -> dict[str, dict[str, float]]:
 
 @pytest.mark.slow
 def test_bench_faust_r_full_test_set(data_root, tmp_path, monkeypatch):
-    """``SHAPEBENCH_BENCH_CACHE=DIR`` runs on that cache instead of the session's fresh one
-    (e.g. a fresh folder holding only a copy of the DiffusionNet fit, ``fits/<fit_id>``, so
-    that "cold" computes all derived data but does not refit for 22 minutes)."""
+    """All 190 unordered FAUST_r test pairs, cold then warm, with ``--jobs`` workers
+    (``SHAPEBENCH_BENCH_JOBS``, default 2): each cell's pairs are matched in shards on
+    the workers. Then (``SHAPEBENCH_BENCH_DASK_PAIRS=N``, default 0: skipped) one
+    descriptor + ``fmap+zoomout-desc`` on N pairs, warm, on a Dask ``LocalCluster`` of 1
+    and of 2 worker processes (goal: 2 workers >= 1.8x faster than 1).
+
+    ``SHAPEBENCH_BENCH_DESCRIPTORS`` / ``SHAPEBENCH_BENCH_MATCHERS`` pick the matrix
+    (default: ``wks,diffusionnet`` x ``nn,fmap+zoomout-desc``); ``SHAPEBENCH_BENCH_CACHE=DIR``
+    runs on that cache instead of the session's fresh one (e.g. a fresh folder holding only
+    a copy of the DiffusionNet fit, ``fits/<fit_id>``, so that "cold" computes all derived
+    data but does not refit for 22 minutes)."""
     from shapebench.config import config_from_dict
     from shapebench.runner import run_benchmark
 
     if os.environ.get("SHAPEBENCH_BENCH_CACHE"):
         monkeypatch.setenv("SHAPEBENCH_CACHE", os.environ["SHAPEBENCH_BENCH_CACHE"])
-
     n_pairs = int(os.environ["SHAPEBENCH_BENCH_PAIRS"]) if os.environ.get("SHAPEBENCH_BENCH_PAIRS") else None
-    config = _faust_r_config(n_pairs)
+    jobs = int(os.environ.get("SHAPEBENCH_BENCH_JOBS", "2"))
+    descriptors = _env_list("SHAPEBENCH_BENCH_DESCRIPTORS", ["wks", "diffusionnet"])
+    matchers = _env_list("SHAPEBENCH_BENCH_MATCHERS", ["nn", "fmap+zoomout-desc"])
+    config = _faust_r_config(n_pairs, descriptors, matchers)
     config["datasets"][0]["root"] = str(data_root)
     walls = {}
     for name in ("cold", "warm"):
         t0 = time.perf_counter()
-        results = run_benchmark(config_from_dict(config), tmp_path / name, progress="cells")
+        results = run_benchmark(config_from_dict(config), tmp_path / name, progress="cells",
+                                jobs=jobs)
         walls[name] = time.perf_counter() - t0
         assert not results.meta.get("failed_cells")
         pairs = results.pairs[["source", "target"]].drop_duplicates()
-        print(f"\nFAUST_r {name}: {len(pairs)} pairs, {walls[name]:.0f} s wall (load "
-              f"{os.getloadavg()[0]:.1f}); by stage: {_stage_seconds(tmp_path / name)}", flush=True)
+        cells = {f"{i['descriptor']}+{i['matcher']}": i["wall_seconds"] for i in
+                 (json.loads(p.read_text()) for p in (tmp_path / name / "cells").glob("*/cell.json"))}
+        print(f"\nFAUST_r {name}: {len(pairs)} pairs, --jobs {jobs}, {walls[name]:.0f} s wall "
+              f"(load {os.getloadavg()[0]:.1f}); map shards {results.meta['map_shards']}; "
+              f"cells' own wall s (scoring, after their shards) {cells}; by stage: "
+              f"{_stage_seconds(tmp_path / name)}", flush=True)
     if n_pairs:
         print(f"\nEXTRAPOLATED to 190 pairs from {n_pairs}: warm {walls['warm'] * 190 / n_pairs:.0f} s "
               "(per-pair cost x 190; fits and per-shape work not scaled separately)")
+    dask_pairs = int(os.environ.get("SHAPEBENCH_BENCH_DASK_PAIRS", "0"))
+    if dask_pairs:
+        from distributed import LocalCluster
+
+        one = _faust_r_config(dask_pairs, descriptors[-1:], ["fmap+zoomout-desc"])
+        one["datasets"][0]["root"] = str(data_root)
+        for n_workers in (1, 2):
+            with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                              dashboard_address=None) as cluster:
+                t0 = time.perf_counter()
+                results = run_benchmark(config_from_dict(one), tmp_path / f"dask{n_workers}",
+                                        progress="cells", scheduler=cluster.scheduler_address)
+                walls[f"dask{n_workers}"] = time.perf_counter() - t0
+            assert not results.meta.get("failed_cells")
+            print(f"\nDask {n_workers} worker(s), {descriptors[-1]} + fmap+zoomout-desc, "
+                  f"{dask_pairs} pairs warm: {walls[f'dask{n_workers}']:.1f} s (load "
+                  f"{os.getloadavg()[0]:.1f}); map shards {results.meta['map_shards']}", flush=True)
+        print(f"\n2 Dask workers against 1: {walls['dask1'] / walls['dask2']:.2f}x (goal >= 1.8x)")
 
 
 # -- (c) workers ------------------------------------------------------------------------
