@@ -364,9 +364,11 @@ def _run_workers(fn: Callable[..., Any], tasks: list[tuple], jobs: int, timeout:
 
 
 def _cap_worker_share(workers_on_host: int, threads: int | None) -> int:
-    """In a Dask worker: cap its pools to ``threads``, else to its host's cores divided
-    by the workers on that host; returns the cap."""
-    n = threads or max(1, available_cores() // max(1, workers_on_host))
+    """In a Dask worker: cap its pools to ``threads``, else to its host's free cores (those
+    not kept busy by other processes, :func:`busy_cores`, measured now while the workers
+    wait for tasks) divided by the workers on that host; returns the cap."""
+    free = max(1, int(round(available_cores() - busy_cores())))
+    n = threads or max(1, free // max(1, workers_on_host))
     limit_threads(n)
     return n
 

@@ -262,13 +262,13 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
     logger.info("%d cells, %d finished, %d to run", len(cells), len(cells) - len(todo), len(todo))
 
     # Local workers get this machine's share per job; Dask workers divide their own host's
-    # cores among the workers on it (parallel._cap_worker_share), unless SHAPEBENCH_THREADS
+    # free cores among the workers on it (parallel._cap_worker_share), unless SHAPEBENCH_THREADS
     # fixes the count.
     remote = bool(scheduler) and scheduler not in ("local", "inproc")
     task_threads = None if remote and threads["source"] != "env" else threads["threads_per_job"]
     if remote:
         threads["dask_workers"] = ("threads_per_job" if task_threads else
-                                   "each worker process: its host's cores / the workers on that host")
+                                   "each worker process: its host's free cores / the workers on that host")
 
     # Fit the learned descriptors that unfinished cells need (each once).
     wanted = {c.fit_id for c in todo if c.fit_id}

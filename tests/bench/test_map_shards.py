@@ -111,8 +111,8 @@ class WorkerThreads(Metric):
 
 @pytest.mark.slow
 def test_dask_worker_processes_run_cells_on_their_share_of_the_cores(tmp_path, monkeypatch):
-    """Two Dask worker processes on this machine run each cell with cores // 2 threads
-    (not with the count a single local job would get)."""
+    """Two Dask worker processes on this machine run each cell with at most cores // 2
+    threads (not with the count a single local job would get)."""
     distributed = pytest.importorskip("distributed")
     import shapebench.runner
     from shapebench.metrics import register_metric
@@ -131,5 +131,6 @@ def test_dask_worker_processes_run_cells_on_their_share_of_the_cores(tmp_path, m
         results = run_benchmark(config, tmp_path / "run", progress=False,
                                 scheduler=cluster.scheduler_address)
     seen = results.scores[results.scores.metric == "worker_threads"]["value"]
-    assert len(seen) and set(seen) == {float(max(1, available_cores() // 2))}
-    assert "host's cores" in results.meta["threads"]["dask_workers"]
+    share = max(1, available_cores() // 2)  # fewer where other processes keep cores busy
+    assert len(seen) and all(1 <= v <= share for v in seen), sorted(set(seen))
+    assert "host's free cores" in results.meta["threads"]["dask_workers"]
