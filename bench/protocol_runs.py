@@ -27,6 +27,7 @@ scored, and each protocol lists the pairs it lacks (``MissingMap`` rows,
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import os
@@ -214,21 +215,34 @@ def pair_map(state, dataset, source: str, target: str, folder: Path | None,
 
 
 def match_shard(state, dataset, pairs: list[tuple[str, str]], folder: Path,
-                overwrite: bool = False) -> dict[str, Any]:
+                overwrite: bool = False, warm: set[tuple[str, str]] | frozenset = frozenset()
+                ) -> dict[str, Any]:
     """Match ``pairs`` (one shard of a cell's, :func:`shard_pairs`) into ``folder``.
 
-    A pair that fails is logged and left without a file: the cell matches it again
-    itself and records the error. Returns ``{"matched", "reused", "failed"}`` counts.
+    For the pairs in ``warm`` (the entry's own pairs, which the cell scores with its
+    metrics) the metrics also run here, on ``state``'s throwaway instances, so that
+    what they compute and cache on disk (the geodesic rows at the pair's queries, the
+    normalisers) is computed in the shards side by side, not by the cell alone; skipped
+    when the disk cache is off. A pair that fails is logged and left without a file: the
+    cell matches it again itself and records the error. Returns ``{"matched", "reused",
+    "failed", "warmed"}`` counts.
     """
-    counts = {"matched": 0, "reused": 0, "failed": 0}
+    from shapebench.geometry.cache import default_cache_dir
+
+    warm = warm if default_cache_dir() is not None else frozenset()
+    counts = {"matched": 0, "reused": 0, "failed": 0, "warmed": 0}
     for s, t in pairs:
         try:
-            _, reused = pair_map(state, dataset, s, t, folder, overwrite)
+            point_map, reused = pair_map(state, dataset, s, t, folder, overwrite)
         except Exception as exc:  # noqa: BLE001 - the cell records it when it meets the pair
             counts["failed"] += 1
             logger.warning("%s: matching %s->%s failed in a shard (%s)", state.label, s, t, exc)
             continue
         counts["reused" if reused else "matched"] += 1
+        if (s, t) in warm:  # a metric failure here is the cell's to record
+            with contextlib.suppress(Exception):
+                cell_protocol.evaluate_pair(state, dataset[s], dataset[t], point_map=point_map)
+                counts["warmed"] += 1
     return counts
 
 

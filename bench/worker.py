@@ -397,9 +397,10 @@ def execute_map_shard(config_dict: dict, cell: dict, run_dir: str, shard: int, n
                                                ["setup"])
         union, _ = protocol_runs.cell_pairs(config, dataset, state.dataset_spec, pairs)
         mine = protocol_runs.shard_pairs(union, shard, n_shards)
+        own = set(pairs) if "shapebench" in config.protocols else set()
         out.update(protocol_runs.match_shard(state, dataset, mine,
                                              protocol_runs.maps_dir(Path(run_dir), cell),
-                                             overwrite=overwrite))
+                                             overwrite=overwrite, warm=own))
     except Exception as exc:  # noqa: BLE001 - the cell meets the same failure and records it
         out["error"] = f"{type(exc).__name__}: {exc}"
         logger.warning("shard %d/%d of cell %s failed: %s", shard + 1, n_shards, cell["cell_id"],

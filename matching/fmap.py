@@ -55,6 +55,15 @@ from shapebench.matching.nn import as_descriptors
 logger = logging.getLogger(__name__)
 
 LAPLACIAN_MASKS = ("resolvent", "squared")
+#: Elements of the largest temporary of the operator terms, ``(rows, k * k)``: meshes whose
+#: ``n * k * k`` is larger are summed in row chunks of this size (128 MiB of float64), so
+#: that memory stays flat in the mesh size (one chunk: the single product, as before).
+OPERATOR_CHUNK_ELEMENTS = 2 ** 24
+
+
+def _row_chunks(n_rows: int, k: int) -> list[slice]:
+    step = max(1, OPERATOR_CHUNK_ELEMENTS // max(1, k * k))
+    return [slice(start, min(start + step, n_rows)) for start in range(0, n_rows, step)]
 
 
 # -- reduced-basis quantities ------------------------------------------------------------
@@ -85,8 +94,12 @@ def multiplication_operators(evecs: np.ndarray, mass: np.ndarray, values: np.nda
     """``D^d = Phi^T M diag(f_d) Phi`` for each column ``f_d`` of ``values``: ``(p, k, k)``."""
     n, k = evecs.shape
     weighted = np.asarray(mass)[:, None] * evecs  # (n, k)
-    products = (weighted[:, :, None] * evecs[:, None, :]).reshape(n, k * k)
-    return (products.T @ values).T.reshape(values.shape[1], k, k)
+    flat = None
+    for rows in _row_chunks(n, k):  # (rows, k k) at a time: memory flat in n
+        products = (weighted[rows, :, None] * evecs[rows, None, :]).reshape(-1, k * k)
+        part = products.T @ values[rows]
+        flat = part if flat is None else flat + part
+    return flat.T.reshape(values.shape[1], k, k)
 
 
 def face_gradients(vertices: np.ndarray, faces: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -122,22 +135,24 @@ def orientation_operators(vertices: np.ndarray, faces: np.ndarray, evecs: np.nda
     ``reversing`` flips the sign (for maps that reverse orientation).
     """
     v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    twice_area = np.linalg.norm(cross, axis=1)
-    normal = np.divide(cross, twice_area[:, None], out=np.zeros_like(cross),
-                       where=twice_area[:, None] > 0)
-    grad_basis = face_gradients(v, f, evecs)  # (F, 3, k)
-    grad_f = face_gradients(v, f, values)  # (F, 3, p)
-    rotated = np.cross(normal[:, :, None], grad_f, axis=1)  # n x grad f_d, (F, 3, p)
-    spread = (twice_area / 6.0)[:, None] * evecs[f].sum(axis=1)  # (F, k): (a/3) sum_v Phi_i
-    # ops[d, i, j] = sum_F spread[F, i] * <rotated[F, :, d], grad_basis[F, :, j]>: one
-    # (k k, F) x (F, p) product per coordinate
-    n_faces, p, k = f.shape[0], values.shape[1], evecs.shape[1]
+    faces_all = np.asarray(faces, dtype=np.int64)
+    p, k = values.shape[1], evecs.shape[1]
     flat = np.zeros((k * k, p))
-    for c in range(3):
-        outer = (spread[:, :, None] * grad_basis[:, c, None, :]).reshape(n_faces, k * k)
-        flat += outer.T @ rotated[:, c, :]
+    for chunk in _row_chunks(faces_all.shape[0], k):  # faces at a time: memory flat in F
+        f = faces_all[chunk]
+        cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        twice_area = np.linalg.norm(cross, axis=1)
+        normal = np.divide(cross, twice_area[:, None], out=np.zeros_like(cross),
+                           where=twice_area[:, None] > 0)
+        grad_basis = face_gradients(v, f, evecs)  # (F, 3, k)
+        grad_f = face_gradients(v, f, values)  # (F, 3, p)
+        rotated = np.cross(normal[:, :, None], grad_f, axis=1)  # n x grad f_d, (F, 3, p)
+        spread = (twice_area / 6.0)[:, None] * evecs[f].sum(axis=1)  # (F, k): (a/3) sum_v Phi_i
+        # ops[d, i, j] = sum_F spread[F, i] * <rotated[F, :, d], grad_basis[F, :, j]>: one
+        # (k k, F) x (F, p) product per coordinate
+        for c in range(3):
+            outer = (spread[:, :, None] * grad_basis[:, c, None, :]).reshape(f.shape[0], k * k)
+            flat += outer.T @ rotated[:, c, :]
     ops = flat.T.reshape(p, k, k)
     return -ops if reversing else ops
 

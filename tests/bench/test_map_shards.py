@@ -51,7 +51,10 @@ def test_only_cells_whose_maps_are_files_and_have_enough_pairs_are_sharded():
 def serial_and_sharded(tmp_path_factory):
     serial = run_benchmark(_config(export_maps=True), tmp_path_factory.mktemp("serial"),
                            progress=False, jobs=1)
-    sharded = run_benchmark(_config(), tmp_path_factory.mktemp("sharded"), progress=False, jobs=2)
+    with pytest.MonkeyPatch.context() as patch:  # a cold cache: the shards compute what is shared
+        patch.setenv("SHAPEBENCH_CACHE", str(tmp_path_factory.mktemp("cold-cache")))
+        sharded = run_benchmark(_config(), tmp_path_factory.mktemp("sharded"), progress=False,
+                                jobs=2)
     return serial, sharded
 
 
@@ -78,11 +81,17 @@ def test_a_sharded_cell_scores_what_the_serial_cell_scores(serial_and_sharded):
 
 
 def test_the_shards_timings_are_the_cells_and_their_maps_are_not_kept(serial_and_sharded):
+    """The shards' timing rows (``shard`` 0 and 1) are in the cell's table; the maps
+    folder is gone (no ``export_maps``)."""
     _, sharded = serial_and_sharded
     timings = sharded.timings[sharded.timings.matcher == "nn"]
     by_shard = timings.dropna(subset=["shard"]).groupby("shard")["stage"].apply(set)
     assert sorted(by_shard.index) == [0, 1]
     assert all({"matching", "map_shard_total"} <= stages for stages in by_shard)
+    # the geodesic rows of the metrics were computed (cache misses) in the shards, side by
+    # side, and the cell found them cached
+    computed = timings[timings.stage == "shared:geodesic_rows"]
+    assert len(computed) and computed["shard"].notna().all()
     cell = next(c for c in make_plan(_config()).cells if c.kind == "match")
     info = json.loads((sharded.path / "cells" / cell.cell_id / "cell.json").read_text())
     assert info["map_shards"] == 2

@@ -119,8 +119,8 @@ def test_an_oriented_fit_saves_and_loads_to_identical_outputs(tmp_path):
     data = load_synthetic(preset="tiny", n_poses=5)
     pick = lambda split: [r for r in data.split(split) if r.group == "human"]  # noqa: E731
     train, val, test = pick("train"), pick("val"), pick("test")
-    desc = TripletCNNDescriptor(recipe="oriented", n_triplets=600, n_val_triplets=100,
-                                n_feature_points=200, epochs=1, progress=False, seed=0)
+    desc = TripletCNNDescriptor(recipe="oriented", n_triplets=200, n_val_triplets=50,
+                                n_feature_points=100, epochs=1, progress=False, seed=0)
     desc.fit([r.shape for r in train], [r.template_to_vertex for r in train],
              [r.shape for r in val], [r.template_to_vertex for r in val],
              cache=tmp_path / "cache")

@@ -96,6 +96,28 @@ def test_operators_against_loops(rng):
     np.testing.assert_allclose(ops, ref, atol=1e-9)
 
 
+def test_operators_summed_in_chunks_equal_the_single_product(rng, monkeypatch):
+    """Large meshes sum the operator terms over row (face) chunks to keep memory flat;
+    the chunked sums equal the one-product result, and a mesh under one chunk keeps the
+    single product exactly."""
+    import shapebench.matching.fmap as fmap_module
+
+    shape = _surface(1)
+    spec = compute_spectrum(shape, k=8, cache=False)
+    f = rng.standard_normal((shape.n_vertices, 3))
+    ev, m, V, F = spec.evecs, spec.mass, shape.vertices, shape.faces
+    whole = multiplication_operators(ev, m, f), orientation_operators(V, F, ev, m, f)
+    assert len(fmap_module._row_chunks(shape.n_vertices, 8)) == 1
+    monkeypatch.setattr(fmap_module, "OPERATOR_CHUNK_ELEMENTS", 64 * 7)  # 7 rows per chunk
+    assert len(fmap_module._row_chunks(F.shape[0], 8)) == -(-F.shape[0] // 7)
+    chunked = multiplication_operators(ev, m, f), orientation_operators(V, F, ev, m, f)
+    for one, many in zip(whole, chunked, strict=True):
+        np.testing.assert_allclose(many, one, rtol=1e-12, atol=1e-14)
+    n, k = ev.shape  # under one chunk: bit for bit the single (n, k k) x (n, p) product
+    products = ((m[:, None] * ev)[:, :, None] * ev[:, None, :]).reshape(n, k * k)
+    assert np.array_equal(whole[0], (products.T @ f).T.reshape(3, k, k))
+
+
 def test_orientation_operator_changes_sign_under_a_reflection(rng):
     shape = _surface(2)
     mirrored = type(shape)(shape.vertices * np.array([-1.0, 1.0, 1.0]), shape.faces[:, ::-1])
