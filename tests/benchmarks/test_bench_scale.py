@@ -175,10 +175,11 @@ def write_docs(rows: list[dict], folder: Path, load: str) -> Path:
                                          sorted(frame["n"].unique()))
              + " | exponent (CPU) | exponent (peak) |",
              "|---|" + "---|" * (frame["n"].nunique() + 2)]
+    sizes = sorted(frame["n"].unique())
     for stage in stages:
         part = frame[frame["stage"] == stage].sort_values("n")
-        cells = [f"{r.cpu_s:.2f} / {r.wall_s:.2f} / {r.peak_mib:.0f}" for r in part.itertuples()]
-        cells += ["—"] * (frame["n"].nunique() - len(cells))
+        by_n = {r.n: f"{r.cpu_s:.2f} / {r.wall_s:.2f} / {r.peak_mib:.0f}" for r in part.itertuples()}
+        cells = [by_n.get(n, "—") for n in sizes]  # each in its size's column
         e_t = growth_exponent(part["n"].tolist(), part["cpu_s"].tolist())
         e_m = growth_exponent(part["n"].tolist(), part["peak_mib"].tolist())
         lines.append(f"| {stage} | " + " | ".join(cells) + f" | {e_t:.2f} | {e_m:.2f} |")

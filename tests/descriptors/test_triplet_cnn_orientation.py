@@ -120,7 +120,8 @@ def test_an_oriented_fit_saves_and_loads_to_identical_outputs(tmp_path):
     pick = lambda split: [r for r in data.split(split) if r.group == "human"]  # noqa: E731
     train, val, test = pick("train"), pick("val"), pick("test")
     desc = TripletCNNDescriptor(recipe="oriented", n_triplets=200, n_val_triplets=50,
-                                n_feature_points=100, epochs=1, progress=False, seed=0)
+                                n_feature_points=100, epochs=1, progress=False, seed=0,
+                                amp="off")  # the AMP probe is tested elsewhere
     desc.fit([r.shape for r in train], [r.template_to_vertex for r in train],
              [r.shape for r in val], [r.template_to_vertex for r in val],
              cache=tmp_path / "cache")
