@@ -14,7 +14,11 @@ and ``overwrite=True`` recomputes everything. Three kinds of cell:
                 training split and scored with the same geodesic-error curves (Fig. 8).
 
 Learned descriptors are fitted before the cells that need them, once per (dataset or
-transfer source, descriptor configuration), and saved under ``RUN_DIR/models``.
+transfer source, descriptor configuration), and saved under ``RUN_DIR/models``. A match
+or method cell whose maps are files (named protocols, ``export_maps``) and that has at
+least ``2 * MIN_PAIRS_PER_SHARD`` pairs is then matched in shards of its pairs on all the
+workers (:func:`shapebench.worker.execute_map_shard`; ``run.json``'s ``map_shards``), and
+the cell itself reads the maps and scores them.
 """
 
 from __future__ import annotations

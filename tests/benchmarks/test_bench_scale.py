@@ -61,6 +61,9 @@ MESH_STAGES = ("spectrum", "hks", "wks", "geodesic_rows")
 PAIR_STAGES = ("cmc_exact", "nn", "mutual_nn", "spectral", "fmap", "fmap+zoomout", "nn+zoomout")
 N_QUERIES = 1000
 GOAL_PEAK_GB = 4.0
+#: ``docs/scale_curves.md`` from this line on (notes on the measured runs) is kept when the
+#: table above it is rewritten.
+KEEP_MARKER = "<!-- notes on the runs: kept when the table is rewritten -->"
 
 
 # -- (a) one stage in this process (the child side) ----------------------------------------
@@ -191,7 +194,11 @@ def write_docs(rows: list[dict], folder: Path, load: str) -> Path:
     fig.tight_layout()
     fig.savefig(folder / "scale_curves.png", dpi=110)
     plt.close(fig)
-    (folder / "scale_curves.md").write_text("\n".join(lines) + "\n\n![cost curves](scale_curves.png)\n")
+    md = folder / "scale_curves.md"
+    kept = ""  # the notes on runs of (a), (b) and (c) after the marker stay as written
+    if md.is_file() and KEEP_MARKER in md.read_text():
+        kept = "\n" + KEEP_MARKER + md.read_text().split(KEEP_MARKER, 1)[1]
+    md.write_text("\n".join(lines) + "\n\n![cost curves](scale_curves.png)\n" + kept)
     (folder / "scale_curves.json").write_text(json.dumps(rows, indent=1))
     return folder / "scale_curves.md"
 
