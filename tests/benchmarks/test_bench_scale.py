@@ -3,7 +3,8 @@
 Run by name (each part alone; they take minutes to hours)::
 
     python -m pytest tests/benchmarks/test_bench_scale.py -s -k curves       # (a)
-    SHAPEBENCH_DATA=../shared/data python -m pytest tests/benchmarks/test_bench_scale.py -s -k faust_r   # (b)
+    SHAPEBENCH_DATA=../shared/data python -m pytest tests/benchmarks/test_bench_scale.py -s -k full_test_set   # (b)
+    SHAPEBENCH_DATA=../shared/data python -m pytest tests/benchmarks/test_bench_scale.py -s -k faust_r_dask    # (b), Dask
     python -m pytest tests/benchmarks/test_bench_scale.py -s -k workers      # (c)
 
 (a) **Cost curves.** For meshes of 5K, 12.5K, 50K and 100K vertices (the synthetic human,
@@ -28,8 +29,9 @@ and ``fmap+zoomout-desc``, run twice through the runner into fresh run directori
 cached). The maps are files (``export_maps``), so each cell's pairs are matched in shards
 on both workers. Wall and CPU seconds by stage from ``timings.parquet``.
 ``SHAPEBENCH_BENCH_PAIRS=N`` runs N pairs instead and extrapolates to 190 by the per-pair
-cost, labelled as such; ``SHAPEBENCH_BENCH_DESCRIPTORS`` / ``_MATCHERS`` pick the matrix,
-``SHAPEBENCH_BENCH_DASK_PAIRS=N`` adds Dask clusters of 1 and 2 workers on N pairs. Goal:
+cost, labelled as such; ``SHAPEBENCH_BENCH_DESCRIPTORS`` / ``_MATCHERS`` pick the matrix.
+``-k faust_r_dask`` runs one cell on ``SHAPEBENCH_BENCH_DASK_PAIRS`` pairs (default 40)
+on Dask clusters of 1 and 2 single-thread workers. Goal:
 <= 15 min warm (geodesics cached) on 2 cores for one descriptor + ``fmap+zoomout-desc``;
 2 Dask workers >= 1.8x faster than 1.
 
@@ -284,9 +286,7 @@ def _stage_seconds(run_dir: Path) -> dict[str, dict[str, float]]:
 def test_bench_faust_r_full_test_set(data_root, tmp_path, monkeypatch):
     """All 190 unordered FAUST_r test pairs, cold then warm, with ``--jobs`` workers
     (``SHAPEBENCH_BENCH_JOBS``, default 2): each cell's pairs are matched in shards on
-    the workers. Then (``SHAPEBENCH_BENCH_DASK_PAIRS=N``, default 0: skipped) one
-    descriptor + ``fmap+zoomout-desc`` on N pairs, warm, on a Dask ``LocalCluster`` of 1
-    and of 2 worker processes (goal: 2 workers >= 1.8x faster than 1).
+    the workers.
 
     ``SHAPEBENCH_BENCH_DESCRIPTORS`` / ``SHAPEBENCH_BENCH_MATCHERS`` pick the matrix
     (default: ``wks,diffusionnet`` x ``nn,fmap+zoomout-desc``); ``SHAPEBENCH_BENCH_CACHE=DIR``
@@ -321,24 +321,42 @@ def test_bench_faust_r_full_test_set(data_root, tmp_path, monkeypatch):
     if n_pairs:
         print(f"\nEXTRAPOLATED to 190 pairs from {n_pairs}: warm {walls['warm'] * 190 / n_pairs:.0f} s "
               "(per-pair cost x 190; fits and per-shape work not scaled separately)")
-    dask_pairs = int(os.environ.get("SHAPEBENCH_BENCH_DASK_PAIRS", "0"))
-    if dask_pairs:
-        from distributed import LocalCluster
 
-        one = _faust_r_config(dask_pairs, descriptors[-1:], ["fmap+zoomout-desc"])
-        one["datasets"][0]["root"] = str(data_root)
-        for n_workers in (1, 2):
-            with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                              dashboard_address=None) as cluster:
-                t0 = time.perf_counter()
-                results = run_benchmark(config_from_dict(one), tmp_path / f"dask{n_workers}",
-                                        progress="cells", scheduler=cluster.scheduler_address)
-                walls[f"dask{n_workers}"] = time.perf_counter() - t0
-            assert not results.meta.get("failed_cells")
-            print(f"\nDask {n_workers} worker(s), {descriptors[-1]} + fmap+zoomout-desc, "
-                  f"{dask_pairs} pairs warm: {walls[f'dask{n_workers}']:.1f} s (load "
-                  f"{os.getloadavg()[0]:.1f}); map shards {results.meta['map_shards']}", flush=True)
-        print(f"\n2 Dask workers against 1: {walls['dask1'] / walls['dask2']:.2f}x (goal >= 1.8x)")
+
+@pytest.mark.slow
+def test_bench_faust_r_dask_workers(data_root, tmp_path, monkeypatch):
+    """One descriptor (the last of ``SHAPEBENCH_BENCH_DESCRIPTORS``, default diffusionnet)
+    + ``fmap+zoomout-desc`` on ``SHAPEBENCH_BENCH_DASK_PAIRS`` (default 40) FAUST_r test
+    pairs, warm (a first run fills the cache), on a Dask ``LocalCluster`` of 1 and of 2
+    worker processes with one thread each (``SHAPEBENCH_THREADS=1``: a worker is a core,
+    so the single worker does not also use the second core through threads). Goal: 2
+    workers >= 1.8x faster than 1. ``SHAPEBENCH_BENCH_CACHE`` as above."""
+    from distributed import LocalCluster
+
+    from shapebench.config import config_from_dict
+    from shapebench.runner import run_benchmark
+
+    if os.environ.get("SHAPEBENCH_BENCH_CACHE"):
+        monkeypatch.setenv("SHAPEBENCH_CACHE", os.environ["SHAPEBENCH_BENCH_CACHE"])
+    monkeypatch.setenv("SHAPEBENCH_THREADS", "1")
+    n_pairs = int(os.environ.get("SHAPEBENCH_BENCH_DASK_PAIRS", "40"))
+    descriptor = _env_list("SHAPEBENCH_BENCH_DESCRIPTORS", ["diffusionnet"])[-1]
+    config = _faust_r_config(n_pairs, [descriptor], ["fmap+zoomout-desc"])
+    config["datasets"][0]["root"] = str(data_root)
+    run_benchmark(config_from_dict(config), tmp_path / "warmup", progress=False, jobs=2)
+    walls = {}
+    for n_workers in (1, 2):
+        with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                          dashboard_address=None) as cluster:
+            t0 = time.perf_counter()
+            results = run_benchmark(config_from_dict(config), tmp_path / f"dask{n_workers}",
+                                    progress="cells", scheduler=cluster.scheduler_address)
+            walls[n_workers] = time.perf_counter() - t0
+        assert not results.meta.get("failed_cells")
+        print(f"\nDask {n_workers} worker(s) x 1 thread, {descriptor} + fmap+zoomout-desc, "
+              f"{n_pairs} pairs warm: {walls[n_workers]:.1f} s (load {os.getloadavg()[0]:.1f}); "
+              f"map shards {results.meta['map_shards']}", flush=True)
+    print(f"\n2 Dask workers against 1: {walls[1] / walls[2]:.2f}x (goal >= 1.8x)")
 
 
 # -- (c) workers ------------------------------------------------------------------------
