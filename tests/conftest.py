@@ -56,6 +56,15 @@ def pytest_configure(config):
         limit_threads(max(1, available_cores() // max(1, int(workers))))
 
 
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto`` (the default run) is no workers when benchmarks are named on the command
+    line: they are timed alone, with their ``-s`` output shown (pytest-benchmark does not
+    run under xdist). ``None``: xdist's own count (the cores)."""
+    if any("benchmarks" in str(arg) for arg in config.args):
+        return 0
+    return None
+
+
 def pytest_addoption(parser):
     parser.addoption("--run-slow", action="store_true", default=False,
                      help="also run the tests marked slow (over ~20 s each; skipped by default)")
