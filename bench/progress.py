@@ -158,8 +158,7 @@ class RunProgress:
 
     def shard_done(self, cell: dict, shard: int, n_shards: int, seconds: float | None,
                    ok: bool = True) -> None:
-        self.shards_done += 1
-        self._account(None, seconds)
+        self.shards_done += 1  # not in the estimate's means: a shard is no cell's measure
         what = "/".join(str(cell.get(k)) for k in ("dataset", "descriptor", "matcher"))
         self._show(f"maps {what} shard {shard + 1}/{n_shards} {'done' if ok else 'failed'}"
                    + (f" in {seconds:.1f} s" if seconds is not None else ""))

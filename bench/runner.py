@@ -296,15 +296,18 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
 
     # Cells of many pairs whose maps are files (named protocols, export_maps) have their
     # pairs matched first in shards on all the workers; the cells then only score.
-    workers = dask_worker_count(scheduler, jobs) if scheduler else jobs
-    shards = {c.cell_id: n for c in todo
-              if (n := protocol_runs.n_shards(config, c.kind, config.dataset(c.dataset), workers)) > 1}
+    shards: dict[str, int] = {}
+    if any(protocol_runs.active(config, c.kind) for c in todo):  # else no Dask round trip
+        workers = dask_worker_count(scheduler, jobs) if scheduler else jobs
+        shards = {c.cell_id: n for c in todo if (n := protocol_runs.n_shards(
+            config, c.kind, config.dataset(c.dataset), workers)) > 1}
     meta["map_shards"] = shards
     shard_timings = _match_in_shards(config_dict, [c for c in todo if c.cell_id in shards], shards,
                                      run_dir, overwrite, jobs, scheduler, cell_timeout,
                                      task_threads, bar) if shards else {}
-    cell_tasks = [(config_dict, {**asdict(c), "map_shards": shards.get(c.cell_id, 1),
-                                 "shard_timings": shard_timings.get(c.cell_id, [])}, str(run_dir))
+    cell_tasks = [(config_dict, {**asdict(c), **({"map_shards": shards[c.cell_id],
+                                                  "shard_timings": shard_timings.get(c.cell_id, [])}
+                                                 if c.cell_id in shards else {})}, str(run_dir))
                   for c in todo]
     to_run = {c.cell_id for c in todo}
     status = {c.cell_id: "ok" for c in cells if c.cell_id not in to_run}

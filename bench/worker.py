@@ -357,8 +357,6 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
                          "device": CPU_TIME})
     rows["timings"] = timings.rows
     extra["wall_seconds"] = round(time.perf_counter() - t_cell, 3)  # the run's progress estimate
-    if sharded:
-        extra["map_shards"] = int(cell["map_shards"])
     artifacts = context.artifacts if context is not None else {}
     seed = int(cell.get("seed", config.seed))  # the replicate seed
     info = _write_cell_tables(run_dir, cell, seed, rows, status, extra, artifacts)
@@ -428,7 +426,7 @@ def _write_cell_tables(run_dir: Path, cell: dict, seed: int, rows: dict[str, lis
             frame.insert(0, "seed", seed)
             frame.insert(0, "cell_id", cell["cell_id"])
         tables[name] = frame
-    info = {**{k: v for k, v in cell.items() if k not in ("fit", "registrations")},
+    info = {**{k: v for k, v in cell.items() if k not in ("fit", "registrations", "shard_timings")},
             "status": status, "seed": seed, **extra}
     write_cell(run_dir, cell["cell_id"], info, tables, artifacts)
     return info

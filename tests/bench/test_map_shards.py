@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import textwrap
+from dataclasses import asdict
 
 import pandas as pd
 import pytest
@@ -58,7 +59,8 @@ def serial_and_sharded(tmp_path_factory):
     return serial, sharded
 
 
-def _without_timing(frame: pd.DataFrame) -> pd.DataFrame:
+def _comparable(frame: pd.DataFrame) -> pd.DataFrame:
+    """Without the cell id (the runs differ in nothing else), in a fixed row order."""
     drop = [c for c in ("cell_id",) if c in frame]
     keys = [c for c in ("descriptor", "matcher", "protocol", "metric", "normalization", "source",
                         "target", "threshold") if c in frame]
@@ -74,10 +76,10 @@ def test_a_sharded_cell_scores_what_the_serial_cell_scores(serial_and_sharded):
     match = {name: run.scores[run.scores.matcher == "nn"] for name, run in
              (("serial", serial), ("sharded", sharded))}
     assert set(match["sharded"]["protocol"]) == {"shapebench", "ulrssm"}
-    pd.testing.assert_frame_equal(_without_timing(match["serial"]), _without_timing(match["sharded"]))
+    pd.testing.assert_frame_equal(_comparable(match["serial"]), _comparable(match["sharded"]))
     for table in ("pairs", "curves"):
         ours, theirs = getattr(serial, table), getattr(sharded, table)
-        pd.testing.assert_frame_equal(_without_timing(ours), _without_timing(theirs))
+        pd.testing.assert_frame_equal(_comparable(ours), _comparable(theirs))
 
 
 def test_the_shards_timings_are_the_cells_and_their_maps_are_not_kept(serial_and_sharded):
@@ -95,7 +97,7 @@ def test_the_shards_timings_are_the_cells_and_their_maps_are_not_kept(serial_and
     cell = next(c for c in make_plan(_config()).cells if c.kind == "match")
     info = json.loads((sharded.path / "cells" / cell.cell_id / "cell.json").read_text())
     assert info["map_shards"] == 2
-    assert not maps_dir(sharded.path, cell.__dict__).exists()  # export_maps is off
+    assert not maps_dir(sharded.path, asdict(cell)).exists()  # export_maps is off
 
 
 METRIC = '''

@@ -2,10 +2,12 @@
 
 Run by name (each part alone; they take minutes to hours)::
 
-    python -m pytest tests/benchmarks/test_bench_scale.py -s -k curves       # (a)
-    SHAPEBENCH_DATA=../shared/data python -m pytest tests/benchmarks/test_bench_scale.py -s -k full_test_set   # (b)
-    SHAPEBENCH_DATA=../shared/data python -m pytest tests/benchmarks/test_bench_scale.py -s -k faust_r_dask    # (b), Dask
-    python -m pytest tests/benchmarks/test_bench_scale.py -s -k workers      # (c)
+    python -m pytest tests/benchmarks/test_bench_scale.py -s -k curves              # (a)
+    python -m pytest tests/benchmarks/test_bench_scale.py -s -k full_test_set       # (b) *
+    python -m pytest tests/benchmarks/test_bench_scale.py -s -k faust_r_dask        # (b) *
+    python -m pytest tests/benchmarks/test_bench_scale.py -s -k test_bench_workers  # (c)
+
+(* FAUST_r: ``SHAPEBENCH_DATA=../shared/data`` or ``../shared/data`` beside the checkout.)
 
 (a) **Cost curves.** For meshes of 5K, 12.5K, 50K and 100K vertices (the synthetic human,
 subject 0, poses 0 and 1, remeshed to that size; ``SHAPEBENCH_SCALE_SIZES=5000,12500``
@@ -166,7 +168,7 @@ def write_docs(rows: list[dict], folder: Path, load: str) -> Path:
     frame = pd.DataFrame(rows)
     folder.mkdir(parents=True, exist_ok=True)
     stages = [s for s in (*MESH_STAGES, *PAIR_STAGES) if s in set(frame["stage"])]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    fig, axes = plt.subplots(1, 2, figsize=(11.5, 4))
     for ax in axes:
         ax.set_prop_cycle(color=plt.get_cmap("tab20").colors[::2] + plt.get_cmap("tab20").colors[1::2])
     lines = ["# Cost curves (issue 27, item 5a)", "",
@@ -189,11 +191,13 @@ def write_docs(rows: list[dict], folder: Path, load: str) -> Path:
         e_m = growth_exponent(part["n"].tolist(), part["peak_mib"].tolist())
         lines.append(f"| {stage} | " + " | ".join(cells) + f" | {e_t:.2f} | {e_m:.2f} |")
         axes[0].loglog(part["n"], part["cpu_s"], "o-", label=stage)
-        axes[1].loglog(part["n"], np.maximum(part["peak_mib"], 0.1), "o-", label=stage)
+        seen = part[part["peak_mib"] > 0]  # a peak of 0 is below what RSS resolves: not drawn
+        axes[1].loglog(seen["n"], seen["peak_mib"], "o-", label=stage)
     axes[0].set(xlabel="vertices", ylabel="CPU seconds", title="time")
     axes[1].set(xlabel="vertices", ylabel="peak MiB (stage)", title="memory")
-    axes[1].legend(fontsize=7, ncol=2)
-    fig.tight_layout()
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="center left", bbox_to_anchor=(0.86, 0.5),
+               fontsize=8, frameon=False)  # beside the panels, over no line
+    fig.tight_layout(rect=(0, 0, 0.86, 1))
     fig.savefig(folder / "scale_curves.png", dpi=110)
     plt.close(fig)
     md = folder / "scale_curves.md"
