@@ -75,14 +75,25 @@ class MatchInput:
         self._spectrum = spectrum
         self._geodesics = geodesics
         self._solver = None
+        self._descriptors_checked = False
 
     @property
     def n_vertices(self) -> int:
         return int(self.shape.n_vertices)
 
     def require_descriptors(self, who: str) -> np.ndarray:
+        """The descriptors ``(n_vertices, d)``; a ``ValueError`` naming the shape when there
+        are none or some rows hold NaN or inf (checked once)."""
         if self.descriptors is None:
             raise ValueError(f"matcher {who!r} needs descriptors, none were given")
+        if not self._descriptors_checked:
+            values = np.asarray(self.descriptors)
+            if values.dtype.kind in "fc" and not np.isfinite(values).all():
+                bad = int((~np.isfinite(values.reshape(values.shape[0], -1))).any(axis=1).sum())
+                name = self.shape.name or f"shape {self.shape.hash[:12]}"
+                raise ValueError(f"{name}: descriptors have {bad} of {values.shape[0]} rows with "
+                                 f"NaN or inf values (matcher {who!r} refuses them)")
+            self._descriptors_checked = True
         return self.descriptors
 
     def spectrum(self, k: int = 0):

@@ -59,6 +59,9 @@ LAPLACIAN_MASKS = ("resolvent", "squared")
 #: ``n * k * k`` is larger are summed in row chunks of this size (128 MiB of float64), so
 #: that memory stays flat in the mesh size (one chunk: the single product, as before).
 OPERATOR_CHUNK_ELEMENTS = 2 ** 24
+#: Elements of the ``(faces, k, p)`` temporary of :func:`orientation_operators` per chunk
+#: (2^20: 8 MiB of float64, cache-sized; measured fastest on 2-core AMD EPYC).
+ORIENTATION_CHUNK_ELEMENTS = 2 ** 20
 
 
 def _row_chunks(n_rows: int, k: int) -> list[slice]:
@@ -91,15 +94,23 @@ def spectral_coefficients(evecs: np.ndarray, mass: np.ndarray, values: np.ndarra
 
 def multiplication_operators(evecs: np.ndarray, mass: np.ndarray, values: np.ndarray
                              ) -> np.ndarray:
-    """``D^d = Phi^T M diag(f_d) Phi`` for each column ``f_d`` of ``values``: ``(p, k, k)``."""
+    """``D^d = Phi^T M diag(f_d) Phi`` for each column ``f_d`` of ``values``: ``(p, k, k)``.
+
+    Each ``D^d`` is symmetric: only the ``k (k + 1) / 2`` entries ``i <= j`` are summed
+    (one ``(pairs, n) x (n, p)`` product), then mirrored.
+    """
     n, k = evecs.shape
     weighted = np.asarray(mass)[:, None] * evecs  # (n, k)
+    upper_i, upper_j = np.triu_indices(k)
     flat = None
     for rows in _row_chunks(n, k):  # (rows, k k) at a time: memory flat in n
-        products = (weighted[rows, :, None] * evecs[rows, None, :]).reshape(-1, k * k)
+        products = weighted[rows][:, upper_i] * evecs[rows][:, upper_j]
         part = products.T @ values[rows]
         flat = part if flat is None else flat + part
-    return flat.T.reshape(values.shape[1], k, k)
+    ops = np.empty((values.shape[1], k, k))
+    ops[:, upper_i, upper_j] = flat.T
+    ops[:, upper_j, upper_i] = flat.T
+    return ops
 
 
 def face_gradients(vertices: np.ndarray, faces: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -133,27 +144,33 @@ def orientation_operators(vertices: np.ndarray, faces: np.ndarray, evecs: np.nda
     face gives a third of its area to each of its vertices), so ``(Phi^T M O_d Phi)_ij =
     sum_faces (a / 3) (sum of Phi_i over the face's vertices) <n x grad f_d, grad Phi_j>``.
     ``reversing`` flips the sign (for maps that reverse orientation).
+
+    On a face, ``grad g = sum_v g_v R_v`` (:func:`face_gradients`), so ``T[F, j, d] = <n x
+    grad f_d, grad Phi_j>`` is one ``(k, 3) x (3, p)`` product per face and ``G = spread^T
+    T`` one ``(k, F) x (F, k p)`` product (``2 F k^2 p`` flops), faces a chunk at a time.
     """
     v = np.asarray(vertices, dtype=np.float64)
     faces_all = np.asarray(faces, dtype=np.int64)
-    p, k = values.shape[1], evecs.shape[1]
-    flat = np.zeros((k * k, p))
-    for chunk in _row_chunks(faces_all.shape[0], k):  # faces at a time: memory flat in F
-        f = faces_all[chunk]
-        cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    k, p = evecs.shape[1], values.shape[1]
+    flat = np.zeros((k, k * p))
+    chunk_faces = max(1, ORIENTATION_CHUNK_ELEMENTS // max(1, k * p))
+    for start in range(0, faces_all.shape[0], chunk_faces):
+        f = faces_all[start:start + chunk_faces]
+        p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+        cross = np.cross(p1 - p0, p2 - p0)
         twice_area = np.linalg.norm(cross, axis=1)
         normal = np.divide(cross, twice_area[:, None], out=np.zeros_like(cross),
                            where=twice_area[:, None] > 0)
-        grad_basis = face_gradients(v, f, evecs)  # (F, 3, k)
-        grad_f = face_gradients(v, f, values)  # (F, 3, p)
-        rotated = np.cross(normal[:, :, None], grad_f, axis=1)  # n x grad f_d, (F, 3, p)
-        spread = (twice_area / 6.0)[:, None] * evecs[f].sum(axis=1)  # (F, k): (a/3) sum_v Phi_i
-        # ops[d, i, j] = sum_F spread[F, i] * <rotated[F, :, d], grad_basis[F, :, j]>: one
-        # (k k, F) x (F, p) product per coordinate
-        for c in range(3):
-            outer = (spread[:, :, None] * grad_basis[:, c, None, :]).reshape(f.shape[0], k * k)
-            flat += outer.T @ rotated[:, c, :]
-    ops = flat.T.reshape(p, k, k)
+        inv = np.divide(1.0, twice_area, out=np.zeros_like(twice_area), where=twice_area > 0)
+        grad_t = np.stack([np.cross(normal, edge) * inv[:, None]
+                           for edge in (p2 - p1, p0 - p2, p1 - p0)], axis=2)  # [F, c, v] = R_v
+        phi = evecs[f]  # (F, 3, k)
+        grad_basis = np.matmul(grad_t, phi)  # (F, 3, k)
+        rotated = np.cross(normal[:, :, None], np.matmul(grad_t, values[f]), axis=1)  # (F, 3, p)
+        T = np.matmul(grad_basis.transpose(0, 2, 1), rotated)  # (F, k, p)
+        spread = (twice_area / 6.0)[:, None] * phi.sum(axis=1)  # (F, k): (a/3) sum_v Phi_i
+        flat += spread.T @ T.reshape(f.shape[0], k * p)
+    ops = flat.reshape(k, k, p).transpose(2, 0, 1)
     return -ops if reversing else ops
 
 

@@ -22,6 +22,7 @@ import numpy as np
 from shapebench.geometry.sampling import farthest_points
 from shapebench.matching.base import Matcher, MatcherInfo, MatchInput
 from shapebench.matching.nn import METRICS, Correspondence, nearest_neighbor_match
+from shapebench.matching.nn_kernels import DEVICES, KERNELS
 from shapebench.schema import Key
 
 FMAP_CITATION = ("M. Ovsjanikov et al. Functional maps: a flexible representation of maps between "
@@ -31,8 +32,26 @@ FMAP_CITATION = ("M. Ovsjanikov et al. Functional maps: a flexible representatio
                  "correspondences via functional maps. SIGGRAPH Asia 2018")
 
 
+SAMPLINGS = ("uniform", "fps")
+
+
 def _all_vertices(corr_target: np.ndarray) -> np.ndarray:
     return np.arange(corr_target.size, dtype=np.int64)
+
+
+def _fps_samples(side: MatchInput, n: int, seed: int) -> np.ndarray:
+    """``min(n, n_vertices)`` farthest-point samples of a shape's vertices (Euclidean,
+    seeded first point), sorted."""
+    if n >= side.n_vertices:
+        return np.arange(side.n_vertices, dtype=np.int64)
+    points = np.asarray(side.shape.vertices, dtype=np.float64)
+    norms = np.einsum("ij,ij->i", points, points)
+
+    def squared_distances(v: int) -> np.ndarray:  # the same order as distances, cheaper
+        return np.maximum(norms - 2.0 * (points @ points[v]) + norms[v], 0.0)
+
+    first = int(np.random.default_rng(seed).integers(side.n_vertices))
+    return np.sort(farthest_points(squared_distances, n, first=first)).astype(np.int64)
 
 
 class NearestNeighbor(Matcher):
@@ -136,9 +155,12 @@ class FunctionalMap(Matcher):
                        summary="functional map: descriptor preservation + Laplacian, descriptor "
                                "and orientation commutativity, exact quadratic solve")
 
+    param_schema = {"nn_kernel": Key("str", choices=KERNELS), "device": Key("str", choices=DEVICES)}
+
     def __init__(self, k: int = 30, descriptor_weight: float = 1.0, laplacian_weight: float = 0.1,
                  commutativity_weight: float = 1.0, orientation_weight: float = 1.0,
-                 laplacian: str = "resolvent", descriptor_step: int = 1) -> None:
+                 laplacian: str = "resolvent", descriptor_step: int = 1,
+                 nn_kernel: str = "fused", device: str = "cpu") -> None:
         self.k = k
         self.descriptor_weight = descriptor_weight
         self.laplacian_weight = laplacian_weight
@@ -146,6 +168,8 @@ class FunctionalMap(Matcher):
         self.orientation_weight = orientation_weight
         self.laplacian = laplacian
         self.descriptor_step = descriptor_step
+        self.nn_kernel = nn_kernel
+        self.device = device
 
     def fmap(self, source: MatchInput, target: MatchInput) -> np.ndarray:
         """The functional map ``(k, k)`` (pull-back from target to source coefficients)."""
@@ -168,7 +192,8 @@ class FunctionalMap(Matcher):
         C = self.fmap(source, target)
         return correspondence_from_fmap(C, source.spectrum(C.shape[0]).evecs,
                                         target.spectrum(C.shape[1]).evecs, self.name,
-                                        self.get_params())
+                                        self.get_params(), nn_kernel=self.nn_kernel,
+                                        device=self.device)
 
 
 class ZoomOut(Matcher):
@@ -182,7 +207,19 @@ class ZoomOut(Matcher):
         lowered the mean error on FAUST_r test pairs by about 4 % (tests/matching/
         test_pyfm_reference.py gives both).
     n_samples : int or None
-        Run the iterations on this many uniformly sampled source vertices (seeded).
+        Run the iterations on this many sampled vertices (seeded), by ``sampling``.
+    sampling : {"uniform", "fps"}
+        ``"uniform"``: a uniform sample of source vertices mapped onto all target vertices.
+        ``"fps"``: the sampled ZoomOut of Melzi et al. (farthest-point samples on both
+        shapes, iterations from samples to samples, one full point-map step at the end);
+        the fast variant (docs/scale_curves.md gives its cost and accuracy).
+    nn_kernel : {"fused", "blocks"}
+        Nearest-neighbour kernel of the point-map steps
+        (:mod:`shapebench.matching.nn_kernels`); ``"blocks"`` is the general distance
+        blocks, kept for side-by-side benchmarks.
+    device : {"cpu", "cuda", "auto"}
+        Where the point-map steps run (torch on CUDA for ``"cuda"``; ``"auto"`` picks CUDA
+        when torch sees a device).
     fmap_params : dict or None
         Parameters of the initial ``fmap`` when ZoomOut is used alone.
     bijective : bool
@@ -205,11 +242,14 @@ class ZoomOut(Matcher):
 
     param_schema = {"k_start": Key("int", low=1), "k_end": Key("int", low=1),
                     "step": Key("int", low=1), "n_samples": Key("int", low=1, none=True),
-                    "bijective": Key("bool"), "descriptor_weight": Key("float", low=0.0)}
+                    "bijective": Key("bool"), "descriptor_weight": Key("float", low=0.0),
+                    "sampling": Key("str", choices=SAMPLINGS),
+                    "nn_kernel": Key("str", choices=KERNELS), "device": Key("str", choices=DEVICES)}
 
     def __init__(self, k_start: int = 30, k_end: int = 140, step: int = 5,
                  n_samples: int | None = None, fmap_params: dict | None = None,
-                 bijective: bool = False, descriptor_weight: float = 0.0) -> None:
+                 bijective: bool = False, descriptor_weight: float = 0.0,
+                 sampling: str = "uniform", nn_kernel: str = "fused", device: str = "cpu") -> None:
         self.k_start = k_start
         self.k_end = k_end
         self.step = step
@@ -217,6 +257,9 @@ class ZoomOut(Matcher):
         self.fmap_params = fmap_params
         self.bijective = bijective
         self.descriptor_weight = descriptor_weight
+        self.sampling = sampling
+        self.nn_kernel = nn_kernel
+        self.device = device
 
     def _run(self, source: MatchInput, target: MatchInput, seed: int, **start) -> Correspondence:
         from shapebench.matching.zoomout import correspondence_from_fmap, zoomout
@@ -229,16 +272,25 @@ class ZoomOut(Matcher):
         if w > 0:
             start["descriptors_source"] = source.require_descriptors(self.name)
             start["descriptors_target"] = target.require_descriptors(self.name)
+        if self.sampling not in SAMPLINGS:
+            raise ValueError(f"{self.name}: sampling must be one of {SAMPLINGS}, got {self.sampling!r}")
+        n_samples = self.n_samples
+        if self.sampling == "fps" and n_samples is not None:
+            start["samples_source"] = _fps_samples(source, int(n_samples), seed)
+            start["samples_target"] = _fps_samples(target, int(n_samples), seed + 1)
+            n_samples = None
         result = zoomout(sx.evecs, sy.evecs, k0, int(self.k_end), int(self.step),
-                         mass_source=sx.mass, n_samples=self.n_samples, seed=seed,
+                         mass_source=sx.mass, n_samples=n_samples, seed=seed,
                          progress=False, bijective=bool(self.bijective), mass_target=sy.mass,
-                         descriptor_weight=w, **start)
+                         descriptor_weight=w, nn_kernel=self.nn_kernel, device=self.device,
+                         **start)
         return correspondence_from_fmap(result.fmap, sx.evecs, sy.evecs, self.name,
                                         self.get_params(), point_map=result.point_map)
 
     def match(self, source: MatchInput, target: MatchInput, queries: np.ndarray | None = None,
               seed: int = 0) -> Correspondence:
-        params = {"k": int(self.k_start), **(self.fmap_params or {})}
+        params = {"k": int(self.k_start), "nn_kernel": self.nn_kernel, "device": self.device,
+                  **(self.fmap_params or {})}
         C = FunctionalMap(**params).fmap(source, target)
         return self._run(source, target, seed, fmap=C, k_start=C.shape[0])
 

@@ -27,9 +27,11 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 from tqdm.auto import tqdm
 
 from shapebench.matching.nn import DEFAULT_CHUNK, Correspondence, nearest_target
+from shapebench.matching.nn_kernels import nearest_indices, nearest_indices_columns
 
 logger = logging.getLogger(__name__)
 
@@ -79,7 +81,8 @@ def fmap_from_pointmap(point_map: np.ndarray, evecs_source: np.ndarray,
 
 def pointmap_from_fmap(fmap: np.ndarray, evecs_source: np.ndarray, evecs_target: np.ndarray,
                        rows: np.ndarray | None = None, chunk_size: int | None = DEFAULT_CHUNK,
-                       adjoint: bool = False) -> np.ndarray:
+                       adjoint: bool = False, nn_kernel: str = "fused", device: str = "cpu"
+                       ) -> np.ndarray:
     """Point map ``(n_rows,) int64`` of a functional map ``(k_source, k_target)``.
 
     The standard step (Ovsjanikov et al. 2012, ZoomOut, pyFM's default): the delta function
@@ -87,7 +90,9 @@ def pointmap_from_fmap(fmap: np.ndarray, evecs_source: np.ndarray, evecs_target:
     vertex ``i`` goes to the ``y`` whose ``Phi_Y[y, :k_target] @ C^T`` is nearest to
     ``Phi_X[i, :k_source]``. With ``adjoint`` it compares ``Phi_X[i] @ C`` with the rows of
     ``Phi_Y`` instead (the transported source deltas; exact only for an orthogonal ``C``).
-    Float32 arithmetic: the embeddings are well scaled.
+    Float32 arithmetic (the embeddings are well scaled), by the nearest-neighbour kernel
+    ``nn_kernel`` on ``device`` (:mod:`shapebench.matching.nn_kernels`; ``chunk_size`` is
+    the rows per block of the ``"blocks"`` kernel).
     """
     k_source, k_target = fmap.shape
     _check_k(evecs_source, k_source, "source")
@@ -98,8 +103,9 @@ def pointmap_from_fmap(fmap: np.ndarray, evecs_source: np.ndarray, evecs_target:
         emb = emb @ fmap
     else:
         targets = targets @ fmap.T
-    idx, _ = nearest_target(emb, targets, "euclidean", chunk_size, dtype=np.float32)
-    return idx
+    if nn_kernel == "blocks" and chunk_size is not None:
+        return nearest_target(emb, targets, "euclidean", chunk_size, dtype=np.float32)[0]
+    return nearest_indices(emb, targets, nn_kernel, device)
 
 
 def _rms(diff: np.ndarray) -> float:
@@ -111,11 +117,24 @@ def _scale(residual: np.ndarray, values: np.ndarray) -> float:
     return _rms(residual) or _rms(values) or 1.0
 
 
+def _check_descriptor_pair(dx, dy, n_source: int, n_target: int) -> tuple[np.ndarray, np.ndarray]:
+    dx = np.asarray(dx, dtype=np.float64)
+    dy = np.asarray(dy, dtype=np.float64)
+    if dx.ndim != 2 or dy.ndim != 2 or dx.shape[1] != dy.shape[1]:
+        raise ValueError(f"descriptors must be (n, d) with one d, got {dx.shape} and {dy.shape}")
+    if dx.shape[0] != n_source or dy.shape[0] != n_target:
+        raise ValueError(f"descriptors have {dx.shape[0]} and {dy.shape[0]} rows for "
+                         f"{n_source} and {n_target} vertices")
+    return dx, dy
+
+
 def pointmap_from_fmap_and_descriptors(fmap: np.ndarray, evecs_source: np.ndarray,
                                        evecs_target: np.ndarray, descriptors_source: np.ndarray,
                                        descriptors_target: np.ndarray, weight: float,
                                        current: np.ndarray, rows: np.ndarray | None = None,
-                                       chunk_size: int | None = DEFAULT_CHUNK) -> np.ndarray:
+                                       chunk_size: int | None = DEFAULT_CHUNK,
+                                       nn_kernel: str = "fused", device: str = "cpu"
+                                       ) -> np.ndarray:
     """The point-map step with a descriptor term: ``(n_rows,) int64``.
 
     Source vertex ``i`` goes to the target vertex ``y`` minimising
@@ -147,49 +166,112 @@ def pointmap_from_fmap_and_descriptors(fmap: np.ndarray, evecs_source: np.ndarra
         The present target of each source row (sets the two scales).
     rows : (n_rows,) int, optional
         Source vertices to map (all by default).
+    nn_kernel, device : str
+        The nearest-neighbour kernel (:mod:`shapebench.matching.nn_kernels`).
     """
     if weight < 0:
         raise ValueError(f"descriptor weight must be >= 0, got {weight}")
     if weight == 0:
-        return pointmap_from_fmap(fmap, evecs_source, evecs_target, rows, chunk_size)
+        return pointmap_from_fmap(fmap, evecs_source, evecs_target, rows, chunk_size,
+                                  nn_kernel=nn_kernel, device=device)
     k_source, k_target = fmap.shape
     _check_k(evecs_source, k_source, "source")
     _check_k(evecs_target, k_target, "target")
-    dx = np.asarray(descriptors_source, dtype=np.float64)
-    dy = np.asarray(descriptors_target, dtype=np.float64)
-    if dx.ndim != 2 or dy.ndim != 2 or dx.shape[1] != dy.shape[1]:
-        raise ValueError(f"descriptors must be (n, d) with one d, got {dx.shape} and {dy.shape}")
-    if dx.shape[0] != evecs_source.shape[0] or dy.shape[0] != evecs_target.shape[0]:
-        raise ValueError(f"descriptors have {dx.shape[0]} and {dy.shape[0]} rows for "
-                         f"{evecs_source.shape[0]} and {evecs_target.shape[0]} vertices")
-    emb_x = evecs_source[:, :k_source] if rows is None else evecs_source[np.asarray(rows), :k_source]
-    if rows is not None:
-        dx = dx[np.asarray(rows)]
-    emb_y = evecs_target[:, :k_target] @ fmap.T
+    dx, dy = _check_descriptor_pair(descriptors_source, descriptors_target,
+                                    evecs_source.shape[0], evecs_target.shape[0])
+    src_rows = np.arange(evecs_source.shape[0]) if rows is None else np.asarray(rows, np.int64)
     current = np.asarray(current, dtype=np.int64)
-    if current.shape != (emb_x.shape[0],):
-        raise ValueError(f"current map must have shape ({emb_x.shape[0]},), got {current.shape}")
-    s_phi = _scale(emb_x - emb_y[current], emb_x)
-    s_d = _scale(dx - dy[current], dx)
-    lhs = np.hstack([emb_x / s_phi, (weight / s_d) * dx])
-    rhs = np.hstack([emb_y / s_phi, (weight / s_d) * dy])
-    idx, _ = nearest_target(lhs, rhs, "euclidean", chunk_size, dtype=np.float32)
-    return idx
+    if current.shape != src_rows.shape:
+        raise ValueError(f"current map must have shape {src_rows.shape}, got {current.shape}")
+    run = _Rows(evecs_source, evecs_target, (k_source, k_target), src_rows, None, None, dx, dy,
+                nn_kernel, device)
+    return run.step(fmap, weight, current)
 
 
-def _pointmap_step(fmap, evecs_source, evecs_target, descriptors_source, descriptors_target,
-                   weight: float, current: np.ndarray | None, rows: np.ndarray | None = None
-                   ) -> np.ndarray:
-    """ZoomOut's point-map step: the standard one for ``weight == 0``, else with the
-    descriptor term, its scales set by ``current`` (the previous iteration's map; the
-    standard step's map on the first iteration)."""
-    if weight == 0:
-        return pointmap_from_fmap(fmap, evecs_source, evecs_target, rows)
-    if current is None:
-        current = pointmap_from_fmap(fmap, evecs_source, evecs_target, rows)
-    return pointmap_from_fmap_and_descriptors(fmap, evecs_source, evecs_target,
-                                              descriptors_source, descriptors_target, weight,
-                                              current, rows)
+class _Rows:
+    """One ZoomOut run on given source and target rows, its per-run arrays prepared once.
+
+    ``k_end`` is the largest basis size (or ``(k_source, k_target)``); ``rows_source``
+    ``(n_r,)`` and ``rows_target`` ``(m_r,)`` (``None``: all vertices) are
+    the vertices the point-map steps map from and to; point maps here are local (index
+    into ``rows_target``). Holds the source basis in float32 (the nearest-neighbour
+    embedding) and, for the projection of a point map onto a functional map, the
+    mass-weighted source basis (all source rows) or the Gram matrix of the weighted least
+    squares (a subsample of rows).
+    """
+
+    def __init__(self, evecs_source: np.ndarray, evecs_target: np.ndarray, k_end: int | tuple[int, int],
+                 rows_source: np.ndarray | None, rows_target: np.ndarray | None,
+                 mass_source: np.ndarray | None, descriptors_source: np.ndarray | None,
+                 descriptors_target: np.ndarray | None, nn_kernel: str, device: str) -> None:
+        n = evecs_source.shape[0]
+        kx, ky = (k_end, k_end) if isinstance(k_end, int) else k_end
+        self.all_source = rows_source is None or rows_source.size == n
+        ex = evecs_source[:, :kx] if rows_source is None else evecs_source[rows_source, :kx]
+        ey = evecs_target[:, :ky] if rows_target is None else evecs_target[rows_target, :ky]
+        self.phi_x = np.ascontiguousarray(ex, dtype=np.float64)
+        self.phi_y = np.ascontiguousarray(ey, dtype=np.float64)
+        self.phi_y_t = np.ascontiguousarray(self.phi_y.T)  # (k, m_r)
+        self.phi_y32_t = self.phi_y_t.astype(np.float32)
+        self.kernel, self.device = nn_kernel, device
+        self.weighted = self.gram = None
+        if mass_source is not None and self.all_source:
+            # all rows, M-orthonormal basis: the weighted least squares is a projection
+            mass = np.asarray(mass_source, dtype=np.float64)
+            self.weighted = self.phi_x * (mass if rows_source is None else mass[rows_source])[:, None]
+            self.weighted32 = self.weighted.astype(np.float32)
+        else:
+            w = (np.ones(self.phi_x.shape[0]) if mass_source is None else
+                 np.asarray(mass_source, dtype=np.float64)[rows_source if rows_source is not None
+                                                            else slice(None)])
+            self.weighted = self.phi_x * w[:, None]
+            self.gram = self.weighted.T @ self.phi_x  # (k_end, k_end); leading blocks for k < k_end
+        self.dx = self.dy = None
+        if descriptors_source is not None and descriptors_target is not None:
+            self.dx = np.asarray(descriptors_source if rows_source is None
+                                 else descriptors_source[rows_source], dtype=np.float64)
+            self.dy = np.asarray(descriptors_target if rows_target is None
+                                 else descriptors_target[rows_target], dtype=np.float64)
+
+    def fit(self, point_map: np.ndarray, k: int) -> np.ndarray:
+        """Functional map ``(k, k)`` of a local point map: the mass-weighted least squares
+        (for all source rows the projection ``Phi_X^T M Phi_Y[T]``, summed in float32)."""
+        if self.gram is None:
+            gathered = self.phi_y32_t[:k, point_map]  # (k, n_r)
+            return (gathered @ self.weighted32[:, :k]).T.astype(np.float64)
+        rhs = self.weighted[:, :k].T @ self.phi_y[point_map, :k]
+        try:
+            factor = scipy.linalg.cho_factor(self.gram[:k, :k])
+            return scipy.linalg.cho_solve(factor, rhs)
+        except np.linalg.LinAlgError:
+            return np.linalg.lstsq(self.gram[:k, :k], rhs, rcond=None)[0]
+
+    def step(self, fmap: np.ndarray, weight: float, current: np.ndarray | None,
+             scales: tuple[float, float] | None = None) -> np.ndarray:
+        """ZoomOut's point-map step (local indices): the standard one for ``weight == 0``,
+        else with the descriptor term, scaled by the residuals of ``current`` (computed by
+        the standard step when ``None``) or by given ``scales``."""
+        kx, ky = fmap.shape
+        if weight == 0:  # the pull-back C Phi_Y^T, as columns (float64: near-ties re-ranked)
+            columns = fmap @ self.phi_y_t[:ky]
+            return nearest_indices_columns(self.phi_x[:, :kx], columns, self.kernel, self.device)
+        emb_y = self.phi_y[:, :ky] @ fmap.T
+        if scales is None:
+            scales = self.scales(fmap, current)
+        s_phi, s_d = scales
+        lhs = np.hstack([self.phi_x[:, :kx] / s_phi, (weight / s_d) * self.dx])
+        rhs = np.hstack([emb_y / s_phi, (weight / s_d) * self.dy])
+        return nearest_indices(lhs, rhs, self.kernel, self.device)
+
+    def scales(self, fmap: np.ndarray, current: np.ndarray | None) -> tuple[float, float]:
+        """``(s_phi, s_d)``: the RMS residuals of the two terms under ``current``."""
+        kx, ky = fmap.shape
+        if current is None:
+            current = self.step(fmap, 0.0, None)
+        emb_x = self.phi_x[:, :kx]
+        emb_y_current = self.phi_y[current, :ky] @ fmap.T
+        return (_scale(emb_x - emb_y_current, emb_x),
+                _scale(self.dx - self.dy[current], self.dx))
 
 
 @dataclass(frozen=True)
@@ -217,7 +299,9 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
             seed: int = 0, progress: bool = True, bijective: bool = False,
             mass_target: np.ndarray | None = None, descriptors_source: np.ndarray | None = None,
             descriptors_target: np.ndarray | None = None,
-            descriptor_weight: float = 0.0) -> ZoomOutResult:
+            descriptor_weight: float = 0.0, samples_source: np.ndarray | None = None,
+            samples_target: np.ndarray | None = None, nn_kernel: str = "fused",
+            device: str = "cpu") -> ZoomOutResult:
     """ZoomOut refinement from an initial functional map or point map.
 
     Parameters
@@ -235,8 +319,8 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
     mass_source : (n_source,) float, optional
         Least-squares weights (recommended: the spectrum's mass).
     n_samples : int, optional
-        Run the iterations on this many source vertices (uniform sample, ``seed``), as
-        Melzi et al. do for speed; the final map covers all source vertices.
+        Run the iterations on this many source vertices (uniform sample, ``seed``), mapped
+        onto all target vertices; the final map covers all source vertices.
     progress : bool
         Show a tqdm bar over the iterations.
     bijective : bool
@@ -245,7 +329,7 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
         ``T': Y -> X`` from ``C^T`` (the inverse of an orthogonal ``C``) and averages the
         pull-back of ``T`` with the adjoint (transpose) of the pull-back of ``T'``, so a map
         that sends two regions of ``X`` onto one of ``Y`` (a partial left-right flip) is
-        pulled towards a bijection. Needs all vertices (no ``n_samples``).
+        pulled towards a bijection. Needs all vertices (no ``n_samples`` or samples).
     mass_target : (n_target,) float, optional
         Least-squares weights on the target, used by ``bijective``.
     descriptors_source, descriptors_target : (n, d) float, optional
@@ -255,9 +339,27 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
         Relative weight of that term (:func:`pointmap_from_fmap_and_descriptors`; each of
         its scales is set by the map of the previous iteration). 0, the default, is the
         standard ZoomOut of Melzi et al.
+    samples_source, samples_target : (s_x,) and (s_y,) int, optional
+        Sampled ZoomOut, the fast variant of Melzi et al. (their Section 4.3): every
+        iteration maps the source samples onto the target samples only (and fits each
+        functional map by weighted least squares on them); one full point-map step, all
+        source vertices onto all target vertices, gives the final map. With the
+        descriptor term, the final step's two scales are those of the last sampled map.
+        Give both or neither (typically farthest-point samples,
+        :func:`shapebench.geometry.sampling.farthest_points`).
+    nn_kernel, device : str
+        The nearest-neighbour kernel of every point-map step and where it runs
+        (:mod:`shapebench.matching.nn_kernels`: ``"fused"`` or ``"blocks"``; ``"cpu"``,
+        ``"cuda"`` or ``"auto"``).
     """
-    if bijective and n_samples is not None:
-        raise ValueError("bijective ZoomOut runs on all vertices: leave n_samples unset")
+    sampled = samples_source is not None or samples_target is not None
+    if sampled and (samples_source is None or samples_target is None):
+        raise ValueError("give both samples_source and samples_target, or neither")
+    if sampled and n_samples is not None:
+        raise ValueError("give n_samples or samples_source/samples_target, not both")
+    if bijective and (n_samples is not None or sampled):
+        raise ValueError("bijective ZoomOut runs on all vertices: leave n_samples and the "
+                         "samples unset")
     if (fmap is None) == (point_map is None):
         raise ValueError("give exactly one of fmap and point_map")
     if descriptor_weight and (descriptors_source is None or descriptors_target is None):
@@ -268,16 +370,25 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
         raise ValueError(f"step must be >= 1, got {step}")
     _check_k(evecs_source, k_end, "source")
     _check_k(evecs_target, k_end, "target")
-    n_source = evecs_source.shape[0]
-    rows = None
-    if n_samples is not None and n_samples < n_source:
-        rows = np.sort(np.random.default_rng(seed).choice(n_source, n_samples, replace=False))
+    n_source, n_target = evecs_source.shape[0], evecs_target.shape[0]
+    w = float(descriptor_weight)
+    dx = dy = None
+    if w:
+        dx, dy = _check_descriptor_pair(descriptors_source, descriptors_target, n_source, n_target)
+    rows_x = rows_y = None
+    if sampled:
+        rows_x = _check_samples(samples_source, n_source, "samples_source")
+        rows_y = _check_samples(samples_target, n_target, "samples_target")
+    elif n_samples is not None and n_samples < n_source:
+        rows_x = np.sort(np.random.default_rng(seed).choice(n_source, n_samples, replace=False))
+    fwd = _Rows(evecs_source, evecs_target, k_end, rows_x, rows_y, mass_source, dx, dy,
+                nn_kernel, device)
     if fmap is None:
         pm = np.asarray(point_map, dtype=np.int64)
         if pm.shape != (n_source,):
             raise ValueError(f"point_map must have shape ({n_source},), got {pm.shape}")
-        C = fmap_from_pointmap(pm if rows is None else pm[rows], evecs_source, evecs_target,
-                               k_start, k_start, mass_source, rows)
+        C = fmap_from_pointmap(pm if rows_x is None else pm[rows_x], evecs_source, evecs_target,
+                               k_start, k_start, mass_source, rows_x)
     else:
         C = np.asarray(fmap, dtype=np.float64)
         if C.shape != (k_start, k_start):
@@ -285,32 +396,48 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
     sizes = list(range(k_start + step, k_end + 1, step))
     if k_end > k_start and (not sizes or sizes[-1] != k_end):
         sizes.append(k_end)
-    w = float(descriptor_weight)
-    dx, dy = descriptors_source, descriptors_target
+    bwd = (_Rows(evecs_target, evecs_source, k_end, None, None, mass_target, dy, dx,
+                 nn_kernel, device) if bijective else None)
     pm_rows = inverse = None
     for k in tqdm(sizes, desc="zoomout", leave=False, disable=not progress):
-        pm_rows = _pointmap_step(C, evecs_source, evecs_target, dx, dy, w, pm_rows, rows)
-        C_next = fmap_from_pointmap(pm_rows, evecs_source, evecs_target, k, k, mass_source, rows)
-        if bijective:
-            inverse = _pointmap_step(C.T, evecs_target, evecs_source, dy, dx, w, inverse)
-            C_next = 0.5 * (C_next + fmap_from_pointmap(inverse, evecs_target, evecs_source, k, k,
-                                                        mass_target).T)
+        pm_rows = fwd.step(C, w, pm_rows)
+        C_next = fwd.fit(pm_rows, k)
+        if bwd is not None:
+            inverse = bwd.step(C.T, w, inverse)
+            C_next = 0.5 * (C_next + bwd.fit(inverse, k).T)
         C = C_next
-    final = _pointmap_step(C, evecs_source, evecs_target, dx, dy, w,
-                           pm_rows if rows is None else None)
+    if rows_x is None and rows_y is None:
+        final = fwd.step(C, w, pm_rows)
+    else:
+        scales = fwd.scales(C, None) if (w and sampled) else None
+        full = _Rows(evecs_source, evecs_target, k_end, None, None, None, dx, dy, nn_kernel,
+                     device)
+        final = full.step(C, w, None, scales)
     return ZoomOutResult(final, C, (k_start, *sizes))
 
 
+def _check_samples(samples: np.ndarray, n_vertices: int, name: str) -> np.ndarray:
+    out = np.asarray(samples, dtype=np.int64).ravel()
+    if out.size == 0 or out.min() < 0 or out.max() >= n_vertices:
+        raise ValueError(f"{name} must be vertex indices in [0, {n_vertices}), got "
+                         f"{out.size} of them in [{out.min() if out.size else '-'}, "
+                         f"{out.max() if out.size else '-'}]")
+    if np.unique(out).size != out.size:
+        raise ValueError(f"{name} has repeated vertices")
+    return out
+
+
 def correspondence_from_fmap(fmap: np.ndarray, evecs_source: np.ndarray, evecs_target: np.ndarray,
-                             matcher: str, params: dict, point_map: np.ndarray | None = None
-                             ) -> Correspondence:
+                             matcher: str, params: dict, point_map: np.ndarray | None = None,
+                             nn_kernel: str = "fused", device: str = "cpu") -> Correspondence:
     """A dense :class:`Correspondence` of a functional map (its point map unless given).
 
     ``confidence`` is ``-`` the distance between the source vertex's and its target's
     spectral embeddings (the quantity the point-map step minimises).
     """
     if point_map is None:
-        point_map = pointmap_from_fmap(fmap, evecs_source, evecs_target)
+        point_map = pointmap_from_fmap(fmap, evecs_source, evecs_target, nn_kernel=nn_kernel,
+                                       device=device)
     kx, ky = fmap.shape
     diff = evecs_source[:, :kx] - evecs_target[point_map, :ky] @ fmap.T
     dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))

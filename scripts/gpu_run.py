@@ -21,6 +21,13 @@ Before the run, the spectra every stage needs are computed in parallel on all CP
 (one process per core, one thread each) into the content-keyed cache, so that the fits,
 which compute them one shape at a time, find them there.
 
+Then the matching core alone (:func:`matching_timings`): the fused nearest-neighbour
+kernel on ZoomOut's schedule (5,000 x 5,000 rows, k = 30 -> 140 by 5) and one
+``fmap+zoomout`` pair (FAUST_r 086 -> 089 from ``--data-root``; the dry run's first two
+shapes otherwise), each on the CPU (numpy, one thread) and on the device (torch), with the
+ratio and the agreement of the two maps, under ``matching`` in ``gpu_run.json``. The dry
+run times the torch path on the CPU (the CUDA path's arithmetic).
+
 ``--device cpu --dry-run`` runs the same script with tiny budgets on a small dataset it
 writes as OFF and ``.vts`` files in FAUST_r's layout (:func:`write_dry_run_data`), read
 back by the project's readers (seconds; a test of the default suite). It writes
@@ -157,6 +164,71 @@ def warm_spectra(config: dict, jobs: int) -> dict:
             "wall_s": round(time.perf_counter() - t0, 2), "sum_of_task_s": round(cpu, 2)}
 
 
+def _cpu_seconds(work) -> tuple[float, object]:
+    t0 = time.process_time()
+    out = work()
+    return time.process_time() - t0, out
+
+
+def _wall_seconds(work) -> tuple[float, object]:
+    t0 = time.perf_counter()
+    out = work()
+    return time.perf_counter() - t0, out
+
+
+def matching_timings(device: str, pair_files: tuple[Path, Path], n_rows: int = 5000) -> dict:
+    """The NN kernel and one fmap+zoomout pair, CPU (numpy, one thread) against ``device``
+    (torch: CUDA, or the CPU for the dry run), best of 2 (module notes)."""
+    import numpy as np
+    from threadpoolctl import threadpool_limits
+
+    from shapebench.descriptors import make_descriptor
+    from shapebench.geometry.io import read_mesh
+    from shapebench.geometry.spectrum import compute_spectrum
+    from shapebench.matching.base import MatchInput
+    from shapebench.matching.nn_kernels import _nearest_torch, nearest_indices
+    from shapebench.matching.registry import make_matcher
+
+    rng = np.random.default_rng(0)
+    schedule = list(range(30, 141, 5))
+    arrays = [(rng.standard_normal((n_rows, k)).astype(np.float32),
+               rng.standard_normal((n_rows, k)).astype(np.float32)) for k in schedule]
+    out: dict = {"device": device, "kernel_schedule": f"{n_rows} x {n_rows}, k = 30..140 by 5"}
+    with threadpool_limits(1):
+        cpu, ref = min((_cpu_seconds(lambda: [nearest_indices(x, y) for x, y in arrays])
+                        for _ in range(2)), key=lambda r: r[0])
+    on_device = (lambda: [nearest_indices(x, y, device="cuda") for x, y in arrays]) \
+        if device == "cuda" else (lambda: [_nearest_torch(x, y, "cpu", 2 ** 20) for x, y in arrays])
+    on_device()  # warm-up (CUDA context, kernels)
+    dev, got = min((_wall_seconds(on_device) for _ in range(2)), key=lambda r: r[0])
+    out["kernel"] = {"cpu_s": round(cpu, 4), "device_s": round(dev, 4),
+                     "cpu_over_device": round(cpu / dev, 2) if dev > 0 else None,
+                     "agreement": float(np.mean([np.mean(a == b) for a, b in zip(ref, got)]))}
+    shapes = [read_mesh(path) for path in pair_files]
+    spectra = [compute_spectrum(shape, k=200 if shape.n_vertices > 400 else 60) for shape in shapes]
+    wks = make_descriptor("wks")
+    sides = [MatchInput(shape, wks.compute_from_spectrum(spec), (lambda spec=spec: spec))
+             for shape, spec in zip(shapes, spectra)]
+    k_end = min(140, spectra[0].k, spectra[1].k)
+    params = {"zoomout.k_end": k_end}
+    cpu_matcher = make_matcher("fmap+zoomout", **params)
+    with threadpool_limits(1):
+        cpu, ref = min((_cpu_seconds(lambda: cpu_matcher.match(*sides)) for _ in range(2)),
+                       key=lambda r: r[0])
+    row = {"pair": [p.stem for p in pair_files], "n_vertices": [s.n_vertices for s in shapes],
+           "cpu_s": round(cpu, 4)}
+    if device == "cuda":
+        gpu_matcher = make_matcher("fmap+zoomout", **params, **{"fmap.device": "cuda",
+                                                                 "zoomout.device": "cuda"})
+        gpu_matcher.match(*sides)
+        dev, got = min((_wall_seconds(lambda: gpu_matcher.match(*sides)) for _ in range(2)),
+                       key=lambda r: r[0])
+        row.update({"device_s": round(dev, 4), "cpu_over_device": round(cpu / dev, 2),
+                    "agreement": float(np.mean(ref.target == got.target))})
+    out["fmap+zoomout"] = row
+    return out
+
+
 def summarise(results, device_label: str) -> dict:
     """Seconds by stage and device (CUDA events where a GPU ran) and the scores."""
     timings = results.timings
@@ -211,8 +283,14 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     warm = warm_spectra(config, max(1, args.jobs)) if not args.dry_run else None
     results = run_benchmark(config_from_dict(config), args.out, jobs=1, progress="cells")
+    if args.dry_run:
+        names = sorted((args.out / "dry_run_data").glob("*.off"))[:2]
+    else:
+        folder = Path(args.data_root or "shared/data") / "SGA18" / "FAUST" / "vtx_5k"
+        names = [folder / "tr_reg_086.off", folder / "tr_reg_089.off"]
+    matching = matching_timings(args.device, tuple(names), 500 if args.dry_run else 5000)
     summary = {"config": config, "warm_spectra": warm, "wall_s": round(time.perf_counter() - t0, 2),
-               "failed_cells": results.meta.get("failed_cells", []),
+               "failed_cells": results.meta.get("failed_cells", []), "matching": matching,
                **summarise(results, device_label)}
     (args.out / "gpu_run.json").write_text(json.dumps(summary, indent=2, default=str))
     out_env = os.environ.get("OUT")
@@ -221,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
             if (args.out / name).is_file():
                 shutil.copy(args.out / name, Path(out_env) / name)
     sys.stdout.write(json.dumps({k: summary[k] for k in ("device", "wall_s", "cuda_rows",
-                                                         "failed_cells")}) + "\n")
+                                                         "failed_cells", "matching")}) + "\n")
     return 1 if summary["failed_cells"] else 0
 
 

@@ -36,6 +36,10 @@ def test_gpu_run_dry_run_on_cpu(tmp_path, monkeypatch):
     for stages in summary["timings"].values():
         assert stages["descriptor_fit"]["cpu-wall"] > 0
         assert "descriptor_compute" in stages
+    matching = summary["matching"]  # the matching core, numpy against the torch path
+    assert matching["kernel"]["cpu_s"] > 0 and matching["kernel"]["device_s"] > 0
+    assert matching["kernel"]["agreement"] > 0.99
+    assert matching["fmap+zoomout"]["cpu_s"] > 0
     timings = pd.read_parquet(tmp_path / "out" / "timings.parquet")
     assert {"cpu-wall", "cpu-time"} <= set(timings["device"])
     scores = {(s["descriptor"], s["metric"]) for s in summary["scores"]}

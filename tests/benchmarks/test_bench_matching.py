@@ -15,6 +15,14 @@ Goals checked here (one BLAS thread; synthetic data so they run anywhere):
   timed: under 2 s;
 * ZoomOut 20 -> 100 by 5 on a 5,000-vertex pair with 1,000 sampled rows: under 5 s.
 
+At the arithmetic limit (``-k gemm_bound``, FAUST_r; issue 33, items 1 and 2): WKS +
+``fmap+zoomout`` on one 5K pair (086 -> 089), one thread, warm spectra and descriptors.
+The bound is the brute-force float32 GEMM + ``argmin`` of every nearest-neighbour step the
+exact matcher takes (their shapes recorded from the run), timed in the same test. Goals:
+the exact matcher (fused kernel) <= 1.0x the bound; the sampled ZoomOut (``sampling =
+"fps"``, 500 samples) <= 0.25x it. Printed beside them: today's kernel (``nn_kernel =
+"blocks"``) and its ratio to the fused one.
+
 On FAUST_r (``-k faust``, needs ../shared/data; issue 11): WKS + ``fmap+zoomout`` on 20
 published test pairs of shapes 80-99, mean error / sqrt(area) <= 0.015 and >= 95 % of the
 points within 0.05; ``nn+zoomout`` never worse on average than ``nn`` (HKS, WKS); the
@@ -251,6 +259,72 @@ def _match(faust, a, b, matcher, descriptor="wks", descriptor_params=None, **par
     corr = make_matcher(matcher, **params).match(faust.inputs(a, descriptor, **dp),
                                                  faust.inputs(b, descriptor, **dp))
     return corr.as_point_map(faust.get(a)["shape"].n_vertices)
+
+
+def _recorded_nn_steps(run) -> list[tuple[int, int, int]]:
+    """``(n_source, n_target, k)`` of every nearest-neighbour step ``run()`` takes."""
+    import importlib
+
+    zoomout_module = importlib.import_module("shapebench.matching.zoomout")
+    steps: list[tuple[int, int, int]] = []
+    rows, columns = zoomout_module.nearest_indices, zoomout_module.nearest_indices_columns
+
+    def by_rows(x, y, *args, **kwargs):
+        steps.append((x.shape[0], y.shape[0], x.shape[1]))
+        return rows(x, y, *args, **kwargs)
+
+    def by_columns(x, y_t, *args, **kwargs):
+        steps.append((x.shape[0], y_t.shape[1], x.shape[1]))
+        return columns(x, y_t, *args, **kwargs)
+
+    zoomout_module.nearest_indices, zoomout_module.nearest_indices_columns = by_rows, by_columns
+    try:
+        run()
+    finally:
+        zoomout_module.nearest_indices, zoomout_module.nearest_indices_columns = rows, columns
+    return steps
+
+
+def _best_cpu(work, rounds: int = 3) -> float:
+    import time
+
+    best = float("inf")
+    for _ in range(rounds):
+        t0 = time.process_time()
+        work()
+        best = min(best, time.process_time() - t0)
+    return best
+
+
+SAMPLED = {"zoomout.sampling": "fps", "zoomout.n_samples": 500}
+
+
+@pytest.mark.realdata
+def test_bench_faust_matcher_at_its_gemm_bound(faust):
+    """The exact fmap+zoomout (fused kernel) <= 1.0x the float32 GEMM + argmin of its own
+    nearest-neighbour steps; the sampled variant <= 0.25x; one thread, same run."""
+    from shapebench.matching.registry import make_matcher
+
+    a, b = ISSUE_PAIRS[0]
+    src, tgt = faust.inputs(a, "wks"), faust.inputs(b, "wks")
+    matchers = {"fused (default)": make_matcher("fmap+zoomout"),
+                "blocks (before)": make_matcher("fmap+zoomout", **{"fmap.nn_kernel": "blocks",
+                                                                  "zoomout.nn_kernel": "blocks"}),
+                "sampled, fps 500": make_matcher("fmap+zoomout", **SAMPLED)}
+    steps = _recorded_nn_steps(lambda: matchers["fused (default)"].match(src, tgt))
+    rng = np.random.default_rng(0)
+    arrays = [(rng.standard_normal((n, k)).astype(np.float32),
+               rng.standard_normal((m, k)).astype(np.float32)) for n, m, k in steps]
+    bound = _best_cpu(lambda: [(x @ y.T).argmin(axis=1) for x, y in arrays])
+    times = {label: _best_cpu(lambda m=m: m.match(src, tgt)) for label, m in matchers.items()}
+    print(f"\n{a}->{b}, WKS + fmap+zoomout, one thread, CPU seconds (best of 3):")
+    print(f"  GEMM bound: {len(steps)} float32 GEMM + argmin steps "
+          f"({steps[0][0]:,} x {steps[0][1]:,} x k, k = {steps[0][2]}..{steps[-1][2]}): {bound:.3f} s")
+    for label, seconds in times.items():
+        print(f"  {label:<18} {seconds:.3f} s = {seconds / bound:.2f}x the bound")
+    print(f"  fused / blocks: {times['fused (default)'] / times['blocks (before)']:.2f}")
+    assert times["fused (default)"] <= 1.0 * bound
+    assert times["sampled, fps 500"] <= 0.25 * bound
 
 
 @pytest.mark.realdata

@@ -9,7 +9,9 @@ Run by name (each part alone; they take minutes to hours)::
 
 (* FAUST_r: ``SHAPEBENCH_DATA=../shared/data`` or ``../shared/data`` beside the checkout.)
 
-(a) **Cost curves.** For meshes of 5K, 12.5K, 50K and 100K vertices (the synthetic human,
+(a) **Cost curves.** (``fmap+zoomout-fps`` is the sampled ZoomOut, 1,000 farthest-point
+samples, its full steps by the ``"ivf"`` kernel; goals at 100K: <= 120 CPU s, <= 1 GiB,
+time exponent from 5K <= 1.3.) For meshes of 5K, 12.5K, 50K and 100K vertices (the synthetic human,
 subject 0, poses 0 and 1, remeshed to that size; ``SHAPEBENCH_SCALE_SIZES=5000,12500``
 picks sizes, ``SHAPEBENCH_SCALE_STAGES=spectrum,wks`` stages; a partial run adds its rows
 to those already in the docs' ``scale_curves.json``) every stage of a cell runs alone in a
@@ -62,7 +64,15 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 SIZES = (5000, 12500, 50000, 100000)
 MESH_STAGES = ("spectrum", "hks", "wks", "geodesic_rows")
-PAIR_STAGES = ("cmc_exact", "nn", "mutual_nn", "spectral", "fmap", "fmap+zoomout", "nn+zoomout")
+PAIR_STAGES = ("cmc_exact", "nn", "mutual_nn", "spectral", "fmap", "fmap+zoomout", "nn+zoomout",
+               "fmap+zoomout-fps")
+#: Stages that are a matcher with parameters: the sampled ZoomOut of issue 33 (item 3),
+#: farthest-point samples on both shapes, its full steps by the inverted-file kernel.
+MATCHER_STAGES = {"fmap+zoomout-fps": ("fmap+zoomout", {
+    "zoomout.sampling": "fps", "zoomout.n_samples": 1000, "fmap.nn_kernel": "ivf",
+    "zoomout.nn_kernel": "ivf"})}
+#: Goals of the sampled stage at the largest size (issue 33, item 3).
+SAMPLED_GOALS = {"cpu_s": 120.0, "peak_mib": 1024.0, "exponent": 1.3}
 N_QUERIES = 1000
 GOAL_PEAK_GB = 4.0
 #: ``docs/scale_curves.md`` from this line on (notes on the measured runs) is kept when the
@@ -129,7 +139,8 @@ def run_stage(stage: str, n: int) -> dict:
         "cmc_exact": lambda: cmc_exact(da, db, gt, max_rank=100),
     }.get(stage)
     if work is None:
-        matcher = make_matcher(stage)
+        name, params = MATCHER_STAGES.get(stage, (stage, {}))
+        matcher = make_matcher(name, **params)
         work = lambda: matcher.match(MatchInput(a.shape, da, lambda: sa),  # noqa: E731
                                      MatchInput(b.shape, db, lambda: sb), queries=q[:, 0])
     before = _rss_mib()
@@ -245,6 +256,16 @@ def test_bench_scale_curves():
             ("spectrum", "wks", "geodesic_rows", "cmc_exact", "fmap+zoomout")]
     if cell:
         assert max(r["peak_mib"] for r in cell) / 1024 <= GOAL_PEAK_GB
+    sampled = sorted(by_stage.get("fmap+zoomout-fps", []), key=lambda r: r["n"])
+    if sampled and sampled[-1]["n"] >= 90000 and sampled[0]["n"] <= 6000:
+        exponent = growth_exponent([r["n"] for r in sampled], [r["cpu_s"] for r in sampled])
+        print(f"\nfmap+zoomout-fps at n={sampled[-1]['n']:,}: {sampled[-1]['cpu_s']:.1f} CPU s "
+              f"(goal <= {SAMPLED_GOALS['cpu_s']:.0f}), {sampled[-1]['peak_mib']:.0f} MiB (goal <= "
+              f"{SAMPLED_GOALS['peak_mib']:.0f}), time exponent {exponent:.2f} (goal <= "
+              f"{SAMPLED_GOALS['exponent']})")
+        assert sampled[-1]["cpu_s"] <= SAMPLED_GOALS["cpu_s"]
+        assert sampled[-1]["peak_mib"] <= SAMPLED_GOALS["peak_mib"]
+        assert exponent <= SAMPLED_GOALS["exponent"]
 
 
 # -- (b) the full FAUST_r test set --------------------------------------------------------

@@ -98,8 +98,7 @@ def test_operators_against_loops(rng):
 
 def test_operators_summed_in_chunks_equal_the_single_product(rng, monkeypatch):
     """Large meshes sum the operator terms over row (face) chunks to keep memory flat;
-    the chunked sums equal the one-product result, and a mesh under one chunk keeps the
-    single product exactly."""
+    the chunked sums equal the one-product result."""
     import shapebench.matching.fmap as fmap_module
 
     shape = _surface(1)
@@ -109,13 +108,43 @@ def test_operators_summed_in_chunks_equal_the_single_product(rng, monkeypatch):
     whole = multiplication_operators(ev, m, f), orientation_operators(V, F, ev, m, f)
     assert len(fmap_module._row_chunks(shape.n_vertices, 8)) == 1
     monkeypatch.setattr(fmap_module, "OPERATOR_CHUNK_ELEMENTS", 64 * 7)  # 7 rows per chunk
+    monkeypatch.setattr(fmap_module, "ORIENTATION_CHUNK_ELEMENTS", 8 * 3 * 7)  # 7 faces
     assert len(fmap_module._row_chunks(F.shape[0], 8)) == -(-F.shape[0] // 7)
     chunked = multiplication_operators(ev, m, f), orientation_operators(V, F, ev, m, f)
     for one, many in zip(whole, chunked, strict=True):
         np.testing.assert_allclose(many, one, rtol=1e-12, atol=1e-14)
-    n, k = ev.shape  # under one chunk: bit for bit the single (n, k k) x (n, p) product
+    n, k = ev.shape  # the symmetric half summed and mirrored = the full (n, k k) x (n, p) product
     products = ((m[:, None] * ev)[:, :, None] * ev[:, None, :]).reshape(n, k * k)
-    assert np.array_equal(whole[0], (products.T @ f).T.reshape(3, k, k))
+    np.testing.assert_allclose(whole[0], (products.T @ f).T.reshape(3, k, k), rtol=1e-13,
+                               atol=1e-15)
+
+
+def test_orientation_operators_equal_the_per_face_definition(rng):
+    """Reference: the definition summed face by face in plain loops, ``G^d_ij = sum_F
+    (a/3) (sum_v Phi_i[v]) <n x grad f_d, grad Phi_j>`` with each gradient built from the
+    triangle's edges (``grad g = sum_v g_v (n x e_v) / (2a)``)."""
+    shape = _surface(3)
+    spec = compute_spectrum(shape, k=6, cache=False)
+    f = rng.standard_normal((shape.n_vertices, 2))
+    ev, m, V, F = spec.evecs, spec.mass, shape.vertices, shape.faces
+    expected = np.zeros((2, 6, 6))
+    for tri in F:
+        p0, p1, p2 = V[tri]
+        cross = np.cross(p1 - p0, p2 - p0)
+        twice_area = np.linalg.norm(cross)
+        normal = cross / twice_area
+
+        def grad(values, tri=tri, p0=p0, p1=p1, p2=p2, normal=normal, twice_area=twice_area):
+            edges = (p2 - p1, p0 - p2, p1 - p0)
+            return sum(values[tri[i]] * np.cross(normal, edges[i]) / twice_area for i in range(3))
+
+        for d in range(2):
+            rotated = np.cross(normal, grad(f[:, d]))
+            for j in range(6):
+                inner = rotated @ grad(ev[:, j])
+                expected[d, :, j] += twice_area / 6.0 * ev[tri].sum(axis=0) * inner
+    np.testing.assert_allclose(orientation_operators(V, F, ev, m, f), expected, rtol=1e-10,
+                               atol=1e-12)
 
 
 def test_orientation_operator_changes_sign_under_a_reflection(rng):

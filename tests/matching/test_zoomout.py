@@ -248,3 +248,72 @@ def test_zoomout_matcher_descriptor_weight(rng):
     alone = make_matcher("zoomout", k_start=10, k_end=60, fmap_params={"k": 10},
                          descriptor_weight=0.5).match(src, tgt)
     assert alone.target.shape == (strip.n_vertices,)
+
+
+def test_sampled_zoomout_maps_samples_to_samples_then_all_vertices(rng):
+    """Farthest-point samples on both shapes (Melzi et al.'s fast variant): the iterations
+    see only the samples, the final step every vertex, and the map is still recovered."""
+    from shapebench.geometry.sampling import farthest_points
+
+    truth, sx, sy, fx, fy = _permuted_sphere_pair(rng)
+    nn = nearest_neighbor_match(fx, fy)
+    shape_y = sy  # the samples are vertex indices of each shape
+    samples_x = np.sort(farthest_points(sx.evecs[:, 1:4], 300))
+    samples_y = np.sort(farthest_points(shape_y.evecs[:, 1:4], 300))
+    result = zoomout(sx.evecs, sy.evecs, 5, 50, 5, point_map=nn.target, mass_source=sx.mass,
+                     samples_source=samples_x, samples_target=samples_y, progress=False)
+    assert result.point_map.shape == (truth.size,)
+    assert np.mean(result.point_map == truth) > 0.95
+    with pytest.raises(ValueError, match="give both samples_source and samples_target"):
+        zoomout(sx.evecs, sy.evecs, 5, 50, 5, point_map=nn.target, samples_source=samples_x)
+    with pytest.raises(ValueError, match="samples_target must be vertex indices"):
+        zoomout(sx.evecs, sy.evecs, 5, 50, 5, point_map=nn.target, samples_source=samples_x,
+                samples_target=np.array([0, 10 ** 6]))
+    with pytest.raises(ValueError, match="repeated vertices"):
+        zoomout(sx.evecs, sy.evecs, 5, 50, 5, point_map=nn.target, samples_source=samples_x,
+                samples_target=np.array([1, 1, 2]))
+    with pytest.raises(ValueError, match="bijective ZoomOut runs on all vertices"):
+        zoomout(sx.evecs, sy.evecs, 5, 50, 5, point_map=nn.target, samples_source=samples_x,
+                samples_target=samples_y, bijective=True)
+
+
+@pytest.mark.parametrize("weight", [0.0, 1.0])
+def test_the_two_kernels_give_one_zoomout(rng, weight):
+    """``nn_kernel="blocks"`` (the general distance blocks) and ``"fused"`` rank the same
+    float32 embeddings; on a well separated problem they give the same maps."""
+    truth, sx, sy, fx, fy = _permuted_sphere_pair(rng)
+    nn = nearest_neighbor_match(fx, fy)
+    kwargs = dict(point_map=nn.target, mass_source=sx.mass, progress=False,
+                  descriptors_source=fx, descriptors_target=fy, descriptor_weight=weight)
+    fused = zoomout(sx.evecs, sy.evecs, 5, 40, 5, nn_kernel="fused", **kwargs)
+    blocks = zoomout(sx.evecs, sy.evecs, 5, 40, 5, nn_kernel="blocks", **kwargs)
+    assert np.mean(fused.point_map == blocks.point_map) > 0.999
+    assert np.mean(fused.point_map == truth) > 0.99
+
+
+def test_matchers_take_the_kernel_and_the_sampling_as_parameters(rng):
+    truth, sx, sy, fx, fy = _permuted_sphere_pair(rng)
+    shape = _bumpy_sphere()
+    perm = np.argsort(truth)
+    src = MatchInput(shape, fx, lambda: sx)
+    tgt = MatchInput(shape.permuted(perm), fy, lambda: sy)
+    for params in ({"nn_kernel": "blocks"}, {"sampling": "fps", "n_samples": 300},
+                   {"sampling": "fps", "n_samples": 300, "descriptor_weight": 1.0}):
+        corr = make_matcher("fmap+zoomout", **{"zoomout.k_end": 40, **{f"zoomout.{k}": v
+                                                                       for k, v in params.items()}}
+                            ).match(src, tgt)
+        assert np.mean(corr.target == truth) > 0.9, params
+    with pytest.raises(ValueError, match="sampling must be one of"):
+        make_matcher("zoomout", sampling="random", n_samples=10, k_end=40).match(src, tgt)
+
+
+def test_non_finite_descriptors_are_refused_naming_the_shape(rng):
+    truth, sx, sy, fx, fy = _permuted_sphere_pair(rng)
+    shape = _bumpy_sphere()
+    bad = fy.copy()
+    bad[[3, 9]] = np.nan
+    src = MatchInput(shape.with_vertices(shape.vertices, name="cat0"), fx, lambda: sx)
+    tgt = MatchInput(shape.with_vertices(shape.vertices, name="dog7"), bad, lambda: sy)
+    for matcher in ("nn", "fmap+zoomout"):
+        with pytest.raises(ValueError, match="dog7: descriptors have 2 of .* NaN or inf"):
+            make_matcher(matcher).match(src, tgt)

@@ -1,0 +1,288 @@
+"""The nearest-neighbour step of point-map conversion, at the cost of its matrix product.
+
+Functional-map pipelines (ZoomOut, the point map of a functional map, the descriptor term
+of :func:`shapebench.matching.zoomout.pointmap_from_fmap_and_descriptors`) turn every
+iteration into one exact Euclidean nearest-neighbour problem: for each row ``x_i`` of
+``source`` ``(n, k)``, the row ``y_j`` of ``target`` ``(m, k)`` minimising ``||x_i - y_j||``.
+Only the index is wanted, so the kernel here ranks by
+
+``0.5 |y_j|^2 - x_i . y_j``  (the squared distance halved, less the constant ``0.5 |x_i|^2``)
+
+in float32, one block of source rows at a time into one reused buffer sized for the cache
+(``block_elements`` numbers, 4 MiB by default): a GEMM into the buffer, one subtraction
+and an ``argmin``, with no ``n x m`` matrix, no ``|x|^2`` term, no clamp and no distance
+recomputed afterwards. Ties go to the lowest target index (``argmin``'s first minimum),
+as in :func:`shapebench.matching.nn.nearest_target`.
+
+Kernels (the ``nn_kernel`` parameter of the ZoomOut and functional-map matchers):
+
+``"fused"``
+    The kernel above (the default).
+``"blocks"``
+    :func:`shapebench.matching.nn.nearest_target`, the general distance blocks (float32
+    here), kept so that benchmarks can put the two side by side.
+``"ivf"``
+    Approximate, for large meshes (an inverted file, as in Jegou et al. 2011 and faiss's
+    ``IndexIVFFlat``): the targets are split into ``c = sqrt(IVF_PROBES * m)`` cells
+    around ``c`` of their own rows (each target in the cell of its nearest centre), and
+    each source row is ranked by the fused kernel against the members of the
+    ``IVF_PROBES`` cells whose centres are nearest to it (rows grouped by nearest centre,
+    one product per group over the union of its rows' cells). Cost ``O(n sqrt(m) k)``
+    instead of ``O(n m k)``; below ``IVF_FROM`` source-target pairs it is the exact
+    ``"fused"`` kernel. Its error against exact search is measured in
+    docs/scale_curves.md.
+
+Devices: ``"cpu"`` (numpy), ``"cuda"`` (the same arithmetic in torch on a CUDA device,
+blocks of ``block_elements`` on the device), ``"auto"`` (CUDA when torch is importable
+and sees a device, else the CPU; torch is imported only for ``"auto"`` and ``"cuda"``).
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.util
+import logging
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+KERNELS = ("fused", "blocks", "ivf")
+DEVICES = ("auto", "cpu", "cuda")
+#: Numbers in one block of the fused kernel: 2^20 float32 = 4 MiB (measured on 2-core AMD
+#: EPYC: 5,000 x 5,000 problems run at 0.8x the time of a plain GEMM + argmin, flat from
+#: 2^18 to 2^21).
+FUSED_BLOCK_ELEMENTS = 2 ** 20
+#: ``"ivf"``: cells each source row is ranked against, and the problem size
+#: (``n_source * n_target``) below which it is the exact fused kernel.
+IVF_PROBES = 8
+IVF_FROM = 10 ** 8
+
+
+@functools.lru_cache(maxsize=1)
+def cuda_available() -> bool:
+    """Whether torch is installed and sees a CUDA device (torch is imported to ask)."""
+    if importlib.util.find_spec("torch") is None:
+        return False
+    import torch
+
+    return bool(torch.cuda.is_available())
+
+
+def resolve_device(device: str) -> str:
+    """``"auto"`` -> ``"cuda"`` or ``"cpu"``; ``"cuda"`` without a device is an error."""
+    if device not in DEVICES:
+        raise ValueError(f"unknown device {device!r}; choose from {DEVICES}")
+    if device == "auto":
+        return "cuda" if cuda_available() else "cpu"
+    if device == "cuda" and not cuda_available():
+        raise ValueError("device 'cuda' asked for, but torch sees no CUDA device "
+                         "(use device = 'auto' or 'cpu')")
+    return device
+
+
+def _rows_per_block(n_target: int, block_elements: int) -> int:
+    return int(np.clip(block_elements // max(n_target, 1), 8, 4096))
+
+
+def _as_float32(x: np.ndarray, name: str) -> np.ndarray:
+    out = np.asarray(x)
+    if out.ndim != 2 or out.shape[0] == 0 or out.shape[1] == 0:
+        raise ValueError(f"{name} must be a non-empty (n, k) array, got shape {out.shape}")
+    return out.astype(np.float32, copy=False)
+
+
+def nearest_indices(source: np.ndarray, target: np.ndarray, kernel: str = "fused",
+                    device: str = "cpu", block_elements: int = FUSED_BLOCK_ELEMENTS
+                    ) -> np.ndarray:
+    """Index of each source row's nearest target row (Euclidean), ``(n_source,) int64``.
+
+    Parameters
+    ----------
+    source : (n_source, k) float
+    target : (n_target, k) float
+        Cast to float32 (the embeddings of functional maps are well scaled). The caller
+        checks finiteness (a non-finite row ranks arbitrarily).
+    kernel : {"fused", "blocks"}
+        See the module notes.
+    device : {"cpu", "cuda", "auto"}
+    block_elements : int
+        Numbers per block of the fused kernel.
+    """
+    y = _as_float32(target, "target embedding")
+    return nearest_indices_columns(source, y.T, kernel, device, block_elements)
+
+
+def nearest_indices_columns(source: np.ndarray, target_columns: np.ndarray, kernel: str = "fused",
+                            device: str = "cpu", block_elements: int = FUSED_BLOCK_ELEMENTS
+                            ) -> np.ndarray:
+    """:func:`nearest_indices` with the target given as columns, ``(k, n_target)``.
+
+    The layout the fused kernel multiplies by: a caller that builds the target embedding
+    as ``C @ Phi^T`` passes it without a transposed copy.
+    """
+    if kernel not in KERNELS:
+        raise ValueError(f"unknown nn_kernel {kernel!r}; choose from {KERNELS}")
+    x = _as_float32(source, "source embedding")
+    y_t = _as_float32(target_columns, "target embedding")
+    if x.shape[1] != y_t.shape[0]:
+        raise ValueError(f"embedding dimensions differ: source {x.shape[1]}, target {y_t.shape[0]}")
+    exact = _Exact(source, target_columns)
+    where = resolve_device(device)
+    if where == "cuda":
+        return _nearest_torch(x, y_t.T, "cuda", block_elements, exact)
+    if kernel == "blocks":
+        from shapebench.matching.nn import nearest_target
+
+        return nearest_target(x, y_t.T, "euclidean", dtype=np.float32)[0]
+    if kernel == "ivf" and x.shape[0] * y_t.shape[1] >= IVF_FROM:
+        return _nearest_ivf(x, y_t, block_elements, exact)
+    return _nearest_numpy(x, y_t, block_elements, exact)
+
+
+class _Exact:
+    """The inputs in their own precision, to re-rank the near-ties of the float32 ranking.
+
+    Row ``r``'s float32 scores ``0.5 |y_j|^2 - x_r . y_j`` are within ``tolerance(r) = 2
+    sqrt(k) eps32 (|x_r| max|y| + max|y|^2 / 2)`` of the exact ones (measured on FAUST_r
+    ZoomOut embeddings, k = 30..140: the largest error was 0.38 of the bound at factor 1),
+    so when the best two float32 scores are farther apart than that, the float32 argmin is
+    the exact one; otherwise the targets within the tolerance are ranked by their squared
+    distances computed from differences in float64 (ties: the lowest index).
+    """
+
+    def __init__(self, source: np.ndarray, target_columns: np.ndarray) -> None:
+        self.x = np.asarray(source)
+        self.y_t = np.asarray(target_columns)
+        k = self.x.shape[1]
+        y_max = float(np.sqrt(np.einsum("ij,ij->j", self.y_t, self.y_t).max()))
+        x_norm = np.sqrt(np.einsum("ij,ij->i", self.x, self.x))
+        eps = float(np.finfo(np.float32).eps)
+        self.tolerance = 2.0 * np.sqrt(k) * eps * (x_norm * y_max + 0.5 * y_max ** 2)
+
+    def subset(self, rows: np.ndarray, columns: np.ndarray | None) -> _Exact:
+        out = object.__new__(_Exact)
+        out.x = self.x[rows]
+        out.y_t = self.y_t if columns is None else self.y_t[:, columns]
+        out.tolerance = self.tolerance[rows]
+        return out
+
+    def resolve(self, scores: np.ndarray, best: np.ndarray, offset: int) -> None:
+        """Re-rank, in place, the rows of ``best`` (block rows ``offset + i``) whose best
+        two ``scores`` are within the tolerance."""
+        rows = np.arange(scores.shape[0])
+        first = scores[rows, best]
+        scores[rows, best] = np.inf
+        second = scores.min(axis=1)
+        scores[rows, best] = first
+        tol = self.tolerance[offset:offset + scores.shape[0]]
+        near = np.flatnonzero(second - first <= tol)
+        if near.size == 0:
+            return
+        # every (row, target) within its row's tolerance, ranked by exact squared distance
+        which, candidates = np.nonzero(scores[near] <= (first[near] + tol[near])[:, None])
+        diff = (self.y_t[:, candidates].T.astype(np.float64)
+                - self.x[offset + near[which]].astype(np.float64))
+        d2 = np.einsum("ij,ij->i", diff, diff)
+        order = np.lexsort((candidates, d2, which))  # by row, then distance, then index
+        firsts = order[np.r_[0, np.flatnonzero(np.diff(which[order])) + 1]]
+        best[near[which[firsts]]] = candidates[firsts]
+
+
+def _nearest_numpy(x: np.ndarray, y_t: np.ndarray, block_elements: int,
+                   exact: _Exact | None = None) -> np.ndarray:
+    """The fused kernel: ``x`` ``(n, k)``, the target as columns ``y_t`` ``(k, m)``; near-ties
+    re-ranked by ``exact`` when given."""
+    x = np.ascontiguousarray(x)
+    y_t = np.ascontiguousarray(y_t)
+    n, m = x.shape[0], y_t.shape[1]
+    half_sq = 0.5 * np.einsum("ij,ij->j", y_t, y_t)
+    rows = _rows_per_block(m, block_elements)
+    buffer = np.empty((min(rows, n), m), dtype=np.float32)
+    out = np.empty(n, dtype=np.int64)
+    for start in range(0, n, rows):
+        block = x[start:start + rows]
+        scores = buffer[:block.shape[0]]
+        np.matmul(block, y_t, out=scores)
+        np.subtract(half_sq, scores, out=scores)
+        best = scores.argmin(axis=1)
+        if exact is not None:
+            exact.resolve(scores, best, start)
+        out[start:start + block.shape[0]] = best
+    return out
+
+
+def _nearest_ivf(x: np.ndarray, y_t: np.ndarray, block_elements: int,
+                 exact: _Exact | None = None, probes: int = IVF_PROBES) -> np.ndarray:
+    """The ``"ivf"`` kernel (module notes): approximate, ``O(n sqrt(m) k)``."""
+    n, m = x.shape[0], y_t.shape[1]
+    y = np.ascontiguousarray(y_t.T)
+    n_cells = int(min(m, max(probes, round(np.sqrt(probes * m)))))
+    centre_rows = np.unique(np.linspace(0, m - 1, n_cells).round().astype(np.int64))
+    centres_t = np.ascontiguousarray(y[centre_rows].T)
+    cell_of = _nearest_numpy(y, centres_t, block_elements)
+    order = np.argsort(cell_of, kind="stable")  # members of each cell, in index order
+    starts = np.searchsorted(cell_of[order], np.arange(len(centre_rows) + 1))
+    probes = min(probes, len(centre_rows))
+    half_sq = 0.5 * np.einsum("ij,ij->j", centres_t, centres_t)
+    nearest_cells = np.empty((n, probes), dtype=np.int64)
+    rows_per = _rows_per_block(len(centre_rows), block_elements)
+    for start in range(0, n, rows_per):  # each row's `probes` nearest centres
+        scores = half_sq - x[start:start + rows_per] @ centres_t
+        top = np.argpartition(scores, probes - 1, axis=1)[:, :probes] if probes < scores.shape[1] \
+            else np.broadcast_to(np.arange(scores.shape[1]), scores.shape)
+        best = np.take_along_axis(scores, top, axis=1).argmin(axis=1)
+        top, at = np.array(top), np.arange(len(top))
+        first = top[at, best].copy()
+        top[at, best] = top[:, 0]
+        top[:, 0] = first
+        nearest_cells[start:start + rows_per] = top  # column 0: the nearest
+    groups = np.argsort(nearest_cells[:, 0], kind="stable")
+    bounds = np.searchsorted(nearest_cells[groups, 0], np.arange(len(centre_rows) + 1))
+    out = np.empty(n, dtype=np.int64)
+    for g in range(len(centre_rows)):
+        rows = groups[bounds[g]:bounds[g + 1]]
+        if rows.size == 0:
+            continue
+        cells = np.unique(nearest_cells[rows])
+        members = np.sort(np.concatenate([order[starts[c]:starts[c + 1]] for c in cells]))
+        local = _nearest_numpy(x[rows], np.ascontiguousarray(y[members].T), block_elements,
+                               None if exact is None else exact.subset(rows, members))
+        out[rows] = members[local]
+    return out
+
+
+def _nearest_torch(x: np.ndarray, y: np.ndarray, device: str, block_elements: int,
+                   exact: _Exact | None = None) -> np.ndarray:
+    """The fused kernel in torch on ``device`` (float32; ties to the first minimum); the
+    rows whose best two scores are near-ties are re-ranked on the CPU by ``exact``."""
+    import torch
+
+    with torch.no_grad():
+        xt = torch.from_numpy(np.ascontiguousarray(x)).to(device)
+        yt = torch.from_numpy(np.ascontiguousarray(y)).to(device)
+        half_sq = 0.5 * (yt * yt).sum(dim=1)
+        rows = _rows_per_block(yt.shape[0], 16 * block_elements)
+        out = np.empty(xt.shape[0], dtype=np.int64)
+        tol = None if exact is None else torch.from_numpy(exact.tolerance.astype(np.float32)).to(device)
+        for start in range(0, xt.shape[0], rows):
+            scores = torch.addmm(half_sq, xt[start:start + rows], yt.T, alpha=-1.0)
+            best = scores.argmin(dim=1).cpu().numpy()
+            if tol is not None and scores.shape[1] > 1:
+                two = torch.topk(scores, 2, dim=1, largest=False).values
+                near = torch.nonzero(two[:, 1] - two[:, 0] <= tol[start:start + rows]).ravel()
+                if near.numel():  # the few near-ties: re-ranked on the CPU
+                    picked = near.cpu().numpy()
+                    chosen = best[picked]
+                    exact.subset(start + picked, None).resolve(scores[near].cpu().numpy(), chosen, 0)
+                    best[picked] = chosen
+            out[start:start + len(best)] = best
+        return out
+
+
+def nearest_indices_torch_cpu(source: np.ndarray, target: np.ndarray,
+                              block_elements: int = FUSED_BLOCK_ELEMENTS) -> np.ndarray:
+    """The torch kernel run on the CPU: the CUDA path's arithmetic, testable without a GPU."""
+    x = _as_float32(source, "source embedding")
+    y = _as_float32(target, "target embedding")
+    return _nearest_torch(x, y, "cpu", block_elements, _Exact(source, np.asarray(target).T))

@@ -1,0 +1,100 @@
+"""The nearest-neighbour kernels of point-map conversion against brute force."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from shapebench.matching import nn_kernels
+from shapebench.matching.nn_kernels import nearest_indices, nearest_indices_torch_cpu
+
+
+def _brute_force(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Float64 distances from differences, argmin (the lowest index among equal ones)."""
+    d = ((x[:, None, :].astype(np.float64) - y[None, :, :].astype(np.float64)) ** 2).sum(-1)
+    return d.argmin(axis=1)
+
+
+@pytest.mark.parametrize("block_elements", [2 ** 20, 97])
+def test_the_fused_kernel_is_the_float64_argmin(rng, block_elements):
+    """Float32 products, near-ties re-ranked in float64: the answer is the float64 argmin
+    of distances computed from differences, near-ties included (targets made to sit at
+    almost the same distance from their source rows)."""
+    x = rng.standard_normal((300, 12))
+    y = rng.standard_normal((257, 12))
+    y[:40] = x[:40] + 1e-3 * rng.standard_normal((40, 12))  # two near-equal candidates
+    y[40:80] = x[:40] + 1e-3 * rng.standard_normal((40, 12))
+    expected = _brute_force(x, y)
+    got = nearest_indices(x, y, "fused", block_elements=block_elements)
+    assert got.dtype == np.int64 and got.shape == (300,)
+    np.testing.assert_array_equal(got, expected)
+    np.testing.assert_array_equal(nearest_indices_torch_cpu(x, y, block_elements), expected)
+
+
+def test_the_blocks_kernel_agrees_away_from_near_ties(rng):
+    """Today's distance blocks rank in float32 alone: the float64 argmin wherever the best
+    two are not a near-tie."""
+    x = rng.standard_normal((300, 12))
+    y = rng.standard_normal((257, 12))
+    expected = _brute_force(x, y)
+    got = nearest_indices(x, y, "blocks")
+    d = np.sort(((x[:, None] - y[None]) ** 2).sum(-1), axis=1)
+    clear = (d[:, 1] - d[:, 0]) > 1e-4 * d[:, 1]
+    assert clear.mean() > 0.95
+    np.testing.assert_array_equal(got[clear], expected[clear])
+
+
+def test_ties_go_to_the_lowest_target_index(rng):
+    y = rng.standard_normal((40, 5)).astype(np.float32)
+    y = np.concatenate([y, y[:10]])  # rows 40..49 repeat rows 0..9
+    x = y[[3, 7, 45, 49]] + 0.0
+    for kernel in nn_kernels.KERNELS:
+        np.testing.assert_array_equal(nearest_indices(x, y, kernel, block_elements=64),
+                                      [3, 7, 5, 9])
+    np.testing.assert_array_equal(nearest_indices_torch_cpu(x, y, block_elements=64), [3, 7, 5, 9])
+
+
+def test_the_torch_path_computes_what_the_numpy_kernel_computes(rng):
+    """The CUDA path's arithmetic, run by torch on the CPU (no GPU needed)."""
+    pytest.importorskip("torch")
+    x = rng.standard_normal((500, 20))
+    y = rng.standard_normal((450, 20))
+    a = nearest_indices(x, y)
+    b = nearest_indices_torch_cpu(x, y, block_elements=1000)
+    assert np.mean(a == b) > 0.999  # float32 GEMMs of two libraries: near-ties may differ
+    np.testing.assert_array_equal(b, nearest_indices_torch_cpu(x, y))
+
+
+def test_refusals(rng, monkeypatch):
+    x = rng.standard_normal((5, 3))
+    with pytest.raises(ValueError, match="unknown nn_kernel 'faiss'"):
+        nearest_indices(x, x, "faiss")
+    with pytest.raises(ValueError, match="unknown device 'tpu'"):
+        nearest_indices(x, x, device="tpu")
+    with pytest.raises(ValueError, match="dimensions differ"):
+        nearest_indices(x, x[:, :2])
+    with pytest.raises(ValueError, match="non-empty"):
+        nearest_indices(x[:0], x)
+    monkeypatch.setattr(nn_kernels, "cuda_available", lambda: False)
+    with pytest.raises(ValueError, match="torch sees no CUDA device"):
+        nearest_indices(x, x, device="cuda")
+    assert nn_kernels.resolve_device("auto") == "cpu"
+
+
+def test_the_ivf_kernel_is_exact_below_its_size_and_close_above(rng, monkeypatch):
+    """Spectral-like embeddings (smooth functions of points on a curve) and noise: below
+    ``IVF_FROM`` the kernel is the exact one; above, the approximate search still finds
+    the exact neighbour of almost every row, and its misses are near ones."""
+    t = np.sort(rng.random(3000))
+    y = np.stack([np.cos(np.pi * j * t) for j in range(1, 25)], axis=1)
+    x = y[rng.permutation(3000)[:1200]] + 0.02 * rng.standard_normal((1200, 24))
+    fused = nearest_indices(x, y, "fused")
+    np.testing.assert_array_equal(nearest_indices(x, y, "ivf"), fused)
+    monkeypatch.setattr(nn_kernels, "IVF_FROM", 1000)
+    ivf = nearest_indices(x, y, "ivf")
+    assert ivf.shape == (1200,) and ivf.dtype == np.int64
+    assert np.mean(ivf == fused) > 0.97
+    d2 = ((x[:, None, :] - y[None, :, :]) ** 2).sum(-1)
+    rows = np.arange(len(x))
+    assert np.median(d2[rows, ivf] / d2[rows, fused]) == pytest.approx(1.0)
+    assert np.percentile(d2[rows, ivf] / d2[rows, fused], 99) < 1.5
