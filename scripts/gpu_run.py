@@ -203,12 +203,12 @@ def matching_timings(device: str, pair_files: tuple[Path, Path], n_rows: int = 5
     dev, got = min((_wall_seconds(on_device) for _ in range(2)), key=lambda r: r[0])
     out["kernel"] = {"cpu_s": round(cpu, 4), "device_s": round(dev, 4),
                      "cpu_over_device": round(cpu / dev, 2) if dev > 0 else None,
-                     "agreement": float(np.mean([np.mean(a == b) for a, b in zip(ref, got)]))}
+                     "agreement": float(np.mean([np.mean(a == b) for a, b in zip(ref, got, strict=True)]))}
     shapes = [read_mesh(path) for path in pair_files]
     spectra = [compute_spectrum(shape, k=200 if shape.n_vertices > 400 else 60) for shape in shapes]
     wks = make_descriptor("wks")
     sides = [MatchInput(shape, wks.compute_from_spectrum(spec), (lambda spec=spec: spec))
-             for shape, spec in zip(shapes, spectra)]
+             for shape, spec in zip(shapes, spectra, strict=True)]
     k_end = min(140, spectra[0].k, spectra[1].k)
     params = {"zoomout.k_end": k_end}
     cpu_matcher = make_matcher("fmap+zoomout", **params)
