@@ -44,8 +44,10 @@ exact global optimum, not an iterate, so "did the solver converge" has a definit
 
 from __future__ import annotations
 
+import hashlib
 import logging
-from collections.abc import Sequence
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import scipy.linalg
@@ -62,6 +64,44 @@ OPERATOR_CHUNK_ELEMENTS = 2 ** 24
 #: Elements of the ``(faces, k, p)`` temporary of :func:`orientation_operators` per chunk
 #: (2^20: 8 MiB of float64, cache-sized; measured fastest on 2-core AMD EPYC).
 ORIENTATION_CHUNK_ELEMENTS = 2 ** 20
+
+
+#: Bytes of reduced operators kept in this process (:func:`cached_operators`): a cell's
+#: shapes appear in many pairs, and a shape's operators depend on its arrays alone.
+OPERATOR_CACHE_BYTES = 256 * 2 ** 20
+_OPERATORS: OrderedDict[tuple, np.ndarray] = OrderedDict()
+
+
+def _digest(array: np.ndarray) -> str:
+    data = np.ascontiguousarray(array)
+    return f"{data.dtype.str}{data.shape}" + hashlib.blake2b(data.view(np.uint8),
+                                                             digest_size=16).hexdigest()
+
+
+def cached_operators(kind: str, compute: Callable[..., np.ndarray], *arrays: np.ndarray,
+                     **options) -> np.ndarray:
+    """``compute(*arrays, **options)``, memoised in this process by the arrays' contents.
+
+    The operator terms of a shape (:func:`multiplication_operators`,
+    :func:`orientation_operators`) depend only on its mesh, basis, mass and descriptors,
+    so the pairs of a cell that share a shape compute them once per worker. Least recently
+    used entries are dropped beyond ``OPERATOR_CACHE_BYTES``; the result is read-only.
+    """
+    key = (kind, *(_digest(a) for a in arrays), tuple(sorted(options.items())))
+    if key in _OPERATORS:
+        _OPERATORS.move_to_end(key)
+        return _OPERATORS[key]
+    value = compute(*arrays, **options)
+    value.setflags(write=False)
+    _OPERATORS[key] = value
+    while sum(v.nbytes for v in _OPERATORS.values()) > OPERATOR_CACHE_BYTES and len(_OPERATORS) > 1:
+        _OPERATORS.popitem(last=False)
+    return value
+
+
+def clear_operator_cache() -> None:
+    """Forget the memoised operators (benchmarks of a cold pair call this)."""
+    _OPERATORS.clear()
 
 
 def _row_chunks(n_rows: int, k: int) -> list[slice]:
@@ -360,12 +400,14 @@ def fmap_from_descriptors(spectrum_source, spectrum_target, descriptors_source: 
                           spectrum_target.evals[:k_target] * my.sum(), laplacian)
     operators, weights, skew = [], [descriptor_weight], []
     if commutativity_weight:
-        operators.append((multiplication_operators(ex, mx, fx), multiplication_operators(ey, my, fy)))
+        operators.append((cached_operators("multiplication", multiplication_operators, ex, mx, fx),
+                          cached_operators("multiplication", multiplication_operators, ey, my, fy)))
         weights.append(commutativity_weight)
     if orientation_weight and shape_source is not None and shape_target is not None:
-        ox = orientation_operators(shape_source.vertices, shape_source.faces, ex, mx, fx,
-                                   orientation_reversing)
-        oy = orientation_operators(shape_target.vertices, shape_target.faces, ey, my, fy)
+        ox = cached_operators("orientation", orientation_operators, shape_source.vertices,
+                              shape_source.faces, ex, mx, fx, reversing=orientation_reversing)
+        oy = cached_operators("orientation", orientation_operators, shape_target.vertices,
+                              shape_target.faces, ey, my, fy)
         operators.append((ox, oy))
         weights.append(orientation_weight)
         skew.append(len(operators) - 1)

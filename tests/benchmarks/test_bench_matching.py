@@ -286,14 +286,26 @@ def _recorded_nn_steps(run) -> list[tuple[int, int, int]]:
 
 
 def _best_cpu(work, rounds: int = 3) -> float:
+    """Best CPU seconds of ``rounds`` runs, each with the operator memo cleared (a cold pair)."""
     import time
+
+    from shapebench.matching.fmap import clear_operator_cache
 
     best = float("inf")
     for _ in range(rounds):
+        clear_operator_cache()
         t0 = time.process_time()
         work()
         best = min(best, time.process_time() - t0)
     return best
+
+
+def _timed_cpu(work) -> float:
+    import time
+
+    t0 = time.process_time()
+    work()
+    return time.process_time() - t0
 
 
 SAMPLED = {"zoomout.sampling": "fps", "zoomout.n_samples": 500}
@@ -323,6 +335,15 @@ def test_bench_faust_matcher_at_its_gemm_bound(faust):
     for label, seconds in times.items():
         print(f"  {label:<18} {seconds:.3f} s = {seconds / bound:.2f}x the bound")
     print(f"  fused / blocks: {times['fused (default)'] / times['blocks (before)']:.2f}")
+    from shapebench.matching.fmap import clear_operator_cache
+
+    print("  measurement only: the operator terms already computed for both shapes (as for "
+          "the later pairs of a cell):")
+    for label, m in matchers.items():
+        clear_operator_cache()
+        m.match(src, tgt)
+        warm = min(_timed_cpu(lambda m=m: m.match(src, tgt)) for _ in range(3))
+        print(f"  {label:<18} {warm:.3f} s = {warm / bound:.2f}x the bound")
     assert times["fused (default)"] <= 1.0 * bound
     assert times["sampled, fps 500"] <= 0.25 * bound
 

@@ -198,3 +198,31 @@ def test_canonical_scales_are_pyfms(rng):
     theirs = weights.canonical_taus(B, A, (list(mult[1]), list(mult[0])),
                                     (list(orient[1]), list(orient[0])), mask.T)
     np.testing.assert_allclose(ours, theirs, rtol=1e-12)
+
+
+def test_operators_are_memoised_by_content(rng, monkeypatch):
+    """A shape's operator terms are computed once per process for the same arrays (the
+    pairs of a cell share shapes), recomputed for other arrays, and read-only."""
+    import shapebench.matching.fmap as fmap_module
+
+    fmap_module.clear_operator_cache()
+    calls = []
+
+    def counted(*arrays, **options):
+        calls.append(options)
+        return multiplication_operators(*arrays)
+
+    shape = _surface(1)
+    spec = compute_spectrum(shape, k=8, cache=False)
+    f = rng.standard_normal((shape.n_vertices, 3))
+    first = fmap_module.cached_operators("m", counted, spec.evecs, spec.mass, f)
+    again = fmap_module.cached_operators("m", counted, spec.evecs.copy(), spec.mass, f.copy())
+    assert len(calls) == 1 and again is first and not first.flags.writeable
+    np.testing.assert_array_equal(first, multiplication_operators(spec.evecs, spec.mass, f))
+    fmap_module.cached_operators("m", counted, spec.evecs, spec.mass, f + 1e-9)
+    fmap_module.cached_operators("m", counted, spec.evecs, spec.mass, f, option=1)
+    assert len(calls) == 3
+    monkeypatch.setattr(fmap_module, "OPERATOR_CACHE_BYTES", first.nbytes)
+    fmap_module.cached_operators("m", counted, spec.evecs, spec.mass, 2 * f)
+    assert len(fmap_module._OPERATORS) == 1  # least recently used dropped past the budget
+    fmap_module.clear_operator_cache()
