@@ -32,7 +32,7 @@ FMAP_CITATION = ("M. Ovsjanikov et al. Functional maps: a flexible representatio
                  "correspondences via functional maps. SIGGRAPH Asia 2018")
 
 
-SAMPLINGS = ("uniform", "fps")
+SAMPLINGS = ("uniform", "fps", "fps_source")
 
 
 def _all_vertices(corr_target: np.ndarray) -> np.ndarray:
@@ -212,7 +212,8 @@ class ZoomOut(Matcher):
         ``"uniform"``: a uniform sample of source vertices mapped onto all target vertices.
         ``"fps"``: the sampled ZoomOut of Melzi et al. (farthest-point samples on both
         shapes, iterations from samples to samples, one full point-map step at the end);
-        the fast variant (docs/scale_curves.md gives its cost and accuracy).
+        ``"fps_source"``: farthest-point source samples onto all target vertices
+        (docs/matching_core.md gives the cost and accuracy of each).
     nn_kernel : {"fused", "blocks"}
         Nearest-neighbour kernel of the point-map steps
         (:mod:`shapebench.matching.nn_kernels`); ``"blocks"`` is the general distance
@@ -275,9 +276,10 @@ class ZoomOut(Matcher):
         if self.sampling not in SAMPLINGS:
             raise ValueError(f"{self.name}: sampling must be one of {SAMPLINGS}, got {self.sampling!r}")
         n_samples = self.n_samples
-        if self.sampling == "fps" and n_samples is not None:
+        if self.sampling in ("fps", "fps_source") and n_samples is not None:
             start["samples_source"] = _fps_samples(source, int(n_samples), seed)
-            start["samples_target"] = _fps_samples(target, int(n_samples), seed + 1)
+            if self.sampling == "fps":
+                start["samples_target"] = _fps_samples(target, int(n_samples), seed + 1)
             n_samples = None
         result = zoomout(sx.evecs, sy.evecs, k0, int(self.k_end), int(self.step),
                          mass_source=sx.mass, n_samples=n_samples, seed=seed,

@@ -340,21 +340,21 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
         its scales is set by the map of the previous iteration). 0, the default, is the
         standard ZoomOut of Melzi et al.
     samples_source, samples_target : (s_x,) and (s_y,) int, optional
-        Sampled ZoomOut, the fast variant of Melzi et al. (their Section 4.3): every
-        iteration maps the source samples onto the target samples only (and fits each
-        functional map by weighted least squares on them); one full point-map step, all
-        source vertices onto all target vertices, gives the final map. With the
-        descriptor term, the final step's two scales are those of the last sampled map.
-        Give both or neither (typically farthest-point samples,
-        :func:`shapebench.geometry.sampling.farthest_points`).
+        Sampled ZoomOut. With both, the fast variant of Melzi et al.: every iteration maps
+        the source samples onto the target samples only (and fits each functional map by
+        weighted least squares on them); with ``samples_source`` alone, the source samples
+        onto all target vertices. One full point-map step, all source vertices onto all
+        target vertices, gives the final map; with the descriptor term its two scales are
+        those of the last sampled map. Typically farthest-point samples
+        (:func:`shapebench.geometry.sampling.farthest_points`).
     nn_kernel, device : str
         The nearest-neighbour kernel of every point-map step and where it runs
         (:mod:`shapebench.matching.nn_kernels`: ``"fused"`` or ``"blocks"``; ``"cpu"``,
         ``"cuda"`` or ``"auto"``).
     """
-    sampled = samples_source is not None or samples_target is not None
-    if sampled and (samples_source is None or samples_target is None):
-        raise ValueError("give both samples_source and samples_target, or neither")
+    sampled = samples_source is not None
+    if samples_target is not None and samples_source is None:
+        raise ValueError("samples_target needs samples_source")
     if sampled and n_samples is not None:
         raise ValueError("give n_samples or samples_source/samples_target, not both")
     if bijective and (n_samples is not None or sampled):
@@ -378,7 +378,8 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
     rows_x = rows_y = None
     if sampled:
         rows_x = _check_samples(samples_source, n_source, "samples_source")
-        rows_y = _check_samples(samples_target, n_target, "samples_target")
+        if samples_target is not None:
+            rows_y = _check_samples(samples_target, n_target, "samples_target")
     elif n_samples is not None and n_samples < n_source:
         rows_x = np.sort(np.random.default_rng(seed).choice(n_source, n_samples, replace=False))
     fwd = _Rows(evecs_source, evecs_target, k_end, rows_x, rows_y, mass_source, dx, dy,

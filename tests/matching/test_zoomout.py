@@ -264,8 +264,11 @@ def test_sampled_zoomout_maps_samples_to_samples_then_all_vertices(rng):
                      samples_source=samples_x, samples_target=samples_y, progress=False)
     assert result.point_map.shape == (truth.size,)
     assert np.mean(result.point_map == truth) > 0.95
-    with pytest.raises(ValueError, match="give both samples_source and samples_target"):
-        zoomout(sx.evecs, sy.evecs, 5, 50, 5, point_map=nn.target, samples_source=samples_x)
+    onto_all = zoomout(sx.evecs, sy.evecs, 5, 50, 5, point_map=nn.target, mass_source=sx.mass,
+                       samples_source=samples_x, progress=False)
+    assert np.mean(onto_all.point_map == truth) > 0.95
+    with pytest.raises(ValueError, match="samples_target needs samples_source"):
+        zoomout(sx.evecs, sy.evecs, 5, 50, 5, point_map=nn.target, samples_target=samples_y)
     with pytest.raises(ValueError, match="samples_target must be vertex indices"):
         zoomout(sx.evecs, sy.evecs, 5, 50, 5, point_map=nn.target, samples_source=samples_x,
                 samples_target=np.array([0, 10 ** 6]))
@@ -298,6 +301,7 @@ def test_matchers_take_the_kernel_and_the_sampling_as_parameters(rng):
     src = MatchInput(shape, fx, lambda: sx)
     tgt = MatchInput(shape.permuted(perm), fy, lambda: sy)
     for params in ({"nn_kernel": "blocks"}, {"sampling": "fps", "n_samples": 300},
+                   {"sampling": "fps_source", "n_samples": 300},
                    {"sampling": "fps", "n_samples": 300, "descriptor_weight": 1.0}):
         corr = make_matcher("fmap+zoomout", **{"zoomout.k_end": 40, **{f"zoomout.{k}": v
                                                                        for k, v in params.items()}}
