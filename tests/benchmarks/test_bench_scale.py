@@ -268,6 +268,50 @@ def test_bench_scale_curves():
         assert exponent <= SAMPLED_GOALS["exponent"]
 
 
+@pytest.mark.slow
+def test_bench_ivf_against_the_exact_kernel():
+    """The sampled stage's full steps by the inverted file (``"ivf"``) against the exact
+    fused kernel, on the largest pair (``SHAPEBENCH_SCALE_SIZES``, default 100,000): CPU
+    seconds of each, the vertices mapped to the same target, the distance between the two
+    targets where they differ and each map's error against the ground truth (Euclidean,
+    / sqrt(area)). A measurement: nothing asserted but that the maps are whole."""
+    from shapebench.datasets.base import ground_truth_pairs
+    from shapebench.descriptors import make_descriptor
+    from shapebench.geometry.spectrum import compute_spectrum
+    from shapebench.matching.base import MatchInput
+    from shapebench.matching.registry import make_matcher
+
+    sizes = [int(s) for s in os.environ.get("SHAPEBENCH_SCALE_SIZES", "").split(",") if s]
+    a, b = _records(max(sizes) if sizes else SIZES[-1])
+    sa, sb = compute_spectrum(a.shape), compute_spectrum(b.shape)
+    wks = make_descriptor("wks")
+    src = MatchInput(a.shape, wks.compute_cached(a.shape), lambda: sa)
+    tgt = MatchInput(b.shape, wks.compute_cached(b.shape), lambda: sb)
+    name, params = MATCHER_STAGES["fmap+zoomout-fps"]
+    maps, seconds = {}, {}
+    from shapebench.matching.fmap import clear_operator_cache
+
+    for kernel in ("fused", "ivf"):
+        matcher = make_matcher(name, **{**params, "fmap.nn_kernel": kernel,
+                                        "zoomout.nn_kernel": kernel})
+        clear_operator_cache()  # each kernel from a cold pair
+        t0 = time.process_time()
+        maps[kernel] = matcher.match(src, tgt).target
+        seconds[kernel] = time.process_time() - t0
+        assert (maps[kernel] >= 0).all()
+    scale = np.sqrt(b.shape.area)
+    gap = np.linalg.norm(b.shape.vertices[maps["ivf"]] - b.shape.vertices[maps["fused"]], axis=1)
+    gt = ground_truth_pairs(a, b)
+    error = {k: float(np.mean(np.linalg.norm(b.shape.vertices[m[gt[:, 0]]]
+                                             - b.shape.vertices[gt[:, 1]], axis=1)) / scale)
+             for k, m in maps.items()}
+    print(f"\nn={a.shape.n_vertices:,}: fused {seconds['fused']:.1f} CPU s, ivf {seconds['ivf']:.1f} "
+          f"CPU s; same target for {np.mean(maps['ivf'] == maps['fused']):.1%} of the vertices; "
+          f"gap / sqrt(area) mean {gap.mean() / scale:.4f}, 99th percentile "
+          f"{np.percentile(gap, 99) / scale:.4f}; error to the ground truth / sqrt(area): "
+          f"fused {error['fused']:.4f}, ivf {error['ivf']:.4f}")
+
+
 # -- (b) the full FAUST_r test set --------------------------------------------------------
 DN = {"width": 64, "n_blocks": 4, "out_dim": 128, "k_eig": 128, "loss": "contrastive",
       "max_minutes": 22.0, "max_steps": 100000, "eval_every": 100, "n_val_shapes": 4,
