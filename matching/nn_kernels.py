@@ -127,14 +127,14 @@ def nearest_indices_columns(source: np.ndarray, target_columns: np.ndarray, kern
     y_t = _as_float32(target_columns, "target embedding")
     if x.shape[1] != y_t.shape[0]:
         raise ValueError(f"embedding dimensions differ: source {x.shape[1]}, target {y_t.shape[0]}")
-    exact = _Exact(source, target_columns)
     where = resolve_device(device)
-    if where == "cuda":
-        return _nearest_torch(x, y_t.T, "cuda", block_elements, exact)
-    if kernel == "blocks":
+    if kernel == "blocks" and where == "cpu":
         from shapebench.matching.nn import nearest_target
 
         return nearest_target(x, y_t.T, "euclidean", dtype=np.float32)[0]
+    exact = _Exact(source, target_columns)
+    if where == "cuda":
+        return _nearest_torch(x, y_t.T, "cuda", block_elements, exact)
     if kernel == "ivf" and x.shape[0] * y_t.shape[1] >= IVF_FROM:
         return _nearest_ivf(x, y_t, block_elements, exact)
     return _nearest_numpy(x, y_t, block_elements, exact)

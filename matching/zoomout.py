@@ -194,10 +194,11 @@ class _Rows:
     ``k_end`` is the largest basis size (or ``(k_source, k_target)``); ``rows_source``
     ``(n_r,)`` and ``rows_target`` ``(m_r,)`` (``None``: all vertices) are
     the vertices the point-map steps map from and to; point maps here are local (index
-    into ``rows_target``). Holds the source basis in float32 (the nearest-neighbour
-    embedding) and, for the projection of a point map onto a functional map, the
-    mass-weighted source basis (all source rows) or the Gram matrix of the weighted least
-    squares (a subsample of rows).
+    into ``rows_target``). Holds both bases, the target's also transposed (the columns the
+    nearest-neighbour kernel multiplies by) and, for the projection of a point map onto a
+    functional map, the mass-weighted source basis (in float32 when all source rows are
+    used: a projection) or, for a subsample of rows, the Gram matrix of the weighted least
+    squares (made on the first fit).
     """
 
     def __init__(self, evecs_source: np.ndarray, evecs_target: np.ndarray, k_end: int | tuple[int, int],
@@ -214,8 +215,9 @@ class _Rows:
         self.phi_y_t = np.ascontiguousarray(self.phi_y.T)  # (k, m_r)
         self.phi_y32_t = self.phi_y_t.astype(np.float32)
         self.kernel, self.device = nn_kernel, device
-        self.weighted = self.gram = None
-        if mass_source is not None and self.all_source:
+        self.weighted = self.weighted32 = self.gram = None
+        self.projection = mass_source is not None and self.all_source
+        if self.projection:
             # all rows, M-orthonormal basis: the weighted least squares is a projection
             mass = np.asarray(mass_source, dtype=np.float64)
             self.weighted = self.phi_x * (mass if rows_source is None else mass[rows_source])[:, None]
@@ -225,7 +227,6 @@ class _Rows:
                  np.asarray(mass_source, dtype=np.float64)[rows_source if rows_source is not None
                                                             else slice(None)])
             self.weighted = self.phi_x * w[:, None]
-            self.gram = self.weighted.T @ self.phi_x  # (k_end, k_end); leading blocks for k < k_end
         self.dx = self.dy = None
         if descriptors_source is not None and descriptors_target is not None:
             self.dx = np.asarray(descriptors_source if rows_source is None
@@ -236,9 +237,11 @@ class _Rows:
     def fit(self, point_map: np.ndarray, k: int) -> np.ndarray:
         """Functional map ``(k, k)`` of a local point map: the mass-weighted least squares
         (for all source rows the projection ``Phi_X^T M Phi_Y[T]``, summed in float32)."""
-        if self.gram is None:
+        if self.projection:
             gathered = self.phi_y32_t[:k, point_map]  # (k, n_r)
             return (gathered @ self.weighted32[:, :k]).T.astype(np.float64)
+        if self.gram is None:  # (k_end, k_end); its leading blocks serve every k < k_end
+            self.gram = self.weighted.T @ self.phi_x
         rhs = self.weighted[:, :k].T @ self.phi_y[point_map, :k]
         try:
             factor = scipy.linalg.cho_factor(self.gram[:k, :k])
