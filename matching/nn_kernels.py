@@ -10,9 +10,12 @@ Only the index is wanted, so the kernel here ranks by
 
 in float32, one block of source rows at a time into one reused buffer sized for the cache
 (``block_elements`` numbers, 4 MiB by default): a GEMM into the buffer, one subtraction
-and an ``argmin``, with no ``n x m`` matrix, no ``|x|^2`` term, no clamp and no distance
-recomputed afterwards. Ties go to the lowest target index (``argmin``'s first minimum),
-as in :func:`shapebench.matching.nn.nearest_target`.
+and an ``argmin``, with no ``n x m`` matrix, no ``|x|^2`` term and no clamp. The rows whose
+best two float32 scores are within float32's error of each other (0.2-1.4 % of the rows of
+a FAUST_r ZoomOut step) are re-ranked by distances from differences in float64
+(:class:`_Exact`), so the answer is the float64 nearest neighbour, whatever the BLAS, the
+block size or the device. Ties go to the lowest target index, as in
+:func:`shapebench.matching.nn.nearest_target`.
 
 Kernels (the ``nn_kernel`` parameter of the ZoomOut and functional-map matchers):
 
@@ -20,7 +23,8 @@ Kernels (the ``nn_kernel`` parameter of the ZoomOut and functional-map matchers)
     The kernel above (the default).
 ``"blocks"``
     :func:`shapebench.matching.nn.nearest_target`, the general distance blocks (float32
-    here), kept so that benchmarks can put the two side by side.
+    here, no re-ranking: the kernel of eeec36d), kept so that benchmarks can put the two
+    side by side.
 ``"ivf"``
     Approximate, for large meshes (an inverted file, as in Jegou et al. 2011 and faiss's
     ``IndexIVFFlat``): the targets are split into ``c = sqrt(IVF_PROBES * m)`` cells
@@ -30,7 +34,7 @@ Kernels (the ``nn_kernel`` parameter of the ZoomOut and functional-map matchers)
     one product per group over the union of its rows' cells). Cost ``O(n sqrt(m) k)``
     instead of ``O(n m k)``; below ``IVF_FROM`` source-target pairs it is the exact
     ``"fused"`` kernel. Its error against exact search is measured in
-    docs/scale_curves.md.
+    docs/matching_core.md.
 
 Devices: ``"cpu"`` (numpy), ``"cuda"`` (the same arithmetic in torch on a CUDA device,
 blocks of ``block_elements`` on the device), ``"auto"`` (CUDA when torch is importable
