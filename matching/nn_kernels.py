@@ -57,6 +57,7 @@ DEVICES = ("auto", "cpu", "cuda")
 #: EPYC: 5,000 x 5,000 problems run at 0.8x the time of a plain GEMM + argmin, flat from
 #: 2^18 to 2^21).
 FUSED_BLOCK_ELEMENTS = 2 ** 20
+MIN_BLOCK_ROWS = 64
 #: ``"ivf"``: cells each source row is ranked against, and the problem size
 #: (``n_source * n_target``) below which it is the exact fused kernel.
 IVF_PROBES = 8
@@ -86,7 +87,10 @@ def resolve_device(device: str) -> str:
 
 
 def _rows_per_block(n_target: int, block_elements: int) -> int:
-    return int(np.clip(block_elements // max(n_target, 1), 8, 4096))
+    """Source rows per block: ``block_elements`` numbers, but at least ``MIN_BLOCK_ROWS`` (a
+    GEMM of fewer rows runs at half speed: 10-row blocks against 100,000 targets took 2.2x
+    the time of 167-row ones)."""
+    return int(np.clip(block_elements // max(n_target, 1), MIN_BLOCK_ROWS, 4096))
 
 
 def _as_float32(x: np.ndarray, name: str) -> np.ndarray:
