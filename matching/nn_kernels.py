@@ -11,8 +11,8 @@ Only the index is wanted, so the kernel here ranks by
 in float32, one block of source rows at a time into one reused buffer sized for the cache
 (``block_elements`` numbers, 4 MiB by default): a GEMM into the buffer, one subtraction
 and an ``argmin``, with no ``n x m`` matrix, no ``|x|^2`` term and no clamp. The rows whose
-best two float32 scores are within float32's error of each other (0.2-1.4 % of the rows of
-a FAUST_r ZoomOut step) are re-ranked by distances from differences in float64
+best two float32 scores are within float32's error of each other (a small fraction of the
+rows of a FAUST_r ZoomOut step) are re-ranked by distances from differences in float64
 (:class:`_Exact`), so the answer is the float64 nearest neighbour, whatever the BLAS, the
 block size or the device. Ties go to the lowest target index, as in
 :func:`shapebench.matching.nn.nearest_target`.

@@ -186,7 +186,7 @@ def matching_timings(device: str, pair_files: tuple[Path, Path], n_rows: int = 5
     from shapebench.geometry.io import read_mesh
     from shapebench.geometry.spectrum import compute_spectrum
     from shapebench.matching.base import MatchInput
-    from shapebench.matching.nn_kernels import _nearest_torch, nearest_indices
+    from shapebench.matching.nn_kernels import nearest_indices, nearest_indices_torch_cpu
     from shapebench.matching.registry import make_matcher
 
     rng = np.random.default_rng(0)
@@ -198,7 +198,7 @@ def matching_timings(device: str, pair_files: tuple[Path, Path], n_rows: int = 5
         cpu, ref = min((_cpu_seconds(lambda: [nearest_indices(x, y) for x, y in arrays])
                         for _ in range(2)), key=lambda r: r[0])
     on_device = (lambda: [nearest_indices(x, y, device="cuda") for x, y in arrays]) \
-        if device == "cuda" else (lambda: [_nearest_torch(x, y, "cpu", 2 ** 20) for x, y in arrays])
+        if device == "cuda" else (lambda: [nearest_indices_torch_cpu(x, y) for x, y in arrays])
     on_device()  # warm-up (CUDA context, kernels)
     dev, got = min((_wall_seconds(on_device) for _ in range(2)), key=lambda r: r[0])
     out["kernel"] = {"cpu_s": round(cpu, 4), "device_s": round(dev, 4),
