@@ -175,7 +175,7 @@ def run_dir_lock(run_dir: Path, timeout: float | None = 0) -> Iterator[None]:
 def run_benchmark(config: BenchmarkConfig, run_dir: str | Path, *, overwrite: bool = False,
                   jobs: int | None = None, scheduler: str | None = None,
                   progress: bool | str = True, cell_timeout: float | None = None,
-                  lock_timeout: float | None = 0) -> RunResults:
+                  lock_timeout: float | None = 0, fits_only: bool = False) -> RunResults:
     """Run (or resume) the benchmark matrix of ``config`` into ``run_dir``.
 
     Parameters
@@ -200,6 +200,9 @@ def run_benchmark(config: BenchmarkConfig, run_dir: str | Path, *, overwrite: bo
         ``True``: one run-level progress line with an estimate of the time left on a
         terminal, one line per finished fit and cell elsewhere; ``"cells"``: the latter
         always; ``False``: nothing (:mod:`shapebench.progress`).
+    fits_only : bool
+        Train the fits that the unfinished cells need (into the fit cache), then stop
+        without running any cell: long trainings ahead of the runs that use them.
     lock_timeout : float or None
         Seconds to wait when another run holds ``run_dir`` (see :func:`run_dir_lock`);
         ``0`` (default) raises :class:`RunDirLocked` at once, ``None`` waits.
@@ -229,12 +232,13 @@ def run_benchmark(config: BenchmarkConfig, run_dir: str | Path, *, overwrite: bo
           silenced_bars(progress_mode(progress) != "off")):  # one progress line, not nested bars
         threads["this_process"] = state
         return _run_locked(config, run_dir, overwrite, jobs, scheduler, progress, cell_timeout,
-                           threads, absent)
+                           threads, absent, fits_only)
 
 
 def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: int | None,
                 scheduler: str | None, progress: bool | str, cell_timeout: float | None,
-                threads: dict, absent: list | None = None) -> RunResults:
+                threads: dict, absent: list | None = None, fits_only: bool = False
+                ) -> RunResults:
     t0 = time.perf_counter()
     clear_dataset_cache()  # plan from the data as it is now, not as an earlier run saw it
     jobs = jobs or config.jobs
@@ -281,18 +285,24 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
     bar = RunProgress([asdict(c) for c in todo], len(cells) - len(todo),
                       [t[1]["fit_id"] for t in fit_tasks], jobs=jobs, mode=progress_mode(progress))
     bar.begin()
+    meta["fits"] = {f.fit_id: "not needed" for f in plan.fits if f.fit_id not in wanted}
     if fit_tasks:
         last = time.perf_counter()
         for task, _, exc in run_tasks(worker.execute_fit, fit_tasks, jobs=jobs, scheduler=scheduler,
                                       threads=task_threads):
             if exc is not None:  # recorded by the cells that need the model
                 logger.error("fitting %s failed: %s", task[1]["fit_id"], exc)
+            meta["fits"][task[1]["fit_id"]] = "ok" if exc is None else f"failed: {exc}"
             now = time.perf_counter()
             bar.fit_done(task[1]["fit_id"], now - last, ok=exc is None)
             last = now
 
     meta["kernels"] = _fit_kernels(run_dir, [f.fit_id for f in plan.fits])
     write_json_atomic(meta_path, meta)
+    if fits_only:
+        logger.info("--fits-only: %d fits done, no cell run", len(fit_tasks))
+        bar.close()
+        return load_run(run_dir)
 
     # Cells of many pairs whose maps are files (named protocols, export_maps) have their
     # pairs matched first in shards on all the workers; the cells then only score.

@@ -104,7 +104,8 @@ def _run(args: argparse.Namespace) -> int:
                                 scheduler=args.scheduler,
                                 progress="cells" if args.quiet else True,  # a line per cell
                                 cell_timeout=args.cell_timeout,
-                                lock_timeout=None if args.wait else 0)
+                                lock_timeout=None if args.wait else 0,
+                                fits_only=args.fits_only)
     except (RunDirLocked, ConfigError) as exc:  # PlanError: unknown name, found before any work
         sys.stderr.write(f"shapebench run: {exc}\n")
         return 2
@@ -116,6 +117,12 @@ def _run(args: argparse.Namespace) -> int:
         logger.debug("shapebench run stopped before any cell ran", exc_info=True)
         sys.stderr.write(f"shapebench run: {explain(exc)}\n")
         return 2
+    if args.fits_only:
+        fits = results.meta.get("fits", {})
+        for fit_id, status in fits.items():
+            sys.stdout.write(f"fit {fit_id}: {status}\n")
+        sys.stdout.write(f"{len(fits)} fits, no cell run (--fits-only); models in {out / 'models'}\n")
+        return 1 if any(str(v).startswith("failed") for v in fits.values()) else 0
     sys.stdout.write(f"results in {out}\n")
     for item in results.meta.get("absent_datasets", []):
         sys.stdout.write(f"absent: {item['label']} ({item['name']}): {item['reason']}\n")
@@ -194,6 +201,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="replace the config's protocols (repeatable): shapebench, ulrssm, "
                              "attentivefmaps, chen2018")
     parser.add_argument("--no-report", action="store_true")
+    parser.add_argument("--fits-only", action="store_true",
+                        help="train the fits the cells need (into the fit cache), run no cell")
     parser.add_argument("--quiet", action="store_true",
                         help="no progress line: one line per finished fit and cell (as when "
                              "the output is not a terminal)")

@@ -109,10 +109,20 @@ class DiffusionNetDescriptor(LearnedDescriptor):
         training ones (docs/diffusionnet.md gives the measured effect).
     stretch : float
         Largest log-scale factor of the stretched copies.
-    select_by : {"val_cmc", "val_top50"}
+    select_by : {"val_cmc", "val_top50", "val_geo_error"}
         Checkpoint criterion (:func:`~shapebench.descriptors.diffusionnet.training.validation_score`):
-        the mean of the validation hit rates at ranks 1, 10 and 50 (default), or top-50
-        alone (the criterion of descriptor version 1, which saturates on FAUST_r).
+        the mean of the validation hit rates at ranks 1, 10 and 50 (default), top-50
+        alone (the criterion of descriptor version 1, which saturates on FAUST_r), or the
+        geodesic error of the validation maps (:mod:`shapebench.descriptors.learning.validation`).
+    stop : {"budget", "converged"}
+        ``"budget"``: train for ``max_steps`` / ``max_minutes``, the learning rate on a
+        cosine over that budget. ``"converged"``: a constant learning rate, lowered x0.1 at
+        each of two plateaus of the validation geodesic error, and the run ends at the third
+        (:mod:`shapebench.descriptors.learning.convergence`: under 0.5 % change over the
+        last 20 % of the steps); ``max_steps`` and ``max_minutes`` are then ceilings, and a
+        fit stopped by one is recorded as not converged.
+    n_val_points : int
+        Template points per validation pair for the geodesic error.
     seed : int
     device : str
         ``"auto"`` (CUDA when available), ``"cpu"``, ``"cuda"``.
@@ -149,7 +159,8 @@ class DiffusionNetDescriptor(LearnedDescriptor):
                  weight_decay: float = 0.0, max_steps: int = 4000, max_minutes: float = 25.0,
                  eval_every: int = 200, n_val_shapes: int = 4, val_fraction: float = 0.15,
                  random_rotations: bool = True, n_stretched: int = 0, stretch: float = 0.25,
-                 select_by: str = "val_cmc", seed: int = 0,
+                 select_by: str = "val_cmc", stop: str = "budget", n_val_points: int = 500,
+                 seed: int = 0,
                  device: str = "auto",
                  amp: str = "auto", num_threads: int | None = None, progress: bool = True
                  ) -> None:
@@ -204,6 +215,7 @@ class DiffusionNetDescriptor(LearnedDescriptor):
 
         from shapebench.descriptors.diffusionnet.network import DiffusionNet
         from shapebench.descriptors.diffusionnet.training import (
+            STOPS,
             FitConfig,
             check_select_by,
             train_diffusionnet,
@@ -222,6 +234,8 @@ class DiffusionNetDescriptor(LearnedDescriptor):
             raise ValueError(f"input_features must be one of {INPUTS}, got "
                              f"{self.input_features!r}")
         check_select_by(self.select_by)  # before the operators are built
+        if self.stop not in STOPS:
+            raise ValueError(f"stop must be one of {STOPS}, got {self.stop!r}")
         if correspondences is None:
             raise ValueError("diffusionnet.fit needs ground-truth correspondences "
                              "(template_to_vertex per shape)")
@@ -292,6 +306,17 @@ class DiffusionNetDescriptor(LearnedDescriptor):
             return verdict
 
         amp, probe_verdict = training_amp(self.amp, device, probe)
+        geodesic = None
+        if self.stop == "converged" or self.select_by == "val_geo_error":
+            from shapebench.descriptors.learning.validation import GeodesicValidation
+
+            if not val_correspondences or any(c is None for c in val_correspondences):
+                raise ValueError("stop='converged' and select_by='val_geo_error' need "
+                                 "validation shapes with ground truth")
+            t = time.perf_counter()
+            geodesic = GeodesicValidation(val_shapes, val_correspondences,
+                                          n_points=int(self.n_val_points), seed=int(self.seed))
+            timings["val_geodesics_s"] = time.perf_counter() - t
         config = FitConfig(loss=self.loss, lr=float(self.lr), weight_decay=float(self.weight_decay),
                            max_steps=int(self.max_steps), max_minutes=float(self.max_minutes),
                            batch_triplets=int(self.batch_triplets), alpha=0.5,
@@ -300,14 +325,15 @@ class DiffusionNetDescriptor(LearnedDescriptor):
                            eval_every=int(self.eval_every), seed=int(self.seed), amp=amp,
                            random_rotations=bool(self.random_rotations
                                                  and self.input_features == "xyz"),
-                           progress=bool(self.progress), select_by=str(self.select_by))
+                           progress=bool(self.progress), select_by=str(self.select_by),
+                           stop=str(self.stop))
         checkpoint = TrainingCheckpoint(
             cache, "diffusionnet",
             data_hash,
             {k: v for k, v in self.get_params().items() if k not in RUNTIME_PARAMS})
         t = time.perf_counter()
         result = train_diffusionnet(model, train_items, val_items, config, groups, vertices,
-                                    device, checkpoint=checkpoint)
+                                    device, checkpoint=checkpoint, geodesic=geodesic)
         timings["train_s"] = time.perf_counter() - t
         if result.cuda_ms is not None:  # GPU time of the steps (CUDA events)
             timings["train_step_cuda_ms"] = result.cuda_ms
@@ -318,6 +344,9 @@ class DiffusionNetDescriptor(LearnedDescriptor):
         self.train_info_ = {
             "best": result.best, "steps": result.steps, "stopped_by": result.stopped_by,
             "resumed_from_step": result.resumed_from_step,
+            "converged": result.converged, "final_change": result.final_change,
+            "lr_decay_steps": result.lr_decay_steps,
+            "val_geodesic_solver": geodesic.solver_ if geodesic is not None else None,
             "timings": timings, "n_train_shapes": n_original, "n_stretched_copies": len(copies),
             "n_val_shapes": len(val_shapes),
             "train_config": config.to_dict(), "triplets": triplet_info,

@@ -43,7 +43,9 @@ from shapebench.descriptors.learning.loop import (
     cosine_lr,
     train_loop,
 )
+from shapebench.descriptors.learning.convergence import Convergence
 from shapebench.descriptors.learning.state import TrainingCheckpoint
+from shapebench.descriptors.learning.validation import GeodesicValidation
 from shapebench.descriptors.triplet_cnn.network import triplet_loss
 from shapebench.matching.cmc import mean_hit_rates
 
@@ -62,8 +64,12 @@ class Prepared:
     vertices: torch.Tensor | None = None  # (n, 3), for the xyz input with random rotations
 
 
-#: Checkpoint criteria: the validation CMC at ranks 1, 10 and 50 averaged, or top-50 alone.
-SELECT_BY = ("val_cmc", "val_top50")
+#: Checkpoint criteria: the validation CMC at ranks 1, 10 and 50 averaged, top-50 alone, or
+#: the geodesic error of the validation maps (:mod:`shapebench.descriptors.learning.validation`).
+SELECT_BY = ("val_cmc", "val_top50", "val_geo_error")
+#: How a fit ends: its step / wall-clock budget (cosine learning rate over it), or when
+#: its validation geodesic error stopped moving (:mod:`~shapebench.descriptors.learning.convergence`).
+STOPS = ("budget", "converged")
 
 
 def check_select_by(select_by: str) -> None:
@@ -89,9 +95,12 @@ class FitConfig:
     random_rotations: bool = False
     progress: bool = True
     select_by: str = "val_cmc"
+    stop: str = "budget"
 
     def __post_init__(self) -> None:
         check_select_by(self.select_by)
+        if self.stop not in STOPS:
+            raise ValueError(f"stop must be one of {STOPS}, got {self.stop!r}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -102,10 +111,13 @@ def validation_score(row: dict[str, Any], select_by: str = "val_cmc") -> float:
 
     ``"val_cmc"``: the mean of the exact-vertex hit rates at ranks 1, 10 and 50 (top-50
     alone saturates near 98 % on FAUST_r after a few hundred steps, where top-1 and top-10
-    still rise); ``"val_top50"``: top-50 only. Without validation pairs: minus the
-    training loss (``-inf`` for a non-finite loss, or none yet).
+    still rise); ``"val_top50"``: top-50 only; ``"val_geo_error"``: minus the geodesic
+    error of the validation maps. Without validation pairs: minus the training loss
+    (``-inf`` for a non-finite loss, or none yet).
     """
     check_select_by(select_by)
+    if select_by == "val_geo_error" and row.get("val_geo_error") is not None:
+        return -float(row["val_geo_error"])
     if "val_top50" in row:
         if select_by == "val_top50":
             return float(row["val_top50"])
@@ -144,15 +156,19 @@ def forward(model: DiffusionNet, item: Prepared, rotation: torch.Tensor | None =
     return out.float()
 
 
-def validate(model: DiffusionNet, val: Sequence[Prepared], pairs: list[tuple[int, int, np.ndarray]]
-             ) -> dict[str, float]:
-    """Mean exact-vertex hit rates over the validation pairs (float32, eval mode)."""
+def validate(model: DiffusionNet, val: Sequence[Prepared], pairs: list[tuple[int, int, np.ndarray]],
+             geodesic: GeodesicValidation | None = None) -> dict[str, float]:
+    """Mean exact-vertex hit rates over the validation pairs (float32, eval mode), and the
+    geodesic error of their nearest-neighbour maps when ``geodesic`` is given."""
     was = model.training
     model.eval()
     with torch.no_grad():
         desc = [forward(model, item).cpu().numpy() for item in val]
     model.train(was)
-    return mean_hit_rates(desc, pairs)
+    out = mean_hit_rates(desc, pairs)
+    if geodesic is not None:
+        out.update(geodesic(desc))
+    return out
 
 
 class DiffusionNetTask(TrainingTask):
@@ -163,8 +179,10 @@ class DiffusionNetTask(TrainingTask):
     def __init__(self, model: DiffusionNet, train: Sequence[Prepared], val: Sequence[Prepared],
                  config: FitConfig, rng: np.random.Generator, device: torch.device,
                  triplet_groups: dict[tuple[int, int], np.ndarray] | None,
-                 triplet_vertices: np.ndarray | None) -> None:
+                 triplet_vertices: np.ndarray | None,
+                 geodesic: GeodesicValidation | None = None) -> None:
         self.model, self.train, self.val = model, train, val
+        self.geodesic = geodesic
         self.config, self.rng, self.device = config, rng, device
         with_gt = [i for i, item in enumerate(train) if item.template_to_vertex is not None]
         self.train_pairs = [(a, b) for a in with_gt for b in with_gt if a != b and template_pairs(
@@ -215,7 +233,8 @@ class DiffusionNetTask(TrainingTask):
         return triplet_loss(za[tv[:, 0]], zp[tv[:, 1]], zp[tv[:, 2]], alpha=config.alpha)
 
     def validate(self) -> dict[str, float]:
-        return validate(self.model, self.val, self.val_pairs) if self.val_pairs else {}
+        return validate(self.model, self.val, self.val_pairs,
+                        self.geodesic) if self.val_pairs else {}
 
     def score(self, row: dict[str, Any]) -> float:
         return validation_score(row, self.config.select_by)
@@ -226,7 +245,8 @@ def train_diffusionnet(model: DiffusionNet, train: Sequence[Prepared], val: Sequ
                        = None, triplet_vertices: np.ndarray | None = None,
                        device: torch.device | str = "cpu",
                        on_validation: Callable[[dict[str, Any]], None] | None = None,
-                       checkpoint: TrainingCheckpoint | None = None
+                       checkpoint: TrainingCheckpoint | None = None,
+                       geodesic: GeodesicValidation | None = None
                        ) -> LoopResult:
     """Train ``model`` in place; it ends with the best checkpoint's weights.
 
@@ -242,6 +262,9 @@ def train_diffusionnet(model: DiffusionNet, train: Sequence[Prepared], val: Sequ
         Called with every history row.
     checkpoint : TrainingCheckpoint, optional
         Where the training state is saved at every validation and resumed from.
+    geodesic : GeodesicValidation, optional
+        Adds ``val_geo_error`` to the validation rows (needed by ``stop="converged"``
+        and ``select_by="val_geo_error"``).
 
     Returns
     -------
@@ -257,16 +280,27 @@ def train_diffusionnet(model: DiffusionNet, train: Sequence[Prepared], val: Sequ
     model.to(device).train()
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr,
                                  weight_decay=config.weight_decay)
+    needs_geodesic = config.stop == "converged" or config.select_by == "val_geo_error"
+    if needs_geodesic and geodesic is None:
+        raise ValueError(f"stop={config.stop!r} with select_by={config.select_by!r} needs the "
+                         "geodesic validation metric (validation shapes with ground truth)")
     task = DiffusionNetTask(model, train, val, config, rng, device, triplet_groups,
-                            triplet_vertices)
+                            triplet_vertices, geodesic)
+    converging = config.stop == "converged"
     budget = Budget(max_steps=config.max_steps, max_minutes=config.max_minutes,
-                    eval_every=config.eval_every)
-    result = train_loop(task, model, optimizer, budget,
-                        lr=lambda step, elapsed: cosine_lr(config.lr, step, config.max_steps,
-                                                           elapsed, config.max_minutes),
+                    eval_every=config.eval_every,
+                    convergence=Convergence(metric="val_geo_error") if converging else None)
+
+    def schedule(step: int, elapsed: float) -> float:
+        if converging:  # constant; the plateaus of the validation curve lower it
+            return float(config.lr)
+        return cosine_lr(config.lr, step, config.max_steps, elapsed, config.max_minutes)
+
+    result = train_loop(task, model, optimizer, budget, lr=schedule,
                         rng=rng, device=device, checkpoint=checkpoint, progress=config.progress,
                         desc=f"diffusionnet training ({config.loss})",
-                        postfix=("train_loss", "val_top50"), label="diffusionnet",
+                        postfix=("train_loss", "val_top50", "val_geo_error"),
+                        label="diffusionnet",
                         on_validation=on_validation)
     model.to("cpu").eval()
     return result

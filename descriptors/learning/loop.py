@@ -7,8 +7,10 @@ with the model, the optimiser and a :class:`Budget`. The loop, in order:
 1. resumes from the saved training state of a killed fit of the same data and
    parameters (:class:`~shapebench.descriptors.learning.state.TrainingCheckpoint`), or
    validates the untrained network (the first row of the curves, the weights to beat);
-2. runs steps until the step budget is spent or the wall clock passes ``max_minutes``
-   (checked before each step, and counting the time of earlier, killed runs). A step
+2. runs steps until the step budget is spent, the wall clock passes ``max_minutes``
+   (checked before each step, and counting the time of earlier, killed runs), or, for a
+   budget with a :class:`~shapebench.descriptors.learning.convergence.Convergence` rule,
+   the validation curve has stopped moving after its last learning-rate decay. A step
    sets the learning rate (``lr(step, elapsed_s)``), takes the task's loss, stops the
    run on a non-finite loss (no step is taken with it), and takes an optimiser step;
 3. validates every ``eval_every`` steps, at every epoch end when the budget has epochs,
@@ -19,7 +21,8 @@ with the model, the optimiser and a :class:`Budget`. The loop, in order:
 
 The tqdm bar's total is :func:`~shapebench.descriptors.learning.state.expected_steps`
 (the step budget, or where the clock will stop the run at the pace so far), so its
-estimate is the real one. The training time excludes validations; on CUDA the steps are
+estimate is the real one; a run that stops on convergence has no known total (the bar
+counts steps and shows their rate). The training time excludes validations; on CUDA the steps are
 also timed with CUDA events.
 """
 
@@ -27,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -37,6 +41,7 @@ import torch
 from tqdm.auto import tqdm
 
 from shapebench.descriptors.cuda_timer import CudaTimer
+from shapebench.descriptors.learning.convergence import Convergence, plateaued, relative_change
 from shapebench.descriptors.learning.state import TrainingCheckpoint, expected_steps
 
 logger = logging.getLogger(__name__)
@@ -72,6 +77,9 @@ class Budget:
     name : str
         What ``stopped_by`` says when the step budget ends the run (``"steps"``,
         ``"epochs"``).
+    convergence : Convergence or None
+        Stop when the validation curve has stopped moving (``max_steps`` and
+        ``max_minutes`` are then ceilings: a run stopped by them has not converged).
     """
 
     max_steps: int
@@ -79,6 +87,7 @@ class Budget:
     eval_every: int = 0
     steps_per_epoch: int | None = None
     name: str = "steps"
+    convergence: Convergence | None = None
 
     def validates_at(self, step: int) -> bool:
         """Whether the loop validates once ``step`` steps are done."""
@@ -142,8 +151,15 @@ class LoopResult:
     cuda_ms : float or None
         CUDA-event milliseconds of the steps in this run (None off CUDA).
     stopped_by : str
-        ``Budget.name``, ``"wall-clock"`` or ``"nan-loss"``.
+        ``Budget.name``, ``"wall-clock"``, ``"nan-loss"`` or ``"converged"``.
     resumed_from_step : int or None
+    converged : bool or None
+        Whether the convergence rule stopped the run (None without a rule).
+    final_change : float or None
+        Relative improvement of the best value of the convergence metric over the last
+        ``window`` of the steps (None without a rule or rows before the window).
+    lr_decay_steps : list of int
+        Steps at which a plateau lowered the learning rate.
     """
 
     history: list[dict[str, Any]]
@@ -156,6 +172,17 @@ class LoopResult:
     cuda_ms: float | None
     stopped_by: str
     resumed_from_step: int | None
+    converged: bool | None = None
+    final_change: float | None = None
+    lr_decay_steps: list[int] | None = None
+
+
+def _load() -> float | None:
+    """The machine's one-minute load average (None where the OS has none)."""
+    try:
+        return float(os.getloadavg()[0])
+    except (AttributeError, OSError):
+        return None
 
 
 def _cpu_copy(model: torch.nn.Module) -> dict[str, torch.Tensor]:
@@ -199,7 +226,8 @@ def train_loop(task: TrainingTask, model: torch.nn.Module, optimizer: torch.opti
     -----
     A history row holds ``step``, ``epoch`` (with epochs), the task's :meth:`~TrainingTask.row`
     fields, ``train_loss`` (mean since the previous row; None before any step), ``lr`` (of
-    the last step), ``elapsed_s`` and the task's validation metrics.
+    the last step), ``elapsed_s``, ``load_1m`` (the machine's load average: how quiet the
+    run was) and the task's validation metrics.
     """
     t0 = time.perf_counter()
     cpu0 = time.process_time()
@@ -208,6 +236,9 @@ def train_loop(task: TrainingTask, model: torch.nn.Module, optimizer: torch.opti
     best_score = -math.inf
     best_state = _cpu_copy(model)
     step, train_s, resumed_from = 0, 0.0, None
+    rule = budget.convergence
+    decay_steps: list[int] = []  # plateaus that lowered the learning rate
+    converged = False
     losses: list[float] = []
     saved = checkpoint.load() if checkpoint is not None else None
     if saved is not None:  # a killed training of the same data and parameters
@@ -217,13 +248,38 @@ def train_loop(task: TrainingTask, model: torch.nn.Module, optimizer: torch.opti
         best_score = float(meta["best_score"])
         t0 -= float(meta["elapsed_s"])  # the budget counts the time already spent
         train_s = float(meta["train_s"])
+        decay_steps = [int(x) for x in meta.get("lr_decay_steps", [])]
         task.restore(meta["task"], saved["arrays"])
         resumed_from = step
         logger.info("%s: resuming the training at step %d (%.0f s already spent)", label, step,
                     meta["elapsed_s"])
 
-    def bar_total() -> int:
+    def bar_total() -> int | None:
+        if rule is not None:
+            return None  # stops on convergence: no known total
         return expected_steps(budget.max_steps, budget.max_minutes, step, time.perf_counter() - t0)
+
+    def lr_scale() -> float:
+        return rule.decay_factor ** len(decay_steps) if rule is not None else 1.0
+
+    def test_plateau() -> None:
+        """Lower the learning rate, or end the run, when the curve stopped moving."""
+        nonlocal converged
+        if rule is None or converged:
+            return
+        rows = [r for r in history if r.get(rule.metric) is not None]
+        if not rows:
+            return
+        if plateaued([r["step"] for r in rows], [r[rule.metric] for r in rows], rule,
+                     since_step=decay_steps[-1] if decay_steps else 0):
+            if len(decay_steps) < rule.lr_decays:
+                decay_steps.append(step)
+                logger.info("%s: %s stopped moving at step %d: learning rate x%g", label,
+                            rule.metric, step, rule.decay_factor)
+            else:
+                converged = True
+                logger.info("%s: %s stopped moving at step %d after %d decays: converged",
+                            label, rule.metric, step, len(decay_steps))
 
     bar = tqdm(total=bar_total(), initial=step, desc=desc, disable=not progress, leave=False)
 
@@ -235,7 +291,7 @@ def train_loop(task: TrainingTask, model: torch.nn.Module, optimizer: torch.opti
         row.update(task.row())
         row.update({"train_loss": float(np.mean(losses)) if losses else None,
                     "lr": optimizer.param_groups[0]["lr"],
-                    "elapsed_s": time.perf_counter() - t0})
+                    "elapsed_s": time.perf_counter() - t0, "load_1m": _load()})
         losses.clear()
         row.update(task.validate())
         score = task.score(row)
@@ -243,15 +299,17 @@ def train_loop(task: TrainingTask, model: torch.nn.Module, optimizer: torch.opti
         if best_row is None or score > best_score:
             best_row, best_score, best_state = dict(row), score, _cpu_copy(model)
         logger.info("%s validation: %s", label, _rounded(row))
+        test_plateau()
         bar.set_postfix(_rounded(row, postfix))
         bar.total = bar_total()
         bar.refresh()
-        if checkpoint is not None:
+        if checkpoint is not None and not converged:
             task_meta, task_arrays = task.state()
             checkpoint.save(model=model, optimizer=optimizer, best_state=best_state, rng=rng,
                             meta={"step": step, "history": history, "best_row": best_row,
                                   "best_score": best_score, "train_s": train_s,
-                                  "elapsed_s": time.perf_counter() - t0, "task": task_meta},
+                                  "elapsed_s": time.perf_counter() - t0, "task": task_meta,
+                                  "lr_decay_steps": decay_steps},
                             arrays=task_arrays)
         if on_validation is not None:
             on_validation(row)
@@ -269,13 +327,13 @@ def train_loop(task: TrainingTask, model: torch.nn.Module, optimizer: torch.opti
         cuda_timer.stop()
         train_s += time.perf_counter() - stretch
 
-    while step < budget.max_steps:
+    while step < budget.max_steps and not converged:
         elapsed = time.perf_counter() - t0
         if elapsed > 60.0 * budget.max_minutes:
             stopped_by = "wall-clock"
             break
         for group in optimizer.param_groups:
-            group["lr"] = lr(step, elapsed)
+            group["lr"] = lr(step, elapsed) * lr_scale()
         loss = task.loss(step)
         value = task.loss_value(loss)
         if not np.isfinite(value):
@@ -296,11 +354,20 @@ def train_loop(task: TrainingTask, model: torch.nn.Module, optimizer: torch.opti
     pause()
     if history[-1]["step"] != step:
         validate()
+    if converged:
+        stopped_by = "converged"
     bar.close()
     if checkpoint is not None:
         checkpoint.clear()
     model.load_state_dict(best_state)
+    final_change = None
+    if rule is not None:
+        rows = [r for r in history if r.get(rule.metric) is not None]
+        final_change = relative_change([r["step"] for r in rows], [r[rule.metric] for r in rows],
+                                       rule.window, rule.lower_is_better)
     return LoopResult(history=history, best=best_row, best_state=best_state, steps=step,
                       elapsed_s=time.perf_counter() - t0, cpu_s=time.process_time() - cpu0,
                       train_s=train_s, cuda_ms=cuda_timer.ms if cuda_timer.enabled else None,
-                      stopped_by=stopped_by, resumed_from_step=resumed_from)
+                      stopped_by=stopped_by, resumed_from_step=resumed_from,
+                      converged=converged if rule is not None else None,
+                      final_change=final_change, lr_decay_steps=decay_steps)

@@ -217,7 +217,7 @@ def test_the_kept_checkpoint_is_the_best_validation_row(humans, monkeypatch, sel
                      (0.30, 0.80, 0.91)])  # steps 0, 5, ..., 30
     weights = {}
 
-    def fake_validate(model, val, pairs):
+    def fake_validate(model, val, pairs, geodesic=None):
         top1, top10, top50 = next(scripted)
         weights[len(weights) * 5] = {k: v.clone() for k, v in model.state_dict().items()}
         return {"val_top1": top1, "val_top10": top10, "val_top50": top50}
@@ -232,6 +232,32 @@ def test_the_kept_checkpoint_is_the_best_validation_row(humans, monkeypatch, sel
     assert desc.fit_metadata_["best"]["step"] == kept_step
     for name, value in desc.model_.state_dict().items():
         torch.testing.assert_close(value, weights[kept_step][name], rtol=0, atol=0)
+
+
+def test_a_converged_fit_stops_on_its_validation_geodesic_error(humans):
+    """``stop="converged"``: a constant rate lowered at plateaus of ``val_geo_error``, the
+    run ending at the plateau after the second decay (or reported as not converged at its
+    ceiling), the kept weights those of the lowest error."""
+    train, test = humans
+    desc = DiffusionNetDescriptor(stop="converged", select_by="val_geo_error", n_val_points=60,
+                                  **{**SMALL, "max_steps": 600, "eval_every": 10})
+    desc.fit([r.shape for r in train], [r.template_to_vertex for r in train],
+             [r.shape for r in test], [r.template_to_vertex for r in test])
+    info = desc.fit_metadata_
+    errors = [row["val_geo_error"] for row in desc.history_]
+    assert all(np.isfinite(errors)) and min(errors) < errors[0]
+    assert info["best"]["val_geo_error"] == min(errors)
+    assert info["converged"] == (info["stopped_by"] == "converged")
+    if info["converged"]:
+        assert len(info["lr_decay_steps"]) == 2 and info["steps"] < 600
+        assert info["final_change"] < 0.005
+    else:  # the ceiling ended it: said so
+        assert info["stopped_by"] == "steps" and info["steps"] == 600
+    assert info["val_geodesic_solver"].startswith("heat")
+    assert "val_geodesics_s" in info["timings"]
+    with pytest.raises(ValueError, match="stop must be one of"):
+        DiffusionNetDescriptor(stop="never", **SMALL).fit([r.shape for r in train],
+                                                          [r.template_to_vertex for r in train])
 
 
 def test_output_is_float32_per_vertex_and_unit_length(fitted, humans):
