@@ -35,6 +35,7 @@ import torch
 
 from shapebench.datasets.base import template_pairs
 from shapebench.descriptors.diffusionnet.network import DiffusionNet, ShapeTensors
+from shapebench.descriptors.learning.convergence import Convergence
 from shapebench.descriptors.learning.device import autocast
 from shapebench.descriptors.learning.loop import (
     Budget,
@@ -43,7 +44,6 @@ from shapebench.descriptors.learning.loop import (
     cosine_lr,
     train_loop,
 )
-from shapebench.descriptors.learning.convergence import Convergence
 from shapebench.descriptors.learning.state import TrainingCheckpoint
 from shapebench.descriptors.learning.validation import GeodesicValidation
 from shapebench.descriptors.triplet_cnn.network import triplet_loss
