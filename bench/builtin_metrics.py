@@ -171,10 +171,12 @@ class GeodesicError(Metric):
 
     info = MetricInfo("geodesic_error", cells="match",
                       summary="geodesic errors (sqrt-area and geodesic-diameter normalised)",
-                      columns=tuple(Column(f"correct@{t:g}", f"≤{t:g}", True, _GD, "%")
+                      # every error column names its normalisation in its header
+                      columns=tuple(Column(f"correct@{t:g}", f"≤{t:g} ÷diam", True, _GD, "%")
                                     for t in (0.05, 0.1, 0.25, 0.3))
-                      + (Column("mean_error", "mean error", False, _GD, ""),
-                         Column("sym_correct@0.25", "sym ≤0.25", True, _GD, "%")),
+                      + (Column("mean_error", "mean error ÷diam", False, _GD, ""),
+                         Column("mean_error", "mean error ÷√area", False, "sqrt_area", ""),
+                         Column("sym_correct@0.25", "sym ≤0.25 ÷diam", True, _GD, "%")),
                       curves=(
                           Curve("geodesic_error", "Correspondence (÷ geodesic diameter)",
                                 "geodesic error radius (÷ geodesic diameter)",

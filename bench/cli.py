@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 
@@ -59,6 +60,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 0
     _terminate_like_interrupt()
+    from shapebench.geometry.bars import QUIET_ENV, set_quiet
+
+    was_quiet = os.environ.get(QUIET_ENV)
+    if getattr(args, "quiet", False):
+        set_quiet(True)  # no bar anywhere, in the worker processes too
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
@@ -72,6 +78,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             logging.getLogger("shapebench").exception("shapebench %s failed", args.command)
         sys.stderr.write(message + "\n")
         return status
+    finally:
+        if was_quiet is None:
+            os.environ.pop(QUIET_ENV, None)
+        else:
+            os.environ[QUIET_ENV] = was_quiet
 
 
 def _terminate_like_interrupt() -> None:

@@ -44,7 +44,7 @@ from typing import Any
 
 from shapebench.geometry.geodesics import GEODESIC_METHODS
 from shapebench.metrics import DEFAULT_METRICS, metric_param_schema
-from shapebench.protocols import protocol_names
+from shapebench.protocols import GIVEN_PAIRS, protocol_names
 from shapebench.schema import ConfigError, Key, check_table, check_value
 
 __all__ = ["ConfigError", "Key", "check_table", "check_value", "BenchmarkConfig", "DatasetSpec",
@@ -63,6 +63,9 @@ class DatasetSpec:
     val_split: str = "val"
     pairs: str = "published"
     n_pairs: int | None = None
+    #: With ``pairs = "given"``: the pairs themselves, ``[[source, target], ...]``
+    #: (``shapebench score --pairs given``: the pairs of the map files).
+    pair_list: list[list[str]] | None = None
     fit_on: str | None = None  # label of another dataset to fit learned parts on (transfer)
     geodesic_method: str | None = None  # overrides the configuration's for this dataset
     #: Labels of the configured matchers run on this dataset (``None``: all of them). It
@@ -77,6 +80,22 @@ class DatasetSpec:
 
     #: What choosing and scoring evaluation pairs reads; a fit never does.
     EVALUATION_KEYS = ("label", "split", "pairs", "n_pairs", "geodesic_method", "fit_on")
+
+    def evaluation_pairs(self, dataset: Any, seed: int) -> list[tuple[str, str]]:
+        """The entry's evaluation pairs: ``pair_list`` for ``pairs = "given"``, else the
+        dataset's pair rule ``pairs`` on ``split`` (``n_pairs`` of them, drawn with
+        ``seed``)."""
+        if self.pairs == "given":
+            if not self.pair_list:
+                raise ConfigError(f"dataset {self.label!r}: pairs = 'given' needs pair_list")
+            names = set(dataset.names()) if callable(getattr(dataset, "names", None)) else None
+            out = [(str(a), str(b)) for a, b in self.pair_list]
+            unknown = [p for p in out if names is not None and not set(p) <= names]
+            if unknown:
+                raise ConfigError(f"dataset {self.label!r}: pair_list names shapes it does not "
+                                  f"have, e.g. {unknown[0]}")
+            return out
+        return dataset.pairs(split=self.split, mode=self.pairs, n=self.n_pairs, seed=seed)
 
     def training_data(self) -> dict[str, Any]:
         """What a fit on this dataset reads: the loader (name, root, options) and splits.
@@ -149,7 +168,8 @@ class BenchmarkConfig:
 
 
 #: Dataset.pairs modes; "ordered" and "ordered_with_self" are the protocols' pair rules
-PAIR_MODES = ("published", "all", "sampled", "unordered", "ordered", "ordered_with_self")
+PAIR_MODES = ("published", "all", "sampled", "unordered", "ordered", "ordered_with_self",
+              "given")
 
 
 # -- the schema: one table per section, one line per key --------------------------------
@@ -168,7 +188,8 @@ TOP_KEYS: dict[str, Key] = {
     "report": Key("bool"),
     "name": Key("str"),
     "cell_timeout": Key("float", above=0, none=True),
-    "protocols": Key("list[str]", choices=tuple(protocol_names())),
+    "protocols": Key("list[str]", choices=(*protocol_names(), *(
+        f"{n}{GIVEN_PAIRS}" for n in protocol_names() if n != "shapebench"))),
     "export_maps": Key("bool"),
 }
 DATASET_KEYS: dict[str, Key] = {
@@ -177,6 +198,7 @@ DATASET_KEYS: dict[str, Key] = {
     "split": Key("str"), "train_split": Key("str"), "val_split": Key("str"),
     "pairs": Key("str", choices=PAIR_MODES),
     "n_pairs": Key("int", low=1, none=True),
+    "pair_list": Key("list[pair]", none=True),
     "fit_on": Key("str", none=True),
     "geodesic_method": Key("str", choices=GEODESIC_METHODS, none=True),
     "matchers": Key("list[str]", none=True),

@@ -68,6 +68,11 @@ def file_name(name: str) -> str:
     return name.replace("/", NAME_SEPARATOR)
 
 
+def map_extensions() -> tuple[str, ...]:
+    """The suffixes of map files (``.npy``, ``.txt``, ``.mat``)."""
+    return _EXTENSIONS
+
+
 def pair_stem(source: str, target: str) -> str:
     """The file name, less its extension, of the map ``source -> target``: ``SOURCE-TARGET``
     with each name through :func:`file_name`."""
@@ -87,9 +92,34 @@ def map_file(folder: Path, source: str, target: str, fmt: str = "auto",
     raise MapFileError(f"{folder}: no map for the pair {source} -> {target} (looked for {looked})")
 
 
-def _read_array(path: Path, mat_key: str) -> np.ndarray:
+def npy_header(path: Path) -> tuple[tuple[int, ...], np.dtype]:
+    """``(shape, dtype)`` that a ``.npy`` file's header declares, read without its data."""
+    with open(path, "rb") as handle:
+        version = np.lib.format.read_magic(handle)
+        read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                else np.lib.format.read_array_header_2_0)
+        shape, _, dtype = read(handle)
+    return tuple(int(n) for n in shape), dtype
+
+
+def check_npy_rows(path: Path, n_rows: int) -> None:
+    """Refuse a ``.npy`` point map whose header declares anything but ``n_rows`` values in
+    one column, before any array is allocated (``MapFileError`` naming the file)."""
+    try:
+        shape, _ = npy_header(path)
+    except (OSError, ValueError) as exc:
+        raise MapFileError(f"{path}: unreadable .npy header ({exc})") from exc
+    if shape not in ((n_rows,), (n_rows, 1), (1, n_rows)):
+        raise MapFileError(f"{path}: its header declares an array of shape {shape}, expected "
+                           f"({n_rows},) (one row per vertex of the shape the map starts "
+                           "from); not read")
+
+
+def _read_array(path: Path, mat_key: str, n_rows: int | None = None) -> np.ndarray:
     try:
         if path.suffix == ".npy":
+            if n_rows is not None:
+                check_npy_rows(path, n_rows)
             return np.load(path, allow_pickle=False)
         if path.suffix == ".mat":
             import scipy.io
@@ -118,7 +148,7 @@ def _read_array(path: Path, mat_key: str) -> np.ndarray:
 def read_point_map(path: Path, n_rows: int, n_values: int, index_base: int = 0,
                    mat_key: str = "p2p") -> np.ndarray:
     """A point-map file as ``(n_rows,) int64`` 0-based indices in ``[0, n_values)``."""
-    array = np.asarray(_read_array(path, mat_key))
+    array = np.asarray(_read_array(path, mat_key, n_rows))
     if array.ndim == 2 and 1 in array.shape:
         array = array.reshape(-1)
     if array.ndim != 1:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import importlib
 import importlib.metadata
 import inspect
 import json
@@ -35,7 +34,14 @@ from shapebench.methods import get_method_class
 from shapebench.metrics import REGISTRY as METRIC_REGISTRY
 from shapebench.metrics import get_metric_class, metric_param_names
 from shapebench.pair import load_dataset_spec
-from shapebench.plugins import ParameterError, did_you_mean, target_string
+from shapebench.plugins import (
+    ParameterError,
+    did_you_mean,
+    import_module,
+    is_target,
+    split_target,
+    target_string,
+)
 from shapebench.protocol_runs import protocol_facts
 from shapebench.results import file_sha256, folder_checksums
 from shapebench.seeds import pair_seed, replicate_seeds
@@ -163,8 +169,7 @@ def _dataset_facts(config: BenchmarkConfig) -> dict[str, _DatasetFacts]:
     facts = {}
     for spec in config.datasets:
         dataset = load_dataset_spec(spec)
-        pairs = dataset.pairs(split=spec.split, mode=spec.pairs, n=spec.n_pairs,
-                              seed=pair_seed(config))
+        pairs = spec.evaluation_pairs(dataset, pair_seed(config))
         names = sorted({name for pair in pairs for name in pair})
         evaluated = {"pairs": pairs, "records": records_hash([dataset[n] for n in names])}
         if dataset.template_links:  # cross-template ground truth (absent: ids as before)
@@ -287,8 +292,9 @@ def _check_params(what: str, params: dict, allowed: list[str], open_ended: bool)
 
 
 def _load_target(target: str) -> Any:
-    module, _, attr = target.partition(":")
-    obj: Any = importlib.import_module(module)
+    """The object a ``"module:attr"`` or ``"path/to/file.py:attr"`` target names."""
+    module, attr = split_target(target)
+    obj: Any = import_module(module, target)
     for part in attr.split("."):
         obj = getattr(obj, part)
     return obj
@@ -350,9 +356,10 @@ def validate_config(config: BenchmarkConfig) -> None:
         Naming the component, the bad name or key, close matches and the valid ones.
     """
     for spec in config.datasets:
-        if spec.optional and spec.name not in dataset_names():
+        known = is_target(spec.name) or spec.name in dataset_names()  # a target loads itself
+        if spec.optional and not known:
             continue  # absent, not an error: the runner drops it (shapebench.availability)
-        if spec.name not in dataset_names():
+        if not known:
             raise PlanError(f"dataset {spec.label!r}: unknown dataset {spec.name!r}"
                             f".{did_you_mean(spec.name, dataset_names())} "
                             f"(known: {', '.join(dataset_names())})")
@@ -424,7 +431,8 @@ def make_plan(config: BenchmarkConfig) -> Plan:
         regs = {"datasets": {ds.name: data[ds.label].registration,
                              source.name: data[source.label].registration}, "descriptors": {},
                 **plugins}
-        dataset_facts = {k: v for k, v in asdict(ds).items() if k not in ("matchers", "optional")}
+        dataset_facts = {k: v for k, v in asdict(ds).items() if k not in ("matchers", "optional")
+                         and not (k == "pair_list" and v is None)}  # ids as before without
         eval_facts = {"dataset": dataset_facts, "data": data[ds.label].eval_hash,
                       "seed": seed, "pair_seed": pair_seed(config),
                       "geodesic_method": config.geodesic_method,

@@ -1,28 +1,30 @@
-"""Named protocols in the runner: one map per pair, scored under every protocol of a cell.
+"""The one evaluation path of match and method cells: match every pair once, then score.
 
-A configuration's ``protocols`` (default ``["shapebench"]``) names the protocols
-(:mod:`shapebench.protocols`) its match and method cells are scored under. With the
-default, cells run as they always have (:func:`shapebench.protocol.evaluate_pair`; cell
-ids and scores unchanged). Otherwise (or with ``export_maps = true``) a cell
+Every match or method cell (``shapebench run``, and ``shapebench score``, whose cells are
+runs of the ``maps`` method on an outside codebase's files) has two stages:
 
-1. takes the union of the pairs its protocols score (``shapebench``: the dataset entry's
-   pairs; the others: their pair rule on the entry's ``split``, :func:`protocol_pairs`),
-   each ``(source, target)`` once, in order;
-2. matches each pair once, at every ground-truth point of the source (a dense matcher
-   returns a target for every source vertex; a method is asked for every vertex), and
-   keeps the point map ``(n_source,)`` (``-1`` unmatched), written to
-   ``RUN_DIR/maps/<map id>/SOURCE-TARGET.npy`` with ``export_maps`` (:func:`maps_dir`;
-   a ``/`` of a shape name written ``__``: :func:`shapebench.map_files.pair_stem`;
-   a later run of the same cell under other protocols, or a killed run resumed, reuses
-   them);
-3. hands the maps of the entry's own pairs to the configured metrics exactly as a default
-   cell does, at the same farthest-point queries (protocol ``shapebench``), and scores
-   the maps under every other protocol with :func:`shapebench.scoring.score_maps`.
+1. **match** (:func:`pair_map`): the union of the pairs its protocols score
+   (``shapebench``: the dataset entry's pairs; the others: their pair rule on the entry's
+   ``split``, :func:`protocol_pairs`), each ``(source, target)`` once, in order, each
+   matched once into a point map ``(n_source,) int64`` (``-1`` unmatched). Which source
+   vertices are asked for (:func:`dense_maps`): with named protocols or ``export_maps``,
+   every ground-truth point of the source (a method: every vertex); with the default
+   protocol alone, the pair's farthest-point queries, which are all its metrics read
+   (so a sparse matcher such as ``spectral`` sees the query set it always has). Maps are
+   written to ``RUN_DIR/maps/<map id>/SOURCE-TARGET.npy`` with ``export_maps`` or when
+   shards match a cell's pairs on several workers (:func:`maps_dir`; a ``/`` of a shape
+   name written ``__``: :func:`shapebench.map_files.pair_stem`); a later run of the same
+   cell under other protocols, or a killed run resumed, reuses them;
+2. **score** (:func:`evaluate_cell`): the maps of the entry's own pairs go to the
+   configured metrics at the pair's farthest-point queries (protocol ``shapebench``),
+   and the maps are scored under every other protocol with
+   :func:`shapebench.scoring.score_maps`.
 
-Every row of such a cell (scores, curves, pairs, errors) carries ``protocol``. A pair
-that fails to match is an ``errors`` row naming it (status ``partial``); the others are
-scored, and each protocol lists the pairs it lacks (``MissingMap`` rows,
-``pairs_missing`` score).
+A pair that fails to match (a missing or malformed map file, a matcher error) is an
+``errors`` row naming it (status ``partial``); the other pairs are matched and scored,
+and every protocol, the default included, counts the pairs it scored and lacks
+(``pairs_scored``, ``pairs_missing`` scores). Rows of cells with named protocols carry
+``protocol``.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from shapebench import protocol as cell_protocol
-from shapebench.map_files import pair_stem
+from shapebench.map_files import MapFileError, check_npy_rows, pair_stem
 from shapebench.pair import Pair
 from shapebench.protocols import get_protocol
 from shapebench.scoring import ScoringOptions, protocol_pairs, score_maps, score_rows
@@ -50,11 +52,11 @@ logger = logging.getLogger(__name__)
 DEFAULT_PROTOCOLS = ("shapebench",)
 
 
-def active(config, kind: str) -> bool:
-    """Whether a cell of ``kind`` runs through this module (match and method cells of a
-    configuration with non-default ``protocols`` or ``export_maps``)."""
-    return kind != "descriptor" and (tuple(config.protocols) != DEFAULT_PROTOCOLS
-                                     or bool(config.export_maps))
+def dense_maps(config) -> bool:
+    """Whether the match stage maps every ground-truth point (named protocols, or
+    ``export_maps``: maps that any protocol can score later) rather than only the
+    farthest-point queries of the default protocol's metrics."""
+    return tuple(config.protocols) != DEFAULT_PROTOCOLS or bool(config.export_maps)
 
 
 def protocol_facts(config, dataset_spec) -> dict[str, Any]:
@@ -96,7 +98,10 @@ def maps_dir(run_dir: Path, cell: dict) -> Path:
     """
     import json
 
-    facts = {k: v for k, v in (cell.get("provenance") or {}).items() if k not in _SCORING_FACTS}
+    provenance = cell.get("provenance") or {}
+    facts = {k: v for k, v in provenance.items() if k not in _SCORING_FACTS}
+    if "protocols" not in provenance:  # the default protocol's maps: queries only
+        facts["queries"] = "farthest-point"
     digest = hashlib.sha1(json.dumps(facts, sort_keys=True, default=str).encode()).hexdigest()
     prefix = cell["cell_id"].rsplit("__", 1)[0]
     return Path(run_dir) / "maps" / f"{prefix}__{digest[:10]}"
@@ -107,7 +112,11 @@ def _load_map(folder: Path, source: str, target: str, n_source: int) -> np.ndarr
     if not path.is_file():
         return None
     try:
+        check_npy_rows(path, n_source)  # from the header: a wrong file is never loaded
         point_map = np.load(path, allow_pickle=False)
+    except MapFileError as exc:
+        logger.warning("%s: matching the pair again", exc)
+        return None
     except (OSError, ValueError) as exc:
         logger.warning("%s is unreadable (%s): matching the pair again", path, exc)
         return None
@@ -141,8 +150,7 @@ MIN_PAIRS_PER_SHARD = 8
 
 def entry_pairs(config, dataset, dataset_spec) -> list[tuple[str, str]]:
     """The dataset entry's own evaluation pairs (the same in every replicate)."""
-    return dataset.pairs(split=dataset_spec.split, mode=dataset_spec.pairs,
-                         n=dataset_spec.n_pairs, seed=pair_seed(config))
+    return dataset_spec.evaluation_pairs(dataset, pair_seed(config))
 
 
 def n_shards(config, kind: str, dataset_spec, workers: int) -> int:
@@ -150,7 +158,7 @@ def n_shards(config, kind: str, dataset_spec, workers: int) -> int:
     pairs // MIN_PAIRS_PER_SHARD)`` for a cell that runs through this module (its maps
     are files), else 1 (a default cell, or a single worker).
     """
-    if workers <= 1 or not active(config, kind):
+    if workers <= 1 or kind == "descriptor":
         return 1
     from shapebench.pair import load_dataset_spec
 
@@ -202,12 +210,17 @@ def pair_map(state, dataset, source: str, target: str, folder: Path | None,
         point_map = _load_map(folder, source, target, a.shape.n_vertices)
         if point_map is not None:
             return point_map, True
-    # every ground-truth point is scored: no farthest-point sampling to draw here
     link = dataset.link(source, target) if a.template != b.template else None  # DT4D-H inter
-    pair = Pair(a, b, state.geodesic_method, state.timings, max_queries=2**62,
-                seed=seed, descriptor=state.descriptor, cuda=state.cuda, link=link)
-    queries = (np.arange(a.shape.n_vertices) if state.kind == "method"
-               else pair.ground_truth[:, 0])
+    if dense_maps(state.config):  # every ground-truth point is scored: no sampling here
+        pair = Pair(a, b, state.geodesic_method, state.timings, max_queries=2**62,
+                    seed=seed, descriptor=state.descriptor, cuda=state.cuda, link=link)
+        queries = (np.arange(a.shape.n_vertices) if state.kind == "method"
+                   else pair.ground_truth[:, 0])
+    else:  # the default protocol alone: its metrics read the pair's queries only
+        pair = Pair(a, b, state.geodesic_method, state.timings,
+                    max_queries=state.config.max_queries, seed=seed,
+                    descriptor=state.descriptor, cuda=state.cuda, link=link)
+        queries = pair.ground_truth[pair.queries, 0]
     point_map = cell_protocol.pair_point_map(state, pair, queries)
     if folder is not None:
         _save_map(folder, source, target, point_map)
@@ -274,7 +287,7 @@ def evaluate_cell(state, dataset, config_pairs: list[tuple[str, str]], maps_dir:
         state.rows["errors"].append({"stage": f"maps folder: {problem['file']}",
                                      "error_type": "MapFileError", "message": problem["message"],
                                      "traceback": ""})
-    reused = 0
+    reused, failed, scored_own = 0, [], 0
     for i, (s, t) in enumerate(union):
         try:
             point_map, was_reused = pair_map(state, dataset, s, t, folder)
@@ -284,19 +297,34 @@ def evaluate_cell(state, dataset, config_pairs: list[tuple[str, str]], maps_dir:
             state.rows["errors"].append({"stage": f"pair {s}->{t}: matching",
                                          "error_type": type(exc).__name__, "message": str(exc),
                                          "traceback": traceback.format_exc()})
-            logger.warning("%s: matching %s->%s failed (%s)", state.label, s, t, exc)
+            logger.debug("%s: matching %s->%s failed (%s)", state.label, s, t, exc)
+            failed.append((s, t, exc))
             continue
         maps[(s, t)] = point_map
         if (s, t) in config_set:
             cell_protocol.evaluate_pair(state, dataset[s], dataset[t], point_map=point_map)
+            scored_own += 1
         if (i + 1) % 50 == 0:
             logger.info("cell %s: %d of %d pairs matched", state.label, i + 1, len(union))
+    if failed:  # one line, not one per pair: the errors table has them all
+        s, t, exc = failed[0]
+        logger.warning("%s: %d of %d pairs could not be matched (first: %s->%s: %s); they are "
+                       "rows of the errors table", state.label, len(failed), len(union), s, t,
+                       exc)
     if reused:
         logger.info("cell %s: %d of %d maps reused from %s", state.label, reused, len(union),
                     maps_dir)
     cell_protocol.aggregate(state)
-    for table in ("scores", "curves", "pairs"):
-        _tag(state.rows[table], "shapebench")
+    if config_set:
+        n_own = len(config_set)
+        state.rows["scores"] += [
+            {"metric": "pairs_scored", "value": float(scored_own), "n": n_own,
+             "normalization": "", "geodesic_solver": ""},
+            {"metric": "pairs_missing", "value": float(n_own - scored_own), "n": n_own,
+             "normalization": "", "geodesic_solver": ""}]
+    if dense_maps(config):
+        for table in ("scores", "curves", "pairs"):
+            _tag(state.rows[table], "shapebench")
     for p in protocols:
         if p.name == "shapebench":
             continue

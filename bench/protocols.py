@@ -181,8 +181,27 @@ def protocol_names() -> list[str]:
     return sorted(BUILTIN_PROTOCOLS)
 
 
+#: Suffix of a protocol scored on given pairs (``"attentivefmaps@given"``).
+GIVEN_PAIRS = "@given"
+
+
+def given_pairs(protocol: Protocol) -> Protocol:
+    """``protocol`` on the dataset entry's own pairs (``pairs = "config"``: the pairs of
+    the files ``shapebench score --pairs given`` reads) under its other facts (geodesics,
+    normalisation, aggregation). Named ``NAME@given``; against a published row its
+    pairs differ, and :func:`differences` says so."""
+    if protocol.pairs == "config":
+        return protocol
+    return Protocol(name=f"{protocol.name}{GIVEN_PAIRS}", pairs="config",
+                    geodesics=protocol.geodesics, normalization=protocol.normalization,
+                    queries=protocol.queries, aggregate=protocol.aggregate,
+                    symmetric=protocol.symmetric, source=protocol.source,
+                    summary=f"{protocol.summary} (on the given pairs, not its own)")
+
+
 def get_protocol(name: str | Protocol) -> Protocol:
-    """The protocol named ``name`` (a :class:`Protocol` is returned as it is).
+    """The protocol named ``name`` (a :class:`Protocol` is returned as it is);
+    ``"NAME@given"``: :func:`given_pairs` of protocol ``NAME``.
 
     Raises
     ------
@@ -191,6 +210,9 @@ def get_protocol(name: str | Protocol) -> Protocol:
     """
     if isinstance(name, Protocol):
         return name
+    base, given, rest = name.partition(GIVEN_PAIRS)
+    if given and not rest and base in BUILTIN_PROTOCOLS:
+        return given_pairs(BUILTIN_PROTOCOLS[base])
     try:
         return BUILTIN_PROTOCOLS[name]
     except KeyError:

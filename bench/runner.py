@@ -307,7 +307,7 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
     # Cells of many pairs whose maps are files (named protocols, export_maps) have their
     # pairs matched first in shards on all the workers; the cells then only score.
     shards: dict[str, int] = {}
-    if any(protocol_runs.active(config, c.kind) for c in todo):  # else no Dask round trip
+    if any(c.kind != "descriptor" for c in todo):  # else no Dask round trip
         workers = dask_worker_count(scheduler, jobs) if scheduler else jobs
         shards = {c.cell_id: n for c in todo if (n := protocol_runs.n_shards(
             config, c.kind, config.dataset(c.dataset), workers)) > 1}

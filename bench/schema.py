@@ -42,7 +42,8 @@ class Key:
 
 _KIND_NAMES = {"int": "an integer", "float": "a number", "bool": "true or false",
                "str": "a non-empty string", "table": "a table", "list[str]": "a list of strings",
-               "list[int]": "a list of integers", "list[table]": "a list of tables"}
+               "list[int]": "a list of integers", "list[table]": "a list of tables",
+               "list[pair]": "a list of [source, target] pairs of names"}
 
 
 def _is_int(value: Any) -> bool:
@@ -68,11 +69,15 @@ def check_value(value: Any, key: Key, where: str, source: str) -> Any:
           "list[str]": isinstance(value, list) and all(
               isinstance(v, str) and v.strip() for v in value),
           "list[int]": isinstance(value, list) and all(map(_is_int, value)),
+          "list[pair]": isinstance(value, list) and all(
+              isinstance(v, (list, tuple)) and len(v) == 2
+              and all(isinstance(x, str) and x.strip() for x in v) for v in value),
           "list[table]": isinstance(value, list) and all(
               isinstance(v, (Mapping, str)) for v in value)}[kind]
     if not ok:
         raise fail(_KIND_NAMES[kind])
-    items = value if kind.startswith("list[") and kind != "list[table]" else [value]
+    items = value if kind.startswith("list[") and kind not in ("list[table]", "list[pair]") \
+        else [value]
     for item in items:
         if kind in ("int", "float", "list[int]"):
             if key.low is not None and item < key.low:

@@ -330,12 +330,12 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
         dataset, pairs, context, params = _cell_state(config, cell, run_dir, rows, timings,
                                                       extra, stage)
         descriptor_params = json.dumps(jsonable(params), sort_keys=True)
-        if protocol_runs.active(config, cell["kind"]):  # named protocols: one map per pair
-            stage[0] = "pairs (protocols)"
+        if cell["kind"] != "descriptor":  # match every pair once, then score the maps
+            stage[0] = "pairs (match, then score)"
             protocol_runs.evaluate_cell(context, dataset, pairs,
                                         protocol_runs.maps_dir(run_dir, cell),
                                         keep_maps=config.export_maps or sharded)
-        else:
+        else:  # descriptor cells score descriptors (CMC, ROC), not maps
             for source_name, target_name in pairs:
                 stage[0] = f"pair {source_name}->{target_name}"
                 protocol.evaluate_pair(context, dataset[source_name], dataset[target_name])

@@ -27,7 +27,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from shapebench.datasets.base import Dataset, DatasetError, MeshRecord, describe_names  # noqa: F401
 from shapebench.datasets.registry import DATA_ENV, data_root
@@ -38,6 +37,7 @@ from shapebench.datasets.vts import (
     read_pairs,
     read_vts,
 )
+from shapebench.geometry.bars import bar
 from shapebench.geometry.cache import resolve_cache
 from shapebench.geometry.shape import Shape
 
@@ -211,8 +211,7 @@ def read_shape(path: Path, validate: bool = True, cache: Any = None) -> Shape:
 def read_shapes(paths: Sequence[Path], validate: bool = True, progress: bool = True,
                 desc: str = "reading meshes", cache: Any = None) -> list[Shape]:
     """Read meshes in order with :func:`read_shape` (cached by file content)."""
-    iterator = tqdm(paths, desc=desc, unit="mesh", disable=None if progress else True,
-                    leave=False)
+    iterator = bar(paths, desc=desc, unit="mesh", enabled=progress, leave=False)
     return [read_shape(path, validate=validate, cache=cache) for path in iterator]
 
 

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from shapebench.datasets.base import Dataset, MeshRecord
+from shapebench.geometry.bars import bar
 from shapebench.geometry.cache import resolve_cache
 from shapebench.geometry.shape import Shape
 
@@ -185,8 +185,8 @@ def preprocess_dataset(dataset: Dataset, max_vertices: int | None = None,
     _check_normalize(normalize)
     if max_vertices is None and normalize is None:
         return dataset
-    iterator = tqdm(dataset.records, desc=f"preprocessing {dataset.name}", unit="shape",
-                    disable=None if progress else True, leave=False)
+    iterator = bar(dataset.records, desc=f"preprocessing {dataset.name}", unit="shape",
+                   enabled=progress, leave=False)
     records = [preprocess_record(r, max_vertices, normalize, geodesic_method, cache)
                for r in iterator]
     info = {**dataset.info, "preprocess": {"max_vertices": max_vertices, "normalize": normalize,

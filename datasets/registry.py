@@ -57,6 +57,7 @@ from shapebench.plugins import (
     UnknownPluginError,
     absolute_target,
     did_you_mean,
+    is_target,
 )
 
 logger = logging.getLogger(__name__)
@@ -191,6 +192,8 @@ def get_entry(name: str) -> DatasetEntry:
     """The entry for ``name``; an unknown name raises ``KeyError`` with suggestions."""
     if name in _REGISTRY:
         return _REGISTRY[name]
+    if is_target(name):  # "module:loader" or "path/to/file.py:loader", wherever a name goes
+        return DatasetEntry(name=name, loader=absolute_target(name), summary="plugin dataset")
     key, target, origin = REGISTRY.resolve(name)  # entry points; UnknownDatasetError else
     return DatasetEntry(name=key, loader=str(target), summary=f"plugin dataset ({origin})")
 

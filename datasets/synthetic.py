@@ -518,13 +518,13 @@ def _record_job(job: tuple[Template, int, int], kwargs: dict[str, Any]) -> MeshR
 def _generate_all(jobs: list[tuple[Template, int, int]], kwargs: dict[str, Any],
                   n_workers: int) -> list[MeshRecord]:
     """Records of every ``(template, subject, pose)``, in order, with a progress bar."""
-    from tqdm.auto import tqdm
+    from shapebench.geometry.bars import bar
 
-    bar = dict(total=len(jobs), desc="synthetic shapes", disable=None, leave=False)
+    options = dict(total=len(jobs), desc="synthetic shapes", leave=False)
     if n_workers <= 1 or len(jobs) <= 1:
-        return [_record_job(job, kwargs) for job in tqdm(jobs, **bar)]
+        return [_record_job(job, kwargs) for job in bar(jobs, **options)]
     from concurrent.futures import ProcessPoolExecutor
     from functools import partial
 
     with ProcessPoolExecutor(max_workers=n_workers) as pool:
-        return list(tqdm(pool.map(partial(_record_job, kwargs=kwargs), jobs), **bar))
+        return list(bar(pool.map(partial(_record_job, kwargs=kwargs), jobs), **options))

@@ -75,10 +75,10 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 from scipy.interpolate import BSpline
-from tqdm.auto import tqdm
 
 from shapebench.descriptors.base import Descriptor, DescriptorInfo
 from shapebench.descriptors.spectral import first_nonzero, rescaled_spectrum
+from shapebench.geometry.bars import bar
 from shapebench.geometry.geodesics import GeodesicSolver
 from shapebench.geometry.shape import Shape
 from shapebench.geometry.spectrum import Spectrum, compute_spectrum
@@ -269,7 +269,7 @@ def sample_triplets(shapes: Sequence[Shape], correspondences: Sequence[np.ndarra
 
     # Per target shape T: template points p and distances from T[p] to every vertex.
     sampled: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    for j in tqdm(sorted({j for _, j in pairs}), desc="osd: geodesics", leave=False):
+    for j in bar(sorted({j for _, j in pairs}), desc="osd: geodesics", leave=False):
         valid = np.flatnonzero(t2v[j] >= 0)
         points = rng.choice(valid, size=min(int(n_anchors), valid.size), replace=False)
         solver = GeodesicSolver(shapes[j], geodesic_method)
@@ -420,7 +420,7 @@ class OSD(Descriptor):
         triplets = sample_triplets(shapes, correspondences, self.n_anchors, self.positive_radius,
                                    self.negative_radius, self.max_pairs, self.geodesic_method,
                                    rng)
-        spectra = [self.spectrum(s) for s in tqdm(shapes, desc="osd: spectra", leave=False)]
+        spectra = [self.spectrum(s) for s in bar(shapes, desc="osd: spectra", leave=False)]
         scaled = [rescaled_spectrum(sp, "area")[0] for sp in spectra]
         lambda_max = float(min(ev[-1] for ev in scaled))
         lambda_min = LAMBDA_MIN_MARGIN * float(min(first_nonzero(ev) for ev in scaled))

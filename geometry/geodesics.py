@@ -45,8 +45,8 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
-from tqdm.auto import tqdm
 
+from shapebench.geometry.bars import bar as progress_bar
 from shapebench.geometry.cache import Cache, resolve_cache
 from shapebench.geometry.shape import Shape
 
@@ -315,8 +315,8 @@ def _symmetrize_inplace(D: np.ndarray, block_size: int) -> None:
 def _fill_all_pairs(solver: GeodesicSolver, D: np.ndarray, block_size: int,
                     symmetrize: bool, progress: bool) -> None:
     n = D.shape[0]
-    with tqdm(total=n, desc=f"geodesics ({solver.method})", unit="src",
-              disable=not progress, leave=False) as bar:
+    with progress_bar(total=n, desc=f"geodesics ({solver.method})", unit="src",
+                      enabled=progress, leave=False) as bar:
         for start in range(0, n, block_size):
             block = np.arange(start, min(start + block_size, n))
             D[block] = solver.distances(block).distances

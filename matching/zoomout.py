@@ -28,8 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-from tqdm.auto import tqdm
 
+from shapebench.geometry.bars import bar
 from shapebench.matching.nn import DEFAULT_CHUNK, Correspondence, nearest_target
 from shapebench.matching.nn_kernels import nearest_indices, nearest_indices_columns
 
@@ -403,7 +403,7 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
     bwd = (_Rows(evecs_target, evecs_source, k_end, None, None, mass_target, dy, dx,
                  nn_kernel, device) if bijective else None)
     pm_rows = inverse = None
-    for k in tqdm(sizes, desc="zoomout", leave=False, disable=not progress):
+    for k in bar(sizes, desc="zoomout", leave=False, enabled=progress):
         pm_rows = fwd.step(C, w, pm_rows)
         C_next = fwd.fit(pm_rows, k)
         if bwd is not None:

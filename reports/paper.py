@@ -45,11 +45,29 @@ def load_reference(name: str = REFERENCE) -> dict[str, Any]:
     return reference
 
 
-def paper_key(dataset: str) -> str | None:
-    """``"FAUST"``, ``"SCAPE"`` or ``"TOSCA"`` when the dataset's name contains one."""
-    name = dataset.lower()
+#: The paper's benchmarks (Chen et al. 2018: FAUST, SCAPE, TOSCA) by loader name, with the
+#: remeshed releases of the same shapes. The anisotropic remeshings (``faust_a``,
+#: ``scape_a``) and the field's other benchmarks are not the paper's: no block there.
+PAPER_DATASETS = {"faust": "FAUST", "faust_r": "FAUST", "scape": "SCAPE", "scape_r": "SCAPE",
+                  "tosca": "TOSCA", "tosca_r": "TOSCA", "tosca_r_noniso": "TOSCA"}
+
+
+def paper_key(dataset: str, name: str | None = None) -> str | None:
+    """``"FAUST"``, ``"SCAPE"`` or ``"TOSCA"`` for one of the paper's datasets, else None.
+
+    ``name`` is the dataset's loader name (:data:`PAPER_DATASETS`); without it the label is
+    read: a loader name itself, or a label naming FAUST, SCAPE or TOSCA that is not an
+    anisotropic remeshing (``..._a``, ``aniso``).
+    """
+    if name:
+        return PAPER_DATASETS.get(name.lower())
+    label = dataset.lower()
+    if label in PAPER_DATASETS:
+        return PAPER_DATASETS[label]
+    if label.endswith("_a") or "aniso" in label:
+        return None
     for key in ("faust", "scape", "tosca"):
-        if key in name:
+        if key in label:
             return key.upper()
     return None
 
@@ -57,7 +75,8 @@ def paper_key(dataset: str) -> str | None:
 def paper_comparison(dataset: str, descriptor_table: pd.DataFrame, match_table: pd.DataFrame,
                      descriptor_names: Mapping[str, str] | None = None,
                      matcher_names: Mapping[str, str] | None = None,
-                     reference: Mapping[str, Any] | None = None) -> pd.DataFrame | None:
+                     reference: Mapping[str, Any] | None = None,
+                     dataset_name: str | None = None) -> pd.DataFrame | None:
     """The paper's published figures, each beside the rows of the paper's own method.
 
     A figure (see ``references/chen2018.toml``) names a ``method`` (registry name:
@@ -70,7 +89,7 @@ def paper_comparison(dataset: str, descriptor_table: pd.DataFrame, match_table: 
     """
     from shapebench.reports.figures import _base, matcher_of
 
-    key = paper_key(dataset)
+    key = paper_key(dataset, dataset_name)
     reference = reference if reference is not None else load_reference()
     if key is None or key not in reference.get("datasets", {}):
         return None

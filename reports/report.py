@@ -124,11 +124,12 @@ def _runs_section(doc: Doc, inputs: ReportInputs) -> None:
 
 
 def _paper_block(doc: Doc, inputs: ReportInputs, dataset: str, dtab, mtab, n_pairs: int) -> None:
+    name = inputs.dataset_names.get(dataset) or None
     paper = paper_comparison(dataset, dtab, mtab, inputs.descriptor_names,
-                             {**inputs.matchers, **inputs.method_names})
+                             {**inputs.matchers, **inputs.method_names}, dataset_name=name)
     if paper is None:
         return
-    doc.heading(4, f"Beside the paper ({paper_key(dataset)})", f"paper-{slug(dataset)}")
+    doc.heading(4, f"Beside the paper ({paper_key(dataset, name)})", f"paper-{slug(dataset)}")
     doc.para("The paper's numbers (the chen2018 rows of shapebench/reports/references/"
              "published.toml) set only beside the rows of the paper's method (triplet_cnn, each "
              "recipe) and its baselines HKS and RF.", "note")
@@ -339,9 +340,8 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
     -------
     Path of ``report.html``.
     """
-    from tqdm.auto import tqdm
-
     from shapebench import __version__
+    from shapebench.geometry.bars import bar
     from shapebench.reports import figures
     from shapebench.reports.mesh_sections import mesh_figures
     from shapebench.reports.render import render_pool
@@ -365,8 +365,8 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
                   for _, g in res.scores.drop_duplicates("cell_id").groupby("dataset"))
     from shapebench.metrics import report_curves
 
-    progress = tqdm(total=len(report_curves()) + n_cells + 2, desc="report", unit="figure", leave=False,
-                    disable=None)
+    progress = bar(total=len(report_curves()) + n_cells + 2, desc="report", unit="figure",
+                   leave=False)
     # figures are drawn to files by forked child processes (render_pool) while the next is built
     with render_pool():
         curve_figs = _curve_figures(inputs, curves, pairs, fig_dir, palette, progress)

@@ -120,7 +120,8 @@ class DiffusionNetDescriptor(LearnedDescriptor):
         each of two plateaus of the validation geodesic error, and the run ends at the third
         (:mod:`shapebench.descriptors.learning.convergence`: under 0.5 % change over the
         last 20 % of the steps); ``max_steps`` and ``max_minutes`` are then ceilings, and a
-        fit stopped by one is recorded as not converged.
+        fit stopped by one is recorded as not converged. ``max_minutes`` then counts CPU
+        minutes (the wall minutes of a quiet machine at one thread), so load never ends it.
     n_val_points : int
         Template points per validation pair for the geodesic error.
     seed : int
@@ -211,7 +212,6 @@ class DiffusionNetDescriptor(LearnedDescriptor):
         validation. Without ``val_shapes``, ``val_fraction`` of the shapes is held out.
         """
         import torch
-        from tqdm.auto import tqdm
 
         from shapebench.descriptors.diffusionnet.network import DiffusionNet
         from shapebench.descriptors.diffusionnet.training import (
@@ -268,8 +268,10 @@ class DiffusionNetDescriptor(LearnedDescriptor):
                                              for _ in range(int(self.n_stretched))]
 
         t = time.perf_counter()
-        ops = [self._operators(s, cache) for s in tqdm(shapes, desc="diffusionnet operators",
-                                                       disable=not self.progress, leave=False)]
+        from shapebench.geometry.bars import bar
+
+        ops = [self._operators(s, cache) for s in bar(shapes, desc="diffusionnet operators",
+                                                      enabled=self.progress, leave=False)]
         val_ops = [self._operators(s, cache) for s in val_shapes]
         if self.input_features == "wks":
             raw = np.concatenate([self._raw_features(o) for o in ops])

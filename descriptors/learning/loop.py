@@ -38,11 +38,11 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from shapebench.descriptors.cuda_timer import CudaTimer
 from shapebench.descriptors.learning.convergence import Convergence, plateaued, relative_change
 from shapebench.descriptors.learning.state import TrainingCheckpoint, expected_steps
+from shapebench.geometry.bars import bar as progress_bar
 
 logger = logging.getLogger(__name__)
 
@@ -80,6 +80,9 @@ class Budget:
     convergence : Convergence or None
         Stop when the validation curve has stopped moving (``max_steps`` and
         ``max_minutes`` are then ceilings: a run stopped by them has not converged).
+        ``max_minutes`` then counts the CPU minutes of the training process, across
+        resumes (with one thread, the wall minutes of a quiet machine), so that the load
+        of a shared machine never ends a fit early.
     """
 
     max_steps: int
@@ -145,13 +148,14 @@ class LoopResult:
         Those weights, on CPU.
     steps : int
     elapsed_s, cpu_s : float
-        Wall seconds of the whole training (across resumes) and CPU seconds of this run.
+        Wall and CPU seconds of the whole training (across resumes).
     train_s : float
         Wall seconds of the steps (validations left out), across resumes.
     cuda_ms : float or None
         CUDA-event milliseconds of the steps in this run (None off CUDA).
     stopped_by : str
-        ``Budget.name``, ``"wall-clock"``, ``"nan-loss"`` or ``"converged"``.
+        ``Budget.name``, ``"wall-clock"``, ``"nan-loss"``, ``"converged"`` or
+        ``"cpu-time"`` (the CPU ceiling of a converging run).
     resumed_from_step : int or None
     converged : bool or None
         Whether the convergence rule stopped the run (None without a rule).
@@ -247,6 +251,7 @@ def train_loop(task: TrainingTask, model: torch.nn.Module, optimizer: torch.opti
         step, history, best_row = int(meta["step"]), list(meta["history"]), meta["best_row"]
         best_score = float(meta["best_score"])
         t0 -= float(meta["elapsed_s"])  # the budget counts the time already spent
+        cpu0 -= float(meta.get("cpu_s", meta["elapsed_s"]))  # an older state: its wall time
         train_s = float(meta["train_s"])
         decay_steps = [int(x) for x in meta.get("lr_decay_steps", [])]
         task.restore(meta["task"], saved["arrays"])
@@ -281,7 +286,7 @@ def train_loop(task: TrainingTask, model: torch.nn.Module, optimizer: torch.opti
                 logger.info("%s: %s stopped moving at step %d after %d decays: converged",
                             label, rule.metric, step, len(decay_steps))
 
-    bar = tqdm(total=bar_total(), initial=step, desc=desc, disable=not progress, leave=False)
+    bar = progress_bar(total=bar_total(), initial=step, desc=desc, enabled=progress, leave=False)
 
     def validate() -> None:
         nonlocal best_row, best_score, best_state
@@ -308,7 +313,8 @@ def train_loop(task: TrainingTask, model: torch.nn.Module, optimizer: torch.opti
             checkpoint.save(model=model, optimizer=optimizer, best_state=best_state, rng=rng,
                             meta={"step": step, "history": history, "best_row": best_row,
                                   "best_score": best_score, "train_s": train_s,
-                                  "elapsed_s": time.perf_counter() - t0, "task": task_meta,
+                                  "elapsed_s": time.perf_counter() - t0,
+                                  "cpu_s": time.process_time() - cpu0, "task": task_meta,
                                   "lr_decay_steps": decay_steps},
                             arrays=task_arrays)
         if on_validation is not None:
@@ -329,7 +335,10 @@ def train_loop(task: TrainingTask, model: torch.nn.Module, optimizer: torch.opti
 
     while step < budget.max_steps and not converged:
         elapsed = time.perf_counter() - t0
-        if elapsed > 60.0 * budget.max_minutes:
+        if rule is not None and time.process_time() - cpu0 > 60.0 * budget.max_minutes:
+            stopped_by = "cpu-time"  # the ceiling of a converging run: not converged
+            break
+        if rule is None and elapsed > 60.0 * budget.max_minutes:
             stopped_by = "wall-clock"
             break
         for group in optimizer.param_groups:

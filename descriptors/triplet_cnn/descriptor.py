@@ -26,7 +26,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from shapebench.descriptors.base import DescriptorInfo
 from shapebench.descriptors.cuda_timer import CudaTimer
@@ -46,6 +45,7 @@ from shapebench.descriptors.triplet_cnn.triplets import (
     batch_geometry,
     cached_triplets,
 )
+from shapebench.geometry.bars import bar
 from shapebench.geometry.cache import Cache
 from shapebench.geometry.jsonable import jsonable
 from shapebench.geometry.shape import Shape
@@ -286,8 +286,8 @@ class TripletCNNDescriptor(LearnedDescriptor):
 
         t = time.perf_counter()
         spectra = [shape_spectrum(s, recipe, cache)
-                   for s in tqdm(train_shapes, desc="triplet_cnn spectra",
-                                 disable=not self.progress, leave=False)]
+                   for s in bar(train_shapes, desc="triplet_cnn spectra",
+                                enabled=self.progress, leave=False)]
         timings["spectra_s"] = time.perf_counter() - t
         t = time.perf_counter()
         norm = fit_normalisation(spectra, recipe, seed=self.seed, block_size=self.block_size,

@@ -31,7 +31,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from shapebench.descriptors.learning.device import (  # noqa: F401 - resolve_amp re-exported
     autocast,
@@ -58,6 +57,7 @@ from shapebench.descriptors.triplet_cnn.network import (
     triplet_loss,
 )
 from shapebench.descriptors.triplet_cnn.triplets import TripletSet
+from shapebench.geometry.bars import bar
 from shapebench.geometry.cache import Cache
 from shapebench.geometry.shape import Shape
 
@@ -179,7 +179,7 @@ def build_bank(shapes: Sequence[Shape], triplets: TripletSet, recipe: FeatureRec
     vertex_of = unique & ((1 << 32) - 1)
     bank = np.empty((unique.size, *recipe.image_shape), dtype=np.float16)
     used = np.unique(shape_of)
-    for s in tqdm(used, desc="features", disable=not progress, leave=False):
+    for s in bar(used, desc="features", enabled=progress, leave=False):
         sel = np.flatnonzero(shape_of == s)  # sorted by vertex within the shape
         feats = multiscale_features(shapes[int(s)], recipe, norm, rows=vertex_of[sel], cache=cache,
                                     block_size=block_size, store=True)

@@ -35,8 +35,8 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
-from tqdm.auto import tqdm
 
+from shapebench.geometry.bars import bar as progress_bar
 from shapebench.geometry.geodesics import GeodesicSolver, geodesic_diameter
 from shapebench.geometry.sampling import farthest_point_sampling
 from shapebench.geometry.shape import Shape
@@ -342,8 +342,8 @@ def sample_triplets(shapes: Sequence[Shape], correspondences: Sequence[np.ndarra
                             "within_skipped_anchors": 0, "within_draws_with_replacement": 0,
                             "max_geodesic_distance": []}
     order = rng.permutation(n_shapes)  # which shapes get one anchor more
-    bar = tqdm(range(n_shapes), desc="triplets (geodesics)", disable=not progress or n_anchors == 0,
-               leave=False)
+    bar = progress_bar(range(n_shapes), desc="triplets (geodesics)",
+                       enabled=progress and n_anchors > 0, leave=False)
     for i in bar:
         count = base + int(np.flatnonzero(order == i)[0] < extra)
         if count == 0:

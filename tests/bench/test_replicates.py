@@ -175,6 +175,7 @@ def test_replicates_score_the_same_query_points(tmp_path, monkeypatch):
     scores = results.scores[results.scores.matcher == "nn"]
     by_seed = scores.pivot_table(index=["metric", "normalization"], columns="seed",
                                  values="value")
-    assert by_seed.shape[1] == 3 and (scores["n"] == 40).all()  # 40 of the vertices
+    points = scores[~scores["metric"].isin(["pairs_scored", "pairs_missing"])]  # n: pairs
+    assert by_seed.shape[1] == 3 and (points["n"] == 40).all()  # 40 of the vertices
     np.testing.assert_array_equal(by_seed[0], by_seed[1])
     np.testing.assert_array_equal(by_seed[0], by_seed[2])

@@ -52,9 +52,12 @@ def test_run_produces_tidy_tables(finished_run):
     desc = scores[scores["matcher"] == "-"]
     assert set(desc["metric"]) >= {"cmc@1", "cmc@10", "cmc@50", "roc_auc", "roc_eer"}
     match = scores[scores["matcher"] != "-"]
-    assert set(match["normalization"]) == {"sqrt_area", "geodesic_diameter"}
-    assert match["geodesic_solver"].str.startswith("fmm").all()
-    assert ((scores["value"] >= 0) & (scores["value"] <= 1)).all()
+    counts = match["metric"].isin(["pairs_scored", "pairs_missing"])  # pairs, not errors
+    assert set(match[~counts]["normalization"]) == {"sqrt_area", "geodesic_diameter"}
+    assert (match[counts]["value"] >= 0).all()
+    assert match[~counts]["geodesic_solver"].str.startswith("fmm").all()
+    rates = scores[~scores["metric"].isin(["pairs_scored", "pairs_missing"])]
+    assert ((rates["value"] >= 0) & (rates["value"] <= 1)).all()
     # a descriptor carries information: CMC@50 far above chance (50 / n_vertices)
     n = 942
     assert (desc[desc["metric"] == "cmc@50"]["value"] > 5 * 50 / n).all()

@@ -81,14 +81,14 @@ def test_bad_maps_are_named_listed_and_the_others_scored(exported, tmp_path, cap
     np.save(bad / "nobody-human_s0_p1.npy", np.zeros(3, dtype=np.int64))
     assert _score(bad, tmp_path / "out") == 1
     printed = capsys.readouterr().out
-    assert short.name in printed and "rows, expected" in printed
-    assert wild.name in printed and "row 8 holds 1000000" in printed
-    assert gone.stem.replace("-", " -> ") in printed and "no map for the pair" in printed
-    assert "nobody-human_s0_p1.npy: names no pair" in printed
+    assert len(printed.splitlines()) <= 15  # the full list is in errors.parquet
+    assert "problems (" in printed and str(tmp_path / "out" / "errors.parquet") in printed
     results = load_run(tmp_path / "out")
     messages = " ".join(results.errors["message"])
-    for name in (short.name, wild.name, "nobody-human_s0_p1.npy"):
-        assert name in messages
+    assert short.name in messages and "its header declares an array of shape" in messages
+    assert wild.name in messages and "row 8 holds 1000000" in messages
+    assert gone.stem.replace("-", " -> ") in messages and "no map for the pair" in messages
+    assert "nobody-human_s0_p1.npy: names no pair" in messages
     assert (results.errors["error_type"] == "MissingMap").any()
     s = results.scores
     scored = s[(s["metric"] == "pairs_scored") & (s["protocol"] == "ulrssm")].iloc[0]

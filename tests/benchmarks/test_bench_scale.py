@@ -13,8 +13,7 @@ Run by name (each part alone; they take minutes to hours)::
 samples, its full steps by the ``"ivf"`` kernel; goals at 100K: <= 120 CPU s, <= 1 GiB,
 time exponent from 5K <= 1.3.) For meshes of 5K, 12.5K, 50K and 100K vertices (the synthetic human,
 subject 0, poses 0 and 1, remeshed to that size; ``SHAPEBENCH_SCALE_SIZES=5000,12500``
-picks sizes, ``SHAPEBENCH_SCALE_STAGES=spectrum,wks`` stages; a partial run adds its rows
-to those already in the docs' ``scale_curves.json``) every stage of a cell runs alone in a
+picks sizes, ``SHAPEBENCH_SCALE_STAGES=spectrum,wks`` stages) every stage of a cell runs alone in a
 fresh process: per mesh the spectrum (200 eigenpairs), HKS, WKS and the geodesic rows of
 1,000 farthest-point queries (fast marching, the runner's default); per pair exact CMC
 (WKS) and each matcher (nn, mutual_nn, spectral, fmap, fmap+zoomout, nn+zoomout) at the
@@ -22,8 +21,9 @@ fresh process: per mesh the spectrum (200 eigenpairs), HKS, WKS and the geodesic
 memory (the process's high-water RSS, reset before the stage, minus its RSS before it).
 The growth exponent of each stage (least-squares slope of log seconds and of log peak
 memory on log n) is fitted, and the table and a figure are written to
-``docs/scale_curves.md`` / ``docs/scale_curves.png`` (``SHAPEBENCH_SCALE_DOCS`` moves
-them). Goal: the whole 100K cell within 4 GB peak; the CMC and geodesic stages not
+``scale_curves.md`` / ``scale_curves.png`` in the test's temporary folder, or where
+``SHAPEBENCH_SCALE_DOCS`` says (``SHAPEBENCH_SCALE_DOCS=docs`` updates the committed table;
+a partial run then adds its rows to those there). Goal: the whole 100K cell within 4 GB peak; the CMC and geodesic stages not
 quadratic in memory (exponent well below 2, asserted < 1.5).
 
 (b) **The full FAUST_r test set**: all 190 unordered pairs of shapes 80-99, WKS and
@@ -75,6 +75,7 @@ MATCHER_STAGES = {"fmap+zoomout-fps": ("fmap+zoomout", {
 SAMPLED_GOALS = {"cpu_s": 120.0, "peak_mib": 1024.0, "exponent": 1.3}
 N_QUERIES = 1000
 GOAL_PEAK_GB = 4.0
+GOAL_DASK_SPEEDUP = 1.8  # 2 Dask workers against 1
 #: ``docs/scale_curves.md`` from this line on (notes on the measured runs) is kept when the
 #: table above it is rewritten.
 KEEP_MARKER = "<!-- notes on the runs: kept when the table is rewritten -->"
@@ -183,7 +184,7 @@ def write_docs(rows: list[dict], folder: Path, load: str) -> Path:
     for ax in axes:
         ax.set_prop_cycle(color=plt.get_cmap("tab20").colors[::2] + plt.get_cmap("tab20").colors[1::2])
     lines = ["# Cost curves (issue 27, item 5a)", "",
-             "Produced by `python -m pytest tests/benchmarks/test_bench_scale.py -s -k curves`: "
+             "Produced by `SHAPEBENCH_SCALE_DOCS=docs python -m pytest tests/benchmarks/test_bench_scale.py -s -k curves`: "
              "each stage alone in a fresh process on the synthetic human (subject 0, poses 0 "
              f"and 1) remeshed to n vertices; geodesic rows, CMC and matchers at {N_QUERIES} "
              f"farthest-point queries. Machine: {os.cpu_count()} cores; {load}. CPU seconds "
@@ -221,11 +222,14 @@ def write_docs(rows: list[dict], folder: Path, load: str) -> Path:
 
 
 @pytest.mark.slow
-def test_bench_scale_curves():
+def test_bench_scale_curves(tmp_path):
     sizes = [int(s) for s in os.environ.get("SHAPEBENCH_SCALE_SIZES", "").split(",") if s] or SIZES
     stages = [s for s in os.environ.get("SHAPEBENCH_SCALE_STAGES", "").split(",") if s] \
         or [*MESH_STAGES, *PAIR_STAGES]
-    folder = Path(os.environ.get("SHAPEBENCH_SCALE_DOCS", REPO / "docs"))
+    # written where SHAPEBENCH_SCALE_DOCS says (docs/ to update the committed table);
+    # by default into the test's temporary folder: a benchmark never writes docs/ unasked
+    folder = Path(os.environ.get("SHAPEBENCH_SCALE_DOCS") or tmp_path)
+    folder.mkdir(parents=True, exist_ok=True)
     rows = []
     load0 = os.getloadavg()[0]
     for n in sizes:
@@ -426,6 +430,7 @@ def test_bench_faust_r_dask_workers(data_root, tmp_path, monkeypatch):
               f"{n_pairs} pairs warm: {walls[n_workers]:.1f} s (load {os.getloadavg()[0]:.1f}); "
               f"map shards {results.meta['map_shards']}", flush=True)
     print(f"\n2 Dask workers against 1: {walls[1] / walls[2]:.2f}x (goal >= 1.8x)")
+    assert walls[1] / walls[2] >= GOAL_DASK_SPEEDUP
 
 
 # -- (c) workers ------------------------------------------------------------------------
@@ -463,6 +468,8 @@ def test_bench_workers(tmp_path):
     base = walls["jobs1"]
     print("\nspeed-ups against --jobs 1: " + ", ".join(f"{k} {base / v:.2f}x" for k, v in walls.items())
           + f"; 2 Dask workers against 1: {walls['dask1'] / walls['dask2']:.2f}x (goal >= 1.8x)")
+    assert walls["dask1"] / walls["dask2"] >= GOAL_DASK_SPEEDUP
+    assert walls["jobs1"] / walls["jobs2"] > 1.0  # two local workers at least beat one
 
 
 if __name__ == "__main__":  # one stage of (a), in a fresh process

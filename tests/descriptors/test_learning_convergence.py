@@ -186,3 +186,40 @@ def test_geodesic_validation_equals_an_independent_dijkstra():
     assert metric(perfect)["val_geo_error"] == 0.0
     with pytest.raises(ValueError, match="descriptors of 3 shapes"):
         metric(descs[:2])
+
+
+def test_the_ceiling_of_a_converging_run_is_cpu_time_not_the_wall_clock(monkeypatch):
+    """Load stretches the wall clock, not the CPU seconds: a converging run whose wall
+    clock passed ``max_minutes`` goes on; one whose CPU time did stops, not converged."""
+    import time as real_time
+
+    from shapebench.descriptors.learning import loop
+
+    class Clock:  # wall time runs 1000x faster than the CPU time
+        def __init__(self):
+            self.t = 0.0
+
+        def perf_counter(self):
+            self.t += 10.0
+            return self.t
+
+        def process_time(self):
+            return self.t / 1000.0
+
+        def __getattr__(self, name):
+            return getattr(real_time, name)
+
+    monkeypatch.setattr(loop, "time", Clock())
+    result, _ = _run(lambda s: 10.0 - 0.001 * s, max_steps=400)  # max_minutes 1e9
+    assert result.stopped_by == "steps" and result.steps == 400
+
+    from shapebench.descriptors.learning.loop import Budget, train_loop
+
+    run = _Scripted(lambda s: 10.0 - 0.001 * s)
+    opt = torch.optim.SGD(run.model.parameters(), lr=1.0)
+    budget = Budget(100_000, 0.5, 50, convergence=Convergence())  # 30 CPU seconds
+    result = train_loop(run.task, run.model, opt, budget, lr=lambda step, elapsed: 1.0,
+                        rng=np.random.default_rng(0), device=torch.device("cpu"),
+                        progress=False)
+    assert result.stopped_by == "cpu-time" and result.converged is False
+    assert result.elapsed_s > 60 * 0.5  # the wall clock passed the ceiling long before

@@ -65,8 +65,8 @@ def test_the_seed_papers_block_is_one_case_of_the_table():
     figures = load_reference()["figures"]
     assert len(figures) == 11 and {f["dataset"] for f in figures} == {"FAUST", "SCAPE", "TOSCA"}
     faust = {(f["method"], f["column"]): f for f in figures if f["dataset"] == "FAUST"}
-    assert faust[("triplet_cnn", "≤0.3")]["value"] == 87.2
-    assert faust[("triplet_cnn", "≤0.3")]["matcher"] == "spectral"
+    assert faust[("triplet_cnn", "≤0.3 ÷diam")]["value"] == 87.2
+    assert faust[("triplet_cnn", "≤0.3 ÷diam")]["matcher"] == "spectral"
     assert faust[("hks", "CMC@50")]["value"] == 26.0 and "matcher" not in faust[("hks", "CMC@50")]
     rows = load_published().query("protocol == 'chen2018'")
     assert len(rows) == 11 and {f: rows.iloc[0][f] for f in FACTS} == get_protocol("chen2018").facts()

@@ -277,7 +277,7 @@ def test_paper_block_only_beside_the_papers_method_and_baselines():
     faust = {f["label"]: f for f in reference["figures"] if f["dataset"] == "FAUST"}
     dtab = pd.DataFrame({"CMC@50": [0.30, 0.91, 0.93, 0.99, 0.97]},
                         index=["hks", "tcnn-paper", "tcnn-improved", "my_plugin", "xyz"])
-    mtab = pd.DataFrame({"≤0.3": [0.70, 0.85, 0.87, 0.95, 0.99, 0.6]},
+    mtab = pd.DataFrame({"≤0.3 ÷diam": [0.70, 0.85, 0.87, 0.95, 0.99, 0.6]},
                         index=["hks + sm", "tcnn-paper + sm", "tcnn-improved + sm", "my_plugin + sm",
                                "tcnn-paper + nn", "forest"])
     names = {"tcnn-paper": "triplet_cnn", "tcnn-improved": "triplet_cnn", "my_plugin": "plugin"}
