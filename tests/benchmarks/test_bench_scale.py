@@ -23,8 +23,8 @@ The growth exponent of each stage (least-squares slope of log seconds and of log
 memory on log n) is fitted, and the table and a figure are written to
 ``scale_curves.md`` / ``scale_curves.png`` in the test's temporary folder, or where
 ``SHAPEBENCH_SCALE_DOCS`` says (``SHAPEBENCH_SCALE_DOCS=docs`` updates the committed table;
-a partial run then adds its rows to those there). Goal: the whole 100K cell within 4 GB peak; the CMC and geodesic stages not
-quadratic in memory (exponent well below 2, asserted < 1.5).
+a partial run then adds its rows to those there). Goal: the whole 100K cell within 4 GB
+peak; the CMC and geodesic stages not quadratic in memory (exponent well below 2, asserted < 1.5).
 
 (b) **The full FAUST_r test set**: all 190 unordered pairs of shapes 80-99, WKS and
 DiffusionNet (``learned_faust_r``'s parameters, so its cached fit is reused) with ``nn``
@@ -184,7 +184,8 @@ def write_docs(rows: list[dict], folder: Path, load: str) -> Path:
     for ax in axes:
         ax.set_prop_cycle(color=plt.get_cmap("tab20").colors[::2] + plt.get_cmap("tab20").colors[1::2])
     lines = ["# Cost curves (issue 27, item 5a)", "",
-             "Produced by `SHAPEBENCH_SCALE_DOCS=docs python -m pytest tests/benchmarks/test_bench_scale.py -s -k curves`: "
+             "Produced by `SHAPEBENCH_SCALE_DOCS=docs python -m pytest "
+             "tests/benchmarks/test_bench_scale.py -s -k curves`: "
              "each stage alone in a fresh process on the synthetic human (subject 0, poses 0 "
              f"and 1) remeshed to n vertices; geodesic rows, CMC and matchers at {N_QUERIES} "
              f"farthest-point queries. Machine: {os.cpu_count()} cores; {load}. CPU seconds "
