@@ -96,6 +96,13 @@ class CellState:
     #: The component seed of the cell's matcher (its replicate seed, :mod:`shapebench.seeds`;
     #: ``None``: the configuration's ``seed``).
     seed: int | None = None
+    _matcher: Any = field(default=None, repr=False)
+
+    def matcher_instance(self) -> Any:
+        """The cell's matcher, built once for all its pairs."""
+        if self._matcher is None:
+            self._matcher = make_matcher(self.matcher.name, **self.matcher.params)
+        return self._matcher
 
     @property
     def geodesic_method(self) -> str:
@@ -192,7 +199,7 @@ def pair_point_map(state: CellState, pair: Pair, queries: np.ndarray) -> np.ndar
             out[queries] = np.asarray(state.method[a.template].match(
                 _named(a), _named(b), queries))
         return out
-    matcher = make_matcher(state.matcher.name, **state.matcher.params)
+    matcher = state.matcher_instance()
     needs = matcher.info.needs
     da, db = pair.descriptors() if "descriptors" in needs else (None, None)
     sa, sb = pair.spectra() if "spectra" in needs else (None, None)

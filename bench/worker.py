@@ -160,6 +160,19 @@ def _copy_fit(source: Path, destination: Path) -> None:
         raise
 
 
+def find_fit(fit_id: str, run_dir: Path) -> dict | None:
+    """``fit.json`` of a verified fit in ``run_dir/models`` (copied there from the cache's
+    verified copy when only that exists), else ``None``; never fits."""
+    folder = _model_dir(run_dir, fit_id)
+    if fit_problem(folder, fit_id) is None:
+        return json.loads((folder / "fit.json").read_text())
+    shared = shared_fit_dir(fit_id)
+    if shared is not None and fit_problem(shared, fit_id) is None:
+        _copy_fit(shared, folder)
+        return json.loads((folder / "fit.json").read_text())
+    return None
+
+
 def execute_fit(config_dict: dict, fit: dict, run_dir: str, overwrite: bool = False) -> dict:
     """Fit one learned descriptor on its training split and save it under ``models/``.
 
@@ -243,8 +256,8 @@ def seeded(spec: ComponentSpec, seed: int) -> dict[str, Any]:
 def build_descriptor(config: BenchmarkConfig, dataset_spec: DatasetSpec, desc_spec: ComponentSpec,
                      run_dir: Path, fit: dict | None = None):
     """A ready-to-compute descriptor: built-in/hand-crafted, or a learned one loaded from
-    ``models/`` (fitted first, through :func:`execute_fit`, if the planned ``fit`` is not
-    there yet)."""
+    ``models/``. The cell never fits: the run's fit tasks (:func:`execute_fit`) come first,
+    and a fit that is not there failed (its error is the run's)."""
     cls = get_descriptor_class(desc_spec.name)
     if not cls.info.learned:
         return cls(**desc_spec.params), None
@@ -253,7 +266,11 @@ def build_descriptor(config: BenchmarkConfig, dataset_spec: DatasetSpec, desc_sp
         return _load_fitted(cls, desc_spec.params, path), None
     if fit is None:
         raise RuntimeError(f"no fit planned for {desc_spec.label} on {dataset_spec.label}")
-    info = execute_fit(config.to_dict(), fit, str(run_dir))
+    info = find_fit(fit["fit_id"], run_dir)
+    if info is None:
+        raise RuntimeError(f"the fit {fit['fit_id']} of {desc_spec.label} on {fit['dataset']} "
+                           "is not there: its fit task failed or did not run (see the run's "
+                           "log); the cell loads fits, it does not make them")
     folder = _model_dir(run_dir, fit["fit_id"])
     return load_fitted_model(cls, desc_spec.params, folder, info), info
 

@@ -84,6 +84,8 @@ class ReportInputs:
     matchers: dict[str, str] = field(default_factory=dict)
     descriptor_names: dict[str, str] = field(default_factory=dict)  # label -> registry name
     dataset_names: dict[str, str] = field(default_factory=dict)  # label -> loader name
+    #: label -> the loader name of the dataset its learned parts were fitted on (``fit_on``)
+    dataset_train: dict[str, str] = field(default_factory=dict)
     labels: dict[tuple[str, str, str], str] = field(default_factory=dict)  # (run, column, label)
     method_names: dict[str, str] = field(default_factory=dict)  # method label -> registry name
     learned: set[str] = field(default_factory=set)  # descriptor labels whose class learns
@@ -118,8 +120,12 @@ class ReportInputs:
                         out.method_names[label] = spec.get("name", label)
                     else:
                         out.matchers[label] = spec.get("name")
-            for spec in cfg.get("datasets") or []:
-                out.dataset_names[spec.get("label") or spec.get("name")] = spec.get("name", "")
+            entries = cfg.get("datasets") or []
+            by_label = {spec.get("label") or spec.get("name"): spec for spec in entries}
+            for label, spec in by_label.items():
+                out.dataset_names[label] = spec.get("name", "")
+                source = by_label.get(spec.get("fit_on") or label, spec)
+                out.dataset_train[label] = source.get("name", "")
         if len(runs) > 1:
             for (column, label), by_run in specs.items():
                 for run_name, suffix in differing_params(by_run).items():

@@ -203,11 +203,79 @@ def our_mean_errors(scores: pd.DataFrame, dataset: str, series: Any) -> pd.DataF
     if frame.empty:
         return pd.DataFrame(columns=["series", "protocol", "value", "seeds"])
     frame = frame.assign(series=frame.apply(series, axis=1))
-    # mean over a series' seeds (one cell per seed)
+    # mean and standard deviation over a series' seeds (one cell per seed)
     out = frame.groupby(["series", "protocol"], as_index=False).agg(
-        value=("value", "mean"), seeds=("value", "size"))
+        value=("value", "mean"), std=("value", "std"), seeds=("value", "size"))
     out["value"] = 100 * out["value"]
+    out["std"] = 100 * out["std"]  # NaN with one seed
     return out
+
+
+def field_table(scores: pd.DataFrame, columns: Mapping[str, tuple[str, str]], series: Any,
+                table: pd.DataFrame | None = None,
+                supervision: Mapping[str, str] | None = None) -> pd.DataFrame:
+    """The field's table: benchmarks as columns, pipelines as rows, mean ± std x100.
+
+    Parameters
+    ----------
+    scores : DataFrame
+        The runs' scores.
+    columns : mapping
+        ``dataset label -> (benchmark, trained on)``, loader names (``("scape_r",
+        "faust_r")`` for SCAPE_r scored with fits on FAUST_r), for the field benchmarks of
+        the runs, in column order.
+    series : callable
+        Row -> series name (the report's).
+    table : DataFrame, optional
+        The published rows (default :func:`load_published`).
+    supervision : mapping, optional
+        Our series -> ``supervised`` / ``axiomatic`` (:func:`series_supervision`).
+
+    Returns
+    -------
+    DataFrame
+        One row per pipeline of ours and protocol (``SERIES [protocol]``), then one per
+        published method; a column ``supervision`` and one per dataset label. Our cells:
+        ``mean ± std`` over seeds (``mean (1 seed)`` with one); published cells: their
+        value (± their spread), marked ``[protocol; grade]`` (``?``: not stated), so that
+        only cells of the same protocol are read side by side. Published rows appear in
+        the columns of their benchmark trained where they were (a row without ``train``
+        only in the column trained on the benchmark itself).
+    """
+    table = load_published() if table is None else table
+    rows: dict[str, dict[str, str]] = {}
+    order: list[str] = []
+
+    def cell(name: str) -> dict[str, str]:
+        if name not in rows:
+            rows[name] = {}
+            order.append(name)
+        return rows[name]
+
+    for label in columns:
+        ours = our_mean_errors(scores, label, series)
+        for r in ours.itertuples():
+            text = (f"{r.value:.2f} ± {r.std:.2f}" if r.seeds > 1 and pd.notna(r.std)
+                    else f"{r.value:.2f} (1 seed)")
+            row = cell(f"{r.series} [{r.protocol}]")
+            row[label] = text
+            row["supervision"] = (supervision or {}).get(r.series, "")
+    for label, (benchmark, trained) in columns.items():
+        pub = table[(table["benchmark"] == benchmark) & (table["metric"] == "mean_error")]
+        for r in pub.itertuples():
+            train = str(r.train or "")
+            if not (train == trained or (train == "" and trained == benchmark)):
+                continue
+            spread = "" if pd.isna(r.spread) else f" ± {r.spread:g}"
+            mark = f"[{r.protocol or '?'}; {r.grade or '?'}]"
+            row = cell(str(r.method))
+            row["supervision"] = str(r.supervision or "?")
+            row[label] = f"{float(r.value):.2f}{spread} {mark}"
+    frame = pd.DataFrame([{"pipeline": name, **rows[name]} for name in order])
+    if frame.empty:
+        return frame
+    keep = ["pipeline", "supervision", *[c for c in columns if c in frame]]
+    return frame.reindex(columns=keep).fillna("")
 
 
 def protocol_mark(row: Mapping[str, Any], ours: str) -> str:

@@ -181,6 +181,44 @@ def _published_block(doc: Doc, inputs: ReportInputs, scores: pd.DataFrame, datas
         doc.frame(shown, text=True)
 
 
+def _field_block(doc: Doc, inputs: ReportInputs, scores: pd.DataFrame,
+                 datasets: list[str]) -> None:
+    """The field's table, when the runs score field benchmarks: benchmarks as columns."""
+    from shapebench.reports.figures import series_name
+    from shapebench.reports.published import (
+        FIELD_BENCHMARKS,
+        FILE_METHODS,
+        field_table,
+        our_mean_errors,
+        series_supervision,
+    )
+
+    columns = {label: (inputs.dataset_names.get(label, label),
+                       inputs.dataset_train.get(label) or inputs.dataset_names.get(label, label))
+               for label in datasets if inputs.dataset_names.get(label) in FIELD_BENCHMARKS}
+    if not columns:
+        return
+    series = sorted({s for label in columns
+                     for s in our_mean_errors(scores, label, series_name)["series"]})
+    external = {label for label, method in inputs.method_names.items() if method in FILE_METHODS}
+    supervision = series_supervision(series, inputs.learned, set(inputs.method_names), external)
+    frame = field_table(scores, columns, series_name, supervision=supervision)
+    if frame.empty:
+        return
+    doc.heading(3, "The field's table", "field-table")
+    heads = ", ".join(f"{label} = {b}" + (f" trained on {t}" if t != b else "")
+                      for label, (b, t) in columns.items())
+    doc.para("Mean geodesic error x100 (÷ √area of the shape the map lands on, under each "
+             "row's protocol), lower is better; benchmarks as columns (" + heads + "), "
+             "pipelines as rows. Ours: mean ± standard deviation over seeds, one row per "
+             "protocol ([ulrssm], [attentivefmaps], [shapebench]: the harness's own). "
+             "Published cells are marked [their protocol; grade] (? where the source does "
+             "not state it; grade [P] the method's own code, log or paper, [Q] a later paper "
+             "quoting it, [N] unverified): read a published cell beside our row of the same "
+             "protocol only.", "note")
+    doc.frame(frame, text=True)
+
+
 def _summary_section(doc: Doc, inputs: ReportInputs, scores: pd.DataFrame, pairs: pd.DataFrame,
                      datasets: list[str], baseline) -> None:
     from shapebench.reports.published import load_published
@@ -194,9 +232,11 @@ def _summary_section(doc: Doc, inputs: ReportInputs, scores: pd.DataFrame, pairs
     doc.para("Means over each cell's evaluated pairs. CMC and correct-match columns in %; ROC AUC, "
              "EER and mean error as fractions. Best per column in bold; ↑ higher is better, ↓ lower "
              "is better; † marks baselines. Correspondence columns: % of matches within that "
-             "geodesic error, errors divided by the target's geodesic diameter; 'sym' is "
+             "geodesic error and the mean error, each header naming its normalisation (÷diam: "
+             "the target's geodesic diameter, ÷√area: the square root of its area); 'sym' is "
              "symmetry-aware. " + CI_NOTE.replace("'–' where", "No bracket where")
              + " Where a series has several seeds, ± is the standard deviation over seeds.", "note")
+    _field_block(doc, inputs, scores, datasets)
     published = load_published()
     all_tables: dict[str, dict[str, pd.DataFrame]] = {"descriptor": {}, "match": {}}
     for dataset in datasets:

@@ -310,3 +310,41 @@ def test_score_then_report_sets_faust_r_maps_beside_the_published_rows(tmp_path,
             assert r["vs attentivefmaps"].startswith("differs: ")
             assert r["vs ulrssm"].startswith("differs: ")
     assert any(r["method / series"] == "AttentiveFMaps" for r in published)
+
+
+def test_the_field_table_has_benchmarks_as_columns_and_marks_published_cells():
+    """Ours: mean ± std over seeds x100 per protocol; published cells carry [protocol;
+    grade], placed in the column of the benchmark they were trained for."""
+    import pandas as pd
+
+    from shapebench.protocols import get_protocol
+    from shapebench.reports.published import field_table, load_published
+
+    rows = []
+    for dataset, base in (("F", 0.0120), ("SMAL_r", 0.0300)):
+        for seed, delta in enumerate((0.0, 0.0002, 0.0004)):
+            for protocol in ("ulrssm", "attentivefmaps"):
+                rows.append({"dataset": dataset, "descriptor": "dn", "matcher": "zo",
+                             "metric": "mean_error",
+                             "normalization": get_protocol(protocol).normalization,
+                             "protocol": protocol, "value": base + delta, "seed": seed})
+    scores = pd.DataFrame(rows)
+    columns = {"F": ("faust_r", "faust_r"), "SMAL_r": ("smal_r", "smal_r")}
+    table = field_table(scores, columns, lambda r: f"{r['descriptor']} + {r['matcher']}",
+                        supervision={"dn + zo": "supervised"})
+    assert list(table.columns) == ["pipeline", "supervision", "F", "SMAL_r"]
+    ours = table.set_index("pipeline").loc["dn + zo [ulrssm]"]
+    assert ours["F"] == "1.22 ± 0.02" and ours["SMAL_r"] == "3.02 ± 0.02"
+    assert ours["supervision"] == "supervised"
+    published = load_published()
+    hybrid = published[(published["benchmark"] == "faust_r")
+                       & published["method"].str.startswith("HybridFMaps")].iloc[0]
+    row = table.set_index("pipeline").loc[hybrid["method"]]
+    assert row["F"].startswith(f"{hybrid['value']:.2f}")
+    assert row["F"].endswith(f"[{hybrid['protocol'] or '?'}; {hybrid['grade']}]")
+    # a published SMAL_r row is in the SMAL_r column only
+    smal = published[(published["benchmark"] == "smal_r")
+                     & (published["metric"] == "mean_error")].iloc[0]
+    row = table.set_index("pipeline").loc[smal["method"]]
+    assert row["SMAL_r"] and (row["F"] == "" or smal["method"] in set(
+        published[published["benchmark"] == "faust_r"]["method"]))

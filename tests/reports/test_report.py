@@ -675,3 +675,15 @@ def test_figure_workers_draw_the_same_files_as_this_process(run_dir, tmp_path, m
     stamp = re.compile(r"on \d{4}-\d\d-\d\dT[\d:]+\+00:00")
     assert stamp.sub("", serial.read_text()) == stamp.sub("", pooled.read_text())
     assert render._pool is None  # the pool is closed afterwards
+
+
+def test_the_papers_block_belongs_under_the_papers_datasets_only():
+    """FAUST_a and SCAPE_a (anisotropic remeshings) are not the paper's FAUST and SCAPE:
+    no block of the paper's figures under them, by loader name or by label."""
+    from shapebench.reports.paper import paper_key
+
+    assert paper_key("F", "faust_r") == "FAUST" and paper_key("FAUST_r") == "FAUST"
+    assert paper_key("FAUST_a", "faust_a") is None and paper_key("FAUST_a") is None
+    assert paper_key("SCAPE_a", "scape_a") is None and paper_key("scape_a") is None
+    assert paper_key("SMAL_r", "smal_r") is None
+    assert paper_key("tosca_isometric") == "TOSCA"
