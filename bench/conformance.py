@@ -27,6 +27,7 @@ dataset
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -183,6 +184,12 @@ def check_method(target: Any, params: dict[str, Any] | None = None, seed: int = 
     test = [r for r in data.split("test") if r.template == template] or train
     shape = test[0].shape
     queries = np.arange(0, shape.n_vertices, max(1, shape.n_vertices // 100), dtype=np.int64)
+    fixture = getattr(cls, "conformance_fixture", None)  # a method that reads files
+    if fixture is not None:
+        import tempfile
+
+        folder = Path(tempfile.mkdtemp(prefix="shapebench-method-check-"))
+        params = {**fixture(folder, [shape]), **params}
 
     def fitted():
         method = cls(**copy.deepcopy(params))

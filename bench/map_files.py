@@ -240,6 +240,17 @@ class MapFiles(Method):
     info = MethodInfo("maps", summary="point maps read from files (another codebase's output)",
                       reference="shapebench.map_files", version="1")
 
+    @classmethod
+    def conformance_fixture(cls, folder: Path, shapes: list) -> dict[str, Any]:
+        """What the method suite needs to run this method: a folder holding each shape's
+        identity map ``NAME-NAME.npy`` (the suite matches a shape to itself), and the
+        parameters that read it."""
+        folder.mkdir(parents=True, exist_ok=True)
+        for shape in shapes:
+            np.save(folder / f"{pair_stem(shape.name, shape.name)}.npy",
+                    np.arange(shape.n_vertices, dtype=np.int64))
+        return {"folder": str(folder), "format": "npy"}
+
     def __init__(self, folder: str = "", format: str = "auto", index_base: int = 0,
                  direction: str = "forward", mat_key: str = "p2p",
                  spectra: str | None = None) -> None:

@@ -63,10 +63,6 @@ def _model_dir(run_dir: Path, fit_id: str) -> Path:
     return run_dir / "models" / fit_id
 
 
-def _accepts(fn, name: str) -> bool:
-    params = inspect.signature(fn).parameters
-    return name in params or any(p.kind == p.VAR_KEYWORD for p in params.values())
-
 
 def _load_fitted(cls, params: dict, path: Path):
     """Load a saved learned descriptor, whether ``load`` is a classmethod or a method."""
@@ -213,12 +209,13 @@ def execute_fit(config_dict: dict, fit: dict, run_dir: str, overwrite: bool = Fa
         # one template space over all groups (classes), so mixed-class training is well defined
         corr = global_template_correspondences(train + val)
         kwargs: dict[str, Any] = {}
-        if val and _accepts(descriptor.fit, "val_shapes"):
+        if val and descriptor.fit_takes_validation:
             kwargs["val_shapes"] = [r.shape for r in val]
             kwargs["val_correspondences"] = corr[len(train):]
         t0, c0 = time.perf_counter(), time.process_time()
         descriptor.fit([r.shape for r in train], corr[:len(train)], **kwargs)
         seconds, cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
+        record = descriptor.fit_record()  # declared by the descriptor, never sniffed
         folder.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{fit_id}-", dir=folder.parent))
         follow_umask(tmp, directory=True)
@@ -232,8 +229,7 @@ def execute_fit(config_dict: dict, fit: dict, run_dir: str, overwrite: bool = Fa
                     "train_shapes": [r.name for r in train],
                     "val_shapes": [r.name for r in val] if "val_shapes" in kwargs else [],
                     "weights_hash": descriptor.weights_hash(),
-                    "history": getattr(descriptor, "history_", None),
-                    "metadata": getattr(descriptor, "fit_metadata_", None),
+                    "history": record.history, "metadata": record.metadata,
                     "files": folder_checksums(tmp)}
             write_json_atomic(tmp / "fit.json", info)
             replace_dir(tmp, folder)

@@ -70,6 +70,23 @@ def check_magnitude(x: np.ndarray, name: str) -> None:
                          f"must stay below {bound:.3g}); rescale the descriptor")
 
 
+@dataclass(frozen=True)
+class FitRecord:
+    """What a fit declares about itself, read by the runner into ``fit.json``.
+
+    Attributes
+    ----------
+    history : list of dict or None
+        The training curves, one row per validation (``step``, ``train_loss``, ``val_*``).
+    metadata : dict or None
+        JSON-able facts of the fit (steps, why it stopped, whether it converged, timings,
+        device, kernels).
+    """
+
+    history: list[dict[str, Any]] | None = None
+    metadata: dict[str, Any] | None = None
+
+
 class Descriptor(Parametrized):
     """Base class: subclass it, set :attr:`info`, implement :meth:`_compute`.
 
@@ -94,10 +111,20 @@ class Descriptor(Parametrized):
         return f"{type(self).__name__}({params})"
 
     # -- learning -----------------------------------------------------------------
+    #: Whether :meth:`fit` takes held-out validation shapes (``val_shapes``,
+    #: ``val_correspondences``): the runner passes the dataset's validation split then.
+    fit_takes_validation: ClassVar[bool] = False
+
     def fit(self, shapes: Sequence[Shape], correspondences: Sequence[np.ndarray] | None = None,
             **fit_params: Any) -> Descriptor:
         """Learn from training shapes; hand-crafted descriptors return ``self`` unchanged."""
         return self
+
+    def fit_record(self) -> FitRecord:
+        """What the runner keeps of the last :meth:`fit` beside the model (``fit.json``):
+        none for a descriptor that records nothing; learned ones return their curves and
+        metadata."""
+        return FitRecord()
 
     @property
     def is_fitted(self) -> bool:

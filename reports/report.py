@@ -287,7 +287,8 @@ def _summary_section(doc: Doc, inputs: ReportInputs, scores: pd.DataFrame, pairs
 
 
 def _figures_section(doc: Doc, inputs: ReportInputs, fig_dir: Path, curve_figs: list[Figure],
-                     per_dataset: dict[str, list[Figure]], viewer, conv: Path | None) -> None:
+                     per_dataset: dict[str, list[Figure]], viewer, conv: Path | None,
+                     fits: list[tuple[str, dict]] | None = None) -> None:
     from shapebench.reports.viewer import viewer_block
 
     doc.heading(2, SECTIONS[2][1], "figures")
@@ -316,6 +317,15 @@ def _figures_section(doc: Doc, inputs: ReportInputs, fig_dir: Path, curve_figs: 
                                 "from models/*/fit.json."), fig_dir)
     else:
         doc.para("No learned descriptor with a training history in these runs.")
+    if fits:
+        from shapebench.reports.run_figures import fits_table
+
+        doc.para("Each fit: its steps, what stopped it (a fit with stop = 'converged' stops "
+                 "when its validation geodesic error changed by under 0.5 % over the last 20 % "
+                 "of its steps, after two learning-rate decays; a ceiling reached first is "
+                 "'no'), its wall and CPU minutes, and the machine's load average at its "
+                 "validations.", "note")
+        doc.frame(fits_table(fits), text=True)
 
 
 def _timings_section(doc: Doc, timings: pd.DataFrame, fig_dir: Path, tim: Path | None) -> None:
@@ -427,7 +437,7 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
     doc = Doc()
     _runs_section(doc, inputs)
     _summary_section(doc, inputs, scores, pairs, datasets, baseline)
-    _figures_section(doc, inputs, fig_dir, curve_figs, per_dataset, viewer, conv)
+    _figures_section(doc, inputs, fig_dir, curve_figs, per_dataset, viewer, conv, fits)
     _timings_section(doc, timings, fig_dir, tim)
     _errors_section(doc, errors)
     _omitted_section(doc, inputs)

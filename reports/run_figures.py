@@ -28,7 +28,36 @@ logger = logging.getLogger(__name__)
 
 # -- training convergence (Fig. 4) -----------------------------------------------------------
 X_KEYS = ("step", "iteration", "epoch", "triplets_seen")
-NOT_CURVES = frozenset(X_KEYS) | {"elapsed_s", "time", "seconds", "lr_step"}
+NOT_CURVES = frozenset(X_KEYS) | {"elapsed_s", "time", "seconds", "lr_step", "load_1m"}
+
+
+def fits_table(fits: Sequence[tuple[str, Mapping]]) -> pd.DataFrame:
+    """One row per fit (``models/*/fit.json``): how long it trained and why it stopped.
+
+    Columns: fit, steps, stopped by, converged (the validation curve under 0.5 % change
+    over the last 20 % of the steps: ``yes``; a ceiling reached first: ``no``; ``-``: a
+    fit without that rule), last-window change (%), wall and CPU minutes, the machine's
+    load average over the validations (mean, max) and torch threads.
+    """
+    rows = []
+    for name, info in fits:
+        meta = info.get("metadata") or {}
+        history = info.get("history") or []
+        loads = [float(r["load_1m"]) for r in history
+                 if isinstance(r, Mapping) and r.get("load_1m") is not None]
+        converged = meta.get("converged")
+        change = meta.get("final_change")
+        rows.append({
+            "fit": name, "steps": meta.get("steps", ""),
+            "stopped by": meta.get("stopped_by", ""),
+            "converged": "-" if converged is None else ("yes" if converged else "no"),
+            "last-window change (%)": "" if change is None else f"{100 * float(change):.2f}",
+            "wall min": f"{float(info.get('seconds', 0)) / 60:.1f}",
+            "CPU min": f"{float(info.get('cpu_seconds', 0)) / 60:.1f}",
+            "load (mean, max)": f"{np.mean(loads):.1f}, {max(loads):.1f}" if loads else "",
+            "threads": meta.get("torch_threads", ""),
+        })
+    return pd.DataFrame(rows)
 
 
 def _number(value: Any) -> float | None:

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from shapebench.descriptors.base import Descriptor
+from shapebench.descriptors.base import Descriptor, FitRecord
 from shapebench.geometry.cache import Cache
 from shapebench.geometry.shape import Shape
 
@@ -36,6 +36,12 @@ class LearnedDescriptor(Descriptor):
     #: Parameters of where and how the model runs (device, threads...): ``load`` keeps the
     #: loading instance's.
     kept_on_load: tuple[str, ...] = ()
+    #: Every learned descriptor validates on held-out shapes during its fit.
+    fit_takes_validation = True
+
+    def fit_record(self) -> FitRecord:
+        """The curves (``history_``) and what the fit recorded (``fit_metadata_``)."""
+        return FitRecord(history=list(self.history_), metadata=dict(self.fit_metadata_))
 
     def _state_arrays(self) -> dict[str, np.ndarray]:
         """The fitted arrays besides the weights (saved and hashed with them)."""

@@ -3,30 +3,17 @@
 from __future__ import annotations
 
 import shutil
-from dataclasses import asdict
 
 import numpy as np
-import pytest
 import scipy.io
 
 from shapebench.cli import main
 from shapebench.config import config_from_dict
-from shapebench.protocol_runs import maps_dir
 from shapebench.results import load_run
 from shapebench.runner import make_plan, run_benchmark
 
 PROTOCOLS = ["shapebench", "attentivefmaps", "ulrssm"]
 TINY = {"name": "synthetic", "options": {"preset": "tiny"}, "pairs": "all", "n_pairs": 4}
-
-
-@pytest.fixture(scope="module")
-def exported(tmp_path_factory):
-    config = config_from_dict({"datasets": [dict(TINY)], "descriptors": ["wks"],
-                               "matchers": ["nn"], "metrics": ["geodesic_error"],
-                               "max_queries": 100, "protocols": PROTOCOLS, "export_maps": True})
-    run = run_benchmark(config, tmp_path_factory.mktemp("run"), progress=False)
-    cell = next(c for c in make_plan(config).cells if c.kind == "match")
-    return run, maps_dir(run.path, asdict(cell))
 
 
 def _score(folder, out, *extra):

@@ -15,9 +15,8 @@ import pytest
 
 from shapebench.cli import main
 from shapebench.config import config_from_dict
-from shapebench.protocol_runs import maps_dir
 from shapebench.results import load_run
-from shapebench.runner import make_plan, run_benchmark
+from shapebench.runner import run_benchmark
 
 TINY = {"name": "synthetic", "options": {"preset": "tiny"}, "pairs": "all", "n_pairs": 4}
 PROTOCOLS = ["shapebench", "attentivefmaps", "ulrssm"]
@@ -70,18 +69,6 @@ def test_a_dataset_plugin_file_works_as_plugin_config_name_and_check(plugin_file
 
 
 # -- score -----------------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def exported(tmp_path_factory):
-    config = config_from_dict({"datasets": [dict(TINY)], "descriptors": ["wks"],
-                               "matchers": ["nn"], "metrics": ["geodesic_error"],
-                               "max_queries": 100, "protocols": PROTOCOLS, "export_maps": True})
-    run = run_benchmark(config, tmp_path_factory.mktemp("run"), progress=False)
-    cell = next(c for c in make_plan(config).cells if c.kind == "match")
-    from dataclasses import asdict
-
-    return run, maps_dir(run.path, asdict(cell))
-
-
 def _score(folder, out, *extra):
     return main(["score", str(folder), "--dataset", "synthetic", "--option", "preset=tiny",
                  "--n-pairs", "4", "--max-queries", "100", "--out", str(out), "--quiet", *extra])
@@ -213,3 +200,70 @@ def test_no_benchmark_writes_into_docs_by_default():
         source = path.read_text()
         assert not re.search(r'REPO\s*/\s*"docs"', source), path.name
         assert not re.search(r'Path\("docs"\)', source), path.name
+
+
+# -- the fit record ----------------------------------------------------------------------------
+RECORDING_PLUGIN = '''
+import json
+from pathlib import Path
+
+import numpy as np
+
+from shapebench.descriptors.base import Descriptor, DescriptorInfo, FitRecord
+
+
+class Recording(Descriptor):
+    """A learned descriptor that declares its fit record and takes validation shapes."""
+
+    info = DescriptorInfo(name="recording", version="1", learned=True)
+    fit_takes_validation = True
+
+    def __init__(self, scale: float = 1.0):
+        self.scale = scale
+
+    def fit(self, shapes, correspondences=None, val_shapes=None, val_correspondences=None):
+        self.n_val_ = len(val_shapes or [])
+        self.w_ = np.float32(self.scale)
+        return self
+
+    def fit_record(self):
+        return FitRecord(history=[{"step": 0, "val_score": 0.5}],
+                         metadata={"n_val": self.n_val_, "converged": True})
+
+    def _compute(self, shape):
+        return (shape.vertices[:, :1] * self.w_).astype(np.float32)
+
+    def weights_hash(self):
+        return f"w{float(self.w_)}"
+
+    def save(self, path):
+        path = Path(str(path) + ".json")
+        path.write_text(json.dumps({"w": float(self.w_), "scale": self.scale}))
+        return path
+
+    def load(self, path):
+        data = json.loads(Path(path).read_text())
+        self.scale, self.w_ = data["scale"], np.float32(data["w"])
+        return self
+'''
+
+
+def test_the_worker_reads_the_fit_record_a_descriptor_declares(tmp_path, monkeypatch):
+    """fit.json's history and metadata are what ``fit_record()`` declares, and validation
+    shapes reach ``fit`` because the class says it takes them (no signature sniffing)."""
+    import json
+
+    monkeypatch.setenv("SHAPEBENCH_CACHE", "off")
+    (tmp_path / "recording.py").write_text(RECORDING_PLUGIN)
+    target = f"{tmp_path / 'recording.py'}:Recording"
+    data = {"name": "synthetic", "options": {"preset": "tiny", "n_poses": 5}, "n_pairs": 1}
+    config = config_from_dict({"datasets": [data], "matchers": ["nn"],
+                               "metrics": ["geodesic_error"], "max_queries": 50,
+                               "descriptors": [{"name": target}]})
+    results = run_benchmark(config, tmp_path / "run", progress=False)
+    assert results.errors.empty, results.errors["message"].tolist()
+    (fit_json,) = (tmp_path / "run" / "models").glob("*/fit.json")
+    info = json.loads(fit_json.read_text())
+    assert info["history"] == [{"step": 0, "val_score": 0.5}]
+    assert info["metadata"]["converged"] is True and info["metadata"]["n_val"] > 0
+    assert info["val_shapes"]  # the validation split was passed

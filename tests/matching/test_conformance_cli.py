@@ -45,9 +45,11 @@ def broken(tmp_path):
 SLOW = pytest.mark.slow  # each check takes 10-30 s on a shared 2-core machine
 
 
-@pytest.mark.parametrize("name", ["nn", "fmap+zoomout", *(pytest.param(n, marks=SLOW) for n in (
-    "mutual_nn", "fmap", "zoomout", "nn+zoomout", "spectral", "spectral+zoomout"))])
-def test_builtins_pass_the_suite(name):
+# the registered matchers run in tests/bench/test_builtins_conform.py (from the registry);
+# here the built-in chains the configs use, and the names of the checks
+@pytest.mark.parametrize("name", ["fmap+zoomout", *(pytest.param(n, marks=SLOW) for n in (
+    "nn+zoomout", "spectral+zoomout"))])
+def test_builtin_chains_pass_the_suite(name):
     report = check_matcher(name)
     assert report.passed, report.format_table()
     assert [r.name for r in report.results] == ["contract", "output", "identity", "permutation",

@@ -379,3 +379,21 @@ def test_many_queries_draw_a_stride_and_count_them_all(tmp_path, monkeypatch):
     assert drawn == len(range(0, 500, 4)) <= figures_mod.MAX_DRAWN_MATCHES
     title = next(t.get_text() for t in ax.texts if t.get_gid() == "pair-title-0")
     assert "400 of 500 good; 125 drawn" in title
+
+
+def test_fits_table_says_how_long_each_fit_trained_and_why_it_stopped():
+    from shapebench.reports.run_figures import fits_table
+
+    info = {"seconds": 1800.0, "cpu_seconds": 1500.0,
+            "history": [{"step": 0, "load_1m": 1.0}, {"step": 100, "load_1m": 3.0}],
+            "metadata": {"steps": 4800, "stopped_by": "converged", "converged": True,
+                         "final_change": 0.0031, "torch_threads": 1}}
+    old = {"seconds": 60.0, "cpu_seconds": 50.0, "history": [], "metadata": {"steps": 10,
+                                                                             "stopped_by": "steps"}}
+    table = fits_table([("dn seed 0", info), ("tcnn", old)]).set_index("fit")
+    row = table.loc["dn seed 0"]
+    assert row["steps"] == 4800 and row["stopped by"] == "converged"
+    assert row["converged"] == "yes" and row["last-window change (%)"] == "0.31"
+    assert row["wall min"] == "30.0" and row["CPU min"] == "25.0"
+    assert row["load (mean, max)"] == "2.0, 3.0" and row["threads"] == 1
+    assert table.loc["tcnn", "converged"] == "-"  # no convergence rule: neither yes nor no
