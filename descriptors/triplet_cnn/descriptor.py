@@ -134,10 +134,20 @@ class TripletCNNDescriptor(LearnedDescriptor):
         over three seeds, docs/triplet_cnn.md; off for ``paper``).
     loss_reduction : {"mean", "sum"}
         Optimise eq. 10's batch mean (default) or its sum.
-    select_by : {"val_accuracy", "val_loss", "val_top50"}
+    select_by : {"val_accuracy", "val_loss", "val_top50", "val_geo_error"}
         Checkpoint selection on the validation split (``val_top50`` needs two validation
         shapes with ground truth; without them ``val_accuracy`` is used, with a warning,
-        and ``train_info_["select_by"]`` says so).
+        and ``train_info_["select_by"]`` says so). ``val_geo_error``: the geodesic error
+        of the nearest-neighbour maps between two validation shapes
+        (:mod:`shapebench.descriptors.learning.validation`), lower is better.
+    stop : {"budget", "converged"}
+        ``"budget"``: train for ``epochs`` / ``max_minutes`` (the recipe's schedule).
+        ``"converged"``: a constant learning rate, lowered x0.1 at each of two plateaus of
+        the validation geodesic error, the run ending at the third (under 0.5 % change
+        over the last 20 % of the steps); ``epochs`` and ``max_minutes`` (CPU minutes) are
+        then ceilings, and a fit stopped by one is recorded as not converged.
+    n_val_points : int
+        Template points per validation pair for the geodesic error.
     eval_every : int
         Steps between validations (0: once per epoch).
     amp : {"auto", "off", "bf16"}
@@ -182,6 +192,7 @@ class TripletCNNDescriptor(LearnedDescriptor):
                  l2_normalize: bool | None = None, signature_skip: bool | None = None,
                  batch_negatives: bool | None = None,
                  loss_reduction: str = "mean", select_by: str = "val_top50",
+                 stop: str = "budget", n_val_points: int = 500,
                  eval_every: int = 300, amp: str = "auto", channels_last: bool = True,
                  compile: bool = False, device: str = "auto", seed: int = 0,
                  num_threads: int = 0, block_size: int = 512, progress: bool = True) -> None:
@@ -230,7 +241,8 @@ class TripletCNNDescriptor(LearnedDescriptor):
                            seed=int(self.seed), device=self.device, amp=self.amp,
                            channels_last=bool(self.channels_last), compile=bool(self.compile),
                            num_threads=int(self.num_threads), progress=bool(self.progress),
-                           batch_negatives=bool(self._training_setting("batch_negatives")))
+                           batch_negatives=bool(self._training_setting("batch_negatives")),
+                           stop=str(self.stop))
 
     # -- learning --------------------------------------------------------------------------
     def _split(self, shapes: Sequence[Shape], correspondences: Sequence[np.ndarray] | None
@@ -281,6 +293,11 @@ class TripletCNNDescriptor(LearnedDescriptor):
             val_shapes = list(val_shapes)
         if not train_shapes:
             raise ValueError("triplet_cnn.fit needs at least one training shape")
+        geodesic = self.stop == "converged" or self.select_by == "val_geo_error"
+        enough = len(val_shapes or []) >= 2 and val_correspondences is not None
+        if geodesic and not enough:  # before any feature is computed
+            raise ValueError("triplet_cnn: stop='converged' and select_by='val_geo_error' need "
+                             "two validation shapes with ground truth")
         recipe = get_recipe(self.recipe)
         timings: dict[str, float] = {}
 
@@ -318,13 +335,13 @@ class TripletCNNDescriptor(LearnedDescriptor):
 
         callback = None
         select_by = self.select_by
-        if select_by == "val_top50" and (len(val_shapes or []) < 2 or val_correspondences is None):
+        if select_by == "val_top50" and not enough:
             logger.warning("triplet_cnn: select_by='val_top50' needs two validation shapes with "
                            "ground truth; selecting by 'val_accuracy' instead")
             select_by = "val_accuracy"
-        if select_by == "val_top50":
+        if select_by == "val_top50" or geodesic:
             callback = self._val_hit_rate_callback(val_shapes, val_correspondences, recipe, norm,
-                                                   cache)
+                                                   cache, geodesic=geodesic)
         torch.manual_seed(int(self.seed))
         model = TripletNetwork(in_channels=recipe.n_channels, dropout=float(self.dropout),
                                l2_normalize=bool(self._training_setting("l2_normalize")),
@@ -362,14 +379,20 @@ class TripletCNNDescriptor(LearnedDescriptor):
             "n_val_shapes": len(val_shapes or []), "triplets": jsonable(train_triplets.info),
             "steps": result.timings.get("steps"), "best": jsonable(result.best),
             "resumed_from_step": result.timings.get("resumed_from_step"),
+            "stopped_by": result.timings.get("stopped_by"),
+            "converged": result.timings.get("converged"),
+            "final_change": result.timings.get("final_change"),
+            "lr_decay_steps": result.timings.get("lr_decay_steps"),
             "kernels": {"amp": result.timings.get("amp"),
                         "amp_probe": result.timings.get("amp_probe"),
                         "int8_counts_probe": int8_counts_probe()},
             "seed": int(self.seed)}
         return self
 
-    def _val_hit_rate_callback(self, val_shapes, val_corr, recipe, norm, cache):
-        """Top-k hit rates between two validation shapes, both ways (``select_by='val_top50'``)."""
+    def _val_hit_rate_callback(self, val_shapes, val_corr, recipe, norm, cache,
+                               geodesic: bool = False):
+        """Top-k hit rates between two validation shapes, both ways (``select_by='val_top50'``),
+        and with ``geodesic`` the geodesic error of their nearest-neighbour maps."""
         from shapebench.datasets.base import template_pairs
         from shapebench.descriptors.triplet_cnn.training import embed
         from shapebench.matching.cmc import mean_hit_rates
@@ -385,6 +408,13 @@ class TripletCNNDescriptor(LearnedDescriptor):
         pairs = [(a, b, template_pairs(val_corr[a], val_corr[b]))
                  for a in members for b in members if a != b]
         device = self.train_config().device
+        metric = None
+        if geodesic:
+            from shapebench.descriptors.learning.validation import GeodesicValidation
+
+            metric = GeodesicValidation([val_shapes[i] for i in members],
+                                        [val_corr[i] for i in members],
+                                        n_points=int(self.n_val_points), seed=int(self.seed))
 
         def callback(cnn) -> dict[str, float]:
             from shapebench.descriptors.learning.device import select_device
@@ -392,7 +422,10 @@ class TripletCNNDescriptor(LearnedDescriptor):
             dev = select_device(device)
             desc = [embed(cnn, im, device=dev, channels_last=bool(self.channels_last))
                     for im in images]
-            return mean_hit_rates(desc, pairs)
+            out = mean_hit_rates(desc, pairs)
+            if metric is not None:
+                out.update(metric(desc))
+            return out
 
         return callback
 

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from shapebench.descriptors.learning.convergence import Convergence
 from shapebench.descriptors.learning.device import (  # noqa: F401 - resolve_amp re-exported
     autocast,
     device_name,
@@ -63,7 +64,12 @@ from shapebench.geometry.shape import Shape
 
 logger = logging.getLogger(__name__)
 
-SELECT_BY = ("val_accuracy", "val_loss", "val_top50")
+SELECT_BY = ("val_accuracy", "val_loss", "val_top50", "val_geo_error")
+#: Lower is better for these criteria.
+LOWER_IS_BETTER = ("val_loss", "val_geo_error")
+#: How a fit ends: its epoch / wall-clock budget, or when the validation geodesic error
+#: stopped moving (:mod:`shapebench.descriptors.learning.convergence`).
+STOPS = ("budget", "converged")
 LR_SCHEDULES = ("constant", "cosine")
 
 
@@ -111,6 +117,7 @@ class TrainConfig:
     num_threads: int = 0  # torch CPU threads; 0 leaves torch's setting
     progress: bool = True
     batch_negatives: bool = False  # every valid negative of the batch (batch_negative_loss)
+    stop: str = "budget"  # or "converged": epochs and max_minutes (CPU) are then ceilings
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -344,7 +351,7 @@ class TripletTask(TrainingTask):
         """``select_by`` (minus ``val_loss``); without that metric, minus the training loss."""
         value = row.get(self.config.select_by)
         if value is not None and np.isfinite(value):
-            return -value if self.config.select_by == "val_loss" else value
+            return -value if self.config.select_by in LOWER_IS_BETTER else value
         loss = row["train_loss"]  # no validation data: the training loss selects
         return -loss if loss is not None and np.isfinite(loss) else -math.inf
 
@@ -394,6 +401,8 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
         raise ValueError("batch_negatives averages its terms: use loss_reduction='mean'")
     if config.select_by not in SELECT_BY:
         raise ValueError(f"select_by must be one of {SELECT_BY}, got {config.select_by!r}")
+    if config.stop not in STOPS:
+        raise ValueError(f"stop must be one of {STOPS}, got {config.stop!r}")
     if config.lr_schedule not in LR_SCHEDULES:
         raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {config.lr_schedule!r}")
     if config.num_threads:
@@ -424,10 +433,17 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
     task = TripletTask(model.cnn, bank_t, index, val_bank_t, val_index, config, device, rng,
                        steps_per_epoch, groups, points_t, val_callback)
     total_steps = steps_per_epoch * config.epochs
+    converging = config.stop == "converged"
     budget = Budget(max_steps=total_steps, max_minutes=config.max_minutes,
-                    eval_every=config.eval_every, steps_per_epoch=steps_per_epoch, name="epochs")
-    loop = train_loop(task, model, optimizer, budget,
-                      lr=lambda step, elapsed: scheduled_lr(config, step, total_steps, elapsed),
+                    eval_every=config.eval_every, steps_per_epoch=steps_per_epoch, name="epochs",
+                    convergence=Convergence(metric="val_geo_error") if converging else None)
+
+    def schedule(step: int, elapsed: float) -> float:
+        if converging:  # constant; the plateaus of the validation curve lower it
+            return float(config.lr)
+        return scheduled_lr(config, step, total_steps, elapsed)
+
+    loop = train_loop(task, model, optimizer, budget, lr=schedule,
                       rng=rng, device=device, checkpoint=checkpoint, progress=config.progress,
                       postfix=("train_loss", config.select_by), label="triplet_cnn")
     seen = task.seen
@@ -439,7 +455,9 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
                "stopped_by": loop.stopped_by,
                "amp": config.amp, "channels_last": config.channels_last,
                "compile": config.compile, "torch_threads": torch.get_num_threads(),
-               "amp_probe": probe, "resumed_from_step": loop.resumed_from_step}
+               "amp_probe": probe, "resumed_from_step": loop.resumed_from_step,
+               "converged": loop.converged, "final_change": loop.final_change,
+               "lr_decay_steps": loop.lr_decay_steps}
     if loop.cuda_ms is not None:
         timings["train_step_cuda_ms"] = loop.cuda_ms
         timings["triplets_per_s_cuda"] = (seen / (loop.cuda_ms / 1000.0) if loop.cuda_ms > 0

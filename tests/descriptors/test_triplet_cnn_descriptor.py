@@ -205,3 +205,26 @@ def test_a_killed_fit_resumes_where_it_stopped(synthetic, tmp_path, kill_at_call
     assert loaded.model_.skip is not None and loaded.weights_hash() == resumed.weights_hash()
     shape = val[0].shape
     np.testing.assert_array_equal(loaded.compute(shape), resumed.compute(shape))
+
+
+@pytest.mark.slow  # a triplet CNN fit: ~65 s beside two busy cores
+def test_a_converged_fit_records_its_validation_geodesic_error(synthetic):
+    """``stop="converged"``: ``val_geo_error`` in every row, the kept weights those of the
+    lowest, and the record says whether the rule or a ceiling ended the run."""
+    torch.set_num_threads(1)
+    train, val, _ = synthetic
+    desc = TripletCNNDescriptor(recipe="improved", n_triplets=2000, n_val_triplets=400,
+                                n_feature_points=300, epochs=2, eval_every=10, n_val_points=80,
+                                stop="converged", select_by="val_geo_error", device="cpu",
+                                amp="off", progress=False, seed=0)
+    desc.fit([r.shape for r in train], [r.template_to_vertex for r in train],
+             [r.shape for r in val], [r.template_to_vertex for r in val])
+    errors = [row["val_geo_error"] for row in desc.history_]
+    assert all(np.isfinite(errors)) and len(errors) >= 3
+    meta = desc.fit_metadata_
+    assert meta["best"]["val_geo_error"] == min(errors)
+    assert meta["converged"] == (meta["stopped_by"] == "converged")
+    assert meta["stopped_by"] in ("converged", "epochs", "cpu-time")
+    with pytest.raises(ValueError, match="two validation shapes"):
+        TripletCNNDescriptor(stop="converged", progress=False).fit(
+            [r.shape for r in train], [r.template_to_vertex for r in train])
