@@ -31,13 +31,24 @@ X_KEYS = ("step", "iteration", "epoch", "triplets_seen")
 NOT_CURVES = frozenset(X_KEYS) | {"elapsed_s", "time", "seconds", "lr_step", "load_1m"}
 
 
+def _wall_s(info: Mapping, meta: Mapping, history: Sequence) -> float:
+    """Wall seconds of a whole training, across resumes: the fit's own record, else its
+    last validation row's clock, else the last run's seconds."""
+    if meta.get("train_wall_s"):
+        return float(meta["train_wall_s"])
+    last = history[-1] if history and isinstance(history[-1], Mapping) else {}
+    return float(last.get("elapsed_s") or info.get("seconds", 0))
+
+
 def fits_table(fits: Sequence[tuple[str, Mapping]]) -> pd.DataFrame:
     """One row per fit (``models/*/fit.json``): how long it trained and why it stopped.
 
     Columns: fit, steps, stopped by, converged (the validation curve under 0.5 % change
     over the last 20 % of the steps: ``yes``; a ceiling reached first: ``no``; ``-``: a
-    fit without that rule), last-window change (%), wall and CPU minutes, the machine's
-    load average over the validations (mean, max) and torch threads.
+    fit without that rule), last-window change (%), wall and CPU minutes of the training
+    across resumes (a killed fit resumed counts both runs; CPU minutes of the last run
+    where an older fit recorded no more), the machine's load average over the
+    validations (mean, max) and torch threads.
     """
     rows = []
     for name, info in fits:
@@ -52,8 +63,8 @@ def fits_table(fits: Sequence[tuple[str, Mapping]]) -> pd.DataFrame:
             "stopped by": meta.get("stopped_by", ""),
             "converged": "-" if converged is None else ("yes" if converged else "no"),
             "last-window change (%)": "" if change is None else f"{100 * float(change):.2f}",
-            "wall min": f"{float(info.get('seconds', 0)) / 60:.1f}",
-            "CPU min": f"{float(info.get('cpu_seconds', 0)) / 60:.1f}",
+            "wall min": f"{_wall_s(info, meta, history) / 60:.1f}",
+            "CPU min": f"{float(meta.get('train_cpu_s') or info.get('cpu_seconds', 0)) / 60:.1f}",
             "load (mean, max)": f"{np.mean(loads):.1f}, {max(loads):.1f}" if loads else "",
             "threads": meta.get("torch_threads", ""),
         })

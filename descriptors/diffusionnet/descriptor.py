@@ -347,6 +347,7 @@ class DiffusionNetDescriptor(LearnedDescriptor):
             "best": result.best, "steps": result.steps, "stopped_by": result.stopped_by,
             "resumed_from_step": result.resumed_from_step,
             "converged": result.converged, "final_change": result.final_change,
+            "train_wall_s": result.elapsed_s, "train_cpu_s": result.cpu_s,  # across resumes
             "lr_decay_steps": result.lr_decay_steps,
             "val_geodesic_solver": geodesic.solver_ if geodesic is not None else None,
             "timings": timings, "n_train_shapes": n_original, "n_stretched_copies": len(copies),

@@ -383,6 +383,8 @@ class TripletCNNDescriptor(LearnedDescriptor):
             "converged": result.timings.get("converged"),
             "final_change": result.timings.get("final_change"),
             "lr_decay_steps": result.timings.get("lr_decay_steps"),
+            "train_wall_s": result.timings.get("train_wall_s"),
+            "train_cpu_s": result.timings.get("train_cpu_s"),
             "kernels": {"amp": result.timings.get("amp"),
                         "amp_probe": result.timings.get("amp_probe"),
                         "int8_counts_probe": int8_counts_probe()},

@@ -457,6 +457,7 @@ def train(model: TripletNetwork, bank: np.ndarray, index: np.ndarray, val_bank: 
                "compile": config.compile, "torch_threads": torch.get_num_threads(),
                "amp_probe": probe, "resumed_from_step": loop.resumed_from_step,
                "converged": loop.converged, "final_change": loop.final_change,
+               "train_wall_s": loop.elapsed_s, "train_cpu_s": loop.cpu_s,  # across resumes
                "lr_decay_steps": loop.lr_decay_steps}
     if loop.cuda_ms is not None:
         timings["train_step_cuda_ms"] = loop.cuda_ms
