@@ -65,15 +65,13 @@ def score_point_map(point_map: np.ndarray, record_a, record_b, *, geodesic_metho
     :class:`~shapebench.timings.Timings` and the :class:`~shapebench.pair.Pair`.
     """
     from shapebench.builtin_metrics import GeodesicError
-    from shapebench.pair import Pair, PairCorrespondence
+    from shapebench.pair import Pair
+    from shapebench.protocol import correspondence_at_queries
     from shapebench.timings import Timings
 
     timings = Timings()
     pair = Pair(record_a, record_b, geodesic_method, timings, max_queries=max_queries, seed=seed)
-    predicted = np.asarray(point_map)[pair.ground_truth[pair.queries, 0]]
-    keep = predicted >= 0
-    correspondence = PairCorrespondence(pair.queries[keep], predicted[keep],
-                                        float(keep.mean()) if len(keep) else 0.0)
+    correspondence = correspondence_at_queries(pair, point_map)  # the cell's score stage
     metric = GeodesicError()
     metric.update(pair, correspondence)
     return metric.compute()["scores"], timings, pair

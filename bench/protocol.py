@@ -165,16 +165,23 @@ def evaluate_pair(state: CellState, a, b, point_map: np.ndarray | None = None) -
         _match_artifact(state, pair, correspondence)
 
 
+def correspondence_at_queries(pair: Pair, point_map: np.ndarray) -> PairCorrespondence:
+    """What the score stage reads of a pair's point map: the predicted target of each of
+    the pair's query points (``point_map``: ``(n_source,) int64``, ``-1`` unmatched; the
+    unmatched queries are left out and counted in ``coverage``)."""
+    gt, q = pair.ground_truth, pair.queries
+    predicted = np.asarray(point_map)[gt[q, 0]]
+    keep = predicted >= 0  # sparse matchers (spectral, mutual nn) leave points unmatched
+    return PairCorrespondence(q[keep], predicted[keep], float(keep.mean()) if len(keep) else 0.0)
+
+
 def match_pair(state: CellState, pair: Pair, point_map: np.ndarray | None = None
                ) -> PairCorrespondence:
     """The cell's matcher or method applied to one pair, at the pair's query points
     (read off ``point_map`` when given)."""
-    gt, q = pair.ground_truth, pair.queries
     if point_map is None:
-        point_map = pair_point_map(state, pair, gt[q, 0])
-    predicted = point_map[gt[q, 0]]
-    keep = predicted >= 0  # sparse matchers (spectral, mutual nn) leave points unmatched
-    return PairCorrespondence(q[keep], predicted[keep], float(keep.mean()) if len(keep) else 0.0)
+        point_map = pair_point_map(state, pair, pair.ground_truth[pair.queries, 0])
+    return correspondence_at_queries(pair, point_map)
 
 
 def _named(record) -> Any:

@@ -334,8 +334,10 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
     failed = sorted(cid for cid, value in status.items() if value != "ok")
     meta["failed_cells"] = failed
     if failed:
-        logger.warning("%d of %d cells failed (see errors.parquet in %s)", len(failed), len(cells),
-                       run_dir)
+        partial = sum(status[cid] == "partial" for cid in failed)
+        logger.warning("%d of %d cells %s (see errors.parquet in %s)", len(failed), len(cells),
+                       "failed" if not partial else f"incomplete: {len(failed) - partial} failed, "
+                       f"{partial} partial (some pairs or metrics missing, the rest kept)", run_dir)
     consolidate(run_dir, only=set(meta["cells"]))
     threads["this_process_end"] = thread_state()  # torch's pool, if the cells imported it
     meta["finished"] = _now()
