@@ -42,10 +42,22 @@ def test_only_cells_whose_maps_are_files_and_have_enough_pairs_are_sharded():
     assert n_shards(config, "match", spec, workers=8) == 32 // MIN_PAIRS_PER_SHARD
     assert n_shards(config, "match", spec, workers=1) == 1
     assert n_shards(config, "descriptor", spec, workers=2) == 1
-    default = _config(protocols=["shapebench"])  # a default cell: its maps are not files
-    assert n_shards(default, "match", default.datasets[0], workers=2) == 1
-    few = _config(protocols=["shapebench"], export_maps=True)  # 4 pairs: not worth a shard
+    few = _config(protocols=["shapebench"])  # the default protocol's 4 pairs: not worth a shard
     assert n_shards(few, "match", few.datasets[0], workers=2) == 1
+    many = _config(protocols=["shapebench"], datasets=[{**TINY, "n_pairs": 20}])
+    assert n_shards(many, "match", many.datasets[0], workers=2) == 2  # one path for all cells
+
+
+def test_a_sharded_default_cell_scores_what_one_worker_scores(tmp_path):
+    """The default protocol's cells take the one evaluation path too: 20 pairs matched in
+    2 shards (their farthest-point queries only), the same numbers as one worker, and the
+    shards' maps not kept."""
+    config = _config(protocols=["shapebench"], datasets=[{**TINY, "n_pairs": 20}])
+    one = run_benchmark(config, tmp_path / "one", progress=False, jobs=1)
+    two = run_benchmark(config, tmp_path / "two", progress=False, jobs=2)
+    assert list(two.meta["map_shards"].values()) == [2]
+    pd.testing.assert_frame_equal(_comparable(one.scores), _comparable(two.scores))
+    assert not any((tmp_path / "two" / "maps").rglob("*.npy"))
 
 
 @pytest.fixture(scope="module")
