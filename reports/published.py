@@ -237,7 +237,9 @@ def field_table(scores: pd.DataFrame, columns: Mapping[str, tuple[str, str]], se
         One row per pipeline of ours and protocol (``SERIES [protocol]``), then one per
         published method; a column ``supervision`` and one per dataset label. Our cells:
         ``mean ± std`` over seeds (``mean (1 seed)`` with one); published cells: their
-        value (± their spread), marked ``[protocol; grade]`` (``?``: not stated), so that
+        value (± their spread), marked ``[protocol; grade]`` (``?``: not stated; ``TTA``
+        where it used test-time adaptation); a row whose source states its split names it
+        (DeepFAFM's two SMAL_r splits are two rows), so that
         only cells of the same protocol are read side by side. Published rows appear in
         the columns of their benchmark trained where they were (a row without ``train``
         only in the column trained on the benchmark itself).
@@ -267,8 +269,10 @@ def field_table(scores: pd.DataFrame, columns: Mapping[str, tuple[str, str]], se
             if not (train == trained or (train == "" and trained == benchmark)):
                 continue
             spread = "" if pd.isna(r.spread) else f" ± {r.spread:g}"
-            mark = f"[{r.protocol or '?'}; {r.grade or '?'}]"
-            row = cell(str(r.method))
+            split = str(getattr(r, "split", "") or "")  # where the source states it
+            tta = "; TTA" if getattr(r, "tta", "") == "yes" else ""
+            mark = f"[{r.protocol or '?'}; {r.grade or '?'}{tta}]"
+            row = cell(f"{r.method} (split {split})" if split else str(r.method))
             row["supervision"] = str(r.supervision or "?")
             row[label] = f"{float(r.value):.2f}{spread} {mark}"
     frame = pd.DataFrame([{"pipeline": name, **rows[name]} for name in order])

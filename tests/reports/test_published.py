@@ -348,3 +348,19 @@ def test_the_field_table_has_benchmarks_as_columns_and_marks_published_cells():
     row = table.set_index("pipeline").loc[smal["method"]]
     assert row["SMAL_r"] and (row["F"] == "" or smal["method"] in set(
         published[published["benchmark"] == "faust_r"]["method"]))
+
+
+def test_published_rows_of_two_splits_are_two_rows_of_the_field_table():
+    """DeepFAFM's SMAL_r logs give 3.90 (32/17) and 4.30 (29/20): two rows, each naming its
+    split, neither hiding the other; test-time adaptation is marked."""
+    import pandas as pd
+
+    from shapebench.reports.published import field_table
+
+    empty = pd.DataFrame(columns=["dataset", "metric", "matcher", "normalization", "protocol",
+                                  "value", "descriptor"])
+    table = field_table(empty, {"SMAL_r": ("smal_r", "smal_r")}, lambda r: "x")
+    deep = table[table["pipeline"].str.startswith("DeepFAFM")]
+    assert len(deep) == 2 and all("split" in name for name in deep["pipeline"])
+    assert sorted(v.split()[0] for v in deep["SMAL_r"]) == ["3.90", "4.30"]
+    assert table.set_index("pipeline").loc["ULRSSM", "SMAL_r"].endswith("TTA]")
