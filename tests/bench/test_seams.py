@@ -267,3 +267,35 @@ def test_the_worker_reads_the_fit_record_a_descriptor_declares(tmp_path, monkeyp
     assert info["history"] == [{"step": 0, "val_score": 0.5}]
     assert info["metadata"]["converged"] is True and info["metadata"]["n_val"] > 0
     assert info["val_shapes"]  # the validation split was passed
+
+
+def test_fits_only_trains_the_fits_and_runs_no_cell(tmp_path, capsys, monkeypatch):
+    """``run --fits-only``: the fits the cells need are made (and cached), no cell runs; a
+    later run finds them and fits nothing."""
+    import json
+
+    monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path / "cache"))
+    config = tmp_path / "c.toml"
+    config.write_text(textwrap.dedent('''
+        name = "c"
+        metrics = ["geodesic_error"]
+        [[datasets]]
+        name = "synthetic"
+        options = { preset = "tiny" }
+        n_pairs = 1
+        [[descriptors]]
+        name = "osd"
+        [[matchers]]
+        name = "nn"
+    '''))
+    out = tmp_path / "run"
+    assert main(["run", "--config", str(config), "--out", str(out), "--fits-only",
+                 "--quiet", "--no-report"]) == 0
+    printed = capsys.readouterr().out
+    assert "1 fits, no cell run (--fits-only)" in printed
+    assert list((out / "models").glob("*/fit.json")) and not (out / "cells").exists()
+    meta = json.loads((out / "run.json").read_text())
+    assert list(meta["fits"].values()) == ["ok"]
+    assert main(["run", "--config", str(config), "--out", str(out), "--quiet",
+                 "--no-report"]) == 0
+    assert list((out / "cells").iterdir())
