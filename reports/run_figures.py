@@ -40,6 +40,15 @@ def _wall_s(info: Mapping, meta: Mapping, history: Sequence) -> float:
     return float(last.get("elapsed_s") or info.get("seconds", 0))
 
 
+def _cpu_text(info: Mapping, meta: Mapping) -> str:
+    """CPU minutes of the whole training; a resumed fit that recorded only its last run's
+    says so."""
+    if meta.get("train_cpu_s"):
+        return f"{float(meta['train_cpu_s']) / 60:.1f}"
+    text = f"{float(info.get('cpu_seconds', 0)) / 60:.1f}"
+    return text + " (last run only)" if meta.get("resumed_from_step") else text
+
+
 def fits_table(fits: Sequence[tuple[str, Mapping]]) -> pd.DataFrame:
     """One row per fit (``models/*/fit.json``): how long it trained and why it stopped.
 
@@ -64,7 +73,7 @@ def fits_table(fits: Sequence[tuple[str, Mapping]]) -> pd.DataFrame:
             "converged": "-" if converged is None else ("yes" if converged else "no"),
             "last-window change (%)": "" if change is None else f"{100 * float(change):.2f}",
             "wall min": f"{_wall_s(info, meta, history) / 60:.1f}",
-            "CPU min": f"{float(meta.get('train_cpu_s') or info.get('cpu_seconds', 0)) / 60:.1f}",
+            "CPU min": _cpu_text(info, meta),
             "load (mean, max)": f"{np.mean(loads):.1f}, {max(loads):.1f}" if loads else "",
             "threads": meta.get("torch_threads", ""),
         })
