@@ -304,6 +304,14 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
         bar.close()
         return load_run(run_dir)
 
+    # The named protocols' full distance matrices (one per target shape) are built on all
+    # the local workers before any cell, into the cache, where the cells' score stage
+    # finds them: not one after another on the one core of a cell.
+    if jobs > 1 and not remote and any(c.kind != "descriptor" for c in todo):
+        meta["protocol_matrices"] = _warm_protocol_matrices(
+            config, {c.dataset for c in todo if c.kind != "descriptor"}, jobs, task_threads)
+        write_json_atomic(meta_path, meta)
+
     # Cells of many pairs whose maps are files (named protocols, export_maps) have their
     # pairs matched first in shards on all the workers; the cells then only score.
     shards: dict[str, int] = {}
@@ -345,6 +353,32 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
     write_json_atomic(meta_path, meta)
     bar.close()
     return load_run(run_dir)
+
+
+def _warm_protocol_matrices(config: BenchmarkConfig, labels: set[str], jobs: int,
+                            threads: int | None) -> dict[str, Any]:
+    """The full distance matrices of the named protocols of ``config`` on the datasets
+    ``labels``, ``jobs`` at a time, into the cache (:func:`shapebench.scoring.warm_distances`;
+    none without a disk cache or without a protocol that uses them). Returns
+    ``{"seconds", "problems"}`` for ``run.json``."""
+    from shapebench.geometry.cache import default_cache_dir
+    from shapebench.pair import load_dataset_spec
+    from shapebench.scoring import ScoringOptions, warm_distances
+    from shapebench.seeds import pair_seed
+
+    named = [p for p in config.protocols if p != "shapebench"]
+    if not named or default_cache_dir() is None:
+        return {"seconds": 0.0, "problems": []}
+    t0 = time.perf_counter()
+    problems: list[str] = []
+    for spec in (d for d in config.datasets if d.label in labels):
+        dataset = load_dataset_spec(spec)
+        options = ScoringOptions(split=spec.split,
+                                 config_pairs=spec.evaluation_pairs(dataset, pair_seed(config)))
+        problems += warm_distances(named, dataset, options, jobs=jobs, threads=threads)
+    for problem in problems:  # the cells' score stage records them per pair
+        logger.warning("protocol distance matrix: %s", problem)
+    return {"seconds": round(time.perf_counter() - t0, 3), "problems": problems}
 
 
 def _match_in_shards(config_dict: dict, cells: list[CellSpec], shards: dict[str, int],

@@ -341,13 +341,14 @@ def _compute_matrix(shape, solver: str) -> str:
 
 
 def warm_distances(protocols: Sequence[Protocol | str], dataset, options: ScoringOptions | None = None,
-                   jobs: int = 1, pairs: Mapping[str, Sequence[PairName]] | None = None
-                   ) -> list[str]:
+                   jobs: int = 1, pairs: Mapping[str, Sequence[PairName]] | None = None,
+                   threads: int | None = None) -> list[str]:
     """Compute the full distance matrices the protocols' pairs need, ``jobs`` at a time.
 
     Only the ``fmm_symmetric`` / ``dijkstra_unit_area`` protocols use full matrices (one
     per target shape); they land in the disk cache, where :func:`score_maps` finds them.
-    ``pairs`` (``protocol name -> pairs``) defaults to :func:`protocol_pairs`. Returns the
+    ``pairs`` (``protocol name -> pairs``) defaults to :func:`protocol_pairs`; ``threads``
+    caps each worker's BLAS threads (:func:`shapebench.parallel.run_tasks`). Returns the
     problems (one line per shape whose matrix failed); the scoring reports them per pair.
     """
     from shapebench.parallel import run_tasks
@@ -362,7 +363,8 @@ def warm_distances(protocols: Sequence[Protocol | str], dataset, options: Scorin
             shape = dataset[target].shape
             tasks.setdefault((shape.hash, protocol.geodesics), (shape, protocol.geodesics))
     problems = []
-    for task, _, exc in run_tasks(_compute_matrix, list(tasks.values()), jobs=jobs):
+    for task, _, exc in run_tasks(_compute_matrix, list(tasks.values()), jobs=jobs,
+                                  threads=threads):
         if exc is not None:
             problems.append(f"{task[0].name}: {task[1]}: {type(exc).__name__}: {exc}")
     return problems

@@ -157,3 +157,14 @@ def test_dask_worker_processes_run_cells_on_their_share_of_the_cores(tmp_path, m
     share = max(1, available_cores() // 2)  # fewer where other processes keep cores busy
     assert len(seen) and all(1 <= v <= share for v in seen), sorted(set(seen))
     assert "host's free cores" in results.meta["threads"]["dask_workers"]
+
+
+def test_the_protocols_matrices_are_built_on_all_workers_before_the_cells(serial_and_sharded):
+    """With --jobs 2 and a cold cache, the ulrssm matrices of the target shapes are made
+    by the runner's workers ahead of the cells (``protocol_matrices`` in run.json), and
+    the cells score the same numbers as the serial run, which built them itself."""
+    serial, sharded = serial_and_sharded
+    warm = sharded.meta["protocol_matrices"]
+    assert warm["problems"] == [] and warm["seconds"] > 0
+    assert "protocol_matrices" not in serial.meta  # --jobs 1: the cell builds them
+    pd.testing.assert_frame_equal(_comparable(serial.scores), _comparable(sharded.scores))
