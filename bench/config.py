@@ -88,9 +88,9 @@ class DatasetSpec:
         if self.pairs == "given":
             if not self.pair_list:
                 raise ConfigError(f"dataset {self.label!r}: pairs = 'given' needs pair_list")
-            names = set(dataset.names()) if callable(getattr(dataset, "names", None)) else None
+            names = set(dataset.names)
             out = [(str(a), str(b)) for a, b in self.pair_list]
-            unknown = [p for p in out if names is not None and not set(p) <= names]
+            unknown = [p for p in out if not set(p) <= names]
             if unknown:
                 raise ConfigError(f"dataset {self.label!r}: pair_list names shapes it does not "
                                   f"have, e.g. {unknown[0]}")

@@ -211,16 +211,17 @@ def pair_map(state, dataset, source: str, target: str, folder: Path | None,
         if point_map is not None:
             return point_map, True
     link = dataset.link(source, target) if a.template != b.template else None  # DT4D-H inter
-    if dense_maps(state.config):  # every ground-truth point is scored: no sampling here
-        pair = Pair(a, b, state.geodesic_method, state.timings, max_queries=2**62,
-                    seed=seed, descriptor=state.descriptor, cuda=state.cuda, link=link)
+    # dense: every ground-truth point is scored (no sampling); else the default protocol
+    # alone, whose metrics read the pair's farthest-point queries only
+    dense = dense_maps(state.config)
+    pair = Pair(a, b, state.geodesic_method, state.timings,
+                max_queries=2**62 if dense else state.config.max_queries, seed=seed,
+                descriptor=state.descriptor, cuda=state.cuda, link=link)
+    if not dense:
+        queries = pair.ground_truth[pair.queries, 0]
+    else:
         queries = (np.arange(a.shape.n_vertices) if state.kind == "method"
                    else pair.ground_truth[:, 0])
-    else:  # the default protocol alone: its metrics read the pair's queries only
-        pair = Pair(a, b, state.geodesic_method, state.timings,
-                    max_queries=state.config.max_queries, seed=seed,
-                    descriptor=state.descriptor, cuda=state.cuda, link=link)
-        queries = pair.ground_truth[pair.queries, 0]
     point_map = cell_protocol.pair_point_map(state, pair, queries)
     if folder is not None:
         _save_map(folder, source, target, point_map)

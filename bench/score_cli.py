@@ -91,17 +91,10 @@ def _score(args: argparse.Namespace) -> int:
 
             loaded = load_dataset(args.dataset, root=args.data_root, **parse_params(args.option))
         config = config_from_dict(score_config(args, loaded), source="shapebench score")
-        if args.jobs > 1:  # the protocols' full distance matrices, in parallel, into the cache
-            from shapebench.pair import load_dataset_spec
-            from shapebench.scoring import ScoringOptions, warm_distances
-            from shapebench.seeds import pair_seed
-
-            spec = config.datasets[0]
-            data = load_dataset_spec(spec)
-            warm_distances(config.protocols, data,
-                           ScoringOptions(split=spec.split, config_pairs=spec.evaluation_pairs(
-                               data, pair_seed(config))), jobs=args.jobs)
-        results = run_benchmark(config, args.out, overwrite=True, progress=not args.quiet)
+        # --jobs: the runner builds the protocols' full distance matrices on that many
+        # workers, into the cache, before the cell scores the maps
+        results = run_benchmark(config, args.out, overwrite=True, progress=not args.quiet,
+                                jobs=args.jobs)
     except (ConfigError, RunDirLocked) as exc:
         sys.stderr.write(f"shapebench score: {exc}\n")
         return 2
@@ -208,7 +201,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="shapebench/chen2018 protocols: the geodesic solver")
     parser.add_argument("--seed", type=int, default=0, help="draws the farthest-point queries")
     parser.add_argument("--jobs", type=int, default=available_cores(),
-                        help="processes computing the protocols' geodesic matrices the first "
-                             "time (cached after; default: the available cores)")
+                        help="worker processes: the protocols' geodesic matrices the first time "
+                             "(cached after), then the map files read in shards (default: the "
+                             "available cores)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(func=_score)

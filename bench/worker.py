@@ -63,7 +63,6 @@ def _model_dir(run_dir: Path, fit_id: str) -> Path:
     return run_dir / "models" / fit_id
 
 
-
 def _load_fitted(cls, params: dict, path: Path):
     """Load a saved learned descriptor, whether ``load`` is a classmethod or a method."""
     loader = inspect.getattr_static(cls, "load", None)
@@ -165,6 +164,7 @@ def find_fit(fit_id: str, run_dir: Path) -> dict | None:
     shared = shared_fit_dir(fit_id)
     if shared is not None and fit_problem(shared, fit_id) is None:
         _copy_fit(shared, folder)
+        logger.info("fit %s reused from %s", fit_id, shared)
         return json.loads((folder / "fit.json").read_text())
     return None
 
@@ -193,13 +193,10 @@ def execute_fit(config_dict: dict, fit: dict, run_dir: str, overwrite: bool = Fa
     lock_dir = (shared.parent if shared is not None else folder.parent) / ".locks"
     lock_dir.mkdir(parents=True, exist_ok=True)
     with FileLock(str(lock_dir / f"{fit_id}.lock")):
-        if not overwrite:
-            if fit_problem(folder, fit_id) is None:  # another process of this run made it
-                return json.loads((folder / "fit.json").read_text())
-            if shared is not None and fit_problem(shared, fit_id) is None:
-                _copy_fit(shared, folder)
-                logger.info("fit %s reused from %s", fit_id, shared)
-                return json.loads((folder / "fit.json").read_text())
+        if not overwrite:  # another process of this run made it, or the cache holds it
+            found = find_fit(fit_id, run_dir)
+            if found is not None:
+                return found
         dataset_spec = config.dataset(fit["dataset"])
         desc_spec = config.component("descriptors", fit["descriptor"])
         dataset = load_dataset_spec(dataset_spec)

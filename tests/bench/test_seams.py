@@ -299,3 +299,17 @@ def test_fits_only_trains_the_fits_and_runs_no_cell(tmp_path, capsys, monkeypatc
     assert main(["run", "--config", str(config), "--out", str(out), "--quiet",
                  "--no-report"]) == 0
     assert list((out / "cells").iterdir())
+
+
+def test_a_pair_list_naming_shapes_the_dataset_lacks_is_refused():
+    from shapebench.config import ConfigError, DatasetSpec
+    from shapebench.pair import load_dataset_spec
+
+    spec = DatasetSpec(name="synthetic", options={"preset": "tiny"}, pairs="given",
+                       pair_list=[["human_s0_p1", "human_s0_p2"], ["nobody", "human_s0_p1"]])
+    dataset = load_dataset_spec(spec)
+    with pytest.raises(ConfigError, match="nobody"):
+        spec.evaluation_pairs(dataset, 0)
+    ok = DatasetSpec(name="synthetic", options={"preset": "tiny"}, pairs="given",
+                     pair_list=[["human_s0_p1", "human_s0_p2"]])
+    assert ok.evaluation_pairs(dataset, 0) == [("human_s0_p1", "human_s0_p2")]

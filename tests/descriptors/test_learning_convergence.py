@@ -95,7 +95,7 @@ class _Scripted:
         self.task = Task(self.model)
 
 
-def _run(curve, max_steps=100_000, eval_every=50, rule=None, lrs=None):
+def _run(curve, max_steps=100_000, eval_every=50, rule=None, max_minutes=1e9):
     from shapebench.descriptors.learning.loop import Budget, train_loop
 
     run = _Scripted(curve)
@@ -105,7 +105,7 @@ def _run(curve, max_steps=100_000, eval_every=50, rule=None, lrs=None):
     def record(row):
         seen.append((row["step"], opt.param_groups[0]["lr"]))
 
-    budget = Budget(max_steps, 1e9, eval_every, convergence=rule or Convergence())
+    budget = Budget(max_steps, max_minutes, eval_every, convergence=rule or Convergence())
     result = train_loop(run.task, run.model, opt, budget, lr=lambda step, elapsed: 1.0,
                         rng=np.random.default_rng(0), device=torch.device("cpu"),
                         progress=False, on_validation=record)
@@ -210,16 +210,11 @@ def test_the_ceiling_of_a_converging_run_is_cpu_time_not_the_wall_clock(monkeypa
             return getattr(real_time, name)
 
     monkeypatch.setattr(loop, "time", Clock())
-    result, _ = _run(lambda s: 10.0 - 0.001 * s, max_steps=400)  # max_minutes 1e9
+    # 400 steps: the wall clock passes 30 s (the ceiling) long before the CPU time does
+    result, _ = _run(lambda s: 10.0 - 0.001 * s, max_steps=400, max_minutes=0.5)
     assert result.stopped_by == "steps" and result.steps == 400
-
-    from shapebench.descriptors.learning.loop import Budget, train_loop
-
-    run = _Scripted(lambda s: 10.0 - 0.001 * s)
-    opt = torch.optim.SGD(run.model.parameters(), lr=1.0)
-    budget = Budget(100_000, 0.5, 50, convergence=Convergence())  # 30 CPU seconds
-    result = train_loop(run.task, run.model, opt, budget, lr=lambda step, elapsed: 1.0,
-                        rng=np.random.default_rng(0), device=torch.device("cpu"),
-                        progress=False)
+    assert result.elapsed_s > 60 * 0.5 > result.cpu_s
+    # no step budget: the CPU time reaches the ceiling and ends the run, not converged
+    result, _ = _run(lambda s: 10.0 - 0.001 * s, max_minutes=0.5)
     assert result.stopped_by == "cpu-time" and result.converged is False
-    assert result.elapsed_s > 60 * 0.5  # the wall clock passed the ceiling long before
+    assert result.cpu_s > 60 * 0.5
