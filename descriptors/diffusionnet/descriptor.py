@@ -33,6 +33,9 @@ INPUTS = ("wks", "xyz")
 #: Settings of where and how a fit runs, not of what it learns (not stored, not in the
 #: training-state key: a killed fit may resume with other threads or progress bars).
 RUNTIME_PARAMS = ("device", "num_threads", "progress")
+#: Parameters added after fits were under way: they enter the training-state key only when
+#: set, so those fits resume.
+KEYED_WHEN_SET = ("rotation_axis",)
 
 
 def stretched_copies(shapes: Sequence[Shape], n_copies: int, stretch: float, seed: int
@@ -100,6 +103,11 @@ class DiffusionNetDescriptor(LearnedDescriptor):
         Held out of ``shapes`` when ``fit`` gets no ``val_shapes``.
     random_rotations : bool
         Rotate the xyz input at random during training.
+    rotation_axis : {None, "x", "y", "z"}
+        ``None``: the random rotations are uniform over 3-D rotations; an axis: about that
+        coordinate axis only, for a dataset whose shapes share an up direction but not a
+        heading (SMAL_r: +y up, as ULRSSM's SMAL recipe assumes). Enters the fit's training
+        state key only when set (fits begun before it existed resume).
     n_stretched : int
         Stretched copies of every training shape added to the training set (0: none).
         Each copy scales the shape by ``exp(u)`` along each of three random orthogonal
@@ -159,7 +167,8 @@ class DiffusionNetDescriptor(LearnedDescriptor):
                  n_contrastive: int | None = 2048, tau: float = 0.07, lr: float = 1e-3,
                  weight_decay: float = 0.0, max_steps: int = 4000, max_minutes: float = 25.0,
                  eval_every: int = 200, n_val_shapes: int = 4, val_fraction: float = 0.15,
-                 random_rotations: bool = True, n_stretched: int = 0, stretch: float = 0.25,
+                 random_rotations: bool = True, rotation_axis: str | None = None,
+                 n_stretched: int = 0, stretch: float = 0.25,
                  select_by: str = "val_cmc", stop: str = "budget", n_val_points: int = 500,
                  seed: int = 0,
                  device: str = "auto",
@@ -327,12 +336,14 @@ class DiffusionNetDescriptor(LearnedDescriptor):
                            eval_every=int(self.eval_every), seed=int(self.seed), amp=amp,
                            random_rotations=bool(self.random_rotations
                                                  and self.input_features == "xyz"),
+                           rotation_axis=self.rotation_axis,
                            progress=bool(self.progress), select_by=str(self.select_by),
                            stop=str(self.stop))
         checkpoint = TrainingCheckpoint(
             cache, "diffusionnet",
             data_hash,
-            {k: v for k, v in self.get_params().items() if k not in RUNTIME_PARAMS})
+            {k: v for k, v in self.get_params().items() if k not in RUNTIME_PARAMS
+             and not (k in KEYED_WHEN_SET and v is None)})
         t = time.perf_counter()
         result = train_diffusionnet(model, train_items, val_items, config, groups, vertices,
                                     device, checkpoint=checkpoint, geodesic=geodesic)

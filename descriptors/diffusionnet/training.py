@@ -93,6 +93,7 @@ class FitConfig:
     seed: int = 0
     amp: str = "off"
     random_rotations: bool = False
+    rotation_axis: str | None = None
     progress: bool = True
     select_by: str = "val_cmc"
     stop: str = "budget"
@@ -126,8 +127,23 @@ def validation_score(row: dict[str, Any], select_by: str = "val_cmc") -> float:
     return -float(loss) if loss is not None and np.isfinite(loss) else -np.inf
 
 
-def random_rotation(rng: np.random.Generator) -> torch.Tensor:
-    """A uniformly random 3-D rotation (QR of a Gaussian matrix, sign-fixed)."""
+AXES = {"x": 0, "y": 1, "z": 2}
+
+
+def random_rotation(rng: np.random.Generator, axis: str | None = None) -> torch.Tensor:
+    """A uniformly random rotation, ``(3, 3) float32``: of 3-D space (QR of a Gaussian
+    matrix, sign-fixed) when ``axis`` is ``None``, else about the named coordinate axis
+    (``"x"``, ``"y"`` or ``"z"``; an angle uniform in ``[0, 2 pi)``), for shapes whose up
+    direction is known (SMAL_r's animals stand along +y)."""
+    if axis is not None:
+        if axis not in AXES:
+            raise ValueError(f"rotation_axis must be one of {sorted(AXES)} or None, got {axis!r}")
+        u, v = [i for i in range(3) if i != AXES[axis]]
+        angle = rng.uniform(0.0, 2.0 * np.pi)
+        q = np.eye(3)
+        q[u, u] = q[v, v] = np.cos(angle)
+        q[u, v], q[v, u] = -np.sin(angle), np.sin(angle)
+        return torch.from_numpy(q.astype(np.float32))
     q, r = np.linalg.qr(rng.normal(size=(3, 3)))
     q = q * np.sign(np.diag(r))
     if np.linalg.det(q) < 0:
@@ -206,7 +222,9 @@ class DiffusionNetTask(TrainingTask):
                         self.val_pairs.append((a, b, pairs))
 
     def _rotation(self) -> torch.Tensor | None:
-        return random_rotation(self.rng) if self.config.random_rotations else None
+        if not self.config.random_rotations:
+            return None
+        return random_rotation(self.rng, self.config.rotation_axis)
 
     def loss(self, step: int) -> torch.Tensor:
         config, rng, train = self.config, self.rng, self.train

@@ -290,6 +290,56 @@ def test_xyz_input_with_random_rotations(humans):
     assert desc.train_info_["train_config"]["random_rotations"] is True
 
 
+def test_rotation_about_an_axis_keeps_that_axis():
+    from shapebench.descriptors.diffusionnet.training import random_rotation
+
+    rng = np.random.default_rng(3)
+    for axis, i in (("x", 0), ("y", 1), ("z", 2)):
+        angles = []
+        for _ in range(200):
+            q = random_rotation(rng, axis).numpy().astype(np.float64)
+            np.testing.assert_allclose(q @ q.T, np.eye(3), atol=1e-6)
+            assert np.linalg.det(q) == pytest.approx(1.0, abs=1e-6)
+            e = np.eye(3)[i]
+            np.testing.assert_allclose(q @ e, e, atol=1e-7)  # the axis stays put
+            u = np.eye(3)[(i + 1) % 3]
+            angles.append(np.arctan2(np.cross(u, q @ u) @ e, u @ (q @ u)))
+        # the angle is spread over the whole circle, not a narrow band
+        hist, _ = np.histogram(angles, bins=4, range=(-np.pi, np.pi))
+        assert hist.min() > 20
+    q = random_rotation(rng).numpy()
+    assert not np.allclose(np.abs(q), np.eye(3), atol=0.05)  # uniform SO(3): no axis kept
+    with pytest.raises(ValueError, match="rotation_axis"):
+        random_rotation(rng, "up")
+
+
+def test_rotation_axis_enters_the_state_key_only_when_set(humans, tmp_path):
+    """A fit begun before ``rotation_axis`` existed resumes: the parameter enters the
+    training state's key only when it is set."""
+    from shapebench.descriptors.learning import state as S
+
+    keys = []
+    real = S.TrainingCheckpoint.__init__
+
+    def spy(self, cache, kind, data_hash, params, *a, **k):
+        keys.append(dict(params))
+        real(self, cache, kind, data_hash, params, *a, **k)
+
+    train, _ = humans
+    shapes, gts = [r.shape for r in train], [r.template_to_vertex for r in train]
+    mp = pytest.MonkeyPatch()
+    mp.setattr(S.TrainingCheckpoint, "__init__", spy)
+    try:
+        DiffusionNetDescriptor(input_features="xyz", max_steps=2, **SMALL).fit(shapes, gts)
+        desc = DiffusionNetDescriptor(input_features="xyz", rotation_axis="y", max_steps=2,
+                                      **SMALL).fit(shapes, gts)
+    finally:
+        mp.undo()
+    assert "rotation_axis" not in keys[0]
+    assert keys[1]["rotation_axis"] == "y"
+    assert desc.train_info_["train_config"]["rotation_axis"] == "y"
+
+
 def test_stretched_copies_change_proportions_and_keep_connectivity(humans):
     from shapebench.descriptors.diffusionnet.descriptor import stretched_copies
 
