@@ -201,7 +201,7 @@ def linked_pairs(map_a: np.ndarray, map_b: np.ndarray, link: np.ndarray) -> np.n
 PAIR_SCOPES = ("template", "linked")
 
 #: ``Dataset.pairs`` modes that apply a named protocol's pair rule
-#: (:data:`shapebench.protocols.PAIR_RULES`) to the shapes of a split.
+#: (:data:`shapebench.evaluation.protocols.PAIR_RULES`) to the shapes of a split.
 RULE_MODES = ("ordered", "ordered_with_self")
 
 
@@ -403,7 +403,7 @@ class Dataset:
             b)`` with ``a`` before ``b`` in the split (half of ``"all"``; for symmetric
             measures such as descriptor CMC, where ``b -> a`` repeats ``a -> b``; a
             linked pair keeps its link's direction). The names of the protocols' pair
-            rules (:data:`shapebench.protocols.PAIR_RULES`) work too: ``"ordered"`` is
+            rules (:data:`shapebench.evaluation.protocols.PAIR_RULES`) work too: ``"ordered"`` is
             ``"all"``; ``"ordered_with_self"`` is every ordered pair of the split's shapes
             in split order, ``(a, a)`` included (``itertools.product(range(n),
             repeat=2)``: 400 pairs on FAUST_r's 20 test shapes), kept where in scope.

@@ -238,7 +238,7 @@ def load_folder(root: str | os.PathLike | None = None, *, name: str | None = Non
     if pairs_name is None and (folder / "test_pairs.txt").is_file():
         pairs_name = "test_pairs.txt"
     if pairs_name:
-        from shapebench.paths import confined_path
+        from shapebench.core.paths import confined_path
 
         pairs_path = confined_path(folder, pairs_name, f"{folder}: pairs_file", DatasetError)
         pairs = published_pairs(pairs_path, names)

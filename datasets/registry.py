@@ -49,8 +49,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from shapebench.datasets.base import Dataset, DatasetError
-from shapebench.plugins import (
+from shapebench.core.plugins import (
     DatasetInfo,
     PluginLoadError,
     PluginRegistry,
@@ -59,6 +58,7 @@ from shapebench.plugins import (
     did_you_mean,
     is_target,
 )
+from shapebench.datasets.base import Dataset, DatasetError
 
 logger = logging.getLogger(__name__)
 
@@ -94,7 +94,7 @@ class DatasetEntry:
 
     @property
     def info(self) -> DatasetInfo:
-        """The shared :class:`~shapebench.plugins.Info` of this dataset."""
+        """The shared :class:`~shapebench.core.plugins.Info` of this dataset."""
         return DatasetInfo(name=self.name, summary=self.summary, files=self.locate is not None)
 
 
@@ -106,7 +106,7 @@ def dataset_loader(name: str, *, version: str = "1", summary: str = "", citation
                    files: bool = True) -> Callable[[Callable[..., Dataset]], Callable[..., Dataset]]:
     """Mark a function ``loader(root=None, **options) -> Dataset`` as a dataset plugin.
 
-    It gets an ``info`` (:class:`~shapebench.plugins.DatasetInfo`), which is how
+    It gets an ``info`` (:class:`~shapebench.core.plugins.DatasetInfo`), which is how
     ``--plugin path.py:load_mine`` and a configuration's ``plugins`` tell a dataset
     loader from the other kinds, and under which name it is registered::
 
@@ -130,7 +130,7 @@ def is_dataset_loader(obj: Any) -> bool:
 _REGISTRY: dict[str, DatasetEntry] = {}
 _TARGETS: dict[str, str] = {}  # name -> loader target: the registry's built-ins (live)
 
-#: The dataset registry (the one :class:`~shapebench.plugins.PluginRegistry` class): the
+#: The dataset registry (the one :class:`~shapebench.core.plugins.PluginRegistry` class): the
 #: entries registered here plus installed loaders of the ``shapebench.datasets`` group.
 REGISTRY = PluginRegistry("dataset", ENTRY_POINT_GROUP, _TARGETS, None,
                           unknown_error=UnknownDatasetError, accepts=is_dataset_loader)

@@ -10,7 +10,7 @@
 - :mod:`shapebench.descriptors.cli`: ``shapebench descriptors list|info|check|new|compute``
   (``list``, ``check`` and ``new`` are aliases of ``shapebench list|check|new descriptor``).
 
-The conformance suite a descriptor must pass lives in :mod:`shapebench.testing`.
+The conformance suite a descriptor must pass lives in :mod:`shapebench.kinds.testing`.
 Importing this package imports no descriptor module and no torch.
 """
 

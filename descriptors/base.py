@@ -30,16 +30,16 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from shapebench.core.plugins import Info, Parametrized
 from shapebench.geometry.cache import Cache, resolve_cache
 from shapebench.geometry.shape import Shape
-from shapebench.plugins import Info, Parametrized
 
 logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, kw_only=True)
 class DescriptorInfo(Info):
-    """Metadata of a descriptor class: the shared :class:`~shapebench.plugins.Info` (name,
+    """Metadata of a descriptor class: the shared :class:`~shapebench.core.plugins.Info` (name,
     version, citation, summary, requires) and what a descriptor adds."""
 
     learned: bool = False
@@ -98,7 +98,7 @@ class Descriptor(Parametrized):
 
     @classmethod
     def conformance_params(cls) -> dict[str, Any]:
-        """Constructor parameters that keep the conformance suite fast (``shapebench.testing``).
+        """Constructor parameters that keep the conformance suite fast (``shapebench.kinds.testing``).
 
         Learned descriptors override it (the built-ins' conformance tests require it),
         returning a small training budget (few epochs, few samples), or ``{}`` when the

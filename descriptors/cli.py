@@ -23,7 +23,7 @@ import argparse
 import logging
 import sys
 
-from shapebench.components_cli import (
+from shapebench.cli.components import (
     add_alias_commands,
     add_new_arguments,
     guarded,
@@ -31,8 +31,8 @@ from shapebench.components_cli import (
     print_component,
     save_npy,
 )
-from shapebench.config import parse_params  # noqa: F401  (the one --param grammar, public here)
 from shapebench.descriptors import registry
+from shapebench.evaluation.config import parse_params  # noqa: F401  (the one --param grammar, public here)
 
 logger = logging.getLogger(__name__)
 
@@ -47,7 +47,7 @@ def _err(text: str) -> None:
 
 # -- subcommands -----------------------------------------------------------------------
 def _list(args: argparse.Namespace) -> int:
-    from shapebench.components_cli import print_components
+    from shapebench.cli.components import print_components
 
     return print_components("descriptor", args.json)
 
@@ -69,13 +69,13 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from shapebench.components_cli import check
+    from shapebench.cli.components import check
 
     return check("descriptor", args)
 
 
 def _new(args: argparse.Namespace) -> int:
-    from shapebench.components_cli import new_component
+    from shapebench.cli.components import new_component
 
     return new_component("descriptor", args)
 

@@ -1,6 +1,6 @@
 """Find descriptor classes by name: built-ins, installed plugins and ad hoc targets.
 
-A thin use of :class:`shapebench.plugins.PluginRegistry` (the one registry class of every
+A thin use of :class:`shapebench.core.plugins.PluginRegistry` (the one registry class of every
 component kind). Three sources, looked up in this order:
 
 1. ad hoc registrations (:func:`register_descriptor`, the CLI's ``--plugin``);
@@ -30,8 +30,7 @@ from __future__ import annotations
 import logging
 from typing import Any
 
-from shapebench.descriptors.base import Descriptor
-from shapebench.plugins import (  # noqa: F401  (PIP_NAMES, pip_name, is_target: public here too)
+from shapebench.core.plugins import (  # noqa: F401  (PIP_NAMES, pip_name, is_target: public here too)
     PIP_NAMES,
     PluginLoadError,
     PluginMissingRequirementError,
@@ -44,6 +43,7 @@ from shapebench.plugins import (  # noqa: F401  (PIP_NAMES, pip_name, is_target:
     missing_requirements,
     pip_name,
 )
+from shapebench.descriptors.base import Descriptor
 
 logger = logging.getLogger(__name__)
 
@@ -75,7 +75,7 @@ class MissingRequirementError(DescriptorLoadError, PluginMissingRequirementError
         self.descriptor = descriptor
 
 
-#: The descriptor registry (the one :class:`~shapebench.plugins.PluginRegistry` class).
+#: The descriptor registry (the one :class:`~shapebench.core.plugins.PluginRegistry` class).
 REGISTRY = PluginRegistry("descriptor", ENTRY_POINT_GROUP, BUILTINS, Descriptor, BUILTIN_REQUIRES,
                           unknown_error=UnknownDescriptorError, load_error=DescriptorLoadError,
                           missing_error=MissingRequirementError)

@@ -35,8 +35,8 @@ from typing import Any
 
 import numpy as np
 
+from shapebench.core.paths import follow_umask
 from shapebench.geometry.jsonable import jsonable
-from shapebench.paths import follow_umask
 
 logger = logging.getLogger(__name__)
 

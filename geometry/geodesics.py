@@ -432,7 +432,7 @@ def geodesic_diameter(shape: Shape, method: str = "fmm", exact: bool = False,
 
 
 # ----------------------------------------------------------------------------------
-#: Full-matrix solvers named by the evaluation protocols (:mod:`shapebench.protocols`,
+#: Full-matrix solvers named by the evaluation protocols (:mod:`shapebench.evaluation.protocols`,
 #: its ``geodesics`` fact): ``"fmm_symmetric"`` fast marching from every vertex,
 #: symmetrised ``0.5 (D + D^T)`` (AttentiveFMaps' MATLAB ``compute_geodesic_dist_matrix``);
 #: ``"dijkstra_unit_area"`` shortest paths along the edges of the mesh scaled to unit

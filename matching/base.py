@@ -27,15 +27,15 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from shapebench.core.plugins import Info, Parametrized
 from shapebench.matching.nn import Correspondence
-from shapebench.plugins import Info, Parametrized
 
 NEEDS = ("descriptors", "spectra", "geodesics")
 
 
 @dataclass(frozen=True, kw_only=True)
 class MatcherInfo(Info):
-    """Metadata of a matcher class: the shared :class:`~shapebench.plugins.Info` (name,
+    """Metadata of a matcher class: the shared :class:`~shapebench.core.plugins.Info` (name,
     version, citation, summary, requires) and what a matcher adds.
 
     Attributes
@@ -184,7 +184,7 @@ class ChainedMatcher(Matcher):
 # -- end-to-end methods ----------------------------------------------------------------
 @dataclass(frozen=True, kw_only=True)
 class MethodInfo(Info):
-    """Metadata of an end-to-end method: the shared :class:`~shapebench.plugins.Info`;
+    """Metadata of an end-to-end method: the shared :class:`~shapebench.core.plugins.Info`;
     ``reference`` is the method's paper (kept for older plugins; ``citation`` is the
     shared field and is used when ``reference`` is empty)."""
 
@@ -196,9 +196,9 @@ class Method(Parametrized):
 
     It needs no descriptor: ``__init__`` only stores its keyword parameters (one of them
     may be ``seed``, which the benchmark sets to the component seed unless the
-    configuration gives one, :mod:`shapebench.seeds`); :meth:`fit` returns ``self`` and
+    configuration gives one, :mod:`shapebench.evaluation.seeds`); :meth:`fit` returns ``self`` and
     leaves fitted state in attributes ending in ``_``. Registered in
-    :mod:`shapebench.methods`.
+    :mod:`shapebench.evaluation.methods`.
     """
 
     info: ClassVar[MethodInfo]

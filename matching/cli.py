@@ -1,5 +1,5 @@
 """``shapebench matchers`` (list, info, check); ``shapebench match`` (one pair) is
-:mod:`shapebench.match_cli`.
+:mod:`shapebench.cli.match`.
 
 ::
 
@@ -32,14 +32,14 @@ def _err(text: str) -> None:
 
 
 def _parse_params(items: list[str] | None) -> dict:
-    from shapebench.config import parse_params
+    from shapebench.evaluation.config import parse_params
 
     return parse_params(items)
 
 
 # -- matchers ------------------------------------------------------------------------
 def _list(args: argparse.Namespace) -> int:
-    from shapebench.components_cli import print_components
+    from shapebench.cli.components import print_components
 
     code = print_components("matcher", args.json)
     if not args.json:
@@ -48,7 +48,7 @@ def _list(args: argparse.Namespace) -> int:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from shapebench.components_cli import print_component
+    from shapebench.cli.components import print_component
 
     classes = registry.resolve_matcher(args.name)
     for cls in classes:
@@ -66,7 +66,7 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from shapebench.components_cli import check
+    from shapebench.cli.components import check
 
     return check("matcher", args)
 
@@ -74,7 +74,7 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from shapebench.components_cli import add_alias_commands, plugin_parent
+    from shapebench.cli.components import add_alias_commands, plugin_parent
 
     common = plugin_parent()
 

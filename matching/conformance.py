@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from shapebench.checks import CheckResult, ConformanceReport  # noqa: F401  (public here too)
+from shapebench.core.checks import CheckResult, ConformanceReport  # noqa: F401  (public here too)
 from shapebench.matching.base import Matcher, MatcherInfo, MatchInput
 from shapebench.matching.nn import Correspondence
 

@@ -19,11 +19,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from shapebench.core.schema import Key
 from shapebench.geometry.sampling import farthest_points
 from shapebench.matching.base import Matcher, MatcherInfo, MatchInput
 from shapebench.matching.nn import METRICS, Correspondence, nearest_neighbor_match
 from shapebench.matching.nn_kernels import DEVICES, KERNELS
-from shapebench.schema import Key
 
 FMAP_CITATION = ("M. Ovsjanikov et al. Functional maps: a flexible representation of maps between "
                  "shapes. SIGGRAPH 2012; D. Nogneng, M. Ovsjanikov. Informative descriptor "

@@ -1,6 +1,6 @@
 """Find matchers by name: built-ins, installed plugins, ad hoc targets, and chains.
 
-Names resolve through a :class:`shapebench.plugins.PluginRegistry` (the same machinery as
+Names resolve through a :class:`shapebench.core.plugins.PluginRegistry` (the same machinery as
 the descriptors'): ad hoc registrations, then :data:`BUILTINS`, then entry points of the
 group ``shapebench.matchers``::
 
@@ -21,8 +21,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from shapebench.core.plugins import PluginLoadError, PluginRegistry, UnknownPluginError, builtin_targets
 from shapebench.matching.base import ChainedMatcher, Matcher
-from shapebench.plugins import PluginLoadError, PluginRegistry, UnknownPluginError, builtin_targets
 
 ENTRY_POINT_GROUP = "shapebench.matchers"
 

@@ -92,7 +92,7 @@ class TemplateClassifierMatcher(Method):
     """Shared logic: build the labelled training set, fit, label vertices, match pairs.
 
     Subclasses implement :meth:`_fit_classifier` and :meth:`_predict_proba`. A
-    :class:`~shapebench.methods.Method` (scikit-learn's estimator contract): ``get_params``
+    :class:`~shapebench.evaluation.methods.Method` (scikit-learn's estimator contract): ``get_params``
     returns every constructor parameter.
     """
 

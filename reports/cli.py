@@ -9,7 +9,7 @@ from pathlib import Path
 
 def _run(args: argparse.Namespace) -> int:
     from shapebench.reports.report import write_report
-    from shapebench.results import RunDirError
+    from shapebench.run.results import RunDirError
 
     out = Path(args.out) if args.out else Path(args.runs[0]) / "report"
     try:

@@ -1,6 +1,6 @@
 """The report's figures, drawn from results only (never recomputed).
 
-Each function takes the tables of one or more runs (see :mod:`shapebench.results`) or a
+Each function takes the tables of one or more runs (see :mod:`shapebench.run.results`) or a
 cell's artifact arrays and writes a PNG and an SVG file, returning the PNG path. A
 :class:`Palette` gives one colour per descriptor (or method) across all figures; the
 matcher changes the marker, baselines are dashed.
@@ -25,7 +25,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure as MplFigure
 from matplotlib.ticker import FixedFormatter, Formatter, FuncFormatter
 
-from shapebench.metrics import Curve
+from shapebench.evaluation.metrics import Curve
 from shapebench.reports import render
 
 logger = logging.getLogger(__name__)
@@ -274,9 +274,9 @@ def _shared_legend(fig: MplFigure, axes: Sequence[matplotlib.axes.Axes], below: 
 
 
 def curve_spec(curve: str, normalization: str | None) -> Curve:
-    """The registered metrics' declaration of a curve figure (:func:`shapebench.metrics.
+    """The registered metrics' declaration of a curve figure (:func:`shapebench.evaluation.metrics.
     report_curves`); a curve no metric declares gets plain labels from its name."""
-    from shapebench.metrics import report_curves
+    from shapebench.evaluation.metrics import report_curves
 
     for spec in report_curves():
         if spec.curve == curve and (spec.normalization or None) == (normalization or None):

@@ -1,6 +1,6 @@
 """What a report reads: the run directories, their configurations and what was left out.
 
-:class:`ReportInputs` loads the runs (:func:`shapebench.results.load_run`) and reads their
+:class:`ReportInputs` loads the runs (:func:`shapebench.run.results.load_run`) and reads their
 configurations for the series' registry names, baselines and the parameters that differ
 between runs; :func:`omissions` lists every planned cell that is not in the tables
 (broken files, never finished, failed), for the report's "Not included" section.
@@ -17,7 +17,7 @@ from typing import Any
 import pandas as pd
 
 from shapebench.geometry.jsonable import jsonable
-from shapebench.results import RunResults, finished_cells, load_run
+from shapebench.run.results import RunResults, finished_cells, load_run
 
 
 def run_names(paths: Sequence[Path]) -> list[str]:
@@ -227,7 +227,7 @@ def omissions(inputs: ReportInputs) -> pd.DataFrame:
     """Every planned cell of the runs that the report's tables leave out, and why.
 
     Reasons: ``corrupt`` (a file does not match its checksum or cannot be read: the
-    cell is skipped by :func:`~shapebench.results.load_run`), ``unfinished`` (planned in
+    cell is skipped by :func:`~shapebench.run.results.load_run`), ``unfinished`` (planned in
     ``run.json`` but no finished cell folder: the run was stopped or is still running),
     ``failed`` (the cell ran and recorded an error; its error rows are in the Errors
     section). Columns :data:`OMISSION_COLUMNS`.

@@ -184,7 +184,7 @@ def match_pairs(art: Mapping[str, np.ndarray]) -> list[dict[str, Any]]:
     """The pairs of a cell's ``matches`` artifact, best first.
 
     A run stores its cells' best, median and worst pair by mean geodesic error (see
-    ``shapebench.protocol.ranked_matches``); a run of an older shapebench stored one
+    ``shapebench.evaluation.cell.ranked_matches``); a run of an older shapebench stored one
     pair (keys ``source_vertices``, ...), returned alone with role ``""``. Each item has
     ``role``, ``mean_error`` (÷ geodesic diameter), ``source_name``, ``target_name``,
     ``source_vertices``/``_faces``, ``target_vertices``/``_faces``, ``source_idx``,

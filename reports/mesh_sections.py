@@ -16,7 +16,7 @@ import pandas as pd
 
 from shapebench.reports.document import Figure, slug
 from shapebench.reports.inputs import ReportInputs
-from shapebench.results import load_artifact
+from shapebench.run.results import load_artifact
 
 
 def pair_rank(pairs: pd.DataFrame, cell_id: str, source: str, target: str) -> tuple[int, int] | None:

@@ -26,7 +26,7 @@ def load_reference(name: str = REFERENCE) -> dict[str, Any]:
     ``matcher``, ``column`` (the summary table's column label) and ``value`` (%)."""
     import tomllib
 
-    from shapebench.metrics import report_columns
+    from shapebench.evaluation.metrics import report_columns
     from shapebench.reports.published import load_published
 
     text = resources.files("shapebench.reports").joinpath("references", name).read_text(encoding="utf-8")

@@ -4,7 +4,7 @@ The table is ``references/published.toml`` (versioned with the package; its head
 what every key means and where each value comes from): one row per published number, with
 the method, the benchmark (a registered dataset name: ``faust_r``, ``scape_r``, ...; or the
 seed paper's ``FAUST`` / ``SCAPE`` / ``TOSCA``), its training set, supervision, protocol
-facts (in the vocabulary of :mod:`shapebench.protocols`; a row naming a protocol, e.g. the
+facts (in the vocabulary of :mod:`shapebench.evaluation.protocols`; a row naming a protocol, e.g. the
 ULRSSM family's ``ulrssm``, takes that protocol's facts; unknown facts are empty),
 test-time adaptation, split, value (x100), source and grade. :func:`load_published` reads
 and checks it into a DataFrame; :func:`published_beside` sets one benchmark's published
@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from shapebench.protocols import FACTS, UnknownProtocolError, get_protocol
+from shapebench.evaluation.protocols import FACTS, UnknownProtocolError, get_protocol
 
 PUBLISHED = "published.toml"
 VERSION = 1
@@ -99,7 +99,7 @@ def _check_row(i: int, row: Mapping[str, Any], where: str) -> dict[str, Any]:
                                           f"{out['protocol']!r} ({fact} = {value!r})")
             out[fact] = value
     else:
-        from shapebench.protocols import _CHOICES
+        from shapebench.evaluation.protocols import _CHOICES
 
         for fact in FACTS:
             if out[fact] and out[fact] not in _CHOICES[fact]:
@@ -289,7 +289,7 @@ def protocol_mark(row: Mapping[str, Any], ours: str) -> str:
         protocol = get_protocol(ours)
     except UnknownProtocolError:
         return f"differs: unknown protocol {ours}"
-    from shapebench.protocols import differences
+    from shapebench.evaluation.protocols import differences
 
     diff = differences({f: row.get(f, "") for f in FACTS}, protocol)
     if row.get("tta") == "yes":

@@ -11,7 +11,7 @@ block waits for all of them; a child that failed is raised there as
 either way (a test compares them byte for byte).
 
 Children cap their BLAS/OpenMP threads to one; their number is the free cores
-(:func:`shapebench.parallel.busy_cores`), at most two by default, or
+(:func:`shapebench.core.parallel.busy_cores`), at most two by default, or
 ``SHAPEBENCH_REPORT_WORKERS`` (0: draw in this process).
 """
 
@@ -64,7 +64,7 @@ class _Pool:
         if pid == 0:  # the child: draw, then leave without running the parent's clean-up
             code = 0
             try:
-                from shapebench.parallel import limit_threads
+                from shapebench.core.parallel import limit_threads
 
                 limit_threads(1)  # the pools a worker process caps (BLAS, OpenMP, torch)
                 draw(fig, *args)
@@ -98,7 +98,7 @@ def default_workers() -> int:
         except ValueError:
             raise ValueError(f"{WORKERS_ENV}={value!r}: expected a whole number of processes "
                              "(0 draws the figures in this process)") from None
-    from shapebench.parallel import available_cores, busy_cores
+    from shapebench.core.parallel import available_cores, busy_cores
 
     free = int(round(available_cores() - busy_cores()))
     return min(2, free) if free >= 2 else 0

@@ -73,7 +73,7 @@ def _curve_figures(inputs: ReportInputs, curves: pd.DataFrame, pairs: pd.DataFra
                    palette, progress) -> list[Figure]:
     """The curve figures every registered metric declares (``MetricInfo.curves``, plugins
     included), in declaration order, those the runs have rows of."""
-    from shapebench.metrics import report_curves
+    from shapebench.evaluation.metrics import report_curves
     from shapebench.reports import figures
 
     out = []
@@ -264,7 +264,7 @@ def _summary_section(doc: Doc, inputs: ReportInputs, scores: pd.DataFrame, pairs
         if len(by_protocol):
             doc.heading(4, "Mean error by protocol (x100)", f"protocols-{slug(dataset)}")
             doc.para("The same maps scored under each named protocol of the run "
-                     "(shapebench.protocols; the columns above are the harness's own protocol, "
+                     "(shapebench.evaluation.protocols; the columns above are the harness's own protocol, "
                      "shapebench): mean geodesic error x100, each protocol's normalisation.", "note")
             doc.frame(by_protocol, text=True)
         all_tables["descriptor"][dataset], all_tables["match"][dataset] = dtab, mtab
@@ -413,7 +413,7 @@ def write_report(run_dirs: Sequence[str | Path], out_dir: str | Path, title: str
 
     n_cells = sum(min(40, int((g["matcher"] != "-").sum())) + 1 for _, res in inputs.runs
                   for _, g in res.scores.drop_duplicates("cell_id").groupby("dataset"))
-    from shapebench.metrics import report_curves
+    from shapebench.evaluation.metrics import report_curves
 
     progress = bar(total=len(report_curves()) + n_cells + 2, desc="report", unit="figure",
                    leave=False)

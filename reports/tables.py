@@ -1,8 +1,8 @@
 """The report's tables: summary tables per dataset, per-pair tables, leaderboards.
 
-Pure functions of the runs' tidy tables (:mod:`shapebench.results`), each rendered as HTML
+Pure functions of the runs' tidy tables (:mod:`shapebench.run.results`), each rendered as HTML
 and as a Markdown pipe table. Columns come from the registered metrics' declarations
-(:func:`shapebench.metrics.report_columns`), plugins included.
+(:func:`shapebench.evaluation.metrics.report_columns`), plugins included.
 """
 
 from __future__ import annotations
@@ -15,13 +15,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from shapebench.metrics import BUILTINS as BUILTIN_METRICS
-from shapebench.metrics import Column, report_columns
-from shapebench.results import RunResults
+from shapebench.evaluation.metrics import BUILTINS as BUILTIN_METRICS
+from shapebench.evaluation.metrics import Column, report_columns
+from shapebench.run.results import RunResults
 
 
 # Columns of the summary tables: (metric, label, higher is better, normalization, unit),
-# from the metrics' own column info (shapebench.metrics), plugins included.
+# from the metrics' own column info (shapebench.evaluation.metrics), plugins included.
 def descriptor_columns() -> tuple[Column, ...]:
     """Columns of the descriptor tables: every registered descriptor metric's."""
     return report_columns("descriptor")
@@ -128,7 +128,7 @@ def pairs_table(pairs: pd.DataFrame, dataset: str, kind: str) -> pd.DataFrame:
     wide = frame.pivot_table(index=["series", "source", "target"], columns="metric", values="value",
                              aggfunc="mean").reset_index()
     wide.columns.name = None
-    from shapebench.metrics import report_pair_sorts
+    from shapebench.evaluation.metrics import report_pair_sorts
 
     for metric, higher in report_pair_sorts(kind):  # the registered metrics' declarations
         if metric in wide:

@@ -2,7 +2,7 @@
 
 A short budget of the triplet CNN (registered ``oriented`` recipe) and DiffusionNet on
 FAUST_r (train shapes 0-69, validation 70-79, test pairs among 80-99), nearest
-neighbours and ``fmap+zoomout``, run by :func:`shapebench.runner.run_benchmark` like any
+neighbours and ``fmap+zoomout``, run by :func:`shapebench.run.runner.run_benchmark` like any
 configuration: the run's ``timings`` table holds, beside the CPU wall clock, the CUDA-event
 time of every GPU stage (``descriptor_compute`` on ``cuda:<GPU>``) and of the fits'
 training steps (``descriptor_fit`` on ``cuda:<GPU>``, from ``fit.json``).
@@ -85,7 +85,7 @@ def write_dry_run_data(folder: Path, n_shapes: int = 7, subdivisions: int = 2) -
 
     from shapebench.geometry.io import write_mesh
     from shapebench.geometry.shape import Shape
-    from shapebench.testing import bumpy_ellipsoid
+    from shapebench.kinds.testing import bumpy_ellipsoid
 
     base = bumpy_ellipsoid(subdivisions)
     rng = np.random.default_rng(0)
@@ -135,7 +135,7 @@ def configuration(device: str, dry_run: bool, minutes: float, n_pairs: int,
 def _spectra_of(task: tuple) -> float:
     from shapebench.geometry.io import read_mesh  # noqa: F401  (the project's readers)
     from shapebench.geometry.spectrum import compute_spectrum
-    from shapebench.parallel import limit_threads
+    from shapebench.core.parallel import limit_threads
 
     limit_threads(1)
     shape, ks = task
@@ -149,8 +149,8 @@ def warm_spectra(config: dict, jobs: int) -> dict:
     """Compute every shape's spectra on ``jobs`` processes into the cache; seconds taken."""
     from concurrent.futures import ProcessPoolExecutor
 
-    from shapebench.config import config_from_dict
-    from shapebench.pair import load_dataset_spec
+    from shapebench.evaluation.config import config_from_dict
+    from shapebench.evaluation.pair import load_dataset_spec
 
     spec = config_from_dict(config).datasets[0]
     dataset = load_dataset_spec(spec)
@@ -273,8 +273,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     device_label = torch.cuda.get_device_name(0) if args.device == "cuda" else "cpu"
 
-    from shapebench.config import config_from_dict
-    from shapebench.runner import run_benchmark
+    from shapebench.evaluation.config import config_from_dict
+    from shapebench.run.runner import run_benchmark
 
     config = configuration(args.device, args.dry_run, args.minutes, args.n_pairs,
                            dry_data=args.out / "dry_run_data")

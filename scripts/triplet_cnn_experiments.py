@@ -88,10 +88,10 @@ def hit_rates_over_pairs(dataset, pairs, describe, n_queries: int | None = None,
 
 def append_rows(args, table: str, rows: list[dict]) -> Path:
     """Append rows to ``<out>/<table>.parquet`` with the runner's columns for that table
-    (:data:`shapebench.results.COLUMNS`), written atomically."""
+    (:data:`shapebench.run.results.COLUMNS`), written atomically."""
     import pandas as pd
 
-    from shapebench.results import COLUMNS
+    from shapebench.run.results import COLUMNS
 
     unknown = {k for row in rows for k in row} - set(COLUMNS[table])
     if unknown:

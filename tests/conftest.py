@@ -47,11 +47,11 @@ def rng() -> np.random.Generator:
 def pytest_configure(config):
     """In a pytest-xdist worker (the default run uses ``-n auto``): cap this process's
     BLAS/OpenMP/torch threads to its share of the cores, so that the workers side by side
-    do not oversubscribe them (``shapebench.parallel.limit_threads``, the runner's own
+    do not oversubscribe them (``shapebench.core.parallel.limit_threads``, the runner's own
     mechanism)."""
     workers = os.environ.get("PYTEST_XDIST_WORKER_COUNT")
     if os.environ.get("PYTEST_XDIST_WORKER") and workers:
-        from shapebench.parallel import available_cores, limit_threads
+        from shapebench.core.parallel import available_cores, limit_threads
 
         limit_threads(max(1, available_cores() // max(1, int(workers))))
 

@@ -15,9 +15,9 @@ TINY = {"name": "synthetic", "options": {"preset": "tiny"}, "pairs": "all", "n_p
 def exported(tmp_path_factory):
     """A run of WKS + nn on the tiny synthetic set with its maps exported: ``(run, maps
     folder)``."""
-    from shapebench.config import config_from_dict
-    from shapebench.protocol_runs import maps_dir
-    from shapebench.runner import make_plan, run_benchmark
+    from shapebench.evaluation.config import config_from_dict
+    from shapebench.evaluation.stages import maps_dir
+    from shapebench.run.runner import make_plan, run_benchmark
 
     config = config_from_dict({"datasets": [dict(TINY)], "descriptors": ["wks"],
                                "matchers": ["nn"], "metrics": ["geodesic_error"],

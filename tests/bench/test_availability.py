@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from shapebench.availability import drop_absent
-from shapebench.config import ConfigError, config_from_dict
-from shapebench.runner import make_plan, run_benchmark
+from shapebench.evaluation.config import ConfigError, config_from_dict
+from shapebench.run.availability import drop_absent
+from shapebench.run.runner import make_plan, run_benchmark
 
 TINY = {"name": "synthetic", "options": {"preset": "tiny"}, "n_pairs": 1}
 

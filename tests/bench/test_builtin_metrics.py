@@ -9,14 +9,15 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from shapebench.metrics import DEFAULT_METRICS, get_metric_class, make_metric, report_columns
-from shapebench.pair import PairCorrespondence
-from shapebench.timings import Timings
+from shapebench.evaluation.metrics import DEFAULT_METRICS, get_metric_class, make_metric, report_columns
+from shapebench.evaluation.pair import PairCorrespondence
+from shapebench.evaluation.timings import Timings
 
 
 @dataclass
 class LinePair:
-    """A stand-in for :class:`shapebench.pair.Pair`: target vertices on a line, geodesic |i - j|."""
+    """A stand-in for :class:`shapebench.evaluation.pair.Pair`: target vertices on a line,
+    geodesic |i - j|."""
 
     ground_truth: np.ndarray
     da: np.ndarray | None = None

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from shapebench.components import KINDS
-from shapebench.conformance import check_component
+from shapebench.kinds.conformance import check_component
+from shapebench.kinds.table import KINDS
 
 #: Built-ins whose suite takes over ~20 s on a shared 2-core machine.
 SLOW = {("method", "rf"), ("method", "cn"), ("matcher", "spectral"), ("matcher", "fmap"),

@@ -13,12 +13,12 @@ from pathlib import Path
 
 import pytest
 
-from shapebench import methods, metrics
+from shapebench.core.plugins import builtin_targets, import_module, split_target
 from shapebench.descriptors import registry as descriptors
 from shapebench.descriptors.base import Descriptor
+from shapebench.evaluation import methods, metrics
 from shapebench.matching import registry as matchers
 from shapebench.matching.base import Matcher, Method
-from shapebench.plugins import builtin_targets, import_module, split_target
 
 ROOT = Path(__file__).resolve().parents[2]
 KINDS = {"descriptor": (descriptors.BUILTINS, Descriptor), "matcher": (matchers.BUILTINS, Matcher),

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from shapebench.config import config_from_dict
-from shapebench.runner import run_benchmark
+from shapebench.evaluation.config import config_from_dict
+from shapebench.run.runner import run_benchmark
 
 TINY = ["--descriptor", "xyz", "--matcher", "nn", "--method", "none", "--n-pairs", "1",
         "--no-report", "--quiet"]

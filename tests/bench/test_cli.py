@@ -26,7 +26,8 @@ def test_info_json(capsys):
 
 
 def test_import_shapebench_is_light():
-    code = ("import sys, shapebench, shapebench.config, shapebench.results, shapebench.runner, "
+    code = ("import sys, shapebench, shapebench.evaluation.config, shapebench.run.results, "
+            "shapebench.run.runner, "
             "shapebench.datasets.registry, shapebench.descriptors.registry; "
             "assert 'torch' not in sys.modules, 'torch imported'; "
             "assert 'pymeshlab' not in sys.modules, 'pymeshlab imported'")

@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from shapebench.config import config_from_dict
-from shapebench.plan import make_plan
-from shapebench.runner import run_benchmark
+from shapebench.evaluation.config import config_from_dict
+from shapebench.run.plan import make_plan
+from shapebench.run.runner import run_benchmark
 
 V1 = '''
 import numpy as np
@@ -145,13 +145,13 @@ def test_a_file_descriptor_hits_the_cache_in_another_process(tmp_path):
 
 
 def test_the_file_module_name_is_stable_and_follows_the_contents(tmp_path):
-    from shapebench.plugins import file_module_name
+    from shapebench.core.plugins import file_module_name
 
     path = tmp_path / "p.py"
     path.write_text("x = 1\n")
     code = textwrap.dedent(f"""
         from pathlib import Path
-        from shapebench.plugins import file_module_name
+        from shapebench.core.plugins import file_module_name
         print(file_module_name(Path({str(path)!r})))
     """)
     other = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

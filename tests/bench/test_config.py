@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from shapebench.config import ConfigError, builtin_config_path, config_from_dict, load_config
+from shapebench.evaluation.config import ConfigError, builtin_config_path, config_from_dict, load_config
 
 
 def minimal(**extra):
@@ -45,8 +45,8 @@ def test_invalid_configs_are_reported(data, message):
 
 def test_matcher_names_are_resolved_by_the_registry_not_the_schema():
     """Any non-empty name passes the schema (plugins, chains); the registry judges it."""
+    from shapebench.core.plugins import UnknownPluginError
     from shapebench.matching.registry import resolve_matcher
-    from shapebench.plugins import UnknownPluginError
 
     config = config_from_dict(minimal(matchers=["spectral+zoomout", "my_pkg.m:MyMatcher"]))
     assert [m.name for m in config.matchers] == ["spectral+zoomout", "my_pkg.m:MyMatcher"]
@@ -77,7 +77,7 @@ SHIPPED = sorted(p.stem for p in builtin_config_path("quick").parent.glob("*.tom
 def test_shipped_configs_validate(name):
     """Every committed configuration parses and names only known components and
     parameters (the learned ones' params included)."""
-    from shapebench.plan import validate_config
+    from shapebench.run.plan import validate_config
 
     config = load_config(builtin_config_path(name))
     assert config.datasets and (config.descriptors or config.methods)
@@ -157,9 +157,9 @@ def test_keys_other_issues_use_are_accepted():
 
 def test_one_param_grammar_for_every_command():
     """Probe 4: run --param x=False gave the truthy string 'False'; compute gave False."""
-    from shapebench import runner_cli
-    from shapebench.config import parse_params
+    from shapebench.cli import run as runner_cli
     from shapebench.descriptors import cli as descriptors_cli
+    from shapebench.evaluation.config import parse_params
 
     assert descriptors_cli.parse_params is parse_params
     assert runner_cli.parse_params is parse_params
@@ -173,7 +173,7 @@ def test_one_param_grammar_for_every_command():
 @pytest.mark.parametrize("mode", ["ordered", "ordered_with_self"])
 def test_the_protocols_pair_rules_are_dataset_pair_modes(mode):
     """Dataset.pairs takes the protocols' pair rules; a config's ``pairs`` must too."""
-    from shapebench.pair import load_dataset_spec
+    from shapebench.evaluation.pair import load_dataset_spec
 
     config = config_from_dict(minimal(datasets=[
         {"name": "synthetic", "options": {"preset": "tiny"}, "pairs": mode}]))
@@ -188,7 +188,7 @@ def test_the_protocols_pair_rules_are_dataset_pair_modes(mode):
         assert pairs == ordered and not selves & set(pairs)
     else:
         assert set(pairs) == set(ordered) | selves and len(pairs) == len(ordered) + len(members)
-    from shapebench.runner import make_plan
+    from shapebench.run.runner import make_plan
 
     assert make_plan(config).cells  # the plan pairs the entry by that rule
     with pytest.raises(ConfigError, match="ordered_with_self"):  # the choices are listed

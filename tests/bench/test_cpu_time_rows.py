@@ -6,8 +6,8 @@ import time
 
 import numpy as np
 
+from shapebench.evaluation.timings import CPU_TIME, Timings, fit_timing_rows
 from shapebench.geometry.cache import Cache
-from shapebench.timings import CPU_TIME, Timings, fit_timing_rows
 
 
 def _spin(seconds: float) -> None:

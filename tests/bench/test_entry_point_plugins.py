@@ -11,7 +11,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from shapebench.config import config_from_dict
+from shapebench.evaluation.config import config_from_dict
 
 PLUGIN_SOURCE = textwrap.dedent('''
     import dataclasses
@@ -19,8 +19,8 @@ PLUGIN_SOURCE = textwrap.dedent('''
     import numpy as np
 
     from shapebench.datasets.synthetic import load_synthetic
-    from shapebench.metrics import Column, Metric, MetricInfo
-    from shapebench.schema import Key
+    from shapebench.evaluation.metrics import Column, Metric, MetricInfo
+    from shapebench.core.schema import Key
 
 
     def load_outside(root=None, preset="tiny"):
@@ -71,8 +71,8 @@ def installed_plugin(tmp_path, monkeypatch):
 
 def test_entry_point_metric_and_dataset_are_known_and_validated(installed_plugin, tmp_path):
     from shapebench.datasets.registry import dataset_names, get_entry
-    from shapebench.metrics import metric_names, report_columns
-    from shapebench.plan import PlanError, make_plan, validate_config
+    from shapebench.evaluation.metrics import metric_names, report_columns
+    from shapebench.run.plan import PlanError, make_plan, validate_config
 
     assert "outside_data" in dataset_names() and "exact_hits" in metric_names()
     assert get_entry("outside_data").loader == "sb_outside_plugin:load_outside"
@@ -88,7 +88,7 @@ def test_entry_point_metric_and_dataset_are_known_and_validated(installed_plugin
     assert facts["exact_hits"]["version"] == "2"
     assert cell.registrations["metrics"] == {"exact_hits": "sb_outside_plugin:ExactHits"}
     # the plugin's param_schema types its parameters when the configuration loads
-    from shapebench.config import ConfigError
+    from shapebench.evaluation.config import ConfigError
 
     with pytest.raises(ConfigError, match="metric_params.scale must be a number > 0, got -1"):
         config_from_dict({**config.to_dict(), "metric_params": {"scale": -1}})
@@ -100,7 +100,7 @@ def test_entry_point_metric_and_dataset_are_known_and_validated(installed_plugin
 @pytest.mark.slow
 def test_entry_point_metric_and_dataset_are_ranked_in_the_report(installed_plugin, tmp_path, md_table):
     from shapebench.reports.report import write_report
-    from shapebench.runner import run_benchmark
+    from shapebench.run.runner import run_benchmark
 
     config = config_from_dict({
         "datasets": [{"name": "outside_data", "n_pairs": 2}],
@@ -138,9 +138,9 @@ def test_entry_point_metric_and_dataset_are_ranked_in_the_report(installed_plugi
 def test_run_time_metric_reaches_spawned_workers(tmp_path):
     """A metric registered in this process only (a file target) is planned as a target and
     registered again in each spawned worker."""
-    from shapebench.metrics import REGISTRY, register_metric
-    from shapebench.plan import make_plan
-    from shapebench.runner import run_benchmark
+    from shapebench.evaluation.metrics import REGISTRY, register_metric
+    from shapebench.run.plan import make_plan
+    from shapebench.run.runner import run_benchmark
 
     plugin = tmp_path / "my_metric.py"
     plugin.write_text(PLUGIN_SOURCE)

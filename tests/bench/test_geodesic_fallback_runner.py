@@ -10,11 +10,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shapebench.config import config_from_dict
+from shapebench.evaluation.config import config_from_dict
 from shapebench.geometry.io import write_mesh
 from shapebench.geometry.primitives import icosphere
 from shapebench.geometry.shape import Shape
-from shapebench.runner import run_benchmark
+from shapebench.run.runner import run_benchmark
 
 
 def _write_dataset(folder):
@@ -88,7 +88,7 @@ def test_per_dataset_geodesic_method_overrides_the_global_one(tmp_path):
 
 
 def test_a_failing_metric_keeps_the_other_metrics(tmp_path, monkeypatch):
-    import shapebench.pair as pair
+    import shapebench.evaluation.pair as pair
 
     folder = tmp_path / "data"
     _write_dataset(folder)
@@ -113,7 +113,7 @@ def test_a_failing_metric_keeps_the_other_metrics(tmp_path, monkeypatch):
 
 
 def test_dataset_spec_separates_training_data_from_evaluation_options():
-    from shapebench.config import DatasetSpec
+    from shapebench.evaluation.config import DatasetSpec
 
     base = DatasetSpec("faust_r", root="/data", options={"split": "ren"})
     evaluated = DatasetSpec("faust_r", label="fr", root="/data", options={"split": "ren"},

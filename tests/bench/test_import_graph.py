@@ -1,6 +1,6 @@
 """The shapebench modules import one way: no cycle, at module level or inside functions (issue 14),
-and in layers (issue 26): infrastructure -> geometry -> {datasets, descriptors, matching}
--> bench -> reports, with the command-line modules above them all.
+and in layers (issues 26, 34): core -> geometry -> {datasets, descriptors, matching} ->
+evaluation -> kinds -> run -> reports, with the command-line modules above them all.
 
 The graph is read from the sources with :mod:`ast` (nothing is imported): an edge
 ``a -> b`` for every ``import b`` / ``from b import x`` in ``a``, wherever it is written
@@ -20,9 +20,18 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _package_dirs() -> dict[str, Path]:
-    """``import name -> folder`` from pyproject's ``[tool.setuptools.package-dir]``."""
-    data = tomllib.loads((ROOT / "pyproject.toml").read_text())
-    return {name: ROOT / folder for name, folder in data["tool"]["setuptools"]["package-dir"].items()}
+    """``import name -> folder`` of every package in pyproject's ``packages``: its
+    ``[tool.setuptools.package-dir]`` entry, else its parent's folder / its last name."""
+    setup = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    mapped = setup["package-dir"]
+    dirs: dict[str, Path] = {}
+    for package in sorted(setup["packages"], key=lambda name: name.count(".")):
+        if package in mapped:
+            dirs[package] = ROOT / mapped[package]
+        else:
+            parent, _, last = package.rpartition(".")
+            dirs[package] = dirs[parent] / last
+    return dirs
 
 
 def shapebench_modules() -> dict[str, Path]:
@@ -34,6 +43,16 @@ def shapebench_modules() -> dict[str, Path]:
             name = package if path.stem == "__init__" else f"{package}.{path.stem}"
             modules.setdefault(name, path)
     return modules
+
+
+def test_every_folder_with_modules_is_a_listed_package():
+    """A folder of modules that pyproject does not list would be left out of the wheel
+    (and of this graph)."""
+    dirs = set(_package_dirs().values())
+    for top in set(_package_dirs().values()):
+        for init in top.rglob("__init__.py"):
+            if "templates" not in init.parts:
+                assert init.parent in dirs, f"{init.parent} is not in pyproject's packages"
 
 
 def _resolve(name: str, modules: dict[str, Path]) -> str | None:
@@ -153,32 +172,38 @@ def test_every_name_of_a_from_import_is_an_edge(tmp_path):
 
 
 # -- layers ----------------------------------------------------------------------------
-#: The plugin infrastructure, below every package (standard library only).
-INFRASTRUCTURE = {"shapebench._version", "shapebench.schema", "shapebench.plugins",
-                  "shapebench.checks", "shapebench.paths"}
-#: Bottom to top; a module may import its own layer and those below it.
-LAYERS = ["infrastructure", "geometry", "datasets, descriptors, matching", "bench", "reports"]
+#: Bottom to top (ARCHITECTURE.md): a module may import its own layer and those below it.
+#: ``shapebench``'s own modules live in one folder per layer of ``bench/``; the command-line
+#: shell (``shapebench.cli`` and the components' ``cli`` modules) sits above them all.
+LAYERS = {
+    "core": ["shapebench.core", "shapebench._version"],  # standard library only
+    "geometry": ["shapebench.geometry"],
+    "components": ["shapebench.datasets", "shapebench.descriptors", "shapebench.matching"],
+    "evaluation": ["shapebench.evaluation"],
+    "kinds": ["shapebench.kinds"],
+    "run": ["shapebench.run"],
+    "reports": ["shapebench.reports"],
+}
+LAYER_NAMES = list(LAYERS)
 
 
 def layer_of(module: str) -> int:
-    """The index in :data:`LAYERS` of a module; ``None`` for the command-line shell."""
-    parts = module.split(".")
-    if module in INFRASTRUCTURE:
+    """The index in :data:`LAYER_NAMES` of a module (the package root ``shapebench``, its
+    ``__init__``, imports only the version: layer 0)."""
+    if module == "shapebench":
         return 0
-    if len(parts) > 1 and parts[1] == "geometry":
-        return 1
-    if len(parts) > 1 and parts[1] in ("datasets", "descriptors", "matching"):
-        return 2
-    if len(parts) > 1 and parts[1] == "reports":
-        return 4
-    return 3  # shapebench's top-level modules: runner, plan, worker, metrics, ...
+    for index, prefixes in enumerate(LAYERS.values()):
+        if any(module == p or module.startswith(p + ".") for p in prefixes):
+            return index
+    raise AssertionError(f"{module} is in no layer: put it in one of bench/'s layer folders "
+                         f"({', '.join(LAYER_NAMES)}) or the shell (bench/cli/)")
 
 
 def is_shell(module: str) -> bool:
     """Command-line modules: the application shell, above every layer (they may import
     anything; only the shell imports them)."""
-    last = module.rsplit(".", 1)[-1]
-    return last in ("cli", "__main__") or last.endswith("_cli")
+    return (module in ("shapebench.cli", "shapebench.__main__")
+            or module.startswith("shapebench.cli.") or module.rsplit(".", 1)[-1] == "cli")
 
 
 def layer_violations(graph: dict[str, set[str]]) -> list[str]:
@@ -188,46 +213,70 @@ def layer_violations(graph: dict[str, set[str]]) -> list[str]:
             if is_shell(target) and not is_shell(module):
                 out.append(f"{module} -> {target} (a command-line module)")
             elif not is_shell(module) and layer_of(target) > layer_of(module):
-                out.append(f"{module} ({LAYERS[layer_of(module)]}) -> {target} "
-                           f"({LAYERS[layer_of(target)]})")
+                out.append(f"{module} ({LAYER_NAMES[layer_of(module)]}) -> {target} "
+                           f"({LAYER_NAMES[layer_of(target)]})")
     return out
 
 
 def test_the_layering_checker_finds_an_upward_import():
-    graph = {"shapebench.geometry.shape": {"shapebench.runner"},
-             "shapebench.runner": {"shapebench.geometry.shape", "shapebench.plugins"},
-             "shapebench.plugins": {"shapebench.descriptors.base"},
-             "shapebench.descriptors.cli": {"shapebench.runner"},
-             "shapebench.plan": {"shapebench.descriptors.cli"}}
+    graph = {"shapebench.geometry.shape": {"shapebench.run.runner"},
+             "shapebench.run.runner": {"shapebench.geometry.shape", "shapebench.core.plugins"},
+             "shapebench.core.plugins": {"shapebench.descriptors.base"},
+             "shapebench.descriptors.cli": {"shapebench.run.runner"},
+             "shapebench.evaluation.cell": {"shapebench.kinds.table"},
+             "shapebench.run.plan": {"shapebench.descriptors.cli", "shapebench.evaluation.cell"}}
     assert layer_violations(graph) == [
-        "shapebench.geometry.shape (geometry) -> shapebench.runner (bench)",
-        "shapebench.plan -> shapebench.descriptors.cli (a command-line module)",
-        "shapebench.plugins (infrastructure) -> shapebench.descriptors.base "
-        "(datasets, descriptors, matching)"]
+        "shapebench.core.plugins (core) -> shapebench.descriptors.base (components)",
+        "shapebench.evaluation.cell (evaluation) -> shapebench.kinds.table (kinds)",
+        "shapebench.geometry.shape (geometry) -> shapebench.run.runner (run)",
+        "shapebench.run.plan -> shapebench.descriptors.cli (a command-line module)"]
 
 
-def test_layers_geometry_then_components_then_bench_then_reports():
-    """geometry -> {datasets, descriptors, matching} -> bench -> reports, the plugin
-    infrastructure below them all (ARCHITECTURE.md); the CLI modules above."""
+def test_a_module_outside_the_layer_folders_is_refused():
+    import pytest
+
+    with pytest.raises(AssertionError, match="in no layer"):
+        layer_of("shapebench.runner")
+
+
+def test_bench_has_only_layer_folders_and_the_package_files():
+    """``bench/`` holds the package's ``__init__``, ``__main__`` and ``_version`` and one
+    folder per layer, nothing else: a new module goes into the folder of its layer."""
+    bench = ROOT / "bench"
+    loose = sorted(p.name for p in bench.glob("*.py"))
+    assert loose == ["__init__.py", "__main__.py", "_version.py"]
+    folders = {p.name for p in bench.iterdir() if (p / "__init__.py").is_file()}
+    assert folders == {"core", "evaluation", "kinds", "run", "cli"}
+    named_protocol = [p for p in bench.rglob("*.py") if "protocol" in p.stem]
+    assert len(named_protocol) <= 1, named_protocol
+
+
+def test_layers_core_geometry_components_evaluation_kinds_run_reports():
+    """core -> geometry -> {datasets, descriptors, matching} -> evaluation -> kinds -> run
+    -> reports, the command-line shell above them all (ARCHITECTURE.md)."""
     graph = import_graph()
-    for module in INFRASTRUCTURE:
-        assert module in graph, module
-        outside = {t for t in graph[module] if t not in INFRASTRUCTURE}
-        assert not outside, f"{module} imports {outside}"
+    for module in graph:
+        if not is_shell(module):
+            layer_of(module)  # every module is in a layer
+    for module in graph:
+        if not is_shell(module) and layer_of(module) == 0:
+            outside = {t for t in graph[module] if layer_of(t) != 0}
+            assert not outside, f"{module} imports {outside}"
     assert layer_violations(graph) == []
 
 
 def test_the_bench_pipeline_is_one_way():
-    """plan -> worker -> protocol -> pair: no module imports one above it."""
+    """runner -> plan -> worker -> the two stages -> cell -> pair: no module imports one
+    above it."""
     graph = import_graph()
-    order = ["shapebench.runner", "shapebench.plan", "shapebench.worker", "shapebench.protocol",
-             "shapebench.pair"]
+    order = ["shapebench.run.runner", "shapebench.run.plan", "shapebench.run.worker",
+             "shapebench.evaluation.stages", "shapebench.evaluation.cell",
+             "shapebench.evaluation.pair"]
     assert set(order) <= set(graph)
-    assert "shapebench.evaluate" not in graph  # its parts live in worker / protocol / pair
     for i, module in enumerate(order):
         above = set(order[:i])
         assert not graph[module] & above, f"{module} imports {graph[module] & above}"
-    assert "shapebench.worker" not in graph["shapebench.plan"]
+    assert "shapebench.run.worker" not in graph["shapebench.run.plan"]
 
 
 def test_no_import_cycle_among_shapebench_modules():

@@ -11,13 +11,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shapebench.config import config_from_dict
 from shapebench.datasets import load_dataset
+from shapebench.evaluation.config import config_from_dict
+from shapebench.evaluation.pair import Pair
+from shapebench.evaluation.timings import Timings
 from shapebench.geometry.io import write_mesh
 from shapebench.geometry.primitives import icosphere
-from shapebench.pair import Pair
-from shapebench.runner import run_benchmark
-from shapebench.timings import Timings
+from shapebench.run.runner import run_benchmark
 
 
 def _write_topkids(folder, rng):

@@ -9,9 +9,9 @@ from dataclasses import asdict
 import pandas as pd
 import pytest
 
-from shapebench.config import config_from_dict
-from shapebench.protocol_runs import MIN_PAIRS_PER_SHARD, maps_dir, n_shards, shard_pairs
-from shapebench.runner import make_plan, run_benchmark
+from shapebench.evaluation.config import config_from_dict
+from shapebench.evaluation.stages import MIN_PAIRS_PER_SHARD, maps_dir, n_shards, shard_pairs
+from shapebench.run.runner import make_plan, run_benchmark
 
 # tiny synthetic test split: two templates of 4 shapes, so ulrssm's rule gives 2 x 16 pairs
 TINY = {"name": "synthetic", "options": {"preset": "tiny"}, "pairs": "all", "n_pairs": 4}
@@ -115,7 +115,7 @@ def test_the_shards_timings_are_the_cells_and_their_maps_are_not_kept(serial_and
 METRIC = '''
 import os
 
-from shapebench.metrics import Metric, MetricInfo
+from shapebench.evaluation.metrics import Metric, MetricInfo
 
 
 class WorkerThreads(Metric):
@@ -137,14 +137,14 @@ def test_dask_worker_processes_run_cells_on_their_share_of_the_cores(tmp_path, m
     """Two Dask worker processes on this machine run each cell with at most cores // 2
     threads (not with the count a single local job would get)."""
     distributed = pytest.importorskip("distributed")
-    import shapebench.runner
-    from shapebench.metrics import register_metric
-    from shapebench.parallel import available_cores, thread_plan
+    import shapebench.run.runner
+    from shapebench.core.parallel import available_cores, thread_plan
+    from shapebench.evaluation.metrics import register_metric
 
     monkeypatch.delenv("SHAPEBENCH_THREADS", raising=False)
     # as on quiet cores: a local job would get them all, so a worker that ran on the
     # local plan's count (not its share) would show it
-    monkeypatch.setattr(shapebench.runner, "thread_plan", lambda jobs: thread_plan(jobs, busy=0))
+    monkeypatch.setattr(shapebench.run.runner, "thread_plan", lambda jobs: thread_plan(jobs, busy=0))
     (tmp_path / "threads_metric.py").write_text(textwrap.dedent(METRIC))
     register_metric("worker_threads", f"{tmp_path / 'threads_metric.py'}:WorkerThreads")
     config = _config(protocols=["shapebench"], metrics=["geodesic_error", "worker_threads"],

@@ -11,7 +11,7 @@ from shapebench.cli import main
 from shapebench.geometry.cache import computed_log
 from shapebench.geometry.io import write_mesh
 from shapebench.geometry.shape import Shape
-from shapebench.testing import bumpy_ellipsoid
+from shapebench.kinds.testing import bumpy_ellipsoid
 
 
 @pytest.fixture

@@ -8,10 +8,10 @@ import inspect
 import numpy as np
 import pytest
 
-from shapebench.config import config_from_dict
 from shapebench.datasets.base import ground_truth_pairs
 from shapebench.datasets.registry import load_dataset
-from shapebench.methods import Method, get_method_class, make_method, method_names
+from shapebench.evaluation.config import config_from_dict
+from shapebench.evaluation.methods import Method, get_method_class, make_method, method_names
 
 SMALL = {"rf": {"n_classes": 120, "n_estimators": 12, "max_depth": 14},
          "cn": {"n_classes": 120, "hidden": [64], "epochs": 25, "device": "cpu"}}
@@ -66,8 +66,8 @@ def test_method_matches_far_better_than_chance(name, tiny):
 
 @pytest.mark.slow
 def test_benchmark_runs_rf_and_cn_through_the_registry(tmp_path):
-    from shapebench.plan import make_plan
-    from shapebench.runner import run_benchmark
+    from shapebench.run.plan import make_plan
+    from shapebench.run.runner import run_benchmark
 
     config = config_from_dict({
         "datasets": [{"name": "synthetic", "options": {"preset": "tiny"}, "n_pairs": 2}],

@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 
 from shapebench.cli import main
-from shapebench.components import KINDS, load_plugin
-from shapebench.conformance import check_component
-from shapebench.scaffold import class_name_for, scaffold_component
+from shapebench.kinds.conformance import check_component
+from shapebench.kinds.scaffold import class_name_for, scaffold_component
+from shapebench.kinds.table import KINDS, load_plugin
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "descriptors"))
 from test_scaffold import _nested_venv, _run  # noqa: E402

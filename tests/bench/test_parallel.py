@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from shapebench.parallel import limit_threads, run_tasks, threads_per_job
+from shapebench.core.parallel import limit_threads, run_tasks, threads_per_job
 
 
 def test_threads_per_job_never_oversubscribes():
@@ -93,7 +93,7 @@ def test_workers_of_a_killed_runner_exit(tmp_path):
     here, folder = os.path.dirname(__file__), str(tmp_path)
     code = (f"import sys; sys.path.insert(0, {here!r})\n"
             "from test_parallel import _report_pid_and_sleep\n"
-            "from shapebench.parallel import run_tasks\n"
+            "from shapebench.core.parallel import run_tasks\n"
             f"list(run_tasks(_report_pid_and_sleep, [({folder!r},), ({folder!r},)], jobs=2))\n")
     runner = subprocess.Popen([sys.executable, "-c", code])
     try:

@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from shapebench.core.paths import confined_path
 from shapebench.datasets.base import DatasetError
 from shapebench.datasets.registry import load_dataset
 from shapebench.descriptors.base import Descriptor, DescriptorInfo
 from shapebench.geometry.io import write_mesh
 from shapebench.geometry.primitives import icosphere
-from shapebench.paths import confined_path
-from shapebench.worker import load_fitted_model
+from shapebench.run.worker import load_fitted_model
 
 SECRET = "root:x:0:0:secret-first-line\n"
 

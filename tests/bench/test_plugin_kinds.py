@@ -17,10 +17,10 @@ import textwrap
 
 import pytest
 
-from shapebench.components import kind_of, register_plugin
-from shapebench.config import config_from_dict
-from shapebench.plan import make_plan
-from shapebench.runner import run_benchmark
+from shapebench.evaluation.config import config_from_dict
+from shapebench.kinds.table import kind_of, register_plugin
+from shapebench.run.plan import make_plan
+from shapebench.run.runner import run_benchmark
 
 MATCHER = '''
 import numpy as np
@@ -42,7 +42,7 @@ class AdHocMatcher(Matcher):
 
 METRIC = '''
 import numpy as np
-from shapebench.metrics import Column, Metric, MetricInfo
+from shapebench.evaluation.metrics import Column, Metric, MetricInfo
 
 
 class ExactHits(Metric):
@@ -82,8 +82,8 @@ def plugins(tmp_path):
         files[name].write_text(text)
     yield files
     from shapebench.datasets import registry as datasets
+    from shapebench.evaluation.metrics import REGISTRY as metrics
     from shapebench.matching.registry import REGISTRY as matchers
-    from shapebench.metrics import REGISTRY as metrics
 
     matchers.unregister("adhoc_nn")
     metrics.unregister("exact_hits")
@@ -139,8 +139,8 @@ def test_config_plugins_of_every_kind_are_planned_with_their_targets(plugins, ti
 def _run_ad_hoc_matcher_and_metric(plugins, run_dir, tiny_config, **where):
     """Register a matcher and a metric in this process only, run them where ``where`` says
     (``jobs=2`` or ``scheduler=ADDRESS``): the workers get the targets from the cells."""
+    from shapebench.evaluation.metrics import register_metric
     from shapebench.matching.registry import register_matcher
-    from shapebench.metrics import register_metric
 
     register_matcher("adhoc_nn", f"{plugins['adhoc_matcher']}:AdHocMatcher")
     register_metric("exact_hits", f"{plugins['exact_hits']}:ExactHits")
@@ -171,7 +171,7 @@ def test_ad_hoc_matcher_and_metric_reach_dask_worker_processes(plugins, tmp_path
 def test_a_file_metric_is_ranked_in_the_tables(plugins, tmp_path, tiny_config):
     """A metric named as ``file.py:Class`` in ``metrics`` gets its report column, in this
     process and in another one that reads the run (``shapebench report``)."""
-    from shapebench.metrics import report_columns
+    from shapebench.evaluation.metrics import report_columns
     from shapebench.reports.report import console_summary
 
     target = f"{plugins['exact_hits']}:ExactHits"
@@ -180,8 +180,8 @@ def test_a_file_metric_is_ranked_in_the_tables(plugins, tmp_path, tiny_config):
     assert "exact hits" in [c.label for c in report_columns("match")]
     assert "exact hits" in console_summary(results)
     code = textwrap.dedent(f"""
-        from shapebench.results import load_run
-        from shapebench.metrics import report_columns
+        from shapebench.run.results import load_run
+        from shapebench.evaluation.metrics import report_columns
         load_run({str(tmp_path / 'run')!r})
         print([c.label for c in report_columns("match")])
     """)
@@ -191,7 +191,7 @@ def test_a_file_metric_is_ranked_in_the_tables(plugins, tmp_path, tiny_config):
 
 
 def test_a_bad_parameter_value_stops_the_plan(tmp_path, tiny_config):
-    from shapebench.plan import PlanError, validate_config
+    from shapebench.run.plan import PlanError, validate_config
 
     config = config_from_dict(tiny_config(matchers=[{"name": "nn", "params": {"metric": "manhattan"}}]))
     with pytest.raises(PlanError, match="metric must be one of"):
@@ -203,8 +203,8 @@ def test_a_bad_parameter_value_stops_the_plan(tmp_path, tiny_config):
 
 
 def test_one_registry_class_behind_every_kind():
-    from shapebench.components import KINDS
-    from shapebench.plugins import PluginRegistry
+    from shapebench.core.plugins import PluginRegistry
+    from shapebench.kinds.table import KINDS
 
     assert {type(k.registry) for k in KINDS.values()} == {PluginRegistry}
     assert {k.registry.group for k in KINDS.values()} == {

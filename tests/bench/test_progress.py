@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import io
 
-from shapebench.config import config_from_dict
-from shapebench.progress import RunProgress, label_key, load_history, progress_mode, save_history
-from shapebench.runner import run_benchmark
+from shapebench.evaluation.config import config_from_dict
+from shapebench.run.progress import RunProgress, label_key, load_history, progress_mode, save_history
+from shapebench.run.runner import run_benchmark
 
 TINY = {"name": "synthetic", "options": {"preset": "tiny"}, "n_pairs": 1}
 

@@ -6,7 +6,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from shapebench.protocol import rank_pairs, ranked_matches
+from shapebench.evaluation.cell import rank_pairs, ranked_matches
 
 
 def _pair(source: str, target: str, error: float) -> dict:

@@ -7,11 +7,11 @@ from dataclasses import asdict
 import numpy as np
 import pytest
 
-from shapebench.config import ConfigError, config_from_dict
-from shapebench.pair import load_dataset_spec
-from shapebench.protocol_runs import maps_dir
-from shapebench.runner import make_plan, run_benchmark
-from shapebench.scoring import ScoringOptions, score_maps
+from shapebench.evaluation.config import ConfigError, config_from_dict
+from shapebench.evaluation.map_scoring import ScoringOptions, score_maps
+from shapebench.evaluation.pair import load_dataset_spec
+from shapebench.evaluation.stages import maps_dir
+from shapebench.run.runner import make_plan, run_benchmark
 
 TINY = {"name": "synthetic", "options": {"preset": "tiny"}, "pairs": "all", "n_pairs": 4}
 
@@ -93,7 +93,7 @@ def test_a_run_under_other_protocols_reuses_the_exported_maps(runs, caplog):
     cell2 = next(c for c in make_plan(other).cells if c.kind == "match")
     assert cell.cell_id != cell2.cell_id
     assert maps_dir(named.path, asdict(cell)) == maps_dir(named.path, asdict(cell2))
-    with caplog.at_level(logging.INFO, logger="shapebench.protocol_runs"):
+    with caplog.at_level(logging.INFO, logger="shapebench.evaluation.stages"):
         again = run_benchmark(other, named.path, progress=False)
     assert "12 of 12 maps reused" in caplog.text
     s, t = again.scores, named.scores

@@ -2,7 +2,7 @@
 
 import pytest
 
-from shapebench.protocols import (
+from shapebench.evaluation.protocols import (
     FACTS,
     Protocol,
     UnknownProtocolError,

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from shapebench.config import config_from_dict
-from shapebench.runner import run_benchmark
+from shapebench.evaluation.config import config_from_dict
+from shapebench.run.runner import run_benchmark
 
 pytestmark = [pytest.mark.realdata, pytest.mark.slow]
 

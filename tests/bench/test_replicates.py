@@ -8,10 +8,10 @@ import json
 import numpy as np
 import pytest
 
-from shapebench.config import config_from_dict
 from shapebench.datasets.synthetic import load_synthetic
-from shapebench.plan import PlanError, make_plan, validate_config
-from shapebench.runner import run_benchmark
+from shapebench.evaluation.config import config_from_dict
+from shapebench.run.plan import PlanError, make_plan, validate_config
+from shapebench.run.runner import run_benchmark
 
 TINY = {"name": "synthetic", "options": {"preset": "tiny"}, "n_pairs": 1}
 
@@ -122,7 +122,7 @@ def test_seeds_option_runs_part_of_the_axis_and_the_whole_reuses_it(tmp_path, mo
     import logging
 
     from shapebench.cli import main
-    from shapebench.results import load_run
+    from shapebench.run.results import load_run
 
     monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path / "cache"))
     config = tmp_path / "seeds.toml"
@@ -134,7 +134,7 @@ def test_seeds_option_runs_part_of_the_axis_and_the_whole_reuses_it(tmp_path, mo
     args = ["run", "--config", str(config), "--out", str(out), "--quiet", "--no-report"]
     assert main([*args, "--seeds", "1"]) == 0
     assert sorted(load_run(out).scores["seed"].unique()) == [1]
-    with caplog.at_level(logging.INFO, logger="shapebench.runner"):
+    with caplog.at_level(logging.INFO, logger="shapebench.run.runner"):
         assert main(args) == 0
     assert "4 cells, 2 finished, 2 to run" in caplog.text
     assert sorted(load_run(out).scores["seed"].unique()) == [0, 1]

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from shapebench.results import (
+from shapebench.run.results import (
     COLUMNS,
     RunDirError,
     collect_tables,

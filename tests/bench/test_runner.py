@@ -13,9 +13,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from shapebench.config import config_from_dict
-from shapebench.results import finished_cells, load_run
-from shapebench.runner import plan_cells, run_benchmark
+from shapebench.evaluation.config import config_from_dict
+from shapebench.run.results import finished_cells, load_run
+from shapebench.run.runner import plan_cells, run_benchmark
 
 TINY = {"name": "synthetic", "options": {"preset": "tiny"}, "n_pairs": 2}
 
@@ -81,7 +81,7 @@ def test_run_produces_tidy_tables(finished_run):
 
 def test_rerun_skips_finished_cells(finished_run, monkeypatch):
     config, results = finished_run
-    import shapebench.worker as worker
+    import shapebench.run.worker as worker
 
     calls = []
     monkeypatch.setattr(worker, "execute_cell", lambda *a: calls.append(a))
@@ -123,8 +123,8 @@ def test_failing_plugin_becomes_error_row(tmp_path):
 
 RESUME_SCRIPT = """
 import sys
-from shapebench.config import config_from_dict
-from shapebench.runner import run_benchmark
+from shapebench.evaluation.config import config_from_dict
+from shapebench.run.runner import run_benchmark
 config = config_from_dict({"datasets": [{"name": "synthetic", "options": {"preset": "tiny"},
                                          "n_pairs": 2}],
                            "descriptors": [{"name": "hks"}, {"name": "wks"}, {"name": "gps"}],

@@ -8,9 +8,9 @@ import numpy as np
 import scipy.io
 
 from shapebench.cli import main
-from shapebench.config import config_from_dict
-from shapebench.results import load_run
-from shapebench.runner import make_plan, run_benchmark
+from shapebench.evaluation.config import config_from_dict
+from shapebench.run.results import load_run
+from shapebench.run.runner import make_plan, run_benchmark
 
 PROTOCOLS = ["shapebench", "attentivefmaps", "ulrssm"]
 TINY = {"name": "synthetic", "options": {"preset": "tiny"}, "pairs": "all", "n_pairs": 4}
@@ -96,10 +96,10 @@ def test_functional_maps_in_the_harness_basis(exported, tmp_path):
     """``--format fmap``: C (k_source, k_target), the pull-back of SOURCE -> TARGET in the
     harness's spectra, converted by the nearest-neighbour step; the scores equal those of
     the point maps converted here with the same step."""
+    from shapebench.evaluation.map_scoring import score_maps
+    from shapebench.evaluation.pair import load_dataset_spec
     from shapebench.geometry.spectrum import compute_spectrum
     from shapebench.matching.zoomout import fmap_from_pointmap, pointmap_from_fmap
-    from shapebench.pair import load_dataset_spec
-    from shapebench.scoring import score_maps
 
     run, folder = exported
     dataset = load_dataset_spec(config_from_dict({"datasets": [dict(TINY)],

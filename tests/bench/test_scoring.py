@@ -11,12 +11,12 @@ import pytest
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
-from shapebench.builtin_metrics import GeodesicError
 from shapebench.datasets.synthetic import load_synthetic
-from shapebench.pair import Pair, PairCorrespondence, query_points
-from shapebench.protocols import Protocol, get_protocol
-from shapebench.scoring import ScoringOptions, protocol_pairs, score_maps, score_rows
-from shapebench.timings import Timings
+from shapebench.evaluation.builtin_metrics import GeodesicError
+from shapebench.evaluation.map_scoring import ScoringOptions, protocol_pairs, score_maps, score_rows
+from shapebench.evaluation.pair import Pair, PairCorrespondence, query_points
+from shapebench.evaluation.protocols import Protocol, get_protocol
+from shapebench.evaluation.timings import Timings
 
 
 class _Subset:
@@ -258,8 +258,8 @@ def test_aggregates_differ_when_pairs_score_different_counts(data):
 def test_warm_distances_fills_the_cache_in_worker_processes(data, tmp_path, monkeypatch):
     """The matrices are computed by ``jobs`` worker processes into the disk cache; the
     scoring then computes none itself."""
+    from shapebench.evaluation.map_scoring import warm_distances
     from shapebench.geometry.cache import computed_log
-    from shapebench.scoring import warm_distances
 
     monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path / "cache"))
     assert warm_distances(["attentivefmaps", "ulrssm", "shapebench"], data, jobs=2) == []

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from shapebench.cli import main
-from shapebench.config import config_from_dict
-from shapebench.results import load_run
-from shapebench.runner import run_benchmark
+from shapebench.evaluation.config import config_from_dict
+from shapebench.run.results import load_run
+from shapebench.run.runner import run_benchmark
 
 TINY = {"name": "synthetic", "options": {"preset": "tiny"}, "pairs": "all", "n_pairs": 4}
 PROTOCOLS = ["shapebench", "attentivefmaps", "ulrssm"]
@@ -125,7 +125,7 @@ def test_reversed_files_are_said_in_one_line(exported, tmp_path, capsys):
 
 
 def test_pairs_given_scores_exactly_the_files_pairs(exported, tmp_path, capsys):
-    from shapebench.protocols import get_protocol
+    from shapebench.evaluation.protocols import get_protocol
     from shapebench.reports.published import protocol_mark
 
     _, folder = exported
@@ -152,7 +152,7 @@ def test_pairs_given_scores_exactly_the_files_pairs(exported, tmp_path, capsys):
 
 def test_a_npy_header_of_another_shape_is_refused_before_allocation(exported, tmp_path):
     """A header declaring 10^11 rows (745 GiB) is refused from the header alone."""
-    from shapebench.map_files import MapFileError, read_point_map
+    from shapebench.evaluation.map_files import MapFileError, read_point_map
 
     _, folder = exported
     bad = tmp_path / "bad"
@@ -302,8 +302,8 @@ def test_fits_only_trains_the_fits_and_runs_no_cell(tmp_path, capsys, monkeypatc
 
 
 def test_a_pair_list_naming_shapes_the_dataset_lacks_is_refused():
-    from shapebench.config import ConfigError, DatasetSpec
-    from shapebench.pair import load_dataset_spec
+    from shapebench.evaluation.config import ConfigError, DatasetSpec
+    from shapebench.evaluation.pair import load_dataset_spec
 
     spec = DatasetSpec(name="synthetic", options={"preset": "tiny"}, pairs="given",
                        pair_list=[["human_s0_p1", "human_s0_p2"], ["nobody", "human_s0_p1"]])

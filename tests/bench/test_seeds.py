@@ -1,9 +1,9 @@
-"""The one seed derivation (shapebench.seeds): pair, replicate and component seed."""
+"""The one seed derivation (shapebench.evaluation.seeds): pair, replicate and component seed."""
 
 from __future__ import annotations
 
-from shapebench.config import config_from_dict
-from shapebench.seeds import component_params, pair_seed, replicate_seeds
+from shapebench.evaluation.config import config_from_dict
+from shapebench.evaluation.seeds import component_params, pair_seed, replicate_seeds
 
 
 class WithSeed:
@@ -32,7 +32,7 @@ def test_the_component_seed_is_the_replicate_seed_unless_params_set_one():
 
 
 def test_cells_of_a_seeds_axis_carry_their_replicate_seed_and_the_pair_seed():
-    from shapebench.plan import make_plan
+    from shapebench.run.plan import make_plan
 
     config = config_from_dict({
         "seed": 4, "seeds": [0, 1], "max_queries": 20,

@@ -8,9 +8,9 @@ import textwrap
 
 import pytest
 
-from shapebench.config import config_from_dict
-from shapebench.parallel import busy_cores, capped_threads, thread_plan, thread_state
-from shapebench.runner import run_benchmark
+from shapebench.core.parallel import busy_cores, capped_threads, thread_plan, thread_state
+from shapebench.evaluation.config import config_from_dict
+from shapebench.run.runner import run_benchmark
 
 TINY = {"name": "synthetic", "options": {"preset": "tiny"}, "n_pairs": 1}
 
@@ -120,7 +120,7 @@ def _worker_env(_):
 @pytest.mark.slow
 def test_dask_worker_processes_divide_their_hosts_cores():
     distributed = pytest.importorskip("distributed")
-    from shapebench.parallel import available_cores, run_tasks
+    from shapebench.core.parallel import available_cores, run_tasks
 
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster:

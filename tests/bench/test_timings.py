@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pandas as pd
 
+from shapebench.evaluation.timings import fit_timing_rows
 from shapebench.reports.figures import timing_table
-from shapebench.timings import fit_timing_rows
 
 
 def test_a_cpu_fit_gives_one_wall_row():

@@ -15,10 +15,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from shapebench.config import ConfigError, config_from_dict
 from shapebench.datasets import registry as dataset_registry
-from shapebench.results import finished_cells, load_run
-from shapebench.runner import plan_cells, plan_fits, run_benchmark
+from shapebench.evaluation.config import ConfigError, config_from_dict
+from shapebench.run.results import finished_cells, load_run
+from shapebench.run.runner import plan_cells, plan_fits, run_benchmark
 
 TINY = {"name": "synthetic", "options": {"preset": "tiny"}, "n_pairs": 1}
 
@@ -100,7 +100,7 @@ def test_changed_data_recomputes_cells(tmp_path, editable_dataset, caplog):
 
 def test_cell_ids_carry_versions(monkeypatch):
     """Cell ids change with shapebench's version, the protocol and a component's version."""
-    import shapebench.plan as runner
+    import shapebench.run.plan as runner
     from shapebench.descriptors.spectral import HKS
 
     config = config_from_dict({"datasets": [dict(TINY)], "descriptors": [{"name": "hks"}],
@@ -127,7 +127,7 @@ def test_truncated_cell_file_is_skipped_then_recomputed(tmp_path, caplog):
     cell_id = sorted(finished_cells(run_dir))[0]
     path = run_dir / "cells" / cell_id / "scores.parquet"
     path.write_bytes(path.read_bytes()[:50])
-    with caplog.at_level(logging.WARNING, logger="shapebench.results"):
+    with caplog.at_level(logging.WARNING, logger="shapebench.run.results"):
         loaded = load_run(run_dir)
     assert list(loaded.skipped) == [cell_id]
     assert cell_id not in set(loaded.scores["cell_id"])
@@ -136,7 +136,7 @@ def test_truncated_cell_file_is_skipped_then_recomputed(tmp_path, caplog):
 
     write_report([run_dir], tmp_path / "report")  # the report runs on the good cells
     caplog.clear()
-    with caplog.at_level(logging.WARNING, logger="shapebench.runner"):
+    with caplog.at_level(logging.WARNING, logger="shapebench.run.runner"):
         again = run_benchmark(config, run_dir, progress=False)
     assert f"cell {cell_id} is not reusable" in caplog.text
     assert again.skipped == {}
@@ -185,7 +185,7 @@ def test_identical_fit_reused_across_run_dirs(tmp_path, monkeypatch):
 
 
 def test_execute_fit_verifies_an_existing_fit(tmp_path, monkeypatch):
-    from shapebench.worker import execute_fit
+    from shapebench.run.worker import execute_fit
 
     monkeypatch.setenv("SHAPEBENCH_CACHE", "off")
     config = _osd_config()
@@ -287,7 +287,7 @@ def test_cli_reports_failed_cells_and_exits_nonzero(tmp_path, violent_plugin, ca
 
 # -- reproduction 6: two writers of one run directory -----------------------------------
 def _write_same_cell(args):
-    from shapebench.results import write_cell
+    from shapebench.run.results import write_cell
 
     run_dir, writer, n = args
     for i in range(n):
@@ -304,7 +304,7 @@ def test_concurrent_writers_of_one_cell(tmp_path):
     """Stress: four processes rewrite the same cell 25 times each, at the same time."""
     import multiprocessing as mp
 
-    from shapebench.results import cell_problem
+    from shapebench.run.results import cell_problem
 
     with mp.get_context("spawn").Pool(4) as pool:
         assert sorted(pool.map(_write_same_cell, [(tmp_path, w, 25) for w in range(4)])) == [0, 1, 2, 3]
@@ -317,7 +317,7 @@ def test_concurrent_writers_of_one_cell(tmp_path):
 
 
 def load_run_tables(run_dir):
-    from shapebench.results import collect_tables
+    from shapebench.run.results import collect_tables
 
     return collect_tables(run_dir)["scores"]
 
@@ -336,7 +336,7 @@ def test_second_runner_exits_or_waits(tmp_path, capsys):
     import subprocess
 
     from shapebench.cli import main
-    from shapebench.runner import RunDirLocked
+    from shapebench.run.runner import RunDirLocked
 
     run_dir = tmp_path / "run"
     run_dir.mkdir()
@@ -426,7 +426,7 @@ def test_plugins_and_runtime_datasets_reach_spawned_workers(tmp_path, editable_d
      "unknown parameter(s) ['nn.metric']"),
 ])
 def test_unknown_names_and_params_stop_the_run(tmp_path, change, message):
-    from shapebench.runner import PlanError
+    from shapebench.run.runner import PlanError
 
     data = {"datasets": [dict(TINY)], "descriptors": [{"name": "hks"}],
             "matchers": [{"name": "nn"}], **change}
@@ -440,7 +440,7 @@ def test_unknown_names_and_params_stop_the_run(tmp_path, change, message):
 def test_prefixed_chain_parameters_pass_validation():
     """``"zoomout.descriptor_weight"`` names one step of a chain (``fmap`` has a
     ``descriptor_weight`` of its own): the plan accepts it as make_matcher does."""
-    from shapebench.plan import validate_config
+    from shapebench.run.plan import validate_config
 
     data = {"datasets": [dict(TINY)], "descriptors": [{"name": "hks"}],
             "matchers": [{"name": "fmap+zoomout",

@@ -45,7 +45,7 @@ def _call(args: list[str], cache: Path) -> tuple[float, float, str]:
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    took = [line for line in proc.stderr.splitlines() if "shapebench.match_cli" in line]
+    took = [line for line in proc.stderr.splitlines() if "shapebench.cli.match" in line]
     return wall, cpu, proc.stdout + "\n".join(took)
 
 

@@ -599,23 +599,23 @@ def test_bench_faust_zoomout_from_ground_truth(data_root):
     (the registered matcher, defaults 30 -> 140 by 5) is seeded by the *ground truth* of
     each of the 40 FAUST_r test pairs the committed config scores (same pairs, same 1,000
     farthest-point queries, heat-method geodesics, the runner's
-    :class:`shapebench.pair.Pair` and error function), beside WKS + ``fmap+zoomout``.
+    :class:`shapebench.evaluation.pair.Pair` and error function), beside WKS + ``fmap+zoomout``.
     Check: ZoomOut from the ground truth ends below ZoomOut
     from WKS on average. Run::
 
         OMP_NUM_THREADS=1 python -m pytest tests/benchmarks/test_bench_matching.py \
             -k zoomout_from_ground_truth -s
     """
-    from shapebench.config import builtin_config_path, load_config
     from shapebench.datasets.registry import load_dataset
     from shapebench.descriptors.registry import make_descriptor
+    from shapebench.evaluation.config import builtin_config_path, load_config
+    from shapebench.evaluation.pair import Pair
+    from shapebench.evaluation.timings import Timings
     from shapebench.geometry.spectrum import compute_spectrum
     from shapebench.matching.base import MatchInput
     from shapebench.matching.geodesic_error import geodesic_error
     from shapebench.matching.nn import Correspondence
     from shapebench.matching.registry import make_matcher
-    from shapebench.pair import Pair
-    from shapebench.timings import Timings
 
     config = load_config(builtin_config_path("learned_faust_r"))
     spec = next(s for s in config.datasets if s.name == "faust_r")

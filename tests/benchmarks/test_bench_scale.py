@@ -110,7 +110,7 @@ def _records(n: int):
 
 def _queries(a, b) -> tuple[np.ndarray, np.ndarray]:
     from shapebench.datasets.base import ground_truth_pairs
-    from shapebench.pair import query_points
+    from shapebench.evaluation.pair import query_points
 
     gt = ground_truth_pairs(a, b)
     return gt, gt[query_points(gt[:, 0], a.shape, N_QUERIES, seed=0)]
@@ -367,8 +367,8 @@ def test_bench_faust_r_full_test_set(data_root, tmp_path, monkeypatch):
     runs on that cache instead of the session's fresh one (e.g. a fresh folder holding only
     a copy of the DiffusionNet fit, ``fits/<fit_id>``, so that "cold" computes all derived
     data but does not refit for 22 minutes)."""
-    from shapebench.config import config_from_dict
-    from shapebench.runner import run_benchmark
+    from shapebench.evaluation.config import config_from_dict
+    from shapebench.run.runner import run_benchmark
 
     if os.environ.get("SHAPEBENCH_BENCH_CACHE"):
         monkeypatch.setenv("SHAPEBENCH_CACHE", os.environ["SHAPEBENCH_BENCH_CACHE"])
@@ -407,8 +407,8 @@ def test_bench_faust_r_dask_workers(data_root, tmp_path, monkeypatch):
     workers >= 1.8x faster than 1. ``SHAPEBENCH_BENCH_CACHE`` as above."""
     from distributed import LocalCluster
 
-    from shapebench.config import config_from_dict
-    from shapebench.runner import run_benchmark
+    from shapebench.evaluation.config import config_from_dict
+    from shapebench.run.runner import run_benchmark
 
     if os.environ.get("SHAPEBENCH_BENCH_CACHE"):
         monkeypatch.setenv("SHAPEBENCH_CACHE", os.environ["SHAPEBENCH_BENCH_CACHE"])
@@ -439,8 +439,8 @@ def test_bench_faust_r_dask_workers(data_root, tmp_path, monkeypatch):
 def test_bench_workers(tmp_path):
     from distributed import LocalCluster
 
-    from shapebench.config import config_from_dict
-    from shapebench.runner import run_benchmark
+    from shapebench.evaluation.config import config_from_dict
+    from shapebench.run.runner import run_benchmark
 
     config = config_from_dict({
         "name": "workers", "seed": 0, "max_queries": 200, "metrics": ["cmc", "geodesic_error"],

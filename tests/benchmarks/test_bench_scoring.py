@@ -44,7 +44,7 @@ WARM_GOAL_S = 180.0
 
 def _maps(folder: Path, data_root: Path, protocol: str) -> Path:
     from shapebench.datasets.registry import load_dataset
-    from shapebench.scoring import protocol_pairs
+    from shapebench.evaluation.map_scoring import protocol_pairs
 
     dataset = load_dataset("faust_r", root=str(data_root), progress=False)
     rng = np.random.default_rng(0)

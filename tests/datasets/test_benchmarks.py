@@ -504,14 +504,14 @@ def test_sga18_faust_r_is_recognised_and_refuses_layout_options(data_root):
 # -- DT4D-H maps out and in: CLASS/SHAPE names in map file names -------------------------------
 def test_dt4d_h_export_maps_round_trip_through_score(tmp_path, rng):
     """``--export-maps`` writes ``crypto/c1 -> crypto/c2`` as ``crypto__c1-crypto__c2.npy``
-    (:func:`shapebench.map_files.pair_stem`) and ``shapebench score`` reads those files back
+    (:func:`shapebench.evaluation.map_files.pair_stem`) and ``shapebench score`` reads those files back
     to the same numbers, for intra- and inter-class pairs."""
     from dataclasses import asdict
 
-    from shapebench.config import config_from_dict
-    from shapebench.protocol_runs import maps_dir
-    from shapebench.results import load_run
-    from shapebench.runner import make_plan, run_benchmark
+    from shapebench.evaluation.config import config_from_dict
+    from shapebench.evaluation.stages import maps_dir
+    from shapebench.run.results import load_run
+    from shapebench.run.runner import make_plan, run_benchmark
 
     folder, _ = dt4d_h(tmp_path, rng)
     # shapebench and chen2018 score the entry's pairs (inter: across classes, by the link)

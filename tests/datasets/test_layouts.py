@@ -464,9 +464,9 @@ name = "nn"
 
 
 def test_every_layout_loads_by_configuration_alone_and_runs(tmp_path, rng):
-    from shapebench.config import load_config
-    from shapebench.pair import load_dataset_spec
-    from shapebench.runner import run_benchmark
+    from shapebench.evaluation.config import load_config
+    from shapebench.evaluation.pair import load_dataset_spec
+    from shapebench.run.runner import run_benchmark
 
     write_scape_release(tmp_path / "scape", rng)
     write_noniso_release(tmp_path / "data" / "TOSCA_nonIsometric", rng)

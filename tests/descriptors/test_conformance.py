@@ -1,4 +1,4 @@
-"""The conformance suite (shapebench.testing): every registered descriptor passes it, and
+"""The conformance suite (shapebench.kinds.testing): every registered descriptor passes it, and
 deliberately broken descriptors fail exactly the checks they break."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import pytest
 from shapebench.descriptors.base import Descriptor, DescriptorInfo, NotFittedError
 from shapebench.descriptors.registry import available_descriptors, get_descriptor_class
 from shapebench.geometry.shape import Shape
-from shapebench.testing import (
+from shapebench.kinds.testing import (
     CHECKS,
     ConformanceReport,
     assert_conforms,

@@ -427,6 +427,6 @@ def test_bad_input_is_named():
 
 @pytest.mark.slow  # the whole suite with a 30-step fit: ~10-20 s
 def test_conformance():
-    from shapebench.testing import assert_conforms
+    from shapebench.kinds.testing import assert_conforms
 
     assert_conforms("diffusionnet", quick=True)

@@ -245,8 +245,8 @@ def test_fit_ids_of_the_learned_descriptors_are_those_of_558b734():
     """Fits cached under these ids (hours of training) must be found again: the ids hash
     the descriptors' registered class paths, versions and parameters. Printed by
     ``plan_fits`` of this config on 558b734."""
-    from shapebench.config import config_from_dict
-    from shapebench.runner import plan_fits
+    from shapebench.evaluation.config import config_from_dict
+    from shapebench.run.runner import plan_fits
 
     dn64 = {"width": 64, "n_blocks": 4, "out_dim": 128, "k_eig": 128, "loss": "contrastive",
             "max_minutes": 22.0, "max_steps": 100000, "eval_every": 100, "n_val_shapes": 4,

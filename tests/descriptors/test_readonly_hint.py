@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from shapebench.descriptors.base import Descriptor, DescriptorInfo
-from shapebench.testing import check_descriptor
+from shapebench.kinds.testing import check_descriptor
 
 TEMPLATES = Path(__file__).resolve().parents[2] / "bench" / "templates"  # shapebench new
 

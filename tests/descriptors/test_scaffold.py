@@ -26,8 +26,8 @@ import pytest
 from shapebench.cli import main
 from shapebench.descriptors.registry import registered_names
 from shapebench.geometry.primitives import icosphere
-from shapebench.scaffold import class_name_for, scaffold_component
-from shapebench.testing import assert_conforms
+from shapebench.kinds.scaffold import class_name_for, scaffold_component
+from shapebench.kinds.testing import assert_conforms
 
 
 def scaffold_plugin(name, directory, **kwargs):
@@ -153,7 +153,7 @@ def test_scaffold_install_list_check_compute(tmp_path):
 
     weights = tmp_path / "learned.weights"
     _run([python, "-c", "from shapebench.descriptors import make_descriptor; "
-          "from shapebench.testing import default_test_data; "
+          "from shapebench.kinds.testing import default_test_data; "
           "data = default_test_data(quick=True); "
           "d = make_descriptor('sbtoy_learned', dim=4).fit(data.fit_shapes, "
           "data.fit_correspondences); "

@@ -18,7 +18,7 @@ from shapebench.descriptors.spectral import (
 from shapebench.geometry.laplacian import laplacian
 from shapebench.geometry.primitives import icosphere
 from shapebench.geometry.spectrum import compute_spectrum
-from shapebench.testing import bumpy_ellipsoid
+from shapebench.kinds.testing import bumpy_ellipsoid
 
 # On the unit sphere the eigenvalue l(l+1) has 2l+1 eigenfunctions; l <= 13 gives 196
 # eigenpairs, whole eigenspaces only (the 197th eigenvalue, 210, is far from 182).

@@ -14,9 +14,9 @@ from test_registry import PLUGIN  # noqa: E402
 
 @pytest.mark.slow
 def test_plugin_matcher_ranked_in_the_report(tmp_path):
-    from shapebench.config import config_from_dict
+    from shapebench.evaluation.config import config_from_dict
     from shapebench.reports.report import write_report
-    from shapebench.runner import run_benchmark
+    from shapebench.run.runner import run_benchmark
 
     plugin = tmp_path / "outside" / "my_matchers.py"
     plugin.parent.mkdir()

@@ -7,12 +7,12 @@ import textwrap
 import numpy as np
 import pytest
 
-from shapebench import plugins
+from shapebench.core import plugins
+from shapebench.core.plugins import PluginLoadError, UnknownPluginError
 from shapebench.matching import registry
 from shapebench.matching.base import ChainedMatcher, Matcher
 from shapebench.matching.matchers import FunctionalMap, NearestNeighbor, ZoomOut
 from shapebench.matching.registry import make_matcher, resolve_matcher
-from shapebench.plugins import PluginLoadError, UnknownPluginError
 
 PLUGIN = textwrap.dedent('''
     import numpy as np

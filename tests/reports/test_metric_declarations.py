@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from shapebench.metrics import Column, Curve, Metric, MetricInfo
+from shapebench.evaluation.metrics import Column, Curve, Metric, MetricInfo
 
 
 class NearHits(Metric):
@@ -36,9 +36,9 @@ class NearHits(Metric):
 
 @pytest.fixture
 def plugin_run(tmp_path, monkeypatch):
-    from shapebench.config import config_from_dict
-    from shapebench.metrics import REGISTRY, register_metric
-    from shapebench.runner import run_benchmark
+    from shapebench.evaluation.config import config_from_dict
+    from shapebench.evaluation.metrics import REGISTRY, register_metric
+    from shapebench.run.runner import run_benchmark
 
     monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path / "cache"))
     register_metric("near_hits", NearHits)
@@ -54,7 +54,7 @@ def plugin_run(tmp_path, monkeypatch):
 
 
 def test_a_plugin_metric_is_a_figure_a_column_and_the_per_pair_sort(plugin_run, tmp_path):
-    from shapebench.metrics import REGISTRY, register_metric
+    from shapebench.evaluation.metrics import REGISTRY, register_metric
     from shapebench.reports.report import write_report
 
     register_metric("near_hits", NearHits)  # the report reads the registered declarations
@@ -84,7 +84,7 @@ def test_a_plugin_metric_is_a_figure_a_column_and_the_per_pair_sort(plugin_run, 
 
 
 def test_the_built_ins_declare_their_figures_and_sorts():
-    from shapebench.metrics import report_curves, report_pair_sorts
+    from shapebench.evaluation.metrics import report_curves, report_pair_sorts
 
     curves = {(c.curve, c.normalization) for c in report_curves(["cmc", "roc", "geodesic_error"])}
     assert curves == {("cmc", None), ("roc", None), ("geodesic_error", "geodesic_diameter"),

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from shapebench.protocols import FACTS, get_protocol
+from shapebench.evaluation.protocols import FACTS, get_protocol
 from shapebench.reports.published import (
     COLUMNS,
     PublishedTableError,
@@ -317,7 +317,7 @@ def test_the_field_table_has_benchmarks_as_columns_and_marks_published_cells():
     grade], placed in the column of the benchmark they were trained for."""
     import pandas as pd
 
-    from shapebench.protocols import get_protocol
+    from shapebench.evaluation.protocols import get_protocol
     from shapebench.reports.published import field_table, load_published
 
     rows = []

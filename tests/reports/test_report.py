@@ -32,7 +32,7 @@ from shapebench.reports.report import (
     summary_table,
     write_report,
 )
-from shapebench.results import load_artifact, load_run
+from shapebench.run.results import load_artifact, load_run
 
 CONFIG = """
 name = "report-test"
@@ -227,17 +227,18 @@ def test_two_runs_side_by_side_read_results_only(run_dir, tmp_path, monkeypatch)
     def forbidden(*args, **kwargs):
         raise AssertionError("the report recomputed something")
 
+    import shapebench.evaluation.cell
+    import shapebench.evaluation.pair
     import shapebench.geometry.spectrum
-    import shapebench.pair
-    import shapebench.protocol
-    import shapebench.runner
-    import shapebench.worker
+    import shapebench.run.runner
+    import shapebench.run.worker
     from shapebench.descriptors.base import Descriptor
 
-    for module, name in ((shapebench.runner, "run_benchmark"), (shapebench.worker, "execute_cell"),
-                         (shapebench.worker, "execute_fit"), (shapebench.pair, "geodesic_rows"),
-                         (shapebench.pair, "normalisers"), (shapebench.protocol, "evaluate_pair"),
-                         (shapebench.protocol, "aggregate"),
+    run, evaluation = shapebench.run, shapebench.evaluation
+    for module, name in ((run.runner, "run_benchmark"), (run.worker, "execute_cell"),
+                         (run.worker, "execute_fit"), (evaluation.pair, "geodesic_rows"),
+                         (evaluation.pair, "normalisers"), (evaluation.cell, "evaluate_pair"),
+                         (evaluation.cell, "aggregate"),
                          (shapebench.geometry.spectrum, "compute_spectrum"),
                          (Descriptor, "compute"), (Descriptor, "compute_cached")):
         monkeypatch.setattr(module, name, forbidden)

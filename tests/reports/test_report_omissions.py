@@ -80,7 +80,7 @@ def test_corrupt_unfinished_and_failed_cells_are_listed_with_why(run_dir, tmp_pa
                             "traceback": ""}])
     info = {"cell_id": "feedfacecafe", "dataset": "synthetic", "descriptor": "wks", "matcher": "nn",
             "status": "error"}
-    from shapebench.results import write_cell
+    from shapebench.run.results import write_cell
 
     shutil.rmtree(run / "cells" / "feedfacecafe")
     write_cell(run, "feedfacecafe", info, {"errors": errors})
