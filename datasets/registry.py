@@ -184,6 +184,11 @@ def register_plugin(target: str) -> str:
     return info.name
 
 
+def dataset_info(name: str) -> DatasetInfo | None:
+    """The ``info`` of a registered dataset's entry (``None`` when it has none)."""
+    return get_entry(name).info
+
+
 def _import(target: str) -> Callable[..., Any]:
     return REGISTRY.load_target(target)
 

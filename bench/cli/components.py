@@ -114,23 +114,27 @@ def print_component(cls: type, header: str, fields: list[tuple[str, Any]]) -> No
 
 
 # -- list ------------------------------------------------------------------------------
+def _listed(value: Any) -> Any:
+    """An ``info`` field as a listing shows it (tuples as lists, columns by label)."""
+    if isinstance(value, (tuple, list)):
+        return [getattr(v, "label", v) for v in value]
+    return value
+
+
 def _extras(kind: str, name: str, info: Any) -> dict[str, Any]:
-    """The kind-specific columns of a listing row (``None`` where ``info`` is unknown)."""
-    if kind == "descriptor":
-        return {"kind": info.kind if info else None, "learned": info.learned if info else None}
-    if kind == "matcher":
-        return {"needs": list(info.needs) if info else None,
-                "refiner": bool(info.refiner) if info else None}
-    if kind == "metric":
-        return {"cells": info.cells if info else None,
-                "columns": [c.label for c in info.columns] if info else None}
-    if kind == "dataset":
+    """The kind's listing columns (:attr:`~shapebench.kinds.table.Kind.listing`; ``None``
+    where ``info`` is unknown), and for a dataset whether its files are here."""
+    from shapebench.kinds.table import get_kind
+
+    row = {field: _listed(getattr(info, field)) if info else None
+           for field in get_kind(kind).listing}
+    if get_kind(kind).base is None:  # a dataset: files, not a class
         from shapebench.datasets.registry import locate_dataset
 
         found = locate_dataset(name)
-        return {"data": "generated" if found.found and found.path is None
-                else ("found" if found.found else "missing")}
-    return {}
+        row["data"] = ("generated" if found.found and found.path is None
+                       else ("found" if found.found else "missing"))
+    return row
 
 
 def component_rows(kind: str) -> list[dict[str, Any]]:
@@ -140,11 +144,7 @@ def component_rows(kind: str) -> list[dict[str, Any]]:
     spec = get_kind(kind)
     rows = []
     for entry in spec.registry.entries(load=True):
-        info = entry.info
-        if spec.name == "dataset" and info is None:
-            from shapebench.datasets.registry import get_entry
-
-            info = get_entry(entry.name).info
+        info = spec.info_of(entry.name, entry.info)
         rows.append({"name": entry.name, "component": spec.name, "target": entry.target,
                      "origin": entry.origin, "available": entry.available,
                      "missing": list(entry.missing), "problem": entry.problem,
@@ -221,10 +221,11 @@ def check(kind: str, args: argparse.Namespace) -> int:
     from shapebench.kinds.conformance import check_component
 
     resolve_target(kind, args.target)  # an unknown name is bad input (exit 2), not a failed check
-    options: dict[str, Any] = {}
-    if kind == "descriptor":
-        options = {"quick": getattr(args, "quick", False),
-                   "use_conformance_params": not getattr(args, "defaults", False)}
+    from shapebench.kinds.table import get_kind
+
+    flags = {"quick": getattr(args, "quick", False),
+             "use_conformance_params": not getattr(args, "defaults", False)}
+    options = {k: v for k, v in flags.items() if k in get_kind(kind).suite_options}
     report = check_component(kind, args.target, params=parse_params(args.param), seed=args.seed,
                              **options)
     if args.json:
@@ -238,17 +239,7 @@ def resolve_target(kind: str, target: str) -> None:
     """Raise the registry's error (did-you-mean) when ``target`` names no ``kind``."""
     from shapebench.kinds.table import get_kind
 
-    if kind == "matcher":
-        from shapebench.matching.registry import resolve_matcher
-
-        resolve_matcher(target)
-    elif kind == "dataset":
-        from shapebench.datasets.registry import get_entry
-
-        if ":" not in target:
-            get_entry(target)
-    else:
-        get_kind(kind).registry.resolve(target)
+    get_kind(kind).check_name(target)
 
 
 def _check(args: argparse.Namespace) -> int:
@@ -285,7 +276,9 @@ def add_alias_commands(sub: argparse._SubParsersAction, kind: str, common: argpa
     p.set_defaults(func=guarded(info_func))
     p = sub.add_parser("check", parents=[common],
                        help=f"run the conformance suite (= shapebench check {kind})")
-    add_check_arguments(p, descriptor=kind == "descriptor")
+    from shapebench.kinds.table import get_kind
+
+    add_check_arguments(p, descriptor=bool(get_kind(kind).suite_options))
     p.set_defaults(func=guarded(check_func))
 
 

@@ -322,17 +322,7 @@ def check_component(kind: str, target: Any, params: dict[str, Any] | None = None
 
     ``options`` go to the descriptor suite (``quick``, ``use_conformance_params``).
     """
-    name = get_kind(kind).name
-    if name == "descriptor":
-        from shapebench.kinds.testing import check_descriptor
-
-        return check_descriptor(target, params=params, seed=seed, **options)
-    if name == "matcher":
-        from shapebench.matching.conformance import check_matcher
-
-        return check_matcher(target, params=params, seed=seed)
-    suites = {"metric": check_metric, "method": check_method, "dataset": check_dataset}
-    return suites[name](target, params=params, seed=seed)
+    return get_kind(kind).check(target, params=params, seed=seed, **options)
 
 
 __all__ = ["KINDS", "check_component", "check_dataset", "check_method", "check_metric"]

@@ -36,47 +36,15 @@ logger = logging.getLogger(__name__)
 
 NAME_PATTERN = re.compile(r"[a-z][a-z0-9_]*")
 
-#: What each kind's template does (one line, for pyproject and README).
-SUMMARIES = {
-    "descriptor": "scale-normalised heat kernel signature (shapebench plugin template)",
-    "descriptor-learned": "learned linear map of heat kernel features (shapebench plugin template)",
-    "matcher": "standardised nearest neighbours in descriptor space (shapebench plugin template)",
-    "metric": "exact and near hits of a correspondence (shapebench plugin template)",
-    "method": "principal-axes alignment and nearest neighbours (shapebench plugin template)",
-    "dataset": "jittered synthetic shapes with exact ground truth (shapebench plugin template)",
-}
-
-#: Where to start editing, per kind (README).
-NOTES = {
-    "descriptor": "Edit `$package/descriptor.py`: keep `__init__` to storing its keyword "
-                  "parameters, put the computation in `_compute(shape) -> (n_vertices, d)` and "
-                  "describe the descriptor in `info` (name, version, learned, invariances, "
-                  "requires, citation).",
-    "matcher": "Edit `$package/matcher.py`: `match(source, target, queries=None, seed=0)` "
-               "returns a `Correspondence` from source to target vertices; `info.needs` says "
-               "what the benchmark hands it (descriptors, spectra, geodesics).",
-    "metric": "Edit `$package/metric.py`: `update(pair, correspondence)` accumulates one pair "
-              "and returns its rows; `compute()` returns the cell's `scores` (and `curves`); "
-              "`info.columns` are the columns of the report's ranked tables.",
-    "method": "Edit `$package/method.py`: `fit(shapes, template_to_vertex)` returns self, "
-              "`match(source, target, queries)` the target vertex of every query.",
-    "dataset": "Edit `$package/dataset.py`: the loader returns a `Dataset` of `MeshRecord`s "
-               "(shape and `template_to_vertex` ground truth), splits and test pairs.",
-}
-
 def example_config(kind: str, name: str) -> str:
     """The ``example.toml`` of a new ``kind``: the plugin beside built-ins on the tiny
     synthetic dataset (seconds), so that the report ranks them."""
-    datasets = [name] if kind == "dataset" else ["synthetic"]
-    sections = {"datasets": datasets,
-                "descriptors": {"descriptor": [name, "hks"], "dataset": ["wks", "xyz"]}.get(
-                    kind, ["wks"]),
-                "matchers": ["nn", name] if kind == "matcher" else ["nn"],
-                "methods": [name] if kind == "method" else []}
+    sections = get_kind(kind).example_sections(name)
     lines = [f"# `shapebench run --config example.toml`: {name} beside built-ins",
              f'name = "{name}"', "max_queries = 200"]
-    if kind == "metric":
-        lines.append(f'metrics = ["geodesic_error", "{name}"]')
+    metrics = sections.pop("metrics")
+    if metrics != ["geodesic_error"]:  # the default metric list needs no line
+        lines.append("metrics = [" + ", ".join(f'"{m}"' for m in metrics) + "]")
     for section, names in sections.items():
         for entry in names:
             lines += ["", f"[[{section}]]", f'name = "{entry}"']
@@ -88,12 +56,9 @@ def example_config(kind: str, name: str) -> str:
 
 
 def class_name_for(name: str, kind: str = "descriptor") -> str:
-    """``("my_desc", "descriptor")`` -> ``"MyDescDescriptor"``; a dataset gets ``load_<name>``."""
-    if kind == "dataset":
-        return f"load_{name}"
-    suffix = kind.capitalize()
-    camel = "".join(part[:1].upper() + part[1:] for part in name.split("_") if part)
-    return camel if camel.endswith(suffix) else f"{camel}{suffix}"
+    """``("my_desc", "descriptor")`` -> ``"MyDescDescriptor"``; a dataset gets ``load_<name>``
+    (:meth:`~shapebench.kinds.table.Kind.attr_name`)."""
+    return get_kind(kind).attr_name(name)
 
 
 def _template(filename: str) -> Template:
@@ -130,7 +95,7 @@ def scaffold_component(kind: str, name: str, directory: str | Path = ".", *,
     if not NAME_PATTERN.fullmatch(name) or keyword.iskeyword(name):
         raise ValueError(f"bad {kind} name {name!r}: use lower case letters, digits and "
                          "underscores, starting with a letter")
-    if learned and kind != "descriptor":
+    if learned and spec.learned_template is None:
         raise ValueError("--learned is for descriptors only")
     if name in spec.registry.names():
         raise ValueError(f"{name!r} is already a registered {kind} name: a plugin of that "
@@ -145,16 +110,16 @@ def scaffold_component(kind: str, name: str, directory: str | Path = ".", *,
     values = {"name": name, "kind": kind, "package": package, "module": kind, "attr": attr,
               "class_name": attr, "group": spec.registry.group,
               "dist": f"shapebench-{name.replace('_', '-')}",
-              "summary": SUMMARIES["descriptor-learned" if learned else kind],
-              "check_options": ", quick=True" if kind == "descriptor" else ""}
-    values["notes"] = Template(NOTES[kind]).substitute(values)
+              "summary": spec.learned_summary if learned else spec.summary,
+              "check_options": ", quick=True" if "quick" in spec.suite_options else ""}
+    values["notes"] = Template(spec.notes).substitute(values)
     files = {
         "pyproject.toml": _template("pyproject.toml.tmpl"),
         "README.md": _template("README.md.tmpl"),
         "example.toml": Template(example_config(kind, name)),
         f"{package}/__init__.py": _template("__init__.py.tmpl"),
-        f"{package}/{kind}.py": _template("descriptor_learned.py.tmpl" if learned
-                                          else f"{kind}.py.tmpl"),
+        f"{package}/{kind}.py": _template(spec.learned_template if learned
+                                          else spec.template),
         "tests/test_conformance.py": _template("test_conformance.py.tmpl"),
     }
     for relative, template in files.items():
