@@ -133,9 +133,9 @@ def configuration(device: str, dry_run: bool, minutes: float, n_pairs: int,
 
 
 def _spectra_of(task: tuple) -> float:
+    from shapebench.core.parallel import limit_threads
     from shapebench.geometry.io import read_mesh  # noqa: F401  (the project's readers)
     from shapebench.geometry.spectrum import compute_spectrum
-    from shapebench.core.parallel import limit_threads
 
     limit_threads(1)
     shape, ks = task

@@ -20,7 +20,11 @@ def test_wheel_contains_only_shapebench(tmp_path):
     names = zipfile.ZipFile(wheel).namelist()
     outside = [n for n in names if not n.startswith(("shapebench/", "shapebench-"))]
     assert outside == []
-    for required in ("shapebench/__init__.py", "shapebench/cli.py", "shapebench/geometry/shape.py",
+    for required in ("shapebench/__init__.py", "shapebench/cli/__init__.py",
+                     "shapebench/core/plugins.py", "shapebench/evaluation/stages.py",
+                     "shapebench/kinds/table.py", "shapebench/run/runner.py",
+                     "shapebench/templates/metric.py.tmpl", "shapebench/builtins.toml",
+                     "shapebench/geometry/shape.py",
                      "shapebench/datasets/synthetic.py", "shapebench/descriptors/registry.py",
                      "shapebench/descriptors/triplet_cnn/__init__.py", "shapebench/matching/cmc.py",
                      "shapebench/reports/report.py", "shapebench/configs/quick.toml",

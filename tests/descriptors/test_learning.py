@@ -145,40 +145,53 @@ def test_diffusionnet_does_not_reach_into_the_triplet_cnn_training():
 
 
 # -- bit-identical fits --------------------------------------------------------------------
-# Reference values, produced on 558b734 (before the learning core existed) by fitting the
-# descriptors below with that commit's code (/work/main with its venv, torch 2.13.0+cpu,
-# x86_64, one torch thread) and printing ``weights_hash()``, the first 16 hex digits of the
-# SHA-1 of ``compute(test shape).tobytes()`` and of :func:`_trajectory` of ``history_``.
-# The same fits through the learning core must give the same bytes. The digests depend on
-# the floating-point kernels: on another platform or torch version the test is skipped,
-# and new references come from running this test's fits with 558b734's code.
-REFERENCE_PLATFORM = ("2.13.0", "x86_64")
+# Reference values, produced with 558b734's code (before the learning core existed) by
+# fitting the descriptors below, each with a fresh cache, one torch thread, and printing
+# ``weights_hash()``, the first 16 hex digits of the SHA-1 of ``compute(test
+# shape).tobytes()`` and of :func:`_trajectory` of ``history_``. The same fits through the
+# learning core must give the same bytes. The digests depend on the floating-point kernels
+# and on numpy's (the quantile bin edges, the standardisation arrays): they are keyed by
+# :func:`_platform`, and on a platform without references the test is skipped; new
+# references come from running these fits with 558b734's code there. The first references
+# (an earlier platform) stopped matching on torch 2.13.0 / numpy 2.4.6 / AVX2, where 558b734's
+# code gives the values below, as the learning core does.
+def _platform() -> tuple[str, str, str, str]:
+    """torch version, numpy version, machine, torch's CPU capability (``AVX2``...)."""
+    return (torch.__version__.split("+")[0], np.__version__, platform.machine(),
+            torch.backends.cpu.get_cpu_capability())
+
+
+DN_SMALL = dict(width=32, n_blocks=2, out_dim=16, k_eig=48, n_wks=32, n_contrastive=256)
 TRIPLET_CNN = {
     # the default recipe (cosine rate, grouped batches, batch negatives, signature skip,
     # selection by the validation hit rates): one epoch of 3 batches
-    "oriented": (dict(n_triplets=320, n_val_triplets=64, n_feature_points=100, epochs=1,
-                      eval_every=0),
-                 ("9e39fe85450b3a201c92a74947e000e096f84c3a", "9334d9ae41f60d01",
-                  "7dee56ccd5d2295a")),
+    "oriented": dict(n_triplets=320, n_val_triplets=64, n_feature_points=100, epochs=1,
+                     eval_every=0),
     # the paper's (constant rate, eq. 10, selection by the validation triplet loss): two
     # epochs of 5 batches, validations every 3 steps and at epoch ends
-    "paper": (dict(recipe="paper", select_by="val_loss", n_triplets=320, n_val_triplets=64,
-                   n_feature_points=100, epochs=2, eval_every=3),
-              ("c32e65cf792f524974ba8731fbff038dbe4ca3c3", "abaf3aa3ac2246a3",
-               "8355dcb4edb16bb4")),
+    "paper": dict(recipe="paper", select_by="val_loss", n_triplets=320, n_val_triplets=64,
+                  n_feature_points=100, epochs=2, eval_every=3),
 }
-DN_SMALL = dict(width=32, n_blocks=2, out_dim=16, k_eig=48, n_wks=32, n_contrastive=256)
 DIFFUSIONNET = {
-    "contrastive": (dict(max_steps=12, eval_every=4),
-                    ("0a0db43e3ce9982381eb3f4d128336e9268398db", "128dab4f279363bc",
-                     "6b322849bceccea8")),
-    "triplet": (dict(loss="triplet", n_triplets=1000, n_feature_points=100, batch_triplets=256,
-                     max_steps=8, eval_every=4),
-                ("3dd0a78cfd136f03c94167eac79bdb431e874dba", "6efa774a4c0ebc16",
-                 "b14cf2eded06f266")),
-    "xyz": (dict(input_features="xyz", max_steps=6, eval_every=3),
-            ("a86ffedce4702d61815abb8b830e007aa004712b", "a678a5269fa6d2f6",
-             "a8f1dadb6b5aa50b")),
+    "contrastive": dict(max_steps=12, eval_every=4),
+    "triplet": dict(loss="triplet", n_triplets=1000, n_feature_points=100, batch_triplets=256,
+                    max_steps=8, eval_every=4),
+    "xyz": dict(input_features="xyz", max_steps=6, eval_every=3),
+}
+#: platform -> case -> (weights_hash, output digest, trajectory digest), from 558b734's code
+REFERENCES = {
+    ("2.13.0", "2.4.6", "x86_64", "AVX2"): {
+        "triplet_cnn-oriented": ("abcff86c0269cdf4a4a03dc8648707a91858116b", "9334d9ae41f60d01",
+                                 "7dee56ccd5d2295a"),
+        "triplet_cnn-paper": ("75bed2a5e9b612c30f0fc63c7fe6d9d8218f9834", "4e626f6395c3ff34",
+                              "3b68b35c1f33611d"),
+        "diffusionnet-contrastive": ("166411cc744722713108a7fe696e2619fedbfb67",
+                                     "128dab4f279363bc", "6b322849bceccea8"),
+        "diffusionnet-triplet": ("46e3af3a4774d19423893293de5cf16f3188bd8f",
+                                 "6efa774a4c0ebc16", "b14cf2eded06f266"),
+        "diffusionnet-xyz": ("a86ffedce4702d61815abb8b830e007aa004712b", "a678a5269fa6d2f6",
+                             "a8f1dadb6b5aa50b"),
+    },
 }
 # run settings of every fit: no clock limit that matters (max_minutes=1e9 keeps the cosine
 # decay's clock term below float64 resolution), float32, CPU, one thread
@@ -210,34 +223,36 @@ def cache(tmp_path_factory):
     return tmp_path_factory.mktemp("cache")
 
 
-def _check_against_558b734(desc, humans, cache, expected):
-    if (torch.__version__.split("+")[0], platform.machine()) != REFERENCE_PLATFORM:
-        pytest.skip(f"references recorded with torch {REFERENCE_PLATFORM[0]} on "
-                    f"{REFERENCE_PLATFORM[1]}")
+def _check_against_558b734(desc, humans, cache, case):
+    """``cache``: a fresh folder (a cache shared with other fits changes what is reused,
+    and with it the bytes)."""
+    references = REFERENCES.get(_platform())
+    if references is None:
+        pytest.skip(f"no 558b734 references for platform {_platform()} (recorded on "
+                    f"{sorted(REFERENCES)})")
     torch.set_num_threads(1)
     data, test_shape = humans
     desc.fit(*data, cache=cache)
     out = desc.compute(test_shape)
     got = (desc.weights_hash(), hashlib.sha1(out.tobytes()).hexdigest()[:16],
            _trajectory(desc.history_))
-    assert got == expected
+    assert got == references[case]
 
 
 @pytest.mark.parametrize("case", sorted(TRIPLET_CNN))
-def test_triplet_cnn_fits_as_on_558b734(humans, cache, case):
+def test_triplet_cnn_fits_as_on_558b734(humans, tmp_path, case):
     from shapebench.descriptors.triplet_cnn import TripletCNNDescriptor
 
-    params, expected = TRIPLET_CNN[case]
-    _check_against_558b734(TripletCNNDescriptor(**params, **RUN, seed=0), humans, cache, expected)
+    _check_against_558b734(TripletCNNDescriptor(**TRIPLET_CNN[case], **RUN, seed=0), humans,
+                           tmp_path / "cache", f"triplet_cnn-{case}")
 
 
 @pytest.mark.parametrize("case", sorted(DIFFUSIONNET))
-def test_diffusionnet_fits_as_on_558b734(humans, cache, case):
+def test_diffusionnet_fits_as_on_558b734(humans, tmp_path, case):
     from shapebench.descriptors.diffusionnet import DiffusionNetDescriptor
 
-    params, expected = DIFFUSIONNET[case]
-    _check_against_558b734(DiffusionNetDescriptor(**DN_SMALL, **params, **RUN), humans, cache,
-                           expected)
+    _check_against_558b734(DiffusionNetDescriptor(**DN_SMALL, **DIFFUSIONNET[case], **RUN),
+                           humans, tmp_path / "cache", f"diffusionnet-{case}")
 
 
 # -- fit ids -------------------------------------------------------------------------------
