@@ -146,15 +146,14 @@ def test_diffusionnet_does_not_reach_into_the_triplet_cnn_training():
 
 # -- bit-identical fits --------------------------------------------------------------------
 # Reference values, produced with 558b734's code (before the learning core existed) by
-# fitting the descriptors below, each with a fresh cache, one torch thread, and printing
+# fitting the descriptors below (one cache shared by the fits; each now gets a fresh one,
+# which gives the same digests), one torch thread and one BLAS thread, printing
 # ``weights_hash()``, the first 16 hex digits of the SHA-1 of ``compute(test
 # shape).tobytes()`` and of :func:`_trajectory` of ``history_``. The same fits through the
 # learning core must give the same bytes. The digests depend on the floating-point kernels
-# and on numpy's (the quantile bin edges, the standardisation arrays): they are keyed by
-# :func:`_platform`, and on a platform without references the test is skipped; new
-# references come from running these fits with 558b734's code there. The first references
-# (an earlier platform) stopped matching on torch 2.13.0 / numpy 2.4.6 / AVX2, where 558b734's
-# code gives the values below, as the learning core does.
+# and on numpy's: they are keyed by :func:`_platform`, and on a platform without
+# references the test is skipped; new references come from running these fits with
+# 558b734's code there, each with a fresh cache, in README's install.
 def _platform() -> tuple[str, str, str, str]:
     """torch version, numpy version, machine, torch's CPU capability (``AVX2``...)."""
     return (torch.__version__.split("+")[0], np.__version__, platform.machine(),
@@ -179,15 +178,18 @@ DIFFUSIONNET = {
     "xyz": dict(input_features="xyz", max_steps=6, eval_every=3),
 }
 #: platform -> case -> (weights_hash, output digest, trajectory digest), from 558b734's code
+#: with one torch thread and one BLAS thread (numpy's matrix products on two BLAS threads
+#: sum in another order: the digests of four of these cases then differ, with 558b734's code and
+#: the learning core alike, so the check pins both).
 REFERENCES = {
     ("2.13.0", "2.4.6", "x86_64", "AVX2"): {
-        "triplet_cnn-oriented": ("abcff86c0269cdf4a4a03dc8648707a91858116b", "9334d9ae41f60d01",
+        "triplet_cnn-oriented": ("9e39fe85450b3a201c92a74947e000e096f84c3a", "9334d9ae41f60d01",
                                  "7dee56ccd5d2295a"),
-        "triplet_cnn-paper": ("75bed2a5e9b612c30f0fc63c7fe6d9d8218f9834", "4e626f6395c3ff34",
-                              "3b68b35c1f33611d"),
-        "diffusionnet-contrastive": ("166411cc744722713108a7fe696e2619fedbfb67",
+        "triplet_cnn-paper": ("c32e65cf792f524974ba8731fbff038dbe4ca3c3", "abaf3aa3ac2246a3",
+                              "8355dcb4edb16bb4"),
+        "diffusionnet-contrastive": ("0a0db43e3ce9982381eb3f4d128336e9268398db",
                                      "128dab4f279363bc", "6b322849bceccea8"),
-        "diffusionnet-triplet": ("46e3af3a4774d19423893293de5cf16f3188bd8f",
+        "diffusionnet-triplet": ("3dd0a78cfd136f03c94167eac79bdb431e874dba",
                                  "6efa774a4c0ebc16", "b14cf2eded06f266"),
         "diffusionnet-xyz": ("a86ffedce4702d61815abb8b830e007aa004712b", "a678a5269fa6d2f6",
                              "a8f1dadb6b5aa50b"),
@@ -230,10 +232,13 @@ def _check_against_558b734(desc, humans, cache, case):
     if references is None:
         pytest.skip(f"no 558b734 references for platform {_platform()} (recorded on "
                     f"{sorted(REFERENCES)})")
+    from threadpoolctl import threadpool_limits
+
     torch.set_num_threads(1)
     data, test_shape = humans
-    desc.fit(*data, cache=cache)
-    out = desc.compute(test_shape)
+    with threadpool_limits(limits=1):  # numpy's BLAS too: its thread count changes the bytes
+        desc.fit(*data, cache=cache)
+        out = desc.compute(test_shape)
     got = (desc.weights_hash(), hashlib.sha1(out.tobytes()).hexdigest()[:16],
            _trajectory(desc.history_))
     assert got == references[case]
