@@ -3,16 +3,21 @@
 The release layouts (:mod:`~shapebench.datasets.release`) as predicates on a folder, and
 :func:`recognise_benchmark`, which ``shapebench datasets inspect`` and the loaders' option
 errors use to name the benchmark a folder holds. Only the file system is read (names,
-folders, counts): no mesh is parsed, and nothing of shapebench is imported, so the
-lowest layers (the registry) may use it.
+folders, counts): no mesh is parsed, and only the benchmark records
+(:mod:`~shapebench.datasets.field`, standard library) are imported, so the lowest layers
+(the registry) may use it. Which predicate names which benchmark, in which order, and the
+shape counts that name a release, are the records' ``recognise`` and ``count``.
 """
 
 from __future__ import annotations
 
+import importlib
 import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
+
+from shapebench.datasets.field import records
 
 RELEASE_SUFFIXES = (".off", ".obj", ".ply")
 MESH_DIR = "off"
@@ -20,39 +25,6 @@ SPLIT_DIRS = {"train": "shapes_train", "test": "shapes_test"}
 CORRES = "corres"
 CROSS = "cross_category_corres"
 SMAL_SPLITS = {"cat": ("train_cat.txt", "test_cat.txt"), "plain": ("train.txt", "test.txt")}
-
-
-@dataclass(frozen=True)
-class Benchmark:
-    """One of the field's benchmarks.
-
-    Attributes
-    ----------
-    name : str
-        Registry name (``"faust_a"``).
-    title : str
-        The release's name (``"FAUST_a"``).
-    folders : tuple of str
-        The release folder's published names, searched under a data root.
-
-    The one-line summaries are the registry's (:mod:`~shapebench.datasets.registry`).
-    """
-
-    name: str
-    title: str
-    folders: tuple[str, ...]
-
-
-BENCHMARKS: dict[str, Benchmark] = {b.name: b for b in (
-    Benchmark("faust_r", "FAUST_r", ("FAUST_r",)),
-    Benchmark("faust_a", "FAUST_a", ("FAUST_a",)),
-    Benchmark("scape_r", "SCAPE_r", ("SCAPE_r",)),
-    Benchmark("scape_a", "SCAPE_a", ("SCAPE_a",)),
-    Benchmark("shrec19_r", "SHREC19_r", ("SHREC19_r", "SHREC19", "SHREC'19_r")),
-    Benchmark("smal_r", "SMAL_r", ("SMAL_r",)),
-    Benchmark("dt4d_h", "DT4D-H", ("DT4D_r", "DT4D-H", "DT4D_H", "DT4D")),
-    Benchmark("topkids", "TOPKIDS", ("TOPKIDS", "topkids")),
-)}
 
 
 def mesh_stems(folder: Path) -> set[str]:
@@ -161,26 +133,28 @@ def recognise_benchmark(folder: str | os.PathLike) -> Recognition | None:
                            "CLASS_sampleID.vts)")
 
     def found(name: str, reason: str) -> Recognition:
-        return Recognition(name, BENCHMARKS[name].title, reason)
+        return Recognition(name, records()[name].title, reason)
 
-    if is_shrec19(folder):
-        return found("shrec19_r", "corres/*.map pair files")
-    if is_dt4d(folder):
-        return found("dt4d_h", "per-class folders off/CLASS/ with test.txt")
-    if is_smal(folder):
-        return found("smal_r", "split lists train_cat.txt/test_cat.txt or train.txt/test.txt")
-    if is_topkids(folder):
-        return found("topkids", "off/kidNN meshes")
+    tests = sorted((r.recognise["order"], r.name, r.recognise) for r in records().values()
+                   if r.recognise)
+    for _, name, spec in tests:
+        if _predicate(spec["test"])(folder):
+            return found(name, spec["reason"])
     if not is_release(folder):
         return None
     layout = "/, ".join(release_mesh_dirs(folder)) + "/ and corres/"
-    for bench in BENCHMARKS.values():
+    for bench in records().values():
         if folder.name.lower() in {f.lower() for f in bench.folders}:
             return found(bench.name, f"release layout ({layout}) in a folder named "
                                      f"{folder.name}")
     count = _count(folder)
-    if count == 100:
-        return found("faust_r", f"release layout ({layout}) with 100 shapes")
-    if count == 71:
-        return found("scape_r", f"release layout ({layout}) with 71 shapes")
+    for bench in records().values():
+        if bench.count is not None and count == bench.count:
+            return found(bench.name, f"release layout ({layout}) with {count} shapes")
     return None
+
+
+def _predicate(target: str):
+    """The folder predicate a record's ``recognise.test`` names (``module:function``)."""
+    module, _, attr = target.partition(":")
+    return getattr(importlib.import_module(module), attr)

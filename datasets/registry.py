@@ -59,6 +59,7 @@ from shapebench.core.plugins import (
     is_target,
 )
 from shapebench.datasets.base import Dataset, DatasetError
+from shapebench.datasets.field import records
 
 logger = logging.getLogger(__name__)
 
@@ -330,10 +331,6 @@ def dataset_names() -> list[str]:
 
 
 # -- built-in datasets ------------------------------------------------------------------
-register_dataset("faust_r", f"{_PKG}.faust_r:load_faust_r",
-                 "FAUST remeshed (Ren et al. 2018): 100 shapes, ~5K vertices, .vts ground truth; "
-                 "SGA18 release (300 published pairs) or ULRSSM-family release (80/20)",
-                 f"{_PKG}.faust_r:locate_faust_r")
 register_dataset("tosca_r", f"{_PKG}.faust_r:load_tosca_r",
                  "TOSCA remeshed (Ren et al. 2018): 76 shapes in 8 classes, .vts ground truth "
                  "within a class", f"{_PKG}.faust_r:locate_tosca_r")
@@ -352,21 +349,8 @@ register_dataset("scape", f"{_PKG}.scape:load_scape",
 register_dataset("folder", f"{_PKG}.folder:load_folder",
                  "any folder of meshes plus .vts files (index base and semantics as options)",
                  f"{_PKG}.folder:locate_folder")
-# the field's benchmarks in their published release layout (shapebench.datasets.release and
-# .release_pairs)
-for _name, _summary in (
-        ("faust_a", "FAUST_a, anisotropic remeshing (release layout): every shape a test shape"),
-        ("scape_r", "SCAPE_r (release layout): 71 shapes, 51 train / 20 test by file order"),
-        ("scape_a", "SCAPE_a, anisotropic remeshing (release layout): every shape a test shape"),
-        ("shrec19_r", "SHREC'19_r: 44 humans, .map pair ground truth; partial shape 40 excluded "
-                      "(407 of 430 pairs)"),
-        ("smal_r", "SMAL_r animals: split files train_cat/test_cat (split='cat', 29/20), "
-                   "train/test (split='plain', 32/17), or folders (split='folders', DUO-FM)"),
-        ("dt4d_h", "DT4D-H humanoids: per-class folders, intra-class (pairs='intra') or "
-                   "inter-class (pairs='inter') pairs"),
-        ("topkids", "TOPKIDS: 26 kids with topological noise, 25 pairs kid00 -> kidXX")):
-    _module = "release" if _name in ("faust_a", "scape_r", "scape_a") else "release_pairs"
-    register_dataset(_name, f"{_PKG}.{_module}:load_{_name}", _summary,
-                     f"{_PKG}.{_module}:locate_{_name}")
+# the field's benchmarks: one record each (shapebench.datasets.field, datasets/benchmarks/)
+for _record in records().values():
+    register_dataset(_record.name, _record.loader, _record.summary, _record.locate)
 register_dataset("synthetic", "shapebench.datasets.synthetic:load_synthetic",
                  "generated deformable shapes with exact ground truth (no files needed)")

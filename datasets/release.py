@@ -60,6 +60,7 @@ from typing import Any
 import numpy as np
 
 from shapebench.datasets.base import Dataset, DatasetError, MeshRecord
+from shapebench.datasets.field import records
 from shapebench.datasets.loaders import (
     find_dataset_dir,
     finish_dataset,
@@ -70,7 +71,6 @@ from shapebench.datasets.loaders import (
     vts_records,
 )
 from shapebench.datasets.recognise import (
-    BENCHMARKS,
     CORRES,
     MESH_DIR,
     RELEASE_SUFFIXES,
@@ -240,8 +240,8 @@ def locate_release(benchmark: str, accept) -> Any:
                 return False
             found = recognise_benchmark(folder)
             return found is None or found.name == benchmark or folder.name in \
-                BENCHMARKS[benchmark].folders
-        return find_dataset_dir(root, ("", *BENCHMARKS[benchmark].folders), ok)
+                records()[benchmark].folders
+        return find_dataset_dir(root, ("", *records()[benchmark].folders), ok)
     return locate
 
 
@@ -251,7 +251,7 @@ def require_release(root, benchmark: str, accept, expects: str) -> Path:
     folder = locate_release(benchmark, accept)(root)
     if folder is not None:
         return folder
-    bench = BENCHMARKS[benchmark]
+    bench = records()[benchmark]
     return require_dataset_dir(root, ("", *bench.folders), lambda f: False, benchmark, expects,
                                hint=f"the {bench.title} release layout: {expects}")
 

@@ -28,11 +28,17 @@ from shapebench.evaluation.protocols import FACTS, UnknownProtocolError, get_pro
 PUBLISHED = "published.toml"
 VERSION = 1
 
-#: The field's benchmarks (registered dataset names) and the seed paper's datasets.
-FIELD_BENCHMARKS = ("faust_r", "faust_a", "scape_r", "scape_a", "shrec19_r", "smal_r", "dt4d_h",
-                    "topkids")
+#: The seed paper's datasets (its rows are in ``references/published.toml``); the field's
+#: benchmarks are their records' (:func:`field_benchmarks`).
 PAPER_BENCHMARKS = ("FAUST", "SCAPE", "TOSCA")
-BENCHMARKS = FIELD_BENCHMARKS + PAPER_BENCHMARKS
+
+
+def field_benchmarks() -> tuple[str, ...]:
+    """The field's benchmarks (registered dataset names), in the field table's column order:
+    one record each (:mod:`shapebench.datasets.field`)."""
+    from shapebench.datasets.field import field_benchmarks as names
+
+    return names()
 SUPERVISION = ("supervised", "unsupervised", "axiomatic", "")
 TTA = ("yes", "no", "")
 GRADES = ("P", "Q", "N")
@@ -80,7 +86,8 @@ def _check_row(i: int, row: Mapping[str, Any], where: str) -> dict[str, Any]:
             out[key] = value
     out.setdefault("spread", np.nan)
     out["metric"] = out["metric"] or "mean_error"
-    for key, choices in (("benchmark", BENCHMARKS), ("supervision", SUPERVISION), ("tta", TTA)):
+    benchmarks = field_benchmarks() + PAPER_BENCHMARKS
+    for key, choices in (("benchmark", benchmarks), ("supervision", SUPERVISION), ("tta", TTA)):
         if out[key] not in choices:
             raise PublishedTableError(f"{name}: {key} = {out[key]!r} is not one of "
                                       f"{', '.join(repr(c) for c in choices)}")
@@ -123,7 +130,9 @@ def check_published(rows: Sequence[Mapping[str, Any]], where: str = PUBLISHED) -
 
 
 def load_published(path: str | Path | None = None) -> pd.DataFrame:
-    """The published-results table (default: the package's ``references/published.toml``).
+    """The published-results table: by default the rows of every benchmark record
+    (:mod:`shapebench.datasets.field`, in column order), then the seed paper's rows of the
+    package's ``references/published.toml``; else the table at ``path`` alone.
 
     Returns
     -------
@@ -137,7 +146,14 @@ def load_published(path: str | Path | None = None) -> pd.DataFrame:
         A malformed row (named by its position, method and benchmark), or a table of
         another version.
     """
+    rows: list[dict[str, Any]] = []
     if path is None:
+        from shapebench.datasets.field import records
+
+        for record in records().values():
+            own = [{**row, "benchmark": record.name} for row in record.published]
+            check_published(own, f"datasets/{record.source}")  # errors name the record
+            rows += own
         where = PUBLISHED
         text = resources.files("shapebench.reports").joinpath("references", PUBLISHED).read_text(
             encoding="utf-8")
@@ -151,7 +167,7 @@ def load_published(path: str | Path | None = None) -> pd.DataFrame:
     if data.get("version") != VERSION:
         raise PublishedTableError(f"{where}: version {data.get('version')!r}; this shapebench "
                                   f"reads version {VERSION}")
-    return check_published(data.get("rows") or [], where)
+    return check_published(rows + list(data.get("rows") or []), where)
 
 
 def benchmarks_of(dataset_name: str) -> list[str]:
@@ -162,7 +178,7 @@ def benchmarks_of(dataset_name: str) -> list[str]:
     name it contains (``faust_r`` -> ``FAUST``, ``tosca_r`` -> ``TOSCA``).
     """
     name = str(dataset_name)
-    out = [name] if name in FIELD_BENCHMARKS else []
+    out = [name] if name in field_benchmarks() else []
     low = name.lower()
     out += [key for key in PAPER_BENCHMARKS if key.lower() in low]
     return out

@@ -146,16 +146,16 @@ def _published_block(doc: Doc, inputs: ReportInputs, scores: pd.DataFrame, datas
     """The field's published rows of this dataset's benchmark(s), ranked with ours."""
     from shapebench.reports.figures import series_name
     from shapebench.reports.published import (
-        FIELD_BENCHMARKS,
         FILE_METHODS,
         benchmarks_of,
+        field_benchmarks,
         our_mean_errors,
         published_beside,
         series_supervision,
     )
 
     name = inputs.dataset_names.get(dataset, dataset)
-    for benchmark in (b for b in benchmarks_of(name) if b in FIELD_BENCHMARKS):
+    for benchmark in (b for b in benchmarks_of(name) if b in field_benchmarks()):
         if not (table["benchmark"] == benchmark).any():
             continue
         ours = our_mean_errors(scores, dataset, series_name)
@@ -186,8 +186,8 @@ def _field_block(doc: Doc, inputs: ReportInputs, scores: pd.DataFrame,
     """The field's table, when the runs score field benchmarks: benchmarks as columns."""
     from shapebench.reports.figures import series_name
     from shapebench.reports.published import (
-        FIELD_BENCHMARKS,
         FILE_METHODS,
+        field_benchmarks,
         field_table,
         our_mean_errors,
         series_supervision,
@@ -195,9 +195,11 @@ def _field_block(doc: Doc, inputs: ReportInputs, scores: pd.DataFrame,
 
     columns = {label: (inputs.dataset_names.get(label, label),
                        inputs.dataset_train.get(label) or inputs.dataset_names.get(label, label))
-               for label in datasets if inputs.dataset_names.get(label) in FIELD_BENCHMARKS}
+               for label in datasets if inputs.dataset_names.get(label) in field_benchmarks()}
     if not columns:
         return
+    order = field_benchmarks()  # the records' column order, whatever the configs' order
+    columns = dict(sorted(columns.items(), key=lambda item: order.index(item[1][0])))
     series = sorted({s for label in columns
                      for s in our_mean_errors(scores, label, series_name)["series"]})
     external = {label for label, method in inputs.method_names.items() if method in FILE_METHODS}
