@@ -83,10 +83,8 @@ count = 3
 split = "the synthetic set's"
 pairs = "the synthetic set's"
 published = [
-  { method = "Toy method", train = "toy_r", supervision = "unsupervised", protocol = "ulrssm",
-    value = 2.5, source = "a test", grade = "P" },
-]
-'''
+''' + ('  { method = "Toy method", train = "toy_r", supervision = "unsupervised", '
+       'protocol = "ulrssm", value = 2.5, source = "a test", grade = "P" },\n]\n')
 
 
 def test_a_benchmark_is_added_with_its_record_and_loader_alone(tmp_path, monkeypatch):
