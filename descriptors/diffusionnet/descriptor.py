@@ -16,12 +16,13 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from shapebench.descriptors.base import DescriptorInfo
-from shapebench.descriptors.learning.descriptor import LearnedDescriptor
+from shapebench.descriptors.learning.descriptor import FitData, LearnedDescriptor
 from shapebench.geometry.cache import Cache
 from shapebench.geometry.jsonable import jsonable
 from shapebench.geometry.shape import Shape
@@ -65,6 +66,24 @@ def stretched_copies(shapes: Sequence[Shape], n_copies: int, stretch: float, see
             v = (shape.vertices - centre) @ axes @ np.diag(factors) @ axes.T + centre
             out.append(shape.with_vertices(v, name=f"{shape.name}~stretch{j}"))
     return out
+
+
+@dataclass
+class _FitInputs:
+    """What :meth:`DiffusionNetDescriptor._prepare` hands the rest of the fit."""
+
+    data: FitData
+    device: Any
+    train_items: list
+    val_items: list
+    groups: Any
+    vertices: Any
+    triplet_info: Any
+    n_copies: int
+    solver: str
+    probe_verdict: Any = None
+    geodesic: Any = None
+    config: Any = None
 
 
 class DiffusionNetDescriptor(LearnedDescriptor):
@@ -158,6 +177,8 @@ class DiffusionNetDescriptor(LearnedDescriptor):
     checkpoint_class = "DiffusionNetDescriptor"
     checkpoint_format = CHECKPOINT_FORMAT
     kept_on_load = RUNTIME_PARAMS + ("amp",)
+    runtime_params = RUNTIME_PARAMS
+    keyed_when_set = KEYED_WHEN_SET
 
     def __init__(self, input_features: str = "wks", n_wks: int = 100, k_eig: int = 128,
                  width: int = 128, n_blocks: int = 4, out_dim: int = 128, dropout: float = 0.0,
@@ -209,49 +230,26 @@ class DiffusionNetDescriptor(LearnedDescriptor):
         return ((raw - self.input_shift_) / self.input_scale_).astype(np.float32)
 
     # -- fitting ---------------------------------------------------------------------------
-    def fit(self, shapes: Sequence[Shape], correspondences: Sequence[np.ndarray] | None = None,
-            val_shapes: Sequence[Shape] | None = None,
-            val_correspondences: Sequence[np.ndarray] | None = None,
-            cache: Cache | str | None | bool = None, **fit_params: Any
-            ) -> DiffusionNetDescriptor:
-        """Train on ``shapes`` with ground truth ``correspondences`` (``template_to_vertex``).
+    # -- the fit template's hooks (LearnedDescriptor.fit) ---------------------------------
+    # Phases (each with a progress bar): operators (eigenpairs, gradients) and input
+    # features of every shape; triplets (loss="triplet"); training with periodic validation.
+    def _check_fit_params(self) -> None:
+        from shapebench.descriptors.diffusionnet.training import STOPS, check_select_by
 
-        Phases (each with a progress bar): operators (eigenpairs, gradients) and input
-        features of every shape; triplets (``loss="triplet"``); training with periodic
-        validation. Without ``val_shapes``, ``val_fraction`` of the shapes is held out.
-        """
-        import torch
-
-        from shapebench.descriptors.diffusionnet.network import DiffusionNet
-        from shapebench.descriptors.diffusionnet.training import (
-            STOPS,
-            FitConfig,
-            check_select_by,
-            train_diffusionnet,
-        )
-        from shapebench.descriptors.kernels import autocast_probe
-        from shapebench.descriptors.learning.device import (
-            device_name,
-            select_device,
-            training_amp,
-        )
-        from shapebench.descriptors.learning.state import TrainingCheckpoint, training_data_hash
-
-        if fit_params:
-            raise TypeError(f"unexpected fit parameters {sorted(fit_params)}")
         if self.input_features not in INPUTS:
             raise ValueError(f"input_features must be one of {INPUTS}, got "
                              f"{self.input_features!r}")
         check_select_by(self.select_by)  # before the operators are built
         if self.stop not in STOPS:
             raise ValueError(f"stop must be one of {STOPS}, got {self.stop!r}")
+
+    def _fit_data(self, shapes, correspondences, val_shapes, val_correspondences) -> FitData:
+        """Without ``val_shapes``, ``val_fraction`` of the shapes (at least 2, from 4 shapes
+        on) is held out, drawn with ``seed``; at most ``n_val_shapes`` validate."""
         if correspondences is None:
             raise ValueError("diffusionnet.fit needs ground-truth correspondences "
                              "(template_to_vertex per shape)")
-        if self.num_threads:
-            torch.set_num_threads(int(self.num_threads))
-        t_start = time.perf_counter()
-        shapes, correspondences = list(shapes), list(correspondences)
+        correspondences = list(correspondences)
         if val_shapes is None:
             rng = np.random.default_rng(self.seed)
             n_val = max(2, int(round(self.val_fraction * len(shapes)))) if len(shapes) >= 4 else 0
@@ -266,22 +264,22 @@ class DiffusionNetDescriptor(LearnedDescriptor):
                                else list(val_correspondences)[: len(val_shapes)])
         if len(shapes) < 2:
             raise ValueError("diffusionnet.fit needs at least two training shapes")
-        device = select_device(self.device)
-        timings: dict[str, float] = {}
-        data_hash = training_data_hash(shapes, correspondences, val_shapes, val_correspondences)
-        n_original = len(shapes)
-        copies = stretched_copies(shapes, int(self.n_stretched), float(self.stretch),
-                                  int(self.seed))
-        shapes = shapes + copies
-        correspondences = correspondences + [c for c in correspondences
-                                             for _ in range(int(self.n_stretched))]
+        return FitData(shapes, correspondences, val_shapes, val_correspondences)
 
-        t = time.perf_counter()
+    def _prepare(self, data: FitData, cache, timings: dict[str, float]) -> _FitInputs:
+        from shapebench.descriptors.learning.device import select_device
         from shapebench.geometry.bars import bar
 
+        device = select_device(self.device)
+        copies = stretched_copies(data.shapes, int(self.n_stretched), float(self.stretch),
+                                  int(self.seed))
+        shapes = data.shapes + copies
+        correspondences = data.correspondences + [c for c in data.correspondences
+                                                  for _ in range(int(self.n_stretched))]
+        t = time.perf_counter()
         ops = [self._operators(s, cache) for s in bar(shapes, desc="diffusionnet operators",
                                                       enabled=self.progress, leave=False)]
-        val_ops = [self._operators(s, cache) for s in val_shapes]
+        val_ops = [self._operators(s, cache) for s in data.val_shapes]
         if self.input_features == "wks":
             raw = np.concatenate([self._raw_features(o) for o in ops])
             self.input_shift_ = raw.mean(axis=0)
@@ -291,67 +289,79 @@ class DiffusionNetDescriptor(LearnedDescriptor):
             self.input_scale_ = np.ones(3)
         train_items = [self._prepared_from(o, c, device)
                        for o, c in zip(ops, correspondences, strict=True)]
-        val_corr = val_correspondences or [None] * len(val_ops)
+        val_corr = data.val_correspondences or [None] * len(val_ops)
         val_items = [self._prepared_from(o, c, device)
                      for o, c in zip(val_ops, val_corr, strict=True)]
         timings["operators_s"] = time.perf_counter() - t
-
-        groups = vertices = None
-        triplet_info = None
+        groups = vertices = triplet_info = None
         t = time.perf_counter()
         if self.loss == "triplet":
             groups, vertices, triplet_info = self._triplets(shapes, correspondences)
         timings["triplets_s"] = time.perf_counter() - t
+        return _FitInputs(data, device, train_items, val_items, groups, vertices, triplet_info,
+                          n_copies=len(copies), solver=ops[0].solver)
 
-        in_dim = int(train_items[0].features.shape[1])
-        torch.manual_seed(int(self.seed))
-        model = DiffusionNet(in_dim, int(self.out_dim), int(self.width), int(self.n_blocks),
-                             float(self.dropout), l2_normalize=self.loss == "contrastive")
+    def _build_model(self, prepared: _FitInputs):
+        from shapebench.descriptors.diffusionnet.network import DiffusionNet
+
+        in_dim = int(prepared.train_items[0].features.shape[1])
+        return DiffusionNet(in_dim, int(self.out_dim), int(self.width), int(self.n_blocks),
+                            float(self.dropout), l2_normalize=self.loss == "contrastive")
+
+    def _train(self, model, prepared: _FitInputs, checkpoint, timings: dict[str, float]):
+        """The amp probe, the validation geodesics, then :func:`train_diffusionnet` (the
+        loss: :class:`~shapebench.descriptors.diffusionnet.training.DiffusionNetTask`)."""
+        from shapebench.descriptors.diffusionnet.training import FitConfig, train_diffusionnet
+        from shapebench.descriptors.kernels import autocast_probe
+        from shapebench.descriptors.learning.device import training_amp
+
+        device, first, data = prepared.device, prepared.train_items[0], prepared.data
 
         def probe() -> dict[str, Any]:
             verdict = autocast_probe(
                 f"diffusionnet_{self.input_features}_w{self.width}_b{self.n_blocks}"
-                f"_n{train_items[0].tensors.n_vertices}", _ProbeModule(model, train_items[0]),
-                (train_items[0].features,), device=str(device))
+                f"_n{first.tensors.n_vertices}", _ProbeModule(model, first),
+                (first.features,), device=str(device))
             model.zero_grad(set_to_none=True)
             return verdict
 
-        amp, probe_verdict = training_amp(self.amp, device, probe)
-        geodesic = None
+        amp, prepared.probe_verdict = training_amp(self.amp, device, probe)
         if self.stop == "converged" or self.select_by == "val_geo_error":
             from shapebench.descriptors.learning.validation import GeodesicValidation
 
-            if not val_correspondences or any(c is None for c in val_correspondences):
+            if not data.val_correspondences or any(c is None for c in data.val_correspondences):
                 raise ValueError("stop='converged' and select_by='val_geo_error' need "
                                  "validation shapes with ground truth")
             t = time.perf_counter()
-            geodesic = GeodesicValidation(val_shapes, val_correspondences,
-                                          n_points=int(self.n_val_points), seed=int(self.seed))
+            prepared.geodesic = GeodesicValidation(data.val_shapes, data.val_correspondences,
+                                                   n_points=int(self.n_val_points),
+                                                   seed=int(self.seed))
             timings["val_geodesics_s"] = time.perf_counter() - t
-        config = FitConfig(loss=self.loss, lr=float(self.lr), weight_decay=float(self.weight_decay),
-                           max_steps=int(self.max_steps), max_minutes=float(self.max_minutes),
-                           batch_triplets=int(self.batch_triplets), alpha=0.5,
-                           n_contrastive=None if self.n_contrastive is None
-                           else int(self.n_contrastive), tau=float(self.tau),
-                           eval_every=int(self.eval_every), seed=int(self.seed), amp=amp,
-                           random_rotations=bool(self.random_rotations
-                                                 and self.input_features == "xyz"),
-                           rotation_axis=self.rotation_axis,
-                           progress=bool(self.progress), select_by=str(self.select_by),
-                           stop=str(self.stop))
-        checkpoint = TrainingCheckpoint(
-            cache, "diffusionnet",
-            data_hash,
-            {k: v for k, v in self.get_params().items() if k not in RUNTIME_PARAMS
-             and not (k in KEYED_WHEN_SET and v is None)})
+        prepared.config = FitConfig(
+            loss=self.loss, lr=float(self.lr), weight_decay=float(self.weight_decay),
+            max_steps=int(self.max_steps), max_minutes=float(self.max_minutes),
+            batch_triplets=int(self.batch_triplets), alpha=0.5,
+            n_contrastive=None if self.n_contrastive is None else int(self.n_contrastive),
+            tau=float(self.tau), eval_every=int(self.eval_every), seed=int(self.seed), amp=amp,
+            random_rotations=bool(self.random_rotations and self.input_features == "xyz"),
+            rotation_axis=self.rotation_axis, progress=bool(self.progress),
+            select_by=str(self.select_by), stop=str(self.stop))
         t = time.perf_counter()
-        result = train_diffusionnet(model, train_items, val_items, config, groups, vertices,
-                                    device, checkpoint=checkpoint, geodesic=geodesic)
+        result = train_diffusionnet(model, prepared.train_items, prepared.val_items,
+                                    prepared.config, prepared.groups, prepared.vertices, device,
+                                    checkpoint=checkpoint, geodesic=prepared.geodesic)
         timings["train_s"] = time.perf_counter() - t
         if result.cuda_ms is not None:  # GPU time of the steps (CUDA events)
             timings["train_step_cuda_ms"] = result.cuda_ms
-        timings["fit_total_s"] = time.perf_counter() - t_start
+        return result
 
+    def _set_fitted(self, model, prepared: _FitInputs, result, timings: dict[str, float],
+                    cache) -> None:
+        import torch
+
+        from shapebench.descriptors.learning.device import device_name
+
+        geodesic, device = prepared.geodesic, prepared.device
         self.model_ = model.eval()
         self.history_ = result.history
         self.train_info_ = {
@@ -361,17 +371,17 @@ class DiffusionNetDescriptor(LearnedDescriptor):
             "train_wall_s": result.elapsed_s, "train_cpu_s": result.cpu_s,  # across resumes
             "lr_decay_steps": result.lr_decay_steps,
             "val_geodesic_solver": geodesic.solver_ if geodesic is not None else None,
-            "timings": timings, "n_train_shapes": n_original, "n_stretched_copies": len(copies),
-            "n_val_shapes": len(val_shapes),
-            "train_config": config.to_dict(), "triplets": triplet_info,
+            "timings": timings, "n_train_shapes": len(prepared.data.shapes),
+            "n_stretched_copies": prepared.n_copies,
+            "n_val_shapes": len(prepared.data.val_shapes),
+            "train_config": prepared.config.to_dict(), "triplets": prepared.triplet_info,
             "device": str(device), "device_name": device_name(device),
             "torch_threads": torch.get_num_threads(),
-            "kernels": {"amp": amp, "amp_probe": probe_verdict},
-            "eigensolver": ops[0].solver,
+            "kernels": {"amp": prepared.config.amp, "amp_probe": prepared.probe_verdict},
+            "eigensolver": prepared.solver,
         }
         self.train_info_ = jsonable(self.train_info_)  # JSON-friendly (numpy scalars in counts)
         self.fit_metadata_ = dict(self.train_info_, seed=int(self.seed))
-        return self
 
     def _prepared_from(self, ops, corr, device):
         import torch

@@ -6,11 +6,23 @@ file (:mod:`shapebench.descriptors.learning.model_file`). It gives the descripto
 ``weights_hash`` (the descriptor cache's key to the learned state), ``save``, ``load``
 and ``time_compute``; the descriptor says what its arrays are, what else the file and
 the hash hold, how a network is rebuilt from a file, and how it computes a shape's
-descriptors stage by stage. Importing this module does not import torch.
+descriptors stage by stage.
+
+``fit`` is one template for every learned descriptor (:meth:`LearnedDescriptor.fit`):
+threads, the training / validation split (hook :meth:`~LearnedDescriptor._fit_data`), the
+data (:meth:`~LearnedDescriptor._prepare`), the seeded model
+(:meth:`~LearnedDescriptor._build_model`), the resumable training state keyed by the
+data and the parameters, the training, whose loss is the descriptor's training task's
+(:meth:`~LearnedDescriptor._train`), and the fitted state with its declared record
+(:meth:`~LearnedDescriptor._set_fitted`, read back by :meth:`fit_record`). Importing this
+module does not import torch.
 """
 
 from __future__ import annotations
 
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +31,17 @@ import numpy as np
 from shapebench.descriptors.base import Descriptor, FitRecord
 from shapebench.geometry.cache import Cache
 from shapebench.geometry.shape import Shape
+
+
+@dataclass
+class FitData:
+    """The shapes a fit trains and validates on (after the split), as the training state's
+    key hashes them."""
+
+    shapes: list[Shape]
+    correspondences: list[np.ndarray] | None
+    val_shapes: list[Shape]
+    val_correspondences: list[np.ndarray] | None
 
 
 class LearnedDescriptor(Descriptor):
@@ -38,6 +61,82 @@ class LearnedDescriptor(Descriptor):
     kept_on_load: tuple[str, ...] = ()
     #: Every learned descriptor validates on held-out shapes during its fit.
     fit_takes_validation = True
+    #: Parameters of where and how a fit runs, not of what it learns: left out of the
+    #: training state's key (a killed fit may resume with other threads or bars).
+    runtime_params: tuple[str, ...] = ("device", "num_threads", "progress")
+    #: Parameters added after fits were under way: in the key only when not ``None``.
+    keyed_when_set: tuple[str, ...] = ()
+
+    # -- the fit template ------------------------------------------------------------------
+    def fit(self, shapes: Sequence[Shape], correspondences: Sequence[np.ndarray] | None = None,
+            val_shapes: Sequence[Shape] | None = None,
+            val_correspondences: Sequence[np.ndarray] | None = None,
+            cache: Cache | str | None | bool = None, **fit_params: Any) -> LearnedDescriptor:
+        """Train on ``shapes`` with ground truth ``correspondences`` (``template_to_vertex``
+        per shape); without ``val_shapes`` the descriptor holds some out
+        (:meth:`_fit_data`). Returns ``self``, fitted (``model_``, ``history_``,
+        ``train_info_``, ``fit_metadata_``)."""
+        import torch
+
+        from shapebench.descriptors.learning.state import (
+            TrainingCheckpoint,
+            training_data_hash,
+        )
+
+        if fit_params:
+            raise TypeError(f"unexpected fit parameters {sorted(fit_params)}")
+        self._check_fit_params()
+        if self.num_threads:
+            torch.set_num_threads(int(self.num_threads))
+        t_start = time.perf_counter()
+        data = self._fit_data(list(shapes), correspondences, val_shapes, val_correspondences)
+        timings: dict[str, float] = {}
+        prepared = self._prepare(data, cache, timings)
+        torch.manual_seed(int(self.seed))
+        model = self._build_model(prepared)
+        checkpoint = TrainingCheckpoint(
+            cache, self.info.name,
+            training_data_hash(data.shapes, data.correspondences, data.val_shapes,
+                               data.val_correspondences),
+            self._state_key_params())
+        result = self._train(model, prepared, checkpoint, timings)
+        timings["fit_total_s"] = time.perf_counter() - t_start
+        self._set_fitted(model, prepared, result, timings, cache)
+        return self
+
+    def _state_key_params(self) -> dict[str, Any]:
+        """The parameters the training state's key holds (:attr:`runtime_params` left out,
+        :attr:`keyed_when_set` only when set)."""
+        return {k: v for k, v in self.get_params().items() if k not in self.runtime_params
+                and not (k in self.keyed_when_set and v is None)}
+
+    def _check_fit_params(self) -> None:
+        """Refuse bad parameters before any work (default: nothing to check)."""
+
+    def _fit_data(self, shapes: list[Shape], correspondences, val_shapes, val_correspondences
+                  ) -> FitData:
+        """The training and validation shapes: the hold-out rule when no ``val_shapes``."""
+        raise NotImplementedError
+
+    def _prepare(self, data: FitData, cache, timings: dict[str, float]) -> Any:
+        """What the training reads (operators, features, triplets...), timed in ``timings``."""
+        raise NotImplementedError
+
+    def _build_model(self, prepared: Any) -> Any:
+        """The untrained network (torch's seed is set to :attr:`seed` just before)."""
+        raise NotImplementedError
+
+    def _train(self, model: Any, prepared: Any, checkpoint: Any, timings: dict[str, float]
+               ) -> Any:
+        """Train ``model`` (the descriptor's training task holds the loss), resuming from
+        ``checkpoint``; the loop's result."""
+        raise NotImplementedError
+
+    def _set_fitted(self, model: Any, prepared: Any, result: Any, timings: dict[str, float],
+                    cache) -> None:
+        """Set ``model_``, ``history_``, ``train_info_`` and ``fit_metadata_`` (what
+        :meth:`fit_record` declares) and the descriptor's other fitted arrays."""
+        raise NotImplementedError
 
     def fit_record(self) -> FitRecord:
         """The curves (``history_``) and what the fit recorded (``fit_metadata_``)."""

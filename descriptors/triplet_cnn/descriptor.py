@@ -22,6 +22,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,8 +30,7 @@ import numpy as np
 
 from shapebench.descriptors.base import DescriptorInfo
 from shapebench.descriptors.cuda_timer import CudaTimer
-from shapebench.descriptors.learning.descriptor import LearnedDescriptor
-from shapebench.descriptors.learning.state import TrainingCheckpoint, training_data_hash
+from shapebench.descriptors.learning.descriptor import FitData, LearnedDescriptor
 from shapebench.descriptors.triplet_cnn.features import (
     FeatureNormalisation,
     FeatureRecipe,
@@ -67,6 +67,24 @@ TRAINING_DEFAULTS: dict[str, dict[str, Any]] = {
 #: ``improved``'s training plus the signature residual path (chosen on FAUST_r validation
 #: over three seeds, docs/triplet_cnn.md).
 TRAINING_DEFAULTS["oriented"] = {**TRAINING_DEFAULTS["improved"], "signature_skip": True}
+
+
+@dataclass
+class _FitInputs:
+    """What :meth:`TripletCNNDescriptor._prepare` hands the rest of the fit."""
+
+    data: FitData
+    recipe: Any
+    norm: Any
+    train_triplets: Any
+    val_triplets: Any
+    geometry: Any
+    bank: Any
+    index: Any
+    val_bank: Any
+    val_index: Any
+    callback: Any
+    select_by: str
 
 
 class TripletCNNDescriptor(LearnedDescriptor):
@@ -181,6 +199,7 @@ class TripletCNNDescriptor(LearnedDescriptor):
     checkpoint_class = "TripletCNNDescriptor"
     checkpoint_format = CHECKPOINT_FORMAT
     kept_on_load = RUNTIME_PARAMS
+    runtime_params = RUNTIME_PARAMS
 
     def __init__(self, recipe: str | dict = "oriented", n_triplets: int = 60_000,
                  across_fraction: float = 0.5, n_feature_points: int = 2000,
@@ -254,33 +273,12 @@ class TripletCNNDescriptor(LearnedDescriptor):
             return sorted(perm[n_val:].tolist()), sorted(perm[:n_val].tolist())
         return list(range(n)), []
 
-    def fit(self, shapes: Sequence[Shape], correspondences: Sequence[np.ndarray] | None = None,
-            val_shapes: Sequence[Shape] | None = None,
-            val_correspondences: Sequence[np.ndarray] | None = None,
-            cache: Cache | str | None | bool = None, **fit_params: Any) -> TripletCNNDescriptor:
-        """Train on ``shapes`` (ground truth: ``correspondences``, ``template_to_vertex``).
-
-        Parameters
-        ----------
-        shapes : list of Shape
-        correspondences : list of (n_template,) int64, optional
-            Without it only the within-shape strategy is used.
-        val_shapes, val_correspondences : optional
-            The validation split; without them ``val_fraction`` of ``shapes`` is held out.
-        cache : Cache, path, bool or None
-            Spectra and training features are cached there.
-        """
-        import torch
-
-        from shapebench.descriptors.triplet_cnn.network import TripletNetwork
-        from shapebench.descriptors.triplet_cnn.training import build_bank, train
-
-        if fit_params:
-            raise TypeError(f"unexpected fit parameters {sorted(fit_params)}")
-        if self.num_threads:
-            torch.set_num_threads(int(self.num_threads))
-        t_start = time.perf_counter()
-        shapes = list(shapes)
+    # -- the fit template's hooks (LearnedDescriptor.fit) ---------------------------------
+    # Without ground truth only the within-shape triplet strategy is used; spectra and
+    # training features are cached in ``cache``.
+    def _fit_data(self, shapes, correspondences, val_shapes, val_correspondences) -> FitData:
+        """Without ``val_shapes``, ``val_fraction`` of the shapes (at least 1, from 4 shapes
+        on) is held out, drawn with ``seed``."""
         if val_shapes is None:
             train_ids, val_ids = self._split(shapes, correspondences)
             val_shapes = [shapes[i] for i in val_ids]
@@ -293,14 +291,19 @@ class TripletCNNDescriptor(LearnedDescriptor):
             val_shapes = list(val_shapes)
         if not train_shapes:
             raise ValueError("triplet_cnn.fit needs at least one training shape")
-        geodesic = self.stop == "converged" or self.select_by == "val_geo_error"
         enough = len(val_shapes or []) >= 2 and val_correspondences is not None
-        if geodesic and not enough:  # before any feature is computed
+        if self._geodesic_validation() and not enough:  # before any feature is computed
             raise ValueError("triplet_cnn: stop='converged' and select_by='val_geo_error' need "
                              "two validation shapes with ground truth")
-        recipe = get_recipe(self.recipe)
-        timings: dict[str, float] = {}
+        return FitData(train_shapes, train_corr, val_shapes, val_correspondences)
 
+    def _geodesic_validation(self) -> bool:
+        return self.stop == "converged" or self.select_by == "val_geo_error"
+
+    def _prepare(self, data: FitData, cache, timings: dict[str, float]) -> _FitInputs:
+        train_shapes, train_corr = data.shapes, data.correspondences
+        val_shapes, val_correspondences = data.val_shapes, data.val_correspondences
+        recipe = get_recipe(self.recipe)
         t = time.perf_counter()
         spectra = [shape_spectrum(s, recipe, cache)
                    for s in bar(train_shapes, desc="triplet_cnn spectra",
@@ -324,6 +327,8 @@ class TripletCNNDescriptor(LearnedDescriptor):
             geometry = batch_geometry(train_shapes, train_triplets, float(self.r_neg))
         timings["triplets_s"] = time.perf_counter() - t
 
+        from shapebench.descriptors.triplet_cnn.training import build_bank
+
         t = time.perf_counter()
         bank, index = build_bank(train_shapes, train_triplets, recipe, norm, cache, self.progress,
                                  self.block_size)
@@ -335,47 +340,60 @@ class TripletCNNDescriptor(LearnedDescriptor):
 
         callback = None
         select_by = self.select_by
+        enough = len(val_shapes or []) >= 2 and val_correspondences is not None
         if select_by == "val_top50" and not enough:
             logger.warning("triplet_cnn: select_by='val_top50' needs two validation shapes with "
                            "ground truth; selecting by 'val_accuracy' instead")
             select_by = "val_accuracy"
-        if select_by == "val_top50" or geodesic:
+        if select_by == "val_top50" or self._geodesic_validation():
             callback = self._val_hit_rate_callback(val_shapes, val_correspondences, recipe, norm,
-                                                   cache, geodesic=geodesic)
-        torch.manual_seed(int(self.seed))
-        model = TripletNetwork(in_channels=recipe.n_channels, dropout=float(self.dropout),
-                               l2_normalize=bool(self._training_setting("l2_normalize")),
-                               signature_skip=bool(self._training_setting("signature_skip")))
-        checkpoint = TrainingCheckpoint(
-            cache, "triplet_cnn",
-            training_data_hash(train_shapes, train_corr, val_shapes, val_correspondences),
-            {k: v for k, v in self.get_params().items() if k not in RUNTIME_PARAMS})
-        result = train(model, bank, index, val_bank, val_index,
-                       self.train_config(select_by=select_by), callback, checkpoint=checkpoint,
-                       geometry=geometry)
+                                                   cache, geodesic=self._geodesic_validation())
+        return _FitInputs(data, recipe, norm, train_triplets, val_triplets, geometry, bank, index,
+                          val_bank, val_index, callback, select_by)
+
+    def _build_model(self, prepared: _FitInputs):
+        from shapebench.descriptors.triplet_cnn.network import TripletNetwork
+
+        return TripletNetwork(in_channels=prepared.recipe.n_channels, dropout=float(self.dropout),
+                              l2_normalize=bool(self._training_setting("l2_normalize")),
+                              signature_skip=bool(self._training_setting("signature_skip")))
+
+    def _train(self, model, prepared: _FitInputs, checkpoint, timings: dict[str, float]):
+        """:func:`~shapebench.descriptors.triplet_cnn.training.train` (the loss: eq. 10 of
+        the paper, in its training task)."""
+        from shapebench.descriptors.triplet_cnn.training import train
+
+        result = train(model, prepared.bank, prepared.index, prepared.val_bank,
+                       prepared.val_index, self.train_config(select_by=prepared.select_by),
+                       prepared.callback, checkpoint=checkpoint, geometry=prepared.geometry)
         timings.update({f"train_{k}" if not k.startswith("train") else k: v
                         for k, v in result.timings.items()})
-        timings["fit_total_s"] = time.perf_counter() - t_start
+        return result
 
+    def _set_fitted(self, model, prepared: _FitInputs, result, timings: dict[str, float],
+                    cache) -> None:
+        from shapebench.descriptors.kernels import int8_counts_probe
+
+        data, train_triplets, val_triplets = prepared.data, prepared.train_triplets, \
+            prepared.val_triplets
+        val_shapes = data.val_shapes
         self.model_ = model.cnn.eval()
-        self.norm_ = norm
-        self.recipe_ = recipe.to_dict()
+        self.norm_ = prepared.norm
+        self.recipe_ = prepared.recipe.to_dict()
         self.history_ = result.history
         self.train_info_ = {
             "best": result.best, "timings": timings,
             "triplets": jsonable(train_triplets.info),
             "val_triplets": jsonable(val_triplets.info) if val_triplets is not None else None,
-            "n_train_shapes": len(train_shapes), "n_val_shapes": len(val_shapes or []),
-            "bank_size": int(bank.shape[0]), "select_by": select_by,
-            "train_config": self.train_config(select_by=select_by).to_dict(),
+            "n_train_shapes": len(data.shapes), "n_val_shapes": len(val_shapes or []),
+            "bank_size": int(prepared.bank.shape[0]), "select_by": prepared.select_by,
+            "train_config": self.train_config(select_by=prepared.select_by).to_dict(),
             "hks_times": paper_hks_times().tolist(),
         }
         if val_shapes:
             self.train_info_["inference"] = self.time_compute(val_shapes[0], cache)
-        from shapebench.descriptors.kernels import int8_counts_probe
-
         self.fit_metadata_ = {  # what the runner writes to fit.json
-            "timings": timings, "n_train_shapes": len(train_shapes),
+            "timings": timings, "n_train_shapes": len(data.shapes),
             "n_val_shapes": len(val_shapes or []), "triplets": jsonable(train_triplets.info),
             "steps": result.timings.get("steps"), "best": jsonable(result.best),
             "resumed_from_step": result.timings.get("resumed_from_step"),
@@ -389,7 +407,6 @@ class TripletCNNDescriptor(LearnedDescriptor):
                         "amp_probe": result.timings.get("amp_probe"),
                         "int8_counts_probe": int8_counts_probe()},
             "seed": int(self.seed)}
-        return self
 
     def _val_hit_rate_callback(self, val_shapes, val_corr, recipe, norm, cache,
                                geodesic: bool = False):

@@ -289,3 +289,71 @@ def test_fit_ids_of_the_learned_descriptors_are_those_of_558b734():
         ("diffusionnet", 1, "diffusionnet__c1dff98aa7d8942a"),
         ("dn64", 1, "diffusionnet__3fab556f60d5a3e4"),
     ]
+
+
+# -- one fit template ----------------------------------------------------------------------
+def test_the_learned_descriptors_fit_through_the_one_template():
+    """Neither learned descriptor writes its own ``fit``: both fill the template's hooks."""
+    from shapebench.descriptors.diffusionnet import DiffusionNetDescriptor
+    from shapebench.descriptors.learning.descriptor import LearnedDescriptor
+    from shapebench.descriptors.triplet_cnn import TripletCNNDescriptor
+
+    for cls in (DiffusionNetDescriptor, TripletCNNDescriptor):
+        assert "fit" not in vars(cls), cls
+        assert cls.fit is LearnedDescriptor.fit
+        for hook in ("_fit_data", "_prepare", "_build_model", "_train", "_set_fitted"):
+            assert hook in vars(cls), (cls, hook)
+
+
+def test_the_template_calls_its_hooks_in_order_with_a_seeded_model(tmp_path):
+    from shapebench.descriptors.base import DescriptorInfo
+    from shapebench.descriptors.learning.descriptor import FitData, LearnedDescriptor
+    from shapebench.descriptors.learning.state import TrainingCheckpoint
+
+    calls = []
+
+    class Toy(LearnedDescriptor):
+        info = DescriptorInfo(name="toy_learned", version="1", learned=True)
+
+        def __init__(self, width: int = 3, seed: int = 0, device: str = "cpu",
+                     num_threads: int | None = None, progress: bool = False) -> None:
+            self._store_params(locals())
+
+        def _check_fit_params(self):
+            calls.append("check")
+
+        def _fit_data(self, shapes, correspondences, val_shapes, val_correspondences):
+            calls.append("data")
+            return FitData(shapes[1:], None, shapes[:1], None)
+
+        def _prepare(self, data, cache, timings):
+            calls.append("prepare")
+            timings["prepare_s"] = 0.0
+            return len(data.shapes)
+
+        def _build_model(self, prepared):
+            calls.append("model")
+            return torch.nn.Linear(prepared, int(self.width))
+
+        def _train(self, model, prepared, checkpoint, timings):
+            calls.append("train")
+            assert isinstance(checkpoint, TrainingCheckpoint)
+            return {"key": checkpoint.key}
+
+        def _set_fitted(self, model, prepared, result, timings, cache):
+            calls.append("fitted")
+            self.model_, self.history_ = model, []
+            self.fit_metadata_ = {"key": result["key"], "timings": dict(timings)}
+
+    from shapebench.geometry.primitives import icosphere
+
+    shapes = [icosphere(1), icosphere(1), icosphere(1)]
+    a = Toy().fit(shapes, cache=tmp_path)
+    assert calls == ["check", "data", "prepare", "model", "train", "fitted"]
+    b = Toy(num_threads=1, progress=True).fit(shapes, cache=tmp_path)
+    assert torch.equal(a.model_.weight, b.model_.weight)  # seeded before the model is built
+    assert a.fit_metadata_["key"] == b.fit_metadata_["key"]  # runtime settings not in the key
+    assert Toy(width=4).fit(shapes, cache=tmp_path).fit_metadata_["key"] != a.fit_metadata_["key"]
+    assert set(a.fit_metadata_["timings"]) == {"prepare_s", "fit_total_s"}
+    with pytest.raises(TypeError, match="unexpected fit parameters"):
+        Toy().fit(shapes, epochs=3)
