@@ -87,8 +87,8 @@ def protocol_facts(config, dataset_spec) -> dict[str, Any]:
 _SCORING_FACTS = ("protocols", "protocol_data", "export_maps")
 
 
-def maps_dir(run_dir: Path, cell: dict) -> Path:
-    """``RUN_DIR/maps/<map id>``: the exported maps of a cell.
+def maps_dir(run_dir: Path, cell_id: str, provenance: dict) -> Path:
+    """``RUN_DIR/maps/<map id>``: the exported maps of a cell (its id and ``provenance``).
 
     The map id is the cell id with its digest taken over the cell's facts *without* the
     protocols (:data:`_SCORING_FACTS`): cells that differ only in their protocols share a
@@ -98,12 +98,12 @@ def maps_dir(run_dir: Path, cell: dict) -> Path:
     """
     import json
 
-    provenance = cell.get("provenance") or {}
+    provenance = provenance or {}
     facts = {k: v for k, v in provenance.items() if k not in _SCORING_FACTS}
     if "protocols" not in provenance:  # the default protocol's maps: queries only
         facts["queries"] = "farthest-point"
     digest = hashlib.sha1(json.dumps(facts, sort_keys=True, default=str).encode()).hexdigest()
-    prefix = cell["cell_id"].rsplit("__", 1)[0]
+    prefix = cell_id.rsplit("__", 1)[0]
     return Path(run_dir) / "maps" / f"{prefix}__{digest[:10]}"
 
 

@@ -16,7 +16,7 @@ import importlib.metadata
 import inspect
 import json
 import re
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -46,52 +46,11 @@ from shapebench.geometry.jsonable import jsonable
 from shapebench.matching.registry import REGISTRY as MATCHER_REGISTRY
 from shapebench.matching.registry import resolve_matcher, split_chain
 from shapebench.run.results import folder_checksums
+from shapebench.run.tasks import CellSpec, FitSpec
 
 #: Bump when what a cell computes from its inputs changes (worker.py / protocol.py /
 #: pair.py): it enters every cell id, so old cells are recomputed instead of reused.
 PROTOCOL_VERSION = 4  # 4: query points drawn with the pair seed in every replicate
-
-
-@dataclass(frozen=True)
-class CellSpec:
-    """One cell of the matrix (labels refer to the configuration's entries).
-
-    ``provenance`` is what the cell id was hashed from besides the configuration: the
-    content hashes of the data it reads, the shapebench and protocol versions, and each
-    component's version (recorded in ``cell.json`` and checked on resume). ``fit_id`` is
-    the learned fit the cell needs, if any; ``registrations`` the plugins it needs, as
-    importable targets, so that spawned and Dask workers can load them.
-    """
-
-    kind: str  # "descriptor" | "match" | "method"
-    dataset: str
-    descriptor: str  # descriptor label, "-" for methods
-    matcher: str  # matcher or method label, "-" for descriptor cells
-    cell_id: str
-    provenance: dict = field(default_factory=dict, compare=False, hash=False)
-    fit_id: str | None = None
-    registrations: dict = field(default_factory=dict, compare=False, hash=False)
-    train_dataset: str = ""
-    fit: dict | None = field(default=None, compare=False, hash=False)
-    seed: int = 0  # the replicate seed (``seeds``), else the configuration's ``seed``
-
-
-@dataclass(frozen=True)
-class FitSpec:
-    """A learned descriptor to fit on a dataset's training split.
-
-    ``fit_id`` is hashed from what the fit reads only (training and validation shapes'
-    and ground truth's content hashes, the descriptor's name, params and versions, the
-    seed): evaluation options never enter it, so identical fits share one id across
-    run directories (and are reused through the cache).
-    """
-
-    dataset: str  # the dataset label whose training split is used
-    descriptor: str
-    fit_id: str
-    provenance: dict = field(default_factory=dict, compare=False, hash=False)
-    registrations: dict = field(default_factory=dict, compare=False, hash=False)
-    seed: int = 0
 
 
 def _slug(text: str) -> str:

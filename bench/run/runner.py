@@ -32,7 +32,7 @@ import socket
 import subprocess
 import time
 from collections.abc import Iterator
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -281,10 +281,9 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
 
     # Fit the learned descriptors that unfinished cells need (each once).
     wanted = {c.fit_id for c in todo if c.fit_id}
-    fit_tasks = [(config_dict, asdict(f), str(run_dir), overwrite) for f in plan.fits
-                 if f.fit_id in wanted]
+    fit_tasks = [(config, f, str(run_dir), overwrite) for f in plan.fits if f.fit_id in wanted]
     bar = RunProgress([asdict(c) for c in todo], len(cells) - len(todo),
-                      [t[1]["fit_id"] for t in fit_tasks], jobs=jobs, mode=progress_mode(progress))
+                      [t[1].fit_id for t in fit_tasks], jobs=jobs, mode=progress_mode(progress))
     bar.begin()
     meta["fits"] = {f.fit_id: "not needed" for f in plan.fits if f.fit_id not in wanted}
     if fit_tasks:
@@ -292,10 +291,10 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
         for task, _, exc in run_tasks(worker.execute_fit, fit_tasks, jobs=jobs, scheduler=scheduler,
                                       threads=task_threads):
             if exc is not None:  # recorded by the cells that need the model
-                logger.error("fitting %s failed: %s", task[1]["fit_id"], exc)
-            meta["fits"][task[1]["fit_id"]] = "ok" if exc is None else f"failed: {exc}"
+                logger.error("fitting %s failed: %s", task[1].fit_id, exc)
+            meta["fits"][task[1].fit_id] = "ok" if exc is None else f"failed: {exc}"
             now = time.perf_counter()
-            bar.fit_done(task[1]["fit_id"], now - last, ok=exc is None)
+            bar.fit_done(task[1].fit_id, now - last, ok=exc is None)
             last = now
 
     meta["kernels"] = _fit_kernels(run_dir, [f.fit_id for f in plan.fits])
@@ -321,24 +320,23 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
         shards = {c.cell_id: n for c in todo if (n := protocol_runs.n_shards(
             config, c.kind, config.dataset(c.dataset), workers)) > 1}
     meta["map_shards"] = shards
-    shard_timings = _match_in_shards(config_dict, [c for c in todo if c.cell_id in shards], shards,
+    shard_timings = _match_in_shards(config, [c for c in todo if c.cell_id in shards], shards,
                                      run_dir, overwrite, jobs, scheduler, cell_timeout,
                                      task_threads, bar) if shards else {}
-    cell_tasks = [(config_dict, {**asdict(c), **({"map_shards": shards[c.cell_id],
-                                                  "shard_timings": shard_timings.get(c.cell_id, [])}
-                                                 if c.cell_id in shards else {})}, str(run_dir))
-                  for c in todo]
+    cell_tasks = [(config, replace(c, map_shards=shards[c.cell_id],
+                                   shard_timings=tuple(shard_timings.get(c.cell_id, [])))
+                   if c.cell_id in shards else c, str(run_dir)) for c in todo]
     to_run = {c.cell_id for c in todo}
     status = {c.cell_id: "ok" for c in cells if c.cell_id not in to_run}
     for task, result, exc in run_tasks(worker.execute_cell, cell_tasks, jobs=jobs, scheduler=scheduler,
                                        timeout=cell_timeout, threads=task_threads):
-        cell_id = task[1]["cell_id"]
+        cell_id = task[1].cell_id
         if exc is not None:  # the worker died, timed out, or the cell crashed while writing
-            result = worker.write_failed_cell(config_dict, task[1], str(run_dir), exc)
+            result = worker.write_failed_cell(config, task[1], str(run_dir), exc)
         elif result and result.get("status") != "ok":
             logger.warning("cell %s: %s", cell_id, result.get("status"))
         status[cell_id] = (result or {}).get("status", "error")
-        bar.cell_done(task[1], status[cell_id], (result or {}).get("wall_seconds"))
+        bar.cell_done(asdict(task[1]), status[cell_id], (result or {}).get("wall_seconds"))
 
     failed = sorted(cid for cid, value in status.items() if value != "ok")
     meta["failed_cells"] = failed
@@ -382,26 +380,26 @@ def _warm_protocol_matrices(config: BenchmarkConfig, labels: set[str], jobs: int
     return {"seconds": round(time.perf_counter() - t0, 3), "problems": problems}
 
 
-def _match_in_shards(config_dict: dict, cells: list[CellSpec], shards: dict[str, int],
+def _match_in_shards(config: BenchmarkConfig, cells: list[CellSpec], shards: dict[str, int],
                      run_dir: Path, overwrite: bool, jobs: int, scheduler: str | None,
                      timeout: float | None, threads: int | None, bar: RunProgress
                      ) -> dict[str, list[dict]]:
     """Run every shard of ``cells`` (:func:`shapebench.run.worker.execute_map_shard`) on the
     workers; returns each cell's shards' ``timings`` rows. A shard that fails or dies
     only leaves its pairs to its cell, which matches them itself and records any error."""
-    tasks = [(config_dict, asdict(c), str(run_dir), i, shards[c.cell_id], overwrite)
+    tasks = [(config, c, str(run_dir), i, shards[c.cell_id], overwrite)
              for c in cells for i in range(shards[c.cell_id])]
     logger.info("matching the pairs of %d cells in %d shards", len(cells), len(tasks))
     bar.add_shards(len(tasks))
     rows: dict[str, list[dict]] = {}
     for task, result, exc in run_tasks(worker.execute_map_shard, tasks, jobs=jobs,
                                        scheduler=scheduler, timeout=timeout, threads=threads):
-        cell_id, shard = task[1]["cell_id"], task[3]
+        cell_id, shard = task[1].cell_id, task[3]
         if exc is not None:
             logger.warning("shard %d of cell %s did not finish (%s): the cell matches its pairs",
                            shard + 1, cell_id, exc)
         rows.setdefault(cell_id, []).extend((result or {}).get("timings", []))
-        bar.shard_done(task[1], shard, task[4], (result or {}).get("wall_seconds"),
+        bar.shard_done(asdict(task[1]), shard, task[4], (result or {}).get("wall_seconds"),
                        ok=exc is None and "error" not in (result or {}))
     return rows
 

@@ -20,6 +20,7 @@ import shutil
 import tempfile
 import time
 import traceback
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +41,7 @@ from shapebench.descriptors.registry import (
 )
 from shapebench.evaluation import cell as protocol
 from shapebench.evaluation import stages as protocol_runs
-from shapebench.evaluation.config import BenchmarkConfig, ComponentSpec, DatasetSpec, config_from_dict
+from shapebench.evaluation.config import BenchmarkConfig, ComponentSpec, DatasetSpec
 from shapebench.evaluation.methods import REGISTRY as METHOD_REGISTRY
 from shapebench.evaluation.metrics import REGISTRY as METRIC_REGISTRY
 from shapebench.evaluation.pair import load_dataset_spec
@@ -56,6 +57,7 @@ from shapebench.run.results import (
     write_cell,
     write_json_atomic,
 )
+from shapebench.run.tasks import CellSpec, FitSpec
 
 logger = logging.getLogger(__name__)
 
@@ -170,7 +172,8 @@ def find_fit(fit_id: str, run_dir: Path) -> dict | None:
     return None
 
 
-def execute_fit(config_dict: dict, fit: dict, run_dir: str, overwrite: bool = False) -> dict:
+def execute_fit(config: BenchmarkConfig, fit: FitSpec, run_dir: str, overwrite: bool = False
+                ) -> dict:
     """Fit one learned descriptor on its training split and save it under ``models/``.
 
     An existing ``models/<fit_id>`` is returned only when its ``fit.json`` names this
@@ -179,10 +182,9 @@ def execute_fit(config_dict: dict, fit: dict, run_dir: str, overwrite: bool = Fa
     copy is there, else computed and stored in both places. A file lock per fit id makes
     concurrent runs wait for one fit instead of fitting twice.
     """
-    install_registrations(fit.get("registrations"))
-    config = config_from_dict(config_dict)
+    install_registrations(fit.registrations)
     run_dir = Path(run_dir)
-    fit_id = fit["fit_id"]
+    fit_id = fit.fit_id
     folder = _model_dir(run_dir, fit_id)
     if not overwrite:
         problem = fit_problem(folder, fit_id)
@@ -198,10 +200,10 @@ def execute_fit(config_dict: dict, fit: dict, run_dir: str, overwrite: bool = Fa
             found = find_fit(fit_id, run_dir)
             if found is not None:
                 return found
-        dataset_spec = config.dataset(fit["dataset"])
-        desc_spec = config.component("descriptors", fit["descriptor"])
+        dataset_spec = config.dataset(fit.dataset)
+        desc_spec = config.component("descriptors", fit.descriptor)
         dataset = load_dataset_spec(dataset_spec)
-        descriptor = make_descriptor(desc_spec.name, **seeded(desc_spec, fit.get("seed", 0)))
+        descriptor = make_descriptor(desc_spec.name, **seeded(desc_spec, fit.seed))
         train = dataset.split(dataset_spec.train_split)
         val = dataset.split(dataset_spec.val_split) if dataset.splits.get(dataset_spec.val_split) else []
         # one template space over all groups (classes), so mixed-class training is well defined
@@ -220,10 +222,10 @@ def execute_fit(config_dict: dict, fit: dict, run_dir: str, overwrite: bool = Fa
         try:
             saved = descriptor.save(tmp / "model")  # may add a suffix; returns what it wrote
             model_file = Path(saved).name if saved is not None else "model"
-            info = {"fit_id": fit_id, "model_file": model_file, "dataset": fit["dataset"],
-                    "descriptor": fit["descriptor"], "provenance": fit.get("provenance", {}),
+            info = {"fit_id": fit_id, "model_file": model_file, "dataset": fit.dataset,
+                    "descriptor": fit.descriptor, "provenance": fit.provenance,
                     "seconds": seconds, "cpu_seconds": cpu_seconds, "n_train": len(train),
-                    "seed": fit.get("seed", 0),
+                    "seed": fit.seed,
                     "train_shapes": [r.name for r in train],
                     "val_shapes": [r.name for r in val] if "val_shapes" in kwargs else [],
                     "weights_hash": descriptor.weights_hash(),
@@ -270,7 +272,7 @@ def build_descriptor(config: BenchmarkConfig, dataset_spec: DatasetSpec, desc_sp
 
 
 # -- the cell -------------------------------------------------------------------------
-def _cell_state(config: BenchmarkConfig, cell: dict, run_dir: Path, rows: dict[str, list[dict]],
+def _cell_state(config: BenchmarkConfig, cell: CellSpec, run_dir: Path, rows: dict[str, list[dict]],
                 timings: Timings, extra: dict[str, Any], stage: list[str]):
     """Load a cell's dataset and pairs and build what it evaluates with.
 
@@ -280,8 +282,8 @@ def _cell_state(config: BenchmarkConfig, cell: dict, run_dir: Path, rows: dict[s
     failure); the fit's record, if any, goes into ``extra["fit"]``.
     """
     pairs_seed = pair_seed(config)  # the evaluation pairs are the same in every replicate
-    seed = int(cell.get("seed", config.seed))  # the replicate seed: what components get
-    dataset_spec = config.dataset(cell["dataset"])
+    seed = int(cell.seed)  # the replicate seed: what components get
+    dataset_spec = config.dataset(cell.dataset)
     stage[0] = "dataset"
     dataset = load_dataset_spec(dataset_spec)
     pairs = protocol_runs.entry_pairs(config, dataset, dataset_spec)
@@ -291,42 +293,41 @@ def _cell_state(config: BenchmarkConfig, cell: dict, run_dir: Path, rows: dict[s
     descriptor = matcher = method = None
     cuda = False
     stage[0] = "descriptor_fit"
-    if cell["kind"] == "method":
-        method_spec = config.component("methods", cell["matcher"])
-        train_spec = config.dataset(cell["train_dataset"])
+    if cell.kind == "method":
+        method_spec = config.component("methods", cell.matcher)
+        train_spec = config.dataset(cell.train_dataset)
         train = load_dataset_spec(train_spec).split(train_spec.train_split)
         method = protocol.fit_method(method_spec, train, seed, timings)
         params = method_spec.params
     else:
-        desc_spec = config.component("descriptors", cell["descriptor"])
+        desc_spec = config.component("descriptors", cell.descriptor)
         descriptor, fit_info = build_descriptor(config, dataset_spec, desc_spec, run_dir,
-                                                cell.get("fit"))
+                                                cell.fit)
         params = desc_spec.params
         cuda = uses_cuda(descriptor)
         if fit_info:
             timings.rows.extend(fit_timing_rows(fit_info))
             extra["fit"] = fit_info
-        if cell["kind"] == "match":
-            matcher = config.component("matchers", cell["matcher"])
+        if cell.kind == "match":
+            matcher = config.component("matchers", cell.matcher)
     stage[0] = "metrics"
     state = protocol.CellState(
-        config=config, dataset_spec=dataset_spec, kind=cell["kind"], label=cell["matcher"],
-        timings=timings, rows=rows, metrics=protocol.metrics_for(config, cell["kind"], seed),
+        config=config, dataset_spec=dataset_spec, kind=cell.kind, label=cell.matcher,
+        timings=timings, rows=rows, metrics=protocol.metrics_for(config, cell.kind, seed),
         descriptor=descriptor, cuda=cuda, matcher=matcher, method=method,
         query_seed=pairs_seed, seed=seed)
     return dataset, pairs, state, params
 
 
-def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
+def execute_cell(config: BenchmarkConfig, cell: CellSpec, run_dir: str) -> dict:
     """Run one cell and write it to ``RUN_DIR/cells/<cell_id>``; never raises.
 
-    A cell whose pairs were matched by shards first (``cell["map_shards"]``, see
+    A cell whose pairs were matched by shards first (``cell.map_shards``, see
     :func:`execute_map_shard`) reads their maps and adds their ``timings`` rows
-    (``cell["shard_timings"]``, each with its ``shard``) to its own; without
+    (``cell.shard_timings``, each with its ``shard``) to its own; without
     ``export_maps`` it then removes the shards' maps folder.
     """
-    install_registrations(cell.get("registrations"))
-    config = config_from_dict(config_dict)
+    install_registrations(cell.registrations)
     run_dir = Path(run_dir)
     rows: dict[str, list[dict]] = {"scores": [], "curves": [], "pairs": [], "timings": [],
                                    "errors": []}
@@ -335,16 +336,16 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
     status = "ok"
     extra: dict[str, Any] = {}
     context = None
-    sharded = int(cell.get("map_shards") or 0) > 1
+    sharded = int(cell.map_shards) > 1
     t_cell, c_cell = time.perf_counter(), time.process_time()
     try:
         dataset, pairs, context, params = _cell_state(config, cell, run_dir, rows, timings,
                                                       extra, stage)
         descriptor_params = json.dumps(jsonable(params), sort_keys=True)
-        if cell["kind"] != "descriptor":  # match every pair once, then score the maps
+        if cell.kind != "descriptor":  # match every pair once, then score the maps
             stage[0] = "pairs (match, then score)"
             protocol_runs.evaluate_cell(context, dataset, pairs,
-                                        protocol_runs.maps_dir(run_dir, cell),
+                                        protocol_runs.maps_dir(run_dir, cell.cell_id, cell.provenance),
                                         keep_maps=config.export_maps or sharded)
         else:  # descriptor cells score descriptors (CMC, ROC), not maps
             for source_name, target_name in pairs:
@@ -359,9 +360,9 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
         status = "error"
         rows["errors"].append({"stage": stage[0], "error_type": type(exc).__name__,
                                "message": str(exc), "traceback": traceback.format_exc()})
-        logger.error("cell %s failed at %s: %s", cell["cell_id"], stage[0], exc)
+        logger.error("cell %s failed at %s: %s", cell.cell_id, stage[0], exc)
     timings.rows.extend(timings.shared_rows())
-    timings.rows.extend(cell.get("shard_timings") or [])
+    timings.rows.extend(cell.shard_timings)
     timings.rows.append({"stage": "cell_total", "seconds": time.perf_counter() - t_cell,
                          "device": "cpu-wall"})
     timings.rows.append({"stage": "cell_total", "seconds": time.process_time() - c_cell,
@@ -369,15 +370,15 @@ def execute_cell(config_dict: dict, cell: dict, run_dir: str) -> dict:
     rows["timings"] = timings.rows
     extra["wall_seconds"] = round(time.perf_counter() - t_cell, 3)  # the run's progress estimate
     artifacts = context.artifacts if context is not None else {}
-    seed = int(cell.get("seed", config.seed))  # the replicate seed
+    seed = int(cell.seed)  # the replicate seed
     info = _write_cell_tables(run_dir, cell, seed, rows, status, extra, artifacts)
     if sharded and not config.export_maps and status != "error":
-        shutil.rmtree(protocol_runs.maps_dir(run_dir, cell), ignore_errors=True)
+        shutil.rmtree(protocol_runs.maps_dir(run_dir, cell.cell_id, cell.provenance), ignore_errors=True)
     return info
 
 
-def execute_map_shard(config_dict: dict, cell: dict, run_dir: str, shard: int, n_shards: int,
-                      overwrite: bool = False) -> dict:
+def execute_map_shard(config: BenchmarkConfig, cell: CellSpec, run_dir: str, shard: int,
+                      n_shards: int, overwrite: bool = False) -> dict:
     """Match one shard of a cell's pairs into its maps folder (before the cell runs).
 
     A cell of many pairs is split into ``n_shards`` shards
@@ -395,10 +396,9 @@ def execute_map_shard(config_dict: dict, cell: dict, run_dir: str, shard: int, n
         :func:`~shapebench.evaluation.stages.match_shard` (or ``error``), ``wall_seconds`` and
         the shard's ``timings`` rows (each with its ``shard``).
     """
-    install_registrations(cell.get("registrations"))
-    config = config_from_dict(config_dict)
+    install_registrations(cell.registrations)
     timings = Timings()
-    out: dict[str, Any] = {"cell_id": cell["cell_id"], "shard": shard, "n_shards": n_shards}
+    out: dict[str, Any] = {"cell_id": cell.cell_id, "shard": shard, "n_shards": n_shards}
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         rows: dict[str, list[dict]] = {t: [] for t in ("scores", "curves", "pairs", "errors")}
@@ -407,12 +407,12 @@ def execute_map_shard(config_dict: dict, cell: dict, run_dir: str, shard: int, n
         union, _ = protocol_runs.cell_pairs(config, dataset, state.dataset_spec, pairs)
         mine = protocol_runs.shard_pairs(union, shard, n_shards)
         own = set(pairs) if "shapebench" in config.protocols else set()
-        out.update(protocol_runs.match_shard(state, dataset, mine,
-                                             protocol_runs.maps_dir(Path(run_dir), cell),
+        folder = protocol_runs.maps_dir(Path(run_dir), cell.cell_id, cell.provenance)
+        out.update(protocol_runs.match_shard(state, dataset, mine, folder,
                                              overwrite=overwrite, warm=own))
     except Exception as exc:  # noqa: BLE001 - the cell meets the same failure and records it
         out["error"] = f"{type(exc).__name__}: {exc}"
-        logger.warning("shard %d/%d of cell %s failed: %s", shard + 1, n_shards, cell["cell_id"],
+        logger.warning("shard %d/%d of cell %s failed: %s", shard + 1, n_shards, cell.cell_id,
                        exc)
     timings.rows.extend(timings.shared_rows())
     timings.rows.append({"stage": "map_shard_total", "seconds": time.perf_counter() - t0,
@@ -424,10 +424,10 @@ def execute_map_shard(config_dict: dict, cell: dict, run_dir: str, shard: int, n
     return out
 
 
-def _write_cell_tables(run_dir: Path, cell: dict, seed: int, rows: dict[str, list[dict]],
+def _write_cell_tables(run_dir: Path, cell: CellSpec, seed: int, rows: dict[str, list[dict]],
                        status: str, extra: dict[str, Any],
                        artifacts: dict[str, dict[str, np.ndarray]]) -> dict:
-    labels = {"dataset": cell["dataset"], "descriptor": cell["descriptor"], "matcher": cell["matcher"]}
+    labels = {"dataset": cell.dataset, "descriptor": cell.descriptor, "matcher": cell.matcher}
     tables = {}
     for name, items in rows.items():
         frame = pd.DataFrame(items)
@@ -435,15 +435,19 @@ def _write_cell_tables(run_dir: Path, cell: dict, seed: int, rows: dict[str, lis
             for key, value in labels.items():
                 frame.insert(0, key, value)
             frame.insert(0, "seed", seed)
-            frame.insert(0, "cell_id", cell["cell_id"])
+            frame.insert(0, "cell_id", cell.cell_id)
         tables[name] = frame
-    info = {**{k: v for k, v in cell.items() if k not in ("fit", "registrations", "shard_timings")},
+    record = asdict(cell)
+    if not cell.map_shards:  # cell.json names shards only where there were some
+        record.pop("map_shards")
+    info = {**{k: v for k, v in record.items() if k not in ("fit", "registrations", "shard_timings")},
             "status": status, "seed": seed, **extra}
-    write_cell(run_dir, cell["cell_id"], info, tables, artifacts)
+    write_cell(run_dir, cell.cell_id, info, tables, artifacts)
     return info
 
 
-def write_failed_cell(config_dict: dict, cell: dict, run_dir: str, exc: BaseException) -> dict:
+def write_failed_cell(config: BenchmarkConfig, cell: CellSpec, run_dir: str, exc: BaseException
+                      ) -> dict:
     """Record a cell that could not run to its end (its worker died or timed out).
 
     The cell is written with status ``"error"`` and one ``errors`` row whose stage is
@@ -453,6 +457,6 @@ def write_failed_cell(config_dict: dict, cell: dict, run_dir: str, exc: BaseExce
     rows: dict[str, list[dict]] = {"errors": [{
         "stage": "worker", "error_type": type(exc).__name__, "message": message,
         "traceback": "".join(traceback.format_exception(exc))}]}
-    logger.error("cell %s failed: %s", cell["cell_id"], message)
-    seed = int(cell.get("seed", config_dict.get("seed", 0)))
+    logger.error("cell %s failed: %s", cell.cell_id, message)
+    seed = int(cell.seed)
     return _write_cell_tables(Path(run_dir), cell, seed, rows, "error", {}, {})

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict
-
 import pytest
 
 #: The protocols the exported maps are written for (all the pairs any of them scores).
@@ -25,4 +23,4 @@ def exported(tmp_path_factory):
                                "export_maps": True})
     run = run_benchmark(config, tmp_path_factory.mktemp("run"), progress=False)
     cell = next(c for c in make_plan(config).cells if c.kind == "match")
-    return run, maps_dir(run.path, asdict(cell))
+    return run, maps_dir(run.path, cell.cell_id, cell.provenance)

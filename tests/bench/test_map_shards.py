@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import textwrap
-from dataclasses import asdict
 
 import pandas as pd
 import pytest
@@ -109,7 +108,7 @@ def test_the_shards_timings_are_the_cells_and_their_maps_are_not_kept(serial_and
     cell = next(c for c in make_plan(_config()).cells if c.kind == "match")
     info = json.loads((sharded.path / "cells" / cell.cell_id / "cell.json").read_text())
     assert info["map_shards"] == 2
-    assert not maps_dir(sharded.path, asdict(cell)).exists()  # export_maps is off
+    assert not maps_dir(sharded.path, cell.cell_id, cell.provenance).exists()  # export_maps is off
 
 
 METRIC = '''

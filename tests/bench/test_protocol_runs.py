@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict
-
 import numpy as np
 import pytest
 
@@ -70,7 +68,7 @@ def test_every_row_names_its_protocol_and_shapebench_rows_equal_a_default_run(ru
 def test_exported_maps_rescore_to_the_same_numbers(runs):
     config, _, named = runs
     cell = next(c for c in make_plan(config).cells if c.kind == "match")
-    folder = maps_dir(named.path, asdict(cell))
+    folder = maps_dir(named.path, cell.cell_id, cell.provenance)
     files = sorted(folder.glob("*.npy"))
     assert len(files) == 2 * 16  # the union: ulrssm's pairs hold the others
     maps = {tuple(f.stem.split("-")): np.load(f) for f in files}
@@ -92,7 +90,8 @@ def test_a_run_under_other_protocols_reuses_the_exported_maps(runs, caplog):
     cell = next(c for c in make_plan(config).cells if c.kind == "match")
     cell2 = next(c for c in make_plan(other).cells if c.kind == "match")
     assert cell.cell_id != cell2.cell_id
-    assert maps_dir(named.path, asdict(cell)) == maps_dir(named.path, asdict(cell2))
+    assert maps_dir(named.path, cell.cell_id, cell.provenance) == \
+        maps_dir(named.path, cell2.cell_id, cell2.provenance)
     with caplog.at_level(logging.INFO, logger="shapebench.evaluation.stages"):
         again = run_benchmark(other, named.path, progress=False)
     assert "12 of 12 maps reused" in caplog.text

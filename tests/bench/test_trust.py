@@ -191,11 +191,11 @@ def test_execute_fit_verifies_an_existing_fit(tmp_path, monkeypatch):
     config = _osd_config()
     run_dir = tmp_path / "run"
     (fit,) = plan_fits(config)
-    info = execute_fit(config.to_dict(), asdict(fit), str(run_dir))
+    info = execute_fit(config, fit, str(run_dir))
     model = run_dir / "models" / fit.fit_id / info["model_file"]
     good = model.read_bytes()
     model.write_bytes(good[: len(good) // 3])  # truncated, as by a full disk
-    again = execute_fit(config.to_dict(), asdict(fit), str(run_dir))
+    again = execute_fit(config, fit, str(run_dir))
     assert model.read_bytes() == good  # refitted (deterministic with the seed), not reused
     assert again["weights_hash"] == info["weights_hash"]
 

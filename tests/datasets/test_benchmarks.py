@@ -506,7 +506,6 @@ def test_dt4d_h_export_maps_round_trip_through_score(tmp_path, rng):
     """``--export-maps`` writes ``crypto/c1 -> crypto/c2`` as ``crypto__c1-crypto__c2.npy``
     (:func:`shapebench.evaluation.map_files.pair_stem`) and ``shapebench score`` reads those files back
     to the same numbers, for intra- and inter-class pairs."""
-    from dataclasses import asdict
 
     from shapebench.evaluation.config import config_from_dict
     from shapebench.evaluation.stages import maps_dir
@@ -525,7 +524,7 @@ def test_dt4d_h_export_maps_round_trip_through_score(tmp_path, rng):
         run = run_benchmark(config, tmp_path / f"run-{pairs}", progress=False)
         assert run.errors.empty, run.errors["message"].tolist()
         cell = next(c for c in make_plan(config).cells if c.kind == "match")
-        maps = maps_dir(run.path, asdict(cell))
+        maps = maps_dir(run.path, cell.cell_id, cell.provenance)
         names = sorted(p.name for p in maps.glob("*.npy"))
         if pairs == "intra":
             assert "crypto__c1-crypto__c2.npy" in names
