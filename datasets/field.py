@@ -27,8 +27,9 @@ A record holds everything the tool knows of one benchmark of the field's table:
     where the values come from) less ``benchmark``.
 
 Adding a benchmark is its record and its loader's module: nothing else names it. A record
-outside the package joins with :func:`register_benchmark` (the dataset registry, layout
-recognition, the published rows and the field table's columns read :func:`records`).
+outside the package joins with :func:`add_record` (the dataset registry, layout
+recognition, the published rows and the field table's columns read :func:`records`;
+:func:`shapebench.datasets.registry.register_benchmark` adds one and registers its loader).
 Only the standard library is imported here, so the lowest layers may read the records.
 """
 
@@ -127,11 +128,11 @@ def _add(record: FieldBenchmark) -> None:
     _RECORDS[record.name] = record
 
 
-def register_benchmark(path: str | os.PathLike) -> FieldBenchmark:
-    """Add the record at ``path`` (a ``.toml`` file) to the field's benchmarks and register
-    its loader as a dataset; return the record. Its ``loader`` / ``locate`` may be
-    ``path/to/file.py:function`` targets (relative paths are taken from the record's
-    folder)."""
+def add_record(path: str | os.PathLike) -> FieldBenchmark:
+    """Add the record at ``path`` (a ``.toml`` file) to the field's benchmarks; return it.
+    Its ``loader`` / ``locate`` may be ``path/to/file.py:function`` targets (relative paths
+    are taken from the record's folder). The dataset registry's
+    :func:`~shapebench.datasets.registry.register_benchmark` also registers its loader."""
     path = Path(path)
     record = parse_record(path.read_text(encoding="utf-8"), str(path))
     targets = {}
@@ -143,9 +144,6 @@ def register_benchmark(path: str | os.PathLike) -> FieldBenchmark:
     record = FieldBenchmark(**{**record.__dict__, **targets})
     records()  # the built-ins first
     _add(record)
-    from shapebench.datasets.registry import register_dataset
-
-    register_dataset(record.name, record.loader, record.summary, record.locate, replace=True)
     return record
 
 
@@ -154,5 +152,5 @@ def field_benchmarks() -> tuple[str, ...]:
     return tuple(records())
 
 
-__all__ = ["BenchmarkRecordError", "FieldBenchmark", "field_benchmarks", "parse_record",
-           "records", "register_benchmark"]
+__all__ = ["BenchmarkRecordError", "FieldBenchmark", "add_record", "field_benchmarks",
+           "parse_record", "records"]

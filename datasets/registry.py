@@ -59,7 +59,7 @@ from shapebench.core.plugins import (
     is_target,
 )
 from shapebench.datasets.base import Dataset, DatasetError
-from shapebench.datasets.field import records
+from shapebench.datasets.field import add_record, records
 
 logger = logging.getLogger(__name__)
 
@@ -183,6 +183,14 @@ def register_plugin(target: str) -> str:
                               "with @shapebench.datasets.registry.dataset_loader(name)")
     register_dataset(info.name, target, info.summary, replace=True)
     return info.name
+
+
+def register_benchmark(path: str | os.PathLike) -> str:
+    """Add the field-benchmark record at ``path`` (:func:`shapebench.datasets.field.add_record`)
+    and register its loader under its name; return the name."""
+    record = add_record(path)
+    register_dataset(record.name, record.loader, record.summary, record.locate, replace=True)
+    return record.name
 
 
 def dataset_info(name: str) -> DatasetInfo | None:

@@ -101,7 +101,8 @@ def test_a_benchmark_is_added_with_its_record_and_loader_alone(tmp_path, monkeyp
     (tmp_path / "toy_loader.py").write_text(LOADER)
     (tmp_path / "toy_r.toml").write_text(RECORD)
 
-    record = field.register_benchmark(tmp_path / "toy_r.toml")
+    assert dataset_registry.register_benchmark(tmp_path / "toy_r.toml") == "toy_r"
+    record = records()["toy_r"]
     assert field_benchmarks()[-1] == "toy_r"
     assert load_dataset("toy_r").records  # the loader, from the file target
     assert dataset_registry.get_entry("toy_r").loader == record.loader
