@@ -3,10 +3,10 @@
 A record holds everything the tool knows of one benchmark of the field's table:
 
 ``name``, ``title``
-    The registered dataset name (``"smal_r"``) and the release's name, which is the
-    benchmark's column in the field table (``"SMAL_r"``).
+    The registered dataset name (``"smal_r"``) and the release's name (``"SMAL_r"``,
+    in recognition messages and the loaders' errors).
 ``column``
-    The column's place in the field table (benchmarks are shown in this order).
+    The benchmark's place among the field table's columns (shown in this order).
 ``folders``
     The release folder's published names, searched under a data root.
 ``summary``, ``loader``, ``locate``
