@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import os
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -141,7 +141,7 @@ def add_record(path: str | os.PathLike) -> FieldBenchmark:
         if module.endswith(".py") and not Path(module).is_absolute():
             module = str((path.parent / module).resolve())
         targets[key] = f"{module}:{attr}"
-    record = FieldBenchmark(**{**record.__dict__, **targets})
+    record = replace(record, **targets)
     records()  # the built-ins first
     _add(record)
     return record

@@ -23,22 +23,15 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from shapebench.datasets.field import field_benchmarks, records
 from shapebench.evaluation.protocols import FACTS, UnknownProtocolError, get_protocol
 
 PUBLISHED = "published.toml"
 VERSION = 1
 
 #: The seed paper's datasets (its rows are in ``references/published.toml``); the field's
-#: benchmarks are their records' (:func:`field_benchmarks`).
+#: benchmarks are their records' (:func:`shapebench.datasets.field.field_benchmarks`).
 PAPER_BENCHMARKS = ("FAUST", "SCAPE", "TOSCA")
-
-
-def field_benchmarks() -> tuple[str, ...]:
-    """The field's benchmarks (registered dataset names), in the field table's column order:
-    one record each (:mod:`shapebench.datasets.field`)."""
-    from shapebench.datasets.field import field_benchmarks as names
-
-    return names()
 SUPERVISION = ("supervised", "unsupervised", "axiomatic", "")
 TTA = ("yes", "no", "")
 GRADES = ("P", "Q", "N")
@@ -146,14 +139,11 @@ def load_published(path: str | Path | None = None) -> pd.DataFrame:
         A malformed row (named by its position, method and benchmark), or a table of
         another version.
     """
-    rows: list[dict[str, Any]] = []
-    if path is None:
-        from shapebench.datasets.field import records
-
-        for record in records().values():
+    frames: list[pd.DataFrame] = []
+    if path is None:  # a record's rows are checked alone (their errors name the record):
+        for record in records().values():  # a duplicate needs one benchmark, so one record
             own = [{**row, "benchmark": record.name} for row in record.published]
-            check_published(own, f"datasets/{record.source}")  # errors name the record
-            rows += own
+            frames.append(check_published(own, f"datasets/{record.source}"))
         where = PUBLISHED
         text = resources.files("shapebench.reports").joinpath("references", PUBLISHED).read_text(
             encoding="utf-8")
@@ -167,7 +157,8 @@ def load_published(path: str | Path | None = None) -> pd.DataFrame:
     if data.get("version") != VERSION:
         raise PublishedTableError(f"{where}: version {data.get('version')!r}; this shapebench "
                                   f"reads version {VERSION}")
-    return check_published(rows + list(data.get("rows") or []), where)
+    frames.append(check_published(data.get("rows") or [], where))
+    return pd.concat(frames, ignore_index=True) if len(frames) > 1 else frames[0]
 
 
 def benchmarks_of(dataset_name: str) -> list[str]:

@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import pickle
 
-import pytest
-
 from shapebench.evaluation import config as config_module
 from shapebench.evaluation.config import BenchmarkConfig, config_from_dict
 from shapebench.run import worker
@@ -55,6 +53,5 @@ def test_the_specs_travel_to_worker_processes_as_they_are():
 
 
 def test_a_spawned_worker_runs_the_typed_tasks(tmp_path):
-    pytest.importorskip("multiprocessing")
     run = run_benchmark(_config(), tmp_path / "run", progress=False, jobs=2)
     assert (run.scores["metric"] == "mean_error").any()

@@ -220,11 +220,6 @@ def humans():
             [r.shape for r in val], [r.template_to_vertex for r in val]), test[0].shape
 
 
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("cache")
-
-
 def _check_against_558b734(desc, humans, cache, case):
     """``cache``: a fresh folder (a cache shared with other fits changes what is reused,
     and with it the bytes)."""
