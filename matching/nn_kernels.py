@@ -9,7 +9,8 @@ Only the index is wanted, so the kernel here ranks by
 ``0.5 |y_j|^2 - x_i . y_j``  (the squared distance halved, less the constant ``0.5 |x_i|^2``)
 
 in float32, one block of source rows at a time into one reused buffer sized for the cache
-(``block_elements`` numbers, 4 MiB by default): a GEMM into the buffer, one subtraction
+(``block_elements`` numbers, 4 MiB by default): one GEMM of ``[x, 1]`` and ``[y, -0.5
+|y|^2]`` into the buffer (BLAS ``sgemm``, so the halved norms cost no pass of their own)
 and an ``argmin``, with no ``n x m`` matrix, no ``|x|^2`` term and no clamp. The rows whose
 best two float32 scores are within float32's error of each other (a small fraction of the
 rows of a FAUST_r ZoomOut step) are re-ranked by distances from differences in float64
@@ -20,7 +21,10 @@ block size or the device. Ties go to the lowest target index, as in
 Kernels (the ``nn_kernel`` parameter of the ZoomOut and functional-map matchers):
 
 ``"fused"``
-    The kernel above (the default).
+    The kernel above (the default). A part of the embedding that stays the same over
+    many calls (ZoomOut's descriptor term) can be a :class:`FixedTerm`, whose scores are
+    computed once and written under each block's product
+    (:func:`nearest_indices_with_fixed`).
 ``"blocks"``
     :func:`shapebench.matching.nn.nearest_target`, the general distance blocks (float32
     here, no re-ranking: the kernel of eeec36d), kept so that benchmarks can put the two
@@ -48,6 +52,7 @@ import importlib.util
 import logging
 
 import numpy as np
+from scipy.linalg.blas import sgemm as _sgemm
 
 logger = logging.getLogger(__name__)
 
@@ -62,6 +67,9 @@ MIN_BLOCK_ROWS = 64
 #: (``n_source * n_target``) below which it is the exact fused kernel.
 IVF_PROBES = 8
 IVF_FROM = 10 ** 8
+#: Largest ``n_source * n_target`` whose :class:`FixedTerm` scores are kept (float32:
+#: 256 MiB; a 5,000-vertex pair needs 95 MiB).
+FIXED_TERM_MAX_ELEMENTS = 2 ** 26
 
 
 @functools.lru_cache(maxsize=1)
@@ -140,7 +148,7 @@ def nearest_indices_columns(source: np.ndarray, target_columns: np.ndarray, kern
         from shapebench.matching.nn import nearest_target
 
         return nearest_target(x, y_t.T, "euclidean", dtype=np.float32)[0]
-    exact = _Exact(source, target_columns)
+    exact = _Exact((source, target_columns))
     if where == "cuda":
         return _nearest_torch(x, y_t.T, "cuda", block_elements, exact)
     if kernel == "ivf" and x.shape[0] * y_t.shape[1] >= IVF_FROM:
@@ -151,27 +159,40 @@ def nearest_indices_columns(source: np.ndarray, target_columns: np.ndarray, kern
 class _Exact:
     """The inputs in their own precision, to re-rank the near-ties of the float32 ranking.
 
-    Row ``r``'s float32 scores ``0.5 |y_j|^2 - x_r . y_j`` are within ``tolerance(r) = 2
-    sqrt(k) eps32 (|x_r| max|y| + max|y|^2 / 2)`` of the exact ones (measured on FAUST_r
-    ZoomOut embeddings, k = 30..140: the largest error was 0.38 of the bound at factor 1),
-    so when the best two float32 scores are farther apart than that, the float32 argmin is
-    the exact one; otherwise the targets within the tolerance are ranked by their squared
-    distances computed from differences in float64 (ties: the lowest index).
+    The embedding may come in parts (``parts``: ``(source, target_columns)`` pairs of one
+    row count each, the columns of one concatenated embedding; a part may add its own error
+    bound and score magnitude per source row). Row ``r``'s float32 scores
+    ``0.5 |y_j|^2 - x_r . y_j`` are within ``tolerance(r)`` of the exact ones: per part of
+    dimension ``k``, ``2 sqrt(k + 1) eps32 (|x_r| max|y| + max|y|^2 / 2)`` (the halved
+    squared norm is one more term of the product's sum), summed, plus one
+    rounding of the sum (measured on FAUST_r ZoomOut embeddings, k = 30..140: the largest
+    error was 0.38 of the one-part bound), so when the best two float32 scores are farther
+    apart than that, the float32 argmin is the exact one; otherwise the targets within the
+    tolerance are ranked by their squared distances computed from differences in float64
+    (ties: the lowest index).
     """
 
-    def __init__(self, source: np.ndarray, target_columns: np.ndarray) -> None:
-        self.x = np.asarray(source)
-        self.y_t = np.asarray(target_columns)
-        k = self.x.shape[1]
-        y_max = float(np.sqrt(np.einsum("ij,ij->j", self.y_t, self.y_t).max()))
-        x_norm = np.sqrt(np.einsum("ij,ij->i", self.x, self.x))
+    def __init__(self, *parts: tuple) -> None:
+        self.parts = [(np.asarray(part[0]), np.asarray(part[1])) for part in parts]
         eps = float(np.finfo(np.float32).eps)
-        self.tolerance = 2.0 * np.sqrt(k) * eps * (x_norm * y_max + 0.5 * y_max ** 2)
+        self.tolerance = 0.0
+        magnitude = 0.0
+        for part, (x, y_t) in zip(parts, self.parts, strict=True):
+            if len(part) > 2:  # a part that brings its bound and magnitude
+                own, bound = part[2], part[3]
+            else:
+                y_max = float(np.sqrt(np.einsum("ij,ij->j", y_t, y_t).max()))
+                bound = np.sqrt(np.einsum("ij,ij->i", x, x)) * y_max + 0.5 * y_max ** 2
+                own = 2.0 * np.sqrt(x.shape[1] + 1) * eps * bound
+            self.tolerance = self.tolerance + own
+            magnitude = magnitude + bound
+        if len(self.parts) > 1:  # the sum of the parts' scores, rounded once more
+            self.tolerance = self.tolerance + eps * magnitude
 
     def subset(self, rows: np.ndarray, columns: np.ndarray | None) -> _Exact:
         out = object.__new__(_Exact)
-        out.x = self.x[rows]
-        out.y_t = self.y_t if columns is None else self.y_t[:, columns]
+        out.parts = [(x[rows], y_t if columns is None else y_t[:, columns])
+                     for x, y_t in self.parts]
         out.tolerance = self.tolerance[rows]
         return out
 
@@ -189,35 +210,120 @@ class _Exact:
             return
         # every (row, target) within its row's tolerance, ranked by exact squared distance
         which, candidates = np.nonzero(scores[near] <= (first[near] + tol[near])[:, None])
-        diff = (self.y_t[:, candidates].T.astype(np.float64)
-                - self.x[offset + near[which]].astype(np.float64))
-        d2 = np.einsum("ij,ij->i", diff, diff)
+        d2 = np.zeros(which.size)
+        for x, y_t in self.parts:
+            diff = (y_t[:, candidates].T.astype(np.float64)
+                    - x[offset + near[which]].astype(np.float64))
+            d2 += np.einsum("ij,ij->i", diff, diff)
         order = np.lexsort((candidates, d2, which))  # by row, then distance, then index
         firsts = order[np.r_[0, np.flatnonzero(np.diff(which[order])) + 1]]
         best[near[which[firsts]]] = candidates[firsts]
 
 
 def _nearest_numpy(x: np.ndarray, y_t: np.ndarray, block_elements: int,
-                   exact: _Exact | None = None) -> np.ndarray:
+                   exact: _Exact | None = None, fixed: np.ndarray | None = None) -> np.ndarray:
     """The fused kernel: ``x`` ``(n, k)``, the target as columns ``y_t`` ``(k, m)``; near-ties
-    re-ranked by ``exact`` when given."""
-    x = np.ascontiguousarray(x)
-    y_t = np.ascontiguousarray(y_t)
-    n, m = x.shape[0], y_t.shape[1]
-    half_sq = 0.5 * np.einsum("ij,ij->j", y_t, y_t)
+    re-ranked by ``exact`` when given; ``fixed`` ``(n, m)`` float32 scores added to every
+    row's (a :class:`FixedTerm`'s).
+
+    One BLAS call a block: ``0.5 |y|^2 - x . y`` is the product of ``[x, 1]`` and ``[y,
+    -0.5 |y|^2]`` times -1, written (``sgemm``'s ``beta``) onto the buffer or onto a copy
+    of the block's ``fixed`` scores, so no pass over the block but the ``argmin`` follows.
+    """
+    n, k = x.shape
+    m = y_t.shape[1]
+    x_aug = np.empty((n, k + 1), dtype=np.float32)
+    x_aug[:, :k] = x
+    x_aug[:, k] = 1.0
+    y_aug = np.empty((k + 1, m), dtype=np.float32)
+    y_aug[:k] = y_t
+    y_aug[k] = -0.5 * np.einsum("ij,ij->j", y_t, y_t)
     rows = _rows_per_block(m, block_elements)
     buffer = np.empty((min(rows, n), m), dtype=np.float32)
     out = np.empty(n, dtype=np.int64)
     for start in range(0, n, rows):
-        block = x[start:start + rows]
-        scores = buffer[:block.shape[0]]
-        np.matmul(block, y_t, out=scores)
-        np.subtract(half_sq, scores, out=scores)
+        stop = min(start + rows, n)
+        scores = buffer[:stop - start]
+        if fixed is not None:
+            np.copyto(scores, fixed[start:stop])
+        # Fortran views of the C arrays: scores^T = -(y_aug^T @ x_aug[block]^T) (+ scores^T)
+        scores = _sgemm(-1.0, y_aug.T, x_aug[start:stop].T, beta=0.0 if fixed is None else 1.0,
+                        c=scores.T, overwrite_c=1).T
         best = scores.argmin(axis=1)
         if exact is not None:
             exact.resolve(scores, best, start)
-        out[start:start + block.shape[0]] = best
+        out[start:stop] = best
     return out
+
+
+class FixedTerm:
+    """The part of a concatenated embedding that every step of a run shares, its scores
+    computed once.
+
+    When the nearest neighbour of ``[x_i, a_i]`` among ``[y_j, b_j]`` is asked for again
+    and again with ``a`` and ``b`` fixed and only ``x`` and ``y`` changing (the descriptor
+    term of ZoomOut's point-map step), the ``a . b`` half of every product is the same
+    each time: this holds its scores ``0.5 |b_j|^2 - a_i . b_j`` ``(n, m)`` float32 (one
+    GEMM, in blocks), so that a step multiplies only the changing part
+    (:func:`nearest_indices_with_fixed`). The float32 scores' error is bounded as the
+    kernel's, and near-ties are re-ranked from ``a`` and ``b`` themselves.
+
+    Parameters
+    ----------
+    source : (n, d) float
+        ``a``.
+    target : (m, d) float
+        ``b``.
+    """
+
+    def __init__(self, source: np.ndarray, target: np.ndarray) -> None:
+        self.source = np.asarray(source, dtype=np.float64)
+        self.target_columns = np.ascontiguousarray(np.asarray(target, dtype=np.float64).T)
+        a, b_t = self.source, self.target_columns
+        if a.ndim != 2 or b_t.ndim != 2 or a.shape[1] != b_t.shape[0] or not a.size or not b_t.size:
+            raise ValueError(f"fixed term dimensions differ or are empty: {a.shape} and "
+                             f"{b_t.T.shape}")
+        half_sq = 0.5 * np.einsum("ij,ij->j", b_t, b_t)
+        self.scores = np.empty((a.shape[0], b_t.shape[1]), dtype=np.float32)
+        rows = _rows_per_block(b_t.shape[1], FUSED_BLOCK_ELEMENTS)
+        for start in range(0, a.shape[0], rows):  # float64 products, stored in float32
+            self.scores[start:start + rows] = half_sq - a[start:start + rows] @ b_t
+        # the float64 error is negligible: the bound is float32's rounding of |score|
+        b_max = float(np.sqrt(2.0 * half_sq.max()))
+        self.magnitude = np.sqrt(np.einsum("ij,ij->i", a, a)) * b_max + 0.5 * b_max ** 2
+        self.tolerance = float(np.finfo(np.float32).eps) * self.magnitude  # (n,) per row
+
+    @staticmethod
+    def fits(n_source: int, n_target: int) -> bool:
+        """Whether the scores of an ``n_source x n_target`` problem stay within
+        ``FIXED_TERM_MAX_ELEMENTS``."""
+        return n_source * n_target <= FIXED_TERM_MAX_ELEMENTS
+
+
+def nearest_indices_with_fixed(source: np.ndarray, target_columns: np.ndarray, fixed: FixedTerm,
+                               block_elements: int = FUSED_BLOCK_ELEMENTS) -> np.ndarray:
+    """Index of each row of ``[source, fixed.source]``'s nearest row of ``[target,
+    fixed.target]`` (Euclidean, exact as the fused kernel: the float64 argmin, ties to the
+    lowest index), ``(n_source,) int64``, on the CPU.
+
+    Parameters
+    ----------
+    source : (n_source, k) float
+    target_columns : (k, n_target) float
+        The changing part of the embeddings (the target as columns).
+    fixed : FixedTerm
+        The fixed part, ``(n_source, d)`` and ``(n_target, d)``.
+    """
+    x = _as_float32(source, "source embedding")
+    y_t = _as_float32(target_columns, "target embedding")
+    if x.shape[1] != y_t.shape[0]:
+        raise ValueError(f"embedding dimensions differ: source {x.shape[1]}, target {y_t.shape[0]}")
+    if fixed.scores.shape != (x.shape[0], y_t.shape[1]):
+        raise ValueError(f"fixed term is {fixed.scores.shape} for a "
+                         f"{x.shape[0]} x {y_t.shape[1]} problem")
+    exact = _Exact((source, target_columns),
+                   (fixed.source, fixed.target_columns, fixed.tolerance, fixed.magnitude))
+    return _nearest_numpy(x, y_t, block_elements, exact, fixed.scores)
 
 
 def _nearest_ivf(x: np.ndarray, y_t: np.ndarray, block_elements: int,
@@ -293,4 +399,4 @@ def nearest_indices_torch_cpu(source: np.ndarray, target: np.ndarray,
     """The torch kernel run on the CPU: the CUDA path's arithmetic, testable without a GPU."""
     x = _as_float32(source, "source embedding")
     y = _as_float32(target, "target embedding")
-    return _nearest_torch(x, y, "cpu", block_elements, _Exact(source, np.asarray(target).T))
+    return _nearest_torch(x, y, "cpu", block_elements, _Exact((source, np.asarray(target).T)))

@@ -31,7 +31,13 @@ import scipy.linalg
 
 from shapebench.geometry.bars import bar
 from shapebench.matching.nn import DEFAULT_CHUNK, Correspondence, nearest_target
-from shapebench.matching.nn_kernels import nearest_indices, nearest_indices_columns
+from shapebench.matching.nn_kernels import (
+    FixedTerm,
+    nearest_indices,
+    nearest_indices_columns,
+    nearest_indices_with_fixed,
+    resolve_device,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -227,7 +233,7 @@ class _Rows:
                  np.asarray(mass_source, dtype=np.float64)[rows_source if rows_source is not None
                                                             else slice(None)])
             self.weighted = self.phi_x * w[:, None]
-        self.dx = self.dy = None
+        self.dx = self.dy = self.fixed = None
         if descriptors_source is not None and descriptors_target is not None:
             self.dx = np.asarray(descriptors_source if rows_source is None
                                  else descriptors_source[rows_source], dtype=np.float64)
@@ -258,13 +264,28 @@ class _Rows:
         if weight == 0:  # the pull-back C Phi_Y^T, as columns (float64: near-ties re-ranked)
             columns = fmap @ self.phi_y_t[:ky]
             return nearest_indices_columns(self.phi_x[:, :kx], columns, self.kernel, self.device)
-        emb_y = self.phi_y[:, :ky] @ fmap.T
         if scales is None:
             scales = self.scales(fmap, current)
         s_phi, s_d = scales
+        fixed = self.fixed_term()
+        if fixed is not None:  # [Phi t, d] with t = s_d / (weight s_phi): the same argmin
+            t = s_d / (weight * s_phi)
+            return nearest_indices_with_fixed(self.phi_x[:, :kx] * t,
+                                              (fmap * t) @ self.phi_y_t[:ky], fixed)
+        emb_y = self.phi_y[:, :ky] @ fmap.T
         lhs = np.hstack([self.phi_x[:, :kx] / s_phi, (weight / s_d) * self.dx])
         rhs = np.hstack([emb_y / s_phi, (weight / s_d) * self.dy])
         return nearest_indices(lhs, rhs, self.kernel, self.device)
+
+    def fixed_term(self) -> FixedTerm | None:
+        """The descriptors' scores, computed on the first step with the descriptor term and
+        kept for the run's later steps: for the exact fused kernel on the CPU, where they
+        fit in memory (:class:`shapebench.matching.nn_kernels.FixedTerm`); else ``None``
+        (each step multiplies the concatenated embedding)."""
+        if self.fixed is None and self.kernel == "fused" and resolve_device(self.device) == "cpu" \
+                and FixedTerm.fits(self.dx.shape[0], self.dy.shape[0]):
+            self.fixed = FixedTerm(self.dx, self.dy)
+        return self.fixed
 
     def scales(self, fmap: np.ndarray, current: np.ndarray | None) -> tuple[float, float]:
         """``(s_phi, s_d)``: the RMS residuals of the two terms under ``current``."""

@@ -21,7 +21,9 @@ The bound is the brute-force float32 GEMM + ``argmin`` of every nearest-neighbou
 exact matcher takes (their shapes recorded from the run), timed in the same test. Goals:
 the exact matcher (fused kernel) <= 1.0x the bound; the sampled ZoomOut (``sampling =
 "fps"``, 500 samples) <= 0.25x it. Printed beside them: today's kernel (``nn_kernel =
-"blocks"``) and its ratio to the fused one.
+"blocks"``) and its ratio to the fused one. ``-k kept_for_the_run``: the descriptor
+term of ``fmap+zoomout-desc`` with its scores kept for the run against the concatenated
+embedding, the same map in <= 0.8x the time.
 
 On FAUST_r (``-k faust``, needs ../shared/data; issue 11): WKS + ``fmap+zoomout`` on 20
 published test pairs of shapes 80-99, mean error / sqrt(area) <= 0.015 and >= 95 % of the
@@ -346,6 +348,34 @@ def test_bench_faust_matcher_at_its_gemm_bound(faust):
         print(f"  {label:<18} {warm:.3f} s = {warm / bound:.2f}x the bound")
     assert times["fused (default)"] <= 1.0 * bound
     assert times["sampled, fps 500"] <= 0.25 * bound
+
+
+@pytest.mark.realdata
+def test_bench_faust_descriptor_term_kept_for_the_run(faust, monkeypatch):
+    """fmap+zoomout-desc (ZoomOut's point-map step with the descriptor term) with the
+    descriptors' scores computed once per run (``FixedTerm``) against the concatenated
+    embedding multiplied at every step: the same map, in less CPU time; one thread, same
+    run (WKS's 100 columns stand for the learned descriptors' 128)."""
+    from shapebench.matching import nn_kernels
+    from shapebench.matching.registry import make_matcher
+
+    a, b = ISSUE_PAIRS[0]
+    src, tgt = faust.inputs(a, "wks", **STANDARD_WKS), faust.inputs(b, "wks", **STANDARD_WKS)
+    matcher = make_matcher("fmap+zoomout", **{"zoomout.descriptor_weight": 1.0})
+    limits = {"kept (default)": nn_kernels.FIXED_TERM_MAX_ELEMENTS, "concatenated": 0}
+    times, maps = {}, {}
+    for label, limit in limits.items():
+        monkeypatch.setattr(nn_kernels, "FIXED_TERM_MAX_ELEMENTS", limit)
+        maps[label] = matcher.match(src, tgt).target
+        times[label] = _best_cpu(lambda: matcher.match(src, tgt))
+    ratio = times["kept (default)"] / times["concatenated"]
+    print(f"\n{a}->{b}, WKS ({src.descriptors.shape[1]} columns) + fmap+zoomout-desc, one "
+          "thread, CPU seconds (best of 3, operator memo cleared):")
+    for label, seconds in times.items():
+        print(f"  {label:<22} {seconds:.3f} s")
+    print(f"  kept / concatenated: {ratio:.2f}")
+    np.testing.assert_array_equal(maps["kept (default)"], maps["concatenated"])
+    assert ratio <= 0.8
 
 
 @pytest.mark.realdata

@@ -98,3 +98,27 @@ def test_the_ivf_kernel_is_exact_below_its_size_and_close_above(rng, monkeypatch
     rows = np.arange(len(x))
     assert np.median(d2[rows, ivf] / d2[rows, fused]) == pytest.approx(1.0)
     assert np.percentile(d2[rows, ivf] / d2[rows, fused], 99) < 1.5
+
+
+@pytest.mark.parametrize("block_elements", [2 ** 20, 97])
+def test_a_fixed_term_gives_the_float64_argmin_of_the_concatenation(rng, block_elements):
+    """Scores of the fixed half computed once, the changing half multiplied per call: the
+    float64 argmin of the concatenated embedding, near-ties planted in the sum included."""
+    x, y = rng.standard_normal((300, 12)), rng.standard_normal((257, 12))
+    a, b = rng.standard_normal((300, 40)), rng.standard_normal((257, 40))
+    y[:40], y[40:80] = x[:40], x[:40] + 1e-4 * rng.standard_normal((40, 12))
+    b[:40], b[40:80] = a[:40], a[:40] + 1e-4 * rng.standard_normal((40, 40))
+    expected = _brute_force(np.hstack([x, a]), np.hstack([y, b]))
+    fixed = nn_kernels.FixedTerm(a, b)
+    assert fixed.scores.shape == (300, 257) and fixed.scores.dtype == np.float32
+    got = nn_kernels.nearest_indices_with_fixed(x, y.T, fixed, block_elements)
+    assert got.dtype == np.int64
+    np.testing.assert_array_equal(got, expected)
+    for scale in (1e-3, 1e3):  # either half may dominate
+        np.testing.assert_array_equal(
+            nn_kernels.nearest_indices_with_fixed(scale * x, scale * y.T, fixed),
+            _brute_force(np.hstack([scale * x, a]), np.hstack([scale * y, b])))
+    with pytest.raises(ValueError, match="fixed term is"):
+        nn_kernels.nearest_indices_with_fixed(x[:10], y.T, fixed)
+    with pytest.raises(ValueError, match="fixed term dimensions differ"):
+        nn_kernels.FixedTerm(a, b[:, :3])

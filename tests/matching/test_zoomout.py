@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 
@@ -213,6 +215,41 @@ def test_descriptor_term_keeps_detail_a_small_basis_loses(rng):
     assert np.mean(both.point_map == truth) > 0.99
     with pytest.raises(ValueError, match="needs descriptors"):
         zoomout(sx.evecs, sy.evecs, 4, 8, 2, descriptor_weight=1.0, **kwargs)
+
+
+def test_the_descriptor_term_kept_for_the_run_gives_the_same_maps(rng, monkeypatch):
+    """The descriptors' scores computed once per run (``FixedTerm``) against the
+    concatenated embedding multiplied at every step: the same point maps and functional
+    map, forward and bijective."""
+    from shapebench.matching import nn_kernels
+    zoomout_module = sys.modules["shapebench.matching.zoomout"]
+
+    built = []
+
+    class Counted(nn_kernels.FixedTerm):
+        def __init__(self, *args):
+            built.append(args[0].shape)
+            super().__init__(*args)
+
+    monkeypatch.setattr(zoomout_module, "FixedTerm", Counted)
+    truth, sx, sy, fx, fy = _permuted_sphere_pair(rng)
+    noisy = nearest_neighbor_match(fx + 0.3 * rng.standard_normal(fx.shape), fy).target
+    kwargs = dict(point_map=noisy, mass_source=sx.mass, progress=False, descriptors_source=fx,
+                  descriptors_target=fy, descriptor_weight=0.7)
+    runs = {}
+    for limit in (nn_kernels.FIXED_TERM_MAX_ELEMENTS, 0):
+        monkeypatch.setattr(nn_kernels, "FIXED_TERM_MAX_ELEMENTS", limit)
+        runs[limit] = (zoomout(sx.evecs, sy.evecs, 4, 20, 4, **kwargs),
+                       zoomout(sx.evecs, sy.evecs, 4, 20, 4, bijective=True,
+                               mass_target=sy.mass, **kwargs))
+        if limit:  # once per run (forward, and the bijective run's two directions)
+            assert len(built) == 3
+    assert len(built) == 3
+    (kept, kept_bi), (each, each_bi) = runs.values()
+    for a, b in ((kept, each), (kept_bi, each_bi)):
+        np.testing.assert_array_equal(a.point_map, b.point_map)
+        np.testing.assert_allclose(a.fmap, b.fmap, atol=1e-6)
+    assert np.mean(kept.point_map == truth) > 0.9
 
 
 def test_descriptor_step_when_the_current_map_fits_the_descriptors_exactly():
