@@ -363,13 +363,52 @@ def _run_workers(fn: Callable[..., Any], tasks: list[tuple], jobs: int, timeout:
             retire(worker, kill=worker in busy)
 
 
+#: glibc's ``mallopt`` parameters, and the thresholds its dynamic rule settles at on a
+#: 64-bit system (mmap threshold at most 32 MiB, trim threshold twice it).
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+MALLOC_MMAP_THRESHOLD = 32 * 2 ** 20
+MALLOC_TRIM_THRESHOLD = 64 * 2 ** 20
+
+
+def undo_malloc_trim() -> bool:
+    """Give back glibc's usual allocation thresholds where ``MALLOC_TRIM_THRESHOLD_`` is set.
+
+    Dask's nanny starts every worker with ``MALLOC_TRIM_THRESHOLD_=65536``
+    (``distributed.nanny.pre-spawn-environ``, to hand freed memory back to the system at
+    once). Setting it turns off glibc's dynamic thresholds, so every array over 128 KiB
+    is a fresh ``mmap``, zero-filled page by page on first touch and unmapped when freed:
+    a matching pair that allocates its blocks step after step then spends more than a
+    fifth of its CPU time in page faults (measured: 27x the minor faults, 1.5 s of system
+    time against 0.2 s on a FAUST_r pair), and two such workers slow each other further
+    on the memory bus. This sets the thresholds glibc's own rule settles at (mmap 32 MiB,
+    trim 64 MiB) with ``mallopt``; returns whether it did (only on glibc, and only where
+    the variable is set).
+    """
+    if not os.environ.get("MALLOC_TRIM_THRESHOLD_") or not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # not glibc
+        return False
+    return bool(mallopt(M_MMAP_THRESHOLD, MALLOC_MMAP_THRESHOLD)
+                and mallopt(M_TRIM_THRESHOLD, MALLOC_TRIM_THRESHOLD))
+
+
 def _cap_worker_share(workers_on_host: int, threads: int | None) -> int:
     """In a Dask worker: cap its pools to ``threads``, else to its host's free cores (those
     not kept busy by other processes, :func:`busy_cores`, measured now while the workers
-    wait for tasks) divided by the workers on that host; returns the cap."""
+    wait for tasks) divided by the workers on that host; give back glibc's allocation
+    thresholds (:func:`undo_malloc_trim`); returns the cap."""
     free = max(1, int(round(available_cores() - busy_cores())))
     n = threads or max(1, free // max(1, workers_on_host))
     limit_threads(n)
+    if undo_malloc_trim():
+        logger.info("Dask worker: glibc's allocation thresholds given back (mmap %d MiB)",
+                    MALLOC_MMAP_THRESHOLD >> 20)
     return n
 
 

@@ -128,3 +128,45 @@ def test_dask_worker_processes_divide_their_hosts_cores():
                                           scheduler=cluster.scheduler_address)]
     share = max(1, available_cores() // 2)  # fewer where other processes keep cores busy
     assert out and all(1 <= int(v) <= share for v in out), out
+
+
+_FAULTS = textwrap.dedent("""
+    import resource, sys
+    import numpy as np
+    from shapebench.core.parallel import undo_malloc_trim
+
+    def faults():  # minor page faults of 40 allocations of 8 MiB, each written and freed
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        for _ in range(40):
+            a = np.empty(2 ** 20)
+            a.fill(1.0)
+            del a
+        return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+    faults()
+    trimmed = faults()
+    changed = undo_malloc_trim()
+    faults()
+    print(trimmed, faults(), changed)
+""")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_a_dask_workers_malloc_trim_is_undone():
+    """Dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536: every large array is then a fresh
+    mmap, faulted in page by page. ``undo_malloc_trim`` gives back glibc's thresholds, so
+    freed blocks are reused (the faults counted in a process started with the variable)."""
+    import os
+    import subprocess
+
+    env = {**os.environ, "MALLOC_TRIM_THRESHOLD_": "65536"}
+    out = subprocess.run([sys.executable, "-c", _FAULTS], env=env, capture_output=True,
+                         text=True, check=True).stdout.split()
+    trimmed, restored, changed = int(out[0]), int(out[1]), out[2]
+    assert changed == "True"
+    assert trimmed >= 40 * 100  # each array faulted in anew (huge pages make it fewer than 2,048)
+    assert restored < trimmed / 20
+    env.pop("MALLOC_TRIM_THRESHOLD_")  # without the variable nothing is changed
+    out = subprocess.run([sys.executable, "-c", _FAULTS], env=env, capture_output=True,
+                         text=True, check=True).stdout.split()
+    assert out[2] == "False" and int(out[0]) < trimmed / 20
