@@ -234,6 +234,7 @@ class _Rows:
                                                             else slice(None)])
             self.weighted = self.phi_x * w[:, None]
         self.dx = self.dy = self.fixed = None
+        self.descriptor_steps = 0
         if descriptors_source is not None and descriptors_target is not None:
             self.dx = np.asarray(descriptors_source if rows_source is None
                                  else descriptors_source[rows_source], dtype=np.float64)
@@ -278,11 +279,14 @@ class _Rows:
         return nearest_indices(lhs, rhs, self.kernel, self.device)
 
     def fixed_term(self) -> FixedTerm | None:
-        """The descriptors' scores, computed on the first step with the descriptor term and
+        """The descriptors' scores, computed on the second step with the descriptor term and
         kept for the run's later steps: for the exact fused kernel on the CPU, where they
         fit in memory (:class:`shapebench.matching.nn_kernels.FixedTerm`); else ``None``
-        (each step multiplies the concatenated embedding)."""
-        if self.fixed is None and self.kernel == "fused" and resolve_device(self.device) == "cpu" \
+        (the step multiplies the concatenated embedding, as a run's first step does: a
+        single step gains nothing from them)."""
+        self.descriptor_steps += 1
+        if self.fixed is None and self.descriptor_steps >= 2 and self.kernel == "fused" \
+                and resolve_device(self.device) == "cpu" \
                 and FixedTerm.fits(self.dx.shape[0], self.dy.shape[0]):
             self.fixed = FixedTerm(self.dx, self.dy)
         return self.fixed
