@@ -9,9 +9,9 @@ Only the index is wanted, so the kernel here ranks by
 ``0.5 |y_j|^2 - x_i . y_j``  (the squared distance halved, less the constant ``0.5 |x_i|^2``)
 
 in float32, one block of source rows at a time into one reused buffer sized for the cache
-(``block_elements`` numbers, 4 MiB by default): one GEMM of ``[x, 1]`` and ``[y, -0.5
-|y|^2]`` into the buffer (BLAS ``sgemm``, so the halved norms cost no pass of their own)
-and an ``argmin``, with no ``n x m`` matrix, no ``|x|^2`` term and no clamp. The rows whose
+(``block_elements`` numbers, 4 MiB by default): one GEMM of ``[x, 1]`` and ``[-y, 0.5
+|y|^2]`` into the buffer (so the halved norms cost no pass of their own) and an
+``argmin``, with no ``n x m`` matrix, no ``|x|^2`` term and no clamp. The rows whose
 best two float32 scores are within float32's error of each other (a small fraction of the
 rows of a FAUST_r ZoomOut step) are re-ranked by distances from differences in float64
 (:class:`_Exact`), so the answer is the float64 nearest neighbour, whatever the BLAS, the
@@ -23,8 +23,7 @@ Kernels (the ``nn_kernel`` parameter of the ZoomOut and functional-map matchers)
 ``"fused"``
     The kernel above (the default). A part of the embedding that stays the same over
     many calls (ZoomOut's descriptor term) can be a :class:`FixedTerm`, whose scores are
-    computed once and written under each block's product
-    (:func:`nearest_indices_with_fixed`).
+    computed once and added to each block's product (:func:`nearest_indices_with_fixed`).
 ``"blocks"``
     :func:`shapebench.matching.nn.nearest_target`, the general distance blocks (float32
     here, no re-ranking: the kernel of eeec36d), kept so that benchmarks can put the two
@@ -52,7 +51,6 @@ import importlib.util
 import logging
 
 import numpy as np
-from scipy.linalg.blas import sgemm as _sgemm
 
 logger = logging.getLogger(__name__)
 
@@ -226,9 +224,11 @@ def _nearest_numpy(x: np.ndarray, y_t: np.ndarray, block_elements: int,
     re-ranked by ``exact`` when given; ``fixed`` ``(n, m)`` float32 scores added to every
     row's (a :class:`FixedTerm`'s).
 
-    One BLAS call a block: ``0.5 |y|^2 - x . y`` is the product of ``[x, 1]`` and ``[y,
-    -0.5 |y|^2]`` times -1, written (``sgemm``'s ``beta``) onto the buffer or onto a copy
-    of the block's ``fixed`` scores, so no pass over the block but the ``argmin`` follows.
+    One product a block: ``0.5 |y|^2 - x . y`` is the product of ``[x, 1]`` and ``[-y,
+    0.5 |y|^2]``, so the halved norms cost no pass of their own; the block's ``fixed``
+    scores are added to it (chosen by measurement on 5,000 x 5,000 problems: scipy's
+    ``sgemm`` writing onto a copy of them, ``beta = 1``, was no faster, and slower
+    without them).
     """
     n, k = x.shape
     m = y_t.shape[1]
@@ -236,19 +236,17 @@ def _nearest_numpy(x: np.ndarray, y_t: np.ndarray, block_elements: int,
     x_aug[:, :k] = x
     x_aug[:, k] = 1.0
     y_aug = np.empty((k + 1, m), dtype=np.float32)
-    y_aug[:k] = y_t
-    y_aug[k] = -0.5 * np.einsum("ij,ij->j", y_t, y_t)
+    np.negative(y_t, out=y_aug[:k])
+    y_aug[k] = 0.5 * np.einsum("ij,ij->j", y_t, y_t)
     rows = _rows_per_block(m, block_elements)
     buffer = np.empty((min(rows, n), m), dtype=np.float32)
     out = np.empty(n, dtype=np.int64)
     for start in range(0, n, rows):
         stop = min(start + rows, n)
         scores = buffer[:stop - start]
+        np.matmul(x_aug[start:stop], y_aug, out=scores)
         if fixed is not None:
-            np.copyto(scores, fixed[start:stop])
-        # Fortran views of the C arrays: scores^T = -(y_aug^T @ x_aug[block]^T) (+ scores^T)
-        scores = _sgemm(-1.0, y_aug.T, x_aug[start:stop].T, beta=0.0 if fixed is None else 1.0,
-                        c=scores.T, overwrite_c=1).T
+            np.add(scores, fixed[start:stop], out=scores)
         best = scores.argmin(axis=1)
         if exact is not None:
             exact.resolve(scores, best, start)
