@@ -403,8 +403,10 @@ def test_bench_faust_r_dask_workers(data_root, tmp_path, monkeypatch):
     + ``fmap+zoomout-desc`` on ``SHAPEBENCH_BENCH_DASK_PAIRS`` (default 40) FAUST_r test
     pairs, warm (a first run fills the cache), on a Dask ``LocalCluster`` of 1 and of 2
     worker processes with one thread each (``SHAPEBENCH_THREADS=1``: a worker is a core,
-    so the single worker does not also use the second core through threads). Goal: 2
-    workers >= 1.8x faster than 1. ``SHAPEBENCH_BENCH_CACHE`` as above."""
+    so the single worker does not also use the second core through threads), and with
+    2 local workers (``--jobs 2``). Goals: 2 workers >= 1.8x faster than 1, and a pair's
+    matching CPU on 2 Dask workers within 10 % of 2 local ones. ``SHAPEBENCH_BENCH_CACHE``
+    as above."""
     from distributed import LocalCluster
 
     from shapebench.evaluation.config import config_from_dict
@@ -418,6 +420,12 @@ def test_bench_faust_r_dask_workers(data_root, tmp_path, monkeypatch):
     config = _faust_r_config(n_pairs, [descriptor], ["fmap+zoomout-desc"])
     config["datasets"][0]["root"] = str(data_root)
     run_benchmark(config_from_dict(config), tmp_path / "warmup", progress=False, jobs=2)
+    t0 = time.perf_counter()
+    run_benchmark(config_from_dict(config), tmp_path / "local2", progress="cells", jobs=2)
+    local_wall = time.perf_counter() - t0
+    local_pair = _matching_cpu(tmp_path / "local2") / n_pairs
+    print(f"\nlocal --jobs 2, {descriptor} + fmap+zoomout-desc, {n_pairs} pairs warm: "
+          f"{local_wall:.1f} s; matching {local_pair:.2f} CPU s a pair", flush=True)
     walls = {}
     for n_workers in (1, 2):
         with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
@@ -430,8 +438,21 @@ def test_bench_faust_r_dask_workers(data_root, tmp_path, monkeypatch):
         print(f"\nDask {n_workers} worker(s) x 1 thread, {descriptor} + fmap+zoomout-desc, "
               f"{n_pairs} pairs warm: {walls[n_workers]:.1f} s (load {os.getloadavg()[0]:.1f}); "
               f"map shards {results.meta['map_shards']}", flush=True)
-    print(f"\n2 Dask workers against 1: {walls[1] / walls[2]:.2f}x (goal >= 1.8x)")
+    dask_pair = _matching_cpu(tmp_path / "dask2") / n_pairs
+    print(f"\n2 Dask workers against 1: {walls[1] / walls[2]:.2f}x (goal >= 1.8x); matching "
+          f"CPU a pair, 2 Dask workers against 2 local ones: {dask_pair:.2f} / {local_pair:.2f} "
+          f"s = {dask_pair / local_pair:.2f} (goal <= 1.10)")
     assert walls[1] / walls[2] >= GOAL_DASK_SPEEDUP
+    assert dask_pair / local_pair <= 1.10
+
+
+def _matching_cpu(run_dir: Path) -> float:
+    """CPU seconds of the ``matching`` stage over a run's cells and shards."""
+    import pandas as pd
+
+    timings = pd.read_parquet(run_dir / "timings.parquet")
+    rows = timings[(timings["stage"] == "matching") & (timings["device"] == "cpu-time")]
+    return float(rows["seconds"].sum())
 
 
 # -- (c) workers ------------------------------------------------------------------------
