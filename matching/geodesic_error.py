@@ -274,6 +274,30 @@ def symmetric_aware_geodesic_error(predicted: np.ndarray, ground_truth: np.ndarr
                    thresholds, symmetric_aware=True, used_symmetric=bool(use_flip))
 
 
+def symmetry_flips(predicted: np.ndarray, ground_truth: np.ndarray,
+                   ground_truth_symmetric: np.ndarray, distances_from_gt: DistanceInput,
+                   distances_from_gt_symmetric: DistanceInput) -> np.ndarray:
+    """Which queries land nearer the mirror image of their true point than the point itself.
+
+    The point-level measure of symmetry confusion: where the symmetry-aware error
+    (:func:`symmetric_aware_geodesic_error`) forgives a map flipped as a whole, this
+    counts every query whose predicted vertex is strictly nearer (geodesically) to the
+    left-right mirrored ground truth than to the ground truth, so a map with one limb pair
+    swapped shows it. Queries whose true point is its own mirror image (on the symmetry
+    plane) and unmatched queries are left out.
+
+    Returns
+    -------
+    (n,) float64
+        1.0 for a flipped query, 0.0 for one that is not, ``nan`` for one left out.
+    """
+    direct = geodesic_errors(predicted, ground_truth, distances_from_gt)
+    mirrored = geodesic_errors(predicted, ground_truth_symmetric, distances_from_gt_symmetric)
+    out = (mirrored < direct).astype(np.float64)
+    out[(np.asarray(ground_truth) == np.asarray(ground_truth_symmetric)) | ~np.isfinite(direct)] = np.nan
+    return out
+
+
 def _mean_key(raw: np.ndarray) -> tuple[int, float]:
     """Sort key: fewer unmatched first, then lower mean error."""
     finite = np.isfinite(raw)

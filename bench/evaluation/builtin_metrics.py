@@ -10,6 +10,9 @@ functions in :mod:`shapebench.matching` (each checked against a reference there)
   by ``sqrt(area)`` and by the geodesic diameter of the target, their correspondence
   curves on ``t in [0, 0.3]``, and the symmetry-aware variant where the dataset has a
   symmetric map. Every row names the geodesic solver that produced it.
+- ``symmetry_flips`` (match cells, not a default): the fraction of queries mapped nearer
+  the mirror image of their true point than the point itself, where the dataset has a
+  symmetric map (FAUST_r's ``.sym.vts``): symmetry confusion point by point.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from shapebench.matching.geodesic_error import (
     correspondence_curve,
     geodesic_error,
     symmetric_aware_geodesic_error,
+    symmetry_flips,
 )
 from shapebench.matching.nn import paired_distances
 from shapebench.matching.roc import roc, roc_pairs
@@ -250,3 +254,44 @@ class GeodesicError(Metric):
                                      correspondence_curve(errors, DEFAULT_THRESHOLDS),
                                      normalization, solver)
         return {"scores": scores, "curves": curves}
+
+
+class SymmetryFlips(Metric):
+    """Symmetry confusion: the fraction of queries whose predicted vertex is nearer the
+    left-right mirror image of the true point than the true point
+    (:func:`shapebench.matching.geodesic_error.symmetry_flips`), over the cell's pairs;
+    ``symmetry_flips`` (all queries pooled) and, per pair, ``symmetry_flips`` of that pair.
+    Nothing where the dataset has no symmetric map. Not one of the default metrics.
+    """
+
+    info = MetricInfo("symmetry_flips", cells="match",
+                      summary="fraction of matches nearer the mirrored ground truth",
+                      columns=(Column("symmetry_flips", "flipped to the mirror", False, None,
+                                      "%"),))
+
+    def update(self, pair, correspondence) -> list[dict[str, Any]]:
+        if pair.symmetric_targets is None:
+            return []
+        flips_ = self.__dict__.setdefault("flips_", [])
+        solvers_ = self.__dict__.setdefault("solvers_", set())
+        q, predicted = correspondence.rows, correspondence.predicted
+        gt_targets, sym_targets = pair.ground_truth[q, 1], pair.symmetric_targets[q]
+        rows, solver = pair.geodesic_rows(gt_targets)
+        rows_sym = pair.geodesic_rows(sym_targets)[0]
+        solvers_.add(solver)
+        with pair.timings.stage("metrics"):
+            flips = symmetry_flips(predicted, gt_targets, sym_targets, rows, rows_sym)
+        flips_.append(flips)
+        counted = flips[np.isfinite(flips)]
+        value = float(counted.mean()) if counted.size else float("nan")
+        return [{"metric": "symmetry_flips", "value": value, "geodesic_solver": solver}]
+
+    def compute(self) -> dict[str, list[dict[str, Any]]]:
+        if not getattr(self, "flips_", None):
+            return {}
+        flips = np.concatenate(self.flips_)
+        counted = flips[np.isfinite(flips)]
+        return {"scores": [{"metric": "symmetry_flips",
+                            "value": float(counted.mean()) if counted.size else float("nan"),
+                            "n": int(counted.size),
+                            "geodesic_solver": ", ".join(sorted(self.solvers_))}]}

@@ -44,8 +44,9 @@ ENTRY_POINT_GROUP = "shapebench.metrics"
 #: Built-in metrics: name -> "module:Class" (from ``builtins.toml``, imported on first use).
 BUILTINS: dict[str, str] = builtin_targets("metric")
 
-#: What a configuration computes when it names no ``metrics``.
-DEFAULT_METRICS: tuple[str, ...] = tuple(BUILTINS)
+#: What a configuration computes when it names no ``metrics`` (built-ins all;
+#: ``symmetry_flips``, an analysis, only when named).
+DEFAULT_METRICS: tuple[str, ...] = ("cmc", "roc", "geodesic_error")
 
 #: The kinds of cell a metric can run in: ``descriptor`` cells have descriptors only;
 #: ``match`` cells (a matcher or an end-to-end method) have a correspondence.

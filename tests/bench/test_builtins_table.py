@@ -37,7 +37,7 @@ def test_each_registry_is_its_section_of_the_table(kind):
 
 
 def test_default_metrics_follow_the_table_order():
-    assert metrics.DEFAULT_METRICS == tuple(builtin_targets("metric"))
+    assert metrics.DEFAULT_METRICS == tuple(builtin_targets("metric"))[:3]
 
 
 def test_the_table_ships_with_the_package():

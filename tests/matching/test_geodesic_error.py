@@ -16,6 +16,7 @@ from shapebench.matching.geodesic_error import (
     geodesic_errors,
     normalizer_value,
     symmetric_aware_geodesic_error,
+    symmetry_flips,
 )
 from shapebench.matching.nn import Correspondence
 
@@ -97,6 +98,34 @@ def test_symmetric_aware_is_a_per_map_choice():
     # a map that is right directly keeps the direct ground truth
     keep = symmetric_aware_geodesic_error(gt, gt, gt_sym, lambda s: d[s], None, 1.0, "none")
     assert not keep.used_symmetric and keep.mean_error == 0.0
+
+
+def test_symmetry_flips_against_dijkstra_on_a_mirrored_strip(rng):
+    """A grid strip mirrored in x: per query, is the predicted vertex strictly nearer the
+    mirrored true point than the true point? Checked against scipy's Dijkstra on the
+    edge graph, point by point; the strip's middle column (its own mirror) is left out."""
+    strip = grid_strip(9, 5)
+    v, f = strip.vertices, strip.faces
+    edges = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    lengths = np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)
+    graph = sp.coo_matrix((lengths, (edges[:, 0], edges[:, 1])), shape=(len(v),) * 2).tocsr()
+    dist = csgraph.dijkstra(graph, directed=False)
+    mirror_xy = np.stack([v[:, 0].max() + v[:, 0].min() - v[:, 0], v[:, 1]], axis=1)
+    mirror = np.array([np.argmin(np.linalg.norm(v[:, :2] - p, axis=1)) for p in mirror_xy])
+    gt = rng.choice(len(v), 30, replace=False)
+    predicted = rng.integers(0, len(v), 30)
+    predicted[:8] = mirror[gt[:8]]  # some mapped exactly onto the mirror image
+    predicted[8:12] = gt[8:12]
+    got = symmetry_flips(predicted, gt, mirror[gt], dist[gt], dist[mirror[gt]])
+    for q in range(30):
+        if gt[q] == mirror[gt[q]]:
+            assert np.isnan(got[q])
+        else:
+            assert got[q] == float(dist[mirror[gt[q]], predicted[q]] < dist[gt[q], predicted[q]])
+    assert np.nansum(got[:8]) == np.sum(gt[:8] != mirror[gt[:8]]) and np.nansum(got[8:12]) == 0
+    unmatched = predicted.copy()
+    unmatched[0] = -1
+    assert np.isnan(symmetry_flips(unmatched, gt, mirror[gt], dist[gt], dist[mirror[gt]])[0])
 
 
 def test_bad_input():
