@@ -15,8 +15,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from shapebench.evaluation.metrics import BUILTINS as BUILTIN_METRICS
-from shapebench.evaluation.metrics import Column, report_columns
+from shapebench.evaluation.metrics import DEFAULT_METRICS, Column, report_columns
 from shapebench.run.results import RunResults
 
 
@@ -34,9 +33,9 @@ def match_columns() -> tuple[Column, ...]:
 
 _GD = "geodesic_diameter"
 
-#: The built-in metrics' columns (a run without metric plugins shows these).
-DESCRIPTOR_COLUMNS = report_columns("descriptor", list(BUILTIN_METRICS))
-MATCH_COLUMNS = report_columns("match", list(BUILTIN_METRICS))
+#: The default metrics' columns (what a run that names no metrics shows).
+DESCRIPTOR_COLUMNS = report_columns("descriptor", list(DEFAULT_METRICS))
+MATCH_COLUMNS = report_columns("match", list(DEFAULT_METRICS))
 
 
 def own_protocol(frame: pd.DataFrame) -> pd.DataFrame:
