@@ -49,6 +49,7 @@ from __future__ import annotations
 import functools
 import importlib.util
 import logging
+from typing import NamedTuple
 
 import numpy as np
 
@@ -146,7 +147,7 @@ def nearest_indices_columns(source: np.ndarray, target_columns: np.ndarray, kern
         from shapebench.matching.nn import nearest_target
 
         return nearest_target(x, y_t.T, "euclidean", dtype=np.float32)[0]
-    exact = _Exact((source, target_columns))
+    exact = _Exact(_Part(source, target_columns))
     if where == "cuda":
         return _nearest_torch(x, y_t.T, "cuda", block_elements, exact)
     if kernel == "ivf" and x.shape[0] * y_t.shape[1] >= IVF_FROM:
@@ -154,38 +155,51 @@ def nearest_indices_columns(source: np.ndarray, target_columns: np.ndarray, kern
     return _nearest_numpy(x, y_t, block_elements, exact)
 
 
+class _Part(NamedTuple):
+    """One part of a concatenated embedding: the source rows ``x`` ``(n, k)`` and the target
+    columns ``y_t`` ``(k, m)``, with the error bound of its float32 scores and their
+    magnitude per source row (``None``: those of a float32 product, :func:`_product_bound`)."""
+
+    x: np.ndarray
+    y_t: np.ndarray
+    tolerance: np.ndarray | None = None
+    magnitude: np.ndarray | None = None
+
+
+def _product_bound(x: np.ndarray, y_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(tolerance, magnitude)`` per source row of the float32 scores of one product:
+    magnitude ``|x_r| max|y| + max|y|^2 / 2``, tolerance ``2 sqrt(k + 1) eps32`` times it."""
+    y_max = float(np.sqrt(np.einsum("ij,ij->j", y_t, y_t).max()))
+    magnitude = np.sqrt(np.einsum("ij,ij->i", x, x)) * y_max + 0.5 * y_max ** 2
+    return 2.0 * np.sqrt(x.shape[1] + 1) * float(np.finfo(np.float32).eps) * magnitude, magnitude
+
+
 class _Exact:
     """The inputs in their own precision, to re-rank the near-ties of the float32 ranking.
 
-    The embedding may come in parts (``parts``: ``(source, target_columns)`` pairs of one
-    row count each, the columns of one concatenated embedding; a part may add its own error
-    bound and score magnitude per source row). Row ``r``'s float32 scores
-    ``0.5 |y_j|^2 - x_r . y_j`` are within ``tolerance(r)`` of the exact ones: per part of
-    dimension ``k``, ``2 sqrt(k + 1) eps32 (|x_r| max|y| + max|y|^2 / 2)`` (the halved
-    squared norm is one more term of the product's sum), summed, plus one
-    rounding of the sum (measured on FAUST_r ZoomOut embeddings, k = 30..140: the largest
-    error was 0.38 of the one-part bound), so when the best two float32 scores are farther
-    apart than that, the float32 argmin is the exact one; otherwise the targets within the
-    tolerance are ranked by their squared distances computed from differences in float64
-    (ties: the lowest index).
+    The embedding may come in parts (:class:`_Part`: the columns of one concatenated
+    embedding). Row ``r``'s float32 scores ``0.5 |y_j|^2 - x_r . y_j`` are within
+    ``tolerance(r)`` of the exact ones: per part of dimension ``k``, ``2 sqrt(k + 1) eps32
+    (|x_r| max|y| + max|y|^2 / 2)`` (the halved squared norm is one more term of the
+    product's sum) unless the part brings its own bound, summed, plus one rounding of the
+    sum (measured on FAUST_r ZoomOut embeddings, k = 30..140: the largest error was 0.38
+    of the one-part bound), so when the best two float32 scores are farther apart than
+    that, the float32 argmin is the exact one; otherwise the targets within the tolerance
+    are ranked by their squared distances computed from differences in float64 (ties: the
+    lowest index).
     """
 
-    def __init__(self, *parts: tuple) -> None:
-        self.parts = [(np.asarray(part[0]), np.asarray(part[1])) for part in parts]
-        eps = float(np.finfo(np.float32).eps)
+    def __init__(self, *parts: _Part) -> None:
+        self.parts = [(np.asarray(part.x), np.asarray(part.y_t)) for part in parts]
         self.tolerance = 0.0
         magnitude = 0.0
         for part, (x, y_t) in zip(parts, self.parts, strict=True):
-            if len(part) > 2:  # a part that brings its bound and magnitude
-                own, bound = part[2], part[3]
-            else:
-                y_max = float(np.sqrt(np.einsum("ij,ij->j", y_t, y_t).max()))
-                bound = np.sqrt(np.einsum("ij,ij->i", x, x)) * y_max + 0.5 * y_max ** 2
-                own = 2.0 * np.sqrt(x.shape[1] + 1) * eps * bound
+            own, size = ((part.tolerance, part.magnitude) if part.tolerance is not None
+                         else _product_bound(x, y_t))
             self.tolerance = self.tolerance + own
-            magnitude = magnitude + bound
+            magnitude = magnitude + size
         if len(self.parts) > 1:  # the sum of the parts' scores, rounded once more
-            self.tolerance = self.tolerance + eps * magnitude
+            self.tolerance = self.tolerance + float(np.finfo(np.float32).eps) * magnitude
 
     def subset(self, rows: np.ndarray, columns: np.ndarray | None) -> _Exact:
         out = object.__new__(_Exact)
@@ -319,8 +333,8 @@ def nearest_indices_with_fixed(source: np.ndarray, target_columns: np.ndarray, f
     if fixed.scores.shape != (x.shape[0], y_t.shape[1]):
         raise ValueError(f"fixed term is {fixed.scores.shape} for a "
                          f"{x.shape[0]} x {y_t.shape[1]} problem")
-    exact = _Exact((source, target_columns),
-                   (fixed.source, fixed.target_columns, fixed.tolerance, fixed.magnitude))
+    exact = _Exact(_Part(source, target_columns),
+                   _Part(fixed.source, fixed.target_columns, fixed.tolerance, fixed.magnitude))
     return _nearest_numpy(x, y_t, block_elements, exact, fixed.scores)
 
 
@@ -397,4 +411,4 @@ def nearest_indices_torch_cpu(source: np.ndarray, target: np.ndarray,
     """The torch kernel run on the CPU: the CUDA path's arithmetic, testable without a GPU."""
     x = _as_float32(source, "source embedding")
     y = _as_float32(target, "target embedding")
-    return _nearest_torch(x, y, "cpu", block_elements, _Exact((source, np.asarray(target).T)))
+    return _nearest_torch(x, y, "cpu", block_elements, _Exact(_Part(source, np.asarray(target).T)))
