@@ -275,10 +275,11 @@ class FixedTerm:
     When the nearest neighbour of ``[x_i, a_i]`` among ``[y_j, b_j]`` is asked for again
     and again with ``a`` and ``b`` fixed and only ``x`` and ``y`` changing (the descriptor
     term of ZoomOut's point-map step), the ``a . b`` half of every product is the same
-    each time: this holds its scores ``0.5 |b_j|^2 - a_i . b_j`` ``(n, m)`` float32 (one
-    GEMM, in blocks), so that a step multiplies only the changing part
-    (:func:`nearest_indices_with_fixed`). The float32 scores' error is bounded as the
-    kernel's, and near-ties are re-ranked from ``a`` and ``b`` themselves.
+    each time: this holds its scores ``0.5 |b_j|^2 - a_i . b_j`` ``(n, m)`` (a float64
+    product, in blocks, stored in float32), so that a step multiplies only the changing
+    part (:func:`nearest_indices_with_fixed`). Their error is float32's rounding alone
+    (``tolerance``, per source row), and near-ties are re-ranked from ``a`` and ``b``
+    themselves.
 
     Parameters
     ----------

@@ -282,16 +282,19 @@ class SymmetryFlips(Metric):
         with pair.timings.stage("metrics"):
             flips = symmetry_flips(predicted, gt_targets, sym_targets, rows, rows_sym)
         flips_.append(flips)
-        counted = flips[np.isfinite(flips)]
-        value = float(counted.mean()) if counted.size else float("nan")
-        return [{"metric": "symmetry_flips", "value": value, "geodesic_solver": solver}]
+        return [{"metric": "symmetry_flips", "value": _counted_mean(flips)[0],
+                 "geodesic_solver": solver}]
 
     def compute(self) -> dict[str, list[dict[str, Any]]]:
         if not getattr(self, "flips_", None):
             return {}
-        flips = np.concatenate(self.flips_)
-        counted = flips[np.isfinite(flips)]
-        return {"scores": [{"metric": "symmetry_flips",
-                            "value": float(counted.mean()) if counted.size else float("nan"),
-                            "n": int(counted.size),
+        value, n = _counted_mean(np.concatenate(self.flips_))
+        return {"scores": [{"metric": "symmetry_flips", "value": value, "n": n,
                             "geodesic_solver": ", ".join(sorted(self.solvers_))}]}
+
+
+def _counted_mean(flips: np.ndarray) -> tuple[float, int]:
+    """Mean and count of the queries :func:`symmetry_flips` counts (``nan`` marks those
+    left out)."""
+    counted = flips[np.isfinite(flips)]
+    return (float(counted.mean()) if counted.size else float("nan")), int(counted.size)
