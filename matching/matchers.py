@@ -214,10 +214,12 @@ class ZoomOut(Matcher):
         shapes, iterations from samples to samples, one full point-map step at the end);
         ``"fps_source"``: farthest-point source samples onto all target vertices
         (docs/matching_core.md gives the cost and accuracy of each).
-    nn_kernel : {"fused", "blocks"}
+    nn_kernel : {"cells", "fused", "blocks", "ivf"}
         Nearest-neighbour kernel of the point-map steps
-        (:mod:`shapebench.matching.nn_kernels`); ``"blocks"`` is the general distance
-        blocks, kept for side-by-side benchmarks.
+        (:mod:`shapebench.matching.nn_kernels`): ``"cells"`` (the default) is the fused
+        kernel's exact answer with the work pruned by cells of each shape's largest basis
+        (from a run's second step); ``"fused"`` ranks every target at every step;
+        ``"blocks"`` is the general distance blocks, kept for side-by-side benchmarks.
     device : {"cpu", "cuda", "auto"}
         Where the point-map steps run (torch on CUDA for ``"cuda"``; ``"auto"`` picks CUDA
         when torch sees a device).
@@ -250,7 +252,7 @@ class ZoomOut(Matcher):
     def __init__(self, k_start: int = 30, k_end: int = 140, step: int = 5,
                  n_samples: int | None = None, fmap_params: dict | None = None,
                  bijective: bool = False, descriptor_weight: float = 0.0,
-                 sampling: str = "uniform", nn_kernel: str = "fused", device: str = "cpu") -> None:
+                 sampling: str = "uniform", nn_kernel: str = "cells", device: str = "cpu") -> None:
         self.k_start = k_start
         self.k_end = k_end
         self.step = step

@@ -38,6 +38,14 @@ Kernels (the ``nn_kernel`` parameter of the ZoomOut and functional-map matchers)
     instead of ``O(n m k)``; below ``IVF_FROM`` source-target pairs it is the exact
     ``"fused"`` kernel. Its error against exact search is measured in
     docs/matching_core.md.
+``"cells"``
+    Exact, with the work pruned: the source and the target rows are grouped into cells
+    (:class:`CellPartition`, k-means on an embedding that holds over many calls, such as
+    ZoomOut's largest basis), and each group of source rows is ranked against only the
+    target cells that the triangle inequality cannot rule out (a cell's centre and radius
+    against an upper bound from a first product over the rows' nearest cells). Error
+    bounds are carried through every test, so the answer is the fused kernel's; its cost
+    depends on how compact the cells are (docs/matching_core.md).
 
 Devices: ``"cpu"`` (numpy), ``"cuda"`` (the same arithmetic in torch on a CUDA device,
 blocks of ``block_elements`` on the device), ``"auto"`` (CUDA when torch is importable
@@ -55,7 +63,7 @@ import numpy as np
 
 logger = logging.getLogger(__name__)
 
-KERNELS = ("fused", "blocks", "ivf")
+KERNELS = ("fused", "blocks", "ivf", "cells")
 DEVICES = ("auto", "cpu", "cuda")
 #: Numbers in one block of the fused kernel: 2^20 float32 = 4 MiB (measured on 2-core AMD
 #: EPYC: 5,000 x 5,000 problems run at 0.8x the time of a plain GEMM + argmin, flat from
@@ -69,6 +77,13 @@ IVF_FROM = 10 ** 8
 #: Largest ``n_source * n_target`` whose :class:`FixedTerm` scores are kept (float32:
 #: 256 MiB; a 5,000-vertex pair needs 95 MiB).
 FIXED_TERM_MAX_ELEMENTS = 2 ** 26
+#: ``"cells"``: source rows per source cell, target cells per square root of the target
+#: count (566 cells for 5,000 targets), and Lloyd steps of the k-means that makes them
+#: (chosen by measurement on a FAUST_r ZoomOut, one thread: 50 rows and 8.0 took 0.63x the
+#: fused kernel's time over its 24 steps; 25-400 rows and 3.0-15.0 took 0.70-1.8x).
+CELL_SOURCE_ROWS = 50
+CELL_TARGET_FACTOR = 8.0
+CELL_KMEANS_ITERATIONS = 5
 
 
 @functools.lru_cache(maxsize=1)
@@ -108,8 +123,8 @@ def _as_float32(x: np.ndarray, name: str) -> np.ndarray:
 
 
 def nearest_indices(source: np.ndarray, target: np.ndarray, kernel: str = "fused",
-                    device: str = "cpu", block_elements: int = FUSED_BLOCK_ELEMENTS
-                    ) -> np.ndarray:
+                    device: str = "cpu", block_elements: int = FUSED_BLOCK_ELEMENTS,
+                    partition: CellPartition | None = None) -> np.ndarray:
     """Index of each source row's nearest target row (Euclidean), ``(n_source,) int64``.
 
     Parameters
@@ -118,19 +133,21 @@ def nearest_indices(source: np.ndarray, target: np.ndarray, kernel: str = "fused
     target : (n_target, k) float
         Cast to float32 (the embeddings of functional maps are well scaled). The caller
         checks finiteness (a non-finite row ranks arbitrarily).
-    kernel : {"fused", "blocks"}
+    kernel : {"fused", "blocks", "ivf", "cells"}
         See the module notes.
     device : {"cpu", "cuda", "auto"}
     block_elements : int
         Numbers per block of the fused kernel.
+    partition : CellPartition, optional
+        The cells of the ``"cells"`` kernel (default: made from ``source`` and ``target``).
     """
     y = _as_float32(target, "target embedding")
-    return nearest_indices_columns(source, y.T, kernel, device, block_elements)
+    return nearest_indices_columns(source, y.T, kernel, device, block_elements, partition)
 
 
 def nearest_indices_columns(source: np.ndarray, target_columns: np.ndarray, kernel: str = "fused",
-                            device: str = "cpu", block_elements: int = FUSED_BLOCK_ELEMENTS
-                            ) -> np.ndarray:
+                            device: str = "cpu", block_elements: int = FUSED_BLOCK_ELEMENTS,
+                            partition: CellPartition | None = None) -> np.ndarray:
     """:func:`nearest_indices` with the target given as columns, ``(k, n_target)``.
 
     The layout the fused kernel multiplies by: a caller that builds the target embedding
@@ -152,6 +169,10 @@ def nearest_indices_columns(source: np.ndarray, target_columns: np.ndarray, kern
         return _nearest_torch(x, y_t.T, "cuda", block_elements, exact)
     if kernel == "ivf" and x.shape[0] * y_t.shape[1] >= IVF_FROM:
         return _nearest_ivf(x, y_t, block_elements, exact)
+    if kernel == "cells":
+        if partition is None:
+            partition = CellPartition(x, y_t.T)
+        return _nearest_cells(x, y_t, partition, exact)
     return _nearest_numpy(x, y_t, block_elements, exact)
 
 
@@ -208,24 +229,28 @@ class _Exact:
         out.tolerance = self.tolerance[rows]
         return out
 
-    def resolve(self, scores: np.ndarray, best: np.ndarray, offset: int) -> None:
-        """Re-rank, in place, the rows of ``best`` (block rows ``offset + i``) whose best
-        two ``scores`` are within the tolerance."""
-        rows = np.arange(scores.shape[0])
-        first = scores[rows, best]
-        scores[rows, best] = np.inf
+    def resolve(self, scores: np.ndarray, best: np.ndarray, offset: int,
+                rows: np.ndarray | None = None, columns: np.ndarray | None = None) -> None:
+        """Re-rank, in place, the rows of ``best`` (block rows ``offset + i``, or source rows
+        ``rows[i]``) whose best two ``scores`` are within the tolerance; block column ``j``
+        is target ``j`` (or ``columns[j]``, increasing: ties go to the lowest)."""
+        at = np.arange(scores.shape[0])
+        first = scores[at, best]
+        scores[at, best] = np.inf
         second = scores.min(axis=1)
-        scores[rows, best] = first
-        tol = self.tolerance[offset:offset + scores.shape[0]]
+        scores[at, best] = first
+        source = np.arange(offset, offset + scores.shape[0]) if rows is None else rows
+        tol = self.tolerance[source]
         near = np.flatnonzero(second - first <= tol)
         if near.size == 0:
             return
         # every (row, target) within its row's tolerance, ranked by exact squared distance
         which, candidates = np.nonzero(scores[near] <= (first[near] + tol[near])[:, None])
+        targets = candidates if columns is None else columns[candidates]
         d2 = np.zeros(which.size)
         for x, y_t in self.parts:
-            diff = (y_t[:, candidates].T.astype(np.float64)
-                    - x[offset + near[which]].astype(np.float64))
+            diff = (y_t[:, targets].T.astype(np.float64)
+                    - x[source[near[which]]].astype(np.float64))
             d2 += np.einsum("ij,ij->i", diff, diff)
         order = np.lexsort((candidates, d2, which))  # by row, then distance, then index
         firsts = order[np.r_[0, np.flatnonzero(np.diff(which[order])) + 1]]
@@ -375,6 +400,113 @@ def _nearest_ivf(x: np.ndarray, y_t: np.ndarray, block_elements: int,
         members = np.sort(np.concatenate([order[starts[c]:starts[c + 1]] for c in cells]))
         local = _nearest_numpy(x[rows], np.ascontiguousarray(y[members].T), block_elements,
                                None if exact is None else exact.subset(rows, members))
+        out[rows] = members[local]
+    return out
+
+
+class CellPartition:
+    """Source and target rows grouped into cells of nearby rows, for the ``"cells"`` kernel.
+
+    k-means (:func:`scipy.cluster.vq.kmeans2`, k-means++ start, ``CELL_KMEANS_ITERATIONS``
+    Lloyd steps, seeded) on an embedding that holds for many calls: for ZoomOut, each
+    shape's largest spectral basis, whose cells stay compact in every smaller basis (a
+    prefix of coordinates never lengthens a distance) and, up to the near-orthogonal
+    functional map, in the pulled-back target embedding too. A coarse partition only costs
+    speed, never exactness.
+
+    Parameters
+    ----------
+    source : (n, k) float
+    target : (m, k') float
+    seed : int
+    """
+
+    def __init__(self, source: np.ndarray, target: np.ndarray, seed: int = 0) -> None:
+        n, m = len(source), len(target)
+        labels_x = _kmeans_labels(source, max(1, round(n / CELL_SOURCE_ROWS)), seed)
+        labels_y = _kmeans_labels(target, max(1, round(CELL_TARGET_FACTOR * np.sqrt(m))), seed)
+        order = np.argsort(labels_x, kind="stable")
+        cuts = np.flatnonzero(np.diff(labels_x[order])) + 1
+        self.source_groups = [g for g in np.split(order, cuts) if g.size]
+        self.target_labels = labels_y  # (m,) cell of every target, 0..c-1
+        self.target_order = np.argsort(labels_y, kind="stable")  # members of a cell in index order
+        self.target_bounds = np.r_[0, np.cumsum(np.bincount(labels_y))]  # cell c: order[b[c]:b[c+1]]
+        self.n_source, self.n_target = n, m
+
+
+def _kmeans_labels(rows: np.ndarray, n_cells: int, seed: int) -> np.ndarray:
+    """Cell of every row ``(n,) int64``, cells numbered from 0 without gaps: Lloyd's
+    k-means from ``n_cells`` distinct rows drawn with ``seed``, each assignment one fused
+    product."""
+    data = _as_float32(rows, "cell embedding")
+    if n_cells >= len(data):
+        return np.arange(len(data))
+    centres = data[np.sort(np.random.default_rng(seed).choice(len(data), n_cells, replace=False))]
+    for _ in range(CELL_KMEANS_ITERATIONS):
+        labels = _nearest_numpy(data, np.ascontiguousarray(centres.T), FUSED_BLOCK_ELEMENTS)
+        order = np.argsort(labels, kind="stable")
+        counts = np.bincount(labels)
+        starts = np.r_[0, np.cumsum(counts)[:-1]][counts > 0]
+        sums = np.add.reduceat(data[order].astype(np.float64), starts, axis=0)
+        centres = (sums / counts[counts > 0, None]).astype(np.float32)
+    labels = _nearest_numpy(data, np.ascontiguousarray(centres.T), FUSED_BLOCK_ELEMENTS)
+    return np.unique(labels, return_inverse=True)[1]  # empty cells dropped
+
+
+def _nearest_cells(x: np.ndarray, y_t: np.ndarray, partition: CellPartition,
+                   exact: _Exact) -> np.ndarray:
+    """The ``"cells"`` kernel (module notes): exact, each source row ranked against the
+    targets of the cells that may hold its nearest neighbour.
+
+    For a group of source rows (a source cell), a first product against the cells of its
+    rows' nearest centres gives each row an upper bound ``u`` on its nearest distance (the
+    float32 best score plus its error bound); a cell of centre ``c`` and radius ``r`` may
+    hold a nearer target only if ``|x - c| - r <= u`` (the triangle inequality; ``|x - c|``
+    from float32 scores less their error bound, ``r`` from float64 differences), and the
+    group's second product covers every such cell. The exact argmin is among the targets
+    ranked, so the near-tie re-ranking of :class:`_Exact` over them (in target index
+    order) gives the fused kernel's answer.
+    """
+    n, k = x.shape
+    m = y_t.shape[1]
+    if partition.n_source != n or partition.n_target != m:
+        raise ValueError(f"cell partition is for {partition.n_source} x {partition.n_target}, "
+                         f"the problem is {n} x {m}")
+    labels, order, bounds = partition.target_labels, partition.target_order, partition.target_bounds
+    sizes = np.diff(bounds)
+    y = np.ascontiguousarray(y_t.T)  # (m, k)
+    half_sq = 0.5 * np.einsum("ij,ij->i", y, y)
+    grouped = y[order].astype(np.float64)  # cell by cell
+    centres = (np.add.reduceat(grouped, bounds[:-1], axis=0) / sizes[:, None]).astype(np.float32)
+    grouped -= np.repeat(centres.astype(np.float64), sizes, axis=0)
+    radius = np.sqrt(np.maximum.reduceat(np.einsum("ij,ij->i", grouped, grouped), bounds[:-1]))
+    radius = (radius * (1 + 1e-6) + 1e-12).astype(np.float32)
+    centres_t = np.ascontiguousarray(centres.T)
+    # squared distances to the centres from float32 scores, lowered by twice the scores'
+    # error bound and by float32's rounding of |x|^2 and of the sums, twice
+    centre_tol, _ = _product_bound(x, centres_t)
+    x_sq = np.einsum("ij,ij->i", x.astype(np.float64), x.astype(np.float64))
+    centre_scores = 0.5 * np.einsum("ij,ij->j", centres_t, centres_t) - x @ centres_t  # (n, c)
+    nearest_centre = centre_scores.argmin(axis=1)
+    eps = float(np.finfo(np.float32).eps)
+    centre_scores -= (2.0 * centre_tol + 2.0 * eps * x_sq)[:, None].astype(np.float32)
+    centre_scores *= 2.0
+    centre_scores += x_sq[:, None].astype(np.float32)
+    low_sq = np.maximum(centre_scores, 0.0, out=centre_scores)  # <= |x - c|^2
+    out = np.empty(n, dtype=np.int64)
+    for rows in partition.source_groups:
+        xs = x[rows]
+        first = np.zeros(len(sizes), dtype=bool)
+        first[nearest_centre[rows]] = True
+        members = np.flatnonzero(first[labels])
+        best = (half_sq[members] - xs @ y[members].T).min(axis=1)
+        upper = np.sqrt(np.maximum(2.0 * (best + exact.tolerance[rows]) + x_sq[rows], 0.0))
+        reach = (upper * (1 + 1e-6) + 1e-12).astype(np.float32)[:, None] + radius  # (g, c)
+        cells = (low_sq[rows] <= reach * reach).any(axis=0)
+        members = np.flatnonzero(cells[labels])  # in target index order: ties to the lowest
+        scores = half_sq[members] - xs @ y[members].T
+        local = scores.argmin(axis=1)
+        exact.resolve(scores, local, 0, rows, members)
         out[rows] = members[local]
     return out
 

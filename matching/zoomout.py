@@ -32,6 +32,7 @@ import scipy.linalg
 from shapebench.geometry.bars import bar
 from shapebench.matching.nn import DEFAULT_CHUNK, Correspondence, nearest_target
 from shapebench.matching.nn_kernels import (
+    CellPartition,
     FixedTerm,
     nearest_indices,
     nearest_indices_columns,
@@ -111,7 +112,13 @@ def pointmap_from_fmap(fmap: np.ndarray, evecs_source: np.ndarray, evecs_target:
         targets = targets @ fmap.T
     if nn_kernel == "blocks" and chunk_size is not None:
         return nearest_target(emb, targets, "euclidean", chunk_size, dtype=np.float32)[0]
-    return nearest_indices(emb, targets, nn_kernel, device)
+    return nearest_indices(emb, targets, _kernel(nn_kernel, None), device)
+
+
+def _kernel(nn_kernel: str, cells: CellPartition | None) -> str:
+    """The kernel of one step: ``"cells"`` only with a partition held for the run (a
+    single step is the fused kernel, the same answer)."""
+    return "fused" if nn_kernel == "cells" and cells is None else nn_kernel
 
 
 def _rms(diff: np.ndarray) -> float:
@@ -233,7 +240,8 @@ class _Rows:
                  np.asarray(mass_source, dtype=np.float64)[rows_source if rows_source is not None
                                                             else slice(None)])
             self.weighted = self.phi_x * w[:, None]
-        self.dx = self.dy = self.fixed = None
+        self.dx = self.dy = self.fixed = self.partition = None
+        self.cell_steps = 0
         self.descriptor_steps = 0
         if descriptors_source is not None and descriptors_target is not None:
             self.dx = np.asarray(descriptors_source if rows_source is None
@@ -264,7 +272,9 @@ class _Rows:
         kx, ky = fmap.shape
         if weight == 0:  # the pull-back C Phi_Y^T, as columns (float64: near-ties re-ranked)
             columns = fmap @ self.phi_y_t[:ky]
-            return nearest_indices_columns(self.phi_x[:, :kx], columns, self.kernel, self.device)
+            cells = self.cells()
+            return nearest_indices_columns(self.phi_x[:, :kx], columns, _kernel(self.kernel, cells),
+                                           self.device, partition=cells)
         if scales is None:
             scales = self.scales(fmap, current)
         s_phi, s_d = scales
@@ -276,7 +286,20 @@ class _Rows:
         emb_y = self.phi_y[:, :ky] @ fmap.T
         lhs = np.hstack([self.phi_x[:, :kx] / s_phi, (weight / s_d) * self.dx])
         rhs = np.hstack([emb_y / s_phi, (weight / s_d) * self.dy])
-        return nearest_indices(lhs, rhs, self.kernel, self.device)
+        # cells only where no FixedTerm will take the later steps over
+        cells = None if self.keeps_fixed_term() else self.cells()
+        return nearest_indices(lhs, rhs, _kernel(self.kernel, cells), self.device, partition=cells)
+
+    def cells(self) -> CellPartition | None:
+        """The ``"cells"`` kernel's partition of both row sets, made on a run's second
+        step from the largest bases and kept for its later steps (``None`` before, and for
+        the other kernels: a single step gains nothing from it)."""
+        if self.kernel != "cells" or resolve_device(self.device) != "cpu":
+            return None
+        self.cell_steps += 1
+        if self.partition is None and self.cell_steps >= 2:
+            self.partition = CellPartition(self.phi_x, self.phi_y)
+        return self.partition
 
     def fixed_term(self) -> FixedTerm | None:
         """The descriptors' scores, computed on the second step with the descriptor term and
@@ -285,11 +308,14 @@ class _Rows:
         (the step multiplies the concatenated embedding, as a run's first step does: a
         single step gains nothing from them)."""
         self.descriptor_steps += 1
-        if self.fixed is None and self.descriptor_steps >= 2 and self.kernel == "fused" \
-                and resolve_device(self.device) == "cpu" \
-                and FixedTerm.fits(self.dx.shape[0], self.dy.shape[0]):
+        if self.fixed is None and self.descriptor_steps >= 2 and self.keeps_fixed_term():
             self.fixed = FixedTerm(self.dx, self.dy)
         return self.fixed
+
+    def keeps_fixed_term(self) -> bool:
+        """Whether the descriptor steps after the first use a :class:`FixedTerm`."""
+        return (self.kernel in ("fused", "cells") and resolve_device(self.device) == "cpu"
+                and FixedTerm.fits(self.dx.shape[0], self.dy.shape[0]))
 
     def scales(self, fmap: np.ndarray, current: np.ndarray | None) -> tuple[float, float]:
         """``(s_phi, s_d)``: the RMS residuals of the two terms under ``current``."""
@@ -328,7 +354,7 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
             mass_target: np.ndarray | None = None, descriptors_source: np.ndarray | None = None,
             descriptors_target: np.ndarray | None = None,
             descriptor_weight: float = 0.0, samples_source: np.ndarray | None = None,
-            samples_target: np.ndarray | None = None, nn_kernel: str = "fused",
+            samples_target: np.ndarray | None = None, nn_kernel: str = "cells",
             device: str = "cpu") -> ZoomOutResult:
     """ZoomOut refinement from an initial functional map or point map.
 
@@ -377,8 +403,9 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
         (:func:`shapebench.geometry.sampling.farthest_points`).
     nn_kernel, device : str
         The nearest-neighbour kernel of every point-map step and where it runs
-        (:mod:`shapebench.matching.nn_kernels`: ``"fused"`` or ``"blocks"``; ``"cpu"``,
-        ``"cuda"`` or ``"auto"``).
+        (:mod:`shapebench.matching.nn_kernels`: ``"cells"``, the default, prunes the
+        steps after the first with cells of each shape's largest basis; ``"fused"``,
+        ``"blocks"`` or ``"ivf"``; ``"cpu"``, ``"cuda"`` or ``"auto"``).
     """
     sampled = samples_source is not None
     if samples_target is not None and samples_source is None:

@@ -324,8 +324,11 @@ def test_bench_faust_matcher_at_its_gemm_bound(faust):
     matchers = {"fused (default)": make_matcher("fmap+zoomout"),
                 "blocks (before)": make_matcher("fmap+zoomout", **{"fmap.nn_kernel": "blocks",
                                                                   "zoomout.nn_kernel": "blocks"}),
+                "cells (pruned)": make_matcher("fmap+zoomout", **{"zoomout.nn_kernel": "cells"}),
                 "sampled, fps 500": make_matcher("fmap+zoomout", **SAMPLED)}
     steps = _recorded_nn_steps(lambda: matchers["fused (default)"].match(src, tgt))
+    np.testing.assert_array_equal(matchers["cells (pruned)"].match(src, tgt).target,
+                                  matchers["fused (default)"].match(src, tgt).target)
     rng = np.random.default_rng(0)
     arrays = [(rng.standard_normal((n, k)).astype(np.float32),
                rng.standard_normal((m, k)).astype(np.float32)) for n, m, k in steps]
@@ -337,6 +340,7 @@ def test_bench_faust_matcher_at_its_gemm_bound(faust):
     for label, seconds in times.items():
         print(f"  {label:<18} {seconds:.3f} s = {seconds / bound:.2f}x the bound")
     print(f"  fused / blocks: {times['fused (default)'] / times['blocks (before)']:.2f}")
+    print(f"  cells / fused: {times['cells (pruned)'] / times['fused (default)']:.2f} (the same map)")
     from shapebench.matching.fmap import clear_operator_cache
 
     print("  measurement only: the operator terms already computed for both shapes (as for "

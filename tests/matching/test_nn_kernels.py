@@ -122,3 +122,63 @@ def test_a_fixed_term_gives_the_float64_argmin_of_the_concatenation(rng, block_e
         nn_kernels.nearest_indices_with_fixed(x[:10], y.T, fixed)
     with pytest.raises(ValueError, match="fixed term dimensions differ"):
         nn_kernels.FixedTerm(a, b[:, :3])
+
+
+def _surface_rows(rng, n: int, m: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` and ``m`` rows on one 2-dimensional surface in ``k`` dimensions (as spectral
+    embeddings are), so that cells of nearby rows are compact and the ``"cells"`` kernel
+    prunes."""
+    freq = rng.integers(1, 4, (k, 2))
+    phase = rng.uniform(0, 2 * np.pi, k)
+    return tuple(np.cos(rng.uniform(0, 2 * np.pi, (rows, 2)) @ freq.T + phase) for rows in (n, m))
+
+
+@pytest.mark.parametrize("source_rows,target_factor", [(50, 4.25), (7, 12.0), (1000, 1.0)])
+def test_the_cells_kernel_is_the_float64_argmin(rng, monkeypatch, source_rows, target_factor):
+    """The pruned kernel ranks a subset of the targets per group of source rows: the
+    answer is still the float64 argmin, near-ties included, for coarse and fine cells,
+    on rows from a surface and on unstructured rows."""
+    monkeypatch.setattr(nn_kernels, "CELL_SOURCE_ROWS", source_rows)
+    monkeypatch.setattr(nn_kernels, "CELL_TARGET_FACTOR", target_factor)
+    for x, y in (_surface_rows(rng, 700, 600, 16),
+                 (rng.standard_normal((300, 12)), rng.standard_normal((257, 12)))):
+        y[:40] = x[:40] + 1e-3 * rng.standard_normal((40, x.shape[1]))  # near-ties
+        y[40:80] = x[:40] + 1e-3 * rng.standard_normal((40, x.shape[1]))
+        expected = _brute_force(x, y)
+        np.testing.assert_array_equal(nearest_indices(x, y, "cells"), expected)
+        partition = nn_kernels.CellPartition(x[:, :4], y[:, :4], seed=3)  # from fewer columns
+        np.testing.assert_array_equal(nearest_indices(x, y, "cells", partition=partition),
+                                      expected)
+
+
+def test_any_partition_gives_the_exact_answer(rng):
+    """Cells need not be compact: a partition drawn at random only costs pruning."""
+    x, y = _surface_rows(rng, 400, 350, 10)
+    partition = nn_kernels.CellPartition(rng.standard_normal((400, 3)),
+                                         rng.standard_normal((350, 3)))
+    np.testing.assert_array_equal(nearest_indices(x, y, "cells", partition=partition),
+                                  _brute_force(x, y))
+
+
+def test_the_cells_kernel_prunes_on_a_surface(rng, monkeypatch):
+    """On rows from a surface most target cells are ruled out: the products cover a
+    small part of the ``n x m`` pairs (counted from the kernel's own products)."""
+    x, y = _surface_rows(rng, 2000, 2000, 16)
+    x += 0.01 * rng.standard_normal(x.shape)
+    ranked = []
+    real = nn_kernels._Exact.resolve
+
+    def counted(self, scores, best, offset, rows=None, columns=None):
+        ranked.append(scores.size)
+        return real(self, scores, best, offset, rows, columns)
+
+    monkeypatch.setattr(nn_kernels._Exact, "resolve", counted)
+    np.testing.assert_array_equal(nearest_indices(x, y, "cells"), _brute_force(x, y))
+    assert sum(ranked) < 0.2 * x.shape[0] * y.shape[0]
+
+
+def test_a_partition_of_another_problem_is_refused(rng):
+    x, y = rng.standard_normal((30, 4)), rng.standard_normal((20, 4))
+    partition = nn_kernels.CellPartition(x[:10], y)
+    with pytest.raises(ValueError, match="cell partition is for 10 x 20"):
+        nearest_indices(x, y, "cells", partition=partition)

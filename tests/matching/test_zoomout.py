@@ -358,3 +358,39 @@ def test_non_finite_descriptors_are_refused_naming_the_shape(rng):
     for matcher in ("nn", "fmap+zoomout"):
         with pytest.raises(ValueError, match="dog7: descriptors have 2 of .* NaN or inf"):
             make_matcher(matcher).match(src, tgt)
+
+
+@pytest.mark.parametrize("weight", [0.0, 0.7])
+def test_the_cells_kernel_gives_the_fused_kernels_zoomout(rng, weight):
+    """The pruned exact kernel (cells from each shape's largest basis, made once per run)
+    and the fused one: the same point maps and functional map, forward and bijective."""
+    from shapebench.matching import nn_kernels
+    zoomout_module = sys.modules["shapebench.matching.zoomout"]
+
+    truth, sx, sy, fx, fy = _permuted_sphere_pair(rng)
+    noisy = nearest_neighbor_match(fx + 0.3 * rng.standard_normal(fx.shape), fy).target
+    kwargs = dict(point_map=noisy, mass_source=sx.mass, progress=False, descriptors_source=fx,
+                  descriptors_target=fy, descriptor_weight=weight)
+    built = []
+
+    class Counted(nn_kernels.CellPartition):
+        def __init__(self, *args, **kw):
+            built.append(args[0].shape)
+            super().__init__(*args, **kw)
+
+    runs = {}
+    for kernel in ("fused", "cells"):
+        zoomout_module.CellPartition, saved = Counted, zoomout_module.CellPartition
+        try:
+            runs[kernel] = (zoomout(sx.evecs, sy.evecs, 4, 20, 4, nn_kernel=kernel, **kwargs),
+                            zoomout(sx.evecs, sy.evecs, 4, 20, 4, bijective=True, nn_kernel=kernel,
+                                    mass_target=sy.mass, **kwargs))
+        finally:
+            zoomout_module.CellPartition = saved
+    # the cells run only: forward, and the bijective run's two directions; with the
+    # descriptor term its FixedTerm takes the steps after the first, so no cells
+    assert len(built) == (0 if weight else 3)
+    for a, b in zip(runs["fused"], runs["cells"], strict=True):
+        np.testing.assert_array_equal(a.point_map, b.point_map)
+        np.testing.assert_allclose(a.fmap, b.fmap, atol=1e-12)
+    assert np.mean(runs["cells"][0].point_map == truth) > 0.9
