@@ -74,6 +74,9 @@ MIN_BLOCK_ROWS = 64
 #: (``n_source * n_target``) below which it is the exact fused kernel.
 IVF_PROBES = 8
 IVF_FROM = 10 ** 8
+#: ``"cells"``: the problem size below which ZoomOut keeps the fused kernel (a sampled
+#: run's 500 x 500 steps gain nothing from cells).
+CELLS_FROM = 2 * 10 ** 6
 #: Largest ``n_source * n_target`` whose :class:`FixedTerm` scores are kept (float32:
 #: 256 MiB; a 5,000-vertex pair needs 95 MiB).
 FIXED_TERM_MAX_ELEMENTS = 2 ** 26
@@ -233,7 +236,7 @@ class _Exact:
                 rows: np.ndarray | None = None, columns: np.ndarray | None = None) -> None:
         """Re-rank, in place, the rows of ``best`` (block rows ``offset + i``, or source rows
         ``rows[i]``) whose best two ``scores`` are within the tolerance; block column ``j``
-        is target ``j`` (or ``columns[j]``, increasing: ties go to the lowest)."""
+        is target ``j`` (or ``columns[j]``; ties go to the lowest target index)."""
         at = np.arange(scores.shape[0])
         first = scores[at, best]
         scores[at, best] = np.inf
@@ -252,7 +255,7 @@ class _Exact:
             diff = (y_t[:, targets].T.astype(np.float64)
                     - x[source[near[which]]].astype(np.float64))
             d2 += np.einsum("ij,ij->i", diff, diff)
-        order = np.lexsort((candidates, d2, which))  # by row, then distance, then index
+        order = np.lexsort((targets, d2, which))  # by row, then distance, then target index
         firsts = order[np.r_[0, np.flatnonzero(np.diff(which[order])) + 1]]
         best[near[which[firsts]]] = candidates[firsts]
 
@@ -463,9 +466,9 @@ def _nearest_cells(x: np.ndarray, y_t: np.ndarray, partition: CellPartition,
     float32 best score plus its error bound); a cell of centre ``c`` and radius ``r`` may
     hold a nearer target only if ``|x - c| - r <= u`` (the triangle inequality; ``|x - c|``
     from float32 scores less their error bound, ``r`` from float64 differences), and the
-    group's second product covers every such cell. The exact argmin is among the targets
-    ranked, so the near-tie re-ranking of :class:`_Exact` over them (in target index
-    order) gives the fused kernel's answer.
+    group's second product covers every such cell not ranked yet. The exact argmin is
+    among the targets ranked, so the near-tie re-ranking of :class:`_Exact` over them (ties
+    to the lowest target index) gives the fused kernel's answer.
     """
     n, k = x.shape
     m = y_t.shape[1]
@@ -482,30 +485,39 @@ def _nearest_cells(x: np.ndarray, y_t: np.ndarray, partition: CellPartition,
     radius = np.sqrt(np.maximum.reduceat(np.einsum("ij,ij->i", grouped, grouped), bounds[:-1]))
     radius = (radius * (1 + 1e-6) + 1e-12).astype(np.float32)
     centres_t = np.ascontiguousarray(centres.T)
-    # squared distances to the centres from float32 scores, lowered by twice the scores'
-    # error bound and by float32's rounding of |x|^2 and of the sums, twice
+    # scores 0.5 |c|^2 - x . c against the centres, one product of [x, 1] and [-c, 0.5 |c|^2]
+    augmented = np.empty((k + 1, len(sizes)), dtype=np.float32)
+    np.negative(centres_t, out=augmented[:k])
+    augmented[k] = 0.5 * np.einsum("ij,ij->j", centres_t, centres_t)
+    x_aug = np.empty((n, k + 1), dtype=np.float32)
+    x_aug[:, :k] = x
+    x_aug[:, k] = 1.0
+    centre_scores = x_aug @ augmented  # (n, c)
+    nearest_centre = centre_scores.argmin(axis=1)
+    # a cell may hold a target within u of row x when |x - c| - r <= u, i.e. (with |x - c|^2
+    # = 2 score + |x|^2, the score lowered by twice its error bound and float32's rounding
+    # of |x|^2) when score <= 0.5 (u^2 - |x|^2) + slack + u r + 0.5 r^2
     centre_tol, _ = _product_bound(x, centres_t)
     x_sq = np.einsum("ij,ij->i", x.astype(np.float64), x.astype(np.float64))
-    centre_scores = 0.5 * np.einsum("ij,ij->j", centres_t, centres_t) - x @ centres_t  # (n, c)
-    nearest_centre = centre_scores.argmin(axis=1)
-    eps = float(np.finfo(np.float32).eps)
-    centre_scores -= (2.0 * centre_tol + 2.0 * eps * x_sq)[:, None].astype(np.float32)
-    centre_scores *= 2.0
-    centre_scores += x_sq[:, None].astype(np.float32)
-    low_sq = np.maximum(centre_scores, 0.0, out=centre_scores)  # <= |x - c|^2
+    slack = 2.0 * centre_tol + 2.0 * float(np.finfo(np.float32).eps) * x_sq
+    half_r_sq = 0.5 * radius * radius
     out = np.empty(n, dtype=np.int64)
     for rows in partition.source_groups:
         xs = x[rows]
         first = np.zeros(len(sizes), dtype=bool)
         first[nearest_centre[rows]] = True
         members = np.flatnonzero(first[labels])
-        best = (half_sq[members] - xs @ y[members].T).min(axis=1)
-        upper = np.sqrt(np.maximum(2.0 * (best + exact.tolerance[rows]) + x_sq[rows], 0.0))
-        reach = (upper * (1 + 1e-6) + 1e-12).astype(np.float32)[:, None] + radius  # (g, c)
-        cells = (low_sq[rows] <= reach * reach).any(axis=0)
-        members = np.flatnonzero(cells[labels])  # in target index order: ties to the lowest
         scores = half_sq[members] - xs @ y[members].T
-        local = scores.argmin(axis=1)
+        upper = np.sqrt(np.maximum(2.0 * (scores.min(axis=1) + exact.tolerance[rows])
+                                   + x_sq[rows], 0.0)) * (1 + 1e-6) + 1e-12
+        level = (0.5 * (upper * upper - x_sq[rows]) + slack[rows]).astype(np.float32)
+        bound = level[:, None] + upper.astype(np.float32)[:, None] * radius + half_r_sq
+        more = (centre_scores[rows] <= bound).any(axis=0) & ~first
+        if more.any():  # the cells not ruled out, beyond the first ones
+            extra = np.flatnonzero(more[labels])
+            members = np.concatenate([members, extra])
+            scores = np.hstack([scores, half_sq[extra] - xs @ y[extra].T])
+        local = scores.argmin(axis=1)  # float32 ties: re-ranked below, to the lowest index
         exact.resolve(scores, local, 0, rows, members)
         out[rows] = members[local]
     return out

@@ -32,6 +32,7 @@ import scipy.linalg
 from shapebench.geometry.bars import bar
 from shapebench.matching.nn import DEFAULT_CHUNK, Correspondence, nearest_target
 from shapebench.matching.nn_kernels import (
+    CELLS_FROM,
     CellPartition,
     FixedTerm,
     nearest_indices,
@@ -294,7 +295,8 @@ class _Rows:
         """The ``"cells"`` kernel's partition of both row sets, made on a run's second
         step from the largest bases and kept for its later steps (``None`` before, and for
         the other kernels: a single step gains nothing from it)."""
-        if self.kernel != "cells" or resolve_device(self.device) != "cpu":
+        if self.kernel != "cells" or resolve_device(self.device) != "cpu" \
+                or self.phi_x.shape[0] * self.phi_y.shape[0] < CELLS_FROM:
             return None
         self.cell_steps += 1
         if self.partition is None and self.cell_steps >= 2:

@@ -315,20 +315,21 @@ SAMPLED = {"zoomout.sampling": "fps", "zoomout.n_samples": 500}
 
 @pytest.mark.realdata
 def test_bench_faust_matcher_at_its_gemm_bound(faust):
-    """The exact fmap+zoomout (fused kernel) <= 1.0x the float32 GEMM + argmin of its own
-    nearest-neighbour steps; the sampled variant <= 0.25x; one thread, same run."""
+    """The exact fmap+zoomout (the default, pruned "cells" kernel) <= 1.0x the float32 GEMM
+    + argmin of its own nearest-neighbour steps (those of the fused kernel, which ranks
+    every target); the sampled variant <= 0.25x; one thread, same run."""
     from shapebench.matching.registry import make_matcher
 
     a, b = ISSUE_PAIRS[0]
     src, tgt = faust.inputs(a, "wks"), faust.inputs(b, "wks")
-    matchers = {"fused (default)": make_matcher("fmap+zoomout"),
+    matchers = {"cells (default)": make_matcher("fmap+zoomout"),
+                "fused": make_matcher("fmap+zoomout", **{"zoomout.nn_kernel": "fused"}),
                 "blocks (before)": make_matcher("fmap+zoomout", **{"fmap.nn_kernel": "blocks",
                                                                   "zoomout.nn_kernel": "blocks"}),
-                "cells (pruned)": make_matcher("fmap+zoomout", **{"zoomout.nn_kernel": "cells"}),
                 "sampled, fps 500": make_matcher("fmap+zoomout", **SAMPLED)}
-    steps = _recorded_nn_steps(lambda: matchers["fused (default)"].match(src, tgt))
-    np.testing.assert_array_equal(matchers["cells (pruned)"].match(src, tgt).target,
-                                  matchers["fused (default)"].match(src, tgt).target)
+    steps = _recorded_nn_steps(lambda: matchers["fused"].match(src, tgt))
+    np.testing.assert_array_equal(matchers["cells (default)"].match(src, tgt).target,
+                                  matchers["fused"].match(src, tgt).target)
     rng = np.random.default_rng(0)
     arrays = [(rng.standard_normal((n, k)).astype(np.float32),
                rng.standard_normal((m, k)).astype(np.float32)) for n, m, k in steps]
@@ -339,8 +340,8 @@ def test_bench_faust_matcher_at_its_gemm_bound(faust):
           f"({steps[0][0]:,} x {steps[0][1]:,} x k, k = {steps[0][2]}..{steps[-1][2]}): {bound:.3f} s")
     for label, seconds in times.items():
         print(f"  {label:<18} {seconds:.3f} s = {seconds / bound:.2f}x the bound")
-    print(f"  fused / blocks: {times['fused (default)'] / times['blocks (before)']:.2f}")
-    print(f"  cells / fused: {times['cells (pruned)'] / times['fused (default)']:.2f} (the same map)")
+    print(f"  fused / blocks: {times['fused'] / times['blocks (before)']:.2f}")
+    print(f"  cells / fused: {times['cells (default)'] / times['fused']:.2f} (the same map)")
     from shapebench.matching.fmap import clear_operator_cache
 
     print("  measurement only: the operator terms already computed for both shapes (as for "
@@ -350,7 +351,7 @@ def test_bench_faust_matcher_at_its_gemm_bound(faust):
         m.match(src, tgt)
         warm = min(_timed_cpu(lambda m=m: m.match(src, tgt)) for _ in range(3))
         print(f"  {label:<18} {warm:.3f} s = {warm / bound:.2f}x the bound")
-    assert times["fused (default)"] <= 1.0 * bound
+    assert times["cells (default)"] <= 1.0 * bound
     assert times["sampled, fps 500"] <= 0.25 * bound
 
 

@@ -361,11 +361,12 @@ def test_non_finite_descriptors_are_refused_naming_the_shape(rng):
 
 
 @pytest.mark.parametrize("weight", [0.0, 0.7])
-def test_the_cells_kernel_gives_the_fused_kernels_zoomout(rng, weight):
+def test_the_cells_kernel_gives_the_fused_kernels_zoomout(rng, monkeypatch, weight):
     """The pruned exact kernel (cells from each shape's largest basis, made once per run)
     and the fused one: the same point maps and functional map, forward and bijective."""
     from shapebench.matching import nn_kernels
     zoomout_module = sys.modules["shapebench.matching.zoomout"]
+    monkeypatch.setattr(zoomout_module, "CELLS_FROM", 0)  # cells for this small pair too
 
     truth, sx, sy, fx, fy = _permuted_sphere_pair(rng)
     noisy = nearest_neighbor_match(fx + 0.3 * rng.standard_normal(fx.shape), fy).target
