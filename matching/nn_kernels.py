@@ -431,7 +431,6 @@ class CellPartition:
         order = np.argsort(labels_x, kind="stable")
         cuts = np.flatnonzero(np.diff(labels_x[order])) + 1
         self.source_groups = [g for g in np.split(order, cuts) if g.size]
-        self.target_labels = labels_y  # (m,) cell of every target, 0..c-1
         self.target_order = np.argsort(labels_y, kind="stable")  # members of a cell in index order
         self.target_bounds = np.r_[0, np.cumsum(np.bincount(labels_y))]  # cell c: order[b[c]:b[c+1]]
         self.n_source, self.n_target = n, m
@@ -475,25 +474,25 @@ def _nearest_cells(x: np.ndarray, y_t: np.ndarray, partition: CellPartition,
     if partition.n_source != n or partition.n_target != m:
         raise ValueError(f"cell partition is for {partition.n_source} x {partition.n_target}, "
                          f"the problem is {n} x {m}")
-    labels, order, bounds = partition.target_labels, partition.target_order, partition.target_bounds
+    order, bounds = partition.target_order, partition.target_bounds
     sizes = np.diff(bounds)
-    y = np.ascontiguousarray(y_t.T)  # (m, k)
-    half_sq = 0.5 * np.einsum("ij,ij->i", y, y)
-    grouped = y[order].astype(np.float64)  # cell by cell
-    centres = (np.add.reduceat(grouped, bounds[:-1], axis=0) / sizes[:, None]).astype(np.float32)
-    grouped -= np.repeat(centres.astype(np.float64), sizes, axis=0)
-    radius = np.sqrt(np.maximum.reduceat(np.einsum("ij,ij->i", grouped, grouped), bounds[:-1]))
+    grouped = np.ascontiguousarray(y_t.T[order])  # (m, k), cell by cell
+    half_sq = 0.5 * np.einsum("ij,ij->i", grouped, grouped)
+    spread = grouped.astype(np.float64)
+    centres = (np.add.reduceat(spread, bounds[:-1], axis=0) / sizes[:, None]).astype(np.float32)
+    spread -= np.repeat(centres.astype(np.float64), sizes, axis=0)
+    radius = np.sqrt(np.maximum.reduceat(np.einsum("ij,ij->i", spread, spread), bounds[:-1]))
     radius = (radius * (1 + 1e-6) + 1e-12).astype(np.float32)
+    del spread
     centres_t = np.ascontiguousarray(centres.T)
     # scores 0.5 |c|^2 - x . c against the centres, one product of [x, 1] and [-c, 0.5 |c|^2]
+    # a group at a time (no n x c matrix)
     augmented = np.empty((k + 1, len(sizes)), dtype=np.float32)
     np.negative(centres_t, out=augmented[:k])
     augmented[k] = 0.5 * np.einsum("ij,ij->j", centres_t, centres_t)
     x_aug = np.empty((n, k + 1), dtype=np.float32)
     x_aug[:, :k] = x
     x_aug[:, k] = 1.0
-    centre_scores = x_aug @ augmented  # (n, c)
-    nearest_centre = centre_scores.argmin(axis=1)
     # a cell may hold a target within u of row x when |x - c| - r <= u, i.e. (with |x - c|^2
     # = 2 score + |x|^2, the score lowered by twice its error bound and float32's rounding
     # of |x|^2) when score <= 0.5 (u^2 - |x|^2) + slack + u r + 0.5 r^2
@@ -504,23 +503,32 @@ def _nearest_cells(x: np.ndarray, y_t: np.ndarray, partition: CellPartition,
     out = np.empty(n, dtype=np.int64)
     for rows in partition.source_groups:
         xs = x[rows]
-        first = np.zeros(len(sizes), dtype=bool)
-        first[nearest_centre[rows]] = True
-        members = np.flatnonzero(first[labels])
-        scores = half_sq[members] - xs @ y[members].T
+        centre_scores = x_aug[rows] @ augmented  # (g, c)
+        first = np.unique(centre_scores.argmin(axis=1))
+        members = _cell_rows(first, bounds)  # rows of `grouped`
+        scores = half_sq[members] - xs @ grouped[members].T
         upper = np.sqrt(np.maximum(2.0 * (scores.min(axis=1) + exact.tolerance[rows])
                                    + x_sq[rows], 0.0)) * (1 + 1e-6) + 1e-12
         level = (0.5 * (upper * upper - x_sq[rows]) + slack[rows]).astype(np.float32)
         bound = level[:, None] + upper.astype(np.float32)[:, None] * radius + half_r_sq
-        more = (centre_scores[rows] <= bound).any(axis=0) & ~first
+        more = (centre_scores <= bound).any(axis=0)
+        more[first] = False
         if more.any():  # the cells not ruled out, beyond the first ones
-            extra = np.flatnonzero(more[labels])
+            extra = _cell_rows(np.flatnonzero(more), bounds)
             members = np.concatenate([members, extra])
-            scores = np.hstack([scores, half_sq[extra] - xs @ y[extra].T])
+            scores = np.hstack([scores, half_sq[extra] - xs @ grouped[extra].T])
         local = scores.argmin(axis=1)  # float32 ties: re-ranked below, to the lowest index
-        exact.resolve(scores, local, 0, rows, members)
-        out[rows] = members[local]
+        targets = order[members]
+        exact.resolve(scores, local, 0, rows, targets)
+        out[rows] = targets[local]
     return out
+
+
+def _cell_rows(cells: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """The rows ``bounds[c]:bounds[c + 1]`` of every cell ``c`` in ``cells``, concatenated."""
+    starts, lengths = bounds[cells], bounds[cells + 1] - bounds[cells]
+    offsets = np.cumsum(lengths) - lengths
+    return np.arange(lengths.sum()) - np.repeat(offsets - starts, lengths)
 
 
 def _nearest_torch(x: np.ndarray, y: np.ndarray, device: str, block_elements: int,
