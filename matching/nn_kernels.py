@@ -449,7 +449,7 @@ def _kmeans_labels(rows: np.ndarray, n_cells: int, seed: int) -> np.ndarray:
         order = np.argsort(labels, kind="stable")
         counts = np.bincount(labels)
         starts = np.r_[0, np.cumsum(counts)[:-1]][counts > 0]
-        sums = np.add.reduceat(data[order].astype(np.float64), starts, axis=0)
+        sums = np.add.reduceat(data[order], starts, axis=0)  # float32: the cells need not be exact
         centres = (sums / counts[counts > 0, None]).astype(np.float32)
     labels = _nearest_numpy(data, np.ascontiguousarray(centres.T), FUSED_BLOCK_ELEMENTS)
     return np.unique(labels, return_inverse=True)[1]  # empty cells dropped
@@ -475,19 +475,14 @@ def _nearest_cells(x: np.ndarray, y_t: np.ndarray, partition: CellPartition,
         raise ValueError(f"cell partition is for {partition.n_source} x {partition.n_target}, "
                          f"the problem is {n} x {m}")
     order, bounds = partition.target_order, partition.target_bounds
-    sizes = np.diff(bounds)
+    n_cells = len(bounds) - 1
     grouped = np.ascontiguousarray(y_t.T[order])  # (m, k), cell by cell
     half_sq = 0.5 * np.einsum("ij,ij->i", grouped, grouped)
-    spread = grouped.astype(np.float64)
-    centres = (np.add.reduceat(spread, bounds[:-1], axis=0) / sizes[:, None]).astype(np.float32)
-    spread -= np.repeat(centres.astype(np.float64), sizes, axis=0)
-    radius = np.sqrt(np.maximum.reduceat(np.einsum("ij,ij->i", spread, spread), bounds[:-1]))
-    radius = (radius * (1 + 1e-6) + 1e-12).astype(np.float32)
-    del spread
+    centres, radius = _cell_spheres(grouped, bounds)
     centres_t = np.ascontiguousarray(centres.T)
     # scores 0.5 |c|^2 - x . c against the centres, one product of [x, 1] and [-c, 0.5 |c|^2]
     # a group at a time (no n x c matrix)
-    augmented = np.empty((k + 1, len(sizes)), dtype=np.float32)
+    augmented = np.empty((k + 1, n_cells), dtype=np.float32)
     np.negative(centres_t, out=augmented[:k])
     augmented[k] = 0.5 * np.einsum("ij,ij->j", centres_t, centres_t)
     x_aug = np.empty((n, k + 1), dtype=np.float32)
@@ -522,6 +517,24 @@ def _nearest_cells(x: np.ndarray, y_t: np.ndarray, partition: CellPartition,
         exact.resolve(scores, local, 0, rows, targets)
         out[rows] = targets[local]
     return out
+
+
+def _cell_spheres(grouped: np.ndarray, bounds: np.ndarray, chunk: int = 64
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Centre ``(c, k) float32`` (the mean of its rows) and radius about it ``(c,) float32``
+    (float64 differences, rounded up) of every cell ``c`` of the rows ``grouped`` cell by
+    cell (cell ``c``: rows ``bounds[c]:bounds[c + 1]``), ``chunk`` cells at a time."""
+    n_cells = len(bounds) - 1
+    centres = np.empty((n_cells, grouped.shape[1]), dtype=np.float32)
+    radius = np.empty(n_cells)
+    for c0 in range(0, n_cells, chunk):
+        c1 = min(c0 + chunk, n_cells)
+        rows = grouped[bounds[c0]:bounds[c1]].astype(np.float64)
+        starts, sizes = bounds[c0:c1] - bounds[c0], np.diff(bounds[c0:c1 + 1])
+        centres[c0:c1] = np.add.reduceat(rows, starts, axis=0) / sizes[:, None]
+        rows -= np.repeat(centres[c0:c1].astype(np.float64), sizes, axis=0)
+        radius[c0:c1] = np.sqrt(np.maximum.reduceat(np.einsum("ij,ij->i", rows, rows), starts))
+    return centres, (radius * (1 + 1e-6) + 1e-12).astype(np.float32)
 
 
 def _cell_rows(cells: np.ndarray, bounds: np.ndarray) -> np.ndarray:
