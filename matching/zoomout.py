@@ -272,8 +272,8 @@ class _Rows:
         the standard step when ``None``) or by given ``scales``."""
         kx, ky = fmap.shape
         if weight == 0:  # the pull-back C Phi_Y^T, as columns (float64: near-ties re-ranked)
+            cells = self.cells()  # first: its k-means does not overlap the step's arrays
             columns = fmap @ self.phi_y_t[:ky]
-            cells = self.cells()
             return nearest_indices_columns(self.phi_x[:, :kx], columns, _kernel(self.kernel, cells),
                                            self.device, partition=cells)
         if scales is None:
