@@ -410,8 +410,9 @@ def _nearest_ivf(x: np.ndarray, y_t: np.ndarray, block_elements: int,
 class CellPartition:
     """Source and target rows grouped into cells of nearby rows, for the ``"cells"`` kernel.
 
-    k-means (:func:`scipy.cluster.vq.kmeans2`, k-means++ start, ``CELL_KMEANS_ITERATIONS``
-    Lloyd steps, seeded) on an embedding that holds for many calls: for ZoomOut, each
+    Lloyd's k-means (``CELL_KMEANS_ITERATIONS`` steps from distinct rows drawn with
+    ``seed``; ``n / CELL_SOURCE_ROWS`` source cells, ``CELL_TARGET_FACTOR sqrt(m)`` target
+    cells) on an embedding that holds for many calls: for ZoomOut, each
     shape's largest spectral basis, whose cells stay compact in every smaller basis (a
     prefix of coordinates never lengthens a distance) and, up to the near-orthogonal
     functional map, in the pulled-back target embedding too. A coarse partition only costs
@@ -422,6 +423,15 @@ class CellPartition:
     source : (n, k) float
     target : (m, k') float
     seed : int
+
+    Attributes
+    ----------
+    source_groups : list of (g,) int64
+        The source rows of each source cell.
+    target_order : (m,) int64
+        The target rows cell by cell (in index order within a cell).
+    target_bounds : (c + 1,) int64
+        Cell ``c`` holds ``target_order[target_bounds[c]:target_bounds[c + 1]]``.
     """
 
     def __init__(self, source: np.ndarray, target: np.ndarray, seed: int = 0) -> None:
