@@ -40,8 +40,9 @@ Kernels (the ``nn_kernel`` parameter of the ZoomOut and functional-map matchers)
     docs/matching_core.md.
 ``"cells"``
     Exact, with the work pruned: the source and the target rows are grouped into cells
-    (:class:`CellPartition`, k-means on an embedding that holds over many calls, such as
-    ZoomOut's largest basis), and each group of source rows is ranked against only the
+    (a :class:`CellPartition` the caller makes once and passes with every call: k-means on
+    an embedding that holds over many calls, such as ZoomOut's largest basis; without one
+    it is the fused kernel), and each group of source rows is ranked against only the
     target cells that the triangle inequality cannot rule out (a cell's centre and radius
     against an upper bound from a first product over the rows' nearest cells). Error
     bounds are carried through every test, so the answer is the fused kernel's; its cost
@@ -82,8 +83,9 @@ CELLS_FROM = 2 * 10 ** 6
 FIXED_TERM_MAX_ELEMENTS = 2 ** 26
 #: ``"cells"``: source rows per source cell, target cells per square root of the target
 #: count (566 cells for 5,000 targets), and Lloyd steps of the k-means that makes them
-#: (chosen by measurement on a FAUST_r ZoomOut, one thread: 50 rows and 8.0 took 0.63x the
-#: fused kernel's time over its 24 steps; 25-400 rows and 3.0-15.0 took 0.70-1.8x).
+#: (chosen by a one-off sweep over 25-400 rows and 3.0-15.0 on a FAUST_r ZoomOut's 24
+#: steps, one thread; the kernel's cost against the fused one is measured by
+#: tests/benchmarks/test_bench_matching.py -k gemm_bound).
 CELL_SOURCE_ROWS = 50
 CELL_TARGET_FACTOR = 8.0
 CELL_KMEANS_ITERATIONS = 5
@@ -142,7 +144,8 @@ def nearest_indices(source: np.ndarray, target: np.ndarray, kernel: str = "fused
     block_elements : int
         Numbers per block of the fused kernel.
     partition : CellPartition, optional
-        The cells of the ``"cells"`` kernel (default: made from ``source`` and ``target``).
+        The cells of the ``"cells"`` kernel; without them it is the fused kernel (the same
+        answer: cells pay for their k-means only over many calls).
     """
     y = _as_float32(target, "target embedding")
     return nearest_indices_columns(source, y.T, kernel, device, block_elements, partition)
@@ -172,9 +175,7 @@ def nearest_indices_columns(source: np.ndarray, target_columns: np.ndarray, kern
         return _nearest_torch(x, y_t.T, "cuda", block_elements, exact)
     if kernel == "ivf" and x.shape[0] * y_t.shape[1] >= IVF_FROM:
         return _nearest_ivf(x, y_t, block_elements, exact)
-    if kernel == "cells":
-        if partition is None:
-            partition = CellPartition(x, y_t.T)
+    if kernel == "cells" and partition is not None:
         return _nearest_cells(x, y_t, partition, exact)
     return _nearest_numpy(x, y_t, block_elements, exact)
 

@@ -113,13 +113,7 @@ def pointmap_from_fmap(fmap: np.ndarray, evecs_source: np.ndarray, evecs_target:
         targets = targets @ fmap.T
     if nn_kernel == "blocks" and chunk_size is not None:
         return nearest_target(emb, targets, "euclidean", chunk_size, dtype=np.float32)[0]
-    return nearest_indices(emb, targets, _kernel(nn_kernel, None), device)
-
-
-def _kernel(nn_kernel: str, cells: CellPartition | None) -> str:
-    """The kernel of one step: ``"cells"`` only with a partition held for the run (a
-    single step is the fused kernel, the same answer)."""
-    return "fused" if nn_kernel == "cells" and cells is None else nn_kernel
+    return nearest_indices(emb, targets, nn_kernel, device)
 
 
 def _rms(diff: np.ndarray) -> float:
@@ -274,8 +268,8 @@ class _Rows:
         if weight == 0:  # the pull-back C Phi_Y^T, as columns (float64: near-ties re-ranked)
             cells = self.cells()  # first: its k-means does not overlap the step's arrays
             columns = fmap @ self.phi_y_t[:ky]
-            return nearest_indices_columns(self.phi_x[:, :kx], columns, _kernel(self.kernel, cells),
-                                           self.device, partition=cells)
+            return nearest_indices_columns(self.phi_x[:, :kx], columns, self.kernel, self.device,
+                                           partition=cells)
         if scales is None:
             scales = self.scales(fmap, current)
         s_phi, s_d = scales
@@ -289,7 +283,7 @@ class _Rows:
         rhs = np.hstack([emb_y / s_phi, (weight / s_d) * self.dy])
         # cells only where no FixedTerm will take the later steps over
         cells = None if self.keeps_fixed_term() else self.cells()
-        return nearest_indices(lhs, rhs, _kernel(self.kernel, cells), self.device, partition=cells)
+        return nearest_indices(lhs, rhs, self.kernel, self.device, partition=cells)
 
     def cells(self) -> CellPartition | None:
         """The ``"cells"`` kernel's partition of both row sets, made on a run's second

@@ -51,6 +51,8 @@ def test_ties_go_to_the_lowest_target_index(rng):
     for kernel in nn_kernels.KERNELS:
         np.testing.assert_array_equal(nearest_indices(x, y, kernel, block_elements=64),
                                       [3, 7, 5, 9])
+    np.testing.assert_array_equal(
+        nearest_indices(x, y, "cells", partition=nn_kernels.CellPartition(x, y)), [3, 7, 5, 9])
     np.testing.assert_array_equal(nearest_indices_torch_cpu(x, y, block_elements=64), [3, 7, 5, 9])
 
 
@@ -145,7 +147,8 @@ def test_the_cells_kernel_is_the_float64_argmin(rng, monkeypatch, source_rows, t
         y[:40] = x[:40] + 1e-3 * rng.standard_normal((40, x.shape[1]))  # near-ties
         y[40:80] = x[:40] + 1e-3 * rng.standard_normal((40, x.shape[1]))
         expected = _brute_force(x, y)
-        np.testing.assert_array_equal(nearest_indices(x, y, "cells"), expected)
+        np.testing.assert_array_equal(
+            nearest_indices(x, y, "cells", partition=nn_kernels.CellPartition(x, y)), expected)
         partition = nn_kernels.CellPartition(x[:, :4], y[:, :4], seed=3)  # from fewer columns
         np.testing.assert_array_equal(nearest_indices(x, y, "cells", partition=partition),
                                       expected)
@@ -173,7 +176,9 @@ def test_the_cells_kernel_prunes_on_a_surface(rng, monkeypatch):
         return real(self, scores, best, offset, rows, columns)
 
     monkeypatch.setattr(nn_kernels._Exact, "resolve", counted)
-    np.testing.assert_array_equal(nearest_indices(x, y, "cells"), _brute_force(x, y))
+    np.testing.assert_array_equal(
+        nearest_indices(x, y, "cells", partition=nn_kernels.CellPartition(x, y)),
+        _brute_force(x, y))
     assert sum(ranked) < 0.2 * x.shape[0] * y.shape[0]
 
 
