@@ -67,10 +67,13 @@ MESH_STAGES = ("spectrum", "hks", "wks", "geodesic_rows")
 PAIR_STAGES = ("cmc_exact", "nn", "mutual_nn", "spectral", "fmap", "fmap+zoomout", "nn+zoomout",
                "fmap+zoomout-fps")
 #: Stages that are a matcher with parameters: the sampled ZoomOut of issue 33 (item 3),
-#: farthest-point samples on both shapes, its full steps by the inverted-file kernel.
+#: farthest-point samples on both shapes, its full steps by the inverted-file kernel; and
+#: the exact ZoomOut with the fused kernel instead of the default "cells" (named only:
+#: not in the default run, it is quadratic).
 MATCHER_STAGES = {"fmap+zoomout-fps": ("fmap+zoomout", {
     "zoomout.sampling": "fps", "zoomout.n_samples": 1000, "fmap.nn_kernel": "ivf",
-    "zoomout.nn_kernel": "ivf"})}
+    "zoomout.nn_kernel": "ivf"}),
+    "fmap+zoomout-fused": ("fmap+zoomout", {"zoomout.nn_kernel": "fused"})}
 #: Goals of the sampled stage at the largest size (issue 33, item 3).
 SAMPLED_GOALS = {"cpu_s": 120.0, "peak_mib": 1024.0, "exponent": 1.3}
 N_QUERIES = 1000
@@ -130,7 +133,7 @@ def run_stage(stage: str, n: int) -> dict:
     wks = make_descriptor("wks")
     if stage not in ("spectrum", "geodesic_rows"):
         sa, sb = compute_spectrum(a.shape), compute_spectrum(b.shape)
-    if stage in PAIR_STAGES:
+    if stage in PAIR_STAGES or stage in MATCHER_STAGES:
         da, db = wks.compute_cached(a.shape), wks.compute_cached(b.shape)
     work = {
         "spectrum": lambda: compute_spectrum(a.shape, cache=False),
@@ -179,7 +182,8 @@ def write_docs(rows: list[dict], folder: Path, load: str) -> Path:
 
     frame = pd.DataFrame(rows)
     folder.mkdir(parents=True, exist_ok=True)
-    stages = [s for s in (*MESH_STAGES, *PAIR_STAGES) if s in set(frame["stage"])]
+    stages = [s for s in dict.fromkeys((*MESH_STAGES, *PAIR_STAGES, *MATCHER_STAGES))
+              if s in set(frame["stage"])]
     fig, axes = plt.subplots(1, 2, figsize=(11.5, 4))
     for ax in axes:
         ax.set_prop_cycle(color=plt.get_cmap("tab20").colors[::2] + plt.get_cmap("tab20").colors[1::2])
