@@ -8,6 +8,11 @@ recomputed. An entry whose arrays do not have the shape and dtype the caller ask
 (``required`` given as a mapping of :data:`ArraySpec`) is a miss, recomputed and
 overwritten: a planted or stale entry never reaches the caller.
 
+Each process also keeps the entries it has read, up to ``MEMORY_ENTRY_MAX_BYTES`` each
+and ``MEMORY_MAX_BYTES`` in all (least recently used first out), keyed by path and the
+file's modification time and size, and hands out copies: a cell reads a shape's spectrum
+and descriptors once per pair, and each shape is in many pairs.
+
 Location: ``$SHAPEBENCH_CACHE`` if set, else the user cache directory from
 platformdirs (``~/.cache/shapebench`` on Linux). ``SHAPEBENCH_CACHE=off`` disables it.
 
@@ -29,6 +34,7 @@ import tempfile
 import threading
 import time
 import zipfile
+from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -41,6 +47,40 @@ from shapebench.geometry.jsonable import jsonable
 logger = logging.getLogger(__name__)
 
 _META_KEY = "__meta_json__"
+
+#: The per-process memory of read entries (module notes): larger entries are read each
+#: time (a 100K-vertex spectrum should not stay in a process's memory for its sake).
+MEMORY_ENTRY_MAX_BYTES = 32 << 20
+MEMORY_MAX_BYTES = 384 << 20
+_MEMORY: OrderedDict[Path, tuple[tuple[int, int], dict[str, np.ndarray], dict, int]] = OrderedDict()
+_MEMORY_LOCK = threading.Lock()
+
+
+def _remember(path: Path, signature: tuple[int, int], arrays: dict[str, np.ndarray],
+              meta: dict) -> None:
+    size = sum(a.nbytes for a in arrays.values())
+    if size > MEMORY_ENTRY_MAX_BYTES:
+        return
+    with _MEMORY_LOCK:
+        _MEMORY.pop(path, None)
+        _MEMORY[path] = (signature, arrays, meta, size)
+        while sum(entry[3] for entry in _MEMORY.values()) > MEMORY_MAX_BYTES:
+            _MEMORY.popitem(last=False)
+
+
+def _recalled(path: Path, signature: tuple[int, int]) -> tuple[dict[str, np.ndarray], dict] | None:
+    with _MEMORY_LOCK:
+        entry = _MEMORY.get(path)
+        if entry is None or entry[0] != signature:
+            return None
+        _MEMORY.move_to_end(path)
+    return {name: a.copy() for name, a in entry[1].items()}, json.loads(json.dumps(entry[2]))
+
+
+def forget(path: Path) -> None:
+    """Drop ``path`` from this process's memory of read entries."""
+    with _MEMORY_LOCK:
+        _MEMORY.pop(Path(path), None)
 
 #: What an array must look like: ``(shape, dtype)``. ``shape`` is a tuple of ints, with
 #: ``None`` for any length (its length fixes ``ndim``), or ``None`` for any shape; ``dtype``
@@ -144,8 +184,14 @@ class Cache:
         if self.root is None:
             return None
         path = self.path_for(key)
-        if not path.exists():
+        try:
+            stat = path.stat()
+        except OSError:
             return None
+        signature = (stat.st_mtime_ns, stat.st_size)
+        recalled = _recalled(path, signature)
+        if recalled is not None:
+            return recalled
         try:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {name: data[name] for name in data.files if name != _META_KEY}
@@ -154,11 +200,13 @@ class Cache:
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile,
                 json.JSONDecodeError) as exc:
             logger.warning("cache entry %s is corrupt (%s): deleting and recomputing", path, exc)
+            forget(path)
             try:
                 path.unlink()
             except OSError:
                 pass
             return None
+        _remember(path, signature, {name: a.copy() for name, a in arrays.items()}, meta)
         return arrays, meta
 
     def store(self, key: str, arrays: Mapping[str, np.ndarray],
@@ -176,6 +224,7 @@ class Cache:
             with os.fdopen(fd, "wb") as handle:
                 np.savez(handle, **payload)
             follow_umask(tmp)
+            forget(path)
             os.replace(tmp, path)
         except BaseException:
             try:

@@ -81,13 +81,7 @@ def farthest_points(distances_from: Callable[[int], np.ndarray] | np.ndarray, n_
     (n_samples,) int64
         Distinct point indices, in the order picked.
     """
-    if callable(distances_from):
-        dist_fn = distances_from
-    else:
-        points = np.asarray(distances_from, dtype=np.float64)
-
-        def dist_fn(v: int) -> np.ndarray:
-            return np.linalg.norm(points - points[v], axis=1)
+    dist_fn = distances_from if callable(distances_from) else _euclidean_from(distances_from)
 
     pool = None if candidates is None else np.asarray(candidates, dtype=np.int64).ravel()
     current = int(pool[first]) if pool is not None else int(first)
@@ -106,3 +100,28 @@ def farthest_points(distances_from: Callable[[int], np.ndarray] | np.ndarray, n_
         np.minimum(d, np.asarray(dist_fn(current), dtype=np.float64), out=d)
         d[current] = -1.0
     return picked
+
+
+def _euclidean_from(points: np.ndarray) -> Callable[[int], np.ndarray]:
+    """``v -> (n_points,)`` Euclidean distances from point ``v``, float64.
+
+    The values of ``np.linalg.norm(points - points[v], axis=1)`` (the same sums, in the
+    same order, so bit for bit), from one contiguous array per coordinate into buffers
+    made once: the row-wise norm of an ``(n, 3)`` array is a slow short-axis reduction,
+    and this sampler calls it once per sample.
+    """
+    columns = np.ascontiguousarray(np.asarray(points, dtype=np.float64).T)  # (dim, n)
+    if columns.ndim != 2:
+        raise ValueError(f"points must be (n_points, dim), got shape {np.shape(points)}")
+    total = np.empty(columns.shape[1])
+    term = np.empty(columns.shape[1])
+
+    def dist_fn(v: int) -> np.ndarray:
+        total.fill(0.0)
+        for column in columns:  # ((0 + dx^2) + dy^2) + dz^2, as the norm's reduction
+            np.subtract(column, column[v], out=term)
+            np.multiply(term, term, out=term)
+            np.add(total, term, out=total)
+        return np.sqrt(total, out=term)  # the buffer: the caller takes its minimum at once
+
+    return dist_fn

@@ -13,6 +13,7 @@ This module also loads datasets (one per process and spec) for the layers above 
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
 from dataclasses import dataclass, field
 from typing import Any
@@ -96,17 +97,31 @@ def normalisers(shape, method: str) -> dict[str, float]:
             "geodesic_diameter": _diameter(shape.hash, method, _ShapeRef(shape))}
 
 
+#: Query points already drawn in this process, by their inputs' contents (a source shape
+#: is in many pairs of a cell, with the same ground-truth vertices and seed).
+_QUERIES: dict[tuple, np.ndarray] = {}
+_QUERIES_MAX = 4096
+
+
 def query_points(source_vertices: np.ndarray, shape, max_queries: int, seed: int) -> np.ndarray:
     """Indices into ``source_vertices``: a Euclidean farthest-point subset of at most ``max_queries``.
 
-    The first point is drawn with ``seed``; the result is sorted.
+    The first point is drawn with ``seed``; the result is sorted. Memoised in the process
+    by the shape's hash and the contents of ``source_vertices``.
     """
     n = len(source_vertices)
     if n <= max_queries:
         return np.arange(n)
-    first = int(np.random.default_rng(seed).integers(n))
-    picked = farthest_points(shape.vertices[source_vertices], max_queries, first=first)
-    return np.sort(picked)
+    source_vertices = np.ascontiguousarray(source_vertices, dtype=np.int64)
+    key = (shape.hash, int(max_queries), int(seed),
+           hashlib.sha1(source_vertices.tobytes()).hexdigest())
+    if key not in _QUERIES:
+        first = int(np.random.default_rng(seed).integers(n))
+        picked = farthest_points(shape.vertices[source_vertices], max_queries, first=first)
+        if len(_QUERIES) >= _QUERIES_MAX:
+            _QUERIES.pop(next(iter(_QUERIES)))  # the oldest
+        _QUERIES[key] = np.sort(picked)
+    return _QUERIES[key].copy()
 
 
 def aligned_ground_truth(a, b, link: np.ndarray | None = None

@@ -277,3 +277,28 @@ def test_warm_distances_fills_the_cache_in_worker_processes(data, tmp_path, monk
     result = score_maps("ulrssm", data, _noisy_maps(data, pairs))
     assert np.isfinite(result.value)
     assert [e["kind"] for e in computed_log()[before:]] == []
+
+
+def test_query_points_memo_gives_the_farthest_point_subset(data, monkeypatch):
+    # The per-process memo returns what a fresh draw gives, keyed by the source vertices'
+    # contents and the seed, and a caller's edit of the result does not reach it.
+    from shapebench.evaluation import pair as pair_module
+    from shapebench.geometry.sampling import farthest_points
+
+    monkeypatch.setattr(pair_module, "_QUERIES", {})
+    record = data.members[0]
+    vertices = np.arange(0, record.shape.n_vertices, 2)
+    first = int(np.random.default_rng(3).integers(len(vertices)))
+    expected = np.sort(farthest_points(record.shape.vertices[vertices], 40, first=first))
+    got = query_points(vertices, record.shape, 40, 3)
+    assert got.tolist() == expected.tolist()
+    got[:] = 0
+    assert query_points(vertices, record.shape, 40, 3).tolist() == expected.tolist()
+    assert len(pair_module._QUERIES) == 1
+    other = query_points(vertices[1:], record.shape, 40, 3)  # other vertices: another draw
+    first = int(np.random.default_rng(3).integers(len(vertices) - 1))
+    assert other.tolist() == np.sort(farthest_points(record.shape.vertices[vertices[1:]], 40,
+                                                     first=first)).tolist()
+    assert len(pair_module._QUERIES) == 2
+    query_points(vertices, record.shape, 40, 4)  # another seed: another entry
+    assert len(pair_module._QUERIES) == 3

@@ -168,3 +168,41 @@ def test_keys_and_disabled_cache(tmp_path):
     # No temporary files are left behind by a store.
     Cache(tmp_path).store("k/x", {"a": np.zeros(4)})
     assert [p.name for p in (tmp_path / "k").iterdir()] == ["x.npz"]
+
+
+def test_entries_read_once_per_process_are_served_from_memory(tmp_path, monkeypatch):
+    from shapebench.geometry import cache as cache_module
+
+    monkeypatch.setattr(cache_module, "_MEMORY", cache_module.OrderedDict())
+    reads = []
+    real_load = np.load
+    monkeypatch.setattr(cache_module.np, "load", lambda *a, **k: reads.append(1) or real_load(*a, **k))
+    cache = Cache(tmp_path)
+    key = make_key("thing", "abc", {"p": 1}, 1)
+    cache.store(key, {"x": np.arange(6.0)}, {"note": "first"})
+    first, meta = cache.load(key)
+    assert len(reads) == 1 and meta["note"] == "first"
+    first["x"][:] = -1  # a caller's edit stays its own
+    again, meta = cache.load(key)
+    assert len(reads) == 1  # from memory
+    np.testing.assert_array_equal(again["x"], np.arange(6.0))
+    assert meta["note"] == "first"
+    # A rewrite of the entry (another process's, or this one's) is read from disk again.
+    cache.store(key, {"x": np.arange(7.0)}, {"note": "second"})
+    third, meta = cache.load(key)
+    assert len(reads) == 2 and third["x"].size == 7 and meta["note"] == "second"
+    # An entry over the per-entry limit is read from disk every time.
+    monkeypatch.setattr(cache_module, "MEMORY_ENTRY_MAX_BYTES", 40)
+    big = make_key("thing", "big", {}, 1)
+    cache.store(big, {"x": np.zeros(6)})
+    cache.load(big)
+    cache.load(big)
+    assert len(reads) == 4
+    # The total is bounded: the least recently used entry goes first.
+    monkeypatch.setattr(cache_module, "MEMORY_ENTRY_MAX_BYTES", 1 << 20)
+    monkeypatch.setattr(cache_module, "MEMORY_MAX_BYTES", 100)
+    keys = [make_key("thing", str(i), {}, 1) for i in range(3)]
+    for k in keys:
+        cache.store(k, {"x": np.zeros(6)})  # 48 bytes each
+        cache.load(k)
+    assert [p.stem for p in cache_module._MEMORY] == [cache.path_for(k).stem for k in keys[1:]]

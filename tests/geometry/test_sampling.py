@@ -118,3 +118,20 @@ def test_farthest_points_rejects_bad_requests():
         farthest_points(points, 0)
     with pytest.raises(ValueError, match="cannot pick 2 samples from 1"):
         farthest_points(points, 2, candidates=np.array([1, 1]))
+
+
+def test_euclidean_distances_are_numpys_norm_bit_for_bit(rng):
+    # The array path's distances are np.linalg.norm's (the same sums in the same order),
+    # so its samples are those of the norm through a callable, ties included.
+    from shapebench.geometry.sampling import _euclidean_from
+
+    for scale in (1e-3, 1.0, 1e3):
+        points = rng.normal(size=(2000, 3)) * scale
+        dist = _euclidean_from(points)
+        for v in rng.integers(0, len(points), 6):
+            assert np.array_equal(dist(int(v)), np.linalg.norm(points - points[v], axis=1))
+    points = np.round(rng.normal(size=(3000, 3)), 1)  # a coarse grid: many exact ties
+    by_norm = farthest_points(lambda v: np.linalg.norm(points - points[v], axis=1), 400, first=7)
+    assert farthest_points(points, 400, first=7).tolist() == by_norm.tolist()
+    with pytest.raises(ValueError, match="points must be"):
+        _euclidean_from(np.zeros(5))
