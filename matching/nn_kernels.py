@@ -304,11 +304,11 @@ class FixedTerm:
     When the nearest neighbour of ``[x_i, a_i]`` among ``[y_j, b_j]`` is asked for again
     and again with ``a`` and ``b`` fixed and only ``x`` and ``y`` changing (the descriptor
     term of ZoomOut's point-map step), the ``a . b`` half of every product is the same
-    each time: this holds its scores ``0.5 |b_j|^2 - a_i . b_j`` ``(n, m)`` (a float64
-    product, in blocks, stored in float32), so that a step multiplies only the changing
-    part (:func:`nearest_indices_with_fixed`). Their error is float32's rounding alone
-    (``tolerance``, per source row), and near-ties are re-ranked from ``a`` and ``b``
-    themselves.
+    each time: this holds its scores ``0.5 |b_j|^2 - a_i . b_j`` ``(n, m)`` (one float32
+    product), so that a step multiplies only the changing
+    part (:func:`nearest_indices_with_fixed`). Their error is that of a float32 product
+    (``tolerance``, per source row, :func:`_product_bound`), and near-ties are re-ranked
+    from ``a`` and ``b`` themselves.
 
     Parameters
     ----------
@@ -325,15 +325,18 @@ class FixedTerm:
         if a.ndim != 2 or b_t.ndim != 2 or a.shape[1] != b_t.shape[0] or not a.size or not b_t.size:
             raise ValueError(f"fixed term dimensions differ or are empty: {a.shape} and "
                              f"{b_t.T.shape}")
-        half_sq = 0.5 * np.einsum("ij,ij->j", b_t, b_t)
-        self.scores = np.empty((a.shape[0], b_t.shape[1]), dtype=np.float32)
-        rows = _rows_per_block(b_t.shape[1], FUSED_BLOCK_ELEMENTS)
-        for start in range(0, a.shape[0], rows):  # float64 products, stored in float32
-            self.scores[start:start + rows] = half_sq - a[start:start + rows] @ b_t
-        # the float64 error is negligible: the bound is float32's rounding of |score|
-        b_max = float(np.sqrt(2.0 * half_sq.max()))
-        self.magnitude = np.sqrt(np.einsum("ij,ij->i", a, a)) * b_max + 0.5 * b_max ** 2
-        self.tolerance = float(np.finfo(np.float32).eps) * self.magnitude  # (n,) per row
+        # one float32 product of [a, 1] and [-b, 0.5 |b|^2] (the fused kernel's), so the
+        # bound is that of a float32 product (chosen by measurement: the float64 product
+        # cost 7 % of a descriptor-term ZoomOut pair)
+        n, d = a.shape
+        a_aug = np.empty((n, d + 1), dtype=np.float32)
+        a_aug[:, :d] = a
+        a_aug[:, d] = 1.0
+        b_aug = np.empty((d + 1, b_t.shape[1]), dtype=np.float32)
+        np.negative(b_t, out=b_aug[:d])
+        b_aug[d] = 0.5 * np.einsum("ij,ij->j", b_t, b_t)
+        self.scores = a_aug @ b_aug  # (n, m) float32
+        self.tolerance, self.magnitude = _product_bound(a, b_t)  # (n,) per row
 
     @staticmethod
     def fits(n_source: int, n_target: int) -> bool:
