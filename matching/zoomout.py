@@ -237,7 +237,6 @@ class _Rows:
             self.weighted = self.phi_x * w[:, None]
         self.dx = self.dy = self.fixed = self.partition = None
         self.cell_steps = 0
-        self.descriptor_steps = 0
         if descriptors_source is not None and descriptors_target is not None:
             self.dx = np.asarray(descriptors_source if rows_source is None
                                  else descriptors_source[rows_source], dtype=np.float64)
@@ -298,13 +297,14 @@ class _Rows:
         return self.partition
 
     def fixed_term(self) -> FixedTerm | None:
-        """The descriptors' scores, computed on the second step with the descriptor term and
+        """The descriptors' scores, computed on the first step with the descriptor term and
         kept for the run's later steps: for the exact fused kernel on the CPU, where they
         fit in memory (:class:`shapebench.matching.nn_kernels.FixedTerm`); else ``None``
-        (the step multiplies the concatenated embedding, as a run's first step does: a
-        single step gains nothing from them)."""
-        self.descriptor_steps += 1
-        if self.fixed is None and self.descriptor_steps >= 2 and self.keeps_fixed_term():
+        (every step multiplies the concatenated embedding). A single step costs the same
+        either way (one product of ``d + 1`` and one of ``k + 1`` columns, or one of ``k +
+        d + 1``); a run saves one product of ``d + 1`` columns by making them on its first
+        step rather than its second."""
+        if self.fixed is None and self.keeps_fixed_term():
             self.fixed = FixedTerm(self.dx, self.dy)
         return self.fixed
 
