@@ -157,7 +157,12 @@ class ReportInputs:
                 frame = self.relabel(getattr(results, name).copy(), run_name)
                 frame["run"] = run_name if self.several else ""
                 frames.append(frame)
-            out[name] = pd.concat(frames, ignore_index=True)
+            # a run without rows (one resumed under a new plan, its cells not yet run) adds
+            # its columns but no rows: concatenated, its empty object columns would turn
+            # every run's numbers into objects
+            columns = list(dict.fromkeys(c for frame in frames for c in frame.columns))
+            kept = [frame for frame in frames if len(frame)] or frames
+            out[name] = pd.concat(kept, ignore_index=True).reindex(columns=columns)
         return out
 
     def view_name(self, dataset: str) -> str:
