@@ -204,9 +204,9 @@ class _Rows:
     the vertices the point-map steps map from and to; point maps here are local (index
     into ``rows_target``). Holds both bases, the target's also transposed (the columns the
     nearest-neighbour kernel multiplies by) and, for the projection of a point map onto a
-    functional map, the mass-weighted source basis (in float32 when all source rows are
-    used: a projection) or, for a subsample of rows, the Gram matrix of the weighted least
-    squares (made on the first fit).
+    functional map, the mass-weighted source basis (only in float32 when all source rows
+    are used: a projection) or, for a subsample of rows, the weighted basis and the Gram
+    matrix of the weighted least squares (made on the first fit).
     """
 
     def __init__(self, evecs_source: np.ndarray, evecs_target: np.ndarray, k_end: int | tuple[int, int],
@@ -228,13 +228,13 @@ class _Rows:
         if self.projection:
             # all rows, M-orthonormal basis: the weighted least squares is a projection
             mass = np.asarray(mass_source, dtype=np.float64)
-            self.weighted = self.phi_x * (mass if rows_source is None else mass[rows_source])[:, None]
-            self.weighted32 = self.weighted.astype(np.float32)
+            # only its float32 copy is kept (the float64 one is n x k of memory for nothing)
+            self.weighted32 = (self.phi_x * (mass if rows_source is None else mass[rows_source])
+                               [:, None]).astype(np.float32)
         else:
-            w = (np.ones(self.phi_x.shape[0]) if mass_source is None else
-                 np.asarray(mass_source, dtype=np.float64)[rows_source if rows_source is not None
-                                                            else slice(None)])
-            self.weighted = self.phi_x * w[:, None]
+            self.weights = (np.ones(self.phi_x.shape[0]) if mass_source is None else
+                            np.asarray(mass_source, dtype=np.float64)[
+                                rows_source if rows_source is not None else slice(None)])
         self.dx = self.dy = self.fixed = self.partition = None
         self.cell_steps = 0
         if descriptors_source is not None and descriptors_target is not None:
@@ -250,6 +250,8 @@ class _Rows:
             gathered = self.phi_y32_t[:k, point_map]  # (k, n_r)
             return (gathered @ self.weighted32[:, :k]).T.astype(np.float64)
         if self.gram is None:  # (k_end, k_end); its leading blocks serve every k < k_end
+            # made on the first fit: a run's final full step (sampled ZoomOut) never fits
+            self.weighted = self.phi_x * self.weights[:, None]
             self.gram = self.weighted.T @ self.phi_x
         rhs = self.weighted[:, :k].T @ self.phi_y[point_map, :k]
         try:
