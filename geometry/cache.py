@@ -26,6 +26,7 @@ Example
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import logging
@@ -58,12 +59,14 @@ _MEMORY_LOCK = threading.Lock()
 
 def _remember(path: Path, signature: tuple[int, int], arrays: dict[str, np.ndarray],
               meta: dict) -> None:
+    """Keep copies of an entry just read (none for an entry over the per-entry limit)."""
     size = sum(a.nbytes for a in arrays.values())
     if size > MEMORY_ENTRY_MAX_BYTES:
         return
+    kept = {name: a.copy() for name, a in arrays.items()}
     with _MEMORY_LOCK:
         _MEMORY.pop(path, None)
-        _MEMORY[path] = (signature, arrays, meta, size)
+        _MEMORY[path] = (signature, kept, copy.deepcopy(meta), size)
         while sum(entry[3] for entry in _MEMORY.values()) > MEMORY_MAX_BYTES:
             _MEMORY.popitem(last=False)
 
@@ -74,7 +77,7 @@ def _recalled(path: Path, signature: tuple[int, int]) -> tuple[dict[str, np.ndar
         if entry is None or entry[0] != signature:
             return None
         _MEMORY.move_to_end(path)
-    return {name: a.copy() for name, a in entry[1].items()}, json.loads(json.dumps(entry[2]))
+    return {name: a.copy() for name, a in entry[1].items()}, copy.deepcopy(entry[2])
 
 
 def forget(path: Path) -> None:
@@ -206,7 +209,7 @@ class Cache:
             except OSError:
                 pass
             return None
-        _remember(path, signature, {name: a.copy() for name, a in arrays.items()}, meta)
+        _remember(path, signature, arrays, meta)
         return arrays, meta
 
     def store(self, key: str, arrays: Mapping[str, np.ndarray],
