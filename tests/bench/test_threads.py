@@ -131,9 +131,14 @@ def test_dask_worker_processes_divide_their_hosts_cores():
 
 
 _FAULTS = textwrap.dedent("""
-    import resource, sys
+    import ctypes, resource, sys
     import numpy as np
     from shapebench.core.parallel import undo_malloc_trim
+
+    # transparent huge pages off for this process (PR_SET_THP_DISABLE): a host whose THP
+    # is "always" faults an 8 MiB array in as a few 2 MiB pages, hiding the count below
+    ctypes.CDLL(None, use_errno=True).prctl(41, 1, 0, 0, 0)
+    (getattr(np, "_core", None) or np.core).multiarray._set_madvise_hugepage(False)  # and numpy's madvise
 
     def faults():  # minor page faults of 40 allocations of 8 MiB, each written and freed
         before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
@@ -164,7 +169,7 @@ def test_a_dask_workers_malloc_trim_is_undone():
                          text=True, check=True).stdout.split()
     trimmed, restored, changed = int(out[0]), int(out[1]), out[2]
     assert changed == "True"
-    assert trimmed >= 40 * 100  # each array faulted in anew (huge pages make it fewer than 2,048)
+    assert trimmed >= 40 * 1000  # each array faulted in anew, 2,048 pages of 4 KiB
     assert restored < trimmed / 20
     env.pop("MALLOC_TRIM_THRESHOLD_")  # without the variable nothing is changed
     out = subprocess.run([sys.executable, "-c", _FAULTS], env=env, capture_output=True,
