@@ -241,8 +241,10 @@ def field_table(scores: pd.DataFrame, columns: Mapping[str, tuple[str, str]], se
     Returns
     -------
     DataFrame
-        One row per pipeline of ours and protocol (``SERIES [protocol]``), then one per
-        published method; a column ``supervision`` and one per dataset label. Our cells:
+        One row per pipeline of ours and protocol (``PIPELINE [protocol]``: the runs'
+        rows of one pipeline merged where each column has it from one run, a ``runs``
+        column naming them; see :func:`_merged_pipelines`), then one per published
+        method; a column ``supervision`` and one per dataset label. Our cells:
         ``mean ± std`` over seeds (``mean (1 seed)`` with one); published cells: their
         value (± their spread), marked ``[protocol; grade]`` (``?``: not stated; ``TTA``
         where it used test-time adaptation); a row whose source states its split names it
@@ -261,14 +263,18 @@ def field_table(scores: pd.DataFrame, columns: Mapping[str, tuple[str, str]], se
             order.append(name)
         return rows[name]
 
-    for label in columns:
-        ours = our_mean_errors(scores, label, series)
-        for r in ours.itertuples():
-            text = (f"{r.value:.2f} ± {r.std:.2f}" if r.seeds > 1 and pd.notna(r.std)
-                    else f"{r.value:.2f} (1 seed)")
-            row = cell(f"{r.series} [{r.protocol}]")
-            row[label] = text
-            row["supervision"] = (supervision or {}).get(r.series, "")
+    ours = [(label, r) for label in columns
+            for r in our_mean_errors(scores, label, series).itertuples()]
+    merged = _merged_pipelines([(label, r.series, r.protocol) for label, r in ours])
+    for label, r in ours:
+        text = (f"{r.value:.2f} ± {r.std:.2f}" if r.seeds > 1 and pd.notna(r.std)
+                else f"{r.value:.2f} (1 seed)")
+        name, run = merged[(r.series, r.protocol)]
+        row = cell(f"{name} [{r.protocol}]")
+        row[label] = text
+        row["supervision"] = (supervision or {}).get(r.series, "")
+        if run and run not in row.get("runs", "").split(", "):
+            row["runs"] = ", ".join(filter(None, [row.get("runs", ""), run]))
     for label, (benchmark, trained) in columns.items():
         pub = table[(table["benchmark"] == benchmark) & (table["metric"] == "mean_error")]
         for r in pub.itertuples():
@@ -285,8 +291,35 @@ def field_table(scores: pd.DataFrame, columns: Mapping[str, tuple[str, str]], se
     frame = pd.DataFrame([{"pipeline": name, **rows[name]} for name in order])
     if frame.empty:
         return frame
-    keep = ["pipeline", "supervision", *[c for c in columns if c in frame]]
+    keep = ["pipeline", *(["runs"] if "runs" in frame else []), "supervision",
+            *[c for c in columns if c in frame]]
     return frame.reindex(columns=keep).fillna("")
+
+
+def _merged_pipelines(cells: list[tuple[str, str, str]]) -> dict[tuple[str, str], tuple[str, str]]:
+    """``(series, protocol) -> (row name, run)`` for the field table's rows of ours.
+
+    ``cells`` are ``(column, series, protocol)``. Series of several runs (``run: pipeline``,
+    :func:`~shapebench.reports.figures.series_name`) that are the same pipeline under the
+    same protocol share one row, named by the pipeline, when no column has it from more
+    than one run (FAUST_r's run and SMAL_r's run of ``wks + fmap+zoomout``); where two runs
+    give the same column, each keeps its own row, named with its run.
+    """
+    from shapebench.reports.figures import run_of
+
+    def pipeline(name: str) -> str:
+        return name.split(": ", 1)[1] if run_of(name) else name
+
+    groups: dict[tuple[str, str], list[tuple[str, str]]] = {}
+    for column, name, protocol in cells:
+        groups.setdefault((pipeline(name), protocol), []).append((column, name))
+    out = {}
+    for (base, protocol), members in groups.items():
+        columns = [column for column, _ in members]
+        shared = len(columns) == len(set(columns))
+        for _, name in members:
+            out[(name, protocol)] = ((base, run_of(name)) if shared else (name, ""))
+    return out
 
 
 def protocol_mark(row: Mapping[str, Any], ours: str) -> str:

@@ -350,6 +350,38 @@ def test_the_field_table_has_benchmarks_as_columns_and_marks_published_cells():
         published[published["benchmark"] == "faust_r"]["method"]))
 
 
+def test_one_pipeline_of_several_runs_is_one_row_of_the_field_table():
+    """FAUST_r's run and SMAL_r's run of the same pipeline fill one row, naming both runs;
+    two runs giving the same column keep a row each, named with the run."""
+    import pandas as pd
+
+    from shapebench.evaluation.protocols import get_protocol
+    from shapebench.reports.figures import series_name
+    from shapebench.reports.published import field_table
+
+    def rows(run, dataset, value, matcher="zo"):
+        return [{"run": run, "dataset": dataset, "descriptor": "wks", "matcher": matcher,
+                 "metric": "mean_error", "protocol": "ulrssm", "seed": 0, "value": value,
+                 "normalization": get_protocol("ulrssm").normalization}]
+
+    columns = {"F": ("faust_r", "faust_r"), "SMAL_r": ("smal_r", "smal_r")}
+    scores = pd.DataFrame(rows("a", "F", 0.058) + rows("b", "SMAL_r", 0.266)
+                          + rows("b", "SMAL_r", 0.1, matcher="nn"))
+    table = field_table(scores, columns, series_name).set_index("pipeline")
+    assert list(table.columns[:2]) == ["runs", "supervision"]
+    row = table.loc["wks + zo [ulrssm]"]
+    assert (row["F"], row["SMAL_r"], row["runs"]) == ("5.80 (1 seed)", "26.60 (1 seed)", "a, b")
+    assert table.loc["wks + nn [ulrssm]", "runs"] == "b"
+    assert table.loc["wks + nn [ulrssm]", "F"] == ""
+    scores = pd.concat([scores, pd.DataFrame(rows("c", "F", 0.061))])
+    table = field_table(scores, columns, series_name).set_index("pipeline")
+    assert "wks + zo [ulrssm]" not in table.index
+    assert table.loc["a: wks + zo [ulrssm]", "F"] == "5.80 (1 seed)"
+    assert table.loc["c: wks + zo [ulrssm]", "F"] == "6.10 (1 seed)"
+    assert table.loc["b: wks + zo [ulrssm]", "SMAL_r"] == "26.60 (1 seed)"
+    assert not table.loc["a: wks + zo [ulrssm]", "runs"]
+
+
 def test_published_rows_of_two_splits_are_two_rows_of_the_field_table():
     """DeepFAFM's SMAL_r logs give 3.90 (32/17) and 4.30 (29/20): two rows, each naming its
     split, neither hiding the other; test-time adaptation is marked."""
