@@ -23,7 +23,9 @@ Kernels (the ``nn_kernel`` parameter of the ZoomOut and functional-map matchers)
 ``"fused"``
     The kernel above (the default). A part of the embedding that stays the same over
     many calls (ZoomOut's descriptor term) can be a :class:`FixedTerm`, whose scores are
-    computed once and added to each block's product (:func:`nearest_indices_with_fixed`).
+    computed once and added to each block's product (:func:`nearest_indices_with_fixed`);
+    given the previous map as a bound, a row is ranked against only its nearest targets
+    by the fixed part (:meth:`FixedTerm.candidates`) when no other target can win.
 ``"blocks"``
     :func:`shapebench.matching.nn.nearest_target`, the general distance blocks (float32
     here, no re-ranking: the kernel of eeec36d), kept so that benchmarks can put the two
@@ -81,6 +83,12 @@ CELLS_FROM = 2 * 10 ** 6
 #: Largest ``n_source * n_target`` whose :class:`FixedTerm` scores are kept (float32:
 #: 256 MiB; a 5,000-vertex pair needs 95 MiB).
 FIXED_TERM_MAX_ELEMENTS = 2 ** 26
+#: :class:`FixedTerm`: each source row's nearest targets by the fixed part alone that
+#: are kept for pruning (:meth:`FixedTerm.candidates`). A one-off count on a FAUST_r
+#: diffusionnet ZoomOut pair: from its third step on, every target that can beat a row's
+#: current map is among its 32 nearest for 98 % of the rows (64: 99.5-100 %; the median
+#: row has 3 such targets); 32 and 64 timed alike on two pairs, 32 a little faster.
+FIXED_CANDIDATES = 32
 #: ``"cells"``: source rows per source cell, target cells per square root of the target
 #: count (566 cells for 5,000 targets), and Lloyd steps of the k-means that makes them
 #: (chosen by a one-off sweep over 25-400 rows and 3.0-15.0 on a FAUST_r ZoomOut's 24
@@ -320,7 +328,8 @@ class FixedTerm:
 
     def __init__(self, source: np.ndarray, target: np.ndarray) -> None:
         self.source = np.asarray(source, dtype=np.float64)
-        self.target_columns = np.ascontiguousarray(np.asarray(target, dtype=np.float64).T)
+        self.target = np.ascontiguousarray(target, dtype=np.float64)  # rows, for gathers
+        self.target_columns = np.ascontiguousarray(self.target.T)
         a, b_t = self.source, self.target_columns
         if a.ndim != 2 or b_t.ndim != 2 or a.shape[1] != b_t.shape[0] or not a.size or not b_t.size:
             raise ValueError(f"fixed term dimensions differ or are empty: {a.shape} and "
@@ -337,6 +346,47 @@ class FixedTerm:
         b_aug[d] = 0.5 * np.einsum("ij,ij->j", b_t, b_t)
         self.scores = a_aug @ b_aug  # (n, m) float32
         self.tolerance, self.magnitude = _product_bound(a, b_t)  # (n,) per row
+        self._candidates: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def candidates(self, count: int = FIXED_CANDIDATES
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Each source row's ``count`` nearest targets by the fixed part alone, made once.
+
+        Returns
+        -------
+        targets : (n, count) int64
+            The targets of the ``count`` smallest float32 scores of each row.
+        distances : (n, count) float64
+            Their squared distances ``|a_i - b_j|^2``, from differences in float64 (as
+            :class:`_Exact` computes them).
+        others : (n,) float64
+            A lower bound of every other target's squared distance: the next smallest
+            float32 score, lowered by its error bound (``|a_i|^2 + 2 (s - tolerance)``).
+
+        ``None`` when there are no more targets than ``count`` (nothing to prune).
+        """
+        n, m = self.scores.shape
+        if m <= count:
+            return None
+        if self._candidates is None:
+            a, b = self.source, self.target
+            targets = np.empty((n, count), dtype=np.int64)
+            next_score = np.empty(n)
+            rows = max(1, FUSED_BLOCK_ELEMENTS // m)
+            for start in range(0, n, rows):  # argpartition's int64 indices, a block at a time
+                block = self.scores[start:start + rows]
+                part = np.argpartition(block, count, axis=1)
+                targets[start:start + rows] = part[:, :count]
+                next_score[start:start + rows] = np.take_along_axis(block, part[:, count:count + 1],
+                                                                    axis=1)[:, 0]
+            distances = np.empty((n, count))
+            rows = max(1, FUSED_BLOCK_ELEMENTS // (count * a.shape[1]))
+            for start in range(0, n, rows):
+                diff = b[targets[start:start + rows]] - a[start:start + rows, None, :]
+                distances[start:start + rows] = np.einsum("ijk,ijk->ij", diff, diff)
+            others = np.einsum("ij,ij->i", a, a) + 2.0 * (next_score - self.tolerance)
+            self._candidates = (targets, distances, others)
+        return self._candidates
 
     @staticmethod
     def fits(n_source: int, n_target: int) -> bool:
@@ -346,7 +396,8 @@ class FixedTerm:
 
 
 def nearest_indices_with_fixed(source: np.ndarray, target_columns: np.ndarray, fixed: FixedTerm,
-                               block_elements: int = FUSED_BLOCK_ELEMENTS) -> np.ndarray:
+                               block_elements: int = FUSED_BLOCK_ELEMENTS,
+                               current: np.ndarray | None = None) -> np.ndarray:
     """Index of each row of ``[source, fixed.source]``'s nearest row of ``[target,
     fixed.target]`` (Euclidean, exact as the fused kernel: the float64 argmin, ties to the
     lowest index), ``(n_source,) int64``, on the CPU.
@@ -358,6 +409,11 @@ def nearest_indices_with_fixed(source: np.ndarray, target_columns: np.ndarray, f
         The changing part of the embeddings (the target as columns).
     fixed : FixedTerm
         The fixed part, ``(n_source, d)`` and ``(n_target, d)``.
+    current : (n_source,) int, optional
+        A map whose distances bound each row's nearest (ZoomOut's previous step): the rows
+        whose every possible winner is among their :meth:`FixedTerm.candidates` are ranked
+        against those only (:func:`_nearest_among_candidates`), the others by the fused
+        kernel. The answer is the same.
     """
     x = _as_float32(source, "source embedding")
     y_t = _as_float32(target_columns, "target embedding")
@@ -368,7 +424,52 @@ def nearest_indices_with_fixed(source: np.ndarray, target_columns: np.ndarray, f
                          f"{x.shape[0]} x {y_t.shape[1]} problem")
     exact = _Exact(_Part(source, target_columns),
                    _Part(fixed.source, fixed.target_columns, fixed.tolerance, fixed.magnitude))
-    return _nearest_numpy(x, y_t, block_elements, exact, fixed.scores)
+    if current is None or fixed.candidates() is None:
+        return _nearest_numpy(x, y_t, block_elements, exact, fixed.scores)
+    out = np.empty(x.shape[0], dtype=np.int64)
+    rest = _nearest_among_candidates(np.asarray(source, dtype=np.float64),
+                                     np.ascontiguousarray(np.asarray(target_columns,
+                                                                     dtype=np.float64).T),
+                                     fixed, np.asarray(current, dtype=np.int64), out)
+    if rest.size:
+        out[rest] = _nearest_numpy(x[rest], y_t, block_elements, exact.subset(rest, None),
+                                   fixed.scores[rest])
+    return out
+
+
+def _nearest_among_candidates(x: np.ndarray, y: np.ndarray, fixed: FixedTerm,
+                              current: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """Answer, in ``out``, the rows that :meth:`FixedTerm.candidates` settle; return the others.
+
+    ``x`` ``(n, k)`` and ``y`` ``(m, k)`` are the changing part's rows (float64).
+
+    Row ``i``'s nearest target is at most as far as its current target ``p_i``:
+    ``u_i = |x_i - y_p|^2 + |a_i - b_p|^2``. Every target ``j`` is at least ``|a_i -
+    b_j|^2`` away, so only those with ``|a_i - b_j|^2 <= u_i`` can win; when the fixed
+    part's bound for the targets outside row ``i``'s candidates exceeds ``u_i``, they are
+    all among its candidates, and the winner is the nearest of them by squared distances
+    from differences in float64 (the sums :class:`_Exact` makes; ties: the lowest index).
+    """
+    targets, distances, others = fixed.candidates()
+    diff = y[current] - x
+    spectral = np.einsum("ij,ij->i", diff, diff)
+    diff = fixed.target[current] - fixed.source
+    # the current map's distance, raised by a float64 rounding margin
+    bound = (spectral + np.einsum("ij,ij->i", diff, diff)) * (1.0 + 1e-12)
+    settled = np.flatnonzero(others > bound)
+    which, slot = np.nonzero(distances[settled] <= bound[settled, None])
+    rows, cand = settled[which], targets[settled[which], slot]
+    diff = y[cand] - x[rows]
+    d2 = np.einsum("ij,ij->i", diff, diff) + distances[rows, slot]
+    if rows.size:  # each settled row's nearest, ties to the lowest index (rows come sorted)
+        starts = np.r_[0, np.flatnonzero(np.diff(rows)) + 1]
+        best = np.minimum.reduceat(d2, starts)
+        group = np.cumsum(np.r_[0, np.diff(rows)] != 0)
+        tied = np.where(d2 == best[group], cand, np.iinfo(np.int64).max)
+        out[rows[starts]] = np.minimum.reduceat(tied, starts)
+    done = np.zeros(x.shape[0], dtype=bool)
+    done[rows] = True  # a settled row always has its current target among its candidates
+    return np.flatnonzero(~done)
 
 
 def _nearest_ivf(x: np.ndarray, y_t: np.ndarray, block_elements: int,

@@ -272,13 +272,18 @@ class _Rows:
             return nearest_indices_columns(self.phi_x[:, :kx], columns, self.kernel, self.device,
                                            partition=cells)
         if scales is None:
+            if current is None:  # the standard step's map sets the scales (and bounds below)
+                current = self.step(fmap, 0.0, None)
             scales = self.scales(fmap, current)
         s_phi, s_d = scales
         fixed = self.fixed_term()
         if fixed is not None:  # [Phi t, d] with t = s_d / (weight s_phi): the same argmin
             t = s_d / (weight * s_phi)
+            # the current map bounds each row's nearest: most rows are ranked against
+            # their nearest targets by descriptor only (FixedTerm.candidates)
             return nearest_indices_with_fixed(self.phi_x[:, :kx] * t,
-                                              (fmap * t) @ self.phi_y_t[:ky], fixed)
+                                              (fmap * t) @ self.phi_y_t[:ky], fixed,
+                                              current=current)
         emb_y = self.phi_y[:, :ky] @ fmap.T
         lhs = np.hstack([self.phi_x[:, :kx] / s_phi, (weight / s_d) * self.dx])
         rhs = np.hstack([emb_y / s_phi, (weight / s_d) * self.dy])

@@ -126,6 +126,42 @@ def test_a_fixed_term_gives_the_float64_argmin_of_the_concatenation(rng, block_e
         nn_kernels.FixedTerm(a, b[:, :3])
 
 
+@pytest.mark.parametrize("count", [8, 64])
+def test_a_current_map_prunes_to_the_fixed_terms_candidates_with_the_same_answer(rng, count,
+                                                                               monkeypatch):
+    """With the previous map as a bound, rows are ranked against their nearest targets by
+    the fixed part only, the others by the fused kernel: the float64 argmin of the
+    concatenation whatever the map (exact, a near miss, random), near-ties and exact ties
+    (duplicated targets: the lowest index) included, either half dominating."""
+    monkeypatch.setattr(nn_kernels, "FIXED_CANDIDATES", count)
+    monkeypatch.setattr(nn_kernels.FixedTerm.candidates, "__defaults__", (count,))
+    t = rng.random((400, 2))  # rows on a surface: descriptors that tell targets apart
+    a = np.hstack([np.sin(3 * t), np.cos(5 * t), t]) + 0.01 * rng.standard_normal((400, 6))
+    x = np.hstack([np.cos(2 * t), t ** 2]) + 0.01 * rng.standard_normal((400, 4))
+    b, y = a[rng.permutation(400)][:350].copy(), x[rng.permutation(400)][:350].copy()
+    b[:30], y[:30] = a[:30], x[:30]  # exact matches
+    b[30:60] = a[:30] + 1e-5 * rng.standard_normal((30, 6))  # near-ties with them
+    y[30:60] = x[:30] + 1e-5 * rng.standard_normal((30, 4))
+    b[340:], y[340:] = b[:10], y[:10]  # duplicated targets: ties to the lower index
+    fixed = nn_kernels.FixedTerm(a, b)
+    settled_counts = []
+    for scale in (1e-2, 1.0, 30.0):
+        expected = _brute_force(np.hstack([scale * x, a]), np.hstack([scale * y, b]))
+        for current in (expected, np.where(rng.random(400) < 0.1, 0, expected),
+                        rng.integers(0, 350, 400)):
+            got = nn_kernels.nearest_indices_with_fixed(scale * x, scale * y.T, fixed,
+                                                        current=current)
+            np.testing.assert_array_equal(got, expected)
+            out = np.full(400, -1)
+            rest = nn_kernels._nearest_among_candidates(scale * x, scale * y, fixed,
+                                                        current, out)
+            settled_counts.append(400 - rest.size)
+    candidates = fixed.candidates()
+    assert candidates[0].shape == (400, count) and candidates[1].shape == (400, count)
+    # the pruning is used: with the exact map as the bound most rows settle
+    assert max(settled_counts) > 200 and min(settled_counts) < max(settled_counts)
+
+
 def _surface_rows(rng, n: int, m: int, k: int) -> tuple[np.ndarray, np.ndarray]:
     """``n`` and ``m`` rows on one 2-dimensional surface in ``k`` dimensions (as spectral
     embeddings are), so that cells of nearby rows are compact and the ``"cells"`` kernel
