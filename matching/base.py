@@ -142,6 +142,13 @@ class Matcher(Parametrized):
         """Improve ``initial`` (refiners only)."""
         raise NotImplementedError(f"{type(self).__name__} is not a refiner")
 
+    def uses_seed(self) -> bool:
+        """Whether the ``seed`` of :meth:`match` can change its result, with these
+        parameters. ``True`` unless a class knows better (a plugin may draw from it); the
+        runner lets the replicates of a seed-free matcher on a seed-free descriptor share
+        one set of maps."""
+        return True
+
     def __repr__(self) -> str:
         params = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
         return f"{type(self).__name__}({params})"
@@ -171,6 +178,9 @@ class ChainedMatcher(Matcher):
                 if s.info.name == step_name:
                     s.set_params(**{param: value})
         return self
+
+    def uses_seed(self) -> bool:
+        return any(step.uses_seed() for step in self.steps)
 
     def match(self, source: MatchInput, target: MatchInput, queries: np.ndarray | None = None,
               seed: int = 0) -> Correspondence:

@@ -73,6 +73,9 @@ class NearestNeighbor(Matcher):
         self.metric = metric
         self.mutual = mutual
 
+    def uses_seed(self) -> bool:
+        return False
+
     def match(self, source: MatchInput, target: MatchInput, queries: np.ndarray | None = None,
               seed: int = 0) -> Correspondence:
         dx = source.require_descriptors(self.name)
@@ -185,6 +188,9 @@ class FunctionalMap(Matcher):
             descriptor_step=int(self.descriptor_step), shape_source=source.shape,
             shape_target=target.shape)
 
+    def uses_seed(self) -> bool:
+        return False
+
     def match(self, source: MatchInput, target: MatchInput, queries: np.ndarray | None = None,
               seed: int = 0) -> Correspondence:
         from shapebench.matching.zoomout import correspondence_from_fmap
@@ -290,6 +296,11 @@ class ZoomOut(Matcher):
                          **start)
         return correspondence_from_fmap(result.fmap, sx.evecs, sy.evecs, self.name,
                                         self.get_params(), point_map=result.point_map)
+
+    def uses_seed(self) -> bool:
+        """Only a sampled run draws from the seed (its samples); the initial ``fmap`` and
+        the cells kernel's k-means (its own fixed seed, exact either way) do not."""
+        return self.n_samples is not None
 
     def match(self, source: MatchInput, target: MatchInput, queries: np.ndarray | None = None,
               seed: int = 0) -> Correspondence:

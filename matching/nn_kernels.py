@@ -89,6 +89,15 @@ FIXED_TERM_MAX_ELEMENTS = 2 ** 26
 #: current map is among its 32 nearest for 98 % of the rows (64: 99.5-100 %; the median
 #: row has 3 such targets); 32 and 64 timed alike on two pairs, 32 a little faster.
 FIXED_CANDIDATES = 32
+#: Ranking against candidates pays where at least this fraction of the rows settle, with
+#: at most this many candidates within their bound on average (a FAUST_r diffusionnet
+#: pair: 98 % and about 5 from its third step on; WKS: a third of the rows, about 56, so
+#: its steps keep the fused kernel), checked on this many rows until a step passes; and
+#: only with this many times more targets than candidates.
+PRUNE_MIN_SETTLED = 0.8
+PRUNE_MAX_CANDIDATES = 16.0
+PRUNE_SAMPLE_ROWS = 256
+FIXED_CANDIDATES_MIN_TARGETS = 4
 #: ``"cells"``: source rows per source cell, target cells per square root of the target
 #: count (566 cells for 5,000 targets), and Lloyd steps of the k-means that makes them
 #: (chosen by a one-off sweep over 25-400 rows and 3.0-15.0 on a FAUST_r ZoomOut's 24
@@ -347,10 +356,13 @@ class FixedTerm:
         self.scores = a_aug @ b_aug  # (n, m) float32
         self.tolerance, self.magnitude = _product_bound(a, b_t)  # (n,) per row
         self._candidates: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        #: whether the last step ranked against candidates paid (:class:`CandidateCheck`)
+        self.pruning = False
 
-    def candidates(self, count: int = FIXED_CANDIDATES
+    def candidates(self, rows: np.ndarray | None = None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """Each source row's ``count`` nearest targets by the fixed part alone, made once.
+        """Each source row's ``FIXED_CANDIDATES`` nearest targets by the fixed part alone
+        (all rows: made once and kept; given ``rows``: made for those).
 
         Returns
         -------
@@ -366,27 +378,35 @@ class FixedTerm:
         ``None`` when there are no more targets than ``count`` (nothing to prune).
         """
         n, m = self.scores.shape
+        count = FIXED_CANDIDATES
         if m <= count:
             return None
+        if rows is not None:
+            return self._nearest_by_fixed(np.asarray(rows, dtype=np.int64), count)
         if self._candidates is None:
-            a, b = self.source, self.target
-            targets = np.empty((n, count), dtype=np.int64)
-            next_score = np.empty(n)
-            rows = max(1, FUSED_BLOCK_ELEMENTS // m)
-            for start in range(0, n, rows):  # argpartition's int64 indices, a block at a time
-                block = self.scores[start:start + rows]
-                part = np.argpartition(block, count, axis=1)
-                targets[start:start + rows] = part[:, :count]
-                next_score[start:start + rows] = np.take_along_axis(block, part[:, count:count + 1],
-                                                                    axis=1)[:, 0]
-            distances = np.empty((n, count))
-            rows = max(1, FUSED_BLOCK_ELEMENTS // (count * a.shape[1]))
-            for start in range(0, n, rows):
-                diff = b[targets[start:start + rows]] - a[start:start + rows, None, :]
-                distances[start:start + rows] = np.einsum("ijk,ijk->ij", diff, diff)
-            others = np.einsum("ij,ij->i", a, a) + 2.0 * (next_score - self.tolerance)
-            self._candidates = (targets, distances, others)
+            self._candidates = self._nearest_by_fixed(np.arange(n), count)
         return self._candidates
+
+    def _nearest_by_fixed(self, rows: np.ndarray, count: int
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        m = self.scores.shape[1]
+        a, b = self.source[rows], self.target
+        targets = np.empty((rows.size, count), dtype=np.int64)
+        next_score = np.empty(rows.size)
+        block = max(1, FUSED_BLOCK_ELEMENTS // m)
+        for start in range(0, rows.size, block):  # argpartition's int64 indices, a block at a time
+            scores = self.scores[rows[start:start + block]]
+            part = np.argpartition(scores, count, axis=1)
+            targets[start:start + block] = part[:, :count]
+            next_score[start:start + block] = np.take_along_axis(scores, part[:, count:count + 1],
+                                                                 axis=1)[:, 0]
+        distances = np.empty((rows.size, count))
+        block = max(1, FUSED_BLOCK_ELEMENTS // (count * a.shape[1]))
+        for start in range(0, rows.size, block):
+            diff = b[targets[start:start + block]] - a[start:start + block, None, :]
+            distances[start:start + block] = np.einsum("ijk,ijk->ij", diff, diff)
+        others = np.einsum("ij,ij->i", a, a) + 2.0 * (next_score - self.tolerance[rows])
+        return targets, distances, others
 
     @staticmethod
     def fits(n_source: int, n_target: int) -> bool:
@@ -437,6 +457,72 @@ def nearest_indices_with_fixed(source: np.ndarray, target_columns: np.ndarray, f
     return out
 
 
+class CandidateCheck:
+    """Whether ranking rows against their :meth:`FixedTerm.candidates` pays at a step,
+    counted on a sample of the rows; made once per run.
+
+    It pays when most rows settle with few candidates (a discriminative fixed part, and a
+    map near its fixed point): at least ``PRUNE_MIN_SETTLED`` of the rows, with at most
+    ``PRUNE_MAX_CANDIDATES`` within their bound on average. They are counted on
+    ``PRUNE_SAMPLE_ROWS`` evenly spaced source rows, whose candidates are made for them
+    alone (no ``n x m`` product); after a step that paid (``fixed.pruning``), that step's
+    own count decides.
+
+    Parameters
+    ----------
+    descriptors_source, descriptors_target : (n, d) and (m, d) float
+        The fixed part.
+    """
+
+    def __init__(self, descriptors_source: np.ndarray, descriptors_target: np.ndarray) -> None:
+        n, m = len(descriptors_source), len(descriptors_target)
+        self.rows = np.unique(np.linspace(0, n - 1, min(n, PRUNE_SAMPLE_ROWS)).round()
+                              .astype(np.int64))
+        self.term = self.candidates = None
+        if m > FIXED_CANDIDATES_MIN_TARGETS * FIXED_CANDIDATES:
+            self.term = FixedTerm(np.asarray(descriptors_source)[self.rows], descriptors_target)
+            self.candidates = self.term.candidates()
+
+    def pays(self, source: np.ndarray, target: np.ndarray, current: np.ndarray,
+             fixed: FixedTerm | None = None) -> bool:
+        """For the changing part's rows ``source`` ``(n, k)`` and ``target`` ``(m, k)``
+        (float64; the scaling of :func:`nearest_indices_with_fixed`) and the ``current``
+        map ``(n,)`` that bounds each row's nearest."""
+        if self.candidates is None:
+            return False
+        if fixed is not None and fixed.pruning:
+            return True
+        settled, mean = _settle_counts(source[self.rows], target, self.term.source,
+                                       self.term.target, current[self.rows], self.candidates)
+        return settled >= PRUNE_MIN_SETTLED and mean <= PRUNE_MAX_CANDIDATES
+
+
+def _current_bound(x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray,
+                   current: np.ndarray) -> np.ndarray:
+    """Each row's squared distance to its current target ``|x - y_p|^2 + |a - b_p|^2``
+    (float64 differences), raised by a float64 rounding margin: an upper bound of its
+    nearest distance."""
+    diff = y[current] - x
+    spectral = np.einsum("ij,ij->i", diff, diff)
+    diff = b[current] - a
+    return (spectral + np.einsum("ij,ij->i", diff, diff)) * (1.0 + 1e-12)
+
+
+def _settle_counts(x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray,
+                   current: np.ndarray,
+                   candidates: tuple[np.ndarray, np.ndarray, np.ndarray] | None
+                   ) -> tuple[float, float]:
+    """``(settled fraction, mean candidates within the bound per settled row)`` of source
+    rows ``x`` and ``a`` with their ``candidates`` (:meth:`FixedTerm.candidates`)."""
+    if candidates is None:
+        return 0.0, np.inf
+    _, distances, others = candidates
+    bound = _current_bound(x, y, a, b, current)
+    settled = others > bound
+    within = (distances[settled] <= bound[settled, None]).sum()
+    return float(settled.mean()), float(within / max(1, settled.sum()))
+
+
 def _nearest_among_candidates(x: np.ndarray, y: np.ndarray, fixed: FixedTerm,
                               current: np.ndarray, out: np.ndarray) -> np.ndarray:
     """Answer, in ``out``, the rows that :meth:`FixedTerm.candidates` settle; return the others.
@@ -451,14 +537,13 @@ def _nearest_among_candidates(x: np.ndarray, y: np.ndarray, fixed: FixedTerm,
     from differences in float64 (the sums :class:`_Exact` makes; ties: the lowest index).
     """
     targets, distances, others = fixed.candidates()
-    diff = y[current] - x
-    spectral = np.einsum("ij,ij->i", diff, diff)
-    diff = fixed.target[current] - fixed.source
-    # the current map's distance, raised by a float64 rounding margin
-    bound = (spectral + np.einsum("ij,ij->i", diff, diff)) * (1.0 + 1e-12)
+    bound = _current_bound(x, y, fixed.source, fixed.target, current)
     settled = np.flatnonzero(others > bound)
     which, slot = np.nonzero(distances[settled] <= bound[settled, None])
     rows, cand = settled[which], targets[settled[which], slot]
+    # the next step prunes again only if this one paid
+    fixed.pruning = (settled.size >= PRUNE_MIN_SETTLED * x.shape[0]
+                     and rows.size <= PRUNE_MAX_CANDIDATES * max(1, settled.size))
     diff = y[cand] - x[rows]
     d2 = np.einsum("ij,ij->i", diff, diff) + distances[rows, slot]
     if rows.size:  # each settled row's nearest, ties to the lowest index (rows come sorted)

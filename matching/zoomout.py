@@ -33,6 +33,7 @@ from shapebench.geometry.bars import bar
 from shapebench.matching.nn import DEFAULT_CHUNK, Correspondence, nearest_target
 from shapebench.matching.nn_kernels import (
     CELLS_FROM,
+    CandidateCheck,
     CellPartition,
     FixedTerm,
     nearest_indices,
@@ -235,7 +236,7 @@ class _Rows:
             self.weights = (np.ones(self.phi_x.shape[0]) if mass_source is None else
                             np.asarray(mass_source, dtype=np.float64)[
                                 rows_source if rows_source is not None else slice(None)])
-        self.dx = self.dy = self.fixed = self.partition = None
+        self.dx = self.dy = self.fixed = self.partition = self.check = None
         self.cell_steps = 0
         if descriptors_source is not None and descriptors_target is not None:
             self.dx = np.asarray(descriptors_source if rows_source is None
@@ -276,20 +277,21 @@ class _Rows:
                 current = self.step(fmap, 0.0, None)
             scales = self.scales(fmap, current)
         s_phi, s_d = scales
-        fixed = self.fixed_term()
-        if fixed is not None:  # [Phi t, d] with t = s_d / (weight s_phi): the same argmin
-            t = s_d / (weight * s_phi)
-            # the current map bounds each row's nearest: most rows are ranked against
-            # their nearest targets by descriptor only (FixedTerm.candidates)
-            return nearest_indices_with_fixed(self.phi_x[:, :kx] * t,
-                                              (fmap * t) @ self.phi_y_t[:ky], fixed,
-                                              current=current)
         emb_y = self.phi_y[:, :ky] @ fmap.T
+        if current is not None and self.keeps_fixed_term():
+            # [Phi t, d] with t = s_d / (weight s_phi): the same argmin. The current map
+            # bounds each row's nearest; where that leaves most rows few targets by
+            # descriptor (FixedTerm.candidates), they are ranked against those alone
+            t = s_d / (weight * s_phi)
+            x = self.phi_x[:, :kx] * t
+            if self.check is None:
+                self.check = CandidateCheck(self.dx, self.dy)
+            if self.check.pays(x, emb_y * t, current, self.fixed):
+                return nearest_indices_with_fixed(x, (fmap * t) @ self.phi_y_t[:ky],
+                                                  self.fixed_term(), current=current)
         lhs = np.hstack([self.phi_x[:, :kx] / s_phi, (weight / s_d) * self.dx])
         rhs = np.hstack([emb_y / s_phi, (weight / s_d) * self.dy])
-        # cells only where no FixedTerm will take the later steps over
-        cells = None if self.keeps_fixed_term() else self.cells()
-        return nearest_indices(lhs, rhs, self.kernel, self.device, partition=cells)
+        return nearest_indices(lhs, rhs, self.kernel, self.device, partition=self.cells())
 
     def cells(self) -> CellPartition | None:
         """The ``"cells"`` kernel's partition of both row sets, made on a run's second
@@ -304,19 +306,20 @@ class _Rows:
         return self.partition
 
     def fixed_term(self) -> FixedTerm | None:
-        """The descriptors' scores, computed on the first step with the descriptor term and
-        kept for the run's later steps: for the exact fused kernel on the CPU, where they
-        fit in memory (:class:`shapebench.matching.nn_kernels.FixedTerm`); else ``None``
-        (every step multiplies the concatenated embedding). A single step costs the same
-        either way (one product of ``d + 1`` and one of ``k + 1`` columns, or one of ``k +
-        d + 1``); a run saves one product of ``d + 1`` columns by making them on its first
-        step rather than its second."""
+        """The descriptors' scores (:class:`shapebench.matching.nn_kernels.FixedTerm`),
+        made on the first step whose rows are ranked against their candidates and kept for
+        the run (``None`` where :meth:`keeps_fixed_term` is false). Until such a step,
+        and on a step where the candidates do not pay, the step ranks the concatenated
+        embedding (by the ``"cells"`` kernel from the run's second step): for a
+        descriptor that leaves each row many candidates (WKS) that was faster than
+        adding kept scores to every step (docs/matching_core.md)."""
         if self.fixed is None and self.keeps_fixed_term():
             self.fixed = FixedTerm(self.dx, self.dy)
         return self.fixed
 
     def keeps_fixed_term(self) -> bool:
-        """Whether the descriptor steps after the first use a :class:`FixedTerm`."""
+        """Whether the descriptor steps may use a :class:`FixedTerm` (its scores fit in
+        memory, on the CPU, for the exact kernels)."""
         return (self.kernel in ("fused", "cells") and resolve_device(self.device) == "cpu"
                 and FixedTerm.fits(self.dx.shape[0], self.dy.shape[0]))
 

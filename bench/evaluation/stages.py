@@ -87,19 +87,24 @@ def protocol_facts(config, dataset_spec) -> dict[str, Any]:
 _SCORING_FACTS = ("protocols", "protocol_data", "export_maps")
 
 
-def maps_dir(run_dir: Path, cell_id: str, provenance: dict) -> Path:
+def maps_dir(run_dir: Path, cell_id: str, provenance: dict, seeded: bool = True) -> Path:
     """``RUN_DIR/maps/<map id>``: the exported maps of a cell (its id and ``provenance``).
 
     The map id is the cell id with its digest taken over the cell's facts *without* the
     protocols (:data:`_SCORING_FACTS`): cells that differ only in their protocols share a
     folder, so a run under other protocols reuses the maps already there (a map file is
     reused when it holds one target vertex per source vertex; an unreadable one is
-    recomputed).
+    recomputed). A cell whose maps cannot depend on its replicate seed (``seeded`` false:
+    :attr:`~shapebench.run.tasks.CellSpec.maps_seeded`) is filed under the configuration's
+    ``seed`` (its ``pair_seed``) instead, so the replicates of WKS + ZoomOut match each
+    pair once and share the folder of the configuration's own seed.
     """
     import json
 
     provenance = provenance or {}
     facts = {k: v for k, v in provenance.items() if k not in _SCORING_FACTS}
+    if not seeded and "pair_seed" in facts:
+        facts["seed"] = facts["pair_seed"]
     if "protocols" not in provenance:  # the default protocol's maps: queries only
         facts["queries"] = "farthest-point"
     digest = hashlib.sha1(json.dumps(facts, sort_keys=True, default=str).encode()).hexdigest()

@@ -40,11 +40,11 @@ from shapebench.evaluation.methods import get_method_class
 from shapebench.evaluation.metrics import REGISTRY as METRIC_REGISTRY
 from shapebench.evaluation.metrics import get_metric_class, metric_param_names
 from shapebench.evaluation.pair import load_dataset_spec
-from shapebench.evaluation.seeds import pair_seed, replicate_seeds
+from shapebench.evaluation.seeds import pair_seed, replicate_seeds, takes_seed
 from shapebench.evaluation.stages import protocol_facts
 from shapebench.geometry.jsonable import jsonable
 from shapebench.matching.registry import REGISTRY as MATCHER_REGISTRY
-from shapebench.matching.registry import resolve_matcher, split_chain
+from shapebench.matching.registry import make_matcher, resolve_matcher, split_chain
 from shapebench.run.results import folder_checksums
 from shapebench.run.tasks import CellSpec, FitSpec
 
@@ -381,6 +381,8 @@ def make_plan(config: BenchmarkConfig) -> Plan:
                "matchers": _plugin_targets(MATCHER_REGISTRY, [part for m in config.matchers
                                                               for part in split_chain(m.name)])}
     matchers = {m.label: _matcher_facts(m) for m in config.matchers}
+    seeded_matchers = {m.label: make_matcher(m.name, **m.params).uses_seed()
+                       for m in config.matchers}
     descriptors = {d.label: _descriptor_facts(d) for d in config.descriptors}
     weights = {d.label: weights_facts(d) for d in config.descriptors if d.weights}
     methods = {m.label: _method_facts(m) for m in config.methods}  # files hashed once
@@ -421,8 +423,11 @@ def make_plan(config: BenchmarkConfig) -> Plan:
                     continue
                 payload = {**base, "matcher": matchers[matcher.label], **protocols}
                 cid = f"{_slug(ds.label)}__{_slug(desc.label)}__{_slug(matcher.label)}__{_digest(payload)}"
+                seeded = (learned or takes_seed(get_descriptor_class(desc.name))
+                          or seeded_matchers[matcher.label])
                 cells.append(CellSpec("match", ds.label, desc.label, matcher.label, cid, payload,
-                                      fit_id, cell_regs, source.label, fit, seed))
+                                      fit_id, cell_regs, source.label, fit, seed,
+                                      maps_seeded=seeded))
         for method in config.methods:
             payload = {**eval_facts, "train_data": data[source.label].train_hash,
                        "method": methods[method.label], "metrics": metrics,

@@ -30,6 +30,10 @@ class CellSpec:
     train_dataset: str = ""
     fit: dict | None = field(default=None, compare=False, hash=False)
     seed: int = 0  # the replicate seed (``seeds``), else the configuration's ``seed``
+    #: whether the cell's maps can depend on its replicate seed (a learned or seeded
+    #: descriptor, a matcher whose ``uses_seed()``); the replicates of a seed-free cell
+    #: share one maps folder (:func:`~shapebench.evaluation.stages.maps_dir`)
+    maps_seeded: bool = field(default=True, compare=False, hash=False)
     #: set by the runner: how many shards matched the cell's pairs first, and their timings
     map_shards: int = field(default=0, compare=False, hash=False)
     shard_timings: tuple = field(default=(), compare=False, hash=False)

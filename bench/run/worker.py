@@ -45,7 +45,7 @@ from shapebench.evaluation.config import BenchmarkConfig, ComponentSpec, Dataset
 from shapebench.evaluation.methods import REGISTRY as METHOD_REGISTRY
 from shapebench.evaluation.metrics import REGISTRY as METRIC_REGISTRY
 from shapebench.evaluation.pair import load_dataset_spec
-from shapebench.evaluation.seeds import component_params, pair_seed
+from shapebench.evaluation.seeds import component_params, pair_seed, replicate_seeds
 from shapebench.evaluation.timings import CPU_TIME, Timings, fit_timing_rows, uses_cuda
 from shapebench.geometry.cache import default_cache_dir
 from shapebench.geometry.jsonable import jsonable
@@ -345,8 +345,10 @@ def execute_cell(config: BenchmarkConfig, cell: CellSpec, run_dir: str) -> dict:
         if cell.kind != "descriptor":  # match every pair once, then score the maps
             stage[0] = "pairs (match, then score)"
             protocol_runs.evaluate_cell(context, dataset, pairs,
-                                        protocol_runs.maps_dir(run_dir, cell.cell_id, cell.provenance),
-                                        keep_maps=config.export_maps or sharded)
+                                        protocol_runs.maps_dir(run_dir, cell.cell_id, cell.provenance,
+                                                               cell.maps_seeded),
+                                        keep_maps=config.export_maps or sharded
+                                        or _maps_shared(config, cell))
         else:  # descriptor cells score descriptors (CMC, ROC), not maps
             for source_name, target_name in pairs:
                 stage[0] = f"pair {source_name}->{target_name}"
@@ -372,9 +374,16 @@ def execute_cell(config: BenchmarkConfig, cell: CellSpec, run_dir: str) -> dict:
     artifacts = context.artifacts if context is not None else {}
     seed = int(cell.seed)  # the replicate seed
     info = _write_cell_tables(run_dir, cell, seed, rows, status, extra, artifacts)
-    if sharded and not config.export_maps and status != "error":
+    # a shard's maps go with its cell, but a seed-free cell's stay for its replicates
+    if sharded and not config.export_maps and not _maps_shared(config, cell) and status != "error":
         shutil.rmtree(protocol_runs.maps_dir(run_dir, cell.cell_id, cell.provenance), ignore_errors=True)
     return info
+
+
+def _maps_shared(config: BenchmarkConfig, cell: CellSpec) -> bool:
+    """Whether the cell's maps serve other replicates too (a seed-free cell of a
+    configuration with several replicate seeds): then they stay in the run directory."""
+    return not cell.maps_seeded and len(replicate_seeds(config)) > 1
 
 
 def execute_map_shard(config: BenchmarkConfig, cell: CellSpec, run_dir: str, shard: int,
@@ -407,7 +416,8 @@ def execute_map_shard(config: BenchmarkConfig, cell: CellSpec, run_dir: str, sha
         union, _ = protocol_runs.cell_pairs(config, dataset, state.dataset_spec, pairs)
         mine = protocol_runs.shard_pairs(union, shard, n_shards)
         own = set(pairs) if "shapebench" in config.protocols else set()
-        folder = protocol_runs.maps_dir(Path(run_dir), cell.cell_id, cell.provenance)
+        folder = protocol_runs.maps_dir(Path(run_dir), cell.cell_id, cell.provenance,
+                                        cell.maps_seeded)
         out.update(protocol_runs.match_shard(state, dataset, mine, folder,
                                              overwrite=overwrite, warm=own))
     except Exception as exc:  # noqa: BLE001 - the cell meets the same failure and records it

@@ -167,3 +167,45 @@ def test_the_protocols_matrices_are_built_on_all_workers_before_the_cells(serial
     assert warm["problems"] == [] and warm["seconds"] > 0
     assert "protocol_matrices" not in serial.meta  # --jobs 1: the cell builds them
     pd.testing.assert_frame_equal(_comparable(serial.scores), _comparable(sharded.scores))
+
+
+def test_the_replicates_of_a_seed_free_cell_share_one_set_of_maps(tmp_path, monkeypatch):
+    """WKS + nn does not depend on the replicate seed: its three replicates match each
+    pair once (one maps folder, kept for them) and score the same numbers; a matcher
+    that draws from its seed (spectral matching's farthest-point start) has a folder
+    per replicate."""
+    from shapebench.matching import matchers
+
+    calls = {"nn": 0}
+    real = matchers.NearestNeighbor.match
+
+    def counted(self, *args, **kwargs):
+        calls["nn"] += 1
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(matchers.NearestNeighbor, "match", counted)
+    config = _config(seeds=[0, 1, 2], matchers=[{"name": "nn"}, {"name": "spectral"}])
+    plan = make_plan(config)
+    cells = [c for c in plan.cells if c.kind == "match"]
+    assert {c.matcher: c.maps_seeded for c in cells} == {"nn": False, "spectral": True}
+    nn_cells = [c for c in cells if c.matcher == "nn"]
+    assert len({c.cell_id for c in nn_cells}) == 3  # three replicates, each its own cell
+    folders = {maps_dir(tmp_path, c.cell_id, c.provenance, c.maps_seeded) for c in nn_cells}
+    spectral = [c for c in cells if c.matcher == "spectral"]
+    assert len(folders) == 1 and len({maps_dir(tmp_path, c.cell_id, c.provenance, c.maps_seeded)
+                                      for c in spectral}) == 3
+    # the configuration's own seed keeps the folder it always had
+    first = next(c for c in nn_cells if c.seed == 0)
+    assert folders == {maps_dir(tmp_path, first.cell_id, first.provenance)}
+    results = run_benchmark(_config(seeds=[0, 1, 2]), tmp_path / "run", progress=False, jobs=1)
+    assert results.errors.empty
+    n_pairs = len({(s, t) for s, t in results.pairs[results.pairs.matcher == "nn"]
+                   [["source", "target"]].itertuples(index=False)})
+    assert calls["nn"] == n_pairs  # once a pair, not once a pair and replicate
+    assert any((tmp_path / "run" / "maps" / next(iter(folders)).name).glob("*.npy"))
+    scores = results.scores[results.scores.matcher == "nn"]
+    by_seed = {seed: _comparable(frame.drop(columns=["seed"]))
+               for seed, frame in scores.groupby("seed")}
+    assert sorted(by_seed) == [0, 1, 2]
+    pd.testing.assert_frame_equal(by_seed[0], by_seed[1])
+    pd.testing.assert_frame_equal(by_seed[0], by_seed[2])

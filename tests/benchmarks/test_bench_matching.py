@@ -357,20 +357,28 @@ def test_bench_faust_matcher_at_its_gemm_bound(faust):
 
 @pytest.mark.realdata
 def test_bench_faust_descriptor_term_kept_for_the_run(faust, monkeypatch):
-    """fmap+zoomout-desc (ZoomOut's point-map step with the descriptor term) with the
-    descriptors' scores computed once per run (``FixedTerm``) against the concatenated
-    embedding multiplied at every step: the same map, in less CPU time; one thread, same
-    run (WKS's 100 columns stand for the learned descriptors' 128)."""
+    """fmap+zoomout-desc (ZoomOut's point-map step with the descriptor term), the default
+    (the descriptors' scores kept for the run, ``FixedTerm``, where ranking each row
+    against its nearest targets by descriptor pays, ``CandidateCheck``) against the
+    concatenated embedding multiplied at every step (the ``"cells"`` kernel): the same map,
+    and never slower; one thread, same run. WKS leaves each row about 56 targets within
+    its bound, so its steps stay on the concatenation (a learned descriptor's run is
+    timed by the runner: docs/matching_core.md)."""
     from shapebench.matching import nn_kernels
     from shapebench.matching.registry import make_matcher
 
     a, b = ISSUE_PAIRS[0]
     src, tgt = faust.inputs(a, "wks", **STANDARD_WKS), faust.inputs(b, "wks", **STANDARD_WKS)
     matcher = make_matcher("fmap+zoomout", **{"zoomout.descriptor_weight": 1.0})
-    limits = {"kept (default)": nn_kernels.FIXED_TERM_MAX_ELEMENTS, "concatenated": 0}
+    # (FIXED_TERM_MAX_ELEMENTS, candidates a row): kept and pruned by each row's nearest
+    # targets by descriptor (the default), kept without that pruning, not kept
+    variants = {"kept (default)": (nn_kernels.FIXED_TERM_MAX_ELEMENTS, nn_kernels.FIXED_CANDIDATES),
+                "kept, no candidates": (nn_kernels.FIXED_TERM_MAX_ELEMENTS, 10 ** 9),
+                "concatenated": (0, nn_kernels.FIXED_CANDIDATES)}
     times, maps = {}, {}
-    for label, limit in limits.items():
+    for label, (limit, count) in variants.items():
         monkeypatch.setattr(nn_kernels, "FIXED_TERM_MAX_ELEMENTS", limit)
+        monkeypatch.setattr(nn_kernels, "FIXED_CANDIDATES", count)
         maps[label] = matcher.match(src, tgt).target
         times[label] = _best_cpu(lambda: matcher.match(src, tgt))
     ratio = times["kept (default)"] / times["concatenated"]
@@ -378,9 +386,11 @@ def test_bench_faust_descriptor_term_kept_for_the_run(faust, monkeypatch):
           "thread, CPU seconds (best of 3, operator memo cleared):")
     for label, seconds in times.items():
         print(f"  {label:<22} {seconds:.3f} s")
-    print(f"  kept / concatenated: {ratio:.2f}")
+    print(f"  kept / concatenated: {ratio:.2f}; candidates / none: "
+          f"{times['kept (default)'] / times['kept, no candidates']:.2f}")
     np.testing.assert_array_equal(maps["kept (default)"], maps["concatenated"])
-    assert ratio <= 0.8
+    np.testing.assert_array_equal(maps["kept, no candidates"], maps["concatenated"])
+    assert ratio <= 1.05
 
 
 @pytest.mark.realdata

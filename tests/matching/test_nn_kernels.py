@@ -134,7 +134,7 @@ def test_a_current_map_prunes_to_the_fixed_terms_candidates_with_the_same_answer
     concatenation whatever the map (exact, a near miss, random), near-ties and exact ties
     (duplicated targets: the lowest index) included, either half dominating."""
     monkeypatch.setattr(nn_kernels, "FIXED_CANDIDATES", count)
-    monkeypatch.setattr(nn_kernels.FixedTerm.candidates, "__defaults__", (count,))
+    monkeypatch.setattr(nn_kernels, "FIXED_CANDIDATES_MIN_TARGETS", 1)
     t = rng.random((400, 2))  # rows on a surface: descriptors that tell targets apart
     a = np.hstack([np.sin(3 * t), np.cos(5 * t), t]) + 0.01 * rng.standard_normal((400, 6))
     x = np.hstack([np.cos(2 * t), t ** 2]) + 0.01 * rng.standard_normal((400, 4))
@@ -149,15 +149,30 @@ def test_a_current_map_prunes_to_the_fixed_terms_candidates_with_the_same_answer
         expected = _brute_force(np.hstack([scale * x, a]), np.hstack([scale * y, b]))
         for current in (expected, np.where(rng.random(400) < 0.1, 0, expected),
                         rng.integers(0, 350, 400)):
-            got = nn_kernels.nearest_indices_with_fixed(scale * x, scale * y.T, fixed,
-                                                        current=current)
-            np.testing.assert_array_equal(got, expected)
+            for given in (current, None):  # ranked against candidates, or not
+                got = nn_kernels.nearest_indices_with_fixed(scale * x, scale * y.T, fixed,
+                                                            current=given)
+                np.testing.assert_array_equal(got, expected)
             out = np.full(400, -1)
             rest = nn_kernels._nearest_among_candidates(scale * x, scale * y, fixed,
                                                         current, out)
             settled_counts.append(400 - rest.size)
+    monkeypatch.undo()
+    monkeypatch.setattr(nn_kernels, "FIXED_CANDIDATES", count)
+    monkeypatch.setattr(nn_kernels, "FIXED_CANDIDATES_MIN_TARGETS", 1)
     candidates = fixed.candidates()
     assert candidates[0].shape == (400, count) and candidates[1].shape == (400, count)
+    # it prunes where the fixed part tells the targets apart and the map is the answer,
+    # not where the changing part dominates or the map is random
+    for scale, current, pays in ((1e-2, "exact", True), (30.0, "exact", False),
+                                 (1e-2, "random", False)):
+        exact = _brute_force(np.hstack([scale * x, a]), np.hstack([scale * y, b]))
+        pm = exact if current == "exact" else rng.integers(0, 350, 400)
+        check = nn_kernels.CandidateCheck(a, b)
+        assert check.pays(scale * x, scale * y, pm) is pays, (scale, current)
+        term = nn_kernels.FixedTerm(a, b)
+        nn_kernels.nearest_indices_with_fixed(scale * x, scale * y.T, term, current=pm)
+        assert term.pruning is pays  # the full step's own count agrees with the sample's
     # the pruning is used: with the exact map as the bound most rows settle
     assert max(settled_counts) > 200 and min(settled_counts) < max(settled_counts)
 

@@ -389,9 +389,43 @@ def test_the_cells_kernel_gives_the_fused_kernels_zoomout(rng, monkeypatch, weig
         finally:
             zoomout_module.CellPartition = saved
     # the cells run only: forward, and the bijective run's two directions; with the
-    # descriptor term its FixedTerm takes the steps after the first, so no cells
-    assert len(built) == (0 if weight else 3)
+    # descriptor term too (its concatenated steps: this pair has too few targets for
+    # ranking against candidates to pay)
+    assert len(built) == 3
     for a, b in zip(runs["fused"], runs["cells"], strict=True):
         np.testing.assert_array_equal(a.point_map, b.point_map)
         np.testing.assert_allclose(a.fmap, b.fmap, atol=1e-12)
     assert np.mean(runs["cells"][0].point_map == truth) > 0.9
+
+
+def test_descriptor_steps_ranked_against_candidates_give_the_concatenations_maps(rng, monkeypatch):
+    """A discriminative descriptor: ZoomOut's descriptor-term steps rank most rows against
+    their nearest targets by descriptor (the steps where that pays), with the same point
+    maps and functional map as the concatenated embedding ranked at every step."""
+    from shapebench.matching import nn_kernels
+
+    truth, sx, sy, _, _ = _permuted_sphere_pair(rng)
+    shape = _bumpy_sphere()
+    fx = shape.vertices + 0.01 * rng.standard_normal((shape.n_vertices, 3))
+    fy = fx[np.argsort(truth)] + 0.01 * rng.standard_normal(fx.shape)
+    noisy = nearest_neighbor_match(fx + 0.2 * rng.standard_normal(fx.shape), fy).target
+    kwargs = dict(point_map=noisy, mass_source=sx.mass, progress=False, descriptors_source=fx,
+                  descriptors_target=fy, descriptor_weight=1.0)
+    pruned = []
+    real = nn_kernels._nearest_among_candidates
+
+    def counted(*args):
+        rest = real(*args)
+        pruned.append(len(args[0]) - rest.size)
+        return rest
+
+    monkeypatch.setattr(nn_kernels, "_nearest_among_candidates", counted)
+    default = zoomout(sx.evecs, sy.evecs, 4, 40, 4, **kwargs)
+    assert pruned and max(pruned) > 0.8 * shape.n_vertices  # most rows settled
+    monkeypatch.setattr(nn_kernels, "FIXED_TERM_MAX_ELEMENTS", 0)  # the concatenation only
+    calls = len(pruned)
+    concatenated = zoomout(sx.evecs, sy.evecs, 4, 40, 4, **kwargs)
+    assert len(pruned) == calls
+    np.testing.assert_array_equal(default.point_map, concatenated.point_map)
+    np.testing.assert_allclose(default.fmap, concatenated.fmap, atol=1e-12)
+    assert np.mean(default.point_map == truth) > 0.9
