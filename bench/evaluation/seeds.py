@@ -20,6 +20,12 @@ Three seeds follow from them, and nothing else seeds a run:
     every replicate).
 
 With no ``seeds`` axis, all three are the configuration's ``seed``.
+
+A match cell whose maps the replicate seed cannot change (a descriptor that neither
+learns nor takes a ``seed``, and a matcher whose ``uses_seed()`` is false: WKS +
+fmap+zoomout) is still one cell per replicate, but its replicates share one maps folder,
+filed under the configuration's ``seed`` (:func:`shapebench.evaluation.stages.maps_dir`):
+each pair is matched once, and every replicate scores the same maps.
 """
 
 from __future__ import annotations
