@@ -92,8 +92,8 @@ FIXED_CANDIDATES = 32
 #: Ranking against candidates pays where at least this fraction of the rows settle, with
 #: at most this many candidates within their bound on average (a FAUST_r diffusionnet
 #: pair: 98 % and about 5 from its third step on; WKS: a third of the rows, about 56, so
-#: its steps keep the fused kernel), checked on this many rows until a step passes; and
-#: only with this many times more targets than candidates.
+#: its steps rank the concatenated embedding), checked on this many rows until a step
+#: passes; and only with this many times more targets than candidates.
 PRUNE_MIN_SETTLED = 0.8
 PRUNE_MAX_CANDIDATES = 16.0
 PRUNE_SAMPLE_ROWS = 256

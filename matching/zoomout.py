@@ -283,12 +283,11 @@ class _Rows:
             # bounds each row's nearest; where that leaves most rows few targets by
             # descriptor (FixedTerm.candidates), they are ranked against those alone
             t = s_d / (weight * s_phi)
-            x = self.phi_x[:, :kx] * t
+            x, y = self.phi_x[:, :kx] * t, emb_y * t
             if self.check is None:
                 self.check = CandidateCheck(self.dx, self.dy)
-            if self.check.pays(x, emb_y * t, current, self.fixed):
-                return nearest_indices_with_fixed(x, (fmap * t) @ self.phi_y_t[:ky],
-                                                  self.fixed_term(), current=current)
+            if self.check.pays(x, y, current, self.fixed):
+                return nearest_indices_with_fixed(x, y.T, self.fixed_term(), current=current)
         lhs = np.hstack([self.phi_x[:, :kx] / s_phi, (weight / s_d) * self.dx])
         rhs = np.hstack([emb_y / s_phi, (weight / s_d) * self.dy])
         return nearest_indices(lhs, rhs, self.kernel, self.device, partition=self.cells())
@@ -311,8 +310,8 @@ class _Rows:
         the run (``None`` where :meth:`keeps_fixed_term` is false). Until such a step,
         and on a step where the candidates do not pay, the step ranks the concatenated
         embedding (by the ``"cells"`` kernel from the run's second step): for a
-        descriptor that leaves each row many candidates (WKS) that was faster than
-        adding kept scores to every step (docs/matching_core.md)."""
+        descriptor that leaves each row many candidates (WKS) that was as fast as adding
+        kept scores to every step (docs/matching_core.md)."""
         if self.fixed is None and self.keeps_fixed_term():
             self.fixed = FixedTerm(self.dx, self.dy)
         return self.fixed
