@@ -1,16 +1,19 @@
 """The run's progress: one line for the whole run, with an estimate of the time left.
 
-The estimate comes from two sources: the seconds that the same cells and fits took in
-earlier runs (a small history kept in the cache directory, ``<cache>/timings/history.json``,
-keyed by cell id and, across versions, by the cell's kind and labels; fits by fit id), and
-the cells finished so far in this run, which scale the history to this machine's present
-speed (a loaded machine makes every cell slower alike). Cells with no history count as
-the mean of this run's finished cells. With ``jobs`` workers the remaining work is
-divided by ``jobs``.
+The estimate comes from two sources: the seconds that the same items took in earlier runs
+(a small history kept in the cache directory, ``<cache>/timings/history.json``: cells by
+cell id and, across versions, by the cell's kind and labels; fits by fit id; map shards by
+their cell's labels and shard count), and the items finished so far in this run, which
+scale the history to this machine's present speed (a loaded machine makes everything
+slower alike). An item with no history counts as the mean of this run's finished items
+of its own kind (a fit, a shard of pairs and a cell that only scores differ by orders of
+magnitude); while no item of that kind has finished, the estimate leaves it out and says
+so (``~2m10s+ left``), or says ``estimating`` when nothing is known. With ``jobs``
+workers the remaining work is divided by ``jobs``.
 
 On a terminal the line is rewritten in place (the components' own nested progress bars
 are silenced for the run); with ``mode="cells"`` (``--quiet``, or output that is not a
-terminal) each finished fit and cell prints one line of its own.
+terminal) each finished fit, shard and cell prints one line of its own.
 """
 
 from __future__ import annotations
@@ -28,6 +31,9 @@ from typing import Any, TextIO
 logger = logging.getLogger(__name__)
 
 HISTORY_VERSION = 1
+#: What the history holds, each ``{key: seconds}`` (a file without ``"shards"``, written
+#: before shards were recorded, reads as having none).
+HISTORY_KINDS = ("cells", "fits", "shards")
 
 
 def history_path() -> Path | None:
@@ -38,9 +44,10 @@ def history_path() -> Path | None:
 
 
 def load_history(path: Path | None = None) -> dict[str, dict[str, float]]:
-    """``{"cells": {key: seconds}, "fits": {fit_id: seconds}}`` of earlier runs (empty if none)."""
+    """``{"cells": {key: seconds}, "fits": {fit_id: seconds}, "shards": {key: seconds}}`` of
+    earlier runs (empty if none)."""
     path = history_path() if path is None else path
-    empty: dict[str, dict[str, float]] = {"cells": {}, "fits": {}}
+    empty: dict[str, dict[str, float]] = {kind: {} for kind in HISTORY_KINDS}
     if path is None or not path.is_file():
         return empty
     try:
@@ -50,7 +57,7 @@ def load_history(path: Path | None = None) -> dict[str, dict[str, float]]:
     if not isinstance(data, dict) or data.get("version") != HISTORY_VERSION:
         return empty
     return {kind: {str(k): float(v) for k, v in (data.get(kind) or {}).items()
-                   if isinstance(v, (int, float))} for kind in ("cells", "fits")}
+                   if isinstance(v, (int, float))} for kind in HISTORY_KINDS}
 
 
 def save_history(history: dict[str, dict[str, float]], path: Path | None = None) -> None:
@@ -60,7 +67,7 @@ def save_history(history: dict[str, dict[str, float]], path: Path | None = None)
         return
     try:
         merged = load_history(path)
-        for kind in ("cells", "fits"):
+        for kind in HISTORY_KINDS:
             merged[kind].update(history.get(kind, {}))
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
@@ -73,6 +80,11 @@ def save_history(history: dict[str, dict[str, float]], path: Path | None = None)
 def label_key(cell: dict[str, Any]) -> str:
     """A cell's key across versions: its kind, dataset, descriptor and matcher labels."""
     return "|".join(str(cell.get(k, "")) for k in ("kind", "dataset", "descriptor", "matcher", "seed"))
+
+
+def shard_key(cell: dict[str, Any], n_shards: int) -> str:
+    """A map shard's key: its cell's labels and the number of shards its pairs were split in."""
+    return f"{label_key(cell)}|shards={int(n_shards)}"
 
 
 def _clock(seconds: float) -> str:
@@ -111,12 +123,18 @@ class RunProgress:
         self.cells_done = self.fits_done = self.failed = 0
         self.n_shards = self.shards_done = 0
         self.start = time.perf_counter()
-        self.recorded: dict[str, dict[str, float]] = {"cells": {}, "fits": {}}
-        self._estimates = {c["cell_id"]: self._cell_estimate(c) for c in cells}
-        self._fit_estimates = {f: self.history["fits"].get(f) for f in fits}
+        self.recorded: dict[str, dict[str, float]] = {kind: {} for kind in HISTORY_KINDS}
+        for kind in HISTORY_KINDS:
+            self.history.setdefault(kind, {})
+        # what is left, by kind: key -> the history's seconds (None: no history)
+        self._left: dict[str, dict[Any, float | None]] = {
+            "cells": {c["cell_id"]: self._cell_estimate(c) for c in cells},
+            "fits": {f: self.history["fits"].get(f) for f in fits},
+            "shards": {}}
         self._done_estimated = 0.0  # history's seconds of the finished items that had one
         self._done_actual = 0.0  # their actual seconds
-        self._actual: list[float] = []
+        self._actual: dict[str, list[float]] = {kind: [] for kind in HISTORY_KINDS}
+        self._shard_seconds: dict[str, list[float]] = {}
         self._last_width = 0
 
     def _cell_estimate(self, cell: dict) -> float | None:
@@ -126,7 +144,7 @@ class RunProgress:
     # -- events ---------------------------------------------------------------------------
     def fit_done(self, fit_id: str, seconds: float | None, ok: bool = True) -> None:
         self.fits_done += 1
-        self._account(self._fit_estimates.pop(fit_id, None), seconds)
+        self._account("fits", self._left["fits"].pop(fit_id, None), seconds)
         if ok and seconds is not None:
             self.recorded["fits"][fit_id] = float(seconds)
         self._show(f"fit {fit_id} {'done' if ok else 'failed'}"
@@ -136,7 +154,7 @@ class RunProgress:
         self.cells_done += 1
         if status != "ok":
             self.failed += 1
-        self._account(self._estimates.pop(cell["cell_id"], None), seconds)
+        self._account("cells", self._left["cells"].pop(cell["cell_id"], None), seconds)
         if status == "ok" and seconds is not None:
             self.recorded["cells"][cell["cell_id"]] = float(seconds)
             self.recorded["cells"][label_key(cell)] = float(seconds)
@@ -144,40 +162,64 @@ class RunProgress:
         self._show(f"{cell.get('kind')} {what} {status}"
                    + (f" in {seconds:.1f} s" if seconds is not None else ""))
 
-    def _account(self, estimate: float | None, seconds: float | None) -> None:
+    def _account(self, kind: str, estimate: float | None, seconds: float | None) -> None:
         if seconds is None:
             return
-        self._actual.append(float(seconds))
+        self._actual[kind].append(float(seconds))
         if estimate is not None:
             self._done_estimated += estimate
             self._done_actual += float(seconds)
 
-    def add_shards(self, n: int) -> None:
-        """``n`` shards of cells' pairs (matched before the cells) are to run."""
-        self.n_shards += int(n)
+    def add_shards(self, shards: list[tuple[dict, int, int]]) -> None:
+        """Shards of cells' pairs (matched before the cells) that are to run: ``(cell,
+        shard index, number of shards of that cell)`` each."""
+        self.n_shards += len(shards)
+        for cell, shard, n_shards in shards:
+            self._left["shards"][(cell["cell_id"], int(shard))] = \
+                self.history["shards"].get(shard_key(cell, n_shards))
 
     def shard_done(self, cell: dict, shard: int, n_shards: int, seconds: float | None,
                    ok: bool = True) -> None:
-        self.shards_done += 1  # not in the estimate's means: a shard is no cell's measure
+        self.shards_done += 1
+        self._account("shards", self._left["shards"].pop((cell["cell_id"], int(shard)), None),
+                      seconds)
+        if ok and seconds is not None:  # the history keeps the mean of the cell's shards
+            key = shard_key(cell, n_shards)
+            self._shard_seconds.setdefault(key, []).append(float(seconds))
+            self.recorded["shards"][key] = (sum(self._shard_seconds[key])
+                                            / len(self._shard_seconds[key]))
         what = "/".join(str(cell.get(k)) for k in ("dataset", "descriptor", "matcher"))
         self._show(f"maps {what} shard {shard + 1}/{n_shards} {'done' if ok else 'failed'}"
                    + (f" in {seconds:.1f} s" if seconds is not None else ""))
 
     # -- the estimate ---------------------------------------------------------------------
-    def remaining_seconds(self) -> float | None:
-        """Seconds left: the history's estimates of what is left, scaled by this run's
-        actual/estimated ratio so far, plus this run's mean for items without history;
-        ``None`` when nothing is known yet."""
+    def estimate(self) -> tuple[float | None, bool]:
+        """``(seconds left, complete)``: the history's estimates of what is left, scaled by
+        this run's actual/estimated ratio so far, plus, for items without history, this
+        run's mean of finished items of the same kind. ``complete`` is false when some
+        items without history have no finished item of their kind to go by (they are left
+        out); the seconds are ``None`` when nothing at all is known yet."""
         ratio = self._done_actual / self._done_estimated if self._done_estimated > 0 else 1.0
-        mean = sum(self._actual) / len(self._actual) if self._actual else None
-        left = [*self._estimates.values(), *self._fit_estimates.values()]
-        if not left:
-            return 0.0
-        known = sum(e for e in left if e is not None) * ratio
-        unknown = sum(1 for e in left if e is None)
-        if unknown and mean is None:
-            return None
-        return (known + unknown * (mean or 0.0)) / self.jobs
+        total, complete, known_any = 0.0, True, False
+        for kind, left in self._left.items():
+            done = self._actual[kind]
+            mean = sum(done) / len(done) if done else None
+            for estimate in left.values():
+                if estimate is not None:
+                    total += estimate * ratio
+                    known_any = True
+                elif mean is not None:
+                    total += mean
+                    known_any = True
+                else:
+                    complete = False
+        if not complete and not known_any:
+            return None, False
+        return total / self.jobs, complete
+
+    def remaining_seconds(self) -> float | None:
+        """Seconds left (:meth:`estimate`), ``None`` when nothing is known yet."""
+        return self.estimate()[0]
 
     def line(self) -> str:
         elapsed = time.perf_counter() - self.start
@@ -193,8 +235,9 @@ class RunProgress:
         if self.failed:
             parts.append(f"{self.failed} failed")
         parts.append(f"{_clock(elapsed)} elapsed")
-        left = self.remaining_seconds()
-        parts.append("estimating" if left is None else f"~{_clock(left)} left")
+        left, complete = self.estimate()
+        parts.append("estimating" if left is None
+                     else f"~{_clock(left)}{'' if complete else '+'} left")
         return "run: " + ", ".join(parts)
 
     def _show(self, event: str) -> None:
@@ -217,7 +260,7 @@ class RunProgress:
         if self.mode == "line":
             self.stream.write("\n")
             self.stream.flush()
-        if self.recorded["cells"] or self.recorded["fits"]:
+        if any(self.recorded.values()):
             save_history(self.recorded)
 
 

@@ -390,7 +390,7 @@ def _match_in_shards(config: BenchmarkConfig, cells: list[CellSpec], shards: dic
     tasks = [(config, c, str(run_dir), i, shards[c.cell_id], overwrite)
              for c in cells for i in range(shards[c.cell_id])]
     logger.info("matching the pairs of %d cells in %d shards", len(cells), len(tasks))
-    bar.add_shards(len(tasks))
+    bar.add_shards([(asdict(task[1]), task[3], task[4]) for task in tasks])
     rows: dict[str, list[dict]] = {}
     for task, result, exc in run_tasks(worker.execute_map_shard, tasks, jobs=jobs,
                                        scheduler=scheduler, timeout=timeout, threads=threads):

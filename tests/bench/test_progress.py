@@ -5,7 +5,14 @@ from __future__ import annotations
 import io
 
 from shapebench.evaluation.config import config_from_dict
-from shapebench.run.progress import RunProgress, label_key, load_history, progress_mode, save_history
+from shapebench.run.progress import (
+    RunProgress,
+    label_key,
+    load_history,
+    progress_mode,
+    save_history,
+    shard_key,
+)
 from shapebench.run.runner import run_benchmark
 
 TINY = {"name": "synthetic", "options": {"preset": "tiny"}, "n_pairs": 1}
@@ -38,6 +45,44 @@ def test_cells_without_history_count_as_this_runs_mean():
     bar3 = RunProgress([other], 0, [], mode="off",
                        history={"cells": {label_key(cells[1]): 5.0}, "fits": {}})
     assert bar3.remaining_seconds() == 5.0
+
+
+def test_an_item_without_history_counts_as_its_own_kinds_mean():
+    """A fit reused from the cache (1 s) says nothing about a shard of pairs or a cell: a
+    run whose shards and cells have no history says "estimating", then, once a shard has
+    finished, counts the others as it and marks the cells still unknown ("+")."""
+    cells = _cells(2)
+    bar = RunProgress(cells, 0, ["fitA"], jobs=2, mode="off", history={"cells": {}, "fits": {}})
+    bar.fit_done("fitA", 1.0)
+    bar.add_shards([(cells[0], 0, 2), (cells[0], 1, 2), (cells[1], 0, 2), (cells[1], 1, 2)])
+    assert bar.estimate() == (None, False)
+    assert "estimating" in bar.line()
+    bar.shard_done(cells[0], 1, 2, 30.0)
+    assert bar.estimate() == (3 * 30.0 / 2, False)  # the cells (scoring only) still unknown
+    assert bar.line().endswith("~0m45s+ left")
+    for shard in (0, 1):
+        bar.shard_done(cells[1], shard, 2, 20.0)
+    bar.shard_done(cells[0], 0, 2, 40.0)
+    bar.cell_done(cells[0], "ok", 2.0)
+    assert bar.estimate() == (1.0, True)
+    assert bar.line().endswith("~0m01s left")
+
+
+def test_shards_are_recorded_and_estimate_the_next_run(tmp_path, monkeypatch):
+    monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path))
+    cells = _cells(1)
+    bar = RunProgress(cells, 0, [], mode="off", history={"cells": {}, "fits": {}})
+    bar.add_shards([(cells[0], 0, 2), (cells[0], 1, 2)])
+    bar.shard_done(cells[0], 0, 2, 30.0)
+    bar.shard_done(cells[0], 1, 2, 50.0)
+    bar.cell_done(cells[0], "ok", 3.0)
+    bar.close()
+    history = load_history()
+    assert history["shards"] == {shard_key(cells[0], 2): 40.0}  # the mean of its shards
+    again = RunProgress(cells, 0, [], mode="off")  # reads the saved history
+    again.add_shards([(cells[0], 0, 2), (cells[0], 1, 2)])
+    assert again.estimate() == (40.0 + 40.0 + 3.0, True)
+    assert shard_key(cells[0], 2) != shard_key(cells[0], 4)  # another split is another time
 
 
 def test_cells_mode_prints_one_line_per_finished_cell():
@@ -73,9 +118,9 @@ def test_history_round_trip(tmp_path):
     path = tmp_path / "h.json"
     save_history({"cells": {"a": 1.5}, "fits": {"f": 3.0}}, path)
     save_history({"cells": {"b": 2.0}}, path)
-    assert load_history(path) == {"cells": {"a": 1.5, "b": 2.0}, "fits": {"f": 3.0}}
+    assert load_history(path) == {"cells": {"a": 1.5, "b": 2.0}, "fits": {"f": 3.0}, "shards": {}}
     path.write_text("not json")
-    assert load_history(path) == {"cells": {}, "fits": {}}
+    assert load_history(path) == {"cells": {}, "fits": {}, "shards": {}}
 
 
 def test_a_run_prints_a_line_per_cell_and_the_next_run_estimates(tmp_path, monkeypatch, capsys):
