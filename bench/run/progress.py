@@ -109,11 +109,15 @@ class RunProgress:
     jobs : int
         Workers running at once (the remaining time is divided by it).
     mode : {"line", "cells", "off"}
+    ready_fits : set of str
+        Fits among ``fits`` already made (in the run directory or the cache): they are
+        only copied, so they are left out of the estimate and of the history.
     """
 
     def __init__(self, cells: list[dict], n_reused: int, fits: list[str], jobs: int = 1,
                  mode: str = "line", stream: TextIO | None = None,
-                 history: dict[str, dict[str, float]] | None = None) -> None:
+                 history: dict[str, dict[str, float]] | None = None,
+                 ready_fits: set[str] | frozenset[str] = frozenset()) -> None:
         self.mode = mode
         self.stream = stream or sys.stderr
         self.jobs = max(1, int(jobs))
@@ -129,8 +133,9 @@ class RunProgress:
         # what is left, by kind: key -> the history's seconds (None: no history)
         self._left: dict[str, dict[Any, float | None]] = {
             "cells": {c["cell_id"]: self._cell_estimate(c) for c in cells},
-            "fits": {f: self.history["fits"].get(f) for f in fits},
+            "fits": {f: self.history["fits"].get(f) for f in fits if f not in ready_fits},
             "shards": {}}
+        self._ready_fits = set(ready_fits)
         self._done_estimated = 0.0  # history's seconds of the finished items that had one
         self._done_actual = 0.0  # their actual seconds
         self._actual: dict[str, list[float]] = {kind: [] for kind in HISTORY_KINDS}
@@ -144,6 +149,9 @@ class RunProgress:
     # -- events ---------------------------------------------------------------------------
     def fit_done(self, fit_id: str, seconds: float | None, ok: bool = True) -> None:
         self.fits_done += 1
+        if fit_id in self._ready_fits:  # a copy: no measure of a fit, nor of this machine
+            self._show(f"fit {fit_id} reused")
+            return
         self._account("fits", self._left["fits"].pop(fit_id, None), seconds)
         if ok and seconds is not None:
             self.recorded["fits"][fit_id] = float(seconds)

@@ -282,8 +282,11 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
     # Fit the learned descriptors that unfinished cells need (each once).
     wanted = {c.fit_id for c in todo if c.fit_id}
     fit_tasks = [(config, f, str(run_dir), overwrite) for f in plan.fits if f.fit_id in wanted]
+    ready = set() if overwrite else {t[1].fit_id for t in fit_tasks
+                                     if worker.fit_is_ready(t[1].fit_id, run_dir)}
     bar = RunProgress([asdict(c) for c in todo], len(cells) - len(todo),
-                      [t[1].fit_id for t in fit_tasks], jobs=jobs, mode=progress_mode(progress))
+                      [t[1].fit_id for t in fit_tasks], jobs=jobs, mode=progress_mode(progress),
+                      ready_fits=ready)
     bar.begin()
     meta["fits"] = {f.fit_id: "not needed" for f in plan.fits if f.fit_id not in wanted}
     if fit_tasks:

@@ -172,6 +172,15 @@ def find_fit(fit_id: str, run_dir: Path) -> dict | None:
     return None
 
 
+def fit_is_ready(fit_id: str, run_dir: Path) -> bool:
+    """Whether a verified fit ``fit_id`` is in ``run_dir/models`` or in the cache (so that
+    :func:`execute_fit` only copies it); nothing is copied or fitted."""
+    if fit_problem(_model_dir(run_dir, fit_id), fit_id) is None:
+        return True
+    shared = shared_fit_dir(fit_id)
+    return shared is not None and fit_problem(shared, fit_id) is None
+
+
 def execute_fit(config: BenchmarkConfig, fit: FitSpec, run_dir: str, overwrite: bool = False
                 ) -> dict:
     """Fit one learned descriptor on its training split and save it under ``models/``.

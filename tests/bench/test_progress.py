@@ -68,6 +68,24 @@ def test_an_item_without_history_counts_as_its_own_kinds_mean():
     assert bar.line().endswith("~0m01s left")
 
 
+def test_a_fit_found_made_is_no_time_and_no_history(tmp_path, monkeypatch):
+    """A fit the cache holds (its history: the 30 minutes it once took) is copied in a
+    second: it neither counts as 30 minutes left nor scales the estimate of the rest by
+    1/1800, nor overwrites its history."""
+    monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path))
+    cells = _cells(1)
+    history = {"cells": {"c0": 10.0}, "fits": {"fitA": 1800.0, "fitB": 600.0}}
+    bar = RunProgress(cells, 0, ["fitA", "fitB"], mode="off", history=history,
+                      ready_fits={"fitA"})
+    assert bar.estimate() == (610.0, True)
+    bar.fit_done("fitA", 1.0)
+    assert bar.estimate() == (610.0, True)
+    bar.fit_done("fitB", 1200.0)  # a real fit, twice the history's time: the rest scales
+    assert bar.estimate() == (20.0, True)
+    bar.close()
+    assert load_history()["fits"] == {"fitB": 1200.0}
+
+
 def test_shards_are_recorded_and_estimate_the_next_run(tmp_path, monkeypatch):
     monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path))
     cells = _cells(1)

@@ -299,6 +299,16 @@ def test_fits_only_trains_the_fits_and_runs_no_cell(tmp_path, capsys, monkeypatc
     assert main(["run", "--config", str(config), "--out", str(out), "--quiet",
                  "--no-report"]) == 0
     assert list((out / "cells").iterdir())
+    # a fresh run directory finds the fit in the cache: copied, said so, not timed as a fit
+    from shapebench.run.worker import fit_is_ready
+
+    fit_id = next(iter(meta["fits"]))
+    fresh = tmp_path / "fresh"
+    assert fit_is_ready(fit_id, fresh) and not fit_is_ready("osd__0000000000000000", fresh)
+    capsys.readouterr()
+    assert main(["run", "--config", str(config), "--out", str(fresh), "--fits-only",
+                 "--quiet", "--no-report"]) == 0
+    assert f"fit {fit_id} reused" in capsys.readouterr().err
 
 
 def test_a_pair_list_naming_shapes_the_dataset_lacks_is_refused():
