@@ -302,6 +302,24 @@ def _best_cpu(work, rounds: int = 3) -> float:
     return best
 
 
+def _best_cpu_interleaved(works: dict, rounds: int = 5) -> dict:
+    """Best CPU seconds of each of ``works`` over ``rounds`` rounds, each round running
+    every work once in turn (operator memo cleared before each: a cold pair), so that a
+    slow minute of a shared machine falls on all of them alike rather than on one."""
+    import time
+
+    from shapebench.matching.fmap import clear_operator_cache
+
+    best = dict.fromkeys(works, float("inf"))
+    for _ in range(rounds):
+        for label, work in works.items():
+            clear_operator_cache()
+            t0 = time.process_time()
+            work()
+            best[label] = min(best[label], time.process_time() - t0)
+    return best
+
+
 def _timed_cpu(work) -> float:
     import time
 
@@ -333,9 +351,12 @@ def test_bench_faust_matcher_at_its_gemm_bound(faust):
     rng = np.random.default_rng(0)
     arrays = [(rng.standard_normal((n, k)).astype(np.float32),
                rng.standard_normal((m, k)).astype(np.float32)) for n, m, k in steps]
-    bound = _best_cpu(lambda: [(x @ y.T).argmin(axis=1) for x, y in arrays])
-    times = {label: _best_cpu(lambda m=m: m.match(src, tgt)) for label, m in matchers.items()}
-    print(f"\n{a}->{b}, WKS + fmap+zoomout, one thread, CPU seconds (best of 3):")
+    works = {"bound": lambda: [(x @ y.T).argmin(axis=1) for x, y in arrays],
+             **{label: (lambda m=m: m.match(src, tgt)) for label, m in matchers.items()}}
+    times = _best_cpu_interleaved(works)
+    bound = times.pop("bound")
+    print(f"\n{a}->{b}, WKS + fmap+zoomout, one thread, CPU seconds (best of 5 rounds, "
+          "each round the bound and every matcher in turn):")
     print(f"  GEMM bound: {len(steps)} float32 GEMM + argmin steps "
           f"({steps[0][0]:,} x {steps[0][1]:,} x k, k = {steps[0][2]}..{steps[-1][2]}): {bound:.3f} s")
     for label, seconds in times.items():
