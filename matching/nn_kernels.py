@@ -484,16 +484,19 @@ class CandidateCheck:
             self.candidates = self.term.candidates()
 
     def pays(self, source: np.ndarray, target: np.ndarray, current: np.ndarray,
-             fixed: FixedTerm | None = None) -> bool:
-        """For the changing part's rows ``source`` ``(n, k)`` and ``target`` ``(m, k)``
-        (float64; the scaling of :func:`nearest_indices_with_fixed`) and the ``current``
-        map ``(n,)`` that bounds each row's nearest."""
+             fixed: FixedTerm | None = None, scale: float = 1.0) -> bool:
+        """For the changing part's rows ``scale * source`` ``(n, k)`` and ``scale *
+        target`` ``(m, k)`` (float64; the scaling of :func:`nearest_indices_with_fixed`)
+        and the ``current`` map ``(n,)`` that bounds each row's nearest. Only the sampled
+        rows and their current targets are scaled (a step that does not pay makes no
+        scaled copy of the embeddings)."""
         if self.candidates is None:
             return False
         if fixed is not None and fixed.pruning:
             return True
-        settled, mean = _settle_counts(source[self.rows], target, self.term.source,
-                                       self.term.target, current[self.rows], self.candidates)
+        at = current[self.rows]
+        settled, mean = _settle_counts(scale * source[self.rows], scale * target[at],
+                                       self.term.source, self.term.target[at], self.candidates)
         return settled >= PRUNE_MIN_SETTLED and mean <= PRUNE_MAX_CANDIDATES
 
 
@@ -508,16 +511,17 @@ def _current_bound(x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray,
     return (spectral + np.einsum("ij,ij->i", diff, diff)) * (1.0 + 1e-12)
 
 
-def _settle_counts(x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray,
-                   current: np.ndarray,
+def _settle_counts(x: np.ndarray, y_current: np.ndarray, a: np.ndarray, b_current: np.ndarray,
                    candidates: tuple[np.ndarray, np.ndarray, np.ndarray] | None
                    ) -> tuple[float, float]:
     """``(settled fraction, mean candidates within the bound per settled row)`` of source
-    rows ``x`` and ``a`` with their ``candidates`` (:meth:`FixedTerm.candidates`)."""
+    rows ``x`` and ``a`` with their ``candidates`` (:meth:`FixedTerm.candidates`), each
+    row's bound from its current target's rows ``y_current`` and ``b_current``."""
     if candidates is None:
         return 0.0, np.inf
     _, distances, others = candidates
-    bound = _current_bound(x, y, a, b, current)
+    at = np.arange(len(x))
+    bound = _current_bound(x, y_current, a, b_current, at)
     settled = others > bound
     within = (distances[settled] <= bound[settled, None]).sum()
     return float(settled.mean()), float(within / max(1, settled.sum()))

@@ -283,10 +283,10 @@ class _Rows:
             # bounds each row's nearest; where that leaves most rows few targets by
             # descriptor (FixedTerm.candidates), they are ranked against those alone
             t = s_d / (weight * s_phi)
-            x, y = self.phi_x[:, :kx] * t, emb_y * t
             if self.check is None:
                 self.check = CandidateCheck(self.dx, self.dy)
-            if self.check.pays(x, y, current, self.fixed):
+            if self.check.pays(self.phi_x[:, :kx], emb_y, current, self.fixed, scale=t):
+                x, y = self.phi_x[:, :kx] * t, emb_y * t
                 return nearest_indices_with_fixed(x, y.T, self.fixed_term(), current=current)
         lhs = np.hstack([self.phi_x[:, :kx] / s_phi, (weight / s_d) * self.dx])
         rhs = np.hstack([emb_y / s_phi, (weight / s_d) * self.dy])

@@ -287,35 +287,24 @@ def _recorded_nn_steps(run) -> list[tuple[int, int, int]]:
     return steps
 
 
-def _best_cpu(work, rounds: int = 3) -> float:
-    """Best CPU seconds of ``rounds`` runs, each with the operator memo cleared (a cold pair)."""
-    import time
-
-    from shapebench.matching.fmap import clear_operator_cache
-
-    best = float("inf")
-    for _ in range(rounds):
-        clear_operator_cache()
-        t0 = time.process_time()
-        work()
-        best = min(best, time.process_time() - t0)
-    return best
-
-
-def _best_cpu_interleaved(works: dict, rounds: int = 5) -> dict:
+def _best_cpu_interleaved(works: dict, rounds: int = 9) -> dict:
     """Best CPU seconds of each of ``works`` over ``rounds`` rounds, each round running
     every work once in turn (operator memo cleared before each: a cold pair), so that a
-    slow minute of a shared machine falls on all of them alike rather than on one."""
+    slow minute of a shared machine falls on all of them alike rather than on one. The
+    order rotates by one place a round (with as many rounds as works, each work runs once
+    in every place), so that no work always runs first or after the same one."""
     import time
 
     from shapebench.matching.fmap import clear_operator_cache
 
-    best = dict.fromkeys(works, float("inf"))
-    for _ in range(rounds):
-        for label, work in works.items():
+    labels = list(works)
+    best = dict.fromkeys(labels, float("inf"))
+    for r in range(rounds):
+        shift = r % len(labels)
+        for label in labels[shift:] + labels[:shift]:
             clear_operator_cache()
             t0 = time.process_time()
-            work()
+            works[label]()
             best[label] = min(best[label], time.process_time() - t0)
     return best
 
@@ -355,8 +344,8 @@ def test_bench_faust_matcher_at_its_gemm_bound(faust):
              **{label: (lambda m=m: m.match(src, tgt)) for label, m in matchers.items()}}
     times = _best_cpu_interleaved(works)
     bound = times.pop("bound")
-    print(f"\n{a}->{b}, WKS + fmap+zoomout, one thread, CPU seconds (best of 5 rounds, "
-          "each round the bound and every matcher in turn):")
+    print(f"\n{a}->{b}, WKS + fmap+zoomout, one thread, CPU seconds (best of 9 rounds, "
+          "each round the bound and every matcher in turn, the order rotated a round):")
     print(f"  GEMM bound: {len(steps)} float32 GEMM + argmin steps "
           f"({steps[0][0]:,} x {steps[0][1]:,} x k, k = {steps[0][2]}..{steps[-1][2]}): {bound:.3f} s")
     for label, seconds in times.items():
@@ -396,15 +385,18 @@ def test_bench_faust_descriptor_term_kept_for_the_run(faust, monkeypatch):
     variants = {"kept (default)": (nn_kernels.FIXED_TERM_MAX_ELEMENTS, nn_kernels.FIXED_CANDIDATES),
                 "kept, no candidates": (nn_kernels.FIXED_TERM_MAX_ELEMENTS, 10 ** 9),
                 "concatenated": (0, nn_kernels.FIXED_CANDIDATES)}
-    times, maps = {}, {}
-    for label, (limit, count) in variants.items():
+    def run(limit, count):
         monkeypatch.setattr(nn_kernels, "FIXED_TERM_MAX_ELEMENTS", limit)
         monkeypatch.setattr(nn_kernels, "FIXED_CANDIDATES", count)
-        maps[label] = matcher.match(src, tgt).target
-        times[label] = _best_cpu(lambda: matcher.match(src, tgt))
+        return matcher.match(src, tgt).target
+
+    maps = {label: run(*setting) for label, setting in variants.items()}
+    times = _best_cpu_interleaved({label: (lambda s=setting: run(*s))
+                                   for label, setting in variants.items()})
     ratio = times["kept (default)"] / times["concatenated"]
     print(f"\n{a}->{b}, WKS ({src.descriptors.shape[1]} columns) + fmap+zoomout-desc, one "
-          "thread, CPU seconds (best of 3, operator memo cleared):")
+          "thread, CPU seconds (best of 9 rounds, each round every variant in turn, the order "
+          "rotated a round, operator memo cleared):")
     for label, seconds in times.items():
         print(f"  {label:<22} {seconds:.3f} s")
     print(f"  kept / concatenated: {ratio:.2f}; candidates / none: "

@@ -170,6 +170,7 @@ def test_a_current_map_prunes_to_the_fixed_terms_candidates_with_the_same_answer
         pm = exact if current == "exact" else rng.integers(0, 350, 400)
         check = nn_kernels.CandidateCheck(a, b)
         assert check.pays(scale * x, scale * y, pm) is pays, (scale, current)
+        assert check.pays(x, y, pm, scale=scale) is pays  # scaled rows only: the same count
         term = nn_kernels.FixedTerm(a, b)
         nn_kernels.nearest_indices_with_fixed(scale * x, scale * y.T, term, current=pm)
         assert term.pruning is pays  # the full step's own count agrees with the sample's
