@@ -500,14 +500,14 @@ class CandidateCheck:
         return settled >= PRUNE_MIN_SETTLED and mean <= PRUNE_MAX_CANDIDATES
 
 
-def _current_bound(x: np.ndarray, y: np.ndarray, a: np.ndarray, b: np.ndarray,
-                   current: np.ndarray) -> np.ndarray:
+def _current_bound(x: np.ndarray, y_current: np.ndarray, a: np.ndarray,
+                   b_current: np.ndarray) -> np.ndarray:
     """Each row's squared distance to its current target ``|x - y_p|^2 + |a - b_p|^2``
-    (float64 differences), raised by a float64 rounding margin: an upper bound of its
-    nearest distance."""
-    diff = y[current] - x
+    (float64 differences; ``y_current``, ``b_current``: the rows of each row's current
+    target), raised by a float64 rounding margin: an upper bound of its nearest distance."""
+    diff = y_current - x
     spectral = np.einsum("ij,ij->i", diff, diff)
-    diff = b[current] - a
+    diff = b_current - a
     return (spectral + np.einsum("ij,ij->i", diff, diff)) * (1.0 + 1e-12)
 
 
@@ -520,8 +520,7 @@ def _settle_counts(x: np.ndarray, y_current: np.ndarray, a: np.ndarray, b_curren
     if candidates is None:
         return 0.0, np.inf
     _, distances, others = candidates
-    at = np.arange(len(x))
-    bound = _current_bound(x, y_current, a, b_current, at)
+    bound = _current_bound(x, y_current, a, b_current)
     settled = others > bound
     within = (distances[settled] <= bound[settled, None]).sum()
     return float(settled.mean()), float(within / max(1, settled.sum()))
@@ -541,7 +540,7 @@ def _nearest_among_candidates(x: np.ndarray, y: np.ndarray, fixed: FixedTerm,
     from differences in float64 (the sums :class:`_Exact` makes; ties: the lowest index).
     """
     targets, distances, others = fixed.candidates()
-    bound = _current_bound(x, y, fixed.source, fixed.target, current)
+    bound = _current_bound(x, y[current], fixed.source, fixed.target[current])
     settled = np.flatnonzero(others > bound)
     which, slot = np.nonzero(distances[settled] <= bound[settled, None])
     rows, cand = settled[which], targets[settled[which], slot]

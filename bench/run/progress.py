@@ -121,15 +121,14 @@ class RunProgress:
         self.mode = mode
         self.stream = stream or sys.stderr
         self.jobs = max(1, int(jobs))
-        self.history = load_history() if history is None else history
+        given = load_history() if history is None else history
+        self.history = {kind: dict(given.get(kind) or {}) for kind in HISTORY_KINDS}
         self.n_cells, self.n_reused = len(cells), n_reused
         self.n_fits = len(fits)
         self.cells_done = self.fits_done = self.failed = 0
         self.n_shards = self.shards_done = 0
         self.start = time.perf_counter()
         self.recorded: dict[str, dict[str, float]] = {kind: {} for kind in HISTORY_KINDS}
-        for kind in HISTORY_KINDS:
-            self.history.setdefault(kind, {})
         # what is left, by kind: key -> the history's seconds (None: no history)
         self._left: dict[str, dict[Any, float | None]] = {
             "cells": {c["cell_id"]: self._cell_estimate(c) for c in cells},
