@@ -36,7 +36,10 @@ INPUTS = ("wks", "xyz")
 RUNTIME_PARAMS = ("device", "num_threads", "progress")
 #: Parameters added after fits were under way: they enter the training-state key only when
 #: set, so those fits resume.
-KEYED_WHEN_SET = ("rotation_axis",)
+KEYED_WHEN_SET = ("rotation_axis", "rotation_degrees", "scale_jitter", "noise_std")
+#: The xyz input's augmentations beyond the rotation (:func:`~shapebench.descriptors.
+#: diffusionnet.training.augmentation`).
+AUGMENTATIONS = ("rotation_degrees", "scale_jitter", "noise_std")
 
 
 def stretched_copies(shapes: Sequence[Shape], n_copies: int, stretch: float, seed: int
@@ -127,6 +130,18 @@ class DiffusionNetDescriptor(LearnedDescriptor):
         coordinate axis only, for a dataset whose shapes share an up direction but not a
         heading (SMAL_r: +y up, as ULRSSM's SMAL recipe assumes). Enters the fit's training
         state key only when set (fits begun before it existed resume).
+    rotation_degrees : float or None
+        With ``rotation_axis``: the angle about it is uniform in ``[-rotation_degrees,
+        rotation_degrees]`` instead of the full circle (shapes that share a heading
+        roughly; ULRSSM's SMAL recipe: 90 about y).
+    scale_jitter : float or None
+        Each training step scales each coordinate axis of the xyz input by a factor
+        uniform in ``[1 - scale_jitter, 1 + scale_jitter]`` (ULRSSM: 0.1).
+    noise_std : float or None
+        Gaussian noise of this standard deviation (unit-area coordinates, clipped at 5
+        standard deviations) added to each vertex of the xyz input at each training step
+        (ULRSSM: 0.01). The three augmentations are of the xyz input only, and enter the
+        training state key only when set.
     n_stretched : int
         Stretched copies of every training shape added to the training set (0: none).
         Each copy scales the shape by ``exp(u)`` along each of three random orthogonal
@@ -189,7 +204,8 @@ class DiffusionNetDescriptor(LearnedDescriptor):
                  weight_decay: float = 0.0, max_steps: int = 4000, max_minutes: float = 25.0,
                  eval_every: int = 200, n_val_shapes: int = 4, val_fraction: float = 0.15,
                  random_rotations: bool = True, rotation_axis: str | None = None,
-                 n_stretched: int = 0, stretch: float = 0.25,
+                 rotation_degrees: float | None = None, scale_jitter: float | None = None,
+                 noise_std: float | None = None, n_stretched: int = 0, stretch: float = 0.25,
                  select_by: str = "val_cmc", stop: str = "budget", n_val_points: int = 500,
                  seed: int = 0,
                  device: str = "auto",
@@ -240,6 +256,11 @@ class DiffusionNetDescriptor(LearnedDescriptor):
             raise ValueError(f"input_features must be one of {INPUTS}, got "
                              f"{self.input_features!r}")
         check_select_by(self.select_by)  # before the operators are built
+        if self.input_features != "xyz":
+            given = [name for name in AUGMENTATIONS if getattr(self, name) is not None]
+            if given:
+                raise ValueError(f"{', '.join(given)}: augmentations of the xyz input, but "
+                                 f"input_features is {self.input_features!r}")
         if self.stop not in STOPS:
             raise ValueError(f"stop must be one of {STOPS}, got {self.stop!r}")
 
@@ -344,7 +365,10 @@ class DiffusionNetDescriptor(LearnedDescriptor):
             n_contrastive=None if self.n_contrastive is None else int(self.n_contrastive),
             tau=float(self.tau), eval_every=int(self.eval_every), seed=int(self.seed), amp=amp,
             random_rotations=bool(self.random_rotations and self.input_features == "xyz"),
-            rotation_axis=self.rotation_axis, progress=bool(self.progress),
+            rotation_axis=self.rotation_axis,
+            rotation_degrees=None if self.rotation_degrees is None else float(self.rotation_degrees),
+            scale_jitter=float(self.scale_jitter or 0.0), noise_std=float(self.noise_std or 0.0),
+            progress=bool(self.progress),
             select_by=str(self.select_by), stop=str(self.stop))
         t = time.perf_counter()
         result = train_diffusionnet(model, prepared.train_items, prepared.val_items,

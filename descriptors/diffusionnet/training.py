@@ -94,6 +94,9 @@ class FitConfig:
     amp: str = "off"
     random_rotations: bool = False
     rotation_axis: str | None = None
+    rotation_degrees: float | None = None
+    scale_jitter: float = 0.0
+    noise_std: float = 0.0
     progress: bool = True
     select_by: str = "val_cmc"
     stop: str = "budget"
@@ -102,6 +105,8 @@ class FitConfig:
         check_select_by(self.select_by)
         if self.stop not in STOPS:
             raise ValueError(f"stop must be one of {STOPS}, got {self.stop!r}")
+        check_augmentation(self.rotation_axis, self.rotation_degrees, self.scale_jitter,
+                           self.noise_std)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -130,25 +135,90 @@ def validation_score(row: dict[str, Any], select_by: str = "val_cmc") -> float:
 AXES = {"x": 0, "y": 1, "z": 2}
 
 
-def random_rotation(rng: np.random.Generator, axis: str | None = None) -> torch.Tensor:
-    """A uniformly random rotation, ``(3, 3) float32``: of 3-D space (QR of a Gaussian
+def check_augmentation(axis: str | None, degrees: float | None, scale_jitter: float,
+                       noise_std: float) -> None:
+    """Raise ``ValueError`` for augmentation settings :func:`augmentation` cannot draw."""
+    if degrees is not None:
+        if axis is None:
+            raise ValueError("rotation_degrees needs a rotation_axis (the angle is about it)")
+        if not 0.0 <= float(degrees) <= 180.0:
+            raise ValueError(f"rotation_degrees must be in [0, 180], got {degrees}")
+    if not 0.0 <= float(scale_jitter) < 1.0:
+        raise ValueError(f"scale_jitter must be in [0, 1), got {scale_jitter}")
+    if float(noise_std) < 0.0:
+        raise ValueError(f"noise_std must be >= 0, got {noise_std}")
+
+
+def random_rotation(rng: np.random.Generator, axis: str | None = None,
+                    degrees: float | None = None) -> torch.Tensor:
+    """A random rotation, ``(3, 3) float32``: uniform over 3-D rotations (QR of a Gaussian
     matrix, sign-fixed) when ``axis`` is ``None``, else about the named coordinate axis
-    (``"x"``, ``"y"`` or ``"z"``; an angle uniform in ``[0, 2 pi)``), for shapes whose up
-    direction is known (SMAL_r's animals stand along +y)."""
+    (``"x"``, ``"y"`` or ``"z"``), for shapes whose up direction is known (SMAL_r's
+    animals stand along +y): an angle uniform in ``[0, 2 pi)``, or in ``[-degrees,
+    degrees]`` when ``degrees`` is given (shapes that also share a heading roughly, as
+    ULRSSM's SMAL recipe assumes: +-90 degrees about y)."""
     if axis is not None:
         if axis not in AXES:
             raise ValueError(f"rotation_axis must be one of {sorted(AXES)} or None, got {axis!r}")
         u, v = [i for i in range(3) if i != AXES[axis]]
-        angle = rng.uniform(0.0, 2.0 * np.pi)
+        if degrees is None:
+            angle = rng.uniform(0.0, 2.0 * np.pi)
+        else:
+            angle = np.deg2rad(rng.uniform(-float(degrees), float(degrees)))
         q = np.eye(3)
         q[u, u] = q[v, v] = np.cos(angle)
         q[u, v], q[v, u] = -np.sin(angle), np.sin(angle)
         return torch.from_numpy(q.astype(np.float32))
+    if degrees is not None:
+        raise ValueError("rotation_degrees needs a rotation_axis (the angle is about it)")
     q, r = np.linalg.qr(rng.normal(size=(3, 3)))
     q = q * np.sign(np.diag(r))
     if np.linalg.det(q) < 0:
         q[:, 0] = -q[:, 0]
     return torch.from_numpy(q.astype(np.float32))
+
+
+@dataclass
+class Augmentation:
+    """One random transform of an xyz input: ``(x R^T + noise) * scale``.
+
+    ``rotation`` ``(3, 3)``, ``noise`` ``(n, 3)`` (Gaussian, clipped at 5 standard
+    deviations) and ``scale`` ``(3,)`` (one factor per axis), each ``None`` when off.
+    """
+
+    rotation: torch.Tensor | None = None
+    noise: torch.Tensor | None = None
+    scale: torch.Tensor | None = None
+
+    def apply(self, x: torch.Tensor) -> torch.Tensor:
+        if self.rotation is not None:
+            x = x @ self.rotation.T.to(x.device)
+        if self.noise is not None:
+            x = x + self.noise.to(x.device)
+        if self.scale is not None:
+            x = x * self.scale.to(x.device)
+        return x
+
+
+def augmentation(rng: np.random.Generator, n_vertices: int, config: FitConfig
+                 ) -> Augmentation | None:
+    """The random transform of one shape's xyz input for one step (``None``: none).
+
+    The rotation is drawn first and alone when only rotations are on, so fits begun
+    without noise or scaling draw the same numbers as before these settings existed.
+    """
+    if not config.random_rotations:
+        return None
+    aug = Augmentation(rotation=random_rotation(rng, config.rotation_axis,
+                                                config.rotation_degrees))
+    if config.noise_std:
+        std = float(config.noise_std)
+        noise = np.clip(rng.normal(0.0, std, size=(n_vertices, 3)), -5 * std, 5 * std)
+        aug.noise = torch.from_numpy(noise.astype(np.float32))
+    if config.scale_jitter:
+        s = float(config.scale_jitter)
+        aug.scale = torch.from_numpy(rng.uniform(1 - s, 1 + s, size=3).astype(np.float32))
+    return aug
 
 
 def contrastive_loss(za: torch.Tensor, zb: torch.Tensor, tau: float) -> torch.Tensor:
@@ -161,12 +231,12 @@ def contrastive_loss(za: torch.Tensor, zb: torch.Tensor, tau: float) -> torch.Te
                   + torch.nn.functional.cross_entropy(logits.T, target))
 
 
-def forward(model: DiffusionNet, item: Prepared, rotation: torch.Tensor | None = None,
+def forward(model: DiffusionNet, item: Prepared, augment: Augmentation | None = None,
             amp: str = "off") -> torch.Tensor:
-    """Descriptors of one prepared shape (``rotation`` applies to the xyz input only)."""
+    """Descriptors of one prepared shape (``augment`` applies to the xyz input only)."""
     x = item.features
-    if rotation is not None:
-        x = x @ rotation.T.to(x.device)
+    if augment is not None:
+        x = augment.apply(x)
     with autocast(x.device, amp):
         out = model(x, item.tensors)
     return out.float()
@@ -221,10 +291,8 @@ class DiffusionNetTask(TrainingTask):
                     if pairs.shape[0]:  # shapes of different classes share no ground truth
                         self.val_pairs.append((a, b, pairs))
 
-    def _rotation(self) -> torch.Tensor | None:
-        if not self.config.random_rotations:
-            return None
-        return random_rotation(self.rng, self.config.rotation_axis)
+    def _augment(self, item: Prepared) -> Augmentation | None:
+        return augmentation(self.rng, item.features.shape[0], self.config)
 
     def loss(self, step: int) -> torch.Tensor:
         config, rng, train = self.config, self.rng, self.train
@@ -233,9 +301,9 @@ class DiffusionNetTask(TrainingTask):
             pairs = template_pairs(train[a].template_to_vertex, train[b].template_to_vertex)
             if config.n_contrastive and pairs.shape[0] > config.n_contrastive:
                 pairs = pairs[rng.choice(pairs.shape[0], config.n_contrastive, replace=False)]
-            rot = [self._rotation() for _ in range(2)]
-            za = forward(self.model, train[a], rot[0], config.amp)
-            zb = forward(self.model, train[b], rot[1], config.amp)
+            aug = [self._augment(train[a]), self._augment(train[b])]
+            za = forward(self.model, train[a], aug[0], config.amp)
+            zb = forward(self.model, train[b], aug[1], config.amp)
             pa = torch.from_numpy(pairs[:, 0]).to(self.device)
             pb = torch.from_numpy(pairs[:, 1]).to(self.device)
             return contrastive_loss(za[pa], zb[pb], config.tau)
@@ -246,8 +314,9 @@ class DiffusionNetTask(TrainingTask):
             members = rng.choice(members, config.batch_triplets, replace=False)
         tv = torch.from_numpy(self.triplet_vertices[members]).to(self.device)
         sa, sp = key
-        za = forward(self.model, train[sa], self._rotation(), config.amp)
-        zp = za if sp == sa else forward(self.model, train[sp], self._rotation(), config.amp)
+        za = forward(self.model, train[sa], self._augment(train[sa]), config.amp)
+        zp = za if sp == sa else forward(self.model, train[sp], self._augment(train[sp]),
+                                         config.amp)
         return triplet_loss(za[tv[:, 0]], zp[tv[:, 1]], zp[tv[:, 2]], alpha=config.alpha)
 
     def validate(self) -> dict[str, float]:

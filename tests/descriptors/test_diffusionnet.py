@@ -313,6 +313,92 @@ def test_rotation_about_an_axis_keeps_that_axis():
         random_rotation(rng, "up")
 
 
+def test_rotation_within_degrees_about_an_axis():
+    """``degrees`` bounds the angle about the axis; without an axis it is an error."""
+    from shapebench.descriptors.diffusionnet.training import random_rotation
+
+    rng = np.random.default_rng(5)
+    angles = []
+    for _ in range(400):
+        q = random_rotation(rng, "y", degrees=90.0).numpy().astype(np.float64)
+        np.testing.assert_allclose(q @ np.eye(3)[1], np.eye(3)[1], atol=1e-7)
+        angles.append(np.degrees(np.arctan2(q[0, 2], q[0, 0])))  # the angle about y
+    angles = np.abs(angles)
+    assert angles.max() <= 90.0 + 1e-4
+    assert angles.max() > 80.0 and np.median(angles) < 60.0  # spread over [-90, 90]
+    with pytest.raises(ValueError, match="rotation_axis"):
+        random_rotation(rng, None, degrees=30.0)
+
+
+def test_augmentation_draws_and_applies_rotation_noise_and_scale():
+    """Rotation alone draws what it drew before noise and scaling existed; with them, the
+    input becomes ``(x R^T + noise) * scale``, the noise clipped at 5 std and the scales
+    within ``[1 - s, 1 + s]``."""
+    import torch
+
+    from shapebench.descriptors.diffusionnet.training import (
+        FitConfig,
+        augmentation,
+        random_rotation,
+    )
+
+    assert augmentation(np.random.default_rng(0), 10, FitConfig()) is None  # rotations off
+    plain = FitConfig(random_rotations=True, rotation_axis="y")
+    a = augmentation(np.random.default_rng(1), 10, plain)
+    np.testing.assert_array_equal(a.rotation.numpy(),
+                                  random_rotation(np.random.default_rng(1), "y").numpy())
+    assert a.noise is None and a.scale is None
+    config = FitConfig(random_rotations=True, rotation_axis="y", noise_std=0.01,
+                       scale_jitter=0.1)
+    rng = np.random.default_rng(2)
+    aug = augmentation(rng, 5000, config)
+    noise, scale = aug.noise.numpy(), aug.scale.numpy()
+    assert noise.shape == (5000, 3) and np.abs(noise).max() <= 0.05 + 1e-7
+    assert 0.008 < noise.std() < 0.012
+    assert scale.shape == (3,) and np.all((scale >= 0.9) & (scale <= 1.1))
+    x = torch.from_numpy(np.random.default_rng(3).normal(size=(5000, 3)).astype(np.float32))
+    expected = (x.numpy() @ aug.rotation.numpy().T + noise) * scale
+    np.testing.assert_allclose(aug.apply(x).numpy(), expected, rtol=1e-5, atol=1e-6)
+    for bad, match in (({"rotation_degrees": 30.0}, "rotation_axis"),
+                       ({"rotation_axis": "y", "rotation_degrees": 200.0}, r"\[0, 180\]"),
+                       ({"scale_jitter": 1.0}, "scale_jitter"),
+                       ({"noise_std": -0.1}, "noise_std")):
+        with pytest.raises(ValueError, match=match):
+            FitConfig(**bad)
+
+
+def test_xyz_augmentations_fit_and_are_recorded_and_keyed(humans):
+    """The three augmentations train, are recorded in the fit's train config, enter the
+    state key only when set, and are refused for the WKS input (naming them)."""
+    from shapebench.descriptors.learning import state as S
+
+    keys = []
+    real = S.TrainingCheckpoint.__init__
+
+    def spy(self, cache, kind, data_hash, params, *a, **k):
+        keys.append(dict(params))
+        real(self, cache, kind, data_hash, params, *a, **k)
+
+    train, _ = humans
+    shapes, gts = [r.shape for r in train], [r.template_to_vertex for r in train]
+    mp = pytest.MonkeyPatch()
+    mp.setattr(S.TrainingCheckpoint, "__init__", spy)
+    try:
+        desc = DiffusionNetDescriptor(input_features="xyz", rotation_axis="y",
+                                      rotation_degrees=90.0, noise_std=0.01, scale_jitter=0.1,
+                                      max_steps=3, **SMALL).fit(shapes, gts)
+    finally:
+        mp.undo()
+    config = desc.train_info_["train_config"]
+    assert (config["rotation_degrees"], config["noise_std"], config["scale_jitter"]) == \
+        (90.0, 0.01, 0.1)
+    assert keys[0]["noise_std"] == 0.01 and keys[0]["rotation_degrees"] == 90.0
+    assert np.isfinite(desc.compute(shapes[0])).all()
+    with pytest.raises(ValueError, match="scale_jitter, noise_std: augmentations of the xyz"):
+        DiffusionNetDescriptor(input_features="wks", noise_std=0.01, scale_jitter=0.1,
+                               max_steps=2, **SMALL).fit(shapes, gts)
+
+
 def test_rotation_axis_enters_the_state_key_only_when_set(humans, tmp_path):
     """A fit begun before ``rotation_axis`` existed resumes: the parameter enters the
     training state's key only when it is set."""
