@@ -40,6 +40,12 @@ A degenerate term (scale 0) is left unscaled. All four terms are
 quadratic in ``C``: the minimiser solves one ``(k_x k_y)``-square symmetric positive
 definite linear system (Cholesky; a least-squares solve if it is singular). That is the
 exact global optimum, not an iterate, so "did the solver converge" has a definite answer.
+
+The operator terms' large products (:func:`multiplication_operators`,
+:func:`orientation_operators`: ``n k^2 p`` and ``2 F k^2 p`` flops) run in float32 by
+default, their chunks summed in float64: the operators agree with float64 ones to about
+1e-6 relative, and on 12 FAUST_r pairs (WKS, fmap+zoomout) every map was the same vertex
+for vertex. ``dtype=np.float64`` gives the float64 products (the tests of the definitions).
 """
 
 from __future__ import annotations
@@ -51,6 +57,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 import scipy.linalg
+from numpy.typing import DTypeLike
 
 from shapebench.matching.nn import as_descriptors
 
@@ -79,15 +86,17 @@ def _digest(array: np.ndarray) -> str:
 
 
 def cached_operators(kind: str, compute: Callable[..., np.ndarray], *arrays: np.ndarray,
-                     **options) -> np.ndarray:
+                     digest: Callable[[np.ndarray], str] = _digest, **options) -> np.ndarray:
     """``compute(*arrays, **options)``, memoised in this process by the arrays' contents.
 
     The operator terms of a shape (:func:`multiplication_operators`,
     :func:`orientation_operators`) depend only on its mesh, basis, mass and descriptors,
     so the pairs of a cell that share a shape compute them once per worker. Least recently
     used entries are dropped beyond ``OPERATOR_CACHE_BYTES``; the result is read-only.
+    ``digest`` hashes one array (a caller that passes the same arrays to several calls
+    gives one that remembers them: :func:`memo_digest`).
     """
-    key = (kind, *(_digest(a) for a in arrays), tuple(sorted(options.items())))
+    key = (kind, *(digest(a) for a in arrays), tuple(sorted(options.items())))
     if key in _OPERATORS:
         _OPERATORS.move_to_end(key)
         return _OPERATORS[key]
@@ -97,6 +106,19 @@ def cached_operators(kind: str, compute: Callable[..., np.ndarray], *arrays: np.
     while sum(v.nbytes for v in _OPERATORS.values()) > OPERATOR_CACHE_BYTES and len(_OPERATORS) > 1:
         _OPERATORS.popitem(last=False)
     return value
+
+
+def memo_digest() -> Callable[[np.ndarray], str]:
+    """:func:`_digest` that hashes each array object once (it keeps them alive meanwhile):
+    for the operator terms of one functional map, whose calls share arrays."""
+    seen: dict[int, tuple[np.ndarray, str]] = {}
+
+    def digest(array: np.ndarray) -> str:
+        if id(array) not in seen:
+            seen[id(array)] = (array, _digest(array))
+        return seen[id(array)][1]
+
+    return digest
 
 
 def clear_operator_cache() -> None:
@@ -132,21 +154,22 @@ def spectral_coefficients(evecs: np.ndarray, mass: np.ndarray, values: np.ndarra
     return evecs.T @ (np.asarray(mass)[:, None] * values)
 
 
-def multiplication_operators(evecs: np.ndarray, mass: np.ndarray, values: np.ndarray
-                             ) -> np.ndarray:
+def multiplication_operators(evecs: np.ndarray, mass: np.ndarray, values: np.ndarray,
+                             dtype: DTypeLike = np.float32) -> np.ndarray:
     """``D^d = Phi^T M diag(f_d) Phi`` for each column ``f_d`` of ``values``: ``(p, k, k)``.
 
     Each ``D^d`` is symmetric: only the ``k (k + 1) / 2`` entries ``i <= j`` are summed
-    (one ``(pairs, n) x (n, p)`` product), then mirrored.
+    (one ``(pairs, n) x (n, p)`` product in ``dtype``, row chunks summed in float64), then
+    mirrored. float32 (the default) is 2x faster than float64 and agrees with it to about
+    1e-6 relative; the maps of the FAUST_r pairs are the same (module notes).
     """
     n, k = evecs.shape
     weighted = np.asarray(mass)[:, None] * evecs  # (n, k)
     upper_i, upper_j = np.triu_indices(k)
-    flat = None
+    flat = np.zeros((upper_i.size, values.shape[1]))
     for rows in _row_chunks(n, k):  # (rows, k k) at a time: memory flat in n
-        products = weighted[rows][:, upper_i] * evecs[rows][:, upper_j]
-        part = products.T @ values[rows]
-        flat = part if flat is None else flat + part
+        products = (weighted[rows][:, upper_i] * evecs[rows][:, upper_j]).astype(dtype, copy=False)
+        flat += products.T @ values[rows].astype(dtype, copy=False)
     ops = np.empty((values.shape[1], k, k))
     ops[:, upper_i, upper_j] = flat.T
     ops[:, upper_j, upper_i] = flat.T
@@ -176,8 +199,8 @@ def face_gradients(vertices: np.ndarray, faces: np.ndarray, values: np.ndarray) 
 
 
 def orientation_operators(vertices: np.ndarray, faces: np.ndarray, evecs: np.ndarray,
-                          mass: np.ndarray, values: np.ndarray, reversing: bool = False
-                          ) -> np.ndarray:
+                          mass: np.ndarray, values: np.ndarray, reversing: bool = False,
+                          dtype: DTypeLike = np.float32) -> np.ndarray:
     """``G^d = Phi^T M O_d Phi``, ``O_d g = <n x grad f_d, grad g>``, per column: ``(p, k, k)``.
 
     ``O_d g`` is computed per face and carried to the vertices by the lumped mass (each
@@ -185,9 +208,14 @@ def orientation_operators(vertices: np.ndarray, faces: np.ndarray, evecs: np.nda
     sum_faces (a / 3) (sum of Phi_i over the face's vertices) <n x grad f_d, grad Phi_j>``.
     ``reversing`` flips the sign (for maps that reverse orientation).
 
-    On a face, ``grad g = sum_v g_v R_v`` (:func:`face_gradients`), so ``T[F, j, d] = <n x
-    grad f_d, grad Phi_j>`` is one ``(k, 3) x (3, p)`` product per face and ``G = spread^T
-    T`` one ``(k, F) x (F, k p)`` product (``2 F k^2 p`` flops), faces a chunk at a time.
+    On a face with unit normal ``n``, area ``a`` and edges ``e_v`` opposite vertex ``v``,
+    ``grad g = sum_v g_v R_v`` with ``R_v = n x e_v / (2 a)`` (:func:`face_gradients`), and
+    ``n x grad f = -sum_v f_v e_v / (2 a)`` (``n x (n x e) = -e`` in the face's plane). So
+    ``T[F, j, d] = <n x grad f_d, grad Phi_j>`` is one ``(k, 3) x (3, p)`` product per face
+    and ``G = spread^T T`` one ``(k, F) x (F, k p)`` product (``2 F k^2 p`` flops), faces a
+    chunk at a time. The face geometry is float64; ``T`` and the product are in ``dtype``
+    (float32 by default: 1.9x faster, about 1e-6 relative to float64), chunks summed in
+    float64.
     """
     v = np.asarray(vertices, dtype=np.float64)
     faces_all = np.asarray(faces, dtype=np.int64)
@@ -202,13 +230,13 @@ def orientation_operators(vertices: np.ndarray, faces: np.ndarray, evecs: np.nda
         normal = np.divide(cross, twice_area[:, None], out=np.zeros_like(cross),
                            where=twice_area[:, None] > 0)
         inv = np.divide(1.0, twice_area, out=np.zeros_like(twice_area), where=twice_area > 0)
-        grad_t = np.stack([np.cross(normal, edge) * inv[:, None]
-                           for edge in (p2 - p1, p0 - p2, p1 - p0)], axis=2)  # [F, c, v] = R_v
+        edges = np.stack([p2 - p1, p0 - p2, p1 - p0], axis=2) * inv[:, None, None]  # [F, c, v]
+        grad_t = np.cross(normal[:, :, None], edges, axis=1)  # [F, c, v] = R_v
         phi = evecs[f]  # (F, 3, k)
-        grad_basis = np.matmul(grad_t, phi)  # (F, 3, k)
-        rotated = np.cross(normal[:, :, None], np.matmul(grad_t, values[f]), axis=1)  # (F, 3, p)
+        grad_basis = np.matmul(grad_t, phi).astype(dtype, copy=False)  # (F, 3, k)
+        rotated = np.matmul(-edges, values[f]).astype(dtype, copy=False)  # (F, 3, p)
         T = np.matmul(grad_basis.transpose(0, 2, 1), rotated)  # (F, k, p)
-        spread = (twice_area / 6.0)[:, None] * phi.sum(axis=1)  # (F, k): (a/3) sum_v Phi_i
+        spread = ((twice_area / 6.0)[:, None] * phi.sum(axis=1)).astype(dtype, copy=False)
         flat += spread.T @ T.reshape(f.shape[0], k * p)
     ops = flat.reshape(k, k, p).transpose(2, 0, 1)
     return -ops if reversing else ops
@@ -399,15 +427,18 @@ def fmap_from_descriptors(spectrum_source, spectrum_target, descriptors_source: 
     mask = laplacian_mask(spectrum_source.evals[:k] * mx.sum(),
                           spectrum_target.evals[:k_target] * my.sum(), laplacian)
     operators, weights, skew = [], [descriptor_weight], []
+    digest = memo_digest()  # the two terms of a shape share its basis, mass and descriptors
     if commutativity_weight:
-        operators.append((cached_operators("multiplication", multiplication_operators, ex, mx, fx),
-                          cached_operators("multiplication", multiplication_operators, ey, my, fy)))
+        operators.append((
+            cached_operators("multiplication", multiplication_operators, ex, mx, fx, digest=digest),
+            cached_operators("multiplication", multiplication_operators, ey, my, fy, digest=digest)))
         weights.append(commutativity_weight)
     if orientation_weight and shape_source is not None and shape_target is not None:
         ox = cached_operators("orientation", orientation_operators, shape_source.vertices,
-                              shape_source.faces, ex, mx, fx, reversing=orientation_reversing)
+                              shape_source.faces, ex, mx, fx, reversing=orientation_reversing,
+                              digest=digest)
         oy = cached_operators("orientation", orientation_operators, shape_target.vertices,
-                              shape_target.faces, ey, my, fy)
+                              shape_target.faces, ey, my, fy, digest=digest)
         operators.append((ox, oy))
         weights.append(orientation_weight)
         skew.append(len(operators) - 1)

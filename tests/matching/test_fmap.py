@@ -4,6 +4,7 @@ operators against loops and an analytic reflection case."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from shapebench.geometry.primitives import icosphere
 from shapebench.geometry.spectrum import compute_spectrum
@@ -72,13 +73,13 @@ def test_operators_against_loops(rng):
     spec = compute_spectrum(shape, k=8, cache=False)
     f = rng.standard_normal((shape.n_vertices, 3))
     ev, m = spec.evecs, spec.mass
-    mult = multiplication_operators(ev, m, f)
+    mult = multiplication_operators(ev, m, f, dtype=np.float64)
     for d in range(3):
         np.testing.assert_allclose(mult[d], ev.T @ np.diag(m * f[:, d]) @ ev, atol=1e-12)
     # gradients: the per-face solution of g.(p1-p0) = f1-f0, g.(p2-p0) = f2-f0, g.n = 0
     V, F = shape.vertices, shape.faces
     grads = face_gradients(V, F, f)
-    ops = orientation_operators(V, F, ev, m, f)
+    ops = orientation_operators(V, F, ev, m, f, dtype=np.float64)
     ref = np.zeros_like(ops)
     for t, (i, j, k) in enumerate(F):
         e1, e2 = V[j] - V[i], V[k] - V[i]
@@ -105,12 +106,14 @@ def test_operators_summed_in_chunks_equal_the_single_product(rng, monkeypatch):
     spec = compute_spectrum(shape, k=8, cache=False)
     f = rng.standard_normal((shape.n_vertices, 3))
     ev, m, V, F = spec.evecs, spec.mass, shape.vertices, shape.faces
-    whole = multiplication_operators(ev, m, f), orientation_operators(V, F, ev, m, f)
+    whole = (multiplication_operators(ev, m, f, dtype=np.float64),
+             orientation_operators(V, F, ev, m, f, dtype=np.float64))
     assert len(fmap_module._row_chunks(shape.n_vertices, 8)) == 1
     monkeypatch.setattr(fmap_module, "OPERATOR_CHUNK_ELEMENTS", 64 * 7)  # 7 rows per chunk
     monkeypatch.setattr(fmap_module, "ORIENTATION_CHUNK_ELEMENTS", 8 * 3 * 7)  # 7 faces
     assert len(fmap_module._row_chunks(F.shape[0], 8)) == -(-F.shape[0] // 7)
-    chunked = multiplication_operators(ev, m, f), orientation_operators(V, F, ev, m, f)
+    chunked = (multiplication_operators(ev, m, f, dtype=np.float64),
+               orientation_operators(V, F, ev, m, f, dtype=np.float64))
     for one, many in zip(whole, chunked, strict=True):
         np.testing.assert_allclose(many, one, rtol=1e-12, atol=1e-14)
     n, k = ev.shape  # the symmetric half summed and mirrored = the full (n, k k) x (n, p) product
@@ -143,7 +146,7 @@ def test_orientation_operators_equal_the_per_face_definition(rng):
             for j in range(6):
                 inner = rotated @ grad(ev[:, j])
                 expected[d, :, j] += twice_area / 6.0 * ev[tri].sum(axis=0) * inner
-    np.testing.assert_allclose(orientation_operators(V, F, ev, m, f), expected, rtol=1e-10,
+    np.testing.assert_allclose(orientation_operators(V, F, ev, m, f, dtype=np.float64), expected, rtol=1e-10,
                                atol=1e-12)
 
 
@@ -152,12 +155,51 @@ def test_orientation_operator_changes_sign_under_a_reflection(rng):
     mirrored = type(shape)(shape.vertices * np.array([-1.0, 1.0, 1.0]), shape.faces[:, ::-1])
     spec = compute_spectrum(shape, k=10, cache=False)
     f = rng.standard_normal((shape.n_vertices, 2))
-    ops = orientation_operators(shape.vertices, shape.faces, spec.evecs, spec.mass, f)
-    ops_m = orientation_operators(mirrored.vertices, mirrored.faces, spec.evecs, spec.mass, f)
+    ops = orientation_operators(shape.vertices, shape.faces, spec.evecs, spec.mass, f,
+                                dtype=np.float64)
+    ops_m = orientation_operators(mirrored.vertices, mirrored.faces, spec.evecs, spec.mass, f,
+                                  dtype=np.float64)
     assert np.abs(ops).max() > 1e-3
     np.testing.assert_allclose(ops_m, -ops, atol=1e-10)
-    rev = orientation_operators(shape.vertices, shape.faces, spec.evecs, spec.mass, f, reversing=True)
+    rev = orientation_operators(shape.vertices, shape.faces, spec.evecs, spec.mass, f,
+                                reversing=True, dtype=np.float64)
     np.testing.assert_allclose(rev, -ops)
+
+
+def test_float32_operators_agree_with_float64_and_give_the_same_map(rng):
+    """The default float32 products of the operator terms agree with the float64 ones to
+    1e-5 relative, and the functional map and point map they give are the same."""
+    from shapebench.matching.fmap import fmap_from_descriptors
+    from shapebench.matching.zoomout import pointmap_from_fmap
+
+    shape = _surface(4)
+    spec = compute_spectrum(shape, k=20, cache=False)
+    f = rng.standard_normal((shape.n_vertices, 16))
+    ev, m, V, F = spec.evecs, spec.mass, shape.vertices, shape.faces
+    for compute in (lambda dt: multiplication_operators(ev, m, f, dtype=dt),
+                    lambda dt: orientation_operators(V, F, ev, m, f, dtype=dt)):
+        single, double = compute(np.float32), compute(np.float64)
+        assert single.dtype == np.float64  # summed and returned in float64
+        assert np.abs(single - double).max() <= 1e-5 * np.abs(double).max()
+        assert np.abs(single - double).max() > 0  # the products did run in float32
+    other = _surface(5)
+    spec_o = compute_spectrum(other, k=20, cache=False)
+    g = rng.standard_normal((other.n_vertices, 16))
+    maps = {}
+    for dt in (np.float32, np.float64):
+        with pytest.MonkeyPatch.context() as mp:
+            import shapebench.matching.fmap as fmap_module
+
+            mp.setattr(fmap_module, "multiplication_operators",
+                       lambda *a, dt=dt, **k: multiplication_operators(*a, **k, dtype=dt))
+            mp.setattr(fmap_module, "orientation_operators",
+                       lambda *a, dt=dt, **k: orientation_operators(*a, **k, dtype=dt))
+            fmap_module.clear_operator_cache()
+            C = fmap_from_descriptors(spec, spec_o, f, g, 10, shape_source=shape,
+                                      shape_target=other)
+        maps[np.dtype(dt).name] = (C, pointmap_from_fmap(C, spec.evecs, spec_o.evecs))
+    np.testing.assert_allclose(maps["float32"][0], maps["float64"][0], rtol=1e-4, atol=1e-6)
+    np.testing.assert_array_equal(maps["float32"][1], maps["float64"][1])
 
 
 def test_laplacian_masks():
@@ -225,4 +267,15 @@ def test_operators_are_memoised_by_content(rng, monkeypatch):
     monkeypatch.setattr(fmap_module, "OPERATOR_CACHE_BYTES", first.nbytes)
     fmap_module.cached_operators("m", counted, spec.evecs, spec.mass, 2 * f)
     assert len(fmap_module._OPERATORS) == 1  # least recently used dropped past the budget
+    fmap_module.clear_operator_cache()
+    # a remembering digest hashes each array object once and keys as _digest does
+    hashed = []
+    monkeypatch.setattr(fmap_module, "_digest",
+                        lambda a, real=fmap_module._digest: hashed.append(id(a)) or real(a))
+    digest = fmap_module.memo_digest()
+    keys = [digest(a) for a in (spec.evecs, f, spec.evecs, f, f.copy())]
+    assert hashed == [id(spec.evecs), id(f), hashed[-1]] and keys[0] == keys[2]
+    assert keys[1] == keys[3] == keys[4] and keys[0] != keys[1]
+    fmap_module.cached_operators("m", counted, spec.evecs, spec.mass, f, digest=digest)
+    assert len(calls) == 5 and len(fmap_module._OPERATORS) == 1  # cleared above: computed
     fmap_module.clear_operator_cache()
