@@ -367,9 +367,9 @@ def test_augmentation_draws_and_applies_rotation_noise_and_scale():
             FitConfig(**bad)
 
 
-def test_xyz_augmentations_fit_and_are_recorded_and_keyed(humans):
-    """The three augmentations train, are recorded in the fit's train config, enter the
-    state key only when set, and are refused for the WKS input (naming them)."""
+def _fit_with_state_keys(humans, *descriptors):
+    """Fit each of ``descriptors`` on the training humans; return them and the training
+    state keys (parameter dicts) their checkpoints were opened with, in order."""
     from shapebench.descriptors.learning import state as S
 
     keys = []
@@ -381,47 +381,38 @@ def test_xyz_augmentations_fit_and_are_recorded_and_keyed(humans):
 
     train, _ = humans
     shapes, gts = [r.shape for r in train], [r.template_to_vertex for r in train]
-    mp = pytest.MonkeyPatch()
-    mp.setattr(S.TrainingCheckpoint, "__init__", spy)
-    try:
-        desc = DiffusionNetDescriptor(input_features="xyz", rotation_axis="y",
-                                      rotation_degrees=90.0, noise_std=0.01, scale_jitter=0.1,
-                                      max_steps=3, **SMALL).fit(shapes, gts)
-    finally:
-        mp.undo()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(S.TrainingCheckpoint, "__init__", spy)
+        fitted = [desc.fit(shapes, gts) for desc in descriptors]
+    return fitted, keys
+
+
+def test_xyz_augmentations_fit_and_are_recorded_and_keyed(humans):
+    """The three augmentations train, are recorded in the fit's train config, enter the
+    state key only when set, and are refused for the WKS input (naming them)."""
+    (desc,), keys = _fit_with_state_keys(humans, DiffusionNetDescriptor(
+        input_features="xyz", rotation_axis="y", rotation_degrees=90.0, noise_std=0.01,
+        scale_jitter=0.1, max_steps=3, **SMALL))
     config = desc.train_info_["train_config"]
     assert (config["rotation_degrees"], config["noise_std"], config["scale_jitter"]) == \
         (90.0, 0.01, 0.1)
     assert keys[0]["noise_std"] == 0.01 and keys[0]["rotation_degrees"] == 90.0
+    shapes = [r.shape for r in humans[0]]
     assert np.isfinite(desc.compute(shapes[0])).all()
     with pytest.raises(ValueError, match="scale_jitter, noise_std: augmentations of the xyz"):
         DiffusionNetDescriptor(input_features="wks", noise_std=0.01, scale_jitter=0.1,
-                               max_steps=2, **SMALL).fit(shapes, gts)
+                               max_steps=2, **SMALL).fit(shapes, [r.template_to_vertex
+                                                                  for r in humans[0]])
 
 
 def test_rotation_axis_enters_the_state_key_only_when_set(humans, tmp_path):
-    """A fit begun before ``rotation_axis`` existed resumes: the parameter enters the
-    training state's key only when it is set."""
-    from shapebench.descriptors.learning import state as S
-
-    keys = []
-    real = S.TrainingCheckpoint.__init__
-
-    def spy(self, cache, kind, data_hash, params, *a, **k):
-        keys.append(dict(params))
-        real(self, cache, kind, data_hash, params, *a, **k)
-
-    train, _ = humans
-    shapes, gts = [r.shape for r in train], [r.template_to_vertex for r in train]
-    mp = pytest.MonkeyPatch()
-    mp.setattr(S.TrainingCheckpoint, "__init__", spy)
-    try:
-        DiffusionNetDescriptor(input_features="xyz", max_steps=2, **SMALL).fit(shapes, gts)
-        desc = DiffusionNetDescriptor(input_features="xyz", rotation_axis="y", max_steps=2,
-                                      **SMALL).fit(shapes, gts)
-    finally:
-        mp.undo()
-    assert "rotation_axis" not in keys[0]
+    """A fit begun before ``rotation_axis`` (or the other augmentations) existed resumes:
+    each parameter enters the training state's key only when it is set."""
+    (_, desc), keys = _fit_with_state_keys(
+        humans, DiffusionNetDescriptor(input_features="xyz", max_steps=2, **SMALL),
+        DiffusionNetDescriptor(input_features="xyz", rotation_axis="y", max_steps=2, **SMALL))
+    for name in ("rotation_axis", "rotation_degrees", "scale_jitter", "noise_std"):
+        assert name not in keys[0]
     assert keys[1]["rotation_axis"] == "y"
     assert desc.train_info_["train_config"]["rotation_axis"] == "y"
 
