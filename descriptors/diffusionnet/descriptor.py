@@ -250,7 +250,11 @@ class DiffusionNetDescriptor(LearnedDescriptor):
     # Phases (each with a progress bar): operators (eigenpairs, gradients) and input
     # features of every shape; triplets (loss="triplet"); training with periodic validation.
     def _check_fit_params(self) -> None:
-        from shapebench.descriptors.diffusionnet.training import STOPS, check_select_by
+        from shapebench.descriptors.diffusionnet.training import (
+            STOPS,
+            check_augmentation,
+            check_select_by,
+        )
 
         if self.input_features not in INPUTS:
             raise ValueError(f"input_features must be one of {INPUTS}, got "
@@ -261,6 +265,8 @@ class DiffusionNetDescriptor(LearnedDescriptor):
             if given:
                 raise ValueError(f"{', '.join(given)}: augmentations of the xyz input, but "
                                  f"input_features is {self.input_features!r}")
+        check_augmentation(self.rotation_axis, self.rotation_degrees, self.scale_jitter or 0.0,
+                           self.noise_std or 0.0)
         if self.stop not in STOPS:
             raise ValueError(f"stop must be one of {STOPS}, got {self.stop!r}")
 

@@ -204,13 +204,15 @@ def augmentation(rng: np.random.Generator, n_vertices: int, config: FitConfig
                  ) -> Augmentation | None:
     """The random transform of one shape's xyz input for one step (``None``: none).
 
-    The rotation is drawn first and alone when only rotations are on, so fits begun
-    without noise or scaling draw the same numbers as before these settings existed.
+    The rotation (when ``random_rotations``) is drawn first and alone when only rotations
+    are on, so fits begun without noise or scaling draw the same numbers as before these
+    settings existed.
     """
-    if not config.random_rotations:
+    if not (config.random_rotations or config.noise_std or config.scale_jitter):
         return None
-    aug = Augmentation(rotation=random_rotation(rng, config.rotation_axis,
-                                                config.rotation_degrees))
+    aug = Augmentation()
+    if config.random_rotations:
+        aug.rotation = random_rotation(rng, config.rotation_axis, config.rotation_degrees)
     if config.noise_std:
         std = float(config.noise_std)
         noise = np.clip(rng.normal(0.0, std, size=(n_vertices, 3)), -5 * std, 5 * std)

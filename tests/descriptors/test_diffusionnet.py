@@ -348,6 +348,8 @@ def test_augmentation_draws_and_applies_rotation_noise_and_scale():
     np.testing.assert_array_equal(a.rotation.numpy(),
                                   random_rotation(np.random.default_rng(1), "y").numpy())
     assert a.noise is None and a.scale is None
+    unrotated = augmentation(np.random.default_rng(1), 10, FitConfig(noise_std=0.01))
+    assert unrotated.rotation is None and unrotated.noise.shape == (10, 3)  # noise alone
     config = FitConfig(random_rotations=True, rotation_axis="y", noise_std=0.01,
                        scale_jitter=0.1)
     rng = np.random.default_rng(2)
@@ -399,6 +401,10 @@ def test_xyz_augmentations_fit_and_are_recorded_and_keyed(humans):
     assert keys[0]["noise_std"] == 0.01 and keys[0]["rotation_degrees"] == 90.0
     shapes = [r.shape for r in humans[0]]
     assert np.isfinite(desc.compute(shapes[0])).all()
+    with pytest.raises(ValueError, match=r"rotation_degrees must be in \[0, 180\]"):
+        DiffusionNetDescriptor(input_features="xyz", rotation_axis="y", rotation_degrees=270.0,
+                               max_steps=2, **SMALL).fit(shapes, [r.template_to_vertex
+                                                                  for r in humans[0]])
     with pytest.raises(ValueError, match="scale_jitter, noise_std: augmentations of the xyz"):
         DiffusionNetDescriptor(input_features="wks", noise_std=0.01, scale_jitter=0.1,
                                max_steps=2, **SMALL).fit(shapes, [r.template_to_vertex
