@@ -159,17 +159,19 @@ def multiplication_operators(evecs: np.ndarray, mass: np.ndarray, values: np.nda
     """``D^d = Phi^T M diag(f_d) Phi`` for each column ``f_d`` of ``values``: ``(p, k, k)``.
 
     Each ``D^d`` is symmetric: only the ``k (k + 1) / 2`` entries ``i <= j`` are summed
-    (one ``(pairs, n) x (n, p)`` product in ``dtype``, row chunks summed in float64), then
-    mirrored. float32 (the default) is 2x faster than float64 and agrees with it to about
-    1e-6 relative; the maps of the FAUST_r pairs are the same (module notes).
+    (one ``(pairs, n) x (n, p)`` product, its factors and product in ``dtype``, row chunks
+    summed in float64), then mirrored. float32 (the default) is 2x faster than float64
+    (5K vertices, k = 30, 100 columns) and agrees with it to about 1e-6 relative; the maps
+    of the FAUST_r pairs are the same (module notes).
     """
     n, k = evecs.shape
-    weighted = np.asarray(mass)[:, None] * evecs  # (n, k)
+    weighted = (np.asarray(mass)[:, None] * evecs).astype(dtype, copy=False)  # (n, k)
+    basis = np.asarray(evecs).astype(dtype, copy=False)
+    columns = np.asarray(values).astype(dtype, copy=False)
     upper_i, upper_j = np.triu_indices(k)
     flat = np.zeros((upper_i.size, values.shape[1]))
     for rows in _row_chunks(n, k):  # (rows, k k) at a time: memory flat in n
-        products = (weighted[rows][:, upper_i] * evecs[rows][:, upper_j]).astype(dtype, copy=False)
-        flat += products.T @ values[rows].astype(dtype, copy=False)
+        flat += (weighted[rows][:, upper_i] * basis[rows][:, upper_j]).T @ columns[rows]
     ops = np.empty((values.shape[1], k, k))
     ops[:, upper_i, upper_j] = flat.T
     ops[:, upper_j, upper_i] = flat.T
