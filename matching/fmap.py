@@ -44,8 +44,9 @@ exact global optimum, not an iterate, so "did the solver converge" has a definit
 The operator terms' large products (:func:`multiplication_operators`,
 :func:`orientation_operators`: ``n k^2 p`` and ``2 F k^2 p`` flops) run in float32 by
 default, their chunks summed in float64: the operators agree with float64 ones to about
-1e-6 relative, and on 12 FAUST_r pairs (WKS, fmap+zoomout) every map was the same vertex
-for vertex. ``dtype=np.float64`` gives the float64 products (the tests of the definitions).
+1e-6 relative, and the 190 FAUST_r test maps of WKS + fmap+zoomout and of the seed-0
+diffusionnet + fmap+zoomout-desc cell were the same file for file (docs/matching_core.md).
+``dtype=np.float64`` gives the float64 products (the tests of the definitions).
 """
 
 from __future__ import annotations
