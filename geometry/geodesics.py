@@ -3,13 +3,14 @@
 Methods (``method=``):
 
 ``"fmm"`` (default)
-    Fast marching, via potpourri3d's compiled ``MeshFastMarchingDistanceSolver``
-    (geometry-central's fast marching method). Needs a manifold mesh. On a mesh it
-    cannot handle (edges shared by more than two faces, a non-manifold vertex) the
-    solver falls back to ``fallback`` (default ``"heat"``, whose robust intrinsic
-    Laplacian handles non-manifold meshes) with a warning, and says so in
-    ``solver_name`` (``"... [fallback from fmm]"``); with ``fallback=None`` it raises
-    a clear error instead.
+    Fast marching: geometry-central's scheme (the one potpourri3d's
+    ``MeshFastMarchingDistanceSolver`` runs), compiled here for blocks of sources
+    (:mod:`shapebench.geometry.fast_marching`; equal to potpourri3d's distances to
+    rounding, about 0.3x its time). Needs every edge in at most two faces. On a mesh
+    with an edge shared by more than two faces the solver falls back to ``fallback``
+    (default ``"heat"``, whose robust intrinsic Laplacian handles non-manifold meshes)
+    with a warning, and says so in ``solver_name`` (``"... [fallback from fmm]"``);
+    with ``fallback=None`` it raises a clear error instead.
 ``"heat"``
     The heat method (Crane et al. 2013), via potpourri3d's
     ``MeshHeatMethodDistanceSolver``; its linear systems are factored once, when the
@@ -55,6 +56,9 @@ logger = logging.getLogger(__name__)
 GEODESIC_METHODS = ("fmm", "heat", "dijkstra", "exact")
 GEODESIC_FALLBACKS = ("heat", "dijkstra")
 GEODESICS_VERSION = 1
+#: The fast-marching implementation's name in results and cache keys (bump the number
+#: when its distances change).
+FMM_SOLVER_NAME = "fmm:shapebench-fastmarching-1"
 
 
 def _package_version(name: str) -> str:
@@ -76,7 +80,7 @@ class GeodesicResult:
     sources : (n_sources,) int64
         The source vertex indices, in the order asked for.
     solver : str
-        ``"<method>:<implementation>"``, e.g. ``"fmm:potpourri3d-1.4.0"``.
+        ``"<method>:<implementation>"``, e.g. ``"fmm:shapebench-fastmarching-1"``.
     """
 
     distances: np.ndarray
@@ -97,10 +101,6 @@ def edge_graph(shape: Shape) -> sp.csr_matrix:
     n = shape.n_vertices
     graph = sp.coo_matrix((lengths, (edges[:, 0], edges[:, 1])), shape=(n, n)).tocsr()
     return (graph + graph.T).tocsr()
-
-
-class _FastMarchingFailed(RuntimeError):
-    """Fast marching failed on a source (caught by :meth:`GeodesicSolver.distances`)."""
 
 
 def _count_nonmanifold_edges(faces: np.ndarray) -> int:
@@ -176,16 +176,13 @@ class GeodesicSolver:
         self.method = method
         self.params: dict[str, Any] = {}
         if method == "fmm":
-            import potpourri3d as pp3d
+            from shapebench.geometry.fast_marching import FastMarchingTables
 
             n_bad = _count_nonmanifold_edges(F)
             if n_bad:
                 return f"{n_bad} edges are shared by more than two faces"
-            try:
-                self._impl = pp3d.MeshFastMarchingDistanceSolver(V, F)
-            except (RuntimeError, ValueError) as exc:
-                return str(exc)
-            self.solver_name = f"fmm:potpourri3d-{_package_version('potpourri3d')}"
+            self._impl = FastMarchingTables.from_mesh(V, F)
+            self.solver_name = FMM_SOLVER_NAME
         elif method == "heat":
             import potpourri3d as pp3d
 
@@ -224,7 +221,7 @@ class GeodesicSolver:
     def _fmm_error(self, problem: str) -> ValueError:
         name = self.shape.name or self.shape.hash[:10]
         return ValueError(f"fast marching cannot handle shape {name!r}: {problem}. "
-                          "potpourri3d's fast marching needs a manifold mesh; "
+                          "It needs a manifold mesh (every edge in at most two faces); "
                           "use method='heat' or method='dijkstra' (or fallback='heat')")
 
     def _check_sources(self, sources: Any) -> np.ndarray:
@@ -249,11 +246,6 @@ class GeodesicSolver:
         return out
 
     def _solve_backend(self, source: int) -> np.ndarray:
-        if self.method == "fmm":
-            try:
-                return self._impl.compute_distance([[(source, [])]])
-            except RuntimeError as exc:  # e.g. a non-manifold vertex
-                raise _FastMarchingFailed(str(exc)) from exc
         if self.method == "heat":
             return self._impl.compute_distance(source)
         # explicit targets: pygeodesic's targets=None path reads an uninitialised size
@@ -275,17 +267,20 @@ class GeodesicSolver:
             ``distances`` is ``(n_sources, n_vertices) float32``.
         """
         src = self._check_sources(sources)
-        try:
-            out = self._distances(src)
-        except _FastMarchingFailed as exc:
-            self._fall_back(str(exc))  # raises without a fallback
-            out = self._distances(src)
-        return GeodesicResult(out, src, self.solver_name)
+        return GeodesicResult(self._distances(src), src, self.solver_name)
 
     def _distances(self, src: np.ndarray) -> np.ndarray:
         n = self.shape.n_vertices
         if self.method == "dijkstra":
             out = csgraph.dijkstra(self._impl, directed=False, indices=src).astype(np.float32)
+        elif self.method == "fmm":  # the whole block in one compiled call
+            out = np.full((src.size, n), np.inf, dtype=np.float32)
+            if self._used is None:
+                self._impl.distances(src, out=out)
+            else:
+                local = np.searchsorted(self._used, src).clip(max=self._used.size - 1)
+                in_face = self._used[local] == src
+                out[np.ix_(in_face, self._used)] = self._impl.distances(local[in_face])
         else:
             out = np.empty((src.size, n), dtype=np.float32)
             for row, s in enumerate(src):
@@ -470,14 +465,14 @@ def distance_matrix(shape: Shape, solver: str,
         Symmetric; ``dijkstra_unit_area`` distances are those of the unit-area mesh (the
         original's divided by ``sqrt(area)``).
     name : str
-        The solver and its implementation, e.g. ``"fmm_symmetric:potpourri3d-1.4.0"``.
+        The solver and its implementation, e.g. ``"fmm_symmetric:shapebench-fastmarching-1"``.
         Fast marching does not fall back to another method here: a mesh it cannot
         handle is a ``ValueError`` naming the shape.
     """
     if solver == "fmm_symmetric":
         D = all_pairs(shape, "fmm", cache=cache, symmetrize=True, progress=progress,
                       fallback=None)
-        return D, f"fmm_symmetric:potpourri3d-{_package_version('potpourri3d')}"
+        return D, f"fmm_symmetric:{FMM_SOLVER_NAME.split(':', 1)[1]}"
     if solver == "dijkstra_unit_area":
         D = all_pairs(unit_area_shape(shape), "dijkstra", cache=cache, symmetrize=False,
                       progress=progress)

@@ -9,7 +9,9 @@ environment:
 
 - the native dependencies other than pymeshlab: ``potpourri3d`` (geodesics) and
   ``robust-laplacian``; pymeshlab's wheel alone is larger than the limit below, and the
-  GPU path reads meshes with the project's own readers instead;
+  GPU path reads meshes with the project's own readers instead; numba (the fast-marching
+  kernel) is left out too, its llvmlite wheel alone being 57 MiB: the GPU path's geodesics
+  are the heat method's, and ``shapebench.geometry`` imports numba only for fast marching;
 - ``platformdirs`` (the cache location), pure Python;
 - shapebench itself, built from this checkout (``pip wheel --no-deps``).
 

@@ -10,7 +10,7 @@ import sys
 from shapebench._version import __version__
 
 PACKAGES = ("numpy", "scipy", "torch", "pymeshlab", "potpourri3d", "robust-laplacian",
-            "pandas", "matplotlib", "scikit-learn")
+            "numba", "pandas", "matplotlib", "scikit-learn")
 
 
 def package_versions(names: tuple[str, ...] = PACKAGES) -> dict[str, str | None]:

@@ -14,7 +14,11 @@ Goals checked here:
   vary by 2x;
 * all-pairs fast marching on a 5,000-vertex FAUST_r mesh under 60 s of one core and under
   1 GB peak memory (CPU time and peak resident set size of a fresh process that does only
-  that; its wall time is reported too, and equals the CPU time on an otherwise idle core).
+  that; its wall time is reported too, and equals the CPU time on an otherwise idle core);
+* the fast-marching kernel (``shapebench.geometry.fast_marching``) at most 0.5x the CPU
+  time of potpourri3d's ``MeshFastMarchingDistanceSolver`` (the same scheme, one source a
+  call) on the same 1,000 sources of that mesh, timed alternately, five rounds each, the
+  fastest compared; the distances equal to 1e-12 relative (``-k fmm_kernel``).
 
 Meshes: FAUST_r ``tr_reg_000`` (4,999 vertices; skipped without the real data) and TOSCA
 ``centaur0`` decimated to ~12,500 vertices (a synthetic 12,500-vertex torus without the
@@ -45,6 +49,7 @@ CENTAUR_MESH = Path("TOSCA_hires/centaur0.off")
 SPECTRUM_RATIO_GOAL = 1.3
 FMM_SECONDS_GOAL = 60.0
 FMM_PEAK_BYTES_GOAL = 1 << 30
+FMM_KERNEL_RATIO_GOAL = 0.5
 
 
 def _read_off(path: Path) -> Shape:
@@ -191,3 +196,43 @@ def test_all_pairs_fmm_5k(benchmark, faust_5k):
     # the wall time is reported beside it.
     assert report["cpu_seconds"] < FMM_SECONDS_GOAL
     assert report["maxrss_bytes"] < FMM_PEAK_BYTES_GOAL
+
+
+def test_fmm_kernel_against_potpourri3d(benchmark, faust_5k):
+    """The project's fast marching against potpourri3d's on the same sources, one thread."""
+    import potpourri3d as pp3d
+
+    from shapebench.geometry.fast_marching import FastMarchingTables
+
+    V, F = faust_5k.vertices, faust_5k.faces
+    sources = np.linspace(0, faust_5k.n_vertices - 1, 1000).astype(np.int64)
+    tables = FastMarchingTables.from_mesh(V, F)
+    tables.distances(sources[:2])  # compiled (or loaded from numba's cache) before timing
+    solver = pp3d.MeshFastMarchingDistanceSolver(V, F)
+    peer_cpu: list[float] = []
+    ours_cpu: list[float] = []
+    reference: list[np.ndarray] = []
+
+    def time_potpourri3d():  # pedantic's setup: runs (untimed) before each timed round
+        cpu = time.process_time()
+        D = np.stack([solver.compute_distance([[(int(s), [])]]) for s in sources])
+        peer_cpu.append(time.process_time() - cpu)
+        reference[:] = [D]
+
+    def ours():
+        cpu = time.process_time()
+        D = tables.distances(sources)
+        ours_cpu.append(time.process_time() - cpu)
+        return D
+
+    D = benchmark.pedantic(ours, setup=time_potpourri3d, rounds=5, iterations=1)
+    ratio = min(ours_cpu) / min(peer_cpu)
+    benchmark.extra_info.update({"n_vertices": faust_5k.n_vertices, "n_sources": sources.size,
+                                 "potpourri3d_cpu_s": peer_cpu, "ours_cpu_s": ours_cpu,
+                                 "cpu_ratio_min": ratio})
+    print(f"\nfast marching on {faust_5k.name} ({faust_5k.n_vertices} vertices), "
+          f"{sources.size} sources, fastest of 5 alternating rounds: ours {min(ours_cpu):.2f} "
+          f"CPU s ({min(ours_cpu) / sources.size * 1e3:.2f} ms a source), potpourri3d "
+          f"{min(peer_cpu):.2f} CPU s; ratio {ratio:.2f} (goal <= {FMM_KERNEL_RATIO_GOAL})")
+    np.testing.assert_allclose(D, reference[0], rtol=1e-12, atol=1e-14)
+    assert ratio <= FMM_KERNEL_RATIO_GOAL

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from shapebench.geometry.geodesics import (
+    FMM_SOLVER_NAME,
     GEODESIC_METHODS,
     GeodesicSolver,
     all_pairs,
@@ -49,7 +50,7 @@ def test_result_contract(sphere):
     assert result.distances.dtype == np.float32
     assert result.sources.dtype == np.int64
     np.testing.assert_array_equal(result.sources, [3, 17, 3])
-    assert result.solver.startswith("fmm:potpourri3d-")
+    assert result.solver == FMM_SOLVER_NAME
     np.testing.assert_array_equal(result.distances[[0, 1], [3, 17]], 0.0)
     np.testing.assert_array_equal(result.distances[0], result.distances[2])
     single = solver.distances(17)
