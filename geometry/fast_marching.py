@@ -167,6 +167,39 @@ def eikonal_update(a: float, b: float, acute: bool, cos: float, sin2: float, qua
     return min(b + d_w, a + d_v, max(d_w, d_v) + altitude)
 
 
+@numba.njit(cache=True)
+def _sift_down(keys, heap, slot, size, key, item):  # pragma: no cover - compiled
+    """Put ``item`` with ``key`` at the root of the heap of ``size`` entries and sift it
+    down: each smaller child moves up a level (the vertex's ``slot`` kept)."""
+    i = 0
+    child = 1
+    while child < size:
+        if child + 1 < size and keys[child + 1] < keys[child]:
+            child += 1
+        if keys[child] >= key:
+            break
+        keys[i], heap[i] = keys[child], heap[child]
+        slot[heap[i]] = i
+        i, child = child, 2 * child + 1
+    keys[i], heap[i] = key, item
+    slot[item] = i
+
+
+@numba.njit(cache=True)
+def _sift_up(keys, heap, slot, j, key, item):  # pragma: no cover - compiled
+    """Put ``item`` with ``key`` at place ``j`` (a new last entry, or its own place after
+    its key decreased) and sift it up: each larger parent moves down a level."""
+    while j > 0:
+        parent = (j - 1) >> 1
+        if keys[parent] <= key:
+            break
+        keys[j], heap[j] = keys[parent], heap[parent]
+        slot[heap[j]] = j
+        j = parent
+    keys[j], heap[j] = key, item
+    slot[item] = j
+
+
 @numba.njit(cache=True, error_model="numpy")
 def _march(offsets, vertices, constants, sources, out):  # pragma: no cover - compiled
     """Fill ``out[row]`` with the distances from ``sources[row]`` (compiled on first use,
@@ -192,25 +225,8 @@ def _march(offsets, vertices, constants, sources, out):  # pragma: no cover - co
             v = heap[0]
             slot[v] = -1
             size -= 1
-            if size > 0:  # move the last entry to the root and sift it down
-                key = keys[size]
-                item = heap[size]
-                i = 0
-                while True:
-                    child = 2 * i + 1
-                    if child >= size:
-                        break
-                    if child + 1 < size and keys[child + 1] < keys[child]:
-                        child += 1
-                    if keys[child] >= key:
-                        break
-                    keys[i] = keys[child]
-                    heap[i] = heap[child]
-                    slot[heap[i]] = i
-                    i = child
-                keys[i] = key
-                heap[i] = item
-                slot[item] = i
+            if size > 0:  # the last entry to the root, sifted down
+                _sift_down(keys, heap, slot, size, keys[size], heap[size])
             dist[v] = d
             done[v] = True
             for e in range(offsets[v], offsets[v + 1]):
@@ -228,19 +244,9 @@ def _march(offsets, vertices, constants, sources, out):  # pragma: no cover - co
                 if new < dist[target]:
                     dist[target] = new
                     j = slot[target]
-                    if j < 0:
+                    if j < 0:  # a new entry at the end, else a decreased key in place
                         j = size
                         size += 1
-                    while j > 0:  # sift up (a new entry or a decreased key)
-                        parent = (j - 1) >> 1
-                        if keys[parent] <= new:
-                            break
-                        keys[j] = keys[parent]
-                        heap[j] = heap[parent]
-                        slot[heap[j]] = j
-                        j = parent
-                    keys[j] = new
-                    heap[j] = target
-                    slot[target] = j
+                    _sift_up(keys, heap, slot, j, new, target)
         for i in range(n):
             out[row, i] = dist[i]
