@@ -17,7 +17,7 @@ bookkeeping: an indexed binary heap with decrease-key (each vertex at most once 
 heap) instead of a heap of stale entries, and the per-triangle constants (``cos theta``,
 the quadratic's leading term, the obtuse triangle's altitude) computed once per mesh
 rather than once per update. On a 5,000-vertex FAUST_r mesh, one thread, that is about
-0.3x potpourri3d's time per source (``tests/benchmarks/test_bench_geometry.py -k
+0.25x potpourri3d's time per source (``tests/benchmarks/test_bench_geometry.py -k
 fmm_kernel``).
 
 Example
@@ -232,15 +232,15 @@ def _march(offsets, vertices, constants, sources, out):  # pragma: no cover - co
             for e in range(offsets[v], offsets[v + 1]):
                 w = vertices[e, 0]
                 if not done[w] and w != s:
-                    new = d + constants[e, 0]
+                    new = d + constants[e, _EDGE]
                     target = w
                 else:
                     target = vertices[e, 1]
                     if done[target] or target == s:
                         continue
                     k = constants[e]
-                    new = eikonal_update(k[1], k[2], k[3] != 0.0, k[4], k[5], k[6], k[7], k[8], k[9],
-                                 dist[w], d)
+                    new = eikonal_update(k[_A], k[_B], k[_ACUTE] != 0.0, k[_COS], k[_SIN2],
+                                         k[_QUAD_A], k[_ALTITUDE], k[_LOW], k[_HIGH], dist[w], d)
                 if new < dist[target]:
                     dist[target] = new
                     j = slot[target]

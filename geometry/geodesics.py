@@ -6,7 +6,7 @@ Methods (``method=``):
     Fast marching: geometry-central's scheme (the one potpourri3d's
     ``MeshFastMarchingDistanceSolver`` runs), compiled here for blocks of sources
     (:mod:`shapebench.geometry.fast_marching`; equal to potpourri3d's distances to
-    rounding, about 0.3x its time). Needs every edge in at most two faces. On a mesh
+    rounding, about 0.25x its time). Needs every edge in at most two faces. On a mesh
     with an edge shared by more than two faces the solver falls back to ``fallback``
     (default ``"heat"``, whose robust intrinsic Laplacian handles non-manifold meshes)
     with a warning, and says so in ``solver_name`` (``"... [fallback from fmm]"``);
