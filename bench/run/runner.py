@@ -115,6 +115,16 @@ def _normalised(payload: Any) -> Any:
     return json.loads(json.dumps(jsonable(payload), sort_keys=True))
 
 
+
+def _fit_seconds(info: Any) -> float | None:
+    """The fitting time a finished fit task reports: its own ``seconds`` when it was
+    fitted by the task, None when it was only copied (or failed). Never the time between
+    two tasks' ends, which with several workers is not any one fit's time."""
+    if not isinstance(info, dict) or info.get("reused"):
+        return None
+    seconds = info.get("seconds")
+    return float(seconds) if isinstance(seconds, (int, float)) else None
+
 def _reusable(run_dir: Path, cell: CellSpec, info: dict | None) -> bool | str:
     """``True`` when a finished cell can be reused, else why not (``False``: not finished).
 
@@ -290,15 +300,12 @@ def _run_locked(config: BenchmarkConfig, run_dir: Path, overwrite: bool, jobs: i
     bar.begin()
     meta["fits"] = {f.fit_id: "not needed" for f in plan.fits if f.fit_id not in wanted}
     if fit_tasks:
-        last = time.perf_counter()
-        for task, _, exc in run_tasks(worker.execute_fit, fit_tasks, jobs=jobs, scheduler=scheduler,
-                                      threads=task_threads):
+        for task, info, exc in run_tasks(worker.execute_fit, fit_tasks, jobs=jobs,
+                                         scheduler=scheduler, threads=task_threads):
             if exc is not None:  # recorded by the cells that need the model
                 logger.error("fitting %s failed: %s", task[1].fit_id, exc)
             meta["fits"][task[1].fit_id] = "ok" if exc is None else f"failed: {exc}"
-            now = time.perf_counter()
-            bar.fit_done(task[1].fit_id, now - last, ok=exc is None)
-            last = now
+            bar.fit_done(task[1].fit_id, _fit_seconds(info), ok=exc is None)
 
     meta["kernels"] = _fit_kernels(run_dir, [f.fit_id for f in plan.fits])
     write_json_atomic(meta_path, meta)

@@ -190,6 +190,9 @@ def execute_fit(config: BenchmarkConfig, fit: FitSpec, run_dir: str, overwrite: 
     the cache (``<cache>/fits/<fit_id>``, shared by all run directories) when a verified
     copy is there, else computed and stored in both places. A file lock per fit id makes
     concurrent runs wait for one fit instead of fitting twice.
+
+    Returns the fit's record (``fit.json``); one that was found rather than fitted here
+    carries ``"reused": True`` besides (not written to the file).
     """
     install_registrations(fit.registrations)
     run_dir = Path(run_dir)
@@ -198,7 +201,7 @@ def execute_fit(config: BenchmarkConfig, fit: FitSpec, run_dir: str, overwrite: 
     if not overwrite:
         problem = fit_problem(folder, fit_id)
         if problem is None:
-            return json.loads((folder / "fit.json").read_text())
+            return {**json.loads((folder / "fit.json").read_text()), "reused": True}
         if folder.exists():
             logger.warning("fit %s in %s is not usable (%s): refitting", fit_id, run_dir, problem)
     shared = shared_fit_dir(fit_id)
@@ -208,7 +211,7 @@ def execute_fit(config: BenchmarkConfig, fit: FitSpec, run_dir: str, overwrite: 
         if not overwrite:  # another process of this run made it, or the cache holds it
             found = find_fit(fit_id, run_dir)
             if found is not None:
-                return found
+                return {**found, "reused": True}
         dataset_spec = config.dataset(fit.dataset)
         desc_spec = config.component("descriptors", fit.descriptor)
         dataset = load_dataset_spec(dataset_spec)

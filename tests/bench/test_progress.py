@@ -152,3 +152,38 @@ def test_a_run_prints_a_line_per_cell_and_the_next_run_estimates(tmp_path, monke
     run_benchmark(config, tmp_path / "run2", progress="cells")  # a fresh --out: all to run
     second = [line for line in capsys.readouterr().err.splitlines() if line.startswith("run: ")]
     assert len(second) == 2 and all("left" in line for line in second)
+
+
+def test_each_fit_reports_its_own_time_when_workers_finish_out_of_order(tmp_path, monkeypatch):
+    """With two workers the fits end in any order; the time between two ends is not any
+    fit's time. Each fit's line and history give the seconds its task measured, and a fit
+    found made (copied) gives none."""
+    import json
+    import time
+
+    from shapebench.run import runner, worker
+
+    monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path / "cache"))
+    config = config_from_dict({"datasets": [dict(TINY)], "descriptors": [{"name": "osd"}],
+                               "matchers": [], "metrics": ["cmc"], "max_queries": 50,
+                               "seeds": [0, 1]})
+    real = runner.run_tasks
+
+    def late_and_reversed(fn, tasks, **kwargs):
+        finished = list(real(fn, tasks, **kwargs))
+        if fn is not worker.execute_fit:
+            yield from finished
+            return
+        for item in reversed(finished):  # the other worker ends long after
+            time.sleep(0.4)
+            yield item
+
+    monkeypatch.setattr(runner, "run_tasks", late_and_reversed)
+    run_benchmark(config, tmp_path / "run1", progress=False)
+    fits = {p.name: json.loads((p / "fit.json").read_text())["seconds"]
+            for p in (tmp_path / "run1" / "models").iterdir()}
+    assert len(fits) == 2
+    assert load_history()["fits"] == fits  # not the 0.4 s between two ends
+    before = load_history()["fits"]
+    run_benchmark(config, tmp_path / "run2", progress=False)  # both copied from the cache
+    assert load_history()["fits"] == before
