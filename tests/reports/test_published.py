@@ -238,6 +238,11 @@ def test_the_report_shows_the_published_rows_beside_a_benchmarks_rows(tmp_path, 
     assert f"{own:.3f}" in hks_row and f"{3 * own:.3f}" not in hks_row
     by_protocol = md[md.index("#### Mean error by protocol (x100)"):]
     assert "| series | chen2018 | shapebench | ulrssm |" in by_protocol
+    # every value with three decimals (1.900 beside 1.899, never 1.9), or a dash
+    import re
+    table = by_protocol[by_protocol.index("| series |"):].split("\n\n")[0].splitlines()[2:]
+    values = [v.strip() for line in table for v in line.strip("|").split("|")[1:]]
+    assert values and all(re.fullmatch(r"\d+\.\d{3}|–", v) for v in values), values
 
 
 def _release_writers():
