@@ -245,7 +245,9 @@ def field_table(scores: pd.DataFrame, columns: Mapping[str, tuple[str, str]], se
         rows of one pipeline merged where each column has it from one run, a ``runs``
         column naming them; see :func:`_merged_pipelines`), then one per published
         method; a column ``supervision`` and one per dataset label. Our cells:
-        ``mean ± std`` over seeds (``mean (1 seed)`` with one); published cells: their
+        ``mean ± std`` over seeds (``mean (1 seed)`` with one, ``mean (the same in 3
+        seeds)`` where every seed gave the same value: a seed-free pipeline, such as WKS +
+        fmap+zoomout, whose replicates score one set of maps); published cells: their
         value (± their spread), marked ``[protocol; grade]`` (``?``: not stated; ``TTA``
         where it used test-time adaptation); a row whose source states its split names it
         (DeepFAFM's two SMAL_r splits are two rows), so that
@@ -267,8 +269,12 @@ def field_table(scores: pd.DataFrame, columns: Mapping[str, tuple[str, str]], se
             for r in our_mean_errors(scores, label, series).itertuples()]
     merged = _merged_pipelines([(label, r.series, r.protocol) for label, r in ours])
     for label, r in ours:
-        text = (f"{r.value:.2f} ± {r.std:.2f}" if r.seeds > 1 and pd.notna(r.std)
-                else f"{r.value:.2f} (1 seed)")
+        if r.seeds > 1 and r.std == 0:  # a seed-free pipeline: its replicates share maps
+            text = f"{r.value:.2f} (the same in {r.seeds} seeds)"
+        elif r.seeds > 1 and pd.notna(r.std):
+            text = f"{r.value:.2f} ± {r.std:.2f}"
+        else:
+            text = f"{r.value:.2f} (1 seed)"
         name, run = merged[(r.series, r.protocol)]
         row = cell(f"{name} [{r.protocol}]")
         row[label] = text

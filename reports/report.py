@@ -212,7 +212,8 @@ def _field_block(doc: Doc, inputs: ReportInputs, scores: pd.DataFrame,
                       for label, (b, t) in columns.items())
     doc.para("Mean geodesic error x100 (÷ √area of the shape the map lands on, under each "
              "row's protocol), lower is better; benchmarks as columns (" + heads + "), "
-             "pipelines as rows. Ours: mean ± standard deviation over seeds, one row per "
+             "pipelines as rows. Ours: mean ± standard deviation over seeds ('the same in N "
+             "seeds' where every seed gave one value: a seed-free pipeline), one row per "
              "protocol ([ulrssm], [attentivefmaps], [shapebench]: the harness's own); one "
              "pipeline's runs share a row (the runs column) unless two give the same column. "
              "Published cells are marked [their protocol; grade] (? where the source does "

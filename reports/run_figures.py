@@ -210,6 +210,7 @@ def convergence_figure(fits: Sequence[tuple[str, Mapping]], out_dir: Path,
 
 # -- timings --------------------------------------------------------------------------------
 STAGE_TITLES = {"cell_total": "whole cell (wall clock)", "geodesic_rows": "geodesic rows",
+                "map_shard_total": "map shards (wall clock, summed)",
                 "descriptor_fit": "fit (training)",
                 "descriptor_compute": "descriptor computation", "spectrum": "Laplacian spectrum",
                 "geodesics": "geodesic distances", "matching": "matching", "metrics": "metrics"}
@@ -218,6 +219,9 @@ STAGE_ORDER = ("descriptor_fit", "spectrum", "descriptor_compute", "matching", "
 
 
 SHARED_SERIES = "shared (once per shape)"
+#: Wall clocks of work whose parts are stages of their own (a cell; the shards that
+#: matched its pairs, ``matching`` inside them): drawn as ticks, never stacked on their parts
+TOTAL_STAGES = ("cell_total", "map_shard_total")
 
 
 def timing_table(timings: pd.DataFrame) -> pd.DataFrame:
@@ -225,9 +229,11 @@ def timing_table(timings: pd.DataFrame) -> pd.DataFrame:
 
     A cell's own stages are summed over its pairs. Shared per-shape work (stages
     ``shared:<kind>`` with a ``shape`` column, e.g. the Laplacian spectrum or geodesic
-    rows) is counted once per shape and run, under the series :data:`SHARED_SERIES`, not
-    charged to whichever cell computed it first. A fit (``descriptor_fit``) is counted
-    once per (run, dataset, descriptor), however many cells reuse it.
+    rows) is counted once per shape and run (a descriptor's once per shape, descriptor
+    and seed: each seed's fit computes its own), under the series :data:`SHARED_SERIES`,
+    not charged to whichever cell computed it first. A fit (``descriptor_fit``) is counted
+    once per (run, dataset, descriptor, seed), however many cells reuse it, and a
+    descriptor's fits of several seeds are summed.
     """
     frame = timings.assign(series=timings.apply(series_name, axis=1))
     if "run" not in frame:
@@ -235,7 +241,13 @@ def timing_table(timings: pd.DataFrame) -> pd.DataFrame:
     shared = frame["stage"].astype(str).str.startswith("shared:")
     if "shape" in frame:
         shared &= frame["shape"].notna()
-        per_shape = frame[shared].drop_duplicates(["run", "dataset", "stage", "shape", "device"])
+        per_shape = frame[shared]
+        # a shape's descriptors: one entry per descriptor and seed (one fit each)
+        own = per_shape["stage"] == "shared:descriptor"
+        what = per_shape["descriptor"].astype(str) + "/" + (
+            per_shape["seed"].astype(str) if "seed" in per_shape else "")
+        per_shape = per_shape.assign(_what=what.where(own, "")).drop_duplicates(
+            ["run", "dataset", "stage", "shape", "_what", "device"]).drop(columns="_what")
         per_shape = per_shape.assign(series=(per_shape["run"].where(per_shape["run"] == "",
                                                                     per_shape["run"] + ": ")
                                              + SHARED_SERIES),
@@ -244,7 +256,8 @@ def timing_table(timings: pd.DataFrame) -> pd.DataFrame:
         shared &= False
         per_shape = frame.iloc[:0]
     fit = frame["stage"] == "descriptor_fit"
-    fits = frame[fit & ~shared].groupby(["run", "dataset", "descriptor", "device"], as_index=False
+    by_fit = ["run", "dataset", "descriptor", *(["seed"] if "seed" in frame else []), "device"]
+    fits = frame[fit & ~shared].groupby(by_fit, as_index=False, dropna=False
                                         ).agg(seconds=("seconds", "max"), series=("series", "first"),
                                               stage=("stage", "first"))
     fits["series"] = fits["series"].str.split(" + ", regex=False).str[0]  # the fit belongs to the descriptor
@@ -262,7 +275,9 @@ def timings_figure(timings: pd.DataFrame, out_dir: Path, palette: Palette | None
 
     One axes for all series (cheap to draw and easy to compare): a bar's segments are
     its stages (colour by stage, legend below); the whole cell's wall clock
-    (``cell_total``) is a black tick. GPU time (CUDA events) is a second, hatched bar
+    (``cell_total``) is a black tick, and that of the shards that matched its pairs
+    beforehand (``map_shard_total``, summed over the shards; ``matching`` is inside it) a
+    dashed grey one. GPU time (CUDA events) is a second, hatched bar
     under the series' CPU bar. Series labels are in the descriptor's colour.
     """
     if timings.empty:
@@ -270,7 +285,7 @@ def timings_figure(timings: pd.DataFrame, out_dir: Path, palette: Palette | None
     table = timing_table(timings)
     several = table["dataset"].nunique() > 1
     table["label"] = table["series"] + (" [" + table["dataset"] + "]" if several else "")
-    stages = sorted((s for s in table["stage"].unique() if s != "cell_total"),
+    stages = sorted((s for s in table["stage"].unique() if s not in TOTAL_STAGES),
                     key=lambda s: (STAGE_ORDER.index(s) if s in STAGE_ORDER else 99, s))
     stage_colours = dict(zip(stages, matplotlib.colormaps["tab10"].colors * 3, strict=False))
     labels = sorted(table["label"].unique(), reverse=True)
@@ -294,17 +309,19 @@ def timings_figure(timings: pd.DataFrame, out_dir: Path, palette: Palette | None
                 ax.barh(y[sec > 0], sec[sec > 0], left=left[sec > 0], height=height,
                         color=stage_colours[stage], hatch=hatch, edgecolor="white", linewidth=0.4)
                 left += np.where(sec > 0, sec, 0.0)
-        if "cell_total" in wide:
-            total = wide["cell_total"].to_numpy(float)
-            keep = total > 0
-            ax.vlines(total[keep], y[keep] - height / 2, y[keep] + height / 2, color="black",
-                      linewidth=1.4)
+        for stage, colour, style in (("cell_total", "black", "solid"),
+                                     ("map_shard_total", "0.35", "dashed")):
+            if stage in wide:
+                total = wide[stage].to_numpy(float)
+                keep = total > 0
+                ax.vlines(total[keep], y[keep] - height / 2, y[keep] + height / 2, color=colour,
+                          linewidth=1.4, linestyles=style)
     ax.set_yticks(np.arange(len(labels)), labels, fontsize=7)
     if palette is not None:
         for tick, label in zip(ax.get_yticklabels(), labels, strict=True):
             tick.set_color(palette.colour(label.split(" [")[0]))
     ax.set_ylim(-0.6, max(len(labels), 3) - 0.4)
-    ax.set_xlabel("seconds (a cell's stages summed over its pairs; a fit once; shared work once "
+    ax.set_xlabel("seconds (a cell's stages summed over its pairs; each fit once; shared work once "
                   "per shape)", fontsize=8)
     ax.xaxis.set_major_locator(MaxNLocator(6))
     ax.tick_params(axis="x", labelsize=8)
@@ -313,6 +330,9 @@ def timings_figure(timings: pd.DataFrame, out_dir: Path, palette: Palette | None
     names = [STAGE_TITLES.get(s, s.replace("_", " ")) for s in stages]
     handles.append(Line2D([0], [0], color="black", linewidth=1.4))
     names.append("whole cell (wall clock)")
+    if (table["stage"] == "map_shard_total").any():
+        handles.append(Line2D([0], [0], color="0.35", linewidth=1.4, linestyle="dashed"))
+        names.append(STAGE_TITLES["map_shard_total"])
     if gpu:
         handles.append(Rectangle((0, 0), 1, 1, facecolor="0.6", hatch="///", edgecolor="white"))
         names.append("GPU (CUDA events)")

@@ -7,6 +7,7 @@ import math
 import matplotlib.text
 import numpy as np
 import pandas as pd
+import pytest
 from PIL import Image
 
 from shapebench.reports.figures import (
@@ -397,3 +398,36 @@ def test_fits_table_says_how_long_each_fit_trained_and_why_it_stopped():
     assert row["wall min"] == "30.0" and row["CPU min"] == "25.0"
     assert row["load (mean, max)"] == "2.0, 3.0" and row["threads"] == 1
     assert table.loc["tcnn", "converged"] == "-"  # no convergence rule: neither yes nor no
+
+
+def test_timings_of_a_seeds_axis_sum_each_fit_and_keep_totals_off_the_stack(tmp_path, monkeypatch):
+    """Three seeds are three fits (summed, each once however many cells reuse it), each
+    seed's descriptors of a shape are their own work, and the shards' wall clock (which
+    holds the matching) is a tick, not a segment stacked on the matching."""
+    from matplotlib.patches import Rectangle
+
+    from shapebench.reports.figures import SHARED_SERIES, timing_table, timings_figure
+
+    rows = []
+    for seed, fit_seconds in ((0, 100.0), (1, 300.0), (2, 200.0)):
+        for matcher in ("zo", "zo-desc"):
+            base = {"dataset": "d", "descriptor": "dn", "matcher": matcher, "seed": seed,
+                    "device": "cpu-wall", "run": "", "shape": None}
+            rows += [{**base, "stage": "descriptor_fit", "seconds": fit_seconds},
+                     {**base, "stage": "matching", "seconds": 10.0},
+                     {**base, "stage": "map_shard_total", "seconds": 12.0}]
+            rows += [{**base, "stage": "shared:descriptor", "seconds": 1.0 + seed, "shape": h}
+                     for h in ("A", "B")]  # the second matcher re-reports the same work
+    timings = pd.DataFrame(rows)
+    table = timing_table(timings).set_index(["series", "stage"])["seconds"]
+    assert table[("dn", "descriptor_fit")] == 600.0  # 100 + 300 + 200, not the largest
+    assert table[(SHARED_SERIES, "descriptor")] == 2 * (1.0 + 2.0 + 3.0)  # per shape and seed
+    assert table[("dn + zo", "map_shard_total")] == 36.0
+    kept = _capture(monkeypatch)
+    timings_figure(timings, tmp_path, Palette(["dn"]))
+    (ax,) = kept[0].axes
+    labels = [t.get_text() for t in ax.get_yticklabels()]
+    row = labels.index("dn + zo")
+    widths = sum(p.get_width() for p in ax.patches if isinstance(p, Rectangle)
+                 and abs(p.get_y() + p.get_height() / 2 - row) < 1e-9)
+    assert widths == pytest.approx(30.0)  # the matching alone, not matching + shards

@@ -341,6 +341,10 @@ def test_the_field_table_has_benchmarks_as_columns_and_marks_published_cells():
     ours = table.set_index("pipeline").loc["dn + zo [ulrssm]"]
     assert ours["F"] == "1.22 ± 0.02" and ours["SMAL_r"] == "3.02 ± 0.02"
     assert ours["supervision"] == "supervised"
+    # a seed-free pipeline's replicates (one set of maps) are not a spread of 0.00
+    same = pd.DataFrame([{**rows[0], "descriptor": "wks", "seed": seed} for seed in range(3)])
+    free = field_table(same, {"F": ("faust_r", "faust_r")}, lambda r: r["descriptor"])
+    assert free.set_index("pipeline").loc["wks [ulrssm]", "F"] == "1.20 (the same in 3 seeds)"
     published = load_published()
     hybrid = published[(published["benchmark"] == "faust_r")
                        & published["method"].str.startswith("HybridFMaps")].iloc[0]
