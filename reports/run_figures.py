@@ -202,9 +202,13 @@ def convergence_figure(fits: Sequence[tuple[str, Mapping]], out_dir: Path,
         for i in range(len(panels), used * ncols):
             axes[row + i // ncols, i % ncols].set_visible(False)
         row += used
-    fig.suptitle("Training convergence of learned descriptors", fontsize=font["title"] + 1)
+    # the title a fixed 0.1 in below the top and the panels from 0.45 in: a fraction of
+    # the height (suptitle's default y = 0.98) puts it among a tall figure's first panels
+    height = fig.get_figheight()
+    fig.suptitle("Training convergence of learned descriptors", fontsize=font["title"] + 1,
+                 y=1 - 0.1 / height, va="top")
     figures.plain_text(fig)  # before the layout draws any text
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.45 / height))
     return figures._save(fig, out_dir, "convergence")
 
 
@@ -345,7 +349,9 @@ def timings_figure(timings: pd.DataFrame, out_dir: Path, palette: Palette | None
 
 
 def load_fits(run_dir: Path) -> list[tuple[str, dict]]:
-    """``(descriptor label, fit.json)`` of every fitted learned descriptor of a run."""
+    """``(name, fit.json)`` of every fitted learned descriptor of a run, ordered by
+    descriptor, dataset and seed; the name is ``"descriptor seed S (dataset)"`` (the
+    dataset label the fit was made under)."""
     out = []
     for path in sorted((Path(run_dir) / "models").glob("*/fit.json")):
         try:
@@ -356,5 +362,10 @@ def load_fits(run_dir: Path) -> list[tuple[str, dict]]:
         if not isinstance(info, dict):
             logger.warning("%s: not a JSON object", path)
             continue
-        out.append((f"{info.get('descriptor')} ({info.get('dataset')})", info))
-    return out
+        seed = info.get("seed")
+        name = (f"{info.get('descriptor')}" + (f" seed {seed}" if seed is not None else "")
+                + f" ({info.get('dataset')})")
+        out.append((name, info))
+    return sorted(out, key=lambda item: (str(item[1].get("descriptor")),
+                                         str(item[1].get("dataset")),
+                                         _number(item[1].get("seed")) or 0, item[0]))

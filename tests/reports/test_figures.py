@@ -431,3 +431,31 @@ def test_timings_of_a_seeds_axis_sum_each_fit_and_keep_totals_off_the_stack(tmp_
     widths = sum(p.get_width() for p in ax.patches if isinstance(p, Rectangle)
                  and abs(p.get_y() + p.get_height() / 2 - row) < 1e-9)
     assert widths == pytest.approx(30.0)  # the matching alone, not matching + shards
+
+
+def test_a_seeds_axis_fits_are_named_by_seed_in_order_and_the_title_clears_the_panels(
+        tmp_path, monkeypatch):
+    """Three fits of one descriptor were three look-alike rows of panels, in the order of
+    their ids' hashes, the figure's title drawn over the first panels' titles."""
+    import json
+
+    from shapebench.reports.figures import convergence_figure, load_fits
+
+    for fit_id, seed in (("dn__c3", 2), ("dn__a1", 1), ("dn__b2", 0), ("dn__d4", 3),
+                         ("dn__e5", 4), ("dn__f6", 5)):  # 12 rows of panels, as 2 x 3 seeds
+        folder = tmp_path / "models" / fit_id
+        folder.mkdir(parents=True)
+        folder.joinpath("fit.json").write_text(json.dumps(
+            {"descriptor": "dn", "dataset": "F", "seed": seed,
+             "history": [{"step": 100 * i, "loss": 1.0 / i, "lr": 1e-3, "val_geo_error": 0.1 / i,
+                          "val_top1": 0.3, "val_top10": 0.8, "val_top50": 0.9}
+                         for i in range(1, 6)]}))
+    fits = load_fits(tmp_path)
+    assert [name for name, _ in fits] == [f"dn seed {i} (F)" for i in range(6)]
+    kept = _capture(monkeypatch)
+    convergence_figure(fits, tmp_path)
+    fig = kept[0]
+    renderer = fig.canvas.get_renderer()
+    title = fig._suptitle.get_window_extent(renderer)
+    top = max(ax.title.get_window_extent(renderer).y1 for ax in fig.axes if ax.get_visible())
+    assert title.y0 >= top  # above every panel's title, not over it
