@@ -349,11 +349,13 @@ def _timings_section(doc: Doc, timings: pd.DataFrame, fig_dir: Path, tim: Path |
     if not tim:
         doc.para("No timings recorded.")
         return
-    doc.figure(Figure(tim, "Seconds per stage and series, summed over each cell's pairs; a fit "
-                           "counted once per fitted descriptor, shared per-shape work (spectrum, "
-                           "geodesics; where the run recorded it per shape) once per shape under "
-                           "'shared'. CPU wall clock, and GPU time by CUDA events (hatched) where a "
-                           "GPU was used."), fig_dir)
+    doc.figure(Figure(tim, "Seconds per stage and series, summed over each cell's pairs; each "
+                           "fit (one per seed) counted once, however many cells use it; shared "
+                           "per-shape work (spectrum, descriptors, geodesics; where the run "
+                           "recorded it per shape) once per shape (a descriptor once per shape "
+                           "and seed) under 'shared'; the map shards' wall clock, which holds "
+                           "their matching, a dashed tick. CPU wall clock, and GPU time by CUDA "
+                           "events (hatched) where a GPU was used."), fig_dir)
     table = timing_table(timings)
     wide = table.pivot_table(index=["dataset", "series", "device"], columns="stage",
                              values="seconds", aggfunc="sum").round(3).reset_index()
