@@ -48,6 +48,7 @@ from shapebench.reports.tables import (
     MATCH_COLUMNS,
     attach_cis,
     console_summary,
+    decimals_text,
     descriptor_columns,
     frame_html,
     frame_markdown,
@@ -223,16 +224,6 @@ def _field_block(doc: Doc, inputs: ReportInputs, scores: pd.DataFrame,
     doc.frame(frame, text=True)
 
 
-
-def _three_decimals(frame: pd.DataFrame) -> pd.DataFrame:
-    """The numeric columns of a table of x100 errors as text with three decimals (1.900,
-    not 1.9 beside 1.899); '–' where a series has no value."""
-    out = frame.copy()
-    for column in out.columns:
-        if pd.api.types.is_numeric_dtype(out[column]):
-            out[column] = [("–" if pd.isna(v) else f"{v:.3f}") for v in out[column]]
-    return out
-
 def _summary_section(doc: Doc, inputs: ReportInputs, scores: pd.DataFrame, pairs: pd.DataFrame,
                      datasets: list[str], baseline) -> None:
     from shapebench.reports.published import load_published
@@ -280,7 +271,7 @@ def _summary_section(doc: Doc, inputs: ReportInputs, scores: pd.DataFrame, pairs
             doc.para("The same maps scored under each named protocol of the run "
                      "(shapebench.evaluation.protocols; the columns above are the harness's own protocol, "
                      "shapebench): mean geodesic error x100, each protocol's normalisation.", "note")
-            doc.frame(_three_decimals(by_protocol), text=True)
+            doc.frame(decimals_text(by_protocol), text=True)
         all_tables["descriptor"][dataset], all_tables["match"][dataset] = dtab, mtab
         _paper_block(doc, inputs, dataset, dtab, mtab, len(n_pairs))
         _published_block(doc, inputs, scores, dataset, published)

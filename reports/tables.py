@@ -154,6 +154,16 @@ def _fmt(value: float, unit: str) -> str:
     return f"{100 * value:.1f}" if unit == "%" else f"{value:.3f}"
 
 
+def decimals_text(frame: pd.DataFrame) -> pd.DataFrame:
+    """``frame`` with its numeric columns as the tables' text (:func:`_fmt`: three
+    decimals, so 1.900 beside 1.899 rather than 1.9; '–' for a missing value)."""
+    out = frame.copy()
+    for column in frame.columns:
+        if pd.api.types.is_numeric_dtype(frame[column]):
+            out[column] = [_fmt(v, "") for v in frame[column]]
+    return out
+
+
 def header(label: str, columns: tuple) -> str:
     for _, lab, higher, _, unit in columns:
         if lab == label:

@@ -115,7 +115,6 @@ def _normalised(payload: Any) -> Any:
     return json.loads(json.dumps(jsonable(payload), sort_keys=True))
 
 
-
 def _fit_seconds(info: Any) -> float | None:
     """The fitting time a finished fit task reports: its own ``seconds`` when it was
     fitted by the task, None when it was only copied (or failed). Never the time between
@@ -124,6 +123,7 @@ def _fit_seconds(info: Any) -> float | None:
         return None
     seconds = info.get("seconds")
     return float(seconds) if isinstance(seconds, (int, float)) else None
+
 
 def _reusable(run_dir: Path, cell: CellSpec, info: dict | None) -> bool | str:
     """``True`` when a finished cell can be reused, else why not (``False``: not finished).

@@ -184,6 +184,19 @@ def test_each_fit_reports_its_own_time_when_workers_finish_out_of_order(tmp_path
             for p in (tmp_path / "run1" / "models").iterdir()}
     assert len(fits) == 2
     assert load_history()["fits"] == fits  # not the 0.4 s between two ends
+    # copied from the cache, found only inside the fit task (as when another run made
+    # them meanwhile): no seconds, so the history keeps what it had (here a sentinel)
+    save_history({"fits": dict.fromkeys(fits, 1.0)})
     before = load_history()["fits"]
-    run_benchmark(config, tmp_path / "run2", progress=False)  # both copied from the cache
+    monkeypatch.setattr(worker, "fit_is_ready", lambda fit_id, run_dir: False)
+    run_benchmark(config, tmp_path / "run2", progress=False)
     assert load_history()["fits"] == before
+    assert sorted(p.name for p in (tmp_path / "run2" / "models").iterdir()) == sorted(fits)
+
+
+def test_a_fit_tasks_seconds_are_its_own_fit_or_none():
+    from shapebench.run.runner import _fit_seconds
+
+    assert _fit_seconds({"seconds": 761.0}) == 761.0
+    assert _fit_seconds({"seconds": 761.0, "reused": True}) is None  # copied, not fitted
+    assert _fit_seconds(None) is None and _fit_seconds({"seconds": "x"}) is None

@@ -198,6 +198,8 @@ def test_execute_fit_verifies_an_existing_fit(tmp_path, monkeypatch):
     again = execute_fit(config, fit, str(run_dir))
     assert model.read_bytes() == good  # refitted (deterministic with the seed), not reused
     assert again["weights_hash"] == info["weights_hash"]
+    assert "reused" not in info and "reused" not in again  # both fitted here
+    assert execute_fit(config, fit, str(run_dir))["reused"] is True  # now only read back
 
 
 # -- reproduction 2: workers that die or hang -------------------------------------------
