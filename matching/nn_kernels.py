@@ -48,7 +48,11 @@ Kernels (the ``nn_kernel`` parameter of the ZoomOut and functional-map matchers)
     target cells that the triangle inequality cannot rule out (a cell's centre and radius
     against an upper bound from a first product over the rows' nearest cells). Error
     bounds are carried through every test, so the answer is the fused kernel's; its cost
-    depends on how compact the cells are (docs/matching_core.md).
+    depends on how compact the cells are (docs/matching_core.md). With a
+    :class:`FixedTerm` (:func:`nearest_indices_with_fixed` given the partition) only the
+    changing part is multiplied: the fixed part's scores against the targets and against
+    the cells' centres are made once for the partition and added to each product, and a
+    cell's centre and radius are those of both parts.
 
 Devices: ``"cpu"`` (numpy), ``"cuda"`` (the same arithmetic in torch on a CUDA device,
 blocks of ``block_elements`` on the device), ``"auto"`` (CUDA when torch is importable
@@ -216,6 +220,21 @@ def _product_bound(x: np.ndarray, y_t: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return 2.0 * np.sqrt(x.shape[1] + 1) * float(np.finfo(np.float32).eps) * magnitude, magnitude
 
 
+def _augmented_product(x: np.ndarray, y_t: np.ndarray) -> np.ndarray:
+    """``0.5 |y_j|^2 - x_i . y_j`` ``(n, m) float32``: one float32 product of ``[x, 1]``
+    and ``[-y, 0.5 |y|^2]`` (the fused kernel's), so its error bound is that of a float32
+    product (:func:`_product_bound`; chosen by measurement for a :class:`FixedTerm`: the
+    float64 product cost 7 % of a descriptor-term ZoomOut pair)."""
+    n, d = x.shape
+    x_aug = np.empty((n, d + 1), dtype=np.float32)
+    x_aug[:, :d] = x
+    x_aug[:, d] = 1.0
+    y_aug = np.empty((d + 1, y_t.shape[1]), dtype=np.float32)
+    np.negative(y_t, out=y_aug[:d])
+    y_aug[d] = 0.5 * np.einsum("ij,ij->j", y_t, y_t)
+    return x_aug @ y_aug
+
+
 class _Exact:
     """The inputs in their own precision, to re-rank the near-ties of the float32 ranking.
 
@@ -343,21 +362,17 @@ class FixedTerm:
         if a.ndim != 2 or b_t.ndim != 2 or a.shape[1] != b_t.shape[0] or not a.size or not b_t.size:
             raise ValueError(f"fixed term dimensions differ or are empty: {a.shape} and "
                              f"{b_t.T.shape}")
-        # one float32 product of [a, 1] and [-b, 0.5 |b|^2] (the fused kernel's), so the
-        # bound is that of a float32 product (chosen by measurement: the float64 product
-        # cost 7 % of a descriptor-term ZoomOut pair)
-        n, d = a.shape
-        a_aug = np.empty((n, d + 1), dtype=np.float32)
-        a_aug[:, :d] = a
-        a_aug[:, d] = 1.0
-        b_aug = np.empty((d + 1, b_t.shape[1]), dtype=np.float32)
-        np.negative(b_t, out=b_aug[:d])
-        b_aug[d] = 0.5 * np.einsum("ij,ij->j", b_t, b_t)
-        self.scores = a_aug @ b_aug  # (n, m) float32
+        self.shape = (a.shape[0], b_t.shape[1])
         self.tolerance, self.magnitude = _product_bound(a, b_t)  # (n,) per row
         self._candidates: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         #: whether the last step ranked against candidates paid (:class:`CandidateCheck`)
         self.pruning = False
+
+    @functools.cached_property
+    def scores(self) -> np.ndarray:
+        """``0.5 |b_j|^2 - a_i . b_j`` ``(n, m) float32``, made on first use (the ``"cells"``
+        kernel makes its own, in its cells' order: :func:`_fixed_cells`)."""
+        return _augmented_product(self.source, self.target_columns)
 
     def candidates(self, rows: np.ndarray | None = None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -377,7 +392,7 @@ class FixedTerm:
 
         ``None`` when there are no more targets than ``count`` (nothing to prune).
         """
-        n, m = self.scores.shape
+        n, m = self.shape
         count = FIXED_CANDIDATES
         if m <= count:
             return None
@@ -389,7 +404,7 @@ class FixedTerm:
 
     def _nearest_by_fixed(self, rows: np.ndarray, count: int
                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        m = self.scores.shape[1]
+        m = self.shape[1]
         a, b = self.source[rows], self.target
         targets = np.empty((rows.size, count), dtype=np.int64)
         next_score = np.empty(rows.size)
@@ -417,7 +432,8 @@ class FixedTerm:
 
 def nearest_indices_with_fixed(source: np.ndarray, target_columns: np.ndarray, fixed: FixedTerm,
                                block_elements: int = FUSED_BLOCK_ELEMENTS,
-                               current: np.ndarray | None = None) -> np.ndarray:
+                               current: np.ndarray | None = None,
+                               partition: CellPartition | None = None) -> np.ndarray:
     """Index of each row of ``[source, fixed.source]``'s nearest row of ``[target,
     fixed.target]`` (Euclidean, exact as the fused kernel: the float64 argmin, ties to the
     lowest index), ``(n_source,) int64``, on the CPU.
@@ -434,16 +450,21 @@ def nearest_indices_with_fixed(source: np.ndarray, target_columns: np.ndarray, f
         whose every possible winner is among their :meth:`FixedTerm.candidates` are ranked
         against those only (:func:`_nearest_among_candidates`), the others by the fused
         kernel. The answer is the same.
+    partition : CellPartition, optional
+        Without ``current``: rank by the ``"cells"`` kernel on these cells, the fixed
+        part's scores added to each product of the changing part (the same answer).
     """
     x = _as_float32(source, "source embedding")
     y_t = _as_float32(target_columns, "target embedding")
     if x.shape[1] != y_t.shape[0]:
         raise ValueError(f"embedding dimensions differ: source {x.shape[1]}, target {y_t.shape[0]}")
-    if fixed.scores.shape != (x.shape[0], y_t.shape[1]):
-        raise ValueError(f"fixed term is {fixed.scores.shape} for a "
+    if fixed.shape != (x.shape[0], y_t.shape[1]):
+        raise ValueError(f"fixed term is {fixed.shape} for a "
                          f"{x.shape[0]} x {y_t.shape[1]} problem")
     exact = _Exact(_Part(source, target_columns),
                    _Part(fixed.source, fixed.target_columns, fixed.tolerance, fixed.magnitude))
+    if current is None and partition is not None:
+        return _nearest_cells(x, y_t, partition, exact, fixed)
     if current is None or fixed.candidates() is None:
         return _nearest_numpy(x, y_t, block_elements, exact, fixed.scores)
     out = np.empty(x.shape[0], dtype=np.int64)
@@ -658,8 +679,48 @@ def _kmeans_labels(rows: np.ndarray, n_cells: int, seed: int) -> np.ndarray:
     return np.unique(labels, return_inverse=True)[1]  # empty cells dropped
 
 
+class _FixedCells(NamedTuple):
+    """What the ``"cells"`` kernel needs of a :class:`FixedTerm` on one partition, made once
+    for a run (:func:`_fixed_cells`): the fixed part's scores with their source rows in
+    the order of the source cells and their targets cell by cell, ``(n, m) float32``;
+    against the cells' fixed-part centres ``(n, c) float32`` with that product's
+    ``tolerance`` and ``magnitude`` ``(n,)``; the fixed part's squared norm of every source
+    row ``(n,)``, and each target's squared distance to its cell's fixed-part centre
+    ``(m,)`` (cell by cell), float64."""
+
+    scores: np.ndarray
+    centre_scores: np.ndarray
+    centre_tolerance: np.ndarray
+    centre_magnitude: np.ndarray
+    source_sq: np.ndarray
+    target_spread: np.ndarray
+
+
+def _fixed_cells(fixed: FixedTerm, partition: CellPartition) -> _FixedCells:
+    """The :class:`_FixedCells` of ``fixed`` on ``partition``, kept on ``fixed`` for the
+    partition it was last made for."""
+    made = getattr(fixed, "_cells", None)
+    if made is not None and made[0] is partition:
+        return made[1]
+    order, bounds = partition.target_order, partition.target_bounds
+    sources = np.concatenate(partition.source_groups)
+    grouped = fixed.target[order]  # (m, d) float64, cell by cell
+    starts, sizes = bounds[:-1], np.diff(bounds)
+    centres = np.add.reduceat(grouped, starts, axis=0) / sizes[:, None]  # (c, d)
+    spread = grouped - np.repeat(centres, sizes, axis=0)
+    centres_t = np.ascontiguousarray(centres.T)
+    tolerance, magnitude = _product_bound(fixed.source, centres_t)
+    # the scores in the cells' order: the same product as FixedTerm.scores (its bound)
+    scores = _augmented_product(fixed.source[sources], np.ascontiguousarray(grouped.T))
+    out = _FixedCells(scores, _augmented_product(fixed.source, centres_t), tolerance, magnitude,
+                      np.einsum("ij,ij->i", fixed.source, fixed.source),
+                      np.einsum("ij,ij->i", spread, spread))
+    fixed._cells = (partition, out)
+    return out
+
+
 def _nearest_cells(x: np.ndarray, y_t: np.ndarray, partition: CellPartition,
-                   exact: _Exact) -> np.ndarray:
+                   exact: _Exact, fixed: FixedTerm | None = None) -> np.ndarray:
     """The ``"cells"`` kernel (module notes): exact, each source row ranked against the
     targets of the cells that may hold its nearest neighbour.
 
@@ -671,6 +732,12 @@ def _nearest_cells(x: np.ndarray, y_t: np.ndarray, partition: CellPartition,
     group's second product covers every such cell not ranked yet. The exact argmin is
     among the targets ranked, so the near-tie re-ranking of :class:`_Exact` over them (ties
     to the lowest target index) gives the fused kernel's answer.
+
+    With ``fixed`` (a :class:`FixedTerm`, and ``exact`` holding its part too) the
+    embedding is ``[x, fixed.source]`` against ``[y, fixed.target]``: only ``x`` and
+    ``y`` are multiplied, and the fixed part's scores, against the targets and against
+    the cells' centres (:func:`_fixed_cells`, made once for the partition), are added to
+    the products; a cell's centre and radius are those of both parts.
     """
     n, k = x.shape
     m = y_t.shape[1]
@@ -681,7 +748,9 @@ def _nearest_cells(x: np.ndarray, y_t: np.ndarray, partition: CellPartition,
     n_cells = len(bounds) - 1
     grouped = np.ascontiguousarray(y_t.T[order])  # (m, k), cell by cell
     half_sq = 0.5 * np.einsum("ij,ij->i", grouped, grouped)
-    centres, radius = _cell_spheres(grouped, bounds)
+    part = None if fixed is None else _fixed_cells(fixed, partition)
+    centres, radius = _cell_spheres(grouped, bounds,
+                                    None if part is None else part.target_spread)
     centres_t = np.ascontiguousarray(centres.T)
     # scores 0.5 |c|^2 - x . c against the centres, one product of [x, 1] and [-c, 0.5 |c|^2]
     # a group at a time (no n x c matrix)
@@ -694,17 +763,29 @@ def _nearest_cells(x: np.ndarray, y_t: np.ndarray, partition: CellPartition,
     # a cell may hold a target within u of row x when |x - c| - r <= u, i.e. (with |x - c|^2
     # = 2 score + |x|^2, the score lowered by twice its error bound and float32's rounding
     # of |x|^2) when score <= 0.5 (u^2 - |x|^2) + slack + u r + 0.5 r^2
-    centre_tol, _ = _product_bound(x, centres_t)
-    x_sq = np.einsum("ij,ij->i", x.astype(np.float64), x.astype(np.float64))
+    centre_tol, centre_size = _product_bound(x, centres_t)
+    x64 = x.astype(np.float64)
+    x_sq = np.einsum("ij,ij->i", x64, x64)
+    if part is not None:  # both parts' centre scores, and their float32 sum's rounding
+        x_sq = x_sq + part.source_sq
+        centre_tol = (centre_tol + part.centre_tolerance
+                      + float(np.finfo(np.float32).eps) * (centre_size + part.centre_magnitude))
     slack = 2.0 * centre_tol + 2.0 * float(np.finfo(np.float32).eps) * x_sq
     half_r_sq = 0.5 * radius * radius
     out = np.empty(n, dtype=np.int64)
+    start = 0
     for rows in partition.source_groups:
         xs = x[rows]
         centre_scores = x_aug[rows] @ augmented  # (g, c)
+        if part is not None:  # its rows come group by group
+            fixed_rows = part.scores[start:start + len(rows)]
+            centre_scores += part.centre_scores[rows]
+            start += len(rows)
         first = np.unique(centre_scores.argmin(axis=1))
         members = _cell_rows(first, bounds)  # rows of `grouped`
         scores = half_sq[members] - xs @ grouped[members].T
+        if part is not None:
+            scores += fixed_rows[:, members]
         upper = np.sqrt(np.maximum(2.0 * (scores.min(axis=1) + exact.tolerance[rows])
                                    + x_sq[rows], 0.0)) * (1 + 1e-6) + 1e-12
         level = (0.5 * (upper * upper - x_sq[rows]) + slack[rows]).astype(np.float32)
@@ -714,7 +795,10 @@ def _nearest_cells(x: np.ndarray, y_t: np.ndarray, partition: CellPartition,
         if more.any():  # the cells not ruled out, beyond the first ones
             extra = _cell_rows(np.flatnonzero(more), bounds)
             members = np.concatenate([members, extra])
-            scores = np.hstack([scores, half_sq[extra] - xs @ grouped[extra].T])
+            scores_extra = half_sq[extra] - xs @ grouped[extra].T
+            if part is not None:
+                scores_extra += fixed_rows[:, extra]
+            scores = np.hstack([scores, scores_extra])
         local = scores.argmin(axis=1)  # float32 ties: re-ranked below, to the lowest index
         targets = order[members]
         exact.resolve(scores, local, 0, rows, targets)
@@ -722,11 +806,13 @@ def _nearest_cells(x: np.ndarray, y_t: np.ndarray, partition: CellPartition,
     return out
 
 
-def _cell_spheres(grouped: np.ndarray, bounds: np.ndarray, chunk: int = 64
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def _cell_spheres(grouped: np.ndarray, bounds: np.ndarray, spread: np.ndarray | None = None,
+                  chunk: int = 64) -> tuple[np.ndarray, np.ndarray]:
     """Centre ``(c, k) float32`` (the mean of its rows) and radius about it ``(c,) float32``
     (float64 differences, rounded up) of every cell ``c`` of the rows ``grouped`` cell by
-    cell (cell ``c``: rows ``bounds[c]:bounds[c + 1]``), ``chunk`` cells at a time."""
+    cell (cell ``c``: rows ``bounds[c]:bounds[c + 1]``), ``chunk`` cells at a time. With
+    ``spread`` ``(m,)``, each row's squared distance to its cell's centre in other
+    coordinates (a fixed part), the radius is that of both parts."""
     n_cells = len(bounds) - 1
     centres = np.empty((n_cells, grouped.shape[1]), dtype=np.float32)
     radius = np.empty(n_cells)
@@ -736,7 +822,10 @@ def _cell_spheres(grouped: np.ndarray, bounds: np.ndarray, chunk: int = 64
         starts, sizes = bounds[c0:c1] - bounds[c0], np.diff(bounds[c0:c1 + 1])
         centres[c0:c1] = np.add.reduceat(rows, starts, axis=0) / sizes[:, None]
         rows -= np.repeat(centres[c0:c1].astype(np.float64), sizes, axis=0)
-        radius[c0:c1] = np.sqrt(np.maximum.reduceat(np.einsum("ij,ij->i", rows, rows), starts))
+        squared = np.einsum("ij,ij->i", rows, rows)
+        if spread is not None:
+            squared += spread[bounds[c0]:bounds[c1]]
+        radius[c0:c1] = np.sqrt(np.maximum.reduceat(squared, starts))
     return centres, (radius * (1 + 1e-6) + 1e-12).astype(np.float32)
 
 

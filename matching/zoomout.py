@@ -237,7 +237,7 @@ class _Rows:
                             np.asarray(mass_source, dtype=np.float64)[
                                 rows_source if rows_source is not None else slice(None)])
         self.dx = self.dy = self.fixed = self.partition = self.check = None
-        self.cell_steps = 0
+        self.cell_steps = self.unpaid = 0
         if descriptors_source is not None and descriptors_target is not None:
             self.dx = np.asarray(descriptors_source if rows_source is None
                                  else descriptors_source[rows_source], dtype=np.float64)
@@ -288,6 +288,15 @@ class _Rows:
             if self.check.pays(self.phi_x[:, :kx], emb_y, current, self.fixed, scale=t):
                 x, y = self.phi_x[:, :kx] * t, emb_y * t
                 return nearest_indices_with_fixed(x, y.T, self.fixed_term(), current=current)
+            self.unpaid += 1
+            cells = self.cells() if self.unpaid >= 2 else None
+            if cells is not None:
+                # from the second step the candidates do not pay (WKS's, the triplet CNN's
+                # descriptors: every step; diffusionnet's: the first alone), the cells
+                # kernel with the descriptors' scores kept for the run (made once: a step
+                # multiplies k columns, not k + d)
+                x, y = self.phi_x[:, :kx] * t, emb_y * t
+                return nearest_indices_with_fixed(x, y.T, self.fixed_term(), partition=cells)
         lhs = np.hstack([self.phi_x[:, :kx] / s_phi, (weight / s_d) * self.dx])
         rhs = np.hstack([emb_y / s_phi, (weight / s_d) * self.dy])
         return nearest_indices(lhs, rhs, self.kernel, self.device, partition=self.cells())
@@ -306,12 +315,13 @@ class _Rows:
 
     def fixed_term(self) -> FixedTerm | None:
         """The descriptors' scores (:class:`shapebench.matching.nn_kernels.FixedTerm`),
-        made on the first step whose rows are ranked against their candidates and kept for
-        the run (``None`` where :meth:`keeps_fixed_term` is false). Until such a step,
-        and on a step where the candidates do not pay, the step ranks the concatenated
-        embedding (by the ``"cells"`` kernel from the run's second step): for a
-        descriptor that leaves each row many candidates (WKS) that was as fast as adding
-        kept scores to every step (docs/matching_core.md)."""
+        made on the first step that uses it and kept for the run (``None`` where
+        :meth:`keeps_fixed_term` is false). A step whose rows are ranked against their
+        candidates uses it; so does, with the ``"cells"`` kernel, every step after the
+        first on which the candidates do not pay (its scores against the cells made once,
+        each step multiplying the ``k`` spectral columns only: docs/matching_core.md). The
+        first such step ranks the concatenated embedding (a descriptor whose candidates
+        pay from the next step on, diffusionnet's, never makes the cells' scores)."""
         if self.fixed is None and self.keeps_fixed_term():
             self.fixed = FixedTerm(self.dx, self.dy)
         return self.fixed

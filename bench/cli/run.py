@@ -45,6 +45,8 @@ def apply_overrides(config: BenchmarkConfig, args: argparse.Namespace) -> Benchm
         config.descriptors = [ComponentSpec(name=name, params=dict(params)) for name in args.descriptor]
     if args.matcher:
         config.matchers = [ComponentSpec(name=name) for name in args.matcher]
+        for spec in config.descriptors:  # the matchers named here replace the pipelines too
+            spec.matchers = None
     if args.method is not None:  # "--method none" runs no end-to-end method
         config.methods = [ComponentSpec(name=name) for name in args.method if name != "none"]
     if args.seed is not None:

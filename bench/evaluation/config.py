@@ -25,6 +25,8 @@ Example (``configs/quick.toml`` is the built-in quick matrix)::
     name = "hks"
     label = "hks-paper"
     params = { recipe = "paper" }
+    matchers = ["nn"]         # optional: the matchers this descriptor is matched with
+                              # (a pipeline; by default every configured matcher)
 
     [[matchers]]
     name = "nn"
@@ -120,6 +122,11 @@ class ComponentSpec:
     label: str = ""
     params: dict[str, Any] = field(default_factory=dict)
     weights: str | None = None  # descriptors only: a weights file for a learned descriptor
+    #: Descriptors only: the labels of the configured matchers this descriptor is matched
+    #: with (``None``: all of them), so that a config names pipelines rather than the whole
+    #: ``descriptors x matchers`` product. Like a dataset's ``matchers`` it only selects
+    #: cells, never changes one, so it is not part of any cell id.
+    matchers: list[str] | None = None
 
     def __post_init__(self) -> None:
         self.label = self.label or self.name
@@ -208,7 +215,8 @@ DATASET_KEYS: dict[str, Key] = {
 COMPONENT_KEYS: dict[str, Key] = {"name": Key("str"), "label": Key("str"),
                                   "params": Key("table")}
 SECTION_KEYS: dict[str, dict[str, Key]] = {
-    "descriptors": {**COMPONENT_KEYS, "weights": Key("str", none=True)},
+    "descriptors": {**COMPONENT_KEYS, "weights": Key("str", none=True),
+                    "matchers": Key("list[str]", none=True)},
     "matchers": COMPONENT_KEYS,  # names resolved later by the matcher registry ("a+b" chains)
     "methods": COMPONENT_KEYS,  # names resolved at plan time by the method registry
 }
@@ -249,7 +257,8 @@ def config_from_dict(data: Mapping[str, Any], source: str = "<config>") -> Bench
         out = []
         for i, entry in enumerate(data.pop(key, [])):
             entry = {"name": entry} if isinstance(entry, str) else entry
-            if isinstance(entry, Mapping):  # to_dict() writes weights=None for every section
+            if isinstance(entry, Mapping):  # to_dict() writes weights=None, matchers=None for
+                # every section
                 entry = {k: v for k, v in entry.items()
                          if v is not None or k in SECTION_KEYS[key]}
             out.append(ComponentSpec(**check_table(entry, SECTION_KEYS[key], f"{key}[{i}]",
@@ -264,11 +273,12 @@ def config_from_dict(data: Mapping[str, Any], source: str = "<config>") -> Bench
     matchers = components("matchers") if "matchers" in data else [ComponentSpec("nn")]
     methods = components("methods")
     matcher_labels = [m.label for m in matchers]
-    for i, spec in enumerate(datasets):
-        unknown = [m for m in spec.matchers or [] if m not in matcher_labels]
-        if unknown:
-            raise ConfigError(f"{source}: datasets[{i}].matchers names {unknown}, which are "
-                              f"not configured matchers ({matcher_labels})")
+    for section, specs in (("datasets", datasets), ("descriptors", descriptors)):
+        for i, spec in enumerate(specs):
+            unknown = [m for m in spec.matchers or [] if m not in matcher_labels]
+            if unknown:
+                raise ConfigError(f"{source}: {section}[{i}].matchers names {unknown}, which "
+                                  f"are not configured matchers ({matcher_labels})")
     if not descriptors and not methods:
         raise ConfigError(f"{source}: the matrix is empty: give [[descriptors]] or [[methods]]")
     metric_params = data.get("metric_params", {})

@@ -419,8 +419,8 @@ def make_plan(config: BenchmarkConfig) -> Plan:
             cells.append(CellSpec("descriptor", ds.label, desc.label, "-", cid, base, fit_id,
                                   cell_regs, source.label, fit, seed))
             for matcher in config.matchers:
-                if ds.matchers is not None and matcher.label not in ds.matchers:
-                    continue
+                if any(m is not None and matcher.label not in m for m in (ds.matchers, desc.matchers)):
+                    continue  # not one of the entry's pipelines
                 payload = {**base, "matcher": matchers[matcher.label], **protocols}
                 cid = f"{_slug(ds.label)}__{_slug(desc.label)}__{_slug(matcher.label)}__{_digest(payload)}"
                 seeded = (learned or takes_seed(get_descriptor_class(desc.name))

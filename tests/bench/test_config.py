@@ -193,3 +193,17 @@ def test_the_protocols_pair_rules_are_dataset_pair_modes(mode):
     assert make_plan(config).cells  # the plan pairs the entry by that rule
     with pytest.raises(ConfigError, match="ordered_with_self"):  # the choices are listed
         config_from_dict(minimal(datasets=[{"name": "synthetic", "pairs": "orderd"}]))
+
+
+def test_a_descriptor_names_its_pipelines():
+    """A descriptor's ``matchers`` picks its matchers among the configured ones; a label
+    that is not configured is an error naming the file and the entry."""
+    config = config_from_dict(minimal(descriptors=[{"name": "hks", "matchers": ["nn"]}, "wks"],
+                                      matchers=["nn", "spectral"]))
+    assert config.descriptors[0].matchers == ["nn"]
+    assert config.descriptors[1].matchers is None
+    with pytest.raises(ConfigError) as info:
+        config_from_dict(minimal(descriptors=[{"name": "hks", "matchers": ["fmap"]}],
+                                 matchers=["nn"]), source="my.toml")
+    assert "my.toml: descriptors[0].matchers names ['fmap'], which are not configured " \
+           "matchers (['nn'])" in str(info.value)

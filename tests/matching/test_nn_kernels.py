@@ -239,3 +239,34 @@ def test_a_partition_of_another_problem_is_refused(rng):
     partition = nn_kernels.CellPartition(x[:10], y)
     with pytest.raises(ValueError, match="cell partition is for 10 x 20"):
         nearest_indices(x, y, "cells", partition=partition)
+
+
+@pytest.mark.parametrize("source_rows,target_factor", [(50, 4.25), (7, 12.0)])
+def test_the_cells_kernel_with_a_fixed_term_is_the_float64_argmin_of_the_concatenation(
+        rng, monkeypatch, source_rows, target_factor):
+    """Only the changing half multiplied per call, the fixed half's scores against the
+    targets and the cells' centres added: the float64 argmin of the concatenation, for
+    either half dominating, near-ties planted in both halves, a partition from the
+    changing half alone (as ZoomOut's), and the fixed scores made once per partition."""
+    monkeypatch.setattr(nn_kernels, "CELL_SOURCE_ROWS", source_rows)
+    monkeypatch.setattr(nn_kernels, "CELL_TARGET_FACTOR", target_factor)
+    x, y = _surface_rows(rng, 500, 450, 12)
+    a, b = _surface_rows(rng, 500, 450, 20)
+    y[:40], y[40:80] = x[:40], x[:40] + 1e-4 * rng.standard_normal((40, 12))
+    b[:40], b[40:80] = a[:40], a[:40] + 1e-4 * rng.standard_normal((40, 20))
+    fixed = nn_kernels.FixedTerm(a, b)
+    partition = nn_kernels.CellPartition(x, y)
+    made = []
+    real = nn_kernels._augmented_product
+    monkeypatch.setattr(nn_kernels, "_augmented_product",
+                        lambda *args: made.append(1) or real(*args))
+    for scale in (1e-2, 1.0, 30.0):
+        expected = _brute_force(np.hstack([scale * x, a]), np.hstack([scale * y, b]))
+        got = nn_kernels.nearest_indices_with_fixed(scale * x, scale * y.T, fixed,
+                                                    partition=partition)
+        np.testing.assert_array_equal(got, expected)
+    assert len(made) == 2  # the scores against the targets and the centres, once
+    other = nn_kernels.CellPartition(rng.standard_normal((500, 3)), rng.standard_normal((450, 3)))
+    np.testing.assert_array_equal(
+        nn_kernels.nearest_indices_with_fixed(x, y.T, fixed, partition=other),
+        _brute_force(np.hstack([x, a]), np.hstack([y, b])))

@@ -379,6 +379,10 @@ def test_the_cells_kernel_gives_the_fused_kernels_zoomout(rng, monkeypatch, weig
             built.append(args[0].shape)
             super().__init__(*args, **kw)
 
+    kept = []  # the descriptors' scores in the cells' order, made for a run's cells
+    real_kept = nn_kernels._fixed_cells
+    monkeypatch.setattr(nn_kernels, "_fixed_cells",
+                        lambda fixed, cells: kept.append(cells) or real_kept(fixed, cells))
     runs = {}
     for kernel in ("fused", "cells"):
         zoomout_module.CellPartition, saved = Counted, zoomout_module.CellPartition
@@ -389,9 +393,11 @@ def test_the_cells_kernel_gives_the_fused_kernels_zoomout(rng, monkeypatch, weig
         finally:
             zoomout_module.CellPartition = saved
     # the cells run only: forward, and the bijective run's two directions; with the
-    # descriptor term too (its concatenated steps: this pair has too few targets for
-    # ranking against candidates to pay)
+    # descriptor term too (this pair has too few targets for ranking against candidates
+    # to pay, so from its second step each step is the cells kernel with the
+    # descriptors' scores kept, made once per partition)
     assert len(built) == 3
+    assert len({id(cells) for cells in kept}) == (3 if weight else 0)
     for a, b in zip(runs["fused"], runs["cells"], strict=True):
         np.testing.assert_array_equal(a.point_map, b.point_map)
         np.testing.assert_allclose(a.fmap, b.fmap, atol=1e-12)
