@@ -168,7 +168,9 @@ def nearest_indices(source: np.ndarray, target: np.ndarray, kernel: str = "fused
         The cells of the ``"cells"`` kernel; without them it is the fused kernel (the same
         answer: cells pay for their k-means only over many calls).
     """
-    y = _as_float32(target, "target embedding")
+    y = np.asarray(target)  # as given: the near-ties are re-ranked in its own precision
+    if y.ndim != 2 or y.shape[0] == 0 or y.shape[1] == 0:
+        raise ValueError(f"target embedding must be a non-empty (n, k) array, got shape {y.shape}")
     return nearest_indices_columns(source, y.T, kernel, device, block_elements, partition)
 
 

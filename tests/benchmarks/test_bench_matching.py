@@ -23,7 +23,7 @@ the exact matcher (fused kernel) <= 1.0x the bound; the sampled ZoomOut (``sampl
 "fps"``, 500 samples) <= 0.25x it. Printed beside them: today's kernel (``nn_kernel =
 "blocks"``) and its ratio to the fused one. ``-k kept_for_the_run``: the descriptor
 term of ``fmap+zoomout-desc`` with its scores kept for the run against the concatenated
-embedding, the same map in <= 0.8x the time.
+embedding, the same map, never slower (<= 1.05x).
 
 On FAUST_r (``-k faust``, needs ../shared/data; issue 11): WKS + ``fmap+zoomout`` on 20
 published test pairs of shapes 80-99, mean error / sqrt(area) <= 0.015 and >= 95 % of the
@@ -372,8 +372,11 @@ def test_bench_faust_descriptor_term_kept_for_the_run(faust, monkeypatch):
     against its nearest targets by descriptor pays, ``CandidateCheck``) against the
     concatenated embedding multiplied at every step (the ``"cells"`` kernel): the same map,
     and never slower; one thread, same run. WKS leaves each row about 56 targets within
-    its bound, so its steps stay on the concatenation (a learned descriptor's run is
-    timed by the runner: docs/matching_core.md)."""
+    its bound, so its steps are not ranked against candidates: from the second one they
+    are the cells kernel with the descriptors' scores kept (``"kept, no candidates"``
+    does the same from the first step the check is skipped), multiplying the spectral
+    columns only (a learned descriptor's run is timed by the runner:
+    docs/matching_core.md)."""
     from shapebench.matching import nn_kernels
     from shapebench.matching.registry import make_matcher
 

@@ -270,3 +270,17 @@ def test_the_cells_kernel_with_a_fixed_term_is_the_float64_argmin_of_the_concate
     np.testing.assert_array_equal(
         nn_kernels.nearest_indices_with_fixed(x, y.T, fixed, partition=other),
         _brute_force(np.hstack([x, a]), np.hstack([y, b])))
+
+
+@pytest.mark.parametrize("kernel", ["fused", "cells"])
+def test_near_ties_are_ranked_by_the_targets_as_given_not_their_float32_copy(kernel):
+    """Two targets whose float32 copies are equally far (1 + 3e-8 and -(1 + 1e-8) both
+    round to +-1): the float64 nearest is the second, and a re-ranking on the float32
+    copies would give the first (the lowest index of a tie)."""
+    x = np.zeros((3, 1))
+    y = np.array([[1.0 + 3e-8], [-(1.0 + 1e-8)], [5.0]])
+    assert np.float32(y[0, 0]) == -np.float32(y[1, 0])
+    partition = nn_kernels.CellPartition(x, y) if kernel == "cells" else None
+    np.testing.assert_array_equal(nearest_indices(x, y, kernel, partition=partition), [1, 1, 1])
+    np.testing.assert_array_equal(
+        nn_kernels.nearest_indices_columns(x, y.T, kernel, partition=partition), [1, 1, 1])
