@@ -32,11 +32,19 @@ FMAP_CITATION = ("M. Ovsjanikov et al. Functional maps: a flexible representatio
                  "correspondences via functional maps. SIGGRAPH Asia 2018")
 
 
-SAMPLINGS = ("uniform", "fps", "fps_source")
+SAMPLINGS = ("uniform", "fps", "fps_source", "fps_regions")
 
 
 def _all_vertices(corr_target: np.ndarray) -> np.ndarray:
     return np.arange(corr_target.size, dtype=np.int64)
+
+
+def _nearest_samples(side: MatchInput, samples: np.ndarray) -> np.ndarray:
+    """Each vertex's nearest sample (Euclidean; an index into ``samples``), ``(n,) int64``."""
+    from scipy.spatial import cKDTree
+
+    points = np.asarray(side.shape.vertices, dtype=np.float64)
+    return cKDTree(points[samples]).query(points)[1].astype(np.int64)
 
 
 def _fps_samples(side: MatchInput, n: int, seed: int) -> np.ndarray:
@@ -214,12 +222,16 @@ class ZoomOut(Matcher):
         test_pyfm_reference.py gives both).
     n_samples : int or None
         Run the iterations on this many sampled vertices (seeded), by ``sampling``.
-    sampling : {"uniform", "fps"}
+    sampling : {"uniform", "fps", "fps_source", "fps_regions"}
         ``"uniform"``: a uniform sample of source vertices mapped onto all target vertices.
         ``"fps"``: the sampled ZoomOut of Melzi et al. (farthest-point samples on both
         shapes, iterations from samples to samples, one full point-map step at the end);
-        ``"fps_source"``: farthest-point source samples onto all target vertices
-        (docs/matching_core.md gives the cost and accuracy of each).
+        ``"fps_source"``: farthest-point source samples onto all target vertices;
+        ``"fps_regions"``: as ``"fps"``, each functional map the projection of the map
+        extended from every source sample to the vertices nearest to it
+        (:func:`shapebench.matching.zoomout.zoomout`'s ``sample_regions``) instead of the
+        least squares on the samples (docs/matching_core.md gives the cost and accuracy
+        of each).
     nn_kernel : {"cells", "fused", "blocks", "ivf"}
         Nearest-neighbour kernel of the point-map steps
         (:mod:`shapebench.matching.nn_kernels`): ``"cells"`` (the default) is the fused
@@ -284,10 +296,12 @@ class ZoomOut(Matcher):
         if self.sampling not in SAMPLINGS:
             raise ValueError(f"{self.name}: sampling must be one of {SAMPLINGS}, got {self.sampling!r}")
         n_samples = self.n_samples
-        if self.sampling in ("fps", "fps_source") and n_samples is not None:
+        if self.sampling in ("fps", "fps_source", "fps_regions") and n_samples is not None:
             start["samples_source"] = _fps_samples(source, int(n_samples), seed)
-            if self.sampling == "fps":
+            if self.sampling in ("fps", "fps_regions"):
                 start["samples_target"] = _fps_samples(target, int(n_samples), seed + 1)
+            if self.sampling == "fps_regions":
+                start["sample_regions"] = _nearest_samples(source, start["samples_source"])
             n_samples = None
         result = zoomout(sx.evecs, sy.evecs, k0, int(self.k_end), int(self.step),
                          mass_source=sx.mass, n_samples=n_samples, seed=seed,

@@ -369,6 +369,8 @@ class FixedTerm:
         self._candidates: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         #: whether the last step ranked against candidates paid (:class:`CandidateCheck`)
         self.pruning = False
+        #: ``(partition, _FixedCells)`` of the last partition the ``"cells"`` kernel used
+        self._cells: tuple[CellPartition, _FixedCells] | None = None
 
     @functools.cached_property
     def scores(self) -> np.ndarray:
@@ -701,7 +703,7 @@ class _FixedCells(NamedTuple):
 def _fixed_cells(fixed: FixedTerm, partition: CellPartition) -> _FixedCells:
     """The :class:`_FixedCells` of ``fixed`` on ``partition``, kept on ``fixed`` for the
     partition it was last made for."""
-    made = getattr(fixed, "_cells", None)
+    made = fixed._cells
     if made is not None and made[0] is partition:
         return made[1]
     order, bounds = partition.target_order, partition.target_bounds

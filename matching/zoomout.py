@@ -213,7 +213,8 @@ class _Rows:
     def __init__(self, evecs_source: np.ndarray, evecs_target: np.ndarray, k_end: int | tuple[int, int],
                  rows_source: np.ndarray | None, rows_target: np.ndarray | None,
                  mass_source: np.ndarray | None, descriptors_source: np.ndarray | None,
-                 descriptors_target: np.ndarray | None, nn_kernel: str, device: str) -> None:
+                 descriptors_target: np.ndarray | None, nn_kernel: str, device: str,
+                 regions: np.ndarray | None = None) -> None:
         n = evecs_source.shape[0]
         kx, ky = (k_end, k_end) if isinstance(k_end, int) else k_end
         self.all_source = rows_source is None or rows_source.size == n
@@ -225,8 +226,16 @@ class _Rows:
         self.phi_y32_t = self.phi_y_t.astype(np.float32)
         self.kernel, self.device = nn_kernel, device
         self.weighted = self.weighted32 = self.gram = None
-        self.projection = mass_source is not None and self.all_source
-        if self.projection:
+        self.projection = mass_source is not None and (self.all_source or regions is not None)
+        if self.projection and regions is not None:
+            # each sample stands for its region: the projection of the map extended from
+            # the samples to their regions, sum_v M_v Phi_X[v] per region (s_x, k)
+            mass = np.asarray(mass_source, dtype=np.float64)
+            summed = np.zeros((len(rows_source), kx))
+            np.add.at(summed, np.asarray(regions, dtype=np.int64),
+                      evecs_source[:, :kx] * mass[:, None])
+            self.weighted32 = summed.astype(np.float32)
+        elif self.projection:
             # all rows, M-orthonormal basis: the weighted least squares is a projection
             mass = np.asarray(mass_source, dtype=np.float64)
             # only its float32 copy is kept (the float64 one is n x k of memory for nothing)
@@ -370,7 +379,7 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
             descriptors_target: np.ndarray | None = None,
             descriptor_weight: float = 0.0, samples_source: np.ndarray | None = None,
             samples_target: np.ndarray | None = None, nn_kernel: str = "cells",
-            device: str = "cpu") -> ZoomOutResult:
+            device: str = "cpu", sample_regions: np.ndarray | None = None) -> ZoomOutResult:
     """ZoomOut refinement from an initial functional map or point map.
 
     Parameters
@@ -416,6 +425,14 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
         target vertices, gives the final map; with the descriptor term its two scales are
         those of the last sampled map. Typically farthest-point samples
         (:func:`shapebench.geometry.sampling.farthest_points`).
+    sample_regions : (n_source,) int, optional
+        With ``samples_source`` and ``mass_source``: each source vertex's sample (an
+        index into ``samples_source``; e.g. its nearest, a Voronoi region). Every
+        functional map of the sampled iterations is then the mass-weighted projection of
+        the map extended from each sample to its region, ``sum_v M_v Phi_X[v] Phi_Y[T(s_v)]``
+        (Magnet and Ovsjanikov 2023, "Scalable and efficient functional map computations
+        on dense meshes", with a piecewise-constant extension), instead of the least
+        squares on the samples alone.
     nn_kernel, device : str
         The nearest-neighbour kernel of every point-map step and where it runs
         (:mod:`shapebench.matching.nn_kernels`: ``"cells"``, the default, prunes the
@@ -452,8 +469,16 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
             rows_y = _check_samples(samples_target, n_target, "samples_target")
     elif n_samples is not None and n_samples < n_source:
         rows_x = np.sort(np.random.default_rng(seed).choice(n_source, n_samples, replace=False))
+    if sample_regions is not None:
+        if not sampled or mass_source is None:
+            raise ValueError("sample_regions needs samples_source and mass_source")
+        sample_regions = np.asarray(sample_regions, dtype=np.int64)
+        if sample_regions.shape != (n_source,) or sample_regions.min() < 0 \
+                or sample_regions.max() >= len(rows_x):
+            raise ValueError(f"sample_regions must be ({n_source},) indices into the "
+                             f"{len(rows_x)} source samples")
     fwd = _Rows(evecs_source, evecs_target, k_end, rows_x, rows_y, mass_source, dx, dy,
-                nn_kernel, device)
+                nn_kernel, device, sample_regions)
     if fmap is None:
         pm = np.asarray(point_map, dtype=np.int64)
         if pm.shape != (n_source,):

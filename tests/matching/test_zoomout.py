@@ -317,6 +317,40 @@ def test_sampled_zoomout_maps_samples_to_samples_then_all_vertices(rng):
                 samples_target=samples_y, bijective=True)
 
 
+def test_sampled_zoomout_with_regions_is_the_projection_of_the_extended_map(rng):
+    """With every vertex its own sample and region, the regions' projection is the full
+    projection: the same maps and functional map as ZoomOut on all vertices. With
+    farthest-point samples and their nearest-sample regions the map is recovered."""
+    from shapebench.geometry.sampling import farthest_points
+
+    truth, sx, sy, fx, fy = _permuted_sphere_pair(rng)
+    nn = nearest_neighbor_match(fx, fy).target
+    n, m = len(sx.mass), len(sy.mass)
+    every = zoomout(sx.evecs, sy.evecs, 5, 40, 5, point_map=nn, mass_source=sx.mass,
+                    samples_source=np.arange(n), samples_target=np.arange(m),
+                    sample_regions=np.arange(n), progress=False, nn_kernel="fused")
+    full = zoomout(sx.evecs, sy.evecs, 5, 40, 5, point_map=nn, mass_source=sx.mass,
+                   progress=False, nn_kernel="fused")
+    np.testing.assert_array_equal(every.point_map, full.point_map)
+    np.testing.assert_allclose(every.fmap, full.fmap, atol=1e-5)  # float32 sums, both
+    samples_x = np.sort(farthest_points(sx.evecs[:, 1:4], 300))
+    samples_y = np.sort(farthest_points(sy.evecs[:, 1:4], 300))
+    points = _bumpy_sphere().vertices  # the source shape: each vertex's nearest sample
+    regions = nearest_neighbor_match(points, points[samples_x]).target
+    result = zoomout(sx.evecs, sy.evecs, 5, 50, 5, point_map=nn, mass_source=sx.mass,
+                     samples_source=samples_x, samples_target=samples_y,
+                     sample_regions=regions, progress=False)
+    # 0.92 of the vertices exactly (the start: far fewer); on this 642-vertex sphere the
+    # samples' own least squares does better (the test above), on FAUST_r's 2,000 of
+    # 5,000 the regions do (docs/matching_core.md)
+    assert np.mean(nn == truth) < 0.5 < 0.9 < np.mean(result.point_map == truth)
+    with pytest.raises(ValueError, match="sample_regions needs samples_source and mass_source"):
+        zoomout(sx.evecs, sy.evecs, 5, 50, 5, point_map=nn, sample_regions=regions)
+    with pytest.raises(ValueError, match="indices into the 300 source samples"):
+        zoomout(sx.evecs, sy.evecs, 5, 50, 5, point_map=nn, mass_source=sx.mass,
+                samples_source=samples_x, sample_regions=regions + 300)
+
+
 @pytest.mark.parametrize("weight", [0.0, 1.0])
 def test_the_two_kernels_give_one_zoomout(rng, weight):
     """``nn_kernel="blocks"`` (the general distance blocks) and ``"fused"`` rank the same
