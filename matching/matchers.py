@@ -23,7 +23,7 @@ from shapebench.core.schema import Key
 from shapebench.geometry.sampling import farthest_points
 from shapebench.matching.base import Matcher, MatcherInfo, MatchInput
 from shapebench.matching.nn import METRICS, Correspondence, nearest_neighbor_match
-from shapebench.matching.nn_kernels import DEVICES, KERNELS
+from shapebench.matching.nn_kernels import DEVICES, KERNELS, nearest_indices
 
 FMAP_CITATION = ("M. Ovsjanikov et al. Functional maps: a flexible representation of maps between "
                  "shapes. SIGGRAPH 2012; D. Nogneng, M. Ovsjanikov. Informative descriptor "
@@ -40,11 +40,10 @@ def _all_vertices(corr_target: np.ndarray) -> np.ndarray:
 
 
 def _nearest_samples(side: MatchInput, samples: np.ndarray) -> np.ndarray:
-    """Each vertex's nearest sample (Euclidean; an index into ``samples``), ``(n,) int64``."""
-    from scipy.spatial import cKDTree
-
+    """Each vertex's nearest sample (Euclidean, ties to the lowest; an index into
+    ``samples``), ``(n,) int64``."""
     points = np.asarray(side.shape.vertices, dtype=np.float64)
-    return cKDTree(points[samples]).query(points)[1].astype(np.int64)
+    return nearest_indices(points, points[samples])
 
 
 def _fps_samples(side: MatchInput, n: int, seed: int) -> np.ndarray:

@@ -141,11 +141,15 @@ def _rows_per_block(n_target: int, block_elements: int) -> int:
     return int(np.clip(block_elements // max(n_target, 1), MIN_BLOCK_ROWS, 4096))
 
 
-def _as_float32(x: np.ndarray, name: str) -> np.ndarray:
+def _checked_rows(x: np.ndarray, name: str) -> np.ndarray:
     out = np.asarray(x)
     if out.ndim != 2 or out.shape[0] == 0 or out.shape[1] == 0:
         raise ValueError(f"{name} must be a non-empty (n, k) array, got shape {out.shape}")
-    return out.astype(np.float32, copy=False)
+    return out
+
+
+def _as_float32(x: np.ndarray, name: str) -> np.ndarray:
+    return _checked_rows(x, name).astype(np.float32, copy=False)
 
 
 def nearest_indices(source: np.ndarray, target: np.ndarray, kernel: str = "fused",
@@ -168,9 +172,7 @@ def nearest_indices(source: np.ndarray, target: np.ndarray, kernel: str = "fused
         The cells of the ``"cells"`` kernel; without them it is the fused kernel (the same
         answer: cells pay for their k-means only over many calls).
     """
-    y = np.asarray(target)  # as given: the near-ties are re-ranked in its own precision
-    if y.ndim != 2 or y.shape[0] == 0 or y.shape[1] == 0:
-        raise ValueError(f"target embedding must be a non-empty (n, k) array, got shape {y.shape}")
+    y = _checked_rows(target, "target embedding")  # as given: near-ties re-ranked in it
     return nearest_indices_columns(source, y.T, kernel, device, block_elements, partition)
 
 

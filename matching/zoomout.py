@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse
 
 from shapebench.geometry.bars import bar
 from shapebench.matching.nn import DEFAULT_CHUNK, Correspondence, nearest_target
@@ -230,11 +231,10 @@ class _Rows:
         if self.projection and regions is not None:
             # each sample stands for its region: the projection of the map extended from
             # the samples to their regions, sum_v M_v Phi_X[v] per region (s_x, k)
-            mass = np.asarray(mass_source, dtype=np.float64)
-            summed = np.zeros((len(rows_source), kx))
-            np.add.at(summed, np.asarray(regions, dtype=np.int64),
-                      evecs_source[:, :kx] * mass[:, None])
-            self.weighted32 = summed.astype(np.float32)
+            members = scipy.sparse.csr_matrix(
+                (np.asarray(mass_source, dtype=np.float64), (regions, np.arange(n))),
+                shape=(len(rows_source), n))  # (s_x, n): M_v in the row of v's sample
+            self.weighted32 = (members @ evecs_source[:, :kx]).astype(np.float32)
         elif self.projection:
             # all rows, M-orthonormal basis: the weighted least squares is a projection
             mass = np.asarray(mass_source, dtype=np.float64)
