@@ -22,6 +22,7 @@ import numpy as np
 from shapebench.core.schema import Key
 from shapebench.geometry.sampling import farthest_points
 from shapebench.matching.base import Matcher, MatcherInfo, MatchInput
+from shapebench.matching.fmap import cached_operators
 from shapebench.matching.nn import METRICS, Correspondence, nearest_neighbor_match
 from shapebench.matching.nn_kernels import DEVICES, KERNELS, nearest_indices
 
@@ -41,24 +42,31 @@ def _all_vertices(corr_target: np.ndarray) -> np.ndarray:
 
 def _nearest_samples(side: MatchInput, samples: np.ndarray) -> np.ndarray:
     """Each vertex's nearest sample (Euclidean, ties to the lowest; an index into
-    ``samples``), ``(n,) int64``."""
+    ``samples``), ``(n,) int64``; memoised in this process, as the samples are."""
     points = np.asarray(side.shape.vertices, dtype=np.float64)
-    return nearest_indices(points, points[samples])
+    return cached_operators("nearest samples", lambda p, s: nearest_indices(p, p[s]), points,
+                            np.asarray(samples, dtype=np.int64))
 
 
-def _fps_samples(side: MatchInput, n: int, seed: int) -> np.ndarray:
-    """``min(n, n_vertices)`` farthest-point samples of a shape's vertices (Euclidean,
-    seeded first point), sorted."""
-    if n >= side.n_vertices:
-        return np.arange(side.n_vertices, dtype=np.int64)
-    points = np.asarray(side.shape.vertices, dtype=np.float64)
+def _farthest_sorted(points: np.ndarray, n: int, first: int) -> np.ndarray:
     norms = np.einsum("ij,ij->i", points, points)
 
     def squared_distances(v: int) -> np.ndarray:  # the same order as distances, cheaper
         return np.maximum(norms - 2.0 * (points @ points[v]) + norms[v], 0.0)
 
-    first = int(np.random.default_rng(seed).integers(side.n_vertices))
     return np.sort(farthest_points(squared_distances, n, first=first)).astype(np.int64)
+
+
+def _fps_samples(side: MatchInput, n: int, seed: int) -> np.ndarray:
+    """``min(n, n_vertices)`` farthest-point samples of a shape's vertices (Euclidean,
+    seeded first point), sorted. Memoised in this process by the vertices' contents (each
+    shape of a cell is in many of its pairs; 2,000 samples of a 5,000-vertex shape cost
+    about 0.04 s): :func:`shapebench.matching.fmap.cached_operators`."""
+    if n >= side.n_vertices:
+        return np.arange(side.n_vertices, dtype=np.int64)
+    points = np.asarray(side.shape.vertices, dtype=np.float64)
+    first = int(np.random.default_rng(seed).integers(side.n_vertices))
+    return cached_operators("farthest points", _farthest_sorted, points, n=int(n), first=first)
 
 
 class NearestNeighbor(Matcher):

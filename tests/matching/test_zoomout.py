@@ -469,3 +469,37 @@ def test_descriptor_steps_ranked_against_candidates_give_the_concatenations_maps
     np.testing.assert_array_equal(default.point_map, concatenated.point_map)
     np.testing.assert_allclose(default.fmap, concatenated.fmap, atol=1e-12)
     assert np.mean(default.point_map == truth) > 0.9
+
+
+def test_the_samples_are_memoised_per_shape_and_forgotten_with_the_operators(monkeypatch):
+    """A shape in many pairs of a cell gets its farthest points and regions once per
+    process; the memo is keyed by the vertices (a moved shape gets new samples) and
+    cleared with the operators (a benchmark of a cold pair stays cold)."""
+    from shapebench.geometry import sampling
+    from shapebench.matching import matchers
+    from shapebench.matching.fmap import clear_operator_cache
+
+    shape = _bumpy_sphere()
+    side = MatchInput(shape)
+    points = np.asarray(shape.vertices, dtype=np.float64)
+    calls = []
+    real = sampling.farthest_points
+    monkeypatch.setattr(matchers, "farthest_points",
+                        lambda *a, **k: calls.append(1) or real(*a, **k))
+    clear_operator_cache()
+    first = matchers._fps_samples(side, 100, seed=3)
+    # the memo holds what the uncached computation gives
+    start = int(np.random.default_rng(3).integers(shape.n_vertices))
+    np.testing.assert_array_equal(first, matchers._farthest_sorted(points, 100, start))
+    assert len(calls) == 2
+    assert matchers._fps_samples(side, 100, seed=3) is first and len(calls) == 2
+    assert matchers._fps_samples(side, 120, seed=3).shape == (120,) and len(calls) == 3
+    moved = MatchInput(shape.with_vertices(shape.vertices * 1.5))
+    matchers._fps_samples(moved, 100, seed=3)
+    assert len(calls) == 4
+    regions = matchers._nearest_samples(side, first)
+    np.testing.assert_array_equal(regions, nearest_neighbor_match(points, points[first]).target)
+    assert matchers._nearest_samples(side, first) is regions
+    clear_operator_cache()
+    assert matchers._fps_samples(side, 100, seed=3) is not first and len(calls) == 5
+    assert matchers._nearest_samples(side, first) is not regions
