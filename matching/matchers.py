@@ -48,25 +48,42 @@ def _nearest_samples(side: MatchInput, samples: np.ndarray) -> np.ndarray:
                             np.asarray(samples, dtype=np.int64))
 
 
-def _farthest_sorted(points: np.ndarray, n: int, first: int) -> np.ndarray:
+def _farthest_order(points: np.ndarray, n: int, first: int) -> np.ndarray:
+    """``n`` Euclidean farthest points of ``points`` from ``first``, in the order picked
+    (each prefix is itself a farthest-point sampling), ``(n,) int64``."""
     norms = np.einsum("ij,ij->i", points, points)
 
     def squared_distances(v: int) -> np.ndarray:  # the same order as distances, cheaper
         return np.maximum(norms - 2.0 * (points @ points[v]) + norms[v], 0.0)
 
-    return np.sort(farthest_points(squared_distances, n, first=first)).astype(np.int64)
+    return farthest_points(squared_distances, n, first=first).astype(np.int64)
 
 
-def _fps_samples(side: MatchInput, n: int, seed: int) -> np.ndarray:
+def _fps_order(side: MatchInput, n: int, seed: int) -> np.ndarray:
     """``min(n, n_vertices)`` farthest-point samples of a shape's vertices (Euclidean,
-    seeded first point), sorted. Memoised in this process by the vertices' contents (each
-    shape of a cell is in many of its pairs; 2,000 samples of a 5,000-vertex shape cost
-    about 0.04 s): :func:`shapebench.matching.fmap.cached_operators`."""
+    seeded first point), in the order picked. Memoised in this process by the vertices'
+    contents (each shape of a cell is in many of its pairs; 2,000 samples of a
+    5,000-vertex shape cost about 0.04 s): :func:`shapebench.matching.fmap.cached_operators`."""
     if n >= side.n_vertices:
         return np.arange(side.n_vertices, dtype=np.int64)
     points = np.asarray(side.shape.vertices, dtype=np.float64)
     first = int(np.random.default_rng(seed).integers(side.n_vertices))
-    return cached_operators("farthest points", _farthest_sorted, points, n=int(n), first=first)
+    return cached_operators("farthest points", _farthest_order, points, n=int(n), first=first)
+
+
+def _fps_samples(side: MatchInput, n: int, seed: int) -> np.ndarray:
+    """The samples of :func:`_fps_order`, sorted."""
+    return np.sort(_fps_order(side, n, seed))
+
+
+def _sample_counts(sizes: list[int], n_samples: int, samples_per_k: float | None) -> list[int]:
+    """The samples of each basis size: ``n_samples``, or with ``samples_per_k`` the
+    ``samples_per_k * k`` rounded up to an eighth of ``n_samples`` (at most 8 levels, from
+    an eighth to all of ``n_samples``)."""
+    if samples_per_k is None:
+        return [n_samples] * len(sizes)
+    grain = -(-n_samples // 8)
+    return [min(n_samples, grain * max(1, int(np.ceil(samples_per_k * k / grain)))) for k in sizes]
 
 
 class NearestNeighbor(Matcher):
@@ -239,6 +256,12 @@ class ZoomOut(Matcher):
         (:func:`shapebench.matching.zoomout.zoomout`'s ``sample_regions``) instead of the
         least squares on the samples (docs/matching_core.md gives the cost and accuracy
         of each).
+    samples_per_k : float or None
+        With a farthest-point ``sampling``: grow the samples with the basis, basis size
+        ``k`` fitted on the first ``samples_per_k * k`` farthest points of each shape
+        (rounded up to an eighth of ``n_samples``, at most ``n_samples``); ``None``, the
+        default: ``n_samples`` at every size. A step costs the square of its samples, and
+        the large sizes cost the most (docs/matching_core.md gives the measured effect).
     nn_kernel : {"cells", "fused", "blocks", "ivf"}
         Nearest-neighbour kernel of the point-map steps
         (:mod:`shapebench.matching.nn_kernels`): ``"cells"`` (the default) is the fused
@@ -272,12 +295,14 @@ class ZoomOut(Matcher):
                     "step": Key("int", low=1), "n_samples": Key("int", low=1, none=True),
                     "bijective": Key("bool"), "descriptor_weight": Key("float", low=0.0),
                     "sampling": Key("str", choices=SAMPLINGS),
-                    "nn_kernel": Key("str", choices=KERNELS), "device": Key("str", choices=DEVICES)}
+                    "nn_kernel": Key("str", choices=KERNELS), "device": Key("str", choices=DEVICES),
+                    "samples_per_k": Key("float", low=0.0, none=True)}
 
     def __init__(self, k_start: int = 30, k_end: int = 140, step: int = 5,
                  n_samples: int | None = None, fmap_params: dict | None = None,
                  bijective: bool = False, descriptor_weight: float = 0.0,
-                 sampling: str = "uniform", nn_kernel: str = "cells", device: str = "cpu") -> None:
+                 sampling: str = "uniform", nn_kernel: str = "cells", device: str = "cpu",
+                 samples_per_k: float | None = None) -> None:
         self.k_start = k_start
         self.k_end = k_end
         self.step = step
@@ -288,6 +313,7 @@ class ZoomOut(Matcher):
         self.sampling = sampling
         self.nn_kernel = nn_kernel
         self.device = device
+        self.samples_per_k = samples_per_k
 
     def _run(self, source: MatchInput, target: MatchInput, seed: int, **start) -> Correspondence:
         from shapebench.matching.zoomout import correspondence_from_fmap, zoomout
@@ -303,12 +329,12 @@ class ZoomOut(Matcher):
         if self.sampling not in SAMPLINGS:
             raise ValueError(f"{self.name}: sampling must be one of {SAMPLINGS}, got {self.sampling!r}")
         n_samples = self.n_samples
+        if self.samples_per_k is not None and (self.sampling == "uniform" or n_samples is None):
+            raise ValueError(f"{self.name}: samples_per_k needs n_samples and a farthest-point "
+                             f"sampling ('fps', 'fps_source' or 'fps_regions'), got "
+                             f"sampling={self.sampling!r}, n_samples={n_samples}")
         if self.sampling in ("fps", "fps_source", "fps_regions") and n_samples is not None:
-            start["samples_source"] = _fps_samples(source, int(n_samples), seed)
-            if self.sampling in ("fps", "fps_regions"):
-                start["samples_target"] = _fps_samples(target, int(n_samples), seed + 1)
-            if self.sampling == "fps_regions":
-                start["sample_regions"] = _nearest_samples(source, start["samples_source"])
+            start["sample_levels"] = self._sample_levels(source, target, k0, int(n_samples), seed)
             n_samples = None
         result = zoomout(sx.evecs, sy.evecs, k0, int(self.k_end), int(self.step),
                          mass_source=sx.mass, n_samples=n_samples, seed=seed,
@@ -317,6 +343,27 @@ class ZoomOut(Matcher):
                          **start)
         return correspondence_from_fmap(result.fmap, sx.evecs, sy.evecs, self.name,
                                         self.get_params(), point_map=result.point_map)
+
+    def _sample_levels(self, source: MatchInput, target: MatchInput, k0: int, n_samples: int,
+                       seed: int) -> list:
+        """The farthest-point samples of each basis size (nested prefixes of one sampling
+        per shape: :func:`_sample_counts`), grouped into
+        :class:`~shapebench.matching.zoomout.SampleLevel` s."""
+        from shapebench.matching.zoomout import SampleLevel, zoomout_sizes
+
+        sizes = zoomout_sizes(k0, int(self.k_end), int(self.step)) or [int(self.k_end)]
+        counts = _sample_counts(sizes, n_samples, self.samples_per_k)
+        order_x = _fps_order(source, n_samples, seed)
+        order_y = _fps_order(target, n_samples, seed + 1) if self.sampling != "fps_source" else None
+        levels = []
+        for i, (k, count) in enumerate(zip(sizes, counts, strict=True)):
+            if i + 1 < len(sizes) and counts[i + 1] == count:
+                continue  # the level goes on to a larger size
+            samples_x = np.sort(order_x[:count])
+            levels.append(SampleLevel(
+                k, samples_x, None if order_y is None else np.sort(order_y[:count]),
+                _nearest_samples(source, samples_x) if self.sampling == "fps_regions" else None))
+        return levels
 
     def uses_seed(self) -> bool:
         """Only a sampled run draws from the seed (its samples); the initial ``fmap`` and

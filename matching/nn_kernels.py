@@ -81,9 +81,11 @@ MIN_BLOCK_ROWS = 64
 #: (``n_source * n_target``) below which it is the exact fused kernel.
 IVF_PROBES = 8
 IVF_FROM = 10 ** 8
-#: ``"cells"``: the problem size below which ZoomOut keeps the fused kernel (a sampled
-#: run's 500 x 500 steps gain nothing from cells).
-CELLS_FROM = 2 * 10 ** 6
+#: ``"cells"``: the problem size below which ZoomOut keeps the fused kernel. Measured on
+#: FAUST_r (one thread, 2-core AMD EPYC, 2026-12-25): a sampled run's 2,000 x 2,000 and
+#: 2,500 x 2,500 steps are 13 % and 9 % faster fused, its 3,000 x 3,000 steps 7 % faster
+#: by cells, and the exact run's 5,000 x 5,000 steps about 30 % (docs/matching_core.md).
+CELLS_FROM = 8 * 10 ** 6
 #: Largest ``n_source * n_target`` whose :class:`FixedTerm` scores are kept (float32:
 #: 256 MiB; a 5,000-vertex pair needs 95 MiB).
 FIXED_TERM_MAX_ELEMENTS = 2 ** 26

@@ -24,6 +24,7 @@ functions on ``Y`` back to ``X``; in the eigenbases that pull-back is the functi
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -353,6 +354,30 @@ class _Rows:
 
 
 @dataclass(frozen=True)
+class SampleLevel:
+    """The samples of the sampled ZoomOut iterations up to basis size ``k_last``
+    (:func:`zoomout`'s ``sample_levels``).
+
+    Attributes
+    ----------
+    k_last : int
+        The largest basis size fitted on these samples.
+    samples_source : (s_x,) int
+        Source vertices the iterations map from.
+    samples_target : (s_y,) int, optional
+        Target vertices they map onto (``None``: all target vertices).
+    regions : (n_source,) int, optional
+        Each source vertex's sample, an index into ``samples_source``
+        (:func:`zoomout`'s ``sample_regions``).
+    """
+
+    k_last: int
+    samples_source: np.ndarray | None
+    samples_target: np.ndarray | None = None
+    regions: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
 class ZoomOutResult:
     """Output of :func:`zoomout`.
 
@@ -379,7 +404,8 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
             descriptors_target: np.ndarray | None = None,
             descriptor_weight: float = 0.0, samples_source: np.ndarray | None = None,
             samples_target: np.ndarray | None = None, nn_kernel: str = "cells",
-            device: str = "cpu", sample_regions: np.ndarray | None = None) -> ZoomOutResult:
+            device: str = "cpu", sample_regions: np.ndarray | None = None,
+            sample_levels: Sequence[SampleLevel] | None = None) -> ZoomOutResult:
     """ZoomOut refinement from an initial functional map or point map.
 
     Parameters
@@ -433,15 +459,30 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
         (Magnet and Ovsjanikov 2023, "Scalable and efficient functional map computations
         on dense meshes", with a piecewise-constant extension), instead of the least
         squares on the samples alone.
+    sample_levels : sequence of SampleLevel, optional
+        Sampled ZoomOut whose samples grow with the basis: each :class:`SampleLevel` gives
+        the samples (and regions) of the sizes up to its ``k_last`` and above the previous
+        level's (``k_last`` increasing, the last at least ``k_end``). Instead of
+        ``samples_source``, ``samples_target`` and ``sample_regions``, which are the one
+        level ``SampleLevel(k_end, samples_source, samples_target, sample_regions)``. A
+        small basis is resolved by fewer samples than a large one, and a step's cost grows
+        with the square of their number (docs/matching_core.md).
     nn_kernel, device : str
         The nearest-neighbour kernel of every point-map step and where it runs
         (:mod:`shapebench.matching.nn_kernels`: ``"cells"``, the default, prunes the
         steps after the first with cells of each shape's largest basis; ``"fused"``,
         ``"blocks"`` or ``"ivf"``; ``"cpu"``, ``"cuda"`` or ``"auto"``).
     """
-    sampled = samples_source is not None
-    if samples_target is not None and samples_source is None:
-        raise ValueError("samples_target needs samples_source")
+    if sample_levels is not None and (samples_source is not None or samples_target is not None
+                                      or sample_regions is not None):
+        raise ValueError("give sample_levels or samples_source/samples_target/sample_regions, "
+                         "not both")
+    if sample_levels is None and samples_source is not None:
+        sample_levels = [SampleLevel(k_end, samples_source, samples_target, sample_regions)]
+    elif sample_levels is None and (samples_target is not None or sample_regions is not None):
+        raise ValueError("samples_target needs samples_source" if sample_regions is None
+                         else "sample_regions needs samples_source and mass_source")
+    sampled = bool(sample_levels)
     if sampled and n_samples is not None:
         raise ValueError("give n_samples or samples_source/samples_target, not both")
     if bijective and (n_samples is not None or sampled):
@@ -462,23 +503,24 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
     dx = dy = None
     if w:
         dx, dy = _check_descriptor_pair(descriptors_source, descriptors_target, n_source, n_target)
-    rows_x = rows_y = None
     if sampled:
-        rows_x = _check_samples(samples_source, n_source, "samples_source")
-        if samples_target is not None:
-            rows_y = _check_samples(samples_target, n_target, "samples_target")
+        levels = _check_levels(sample_levels, n_source, n_target, k_end, mass_source)
     elif n_samples is not None and n_samples < n_source:
-        rows_x = np.sort(np.random.default_rng(seed).choice(n_source, n_samples, replace=False))
-    if sample_regions is not None:
-        if not sampled or mass_source is None:
-            raise ValueError("sample_regions needs samples_source and mass_source")
-        sample_regions = np.asarray(sample_regions, dtype=np.int64)
-        if sample_regions.shape != (n_source,) or sample_regions.min() < 0 \
-                or sample_regions.max() >= len(rows_x):
-            raise ValueError(f"sample_regions must be ({n_source},) indices into the "
-                             f"{len(rows_x)} source samples")
-    fwd = _Rows(evecs_source, evecs_target, k_end, rows_x, rows_y, mass_source, dx, dy,
-                nn_kernel, device, sample_regions)
+        rows = np.sort(np.random.default_rng(seed).choice(n_source, n_samples, replace=False))
+        levels = [SampleLevel(k_end, rows)]
+    else:
+        levels = [SampleLevel(k_end, None)]
+    runs: dict[int, _Rows] = {}
+
+    def rows_of(level: int) -> _Rows:  # made when a size first needs them
+        if level not in runs:
+            lv = levels[level]
+            runs[level] = _Rows(evecs_source, evecs_target, k_end, lv.samples_source,
+                                lv.samples_target, mass_source, dx, dy, nn_kernel, device,
+                                lv.regions)
+        return runs[level]
+
+    rows_x = levels[0].samples_source
     if fmap is None:
         pm = np.asarray(point_map, dtype=np.int64)
         if pm.shape != (n_source,):
@@ -489,20 +531,23 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
         C = np.asarray(fmap, dtype=np.float64)
         if C.shape != (k_start, k_start):
             raise ValueError(f"fmap must be ({k_start}, {k_start}), got {C.shape}")
-    sizes = list(range(k_start + step, k_end + 1, step))
-    if k_end > k_start and (not sizes or sizes[-1] != k_end):
-        sizes.append(k_end)
+    sizes = zoomout_sizes(k_start, k_end, step)
     bwd = (_Rows(evecs_target, evecs_source, k_end, None, None, mass_target, dy, dx,
                  nn_kernel, device) if bijective else None)
     pm_rows = inverse = None
+    level, fwd = 0, None
     for k in bar(sizes, desc="zoomout", leave=False, enabled=progress):
+        while k > levels[level].k_last:  # the samples of a larger basis (local maps anew)
+            level, pm_rows = level + 1, None
+        fwd = rows_of(level)
         pm_rows = fwd.step(C, w, pm_rows)
         C_next = fwd.fit(pm_rows, k)
         if bwd is not None:
             inverse = bwd.step(C.T, w, inverse)
             C_next = 0.5 * (C_next + bwd.fit(inverse, k).T)
         C = C_next
-    if rows_x is None and rows_y is None:
+    fwd = fwd or rows_of(level)
+    if not sampled and rows_x is None:
         final = fwd.step(C, w, pm_rows)
     else:
         scales = fwd.scales(C, None) if (w and sampled) else None
@@ -510,6 +555,45 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
                      device)
         final = full.step(C, w, None, scales)
     return ZoomOutResult(final, C, (k_start, *sizes))
+
+
+def zoomout_sizes(k_start: int, k_end: int, step: int) -> list[int]:
+    """The basis sizes :func:`zoomout` fits after ``k_start``: ``k_start + step``, ... by
+    ``step``, the last shortened to land on ``k_end`` (empty when they are equal)."""
+    sizes = list(range(k_start + step, k_end + 1, step))
+    if k_end > k_start and (not sizes or sizes[-1] != k_end):
+        sizes.append(k_end)
+    return sizes
+
+
+def _check_levels(levels: Sequence[SampleLevel], n_source: int, n_target: int, k_end: int,
+                  mass_source: np.ndarray | None) -> list[SampleLevel]:
+    """The levels with their samples checked (vertex indices, no repeats) and their regions
+    (indices into the level's source samples)."""
+    out, previous = [], 0
+    for i, lv in enumerate(levels):
+        name = "" if len(levels) == 1 else f"sample_levels[{i}]: "
+        if lv.samples_source is None:
+            raise ValueError(f"{name}samples_source is needed")
+        if int(lv.k_last) <= previous:
+            raise ValueError(f"{name}k_last must grow from level to level, got {lv.k_last} "
+                             f"after {previous}")
+        previous = int(lv.k_last)
+        rows_x = _check_samples(lv.samples_source, n_source, name + "samples_source")
+        rows_y = (None if lv.samples_target is None
+                  else _check_samples(lv.samples_target, n_target, name + "samples_target"))
+        regions = lv.regions
+        if regions is not None:
+            if mass_source is None:
+                raise ValueError(f"{name}sample_regions needs samples_source and mass_source")
+            regions = np.asarray(regions, dtype=np.int64)
+            if regions.shape != (n_source,) or regions.min() < 0 or regions.max() >= len(rows_x):
+                raise ValueError(f"{name}sample_regions must be ({n_source},) indices into the "
+                                 f"{len(rows_x)} source samples")
+        out.append(SampleLevel(int(lv.k_last), rows_x, rows_y, regions))
+    if previous < k_end:
+        raise ValueError(f"the last sample level ends at k = {previous}, before k_end = {k_end}")
+    return out
 
 
 def _check_samples(samples: np.ndarray, n_vertices: int, name: str) -> np.ndarray:

@@ -490,9 +490,11 @@ def test_the_samples_are_memoised_per_shape_and_forgotten_with_the_operators(mon
     first = matchers._fps_samples(side, 100, seed=3)
     # the memo holds what the uncached computation gives
     start = int(np.random.default_rng(3).integers(shape.n_vertices))
-    np.testing.assert_array_equal(first, matchers._farthest_sorted(points, 100, start))
+    np.testing.assert_array_equal(first, np.sort(matchers._farthest_order(points, 100, start)))
     assert len(calls) == 2
-    assert matchers._fps_samples(side, 100, seed=3) is first and len(calls) == 2
+    assert matchers._fps_order(side, 100, seed=3) is matchers._fps_order(side, 100, seed=3)
+    np.testing.assert_array_equal(matchers._fps_samples(side, 100, seed=3), first)
+    assert len(calls) == 2
     assert matchers._fps_samples(side, 120, seed=3).shape == (120,) and len(calls) == 3
     moved = MatchInput(shape.with_vertices(shape.vertices * 1.5))
     matchers._fps_samples(moved, 100, seed=3)
@@ -501,5 +503,91 @@ def test_the_samples_are_memoised_per_shape_and_forgotten_with_the_operators(mon
     np.testing.assert_array_equal(regions, nearest_neighbor_match(points, points[first]).target)
     assert matchers._nearest_samples(side, first) is regions
     clear_operator_cache()
-    assert matchers._fps_samples(side, 100, seed=3) is not first and len(calls) == 5
+    matchers._fps_samples(side, 100, seed=3)
+    assert len(calls) == 5
     assert matchers._nearest_samples(side, first) is not regions
+
+
+def test_sample_levels_are_one_level_runs_chained(rng):
+    """Samples that grow with the basis (``sample_levels``) give what chaining one-level
+    sampled runs gives: the first level's functional map at its last size starts the next
+    level; one full point-map step at the end. With every vertex its own sample at every
+    level, the full ZoomOut."""
+    from shapebench.geometry.sampling import farthest_points
+    from shapebench.matching.zoomout import SampleLevel
+
+    truth, sx, sy, fx, fy = _permuted_sphere_pair(rng)
+    nn = nearest_neighbor_match(fx, fy).target
+    n, m = len(sx.mass), len(sy.mass)
+    points = _bumpy_sphere().vertices
+    order_x = farthest_points(points, 400)
+    order_y = farthest_points(points[np.argsort(truth)], 400, first=5)
+    levels = []
+    for k_last, count in ((25, 250), (40, 320), (50, 400)):  # >= 8 samples a function
+        samples_x = np.sort(order_x[:count])
+        levels.append(SampleLevel(k_last, samples_x, np.sort(order_y[:count]),
+                                  nearest_neighbor_match(points, points[samples_x]).target))
+    grown = zoomout(sx.evecs, sy.evecs, 10, 50, 5, point_map=nn, mass_source=sx.mass,
+                    sample_levels=levels, progress=False)
+    assert grown.sizes == (10, 15, 20, 25, 30, 35, 40, 45, 50)
+    C = None
+    for start, lv in zip((10, 25, 40), levels, strict=True):
+        begin = {"point_map": nn} if C is None else {"fmap": C}
+        C = zoomout(sx.evecs, sy.evecs, start, lv.k_last, 5, mass_source=sx.mass,
+                    samples_source=lv.samples_source, samples_target=lv.samples_target,
+                    sample_regions=lv.regions, progress=False, **begin).fmap
+    np.testing.assert_allclose(grown.fmap, C, atol=1e-10)
+    np.testing.assert_array_equal(grown.point_map, pointmap_from_fmap(C, sx.evecs, sy.evecs))
+    assert np.mean(grown.point_map == truth) > 0.9
+    every = [SampleLevel(k, np.arange(n), np.arange(m), np.arange(n)) for k in (20, 40)]
+    full = zoomout(sx.evecs, sy.evecs, 5, 40, 5, point_map=nn, mass_source=sx.mass,
+                   progress=False, nn_kernel="fused")
+    np.testing.assert_array_equal(
+        zoomout(sx.evecs, sy.evecs, 5, 40, 5, point_map=nn, mass_source=sx.mass,
+                sample_levels=every, progress=False, nn_kernel="fused").point_map,
+        full.point_map)
+    with pytest.raises(ValueError, match="give sample_levels or samples_source"):
+        zoomout(sx.evecs, sy.evecs, 10, 50, 5, point_map=nn, sample_levels=levels,
+                samples_source=levels[0].samples_source)
+    with pytest.raises(ValueError, match=r"sample_levels\[1\]: k_last must grow"):
+        zoomout(sx.evecs, sy.evecs, 10, 50, 5, point_map=nn, mass_source=sx.mass,
+                sample_levels=[levels[1], levels[0]])
+    with pytest.raises(ValueError, match="the last sample level ends at k = 40, before k_end = 50"):
+        zoomout(sx.evecs, sy.evecs, 10, 50, 5, point_map=nn, mass_source=sx.mass,
+                sample_levels=levels[:2])
+    with pytest.raises(ValueError, match=r"sample_levels\[0\]: sample_regions must be"):
+        zoomout(sx.evecs, sy.evecs, 10, 50, 5, point_map=nn, mass_source=sx.mass,
+                sample_levels=[SampleLevel(25, levels[0].samples_source, None,
+                                           levels[2].regions), levels[2]])
+
+
+def test_the_matchers_samples_grow_with_the_basis_as_nested_prefixes(rng):
+    """``samples_per_k``: each size's count is ``samples_per_k * k`` rounded up to an
+    eighth of ``n_samples``; the levels are prefixes of one farthest-point order per shape,
+    so a larger level holds every sample of a smaller one."""
+    from shapebench.matching import matchers
+
+    assert matchers._sample_counts([35, 40, 100, 140], 2000, None) == [2000] * 4
+    assert matchers._sample_counts([35, 40, 100, 140], 2000, 14.0) == [500, 750, 1500, 2000]
+    assert matchers._sample_counts([5], 2000, 1.0) == [250]
+    truth, sx, sy, fx, fy = _permuted_sphere_pair(rng)
+    shape = _bumpy_sphere()
+    src = MatchInput(shape, fx, lambda: sx)
+    tgt = MatchInput(shape.permuted(np.argsort(truth)), fy, lambda: sy)
+    z = make_matcher("zoomout", sampling="fps_regions", n_samples=400, samples_per_k=8.0,
+                     k_start=10, k_end=50)
+    levels = z._sample_levels(src, tgt, 10, 400, seed=0)
+    # sizes 15..50 by 5: 8 k rounded up to 50s, 120 -> 150, 160 and 200 -> 200, ...
+    assert [(lv.k_last, lv.samples_source.size, lv.samples_target.size) for lv in levels] == [
+        (15, 150, 150), (25, 200, 200), (30, 250, 250), (35, 300, 300), (40, 350, 350),
+        (50, 400, 400)]
+    for small, large in zip(levels, levels[1:], strict=False):
+        assert np.isin(small.samples_source, large.samples_source).all()
+        assert np.isin(small.samples_target, large.samples_target).all()
+    for lv in levels:
+        np.testing.assert_array_equal(
+            lv.regions, nearest_neighbor_match(shape.vertices,
+                                               shape.vertices[lv.samples_source]).target)
+    assert np.mean(z.match(src, tgt).target == truth) > 0.9
+    with pytest.raises(ValueError, match="samples_per_k needs n_samples and a farthest-point"):
+        make_matcher("zoomout", samples_per_k=8.0, n_samples=100, k_end=40).match(src, tgt)
