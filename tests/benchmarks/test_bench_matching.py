@@ -289,12 +289,16 @@ def _recorded_nn_steps(run) -> list[tuple[int, int, int]]:
     return steps
 
 
-def _best_cpu_interleaved(works: dict, rounds: int = 9) -> dict:
+def _best_cpu_interleaved(works: dict, rounds: int = 9, warm: bool = False) -> dict:
     """Best CPU seconds of each of ``works`` over ``rounds`` rounds, each round running
     every work once in turn (operator memo cleared before each: a cold pair), so that a
     slow minute of a shared machine falls on all of them alike rather than on one. The
     order rotates by one place a round (with as many rounds as works, each work runs once
-    in every place), so that no work always runs first or after the same one."""
+    in every place), so that no work always runs first or after the same one.
+
+    ``warm``: each work's operator terms and samples are computed by an untimed run just
+    before the timed one (as for a pair of a cell whose shapes an earlier pair already
+    met): the warm pair."""
     import time
 
     from shapebench.matching.fmap import clear_operator_cache
@@ -305,6 +309,8 @@ def _best_cpu_interleaved(works: dict, rounds: int = 9) -> dict:
         shift = r % len(labels)
         for label in labels[shift:] + labels[:shift]:
             clear_operator_cache()
+            if warm:
+                works[label]()
             t0 = time.process_time()
             works[label]()
             best[label] = min(best[label], time.process_time() - t0)
@@ -314,27 +320,6 @@ def _best_cpu_interleaved(works: dict, rounds: int = 9) -> dict:
 #: The sampled ZoomOut within 2 % of the exact matcher on the 190 FAUST_r pairs
 #: (docs/matching_core.md): the samples' regions, 2,000 farthest points on each shape.
 SAMPLED = {"zoomout.sampling": "fps_regions", "zoomout.n_samples": 2000}
-
-
-def _best_cpu_warm(works: dict, rounds: int = 9) -> dict:
-    """As :func:`_best_cpu_interleaved`, with each work's operator terms and samples
-    computed by a run before the timed one (as for a pair of a cell whose shapes an
-    earlier pair already met): the warm pair."""
-    import time
-
-    from shapebench.matching.fmap import clear_operator_cache
-
-    labels = list(works)
-    best = dict.fromkeys(labels, float("inf"))
-    for r in range(rounds):
-        shift = r % len(labels)
-        for label in labels[shift:] + labels[:shift]:
-            clear_operator_cache()
-            works[label]()
-            t0 = time.process_time()
-            works[label]()
-            best[label] = min(best[label], time.process_time() - t0)
-    return best
 
 
 @pytest.mark.realdata
@@ -362,7 +347,7 @@ def test_bench_faust_matcher_at_its_gemm_bound(faust):
     works = {"bound": lambda: [(x @ y.T).argmin(axis=1) for x, y in arrays],
              **{label: (lambda m=m: m.match(src, tgt)) for label, m in matchers.items()}}
     cold = _best_cpu_interleaved(works)
-    warm = _best_cpu_warm(works)
+    warm = _best_cpu_interleaved(works, warm=True)
     bound, bound_warm = cold.pop("bound"), warm.pop("bound")
     print(f"\n{a}->{b}, WKS + fmap+zoomout, one thread, CPU seconds (best of 9 rounds, "
           "each round the bound and every matcher in turn, the order rotated a round):")
