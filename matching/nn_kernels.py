@@ -64,6 +64,7 @@ from __future__ import annotations
 import functools
 import importlib.util
 import logging
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -645,6 +646,10 @@ class CellPartition:
     source : (n, k) float
     target : (m, k') float
     seed : int
+    labels : callable, optional
+        ``labels(rows, n_cells=..., seed=...) -> (n,) int64``, the cells of one side:
+        :func:`kmeans_labels` (the default) or a memoised form of it (ZoomOut's, since a
+        shape's cells are the same in every pair it is in).
 
     Attributes
     ----------
@@ -656,10 +661,13 @@ class CellPartition:
         Cell ``c`` holds ``target_order[target_bounds[c]:target_bounds[c + 1]]``.
     """
 
-    def __init__(self, source: np.ndarray, target: np.ndarray, seed: int = 0) -> None:
+    def __init__(self, source: np.ndarray, target: np.ndarray, seed: int = 0,
+                 labels: Callable[..., np.ndarray] | None = None) -> None:
         n, m = len(source), len(target)
-        labels_x = _kmeans_labels(source, max(1, round(n / CELL_SOURCE_ROWS)), seed)
-        labels_y = _kmeans_labels(target, max(1, round(CELL_TARGET_FACTOR * np.sqrt(m))), seed)
+        cells_of = labels or kmeans_labels
+        labels_x = cells_of(source, n_cells=max(1, round(n / CELL_SOURCE_ROWS)), seed=seed)
+        labels_y = cells_of(target, n_cells=max(1, round(CELL_TARGET_FACTOR * np.sqrt(m))),
+                            seed=seed)
         order = np.argsort(labels_x, kind="stable")
         cuts = np.flatnonzero(np.diff(labels_x[order])) + 1
         self.source_groups = [g for g in np.split(order, cuts) if g.size]
@@ -668,7 +676,7 @@ class CellPartition:
         self.n_source, self.n_target = n, m
 
 
-def _kmeans_labels(rows: np.ndarray, n_cells: int, seed: int) -> np.ndarray:
+def kmeans_labels(rows: np.ndarray, n_cells: int, seed: int) -> np.ndarray:
     """Cell of every row ``(n,) int64``, cells numbered from 0 without gaps: Lloyd's
     k-means from ``n_cells`` distinct rows drawn with ``seed``, each assignment one fused
     product."""

@@ -32,12 +32,14 @@ import scipy.linalg
 import scipy.sparse
 
 from shapebench.geometry.bars import bar
+from shapebench.matching.fmap import cached_operators
 from shapebench.matching.nn import DEFAULT_CHUNK, Correspondence, nearest_target
 from shapebench.matching.nn_kernels import (
     CELLS_FROM,
     CandidateCheck,
     CellPartition,
     FixedTerm,
+    kmeans_labels,
     nearest_indices,
     nearest_indices_columns,
     nearest_indices_with_fixed,
@@ -199,6 +201,16 @@ def pointmap_from_fmap_and_descriptors(fmap: np.ndarray, evecs_source: np.ndarra
     return run.step(fmap, weight, current)
 
 
+def _cell_labels(rows: np.ndarray, n_cells: int, seed: int) -> np.ndarray:
+    """The ``"cells"`` kernel's k-means cells of one shape's basis rows
+    (:func:`~shapebench.matching.nn_kernels.kmeans_labels`), memoised in the process with
+    the operator terms (:func:`~shapebench.matching.fmap.cached_operators`): a shape is in
+    many pairs of a cell, and the cells of both shapes of a 5,000-vertex pair cost about
+    0.16 s, a tenth of the exact matcher's pair."""
+    return cached_operators("cell labels", kmeans_labels, rows, n_cells=int(n_cells),
+                            seed=int(seed))
+
+
 class _Rows:
     """One ZoomOut run on given source and target rows, its per-run arrays prepared once.
 
@@ -320,7 +332,7 @@ class _Rows:
             return None
         self.cell_steps += 1
         if self.partition is None and self.cell_steps >= 2:
-            self.partition = CellPartition(self.phi_x, self.phi_y)
+            self.partition = CellPartition(self.phi_x, self.phi_y, labels=_cell_labels)
         return self.partition
 
     def fixed_term(self) -> FixedTerm | None:

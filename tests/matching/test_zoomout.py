@@ -591,3 +591,46 @@ def test_the_matchers_samples_grow_with_the_basis_as_nested_prefixes(rng):
     assert np.mean(z.match(src, tgt).target == truth) > 0.9
     with pytest.raises(ValueError, match="samples_per_k needs n_samples and a farthest-point"):
         make_matcher("zoomout", samples_per_k=8.0, n_samples=100, k_end=40).match(src, tgt)
+
+
+def test_the_cells_of_a_shape_are_memoised_and_forgotten_with_the_operators(rng, monkeypatch):
+    """The cells kernel's k-means cells of a shape's basis are made once per process and
+    role (a shape is in many pairs of a cell), hold what the uncached k-means gives, and
+    are cleared with the operators (a benchmark of a cold pair stays cold); the maps are
+    those of a run that makes its cells afresh."""
+    from shapebench.matching import nn_kernels
+    from shapebench.matching.fmap import clear_operator_cache
+    zoomout_module = sys.modules["shapebench.matching.zoomout"]
+    monkeypatch.setattr(zoomout_module, "CELLS_FROM", 0)  # cells for this small pair too
+
+    truth, sx, sy, _, _ = _permuted_sphere_pair(rng)
+    calls = []
+    monkeypatch.setattr(zoomout_module, "kmeans_labels",
+                        lambda rows, **kw: calls.append(kw) or nn_kernels.kmeans_labels(rows, **kw))
+    partitions = []
+    real = zoomout_module.CellPartition
+    monkeypatch.setattr(zoomout_module, "CellPartition",
+                        lambda *a, **kw: partitions.append(real(*a, **kw)) or partitions[-1])
+
+    def run():
+        return zoomout(sx.evecs, sy.evecs, 4, 20, 4, point_map=truth, mass_source=sx.mass,
+                       progress=False).point_map
+
+    clear_operator_cache()
+    first = run()
+    assert len(calls) == 2  # the source's and the target's cells
+    np.testing.assert_array_equal(run(), first)
+    assert len(calls) == 2  # the second pair of the same shapes: no k-means
+    fresh = real(np.ascontiguousarray(sx.evecs[:, :20]), np.ascontiguousarray(sy.evecs[:, :20]))
+    for made in partitions:
+        np.testing.assert_array_equal(made.target_order, fresh.target_order)
+        np.testing.assert_array_equal(made.target_bounds, fresh.target_bounds)
+        for a, b in zip(made.source_groups, fresh.source_groups, strict=True):
+            np.testing.assert_array_equal(a, b)
+    # the shapes' roles swapped: each basis gets the other side's number of cells
+    zoomout(sy.evecs, sx.evecs, 4, 20, 4, point_map=np.argsort(truth), mass_source=sy.mass,
+            progress=False)
+    assert len(calls) == 4
+    clear_operator_cache()
+    np.testing.assert_array_equal(run(), first)
+    assert len(calls) == 6
