@@ -221,15 +221,21 @@ class _Rows:
     nearest-neighbour kernel multiplies by) and, for the projection of a point map onto a
     functional map, the mass-weighted source basis (only in float32 when all source rows
     are used: a projection) or, for a subsample of rows, the weighted basis and the Gram
-    matrix of the weighted least squares (made on the first fit).
+    matrix of the weighted least squares (made on the first fit). ``steps`` is how many
+    point-map steps the run takes on these rows (when the cells kernel makes its
+    partition).
     """
 
     def __init__(self, evecs_source: np.ndarray, evecs_target: np.ndarray, k_end: int | tuple[int, int],
                  rows_source: np.ndarray | None, rows_target: np.ndarray | None,
                  mass_source: np.ndarray | None, descriptors_source: np.ndarray | None,
                  descriptors_target: np.ndarray | None, nn_kernel: str, device: str,
-                 regions: np.ndarray | None = None) -> None:
+                 regions: np.ndarray | None = None, steps: int = 1) -> None:
         n = evecs_source.shape[0]
+        # the cells kernel's partition: made on the first step of a run of several steps
+        # on these rows (its k-means costs about one full step and serves every step),
+        # never for a single step (whose call would be the second)
+        self.first_cells_call = 1 if steps > 1 else 2
         kx, ky = (k_end, k_end) if isinstance(k_end, int) else k_end
         self.all_source = rows_source is None or rows_source.size == n
         ex = evecs_source[:, :kx] if rows_source is None else evecs_source[rows_source, :kx]
@@ -324,14 +330,15 @@ class _Rows:
         return nearest_indices(lhs, rhs, self.kernel, self.device, partition=self.cells())
 
     def cells(self) -> CellPartition | None:
-        """The ``"cells"`` kernel's partition of both row sets, made on a run's second
-        step from the largest bases and kept for its later steps (``None`` before, and for
-        the other kernels: a single step gains nothing from it)."""
+        """The ``"cells"`` kernel's partition of both row sets, made from the largest bases
+        on the first step of a run of several steps (``steps``; else on a second call)
+        and kept for its later steps (``None`` before, and for the other kernels: a
+        single step gains nothing from it)."""
         if self.kernel != "cells" or resolve_device(self.device) != "cpu" \
                 or self.phi_x.shape[0] * self.phi_y.shape[0] < CELLS_FROM:
             return None
         self.cell_steps += 1
-        if self.partition is None and self.cell_steps >= 2:
+        if self.partition is None and self.cell_steps >= self.first_cells_call:
             self.partition = CellPartition(self.phi_x, self.phi_y, labels=_cell_labels)
         return self.partition
 
@@ -523,13 +530,19 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
     else:
         levels = [SampleLevel(k_end, None)]
     runs: dict[int, _Rows] = {}
+    sizes = zoomout_sizes(k_start, k_end, step)
+    steps_at = [0] * len(levels)  # the point-map steps each level's rows take
+    for k in sizes:
+        steps_at[next(i for i, lv in enumerate(levels) if k <= lv.k_last)] += 1
+    if not sampled and levels[0].samples_source is None:
+        steps_at[-1] += 1  # the final step, on the last size's rows
 
     def rows_of(level: int) -> _Rows:  # made when a size first needs them
         if level not in runs:
             lv = levels[level]
             runs[level] = _Rows(evecs_source, evecs_target, k_end, lv.samples_source,
                                 lv.samples_target, mass_source, dx, dy, nn_kernel, device,
-                                lv.regions)
+                                lv.regions, steps=steps_at[level])
         return runs[level]
 
     rows_x = levels[0].samples_source
@@ -543,9 +556,8 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
         C = np.asarray(fmap, dtype=np.float64)
         if C.shape != (k_start, k_start):
             raise ValueError(f"fmap must be ({k_start}, {k_start}), got {C.shape}")
-    sizes = zoomout_sizes(k_start, k_end, step)
     bwd = (_Rows(evecs_target, evecs_source, k_end, None, None, mass_target, dy, dx,
-                 nn_kernel, device) if bijective else None)
+                 nn_kernel, device, steps=len(sizes)) if bijective else None)
     pm_rows = inverse = None
     level, fwd = 0, None
     for k in bar(sizes, desc="zoomout", leave=False, enabled=progress):

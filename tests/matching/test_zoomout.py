@@ -634,3 +634,27 @@ def test_the_cells_of_a_shape_are_memoised_and_forgotten_with_the_operators(rng,
     clear_operator_cache()
     np.testing.assert_array_equal(run(), first)
     assert len(calls) == 6
+
+
+def test_the_cells_are_made_on_the_first_of_several_steps_and_never_for_one(rng, monkeypatch):
+    """A run of several point-map steps on the same rows ranks every step by the cells
+    kernel (the partition made on the first: its k-means serves all of them), a single
+    step (the sampled run's final full step, one descriptor step) never makes one."""
+    from shapebench.matching.zoomout import pointmap_from_fmap_and_descriptors
+    zoomout_module = sys.modules["shapebench.matching.zoomout"]
+    monkeypatch.setattr(zoomout_module, "CELLS_FROM", 0)
+    truth, sx, sy, fx, fy = _permuted_sphere_pair(rng)
+    calls = []
+    for name in ("nearest_indices_columns", "nearest_indices"):
+        real = getattr(zoomout_module, name)
+        monkeypatch.setattr(zoomout_module, name, lambda *a, real=real, **kw:
+                            calls.append(kw.get("partition") is not None) or real(*a, **kw))
+    result = zoomout(sx.evecs, sy.evecs, 4, 20, 4, point_map=truth, mass_source=sx.mass,
+                     progress=False)
+    assert calls == [True] * 5  # 4 sizes and the final step, all by cells
+    assert np.mean(result.point_map == truth) > 0.9
+    calls.clear()
+    k = result.fmap.shape[0]
+    pointmap_from_fmap_and_descriptors(result.fmap, sx.evecs[:, :k], sy.evecs[:, :k], fx, fy,
+                                       1.0, result.point_map, nn_kernel="cells")
+    assert calls and not any(calls)
