@@ -266,7 +266,7 @@ class ZoomOut(Matcher):
         Nearest-neighbour kernel of the point-map steps
         (:mod:`shapebench.matching.nn_kernels`): ``"cells"`` (the default) is the fused
         kernel's exact answer with the work pruned by cells of each shape's largest basis
-        (from a run's second step); ``"fused"`` ranks every target at every step;
+        (from the first of a run's several steps); ``"fused"`` ranks every target at every step;
         ``"blocks"`` is the general distance blocks, kept for side-by-side benchmarks.
     device : {"cpu", "cuda", "auto"}
         Where the point-map steps run (torch on CUDA for ``"cuda"``; ``"auto"`` picks CUDA
