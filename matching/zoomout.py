@@ -205,8 +205,7 @@ def _cell_labels(rows: np.ndarray, n_cells: int, seed: int) -> np.ndarray:
     """The ``"cells"`` kernel's k-means cells of one shape's basis rows
     (:func:`~shapebench.matching.nn_kernels.kmeans_labels`), memoised in the process with
     the operator terms (:func:`~shapebench.matching.fmap.cached_operators`): a shape is in
-    many pairs of a cell, and the cells of both shapes of a 5,000-vertex pair cost about
-    0.16 s, a tenth of the exact matcher's pair."""
+    many pairs of a cell (the effect through the runner: docs/matching_core.md)."""
     return cached_operators("cell labels", kmeans_labels, rows, n_cells=int(n_cells),
                             seed=int(seed))
 
@@ -234,8 +233,8 @@ class _Rows:
         n = evecs_source.shape[0]
         # the cells kernel's partition: made on the first step of a run of several steps
         # on these rows (its k-means costs about one full step and serves every step),
-        # never for a single step (whose call would be the second)
-        self.first_cells_call = 1 if steps > 1 else 2
+        # never for a single step
+        self.several_steps = steps > 1
         kx, ky = (k_end, k_end) if isinstance(k_end, int) else k_end
         self.all_source = rows_source is None or rows_source.size == n
         ex = evecs_source[:, :kx] if rows_source is None else evecs_source[rows_source, :kx]
@@ -265,7 +264,7 @@ class _Rows:
                             np.asarray(mass_source, dtype=np.float64)[
                                 rows_source if rows_source is not None else slice(None)])
         self.dx = self.dy = self.fixed = self.partition = self.check = None
-        self.cell_steps = self.unpaid = 0
+        self.unpaid = 0
         if descriptors_source is not None and descriptors_target is not None:
             self.dx = np.asarray(descriptors_source if rows_source is None
                                  else descriptors_source[rows_source], dtype=np.float64)
@@ -331,14 +330,14 @@ class _Rows:
 
     def cells(self) -> CellPartition | None:
         """The ``"cells"`` kernel's partition of both row sets, made from the largest bases
-        on the first step of a run of several steps (``steps``; else on a second call)
-        and kept for its later steps (``None`` before, and for the other kernels: a
-        single step gains nothing from it)."""
-        if self.kernel != "cells" or resolve_device(self.device) != "cpu" \
+        on the first step of a run of several steps (``steps``) and kept for its later
+        steps (``None`` for a single step, which gains nothing from it, and for the other
+        kernels)."""
+        if self.kernel != "cells" or not self.several_steps \
+                or resolve_device(self.device) != "cpu" \
                 or self.phi_x.shape[0] * self.phi_y.shape[0] < CELLS_FROM:
             return None
-        self.cell_steps += 1
-        if self.partition is None and self.cell_steps >= self.first_cells_call:
+        if self.partition is None:
             self.partition = CellPartition(self.phi_x, self.phi_y, labels=_cell_labels)
         return self.partition
 
@@ -488,8 +487,8 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
         with the square of their number (docs/matching_core.md).
     nn_kernel, device : str
         The nearest-neighbour kernel of every point-map step and where it runs
-        (:mod:`shapebench.matching.nn_kernels`: ``"cells"``, the default, prunes the
-        steps after the first with cells of each shape's largest basis; ``"fused"``,
+        (:mod:`shapebench.matching.nn_kernels`: ``"cells"``, the default, prunes every
+        step of a run of several with cells of each shape's largest basis; ``"fused"``,
         ``"blocks"`` or ``"ivf"``; ``"cpu"``, ``"cuda"`` or ``"auto"``).
     """
     if sample_levels is not None and (samples_source is not None or samples_target is not None
@@ -530,11 +529,11 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
     else:
         levels = [SampleLevel(k_end, None)]
     runs: dict[int, _Rows] = {}
+    rows_x = levels[0].samples_source
     sizes = zoomout_sizes(k_start, k_end, step)
-    steps_at = [0] * len(levels)  # the point-map steps each level's rows take
-    for k in sizes:
-        steps_at[next(i for i, lv in enumerate(levels) if k <= lv.k_last)] += 1
-    if not sampled and levels[0].samples_source is None:
+    level_of = [next(i for i, lv in enumerate(levels) if k <= lv.k_last) for k in sizes]
+    steps_at = [level_of.count(i) for i in range(len(levels))]  # point-map steps a level
+    if not sampled and rows_x is None:
         steps_at[-1] += 1  # the final step, on the last size's rows
 
     def rows_of(level: int) -> _Rows:  # made when a size first needs them
@@ -545,7 +544,6 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
                                 lv.regions, steps=steps_at[level])
         return runs[level]
 
-    rows_x = levels[0].samples_source
     if fmap is None:
         pm = np.asarray(point_map, dtype=np.int64)
         if pm.shape != (n_source,):
@@ -560,9 +558,10 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
                  nn_kernel, device, steps=len(sizes)) if bijective else None)
     pm_rows = inverse = None
     level, fwd = 0, None
-    for k in bar(sizes, desc="zoomout", leave=False, enabled=progress):
-        while k > levels[level].k_last:  # the samples of a larger basis (local maps anew)
-            level, pm_rows = level + 1, None
+    for k, at in zip(bar(sizes, desc="zoomout", leave=False, enabled=progress), level_of,
+                     strict=True):
+        if at != level:  # the samples of a larger basis (local maps anew)
+            level, pm_rows = at, None
         fwd = rows_of(level)
         pm_rows = fwd.step(C, w, pm_rows)
         C_next = fwd.fit(pm_rows, k)
