@@ -206,8 +206,9 @@ def _cell_labels(rows: np.ndarray, n_cells: int, seed: int) -> np.ndarray:
     (:func:`~shapebench.matching.nn_kernels.kmeans_labels`), memoised in the process with
     the operator terms (:func:`~shapebench.matching.fmap.cached_operators`): a shape is in
     many pairs of a cell (the effect through the runner: docs/matching_core.md)."""
-    return cached_operators("cell labels", kmeans_labels, rows, n_cells=int(n_cells),
-                            seed=int(seed))
+    # keyed by the float32 rows the k-means reads (half the bytes to hash)
+    return cached_operators("cell labels", kmeans_labels, np.asarray(rows, dtype=np.float32),
+                            n_cells=int(n_cells), seed=int(seed))
 
 
 class _Rows:
@@ -221,20 +222,23 @@ class _Rows:
     functional map, the mass-weighted source basis (only in float32 when all source rows
     are used: a projection) or, for a subsample of rows, the weighted basis and the Gram
     matrix of the weighted least squares (made on the first fit). ``steps`` is how many
-    point-map steps the run takes on these rows (when the cells kernel makes its
-    partition).
+    point-map steps the run takes on these rows (the cells kernel makes its partition for
+    several, or for one with ``memoised_cells``: the shapes' cells are memoised, so a
+    step of every pair they are in shares their k-means).
     """
 
     def __init__(self, evecs_source: np.ndarray, evecs_target: np.ndarray, k_end: int | tuple[int, int],
                  rows_source: np.ndarray | None, rows_target: np.ndarray | None,
                  mass_source: np.ndarray | None, descriptors_source: np.ndarray | None,
                  descriptors_target: np.ndarray | None, nn_kernel: str, device: str,
-                 regions: np.ndarray | None = None, steps: int = 1) -> None:
+                 regions: np.ndarray | None = None, steps: int = 1,
+                 memoised_cells: bool = False) -> None:
         n = evecs_source.shape[0]
         # the cells kernel's partition: made on the first step of a run of several steps
-        # on these rows (its k-means costs about one full step and serves every step),
-        # never for a single step
-        self.several_steps = steps > 1
+        # on these rows (its k-means costs about one full step and serves every step);
+        # for a single step only with ``memoised_cells`` (the final full step of a sampled
+        # run: its shapes' cells are memoised for the other pairs they are in)
+        self.make_cells = steps > 1 or memoised_cells
         kx, ky = (k_end, k_end) if isinstance(k_end, int) else k_end
         self.all_source = rows_source is None or rows_source.size == n
         ex = evecs_source[:, :kx] if rows_source is None else evecs_source[rows_source, :kx]
@@ -331,9 +335,9 @@ class _Rows:
     def cells(self) -> CellPartition | None:
         """The ``"cells"`` kernel's partition of both row sets, made from the largest bases
         on the first step of a run of several steps (``steps``) and kept for its later
-        steps (``None`` for a single step, which gains nothing from it, and for the other
+        steps (``None`` for a single step without ``memoised_cells``, and for the other
         kernels)."""
-        if self.kernel != "cells" or not self.several_steps \
+        if self.kernel != "cells" or not self.make_cells \
                 or resolve_device(self.device) != "cpu" \
                 or self.phi_x.shape[0] * self.phi_y.shape[0] < CELLS_FROM:
             return None
@@ -574,8 +578,10 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
         final = fwd.step(C, w, pm_rows)
     else:
         scales = fwd.scales(C, None) if (w and sampled) else None
+        # the final full step with the cells of each shape's largest basis (memoised: a
+        # shape's k-means is paid once in a cell of pairs; docs/matching_core.md, item 2)
         full = _Rows(evecs_source, evecs_target, k_end, None, None, None, dx, dy, nn_kernel,
-                     device)
+                     device, memoised_cells=True)
         final = full.step(C, w, None, scales)
     return ZoomOutResult(final, C, (k_start, *sizes))
 

@@ -638,8 +638,10 @@ def test_the_cells_of_a_shape_are_memoised_and_forgotten_with_the_operators(rng,
 
 def test_the_cells_are_made_on_the_first_of_several_steps_and_never_for_one(rng, monkeypatch):
     """A run of several point-map steps on the same rows ranks every step by the cells
-    kernel (the partition made on the first: its k-means serves all of them), a single
-    step (the sampled run's final full step, one descriptor step) never makes one."""
+    kernel (the partition made on the first: its k-means serves all of them); a single
+    step (one descriptor step) never makes one, but the sampled run's final full step
+    does (its shapes' cells are memoised for the other pairs they are in), with the
+    fused kernel's map."""
     from shapebench.matching.zoomout import pointmap_from_fmap_and_descriptors
     zoomout_module = sys.modules["shapebench.matching.zoomout"]
     monkeypatch.setattr(zoomout_module, "CELLS_FROM", 0)
@@ -657,4 +659,18 @@ def test_the_cells_are_made_on_the_first_of_several_steps_and_never_for_one(rng,
     k = result.fmap.shape[0]
     pointmap_from_fmap_and_descriptors(result.fmap, sx.evecs[:, :k], sy.evecs[:, :k], fx, fy,
                                        1.0, result.point_map, nn_kernel="cells")
+    assert calls and not any(calls)
+    calls.clear()
+    samples = (np.sort(rng.choice(len(truth), 60, replace=False)),
+               np.sort(rng.choice(len(truth), 60, replace=False)))
+
+    def sampled(kernel):
+        return zoomout(sx.evecs, sy.evecs, 4, 20, 4, point_map=truth, mass_source=sx.mass,
+                       samples_source=samples[0], samples_target=samples[1], progress=False,
+                       nn_kernel=kernel).point_map
+
+    by_cells = sampled("cells")
+    assert calls == [True] * 5  # the 4 sampled sizes, then the final full step by cells
+    calls.clear()
+    np.testing.assert_array_equal(by_cells, sampled("fused"))
     assert calls and not any(calls)
