@@ -291,6 +291,29 @@ class Cache:
                                      "version": version, **dict(meta or {})})
         return arrays
 
+    def ensure(
+        self,
+        kind: str,
+        content_hash: str,
+        params: Mapping[str, Any] | None,
+        version: int | str,
+        compute: Callable[[], Mapping[str, np.ndarray]],
+        required: tuple[str, ...] | Mapping[str, ArraySpec] = (),
+        meta: Mapping | None = None,
+    ) -> bool:
+        """Have the entry on disk, computed and stored if it is not there; returns whether
+        it was computed (the arguments are :meth:`get_or_compute`'s).
+
+        An entry already on disk is not read: this is for work done ahead on other
+        workers (a map shard's metrics), and the reader that wants the arrays checks them
+        (:meth:`get_or_compute` recomputes a bad entry). Without a disk cache nothing
+        would be kept, so nothing is computed.
+        """
+        if self.root is None or self.path_for(make_key(kind, content_hash, params, version)).exists():
+            return False
+        self.get_or_compute(kind, content_hash, params, version, compute, required, meta)
+        return True
+
 
 # -- shared work: per-key locks and who paid for what (issue 14) ------------------------
 _COMPUTED = threading.local()

@@ -229,6 +229,12 @@ class GeodesicError(Metric):
                     sym_errors_.setdefault(normalization, []).append(sym.errors)
         return out
 
+    def warm(self, pair, correspondence) -> None:
+        """The geodesic rows at the pair's true (and mirrored) target points and the
+        normalisers, into the cache; rows already there are not read."""
+        _warm_rows(pair, correspondence)
+        pair.normalisers()
+
     def last_errors(self, normalization: str = _GD) -> np.ndarray | None:
         """The errors of the latest pair (what the report draws), or ``None``."""
         parts = getattr(self, "errors_", {}).get(normalization)
@@ -285,12 +291,26 @@ class SymmetryFlips(Metric):
         return [{"metric": "symmetry_flips", "value": _counted_mean(flips)[0],
                  "geodesic_solver": solver}]
 
+    def warm(self, pair, correspondence) -> None:
+        """The geodesic rows at the true and mirrored target points, into the cache."""
+        if pair.symmetric_targets is not None:
+            _warm_rows(pair, correspondence)
+
     def compute(self) -> dict[str, list[dict[str, Any]]]:
         if not getattr(self, "flips_", None):
             return {}
         value, n = _counted_mean(np.concatenate(self.flips_))
         return {"scores": [{"metric": "symmetry_flips", "value": value, "n": n,
                             "geodesic_solver": ", ".join(sorted(self.solvers_))}]}
+
+
+def _warm_rows(pair, correspondence) -> None:
+    """The rows :class:`GeodesicError` and :class:`SymmetryFlips` read: at the true target
+    point of each matched query and, where the dataset has one, its mirror image."""
+    q = correspondence.rows
+    pair.ensure_geodesic_rows(pair.ground_truth[q, 1])
+    if pair.symmetric_targets is not None:
+        pair.ensure_geodesic_rows(pair.symmetric_targets[q])
 
 
 def _counted_mean(flips: np.ndarray) -> tuple[float, int]:

@@ -165,6 +165,17 @@ def evaluate_pair(state: CellState, a, b, point_map: np.ndarray | None = None) -
         _match_artifact(state, pair, correspondence)
 
 
+def warm_pair(state: CellState, a, b, point_map: np.ndarray) -> None:
+    """What :func:`evaluate_pair` would compute and cache for one pair of a match or
+    method cell, computed into the disk cache without being accumulated: each metric's
+    :meth:`~shapebench.evaluation.metrics.Metric.warm` on ``state``'s (throwaway)
+    instances (a map shard's, :func:`shapebench.evaluation.stages.match_shard`)."""
+    pair = state.pair(a, b)
+    correspondence = match_pair(state, pair, point_map)
+    for metric in state.metrics.values():
+        metric.warm(pair, correspondence)
+
+
 def correspondence_at_queries(pair: Pair, point_map: np.ndarray) -> PairCorrespondence:
     """What the score stage reads of a pair's point map: the predicted target of each of
     the pair's query points (``point_map``: ``(n_source,) int64``, ``-1`` unmatched; the

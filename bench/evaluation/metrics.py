@@ -134,6 +134,16 @@ class Metric(Parametrized):
         """
         raise NotImplementedError
 
+    def warm(self, pair, correspondence) -> None:
+        """Compute into the disk cache what :meth:`update` will read for this pair,
+        without accumulating it (the cell calls :meth:`update` later, on its own
+        instance). A map shard calls this on a throwaway instance, so that the per-pair
+        work (geodesic rows, normalisers) runs on every worker rather than in the cell
+        alone. The default calls :meth:`update`; a metric whose inputs are cached can do
+        less, and need not read what the cache already holds.
+        """
+        self.update(pair, correspondence)
+
     def compute(self) -> dict[str, list[dict[str, Any]]]:
         """The cell's rows: ``{"scores": [...], "curves": [...]}``.
 

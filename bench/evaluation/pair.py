@@ -53,13 +53,8 @@ def clear_dataset_cache() -> None:
 GEODESIC_FALLBACK = "heat"
 
 
-def geodesic_rows(shape, sources: np.ndarray, method: str) -> tuple[np.ndarray, str]:
-    """Geodesic distances ``(len(sources), n_vertices) float32`` from ``sources``, cached.
-
-    Returns the distances and the solver that produced them: with ``method="fmm"`` on a
-    mesh fast marching cannot handle, the :data:`GEODESIC_FALLBACK` method (with a
-    warning), named ``"heat:... [fallback from fmm]"``.
-    """
+def _rows_request(shape, sources: np.ndarray, method: str) -> tuple:
+    """The cache request of :func:`geodesic_rows`: ``get_or_compute``'s arguments."""
     sources = np.asarray(sources, dtype=np.int64)
 
     def compute():
@@ -68,9 +63,25 @@ def geodesic_rows(shape, sources: np.ndarray, method: str) -> tuple[np.ndarray, 
                 "solver": np.frombuffer(result.solver.encode(), dtype=np.uint8)}
 
     params = {"method": method, "sources": sources, "fallback": GEODESIC_FALLBACK}
-    arrays = Cache.default().get_or_compute("geodesic_rows", shape.hash, params, 1, compute,
-                                            required=("distances", "solver"))
+    return "geodesic_rows", shape.hash, params, 1, compute, ("distances", "solver")
+
+
+def geodesic_rows(shape, sources: np.ndarray, method: str) -> tuple[np.ndarray, str]:
+    """Geodesic distances ``(len(sources), n_vertices) float32`` from ``sources``, cached.
+
+    Returns the distances and the solver that produced them: with ``method="fmm"`` on a
+    mesh fast marching cannot handle, the :data:`GEODESIC_FALLBACK` method (with a
+    warning), named ``"heat:... [fallback from fmm]"``.
+    """
+    arrays = Cache.default().get_or_compute(*_rows_request(shape, sources, method))
     return arrays["distances"], bytes(arrays["solver"]).decode()
+
+
+def ensure_geodesic_rows(shape, sources: np.ndarray, method: str) -> bool:
+    """:func:`geodesic_rows` computed into the disk cache if they are not there, not read
+    if they are (:meth:`~shapebench.geometry.cache.Cache.ensure`); whether they were
+    computed."""
+    return Cache.default().ensure(*_rows_request(shape, sources, method))
 
 
 @functools.lru_cache(maxsize=64)
@@ -211,6 +222,13 @@ class Pair:
         shape = self.target.shape if on == "target" else self.source.shape
         with self.timings.stage("geodesics"):
             return geodesic_rows(shape, sources, self.geodesic_method)
+
+    def ensure_geodesic_rows(self, sources: np.ndarray, on: str = "target") -> bool:
+        """The rows of :meth:`geodesic_rows` into the disk cache, without reading them
+        where they are already there (a metric's :meth:`~shapebench.evaluation.metrics.Metric.warm`)."""
+        shape = self.target.shape if on == "target" else self.source.shape
+        with self.timings.stage("geodesics"):
+            return ensure_geodesic_rows(shape, sources, self.geodesic_method)
 
     def normalisers(self) -> dict[str, float]:
         """The target's geodesic-error normalisers (``sqrt_area``, ``geodesic_diameter``)."""

@@ -239,10 +239,11 @@ def match_shard(state, dataset, pairs: list[tuple[str, str]], folder: Path,
     """Match ``pairs`` (one shard of a cell's, :func:`shard_pairs`) into ``folder``.
 
     For the pairs in ``warm`` (the entry's own pairs, which the cell scores with its
-    metrics) the metrics also run here, on ``state``'s throwaway instances, so that
-    what they compute and cache on disk (the geodesic rows at the pair's queries, the
-    normalisers) is computed in the shards side by side, not by the cell alone; skipped
-    when the disk cache is off. A pair that fails is logged and left without a file: the
+    metrics) the metrics warm here, on ``state``'s throwaway instances
+    (:func:`~shapebench.evaluation.cell.warm_pair`), so that what they compute and cache
+    on disk (the geodesic rows at the pair's queries, the normalisers) is computed in the
+    shards side by side, not by the cell alone, and what the cache already holds is not
+    read twice; skipped when the disk cache is off. A pair that fails is logged and left without a file: the
     cell matches it again itself and records the error. Returns ``{"matched", "reused",
     "failed", "warmed"}`` counts.
     """
@@ -260,7 +261,7 @@ def match_shard(state, dataset, pairs: list[tuple[str, str]], folder: Path,
         counts["reused" if reused else "matched"] += 1
         if (s, t) in warm:  # a metric failure here is the cell's to record
             with contextlib.suppress(Exception):
-                cell_protocol.evaluate_pair(state, dataset[s], dataset[t], point_map=point_map)
+                cell_protocol.warm_pair(state, dataset[s], dataset[t], point_map)
                 counts["warmed"] += 1
     return counts
 

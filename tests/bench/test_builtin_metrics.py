@@ -40,6 +40,10 @@ class LinePair:
     def normalisers(self):
         return {"sqrt_area": 2.0, "geodesic_diameter": float(self.n_target - 1)}
 
+    def ensure_geodesic_rows(self, sources):
+        self.__dict__.setdefault("ensured", []).append(np.asarray(sources).tolist())
+        return True
+
 
 def test_geodesic_error_metric_on_an_analytic_case():
     gt = np.array([[0, 0], [1, 1], [2, 2], [3, 3]])
@@ -90,3 +94,30 @@ def test_report_columns_come_from_the_metrics():
     assert match["correct@0.25"].unit == "%" and match["correct@0.25"].normalization == "geodesic_diameter"
     for name in DEFAULT_METRICS:  # every column is a score the metric computes
         assert get_metric_class(name).info.columns
+
+
+def test_warm_caches_the_rows_update_reads_and_accumulates_nothing():
+    """``GeodesicError.warm`` and ``SymmetryFlips.warm`` (what a map shard runs) ask for
+    the rows ``update`` reads, at the matched queries' true and mirrored targets, without
+    reading them or adding the pair to the metric; a metric without its own ``warm``
+    runs ``update``."""
+    gt = np.array([[0, 0], [1, 1], [2, 2], [3, 3]])
+    pair = LinePair(gt, symmetric_targets=np.array([3, 2, 1, 0]))
+    matched = PairCorrespondence(np.array([0, 2, 3]), np.array([0, 4, 3]))
+    for name in ("geodesic_error", "symmetry_flips"):
+        pair.ensured = []
+        metric = make_metric(name)
+        metric.warm(pair, matched)
+        assert pair.ensured == [[0, 2, 3], [3, 1, 0]]  # the rows' sources, true then mirrored
+        assert not (metric.compute() or {}).get("scores")  # nothing accumulated
+    pair.ensured = []
+    make_metric("symmetry_flips").warm(LinePair(gt), matched)  # no mirror: nothing to read
+    seen = []
+
+    class Plain(get_metric_class("geodesic_error").__mro__[1]):
+        def update(self, pair, correspondence):
+            seen.append(correspondence)
+            return []
+
+    Plain().warm(pair, matched)
+    assert seen == [matched]

@@ -35,7 +35,8 @@ on both workers. Wall and CPU seconds by stage from ``timings.parquet``.
 ``SHAPEBENCH_BENCH_PAIRS=N`` runs N pairs instead and extrapolates to 190 by the per-pair
 cost, labelled as such; ``SHAPEBENCH_BENCH_DESCRIPTORS`` / ``_MATCHERS`` pick the matrix.
 ``-k faust_r_dask`` runs one cell on ``SHAPEBENCH_BENCH_DASK_PAIRS`` pairs (default 40)
-on Dask clusters of 1 and 2 single-thread workers. Goal:
+on Dask clusters of 1 and 2 single-thread workers and on 2 local workers, in
+``SHAPEBENCH_BENCH_DASK_ROUNDS`` interleaved rounds (default 2; best of each). Goal:
 <= 15 min warm (geodesics cached) on 2 cores for one descriptor + ``fmap+zoomout-desc``;
 2 Dask workers >= 1.8x faster than 1.
 
@@ -410,7 +411,13 @@ def test_bench_faust_r_dask_workers(data_root, tmp_path, monkeypatch):
     so the single worker does not also use the second core through threads), and with
     2 local workers (``--jobs 2``). Goals: 2 workers >= 1.8x faster than 1, and a pair's
     matching CPU on 2 Dask workers within 10 % of 2 local ones. ``SHAPEBENCH_BENCH_CACHE``
-    as above."""
+    as above.
+
+    ``SHAPEBENCH_BENCH_DASK_ROUNDS`` rounds (default 2), each running the three setups in
+    turn into fresh run directories, the order rotated a round; each setup's best wall
+    (and the matching CPU of its best round) is compared, so that a slow minute of a
+    shared machine (its pace drifts by 1.2-1.7x) falls on every setup alike rather than on
+    the one that happened to run then."""
     from distributed import LocalCluster
 
     from shapebench.evaluation.config import config_from_dict
@@ -420,34 +427,52 @@ def test_bench_faust_r_dask_workers(data_root, tmp_path, monkeypatch):
         monkeypatch.setenv("SHAPEBENCH_CACHE", os.environ["SHAPEBENCH_BENCH_CACHE"])
     monkeypatch.setenv("SHAPEBENCH_THREADS", "1")
     n_pairs = int(os.environ.get("SHAPEBENCH_BENCH_DASK_PAIRS", "40"))
+    rounds = int(os.environ.get("SHAPEBENCH_BENCH_DASK_ROUNDS", "2"))
     descriptor = _env_list("SHAPEBENCH_BENCH_DESCRIPTORS", ["diffusionnet"])[-1]
     config = _faust_r_config(n_pairs, [descriptor], ["fmap+zoomout-desc"])
     config["datasets"][0]["root"] = str(data_root)
     run_benchmark(config_from_dict(config), tmp_path / "warmup", progress=False, jobs=2)
-    t0 = time.perf_counter()
-    run_benchmark(config_from_dict(config), tmp_path / "local2", progress="cells", jobs=2)
-    local_wall = time.perf_counter() - t0
-    local_pair = _matching_cpu(tmp_path / "local2") / n_pairs
-    print(f"\nlocal --jobs 2, {descriptor} + fmap+zoomout-desc, {n_pairs} pairs warm: "
-          f"{local_wall:.1f} s; matching {local_pair:.2f} CPU s a pair", flush=True)
-    walls = {}
-    for n_workers in (1, 2):
-        with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                          dashboard_address=None) as cluster:
+
+    def local2(out: Path) -> None:
+        run_benchmark(config_from_dict(config), out, progress="cells", jobs=2)
+
+    def dask(n_workers: int):
+        def run(out: Path) -> None:
+            with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                              dashboard_address=None) as cluster:
+                t0 = time.perf_counter()
+                results = run_benchmark(config_from_dict(config), out, progress="cells",
+                                        scheduler=cluster.scheduler_address)
+                run.wall = time.perf_counter() - t0  # the cluster's start left out
+            assert not results.meta.get("failed_cells")
+            print(f"map shards {results.meta['map_shards']}", flush=True)
+        return run
+
+    setups = {"local2": local2, "dask1": dask(1), "dask2": dask(2)}
+    walls: dict[str, list[float]] = {label: [] for label in setups}
+    cpu: dict[str, list[float]] = {label: [] for label in setups}
+    labels = list(setups)
+    for r in range(rounds):
+        shift = r % len(labels)
+        for label in labels[shift:] + labels[:shift]:
+            out = tmp_path / f"{label}-{r}"
             t0 = time.perf_counter()
-            results = run_benchmark(config_from_dict(config), tmp_path / f"dask{n_workers}",
-                                    progress="cells", scheduler=cluster.scheduler_address)
-            walls[n_workers] = time.perf_counter() - t0
-        assert not results.meta.get("failed_cells")
-        print(f"\nDask {n_workers} worker(s) x 1 thread, {descriptor} + fmap+zoomout-desc, "
-              f"{n_pairs} pairs warm: {walls[n_workers]:.1f} s (load {os.getloadavg()[0]:.1f}); "
-              f"map shards {results.meta['map_shards']}", flush=True)
-    dask_pair = _matching_cpu(tmp_path / "dask2") / n_pairs
-    print(f"\n2 Dask workers against 1: {walls[1] / walls[2]:.2f}x (goal >= 1.8x); matching "
-          f"CPU a pair, 2 Dask workers against 2 local ones: {dask_pair:.2f} / {local_pair:.2f} "
-          f"s = {dask_pair / local_pair:.2f} (goal <= 1.10)")
-    assert walls[1] / walls[2] >= GOAL_DASK_SPEEDUP
-    assert dask_pair / local_pair <= 1.10
+            setups[label](out)
+            walls[label].append(getattr(setups[label], "wall", time.perf_counter() - t0))
+            cpu[label].append(_matching_cpu(out) / n_pairs)
+            print(f"\nround {r + 1}, {label}, {descriptor} + fmap+zoomout-desc, {n_pairs} pairs "
+                  f"warm: {walls[label][-1]:.1f} s (load {os.getloadavg()[0]:.1f}); matching "
+                  f"{cpu[label][-1]:.2f} CPU s a pair", flush=True)
+    best = {label: int(np.argmin(walls[label])) for label in labels}
+    wall = {label: walls[label][best[label]] for label in labels}
+    pair = {label: cpu[label][best[label]] for label in labels}
+    print(f"\nbest of {rounds} rounds: local --jobs 2 {wall['local2']:.1f} s, Dask 1 worker "
+          f"{wall['dask1']:.1f} s, 2 workers {wall['dask2']:.1f} s")
+    print(f"2 Dask workers against 1: {wall['dask1'] / wall['dask2']:.2f}x (goal >= 1.8x); "
+          f"matching CPU a pair, 2 Dask workers against 2 local ones: {pair['dask2']:.2f} / "
+          f"{pair['local2']:.2f} s = {pair['dask2'] / pair['local2']:.2f} (goal <= 1.10)")
+    assert wall["dask1"] / wall["dask2"] >= GOAL_DASK_SPEEDUP
+    assert pair["dask2"] / pair["local2"] <= 1.10
 
 
 def _matching_cpu(run_dir: Path) -> float:

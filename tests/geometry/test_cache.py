@@ -206,3 +206,47 @@ def test_entries_read_once_per_process_are_served_from_memory(tmp_path, monkeypa
         cache.store(k, {"x": np.zeros(6)})  # 48 bytes each
         cache.load(k)
     assert [p.stem for p in cache_module._MEMORY] == [cache.path_for(k).stem for k in keys[1:]]
+
+
+def test_ensure_computes_a_missing_entry_and_never_reads_a_present_one(tmp_path, monkeypatch):
+    """``Cache.ensure``: a missing entry is computed and stored (``True``), one on disk is
+    neither recomputed nor read (``False``), and without a disk cache nothing runs."""
+    from shapebench.geometry import cache as cache_module
+
+    monkeypatch.setattr(cache_module, "_MEMORY", cache_module.OrderedDict())
+    cache, calls = Cache(tmp_path), []
+    compute = lambda: calls.append(1) or {"x": np.arange(5.0)}  # noqa: E731
+    assert cache.ensure("kind", "h", {"p": 1}, 1, compute, required=("x",)) is True
+    assert len(calls) == 1
+    reads = []
+    real_load = np.load
+    monkeypatch.setattr(cache_module.np, "load", lambda *a, **k: reads.append(1) or real_load(*a, **k))
+    assert cache.ensure("kind", "h", {"p": 1}, 1, compute, required=("x",)) is False
+    assert len(calls) == 1 and reads == []  # not recomputed, not read
+    got = cache.get_or_compute("kind", "h", {"p": 1}, 1, compute, required=("x",))
+    np.testing.assert_array_equal(got["x"], np.arange(5.0))
+    assert len(calls) == 1 and len(reads) == 1  # the reader reads what ensure stored
+    assert cache.ensure("kind", "h", {"p": 2}, 1, compute) is True  # other params: a new entry
+    assert len(calls) == 2
+    assert resolve_cache(False).ensure("kind", "h", {}, 1, compute) is False
+    assert len(calls) == 2
+
+
+def test_ensured_geodesic_rows_are_what_the_reader_gets(tmp_path, monkeypatch):
+    """``pair.ensure_geodesic_rows`` stores the rows ``pair.geodesic_rows`` then reads
+    without solving again; a second ensure solves nothing."""
+    from shapebench.evaluation import pair as pair_module
+
+    monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path))
+    shape = icosphere(2)
+    solves = []
+    real = pair_module.GeodesicSolver.distances
+    monkeypatch.setattr(pair_module.GeodesicSolver, "distances",
+                        lambda self, s: solves.append(len(s)) or real(self, s))
+    sources = np.array([0, 5, 17])
+    assert pair_module.ensure_geodesic_rows(shape, sources, "heat") is True
+    assert pair_module.ensure_geodesic_rows(shape, sources, "heat") is False
+    assert solves == [3]
+    rows, solver = pair_module.geodesic_rows(shape, sources, "heat")
+    assert solves == [3] and rows.shape == (3, shape.n_vertices) and solver.startswith("heat")
+    np.testing.assert_allclose(rows[:, sources].diagonal(), 0.0, atol=1e-6)
