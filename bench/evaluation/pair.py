@@ -86,7 +86,17 @@ def ensure_geodesic_rows(shape, sources: np.ndarray, method: str) -> bool:
 
 @functools.lru_cache(maxsize=64)
 def _diameter(shape_hash: str, method: str, shape_ref: Any) -> float:
-    return float(geodesic_diameter(shape_ref.shape, method=method, fallback=GEODESIC_FALLBACK))
+    """The geodesic diameter estimate of a shape (up to 6 solves), memoised in the process
+    and cached on disk: a map shard computes it for its targets, and the cell that scores
+    the maps reads it rather than solving again on its one core."""
+    def compute():
+        value = geodesic_diameter(shape_ref.shape, method=method, fallback=GEODESIC_FALLBACK)
+        return {"diameter": np.array([value], dtype=np.float64)}
+
+    params = {"method": method, "fallback": GEODESIC_FALLBACK, "estimate": "farthest sweeps"}
+    arrays = Cache.default().get_or_compute("geodesic_diameter", shape_hash, params, 1, compute,
+                                            required={"diameter": ((1,), "float64")})
+    return float(arrays["diameter"][0])
 
 
 class _ShapeRef:

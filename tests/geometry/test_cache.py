@@ -250,3 +250,27 @@ def test_ensured_geodesic_rows_are_what_the_reader_gets(tmp_path, monkeypatch):
     rows, solver = pair_module.geodesic_rows(shape, sources, "heat")
     assert solves == [3] and rows.shape == (3, shape.n_vertices) and solver.startswith("heat")
     np.testing.assert_allclose(rows[:, sources].diagonal(), 0.0, atol=1e-6)
+
+
+def test_the_geodesic_diameter_normaliser_is_cached_on_disk(tmp_path, monkeypatch):
+    """The ``geodesic_diameter`` normaliser is solved once and read from disk by another
+    process (its in-process memo cleared here), to the same value; a different shape
+    (or method) is solved anew."""
+    from shapebench.evaluation import pair as pair_module
+    from shapebench.geometry.geodesics import geodesic_diameter
+
+    monkeypatch.setenv("SHAPEBENCH_CACHE", str(tmp_path))
+    solved = []
+    monkeypatch.setattr(pair_module, "geodesic_diameter",
+                        lambda *a, **k: solved.append(1) or geodesic_diameter(*a, **k))
+    pair_module._diameter.cache_clear()
+    shape = icosphere(2)
+    first = pair_module.normalisers(shape, "heat")["geodesic_diameter"]
+    pair_module._diameter.cache_clear()  # as in another worker process
+    again = pair_module.normalisers(shape, "heat")["geodesic_diameter"]
+    assert solved == [1] and again == first
+    assert first == pytest.approx(geodesic_diameter(shape, method="heat"))
+    pair_module.normalisers(icosphere(1), "heat")
+    pair_module.normalisers(shape, "fmm")
+    assert len(solved) == 3
+    pair_module._diameter.cache_clear()
