@@ -223,6 +223,7 @@ def _worker_main(conn, n_threads: int, parent_pid: int | None = None) -> None:
     if parent_pid is not None:
         _exit_when_orphaned(parent_pid)
     limit_threads(n_threads)
+    set_malloc_thresholds()  # as every Dask worker's, whatever environment was inherited
     while True:
         try:
             message = conn.recv()
@@ -370,21 +371,25 @@ MALLOC_MMAP_THRESHOLD = 32 * 2 ** 20
 MALLOC_TRIM_THRESHOLD = 64 * 2 ** 20
 
 
-def undo_malloc_trim() -> bool:
-    """Give back glibc's usual allocation thresholds where ``MALLOC_TRIM_THRESHOLD_`` is set.
+def set_malloc_thresholds() -> bool:
+    """Fix glibc's allocation thresholds in a worker process (mmap 32 MiB, trim 64 MiB, the
+    values its dynamic rule settles at on a 64-bit system) with ``mallopt``; returns
+    whether it did (only on Linux with glibc).
 
-    Dask's nanny starts every worker with ``MALLOC_TRIM_THRESHOLD_=65536``
-    (``distributed.nanny.pre-spawn-environ``, to hand freed memory back to the system at
-    once). Setting it turns off glibc's dynamic thresholds, so every array over 128 KiB
-    is a fresh ``mmap``, zero-filled page by page on first touch and unmapped when freed:
-    a matching pair that allocates its blocks step after step then spends more than a
-    fifth of its CPU time in page faults (measured: 27x the minor faults, 1.5 s of system
-    time against 0.2 s on a FAUST_r pair), and two such workers slow each other further
-    on the memory bus. This sets the thresholds glibc's own rule settles at (mmap 32 MiB,
-    trim 64 MiB) with ``mallopt``; returns whether it did (only on glibc, and only where
-    the variable is set).
+    Every worker of a run calls it (local ones at start, Dask ones through
+    :func:`_cap_worker_share`), so that all of them allocate alike whatever environment
+    they inherited. Dask's nanny starts its workers with ``MALLOC_TRIM_THRESHOLD_=65536``
+    (``distributed.nanny.pre-spawn-environ``, to hand freed memory back at once), which
+    turns off the dynamic thresholds: every array over 128 KiB is then a fresh ``mmap``,
+    zero-filled page by page on first touch and unmapped when freed (measured: 27x the
+    minor faults, 1.5 s of system time against 0.2 s on a FAUST_r pair). Starting a
+    ``LocalCluster`` also leaves that variable in its own process's environment, so
+    local workers started later by the same process inherited it (measured: 2.2x the
+    matching CPU a pair; docs/matching_core.md, item 5). Glibc's own dynamic rule, which
+    raises the thresholds only as large blocks are freed, faulted 45x more pages than the
+    fixed values on warm FAUST_r pairs and took 3-18 % more CPU (three A/B processes each).
     """
-    if not os.environ.get("MALLOC_TRIM_THRESHOLD_") or not sys.platform.startswith("linux"):
+    if not sys.platform.startswith("linux"):
         return False
     import ctypes
     import ctypes.util
@@ -402,12 +407,12 @@ def _cap_worker_share(workers_on_host: int, threads: int | None) -> int:
     """In a Dask worker: cap its pools to ``threads``, else to its host's free cores (those
     not kept busy by other processes, :func:`busy_cores`, measured now while the workers
     wait for tasks) divided by the workers on that host; give back glibc's allocation
-    thresholds (:func:`undo_malloc_trim`); returns the cap."""
+    thresholds (:func:`set_malloc_thresholds`); returns the cap."""
     free = max(1, int(round(available_cores() - busy_cores())))
     n = threads or max(1, free // max(1, workers_on_host))
     limit_threads(n)
-    if undo_malloc_trim():
-        logger.info("Dask worker: glibc's allocation thresholds given back (mmap %d MiB)",
+    if set_malloc_thresholds():
+        logger.info("Dask worker: glibc's allocation thresholds fixed (mmap %d MiB)",
                     MALLOC_MMAP_THRESHOLD >> 20)
     return n
 

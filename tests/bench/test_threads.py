@@ -133,7 +133,7 @@ def test_dask_worker_processes_divide_their_hosts_cores():
 _FAULTS = textwrap.dedent("""
     import ctypes, resource, sys
     import numpy as np
-    from shapebench.core.parallel import undo_malloc_trim
+    from shapebench.core.parallel import set_malloc_thresholds
 
     # transparent huge pages off for this process (PR_SET_THP_DISABLE): a host whose THP
     # is "always" faults an 8 MiB array in as a few 2 MiB pages, hiding the count below
@@ -150,17 +150,19 @@ _FAULTS = textwrap.dedent("""
 
     faults()
     trimmed = faults()
-    changed = undo_malloc_trim()
+    changed = set_malloc_thresholds()
     faults()
     print(trimmed, faults(), changed)
 """)
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
-def test_a_dask_workers_malloc_trim_is_undone():
-    """Dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536: every large array is then a fresh
-    mmap, faulted in page by page. ``undo_malloc_trim`` gives back glibc's thresholds, so
-    freed blocks are reused (the faults counted in a process started with the variable)."""
+def test_a_workers_allocation_thresholds_are_fixed_whatever_it_inherited():
+    """Dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536 (and a LocalCluster leaves it in its
+    process's environment for the workers started after it): every large array is then a
+    fresh mmap, faulted in page by page. ``set_malloc_thresholds`` fixes glibc's
+    thresholds, so freed blocks are reused (the faults counted in a process started with
+    the variable, and in one without it)."""
     import os
     import subprocess
 
@@ -171,7 +173,31 @@ def test_a_dask_workers_malloc_trim_is_undone():
     assert changed == "True"
     assert trimmed >= 40 * 1000  # each array faulted in anew, 2,048 pages of 4 KiB
     assert restored < trimmed / 20
-    env.pop("MALLOC_TRIM_THRESHOLD_")  # without the variable nothing is changed
+    env.pop("MALLOC_TRIM_THRESHOLD_")  # without the variable: few faults, fixed alike
     out = subprocess.run([sys.executable, "-c", _FAULTS], env=env, capture_output=True,
                          text=True, check=True).stdout.split()
-    assert out[2] == "False" and int(out[0]) < trimmed / 20
+    assert out[2] == "True" and int(out[0]) < trimmed / 20 and int(out[1]) < trimmed / 20
+
+
+def test_local_workers_fix_their_allocation_thresholds(monkeypatch):
+    """A local worker process calls ``set_malloc_thresholds`` before its first task, as
+    Dask workers do (its inherited environment may hold a nanny's MALLOC_TRIM_THRESHOLD_)."""
+    from shapebench.core import parallel
+
+    calls = []
+    monkeypatch.setattr(parallel, "set_malloc_thresholds", lambda: calls.append(1) or True)
+    monkeypatch.setattr(parallel, "limit_threads", lambda n: None)
+
+    class Conn:
+        def __init__(self):
+            self.sent, self.inbox = [], [(len, ("abc",)), None]
+
+        def recv(self):
+            return self.inbox.pop(0)
+
+        def send(self, reply):
+            self.sent.append(reply)
+
+    conn = Conn()
+    parallel._worker_main(conn, 1)
+    assert calls == [1] and conn.sent == [(True, 3)]
