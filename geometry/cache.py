@@ -291,18 +291,12 @@ class Cache:
                                      "version": version, **dict(meta or {})})
         return arrays
 
-    def ensure(
-        self,
-        kind: str,
-        content_hash: str,
-        params: Mapping[str, Any] | None,
-        version: int | str,
-        compute: Callable[[], Mapping[str, np.ndarray]],
-        required: tuple[str, ...] | Mapping[str, ArraySpec] = (),
-        meta: Mapping | None = None,
-    ) -> bool:
+    def ensure(self, kind: str, content_hash: str, params: Mapping[str, Any] | None,
+               version: int | str, compute: Callable[[], Mapping[str, np.ndarray]],
+               **options: Any) -> bool:
         """Have the entry on disk, computed and stored if it is not there; returns whether
-        it was computed (the arguments are :meth:`get_or_compute`'s).
+        it was computed (the arguments, and ``required`` and ``meta`` among ``options``,
+        are :meth:`get_or_compute`'s).
 
         An entry already on disk is not read: this is for work done ahead on other
         workers (a map shard's metrics), and the reader that wants the arrays checks them
@@ -311,7 +305,7 @@ class Cache:
         """
         if self.root is None or self.path_for(make_key(kind, content_hash, params, version)).exists():
             return False
-        self.get_or_compute(kind, content_hash, params, version, compute, required, meta)
+        self.get_or_compute(kind, content_hash, params, version, compute, **options)
         return True
 
 

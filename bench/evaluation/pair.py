@@ -54,7 +54,8 @@ GEODESIC_FALLBACK = "heat"
 
 
 def _rows_request(shape, sources: np.ndarray, method: str) -> tuple:
-    """The cache request of :func:`geodesic_rows`: ``get_or_compute``'s arguments."""
+    """The cache request of :func:`geodesic_rows`: ``get_or_compute``'s positional
+    arguments (``kind, hash, params, version, compute``)."""
     sources = np.asarray(sources, dtype=np.int64)
 
     def compute():
@@ -63,7 +64,10 @@ def _rows_request(shape, sources: np.ndarray, method: str) -> tuple:
                 "solver": np.frombuffer(result.solver.encode(), dtype=np.uint8)}
 
     params = {"method": method, "sources": sources, "fallback": GEODESIC_FALLBACK}
-    return "geodesic_rows", shape.hash, params, 1, compute, ("distances", "solver")
+    return "geodesic_rows", shape.hash, params, 1, compute
+
+
+ROWS_REQUIRED = ("distances", "solver")
 
 
 def geodesic_rows(shape, sources: np.ndarray, method: str) -> tuple[np.ndarray, str]:
@@ -73,7 +77,8 @@ def geodesic_rows(shape, sources: np.ndarray, method: str) -> tuple[np.ndarray, 
     mesh fast marching cannot handle, the :data:`GEODESIC_FALLBACK` method (with a
     warning), named ``"heat:... [fallback from fmm]"``.
     """
-    arrays = Cache.default().get_or_compute(*_rows_request(shape, sources, method))
+    arrays = Cache.default().get_or_compute(*_rows_request(shape, sources, method),
+                                            required=ROWS_REQUIRED)
     return arrays["distances"], bytes(arrays["solver"]).decode()
 
 
@@ -81,7 +86,8 @@ def ensure_geodesic_rows(shape, sources: np.ndarray, method: str) -> bool:
     """:func:`geodesic_rows` computed into the disk cache if they are not there, not read
     if they are (:meth:`~shapebench.geometry.cache.Cache.ensure`); whether they were
     computed."""
-    return Cache.default().ensure(*_rows_request(shape, sources, method))
+    return Cache.default().ensure(*_rows_request(shape, sources, method),
+                                  required=ROWS_REQUIRED)
 
 
 @functools.lru_cache(maxsize=64)
