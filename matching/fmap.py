@@ -376,9 +376,6 @@ def solve_fmap(coeffs_source: np.ndarray, coeffs_target: np.ndarray, mask: np.nd
         raise ValueError(f"{len(weights)} weights for {1 + len(operators)} terms")
     scales = canonical_scales(A, B, mask, operators, skew_operators or ())
 
-    def scaled(term: np.ndarray, tau: float) -> np.ndarray:
-        return term / tau if tau > 0 else term
-
     def factor(weight: float, tau: float) -> float:  # a term's weight over its scale
         return weight / tau if tau > 0 else weight
 

@@ -385,9 +385,9 @@ def set_malloc_thresholds() -> bool:
     minor faults, 1.5 s of system time against 0.2 s on a FAUST_r pair). Starting a
     ``LocalCluster`` also leaves that variable in its own process's environment, so
     local workers started later by the same process inherited it (measured: 2.2x the
-    matching CPU a pair; docs/matching_core.md, item 5). Glibc's own dynamic rule, which
-    raises the thresholds only as large blocks are freed, faulted 45x more pages than the
-    fixed values on warm FAUST_r pairs and took 3-18 % more CPU (three A/B processes each).
+    matching CPU a pair; docs/matching_core.md, item 5). Fixed values also spare what
+    glibc's own dynamic rule, which raises the thresholds only as large blocks are freed,
+    faults in again and again (``tests/bench/test_threads.py`` counts the faults).
     """
     if not sys.platform.startswith("linux"):
         return False

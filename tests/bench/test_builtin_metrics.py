@@ -9,7 +9,13 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from shapebench.evaluation.metrics import DEFAULT_METRICS, get_metric_class, make_metric, report_columns
+from shapebench.evaluation.metrics import (
+    DEFAULT_METRICS,
+    Metric,
+    get_metric_class,
+    make_metric,
+    report_columns,
+)
 from shapebench.evaluation.pair import PairCorrespondence
 from shapebench.evaluation.timings import Timings
 
@@ -114,7 +120,7 @@ def test_warm_caches_the_rows_update_reads_and_accumulates_nothing():
     make_metric("symmetry_flips").warm(LinePair(gt), matched)  # no mirror: nothing to read
     seen = []
 
-    class Plain(get_metric_class("geodesic_error").__mro__[1]):
+    class Plain(Metric):
         def update(self, pair, correspondence):
             seen.append(correspondence)
             return []

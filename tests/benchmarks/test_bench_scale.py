@@ -433,19 +433,22 @@ def test_bench_faust_r_dask_workers(data_root, tmp_path, monkeypatch):
     config["datasets"][0]["root"] = str(data_root)
     run_benchmark(config_from_dict(config), tmp_path / "warmup", progress=False, jobs=2)
 
-    def local2(out: Path) -> None:
+    def local2(out: Path) -> float:  # each setup returns its wall seconds
+        t0 = time.perf_counter()
         run_benchmark(config_from_dict(config), out, progress="cells", jobs=2)
+        return time.perf_counter() - t0
 
     def dask(n_workers: int):
-        def run(out: Path) -> None:
+        def run(out: Path) -> float:
             with LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
                               dashboard_address=None) as cluster:
-                t0 = time.perf_counter()
+                t0 = time.perf_counter()  # the cluster's start left out
                 results = run_benchmark(config_from_dict(config), out, progress="cells",
                                         scheduler=cluster.scheduler_address)
-                run.wall = time.perf_counter() - t0  # the cluster's start left out
+                wall = time.perf_counter() - t0
             assert not results.meta.get("failed_cells")
             print(f"map shards {results.meta['map_shards']}", flush=True)
+            return wall
         return run
 
     setups = {"local2": local2, "dask1": dask(1), "dask2": dask(2)}
@@ -456,9 +459,7 @@ def test_bench_faust_r_dask_workers(data_root, tmp_path, monkeypatch):
         shift = r % len(labels)
         for label in labels[shift:] + labels[:shift]:
             out = tmp_path / f"{label}-{r}"
-            t0 = time.perf_counter()
-            setups[label](out)
-            walls[label].append(getattr(setups[label], "wall", time.perf_counter() - t0))
+            walls[label].append(setups[label](out))
             cpu[label].append(_matching_cpu(out) / n_pairs)
             print(f"\nround {r + 1}, {label}, {descriptor} + fmap+zoomout-desc, {n_pairs} pairs "
                   f"warm: {walls[label][-1]:.1f} s (load {os.getloadavg()[0]:.1f}); matching "
