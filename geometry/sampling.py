@@ -2,7 +2,9 @@
 
 :func:`farthest_points` is the one greedy sampler of the package (query points, template
 classes, feature points all use it); :func:`farthest_point_sampling` applies it to a
-:class:`Shape` with a seeded first vertex.
+:class:`Shape` with a seeded first vertex. :func:`sample_partition_of_unity` spreads
+every point over its nearest samples with smooth weights (sampled ZoomOut's extension
+of a map from its samples to all vertices).
 """
 
 from __future__ import annotations
@@ -10,11 +12,14 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from shapebench.geometry.geodesics import GeodesicSolver
 from shapebench.geometry.shape import Shape
 
 FPS_METRICS = ("euclidean", "geodesic")
+#: Samples each point is spread over by :func:`sample_partition_of_unity`.
+PARTITION_SAMPLES = 4
 
 
 def farthest_point_sampling(shape: Shape, k: int, seed: int = 0, metric: str = "euclidean",
@@ -125,3 +130,50 @@ def _euclidean_from(points: np.ndarray) -> Callable[[int], np.ndarray]:
         return np.sqrt(total, out=term)  # the buffer: the caller takes its minimum at once
 
     return dist_fn
+
+
+def sample_partition_of_unity(points: np.ndarray, samples: np.ndarray,
+                              k: int = PARTITION_SAMPLES) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's ``k`` nearest samples and smooth weights that sum to 1 (a partition of
+    unity over the samples).
+
+    Point ``v`` with Euclidean distances ``d_1 <= ... <= d_k`` to its ``k`` nearest samples
+    and ``rho`` to its ``(k + 1)``-th gets ``w_j = (1 - (d_j / rho)^2)^2``, normalised
+    to sum 1: a sample's weight falls smoothly to 0 as it leaves the ``k`` nearest, so the
+    weights vary continuously over the surface (unlike each point's nearest sample, which
+    jumps at the border of its region). A local extension in the spirit of Magnet and
+    Ovsjanikov 2023 ("Scalable and efficient functional map computations on dense
+    meshes"), who spread points over the samples within a geodesic radius; Euclidean
+    distances here, as the regions of :func:`farthest_points` samples use.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    samples : (s,) int
+        Indices into ``points``, ``s > k``.
+    k : int
+
+    Returns
+    -------
+    nearest : (n, k) int64
+        Indices into ``samples``, nearest first (ties: scipy's k-d tree order).
+    weights : (n, k) float64
+        Non-negative, each row summing to 1 (a point at distance 0 from its ``k + 1``
+        nearest samples, a duplicate, gets all its weight on the nearest).
+    """
+    points = np.asarray(points, dtype=np.float64)
+    samples = np.asarray(samples, dtype=np.int64)
+    if k < 1 or samples.size <= k:
+        raise ValueError(f"a partition over k = {k} nearest samples needs more than {k} "
+                         f"samples and k >= 1, got {samples.size}")
+    distances, nearest = cKDTree(points[samples]).query(points, k + 1)
+    rho = distances[:, k:]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        weights = np.clip(1.0 - (distances[:, :k] / rho) ** 2, 0.0, None) ** 2
+    weights[~np.isfinite(weights)] = 0.0
+    total = weights.sum(axis=1)
+    flat = total <= 0.0
+    weights[flat] = 0.0
+    weights[flat, 0] = 1.0
+    total[flat] = 1.0
+    return nearest[:, :k].astype(np.int64), weights / total[:, None]

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from shapebench.core.schema import Key
-from shapebench.geometry.sampling import farthest_points
+from shapebench.geometry.sampling import farthest_points, sample_partition_of_unity
 from shapebench.matching.base import Matcher, MatcherInfo, MatchInput
 from shapebench.matching.fmap import cached_operators
 from shapebench.matching.nn import METRICS, Correspondence, nearest_neighbor_match
@@ -33,7 +33,9 @@ FMAP_CITATION = ("M. Ovsjanikov et al. Functional maps: a flexible representatio
                  "correspondences via functional maps. SIGGRAPH Asia 2018")
 
 
-SAMPLINGS = ("uniform", "fps", "fps_source", "fps_regions")
+SAMPLINGS = ("uniform", "fps", "fps_source", "fps_regions", "fps_smooth")
+#: The samplings on farthest points
+FPS_SAMPLINGS = SAMPLINGS[1:]
 
 
 def _all_vertices(corr_target: np.ndarray) -> np.ndarray:
@@ -46,6 +48,19 @@ def _nearest_samples(side: MatchInput, samples: np.ndarray) -> np.ndarray:
     points = np.asarray(side.shape.vertices, dtype=np.float64)
     return cached_operators("nearest samples", lambda p, s: nearest_indices(p, p[s]), points,
                             np.asarray(samples, dtype=np.int64))
+
+
+def _sample_partition(side: MatchInput, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each vertex's nearest samples and their smooth weights
+    (:func:`shapebench.geometry.sampling.sample_partition_of_unity`): ``(n, p) int64``
+    indices into ``samples`` and ``(n, p) float64`` weights; memoised in this process."""
+    points = np.asarray(side.shape.vertices, dtype=np.float64)
+
+    def both(p: np.ndarray, s: np.ndarray) -> np.ndarray:  # one array for the memo: (2, n, p)
+        return np.stack(sample_partition_of_unity(p, s)).astype(np.float64)
+
+    out = cached_operators("sample partition", both, points, np.asarray(samples, dtype=np.int64))
+    return out[0].astype(np.int64), out[1]
 
 
 def _farthest_order(points: np.ndarray, n: int, first: int) -> np.ndarray:
@@ -246,7 +261,7 @@ class ZoomOut(Matcher):
         test_pyfm_reference.py gives both).
     n_samples : int or None
         Run the iterations on this many sampled vertices (seeded), by ``sampling``.
-    sampling : {"uniform", "fps", "fps_source", "fps_regions"}
+    sampling : {"uniform", "fps", "fps_source", "fps_regions", "fps_smooth"}
         ``"uniform"``: a uniform sample of source vertices mapped onto all target vertices.
         ``"fps"``: the sampled ZoomOut of Melzi et al. (farthest-point samples on both
         shapes, iterations from samples to samples, one full point-map step at the end);
@@ -254,8 +269,11 @@ class ZoomOut(Matcher):
         ``"fps_regions"``: as ``"fps"``, each functional map the projection of the map
         extended from every source sample to the vertices nearest to it
         (:func:`shapebench.matching.zoomout.zoomout`'s ``sample_regions``) instead of the
-        least squares on the samples (docs/matching_core.md gives the cost and accuracy
-        of each).
+        least squares on the samples; ``"fps_smooth"``: as ``"fps_regions"``, each
+        vertex's mass shared among its 4 nearest samples by smooth weights that sum to 1
+        (:func:`shapebench.geometry.sampling.sample_partition_of_unity`; the map extended
+        smoothly from the samples rather than piecewise constant: as accurate with fewer
+        samples). docs/matching_core.md gives the cost and accuracy of each.
     samples_per_k : float or None
         With a farthest-point ``sampling``: grow the samples with the basis, basis size
         ``k`` fitted on the first ``samples_per_k * k`` farthest points of each shape
@@ -331,9 +349,9 @@ class ZoomOut(Matcher):
         n_samples = self.n_samples
         if self.samples_per_k is not None and (self.sampling == "uniform" or n_samples is None):
             raise ValueError(f"{self.name}: samples_per_k needs n_samples and a farthest-point "
-                             f"sampling ('fps', 'fps_source' or 'fps_regions'), got "
+                             f"sampling ({', '.join(map(repr, FPS_SAMPLINGS))}), got "
                              f"sampling={self.sampling!r}, n_samples={n_samples}")
-        if self.sampling in ("fps", "fps_source", "fps_regions") and n_samples is not None:
+        if self.sampling in FPS_SAMPLINGS and n_samples is not None:
             start["sample_levels"] = self._sample_levels(source, target, k0, int(n_samples), seed)
             n_samples = None
         result = zoomout(sx.evecs, sy.evecs, k0, int(self.k_end), int(self.step),
@@ -360,9 +378,14 @@ class ZoomOut(Matcher):
             if i + 1 < len(sizes) and counts[i + 1] == count:
                 continue  # the level goes on to a larger size
             samples_x = np.sort(order_x[:count])
+            regions = weights = None
+            if self.sampling == "fps_regions":
+                regions = _nearest_samples(source, samples_x)
+            elif self.sampling == "fps_smooth":
+                regions, weights = _sample_partition(source, samples_x)
             levels.append(SampleLevel(
-                k, samples_x, None if order_y is None else np.sort(order_y[:count]),
-                _nearest_samples(source, samples_x) if self.sampling == "fps_regions" else None))
+                k, samples_x, None if order_y is None else np.sort(order_y[:count]), regions,
+                weights))
         return levels
 
     def uses_seed(self) -> bool:

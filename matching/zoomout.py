@@ -232,7 +232,7 @@ class _Rows:
                  mass_source: np.ndarray | None, descriptors_source: np.ndarray | None,
                  descriptors_target: np.ndarray | None, nn_kernel: str, device: str,
                  regions: np.ndarray | None = None, steps: int = 1,
-                 memoised_cells: bool = False) -> None:
+                 memoised_cells: bool = False, weights: np.ndarray | None = None) -> None:
         n = evecs_source.shape[0]
         # the cells kernel's partition: made on the first step of a run of several steps
         # on these rows (its k-means costs about one full step and serves every step);
@@ -252,10 +252,14 @@ class _Rows:
         self.projection = mass_source is not None and (self.all_source or regions is not None)
         if self.projection and regions is not None:
             # each sample stands for its region: the projection of the map extended from
-            # the samples to their regions, sum_v M_v Phi_X[v] per region (s_x, k)
+            # the samples to their regions, sum_v M_v Phi_X[v] per region (s_x, k); with
+            # weights, v's mass spread over its samples (regions (n, p), weights (n, p))
+            near = np.asarray(regions).reshape(n, -1)
+            share = np.ones(near.shape) if weights is None else np.asarray(weights)
             members = scipy.sparse.csr_matrix(
-                (np.asarray(mass_source, dtype=np.float64), (regions, np.arange(n))),
-                shape=(len(rows_source), n))  # (s_x, n): M_v in the row of v's sample
+                ((share * np.asarray(mass_source, dtype=np.float64)[:, None]).ravel(),
+                 (near.ravel(), np.repeat(np.arange(n), near.shape[1]))),
+                shape=(len(rows_source), n))  # (s_x, n): w_vj M_v in the row of v's j-th sample
             self.weighted32 = (members @ evecs_source[:, :kx]).astype(np.float32)
         elif self.projection:
             # all rows, M-orthonormal basis: the weighted least squares is a projection
@@ -388,15 +392,19 @@ class SampleLevel:
         Source vertices the iterations map from.
     samples_target : (s_y,) int, optional
         Target vertices they map onto (``None``: all target vertices).
-    regions : (n_source,) int, optional
-        Each source vertex's sample, an index into ``samples_source``
-        (:func:`zoomout`'s ``sample_regions``).
+    regions : (n_source,) or (n_source, p) int, optional
+        Each source vertex's sample, an index into ``samples_source``, or its ``p``
+        samples (:func:`zoomout`'s ``sample_regions``).
+    weights : (n_source, p) float, optional
+        With 2-D ``regions``: each vertex's share of each of its samples
+        (:func:`zoomout`'s ``sample_weights``).
     """
 
     k_last: int
     samples_source: np.ndarray | None
     samples_target: np.ndarray | None = None
     regions: np.ndarray | None = None
+    weights: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -427,7 +435,8 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
             descriptor_weight: float = 0.0, samples_source: np.ndarray | None = None,
             samples_target: np.ndarray | None = None, nn_kernel: str = "cells",
             device: str = "cpu", sample_regions: np.ndarray | None = None,
-            sample_levels: Sequence[SampleLevel] | None = None) -> ZoomOutResult:
+            sample_levels: Sequence[SampleLevel] | None = None,
+            sample_weights: np.ndarray | None = None) -> ZoomOutResult:
     """ZoomOut refinement from an initial functional map or point map.
 
     Parameters
@@ -480,13 +489,21 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
         the map extended from each sample to its region, ``sum_v M_v Phi_X[v] Phi_Y[T(s_v)]``
         (Magnet and Ovsjanikov 2023, "Scalable and efficient functional map computations
         on dense meshes", with a piecewise-constant extension), instead of the least
-        squares on the samples alone.
+        squares on the samples alone. ``(n_source, p)``: each vertex's ``p`` samples,
+        its mass shared among them by ``sample_weights``.
+    sample_weights : (n_source, p) float, optional
+        With 2-D ``sample_regions``: each vertex's share of each of its samples, rows
+        non-negative and summing to 1 (a partition of unity, e.g.
+        :func:`shapebench.geometry.sampling.sample_partition_of_unity`). The projection
+        is then ``sum_v M_v Phi_X[v] sum_j w_vj Phi_Y[T(s_vj)]``: the map extended
+        smoothly from the samples.
     sample_levels : sequence of SampleLevel, optional
         Sampled ZoomOut whose samples grow with the basis: each :class:`SampleLevel` gives
         the samples (and regions) of the sizes up to its ``k_last`` and above the previous
         level's (``k_last`` increasing, the last at least ``k_end``). Instead of
-        ``samples_source``, ``samples_target`` and ``sample_regions``, which are the one
-        level ``SampleLevel(k_end, samples_source, samples_target, sample_regions)``. A
+        ``samples_source``, ``samples_target``, ``sample_regions`` and
+        ``sample_weights``, which are the one level ``SampleLevel(k_end, samples_source,
+        samples_target, sample_regions, sample_weights)``. A
         small basis is resolved by fewer samples than a large one, and a step's cost grows
         with the square of their number (docs/matching_core.md).
     nn_kernel, device : str
@@ -496,11 +513,15 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
         ``"blocks"`` or ``"ivf"``; ``"cpu"``, ``"cuda"`` or ``"auto"``).
     """
     if sample_levels is not None and (samples_source is not None or samples_target is not None
-                                      or sample_regions is not None):
+                                      or sample_regions is not None
+                                      or sample_weights is not None):
         raise ValueError("give sample_levels or samples_source/samples_target/sample_regions, "
                          "not both")
     if sample_levels is None and samples_source is not None:
-        sample_levels = [SampleLevel(k_end, samples_source, samples_target, sample_regions)]
+        sample_levels = [SampleLevel(k_end, samples_source, samples_target, sample_regions,
+                                     sample_weights)]
+    elif sample_levels is None and sample_weights is not None:
+        raise ValueError("sample_weights needs samples_source and sample_regions")
     elif sample_levels is None and (samples_target is not None or sample_regions is not None):
         raise ValueError("samples_target needs samples_source" if sample_regions is None
                          else "sample_regions needs samples_source and mass_source")
@@ -545,7 +566,7 @@ def zoomout(evecs_source: np.ndarray, evecs_target: np.ndarray, k_start: int, k_
             lv = levels[level]
             runs[level] = _Rows(evecs_source, evecs_target, k_end, lv.samples_source,
                                 lv.samples_target, mass_source, dx, dy, nn_kernel, device,
-                                lv.regions, steps=steps_at[level])
+                                lv.regions, steps=steps_at[level], weights=lv.weights)
         return runs[level]
 
     if fmap is None:
@@ -611,18 +632,41 @@ def _check_levels(levels: Sequence[SampleLevel], n_source: int, n_target: int, k
         rows_x = _check_samples(lv.samples_source, n_source, name + "samples_source")
         rows_y = (None if lv.samples_target is None
                   else _check_samples(lv.samples_target, n_target, name + "samples_target"))
-        regions = lv.regions
+        regions, weights = lv.regions, lv.weights
         if regions is not None:
             if mass_source is None:
                 raise ValueError(f"{name}sample_regions needs samples_source and mass_source")
             regions = np.asarray(regions, dtype=np.int64)
-            if regions.shape != (n_source,) or regions.min() < 0 or regions.max() >= len(rows_x):
-                raise ValueError(f"{name}sample_regions must be ({n_source},) indices into the "
-                                 f"{len(rows_x)} source samples")
-        out.append(SampleLevel(int(lv.k_last), rows_x, rows_y, regions))
+            if regions.ndim not in (1, 2) or regions.shape[0] != n_source or regions.size == 0 \
+                    or regions.min() < 0 or regions.max() >= len(rows_x):
+                raise ValueError(f"{name}sample_regions must be ({n_source},) or ({n_source}, "
+                                 f"p) indices into the {len(rows_x)} source samples")
+            weights = _check_weights(weights, regions, name)
+        elif weights is not None:
+            raise ValueError(f"{name}sample_weights needs sample_regions")
+        out.append(SampleLevel(int(lv.k_last), rows_x, rows_y, regions, weights))
     if previous < k_end:
         raise ValueError(f"the last sample level ends at k = {previous}, before k_end = {k_end}")
     return out
+
+
+def _check_weights(weights: np.ndarray | None, regions: np.ndarray, name: str
+                   ) -> np.ndarray | None:
+    """The shares of 2-D regions: ``(n, p)``, non-negative, each row summing to 1."""
+    if regions.ndim == 1:
+        if weights is not None:
+            raise ValueError(f"{name}sample_weights needs 2-D sample_regions (each vertex's "
+                             f"samples), got regions of shape {regions.shape}")
+        return None
+    if weights is None:
+        raise ValueError(f"{name}2-D sample_regions need sample_weights")
+    weights = np.asarray(weights, dtype=np.float64)
+    if weights.shape != regions.shape:
+        raise ValueError(f"{name}sample_weights must have the shape of sample_regions, "
+                         f"{regions.shape}, got {weights.shape}")
+    if not np.all(weights >= 0) or not np.allclose(weights.sum(axis=1), 1.0, atol=1e-9):
+        raise ValueError(f"{name}sample_weights must be non-negative with rows summing to 1")
+    return weights
 
 
 def _check_samples(samples: np.ndarray, n_vertices: int, name: str) -> np.ndarray:

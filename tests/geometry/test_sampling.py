@@ -135,3 +135,40 @@ def test_euclidean_distances_are_numpys_norm_bit_for_bit(rng):
     assert farthest_points(points, 400, first=7).tolist() == by_norm.tolist()
     with pytest.raises(ValueError, match="points must be"):
         _euclidean_from(np.zeros(5))
+
+
+def test_sample_partition_of_unity_matches_brute_force_reference(rng):
+    """Each point's 4 nearest samples by scipy's cdist, weights (1 - (d / rho)^2)^2 with rho
+    the 5th nearest, normalised: the same indices and weights; rows sum to 1 and the
+    nearest sample weighs most."""
+    from shapebench.geometry.sampling import sample_partition_of_unity
+
+    points = rng.standard_normal((400, 3))
+    samples = np.sort(rng.choice(400, 60, replace=False))
+    nearest, weights = sample_partition_of_unity(points, samples)
+    d = cdist(points, points[samples])
+    order = np.argsort(d, axis=1)[:, :5]
+    ranked = np.take_along_axis(d, order, axis=1)
+    expected = (1.0 - (ranked[:, :4] / ranked[:, 4:]) ** 2) ** 2
+    expected /= expected.sum(axis=1, keepdims=True)
+    np.testing.assert_array_equal(nearest, order[:, :4])  # random points: no distance ties
+    np.testing.assert_allclose(weights, expected, rtol=1e-12)
+    np.testing.assert_allclose(weights.sum(axis=1), 1.0, rtol=1e-12)
+    assert np.all(weights[:, 0] >= weights.max(axis=1))
+    # a sample is nearest to itself
+    np.testing.assert_array_equal(nearest[samples, 0], np.arange(samples.size))
+
+
+def test_sample_partition_of_unity_edge_cases():
+    from shapebench.geometry.sampling import sample_partition_of_unity
+
+    # five coincident samples: every distance 0, all the weight on the nearest
+    points = np.zeros((6, 3))
+    points[5] = 1.0
+    nearest, weights = sample_partition_of_unity(points, np.arange(5))
+    np.testing.assert_array_equal(weights[:5], np.tile([1.0, 0.0, 0.0, 0.0], (5, 1)))
+    np.testing.assert_allclose(weights.sum(axis=1), 1.0)
+    with pytest.raises(ValueError, match="needs more than 4 samples"):
+        sample_partition_of_unity(points, np.arange(4))
+    with pytest.raises(ValueError, match="k >= 1"):
+        sample_partition_of_unity(points, np.arange(5), k=0)

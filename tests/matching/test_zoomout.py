@@ -351,6 +351,80 @@ def test_sampled_zoomout_with_regions_is_the_projection_of_the_extended_map(rng)
                 samples_source=samples_x, sample_regions=regions + 300)
 
 
+def test_sampled_zoomout_with_smooth_weights_is_the_projection_of_the_smooth_extension(rng):
+    """``sample_weights``: one iteration's functional map is ``sum_v M_v Phi_X[v]^T sum_j
+    w_vj Phi_Y[T(s_vj)]`` (computed here by a dense sum over vertices, not the sparse
+    members), the final map that functional map's full point map; one sample a vertex
+    with weight 1 is the regions' run; the smooth extension recovers the map."""
+    from shapebench.geometry.sampling import farthest_points, sample_partition_of_unity
+
+    truth, sx, sy, fx, fy = _permuted_sphere_pair(rng)
+    nn = nearest_neighbor_match(fx, fy).target
+    n = len(sx.mass)
+    points = _bumpy_sphere().vertices
+    samples_x = np.sort(farthest_points(points, 300))
+    samples_y = np.sort(farthest_points(points[np.argsort(truth)], 300, first=7))
+    near, weights = sample_partition_of_unity(points, samples_x)
+    C0 = fmap_from_pointmap(nn, sx.evecs, sy.evecs, 10, mass_source=sx.mass)
+    one = zoomout(sx.evecs, sy.evecs, 10, 15, 5, fmap=C0, mass_source=sx.mass,
+                  samples_source=samples_x, samples_target=samples_y, sample_regions=near,
+                  sample_weights=weights, progress=False, nn_kernel="fused")
+    # the reference: the samples' map by the plain float64 nearest neighbour, then the sum
+    emb = sx.evecs[samples_x, :10]
+    pulled = sy.evecs[samples_y, :10] @ C0.T
+    local = np.argmin(((emb[:, None, :] - pulled[None]) ** 2).sum(-1), axis=1)
+    phi_y_of_sample = sy.evecs[samples_y[local], :15]  # (s, 15): Phi_Y[T(s)]
+    extended = np.einsum("vj,vjk->vk", weights, phi_y_of_sample[near])  # (n, 15)
+    C_ref = (sx.evecs[:, :15] * sx.mass[:, None]).T @ extended
+    np.testing.assert_allclose(one.fmap, C_ref, atol=1e-5)  # float32 sums
+    np.testing.assert_array_equal(one.point_map, pointmap_from_fmap(one.fmap, sx.evecs, sy.evecs))
+    regions = nearest_neighbor_match(points, points[samples_x]).target
+    kwargs = dict(point_map=nn, mass_source=sx.mass, samples_source=samples_x,
+                  samples_target=samples_y, progress=False)
+    as_regions = zoomout(sx.evecs, sy.evecs, 5, 40, 5, sample_regions=regions, **kwargs)
+    as_weights = zoomout(sx.evecs, sy.evecs, 5, 40, 5, sample_regions=regions[:, None],
+                         sample_weights=np.ones((n, 1)), **kwargs)
+    np.testing.assert_array_equal(as_weights.point_map, as_regions.point_map)
+    np.testing.assert_array_equal(as_weights.fmap, as_regions.fmap)
+    smooth = zoomout(sx.evecs, sy.evecs, 5, 50, 5, sample_regions=near, sample_weights=weights,
+                     **kwargs)
+    assert np.mean(nn == truth) < 0.5 < 0.9 < np.mean(smooth.point_map == truth)
+    with pytest.raises(ValueError, match="2-D sample_regions need sample_weights"):
+        zoomout(sx.evecs, sy.evecs, 5, 50, 5, sample_regions=near, **kwargs)
+    with pytest.raises(ValueError, match="sample_weights needs 2-D sample_regions"):
+        zoomout(sx.evecs, sy.evecs, 5, 50, 5, sample_regions=regions, sample_weights=weights,
+                **kwargs)
+    with pytest.raises(ValueError, match="must have the shape of sample_regions"):
+        zoomout(sx.evecs, sy.evecs, 5, 50, 5, sample_regions=near,
+                sample_weights=weights[:, :3], **kwargs)
+    with pytest.raises(ValueError, match="rows summing to 1"):
+        zoomout(sx.evecs, sy.evecs, 5, 50, 5, sample_regions=near, sample_weights=2 * weights,
+                **kwargs)
+    with pytest.raises(ValueError, match="sample_weights needs samples_source"):
+        zoomout(sx.evecs, sy.evecs, 5, 50, 5, point_map=nn, sample_weights=weights)
+    with pytest.raises(ValueError, match=r"indices into the 300 source samples"):
+        zoomout(sx.evecs, sy.evecs, 5, 50, 5, sample_regions=near + 300, sample_weights=weights,
+                **kwargs)
+
+
+def test_the_matchers_smooth_sampling_uses_the_partition_of_unity(rng):
+    """``sampling = "fps_smooth"``: each level's regions and weights are the memoised
+    partition of unity of its source samples, and the matcher recovers the map."""
+    from shapebench.geometry.sampling import sample_partition_of_unity
+
+    truth, sx, sy, fx, fy = _permuted_sphere_pair(rng)
+    shape = _bumpy_sphere()
+    src = MatchInput(shape, fx, lambda: sx)
+    tgt = MatchInput(shape.permuted(np.argsort(truth)), fy, lambda: sy)
+    z = make_matcher("zoomout", sampling="fps_smooth", n_samples=300, k_start=10, k_end=50)
+    (level,) = z._sample_levels(src, tgt, 10, 300, seed=0)
+    near, weights = sample_partition_of_unity(shape.vertices, level.samples_source)
+    np.testing.assert_array_equal(level.regions, near)
+    np.testing.assert_array_equal(level.weights, weights)
+    assert level.samples_target.size == 300
+    assert np.mean(z.match(src, tgt).target == truth) > 0.9
+
+
 @pytest.mark.parametrize("weight", [0.0, 1.0])
 def test_the_two_kernels_give_one_zoomout(rng, weight):
     """``nn_kernel="blocks"`` (the general distance blocks) and ``"fused"`` rank the same
