@@ -272,8 +272,9 @@ class ZoomOut(Matcher):
         least squares on the samples; ``"fps_smooth"``: as ``"fps_regions"``, each
         vertex's mass shared among its 4 nearest samples by smooth weights that sum to 1
         (:func:`shapebench.geometry.sampling.sample_partition_of_unity`; the map extended
-        smoothly from the samples rather than piecewise constant: as accurate with fewer
-        samples). docs/matching_core.md gives the cost and accuracy of each.
+        smoothly from the samples rather than piecewise constant; on FAUST_r less
+        accurate than ``"fps_regions"`` at every sample count measured).
+        docs/matching_core.md gives the cost and accuracy of each.
     samples_per_k : float or None
         With a farthest-point ``sampling``: grow the samples with the basis, basis size
         ``k`` fitted on the first ``samples_per_k * k`` farthest points of each shape
