@@ -407,11 +407,18 @@ def test_sampled_zoomout_with_smooth_weights_is_the_projection_of_the_smooth_ext
                 **kwargs)
 
 
-def test_the_matchers_smooth_sampling_uses_the_partition_of_unity(rng):
+def test_the_matchers_smooth_sampling_uses_the_partition_of_unity(rng, monkeypatch):
     """``sampling = "fps_smooth"``: each level's regions and weights are the memoised
-    partition of unity of its source samples, and the matcher recovers the map."""
+    partition of unity of its source samples (computed once per shape and samples), and
+    the matcher recovers the map."""
     from shapebench.geometry.sampling import sample_partition_of_unity
+    from shapebench.matching import matchers
+    from shapebench.matching.fmap import clear_operator_cache
 
+    calls = []
+    monkeypatch.setattr(matchers, "sample_partition_of_unity",
+                        lambda *a, **k: calls.append(1) or sample_partition_of_unity(*a, **k))
+    clear_operator_cache()
     truth, sx, sy, fx, fy = _permuted_sphere_pair(rng)
     shape = _bumpy_sphere()
     src = MatchInput(shape, fx, lambda: sx)
@@ -423,6 +430,7 @@ def test_the_matchers_smooth_sampling_uses_the_partition_of_unity(rng):
     np.testing.assert_array_equal(level.weights, weights)
     assert level.samples_target.size == 300
     assert np.mean(z.match(src, tgt).target == truth) > 0.9
+    assert len(calls) == 1  # the match reused the levels' partition
 
 
 @pytest.mark.parametrize("weight", [0.0, 1.0])
