@@ -55,6 +55,7 @@ import hashlib
 import logging
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -77,7 +78,7 @@ ORIENTATION_CHUNK_ELEMENTS = 2 ** 20
 #: Bytes of reduced operators kept in this process (:func:`cached_operators`): a cell's
 #: shapes appear in many pairs, and a shape's operators depend on its arrays alone.
 OPERATOR_CACHE_BYTES = 256 * 2 ** 20
-_OPERATORS: OrderedDict[tuple, np.ndarray] = OrderedDict()
+_OPERATORS: OrderedDict[tuple, Any] = OrderedDict()  # arrays or tuples of arrays
 
 
 def _digest(array: np.ndarray) -> str:
@@ -90,27 +91,33 @@ def _digest(array: np.ndarray) -> str:
                                                           usedforsecurity=False).hexdigest()
 
 
-def cached_operators(kind: str, compute: Callable[..., np.ndarray], *arrays: np.ndarray,
-                     digest: Callable[[np.ndarray], str] = _digest, **options) -> np.ndarray:
+def cached_operators(kind: str, compute: Callable[..., Any], *arrays: np.ndarray,
+                     digest: Callable[[np.ndarray], str] = _digest, **options) -> Any:
     """``compute(*arrays, **options)``, memoised in this process by the arrays' contents.
 
     The operator terms of a shape (:func:`multiplication_operators`,
     :func:`orientation_operators`) depend only on its mesh, basis, mass and descriptors,
     so the pairs of a cell that share a shape compute them once per worker. Least recently
-    used entries are dropped beyond ``OPERATOR_CACHE_BYTES``; the result is read-only.
-    ``digest`` hashes one array (a caller that passes the same arrays to several calls
-    gives one that remembers them: :func:`memo_digest`).
+    used entries are dropped beyond ``OPERATOR_CACHE_BYTES``; the result, an array or a
+    tuple of arrays, is read-only. ``digest`` hashes one array (a caller that passes the
+    same arrays to several calls gives one that remembers them: :func:`memo_digest`).
     """
     key = (kind, *(digest(a) for a in arrays), tuple(sorted(options.items())))
     if key in _OPERATORS:
         _OPERATORS.move_to_end(key)
         return _OPERATORS[key]
     value = compute(*arrays, **options)
-    value.setflags(write=False)
+    for part in _parts(value):
+        part.setflags(write=False)
     _OPERATORS[key] = value
-    while sum(v.nbytes for v in _OPERATORS.values()) > OPERATOR_CACHE_BYTES and len(_OPERATORS) > 1:
+    while sum(part.nbytes for v in _OPERATORS.values() for part in _parts(v)) \
+            > OPERATOR_CACHE_BYTES and len(_OPERATORS) > 1:
         _OPERATORS.popitem(last=False)
     return value
+
+
+def _parts(value: np.ndarray | tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+    return value if isinstance(value, tuple) else (value,)
 
 
 def memo_digest() -> Callable[[np.ndarray], str]:

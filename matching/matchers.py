@@ -35,7 +35,7 @@ FMAP_CITATION = ("M. Ovsjanikov et al. Functional maps: a flexible representatio
 
 SAMPLINGS = ("uniform", "fps", "fps_source", "fps_regions", "fps_smooth")
 #: The samplings on farthest points
-FPS_SAMPLINGS = SAMPLINGS[1:]
+FPS_SAMPLINGS = tuple(s for s in SAMPLINGS if s.startswith("fps"))
 
 
 def _all_vertices(corr_target: np.ndarray) -> np.ndarray:
@@ -55,12 +55,8 @@ def _sample_partition(side: MatchInput, samples: np.ndarray) -> tuple[np.ndarray
     (:func:`shapebench.geometry.sampling.sample_partition_of_unity`): ``(n, p) int64``
     indices into ``samples`` and ``(n, p) float64`` weights; memoised in this process."""
     points = np.asarray(side.shape.vertices, dtype=np.float64)
-
-    def both(p: np.ndarray, s: np.ndarray) -> np.ndarray:  # one array for the memo: (2, n, p)
-        return np.stack(sample_partition_of_unity(p, s)).astype(np.float64)
-
-    out = cached_operators("sample partition", both, points, np.asarray(samples, dtype=np.int64))
-    return out[0].astype(np.int64), out[1]
+    return cached_operators("sample partition", sample_partition_of_unity, points,
+                            np.asarray(samples, dtype=np.int64))
 
 
 def _farthest_order(points: np.ndarray, n: int, first: int) -> np.ndarray:

@@ -428,6 +428,7 @@ def test_the_matchers_smooth_sampling_uses_the_partition_of_unity(rng, monkeypat
     near, weights = sample_partition_of_unity(shape.vertices, level.samples_source)
     np.testing.assert_array_equal(level.regions, near)
     np.testing.assert_array_equal(level.weights, weights)
+    assert not level.regions.flags.writeable and not level.weights.flags.writeable  # the memo's
     assert level.samples_target.size == 300
     assert np.mean(z.match(src, tgt).target == truth) > 0.9
     assert len(calls) == 1  # the match reused the levels' partition
